@@ -1,0 +1,36 @@
+# plumb: the two commands of the README.
+#   make demo   runs the main job on the embedded default data
+#   make test   installs what the tests need (idempotent) and runs every test
+#
+# Build output goes outside the checkout unless CARGO_TARGET_DIR says otherwise, so CI reruns
+# on one machine reuse it.
+
+PLUMB_CACHE ?= $(HOME)/.cache/plumb
+export PLUMB_CACHE
+CARGO_TARGET_DIR ?= $(PLUMB_CACHE)/target
+export CARGO_TARGET_DIR
+CARGO ?= cargo
+
+.PHONY: setup build test demo fuzz bench clean-cache help
+
+help:
+	@echo "make demo   - run the main job on the embedded default"
+	@echo "make test   - set up everything the tests need, then run all tests"
+	@echo "make setup  - only the set-up (apt packages, models, onnxruntime), idempotent"
+	@echo "make fuzz   - run the bundle reader fuzz target for FUZZ_SECONDS (default 60)"
+
+setup:
+	@scripts/setup.sh
+
+build: setup
+	$(CARGO) build --workspace --locked --release
+
+test: setup
+	$(CARGO) test --workspace --locked
+
+demo: setup
+	@scripts/demo.sh
+
+FUZZ_SECONDS ?= 60
+fuzz:
+	@scripts/fuzz.sh $(FUZZ_SECONDS)

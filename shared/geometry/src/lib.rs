@@ -1,0 +1,11 @@
+//! plumb-geometry: the geometric core shared by the builder and the runtime.
+//!
+//! Depends on nothing else in plumb. Poses are camera-to-world (`T_wc`) as
+//! [`nalgebra::Isometry3<f64>`], metres, OpenCV camera axes (x right, y down, z forward).
+//! Pixel coordinates: the centre of the top-left pixel is (0, 0).
+
+pub mod camera;
+pub mod pose;
+
+pub use camera::{Camera, OpenCvDistortion, Pinhole};
+pub use pose::{Pose, PoseError};
