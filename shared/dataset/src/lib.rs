@@ -1,1 +1,277 @@
-//! plumb-dataset
+//! plumb-dataset: the 7-Scenes style dataset layout every plumb tool reads and writes.
+//!
+//! A dataset is one folder:
+//!
+//! ```text
+//! frame-XXXXXX.color.png | .jpg   colour image (8-bit RGB)
+//! frame-XXXXXX.depth.png          optional, uint16, `depth.units_per_metre` per metre (1000 = mm), 0 = invalid
+//! frame-XXXXXX.pose.txt           optional, 4x4 camera-to-world (T_wc), metres, OpenCV axes
+//! camera-intrinsics.txt           3x3 K of the colour camera
+//! depth-intrinsics.txt            optional 3x3 K of the depth camera, when depth is not registered to colour
+//! dataset.toml                    optional: distortion, depth scale, frame rate, timestamps
+//! ```
+//!
+//! Depends on plumb-geometry only. [`Dataset::open`] lists frames in order and checks the
+//! folder-level files; [`Dataset::validate`] checks every frame's files (sizes, matrices)
+//! without decoding pixels, so a builder can refuse bad input before hours of work.
+
+mod error;
+mod matrix_text;
+mod meta;
+mod write;
+
+use std::path::{Path, PathBuf};
+
+use plumb_geometry::{Camera, OpenCvDistortion, Pinhole, Pose};
+
+pub use error::DatasetError;
+pub use matrix_text::{read_intrinsics_txt, read_pose_txt};
+pub use meta::{DatasetToml, DepthSection, CameraSection, DEFAULT_DEPTH_UNITS_PER_METRE};
+pub use write::{write_color_png, write_depth_png, write_intrinsics_txt, write_pose_txt};
+
+/// File name of the colour intrinsics.
+pub const COLOR_INTRINSICS_FILE: &str = "camera-intrinsics.txt";
+/// File name of the optional depth intrinsics.
+pub const DEPTH_INTRINSICS_FILE: &str = "depth-intrinsics.txt";
+/// File name of the optional metadata.
+pub const DATASET_TOML_FILE: &str = "dataset.toml";
+
+/// One frame of a dataset: its name and the files that exist for it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    /// The frame's stem, e.g. `frame-000150`; the key used in pose files and reports.
+    pub name: String,
+    /// The number after `frame-`.
+    pub number: u64,
+    pub color_path: PathBuf,
+    pub depth_path: Option<PathBuf>,
+    pub pose_path: Option<PathBuf>,
+    /// Timestamp in seconds, from dataset.toml (`timestamps`) or derived from `frame_rate`.
+    pub timestamp_s: Option<f64>,
+}
+
+/// A metric depth image: metres, row-major, 0.0 where invalid.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DepthImage {
+    pub width: u32,
+    pub height: u32,
+    pub metres: Vec<f32>,
+}
+
+impl DepthImage {
+    /// Depth at pixel (x, y) in metres, or `None` where invalid or outside.
+    pub fn at(&self, x: u32, y: u32) -> Option<f32> {
+        if x >= self.width || y >= self.height {
+            return None;
+        }
+        let d = self.metres[(y * self.width + x) as usize];
+        (d > 0.0 && d.is_finite()).then_some(d)
+    }
+}
+
+/// An opened dataset folder.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    root: PathBuf,
+    frames: Vec<Frame>,
+    color_camera: Camera,
+    /// The depth camera when depth is not registered to colour; `None` means depth pixels
+    /// correspond to colour pixels.
+    depth_camera: Option<Camera>,
+    meta: DatasetToml,
+}
+
+impl Dataset {
+    /// Opens a dataset folder: reads intrinsics and dataset.toml, lists frames in order and
+    /// reads the size of the first colour image. Per-frame files are checked by [`validate`](Self::validate).
+    pub fn open(root: impl AsRef<Path>) -> Result<Self, DatasetError> {
+        let root = root.as_ref().to_path_buf();
+        let md = std::fs::metadata(&root).map_err(|e| DatasetError::io(&root, e))?;
+        if !md.is_dir() {
+            return Err(DatasetError::NotADirectory(root));
+        }
+        let meta = DatasetToml::read_or_default(&root.join(DATASET_TOML_FILE))?;
+        let frames = list_frames(&root, &meta)?;
+        let first = frames.first().ok_or_else(|| DatasetError::NoFrames(root.clone()))?;
+        let (width, height) = image_size(&first.color_path)?;
+
+        let k_path = root.join(COLOR_INTRINSICS_FILE);
+        if !k_path.is_file() {
+            return Err(DatasetError::Missing(k_path));
+        }
+        let distortion = meta.camera.distortion.map(|d| OpenCvDistortion {
+            k1: d[0],
+            k2: d[1],
+            p1: d[2],
+            p2: d[3],
+            k3: d[4],
+        });
+        let color_camera = Camera {
+            width,
+            height,
+            pinhole: read_intrinsics_txt(&k_path)?,
+            distortion: distortion.filter(|d| !d.is_zero()),
+        };
+
+        let depth_k_path = root.join(DEPTH_INTRINSICS_FILE);
+        let depth_camera = if depth_k_path.is_file() {
+            let (dw, dh) = match frames.iter().find_map(|f| f.depth_path.as_ref()) {
+                Some(p) => image_size(p)?,
+                None => (width, height),
+            };
+            Some(Camera { width: dw, height: dh, pinhole: read_intrinsics_txt(&depth_k_path)?, distortion: None })
+        } else {
+            None
+        };
+        Ok(Self { root, frames, color_camera, depth_camera, meta })
+    }
+
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+    /// Frames in ascending frame number.
+    pub fn frames(&self) -> &[Frame] {
+        &self.frames
+    }
+    pub fn color_camera(&self) -> &Camera {
+        &self.color_camera
+    }
+    /// The depth camera when depth is not registered to colour.
+    pub fn depth_camera(&self) -> Option<&Camera> {
+        self.depth_camera.as_ref()
+    }
+    pub fn meta(&self) -> &DatasetToml {
+        &self.meta
+    }
+    /// True when every frame has a pose file (a mapping run or a scored query run).
+    pub fn has_poses(&self) -> bool {
+        self.frames.iter().all(|f| f.pose_path.is_some())
+    }
+    /// True when every frame has a depth image.
+    pub fn has_depth(&self) -> bool {
+        self.frames.iter().all(|f| f.depth_path.is_some())
+    }
+
+    /// Checks every frame without decoding pixels: colour sizes equal the colour camera's,
+    /// depth sizes equal the depth camera's, pose files parse as rigid transforms.
+    /// Returns the first problem, naming the file.
+    pub fn validate(&self) -> Result<(), DatasetError> {
+        let depth_size = self
+            .depth_camera
+            .map(|c| (c.width, c.height))
+            .unwrap_or((self.color_camera.width, self.color_camera.height));
+        for f in &self.frames {
+            let size = image_size(&f.color_path)?;
+            let expected = (self.color_camera.width, self.color_camera.height);
+            if size != expected {
+                return Err(DatasetError::SizeMismatch { path: f.color_path.clone(), found: size, expected });
+            }
+            if let Some(p) = &f.depth_path {
+                let size = image_size(p)?;
+                if size != depth_size {
+                    return Err(DatasetError::SizeMismatch { path: p.clone(), found: size, expected: depth_size });
+                }
+            }
+            if let Some(p) = &f.pose_path {
+                read_pose_txt(p)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Decodes a frame's colour image as 8-bit RGB.
+    pub fn load_color(&self, frame: &Frame) -> Result<image::RgbImage, DatasetError> {
+        let img = image::open(&frame.color_path).map_err(|e| DatasetError::image(&frame.color_path, e))?;
+        let rgb = img.into_rgb8();
+        let expected = (self.color_camera.width, self.color_camera.height);
+        if rgb.dimensions() != expected {
+            return Err(DatasetError::SizeMismatch { path: frame.color_path.clone(), found: rgb.dimensions(), expected });
+        }
+        Ok(rgb)
+    }
+
+    /// Decodes a frame's depth image into metres (0 = invalid). `Ok(None)` when the frame has none.
+    pub fn load_depth_m(&self, frame: &Frame) -> Result<Option<DepthImage>, DatasetError> {
+        let Some(path) = &frame.depth_path else { return Ok(None) };
+        let img = image::open(path).map_err(|e| DatasetError::image(path, e))?;
+        let image::DynamicImage::ImageLuma16(raw) = img else {
+            return Err(DatasetError::Malformed {
+                path: path.clone(),
+                reason: format!("depth must be a 16-bit single-channel PNG, found {:?}", img.color()),
+            });
+        };
+        let units = self.meta.depth.units_per_metre as f32;
+        let max = self.meta.depth.max_range_m.unwrap_or(f64::INFINITY) as f32;
+        let metres = raw
+            .as_raw()
+            .iter()
+            .map(|&v| {
+                let d = v as f32 / units;
+                if d > max { 0.0 } else { d }
+            })
+            .collect();
+        let (width, height) = raw.dimensions();
+        Ok(Some(DepthImage { width, height, metres }))
+    }
+
+    /// Reads a frame's camera-to-world pose. `Ok(None)` when the frame has none.
+    pub fn load_pose(&self, frame: &Frame) -> Result<Option<Pose>, DatasetError> {
+        frame.pose_path.as_deref().map(read_pose_txt).transpose()
+    }
+}
+
+/// Pinhole intrinsics of a camera scaled to a new image size (pixel centres at integers).
+pub fn scale_pinhole(p: &Pinhole, sx: f64, sy: f64) -> Pinhole {
+    Pinhole { fx: p.fx * sx, fy: p.fy * sy, cx: (p.cx + 0.5) * sx - 0.5, cy: (p.cy + 0.5) * sy - 0.5 }
+}
+
+fn image_size(path: &Path) -> Result<(u32, u32), DatasetError> {
+    image::ImageReader::open(path)
+        .map_err(|e| DatasetError::io(path, e))?
+        .with_guessed_format()
+        .map_err(|e| DatasetError::io(path, e))?
+        .into_dimensions()
+        .map_err(|e| DatasetError::image(path, e))
+}
+
+/// Lists `frame-<digits>.color.{png,jpg,jpeg}` in ascending number and attaches the other files.
+fn list_frames(root: &Path, meta: &DatasetToml) -> Result<Vec<Frame>, DatasetError> {
+    let mut frames = Vec::new();
+    let entries = std::fs::read_dir(root).map_err(|e| DatasetError::io(root, e))?;
+    for entry in entries {
+        let entry = entry.map_err(|e| DatasetError::io(root, e))?;
+        let file_name = entry.file_name();
+        let Some(file_name) = file_name.to_str() else { continue };
+        let Some((stem, ext)) = file_name.rsplit_once(".color.") else { continue };
+        if !matches!(ext.to_ascii_lowercase().as_str(), "png" | "jpg" | "jpeg") {
+            continue;
+        }
+        let Some(digits) = stem.strip_prefix("frame-") else { continue };
+        let number: u64 = digits.parse().map_err(|_| DatasetError::Malformed {
+            path: entry.path(),
+            reason: "frame number after `frame-` is not a decimal integer".into(),
+        })?;
+        let depth = root.join(format!("{stem}.depth.png"));
+        let pose = root.join(format!("{stem}.pose.txt"));
+        frames.push(Frame {
+            name: stem.to_string(),
+            number,
+            color_path: entry.path(),
+            depth_path: depth.is_file().then_some(depth),
+            pose_path: pose.is_file().then_some(pose),
+            timestamp_s: None,
+        });
+    }
+    frames.sort_by(|a, b| a.number.cmp(&b.number).then_with(|| a.name.cmp(&b.name)));
+    if let Some(w) = frames.windows(2).find(|w| w[0].number == w[1].number) {
+        return Err(DatasetError::Malformed {
+            path: w[1].color_path.clone(),
+            reason: format!("frame number {} appears twice (png and jpg?)", w[1].number),
+        });
+    }
+    meta.assign_timestamps(root, &mut frames)?;
+    Ok(frames)
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,148 @@
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Isometry3, Vector3};
+
+use super::*;
+
+fn kitchen50() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/kitchen50")
+}
+
+/// A tiny valid dataset: `n` frames of 8x6 with depth and poses.
+fn tiny(dir: &Path, n: u64) {
+    write_intrinsics_txt(&dir.join(COLOR_INTRINSICS_FILE), &Pinhole { fx: 10.0, fy: 10.0, cx: 3.5, cy: 2.5 }).unwrap();
+    for i in 0..n {
+        let stem = format!("frame-{:06}", i * 3);
+        write_color_png(&dir.join(format!("{stem}.color.png")), &image::RgbImage::new(8, 6)).unwrap();
+        let depth: Vec<f32> = (0..48).map(|k| if k % 5 == 0 { 0.0 } else { 1.5 }).collect();
+        write_depth_png(&dir.join(format!("{stem}.depth.png")), &depth, 8, 6, 1000.0).unwrap();
+        let pose = Isometry3::new(Vector3::new(i as f64, 0.0, 0.0), Vector3::new(0.0, 0.1 * i as f64, 0.0));
+        write_pose_txt(&dir.join(format!("{stem}.pose.txt")), &pose).unwrap();
+    }
+}
+
+#[test]
+fn opens_kitchen50_in_order_with_unregistered_depth() {
+    let ds = Dataset::open(kitchen50()).unwrap();
+    assert_eq!(ds.frames().len(), 50);
+    assert_eq!(ds.frames()[0].name, "frame-000150");
+    assert!(ds.frames().windows(2).all(|w| w[0].number < w[1].number));
+    assert_eq!((ds.color_camera().width, ds.color_camera().height), (640, 480));
+    assert_eq!(ds.color_camera().pinhole.fx, 525.0);
+    assert_eq!(ds.depth_camera().unwrap().pinhole.fx, 585.0);
+    assert!(ds.has_poses() && ds.has_depth());
+    ds.validate().unwrap();
+    let f = &ds.frames()[0];
+    let depth = ds.load_depth_m(f).unwrap().unwrap();
+    let valid: Vec<f32> = depth.metres.iter().copied().filter(|d| *d > 0.0).collect();
+    assert!(valid.len() > 100_000, "kitchen depth is mostly valid");
+    assert!(valid.iter().all(|d| (0.3..8.0).contains(d)), "depth in metres, not millimetres");
+    let pose = ds.load_pose(f).unwrap().unwrap();
+    assert!((pose.translation.vector - Vector3::new(-0.91287065, -0.34388667, 0.75986093)).norm() < 1e-6);
+}
+
+#[test]
+fn written_dataset_reads_back() {
+    let dir = tempfile::tempdir().unwrap();
+    tiny(dir.path(), 3);
+    let ds = Dataset::open(dir.path()).unwrap();
+    ds.validate().unwrap();
+    assert_eq!(ds.frames().iter().map(|f| f.number).collect::<Vec<_>>(), vec![0, 3, 6]);
+    assert!(ds.depth_camera().is_none());
+    let d = ds.load_depth_m(&ds.frames()[1]).unwrap().unwrap();
+    assert_eq!(d.at(0, 0), None);
+    assert_eq!(d.at(1, 0), Some(1.5));
+    let p = ds.load_pose(&ds.frames()[2]).unwrap().unwrap();
+    assert!((p.translation.vector.x - 2.0).abs() < 1e-9);
+    assert!((p.rotation.angle() - 0.2).abs() < 1e-9);
+}
+
+#[test]
+fn dataset_toml_sets_scale_distortion_and_timestamps() {
+    let dir = tempfile::tempdir().unwrap();
+    tiny(dir.path(), 2);
+    let meta = DatasetToml {
+        frame_rate: Some(10.0),
+        camera: CameraSection { distortion: Some([0.1, -0.01, 0.0, 0.0, 0.0]) },
+        depth: DepthSection { units_per_metre: 500.0, max_range_m: None },
+        ..Default::default()
+    };
+    meta.write(dir.path()).unwrap();
+    let ds = Dataset::open(dir.path()).unwrap();
+    assert_eq!(ds.color_camera().distortion.unwrap().k1, 0.1);
+    assert_eq!(ds.frames()[1].timestamp_s, Some(0.1));
+    // 1500 units at 500 per metre = 3 m.
+    assert_eq!(ds.load_depth_m(&ds.frames()[0]).unwrap().unwrap().at(1, 0), Some(3.0));
+}
+
+fn error_of(dir: &Path) -> String {
+    match Dataset::open(dir).and_then(|ds| ds.validate()) {
+        Ok(()) => panic!("expected an error"),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn missing_intrinsics_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    tiny(dir.path(), 1);
+    std::fs::remove_file(dir.path().join(COLOR_INTRINSICS_FILE)).unwrap();
+    let e = error_of(dir.path());
+    assert!(e.contains("camera-intrinsics.txt") && e.contains("missing"), "{e}");
+}
+
+#[test]
+fn malformed_matrices_are_named() {
+    let dir = tempfile::tempdir().unwrap();
+    tiny(dir.path(), 2);
+    std::fs::write(dir.path().join("frame-000003.pose.txt"), "1 0 0 0\n0 1 0 0\n0 0 1\n").unwrap();
+    let e = error_of(dir.path());
+    assert!(e.contains("frame-000003.pose.txt") && e.contains("found 11 numbers"), "{e}");
+
+    std::fs::write(dir.path().join("frame-000003.pose.txt"), "2 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n").unwrap();
+    let e = error_of(dir.path());
+    assert!(e.contains("frame-000003.pose.txt") && e.contains("not a rotation"), "{e}");
+
+    std::fs::write(dir.path().join("frame-000003.pose.txt"), "1 0 0 x\n0 1 0 0\n0 0 1 0\n0 0 0 1\n").unwrap();
+    assert!(error_of(dir.path()).contains("`x` is not a number"));
+
+    std::fs::write(dir.path().join(COLOR_INTRINSICS_FILE), "500 0 320\n0 500 240\n0 1 1\n").unwrap();
+    assert!(error_of(dir.path()).contains("not a calibration matrix"));
+}
+
+#[test]
+fn image_size_mismatch_and_garbage_are_named() {
+    let dir = tempfile::tempdir().unwrap();
+    tiny(dir.path(), 3);
+    write_color_png(&dir.path().join("frame-000006.color.png"), &image::RgbImage::new(9, 6)).unwrap();
+    let e = error_of(dir.path());
+    assert!(e.contains("frame-000006.color.png") && e.contains("9x6") && e.contains("8x6"), "{e}");
+
+    write_color_png(&dir.path().join("frame-000006.color.png"), &image::RgbImage::new(8, 6)).unwrap();
+    std::fs::write(dir.path().join("frame-000003.depth.png"), b"not a png at all").unwrap();
+    let e = error_of(dir.path());
+    assert!(e.contains("frame-000003.depth.png"), "{e}");
+
+    // An 8-bit depth image is refused when loaded, not silently misread.
+    image::GrayImage::new(8, 6).save(dir.path().join("frame-000003.depth.png")).unwrap();
+    let ds = Dataset::open(dir.path()).unwrap();
+    let e = ds.load_depth_m(&ds.frames()[1]).unwrap_err().to_string();
+    assert!(e.contains("16-bit"), "{e}");
+}
+
+#[test]
+fn empty_and_non_directories_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    assert!(error_of(dir.path()).contains("no frame-"));
+    let file = dir.path().join("x.txt");
+    std::fs::write(&file, "x").unwrap();
+    assert!(error_of(&file).contains("not a directory"));
+    assert!(error_of(&dir.path().join("nope")).contains("missing"));
+}
+
+#[test]
+fn scaled_intrinsics_keep_pixel_centres() {
+    let p = Pinhole { fx: 1000.0, fy: 1000.0, cx: 959.5, cy: 539.5 };
+    let s = scale_pinhole(&p, 0.25, 0.25);
+    assert_eq!((s.fx, s.cx, s.cy), (250.0, 239.5, 134.5));
+}
