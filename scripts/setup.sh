@@ -10,6 +10,8 @@ log() { printf 'setup: %s\n' "$*" >&2; }
 
 # apt packages: `apt-get update` once, only when something is missing.
 APT_PACKAGES=()
+# gaussians: Mesa lavapipe (software Vulkan) so the wgpu rasteriser tests run without a GPU.
+APT_PACKAGES+=(mesa-vulkan-drivers)
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
