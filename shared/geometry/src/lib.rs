@@ -5,7 +5,8 @@
 //! Pixel coordinates: the centre of the top-left pixel is (0, 0).
 
 pub mod camera;
+pub mod p3p;
 pub mod pose;
 
-pub use camera::{Camera, OpenCvDistortion, Pinhole};
-pub use pose::{Pose, PoseError};
+pub use camera::{Camera, CameraError, OpenCvDistortion, Pinhole};
+pub use pose::{CamFromWorld, Pose, PoseError};

@@ -79,9 +79,58 @@ pub fn pose_from_tum(v: &[f64; 7]) -> Option<Pose> {
     ))
 }
 
+/// World-to-camera transform `X_c = R X_w + t` as a plain matrix and vector: the form the
+/// solvers work in (`T_cw`, the inverse of a [`Pose`]). `r` is a rotation up to rounding.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CamFromWorld {
+    pub r: Matrix3<f64>,
+    pub t: Vector3<f64>,
+}
+
+impl CamFromWorld {
+    /// The world-to-camera transform of a camera-to-world pose.
+    pub fn from_pose(pose: &Pose) -> Self {
+        let inv = pose.inverse();
+        Self { r: inv.rotation.to_rotation_matrix().into_inner(), t: inv.translation.vector }
+    }
+
+    /// World point -> camera frame.
+    #[inline]
+    pub fn transform(&self, x_w: &Vector3<f64>) -> Vector3<f64> {
+        self.r * x_w + self.t
+    }
+
+    /// The camera-to-world [`Pose`], with the rotation projected onto SO(3).
+    pub fn to_pose(&self) -> Pose {
+        let r = project_to_so3(&self.r);
+        let q = UnitQuaternion::from_rotation_matrix(&r);
+        Isometry3::from_parts(Translation3::from(-(r.transpose() * self.t)), q.inverse())
+    }
+
+    /// Same transform with the rotation projected onto SO(3) (after a minimal solver).
+    pub fn orthonormalized(&self) -> Self {
+        Self { r: project_to_so3(&self.r).into_inner(), t: self.t }
+    }
+
+    /// True when every entry is finite.
+    pub fn is_finite(&self) -> bool {
+        self.r.iter().chain(self.t.iter()).all(|v| v.is_finite())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn cam_from_world_inverts_pose() {
+        let p = Isometry3::new(Vector3::new(1.0, -2.0, 0.5), Vector3::new(0.1, 0.7, -0.3));
+        let c = CamFromWorld::from_pose(&p);
+        let x_w = Vector3::new(0.3, 0.2, 4.0);
+        let x_c = c.transform(&x_w);
+        assert!((p.transform_vector(&x_c) + p.translation.vector - x_w).norm() < 1e-12);
+        assert!((c.to_pose().to_homogeneous() - p.to_homogeneous()).abs().max() < 1e-12);
+    }
 
     #[test]
     fn tum_round_trip() {
