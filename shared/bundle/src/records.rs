@@ -1,0 +1,151 @@
+//! Fixed-size records stored in the bundle's typed sections. All fields little-endian,
+//! `repr(C)` without implicit padding (bytemuck's derive checks that).
+
+use bytemuck::{Pod, Zeroable};
+use nalgebra::{Quaternion, Translation3, UnitQuaternion};
+use plumb_geometry::{Camera, OpenCvDistortion, Pinhole, Pose};
+
+/// Marks "no value" in u32 index fields (a keyframe's `source_keyframe`).
+pub const NONE_U32: u32 = u32::MAX;
+
+/// Camera model codes in [`CameraRecord::model`].
+pub mod camera_model {
+    pub const PINHOLE: u32 = 0;
+    pub const OPENCV: u32 = 1;
+}
+
+/// One camera: image size, pinhole intrinsics, OpenCV distortion (zeros for pinhole).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable)]
+pub struct CameraRecord {
+    pub id: u32,
+    pub model: u32,
+    pub width: u32,
+    pub height: u32,
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    /// k1, k2, p1, p2, k3.
+    pub distortion: [f64; 5],
+}
+
+impl CameraRecord {
+    pub fn from_camera(id: u32, c: &Camera) -> Self {
+        let d = c.distortion.unwrap_or_default();
+        Self {
+            id,
+            model: if c.distortion.is_some() { camera_model::OPENCV } else { camera_model::PINHOLE },
+            width: c.width,
+            height: c.height,
+            fx: c.pinhole.fx,
+            fy: c.pinhole.fy,
+            cx: c.pinhole.cx,
+            cy: c.pinhole.cy,
+            distortion: [d.k1, d.k2, d.p1, d.p2, d.k3],
+        }
+    }
+
+    pub fn to_camera(&self) -> Camera {
+        let [k1, k2, p1, p2, k3] = self.distortion;
+        Camera {
+            width: self.width,
+            height: self.height,
+            pinhole: Pinhole { fx: self.fx, fy: self.fy, cx: self.cx, cy: self.cy },
+            distortion: (self.model == camera_model::OPENCV).then_some(OpenCvDistortion { k1, k2, p1, p2, k3 }),
+        }
+    }
+}
+
+/// Reference view kinds in [`ViewRecord::kind`].
+pub mod view_kind {
+    /// A real keyframe from the mapping run.
+    pub const KEYFRAME: u32 = 0;
+    /// A view rendered from the Gaussians at a sampled pose.
+    pub const RENDER: u32 = 1;
+}
+
+/// One reference view (keyframe or render) and where its keypoints are.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable)]
+pub struct ViewRecord {
+    pub id: u32,
+    /// [`view_kind`].
+    pub kind: u32,
+    pub camera_id: u32,
+    /// For renders: the id of the keyframe whose neighbourhood was sampled; [`NONE_U32`] for keyframes.
+    pub source_keyframe: u32,
+    /// Camera-to-world rotation, quaternion x y z w.
+    pub rotation_xyzw: [f64; 4],
+    /// Camera-to-world translation, metres.
+    pub translation: [f64; 3],
+    /// Index of the view's first keypoint in the keypoints section.
+    pub first_keypoint: u64,
+    pub keypoint_count: u32,
+    pub reserved: u32,
+    /// The source frame name (e.g. `frame-000150`), UTF-8, NUL-padded.
+    pub name: [u8; 32],
+}
+
+impl ViewRecord {
+    pub fn pose(&self) -> Pose {
+        let [x, y, z, w] = self.rotation_xyzw;
+        let [tx, ty, tz] = self.translation;
+        Pose::from_parts(Translation3::new(tx, ty, tz), UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)))
+    }
+
+    pub fn set_pose(&mut self, pose: &Pose) {
+        let q = pose.rotation.quaternion();
+        self.rotation_xyzw = [q.i, q.j, q.k, q.w];
+        self.translation = pose.translation.vector.into();
+    }
+
+    pub fn name_str(&self) -> &str {
+        let end = self.name.iter().position(|&b| b == 0).unwrap_or(self.name.len());
+        std::str::from_utf8(&self.name[..end]).unwrap_or("")
+    }
+
+    /// Sets the name, truncated to 32 bytes at a character boundary.
+    pub fn set_name(&mut self, name: &str) {
+        self.name = [0; 32];
+        let mut end = name.len().min(32);
+        while !name.is_char_boundary(end) {
+            end -= 1;
+        }
+        self.name[..end].copy_from_slice(&name.as_bytes()[..end]);
+    }
+}
+
+/// One keypoint of a reference view with its world point.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable)]
+pub struct KeypointRecord {
+    /// Pixel position (centre of the top-left pixel = 0, 0).
+    pub x: f32,
+    pub y: f32,
+    pub score: f32,
+    /// Bit flags: [`KeypointRecord::FROM_SENSOR_DEPTH`].
+    pub flags: u32,
+    /// World point, metres.
+    pub point: [f32; 3],
+    pub reserved: u32,
+}
+
+impl KeypointRecord {
+    /// The 3D point came from sensor depth (otherwise rendered depth).
+    pub const FROM_SENSOR_DEPTH: u32 = 1;
+}
+
+/// How SCR outputs map to world coordinates: `world = centre + scale * output`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable)]
+pub struct ScrNormalisation {
+    pub centre: [f32; 3],
+    pub scale: f32,
+    /// Input size the SCR graph was exported for.
+    pub input_width: u32,
+    pub input_height: u32,
+    /// Output stride of the SCR graph (pixels per output cell).
+    pub stride: u32,
+    pub reserved: u32,
+}
