@@ -1,0 +1,105 @@
+//! The CPU reference rasteriser: project in parallel, sort (tile, depth, index) pairs, then
+//! composite every 16x16 tile in parallel, front to back with early termination.
+
+use plumb_gaussians::Gaussians;
+use rayon::prelude::*;
+
+use crate::project::{MIN_TRANSMITTANCE, project_gaussian, splat_alpha, tile_rect};
+use crate::{RenderCamera, RenderOptions, RenderOutput, Splat, TILE};
+
+/// Renders one view.
+pub fn render_cpu(g: &Gaussians, cam: &RenderCamera, opts: &RenderOptions) -> RenderOutput {
+    let splats: Vec<Option<Splat>> = (0..g.len()).into_par_iter().map(|i| project_gaussian(g, i, cam, opts)).collect();
+    let (tw, th) = cam.tiles();
+    // Intersections keyed like the GPU sort: tile in the high word, depth bits in the low word,
+    // Gaussian index as the tie-break.
+    let mut keys: Vec<(u64, u32)> = splats
+        .par_iter()
+        .enumerate()
+        .flat_map_iter(|(i, s)| {
+            let rect = s.map(|s| tile_rect(s.mean, s.radius, cam)).unwrap_or((0, 0, 0, 0));
+            let depth_bits = s.map(|s| s.depth.to_bits()).unwrap_or(0) as u64;
+            let (x0, y0, x1, y1) = rect;
+            (y0..y1).flat_map(move |ty| (x0..x1).map(move |tx| ((((ty * tw + tx) as u64) << 32) | depth_bits, i as u32)))
+        })
+        .collect();
+    keys.par_sort_unstable();
+
+    let n_tiles = (tw * th) as usize;
+    let mut starts = vec![0usize; n_tiles + 1];
+    for (k, _) in &keys {
+        starts[(k >> 32) as usize + 1] += 1;
+    }
+    for t in 0..n_tiles {
+        starts[t + 1] += starts[t];
+    }
+
+    let tiles: Vec<TileOut> = (0..n_tiles)
+        .into_par_iter()
+        .map(|t| {
+            let list = &keys[starts[t]..starts[t + 1]];
+            render_tile(t as u32 % tw, t as u32 / tw, list, &splats, cam)
+        })
+        .collect();
+
+    let mut out = RenderOutput::new(cam.width, cam.height);
+    for (t, tile) in tiles.iter().enumerate() {
+        let (tx, ty) = (t as u32 % tw, t as u32 / tw);
+        for ly in 0..TILE {
+            for lx in 0..TILE {
+                let (x, y) = (tx * TILE + lx, ty * TILE + ly);
+                if x < cam.width && y < cam.height {
+                    let o = (y * cam.width + x) as usize;
+                    let l = (ly * TILE + lx) as usize;
+                    out.color[o] = tile.color[l];
+                    out.depth[o] = tile.depth[l];
+                    out.alpha[o] = tile.alpha[l];
+                }
+            }
+        }
+    }
+    out
+}
+
+struct TileOut {
+    color: Vec<[f32; 3]>,
+    depth: Vec<f32>,
+    alpha: Vec<f32>,
+}
+
+fn render_tile(tx: u32, ty: u32, list: &[(u64, u32)], splats: &[Option<Splat>], cam: &RenderCamera) -> TileOut {
+    let n = (TILE * TILE) as usize;
+    let mut out = TileOut { color: vec![[0.0; 3]; n], depth: vec![0.0; n], alpha: vec![0.0; n] };
+    for ly in 0..TILE {
+        for lx in 0..TILE {
+            let (x, y) = (tx * TILE + lx, ty * TILE + ly);
+            if x >= cam.width || y >= cam.height {
+                continue;
+            }
+            let (px, py) = (x as f32, y as f32);
+            let mut t = 1.0f32;
+            let mut c = [0.0f32; 3];
+            let mut d = 0.0f32;
+            for &(_, gi) in list {
+                let s = splats[gi as usize].as_ref().expect("listed splats are projected");
+                let Some(alpha) = splat_alpha(s, px, py) else { continue };
+                let next_t = t * (1.0 - alpha);
+                if next_t < MIN_TRANSMITTANCE {
+                    break;
+                }
+                let w = alpha * t;
+                for ch in 0..3 {
+                    c[ch] += s.color[ch] * w;
+                }
+                d += s.depth * w;
+                t = next_t;
+            }
+            let l = (ly * TILE + lx) as usize;
+            let a = 1.0 - t;
+            out.color[l] = c;
+            out.alpha[l] = a;
+            out.depth[l] = if a > 0.0 { d / a } else { 0.0 };
+        }
+    }
+    out
+}

@@ -1,0 +1,149 @@
+//! EWA projection of one Gaussian, shared by the CPU path and mirrored line by line in
+//! shaders/project.wgsl.
+//!
+//! Conventions both paths keep:
+//! - a Gaussian whose centre is not beyond `near` (view z) is culled; one straddling the near
+//!   plane is kept and splatted with the Jacobian at its centre;
+//! - the Jacobian's x/z and y/z are clamped to 1.3x the image extent (as 3DGS), so Gaussians
+//!   far outside the view do not blow up;
+//! - screen covariance + `low_pass` px² on the diagonal; optional Mip-Splatting compensation
+//!   scales opacity by sqrt(det(Σ) / det(Σ + low_pass I));
+//! - radius = ceil(3 sqrt(largest eigenvalue)); tiles are those holding a pixel centre within
+//!   the radius box; order within a tile is (view depth bits, Gaussian index).
+
+use plumb_gaussians::{Gaussians, sh::eval_sh, sigmoid};
+use serde::{Deserialize, Serialize};
+
+use crate::RenderCamera;
+
+/// Tile edge in pixels (the GPU workgroup is TILE x TILE).
+pub const TILE: u32 = 16;
+
+/// Rasteriser settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RenderOptions {
+    /// Screen-space low-pass added to the covariance diagonal, px².
+    pub low_pass: f32,
+    /// Mip-Splatting style opacity compensation for the low-pass.
+    pub mip_compensation: bool,
+    /// Near plane (view z, metres): Gaussians with centres closer are culled.
+    pub near: f32,
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        Self { low_pass: 0.3, mip_compensation: false, near: 0.05 }
+    }
+}
+
+/// One projected Gaussian.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Splat {
+    pub mean: [f32; 2],
+    /// Inverse screen covariance (a, b, c): power = -0.5 (a dx² + c dy²) - b dx dy.
+    pub conic: [f32; 3],
+    pub opacity: f32,
+    pub color: [f32; 3],
+    /// View z of the centre.
+    pub depth: f32,
+    pub radius: f32,
+}
+
+/// Projects Gaussian `i`; `None` when culled (behind near, degenerate, or off-screen).
+pub fn project_gaussian(g: &Gaussians, i: usize, cam: &RenderCamera, opts: &RenderOptions) -> Option<Splat> {
+    let p = g.positions[i];
+    let [x, y, z] = cam.to_camera(p);
+    if !(z > opts.near) {
+        return None;
+    }
+    // 3D covariance Σ = M Mᵀ, M = R(q) diag(s).
+    let [qw, qx, qy, qz] = g.rotations[i];
+    let qn = (qw * qw + qx * qx + qy * qy + qz * qz).sqrt();
+    let (w, a, b, c) = (qw / qn, qx / qn, qy / qn, qz / qn);
+    let rq = [
+        [1.0 - 2.0 * (b * b + c * c), 2.0 * (a * b - w * c), 2.0 * (a * c + w * b)],
+        [2.0 * (a * b + w * c), 1.0 - 2.0 * (a * a + c * c), 2.0 * (b * c - w * a)],
+        [2.0 * (a * c - w * b), 2.0 * (b * c + w * a), 1.0 - 2.0 * (a * a + b * b)],
+    ];
+    let s = g.log_scales[i].map(f32::exp);
+    let m: [[f32; 3]; 3] = std::array::from_fn(|r| std::array::from_fn(|k| rq[r][k] * s[k]));
+    let sigma: [[f32; 3]; 3] = std::array::from_fn(|r| std::array::from_fn(|k| m[r][0] * m[k][0] + m[r][1] * m[k][1] + m[r][2] * m[k][2]));
+
+    // Jacobian of the perspective projection at the (clamped) centre.
+    let (w_img, h_img) = (cam.width as f32, cam.height as f32);
+    let lo_x = (-0.5 - 0.15 * w_img - cam.cx) / cam.fx;
+    let hi_x = (w_img - 0.5 + 0.15 * w_img - cam.cx) / cam.fx;
+    let lo_y = (-0.5 - 0.15 * h_img - cam.cy) / cam.fy;
+    let hi_y = (h_img - 0.5 + 0.15 * h_img - cam.cy) / cam.fy;
+    let tx = (x / z).clamp(lo_x, hi_x);
+    let ty = (y / z).clamp(lo_y, hi_y);
+    let j = [[cam.fx / z, 0.0, -cam.fx * tx / z], [0.0, cam.fy / z, -cam.fy * ty / z]];
+    // T = J W (2x3), W = world-to-camera rotation.
+    let r = &cam.rotation;
+    let t: [[f32; 3]; 2] = std::array::from_fn(|row| std::array::from_fn(|k| j[row][0] * r[0][k] + j[row][1] * r[1][k] + j[row][2] * r[2][k]));
+    // Σ2 = T Σ Tᵀ.
+    let ts: [[f32; 3]; 2] = std::array::from_fn(|row| std::array::from_fn(|k| t[row][0] * sigma[0][k] + t[row][1] * sigma[1][k] + t[row][2] * sigma[2][k]));
+    let a0 = ts[0][0] * t[0][0] + ts[0][1] * t[0][1] + ts[0][2] * t[0][2];
+    let b0 = ts[0][0] * t[1][0] + ts[0][1] * t[1][1] + ts[0][2] * t[1][2];
+    let c0 = ts[1][0] * t[1][0] + ts[1][1] * t[1][1] + ts[1][2] * t[1][2];
+    let (ca, cb, cc) = (a0 + opts.low_pass, b0, c0 + opts.low_pass);
+    let det = ca * cc - cb * cb;
+    if !(det > 0.0) {
+        return None;
+    }
+    let mut opacity = sigmoid(g.opacity_logits[i]);
+    if opts.mip_compensation {
+        let det0 = (a0 * c0 - b0 * b0).max(0.0);
+        opacity *= (det0 / det).sqrt();
+    }
+    let mid = 0.5 * (ca + cc);
+    let lambda = mid + (mid * mid - det).max(0.1).sqrt();
+    let radius = (3.0 * lambda.sqrt()).ceil();
+    let mean = [cam.fx * x / z + cam.cx, cam.fy * y / z + cam.cy];
+    if !(mean[0].is_finite() && mean[1].is_finite() && radius.is_finite()) {
+        return None;
+    }
+    let (x0, y0, x1, y1) = tile_rect(mean, radius, cam);
+    if x0 >= x1 || y0 >= y1 {
+        return None;
+    }
+    let d = [p[0] - cam.position[0], p[1] - cam.position[1], p[2] - cam.position[2]];
+    let dn = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt().max(1e-12);
+    let color = eval_sh(g.sh_of(i), d.map(|v| v / dn)).map(|v| v.max(0.0));
+    Some(Splat { mean, conic: [cc / det, -cb / det, ca / det], opacity, color, depth: z, radius })
+}
+
+/// Tiles `[x0, x1) x [y0, y1)` holding a pixel centre within `radius` of `mean` (box test).
+pub fn tile_rect(mean: [f32; 2], radius: f32, cam: &RenderCamera) -> (u32, u32, u32, u32) {
+    let (tw, th) = cam.tiles();
+    let span = |m: f32, size: u32, tiles: u32| -> (u32, u32) {
+        let lo = (m - radius).ceil().max(0.0);
+        let hi = (m + radius).floor().min(size as f32 - 1.0);
+        if lo > hi {
+            return (0, 0);
+        }
+        let t0 = (lo / TILE as f32).floor() as u32;
+        let t1 = ((hi / TILE as f32).floor() as u32 + 1).min(tiles);
+        (t0, t1)
+    };
+    let (x0, x1) = span(mean[0], cam.width, tw);
+    let (y0, y1) = span(mean[1], cam.height, th);
+    (x0, y0, x1, y1)
+}
+
+/// Alpha of a splat at a pixel centre, `None` when it contributes nothing (below 1/255).
+#[inline]
+pub fn splat_alpha(s: &Splat, px: f32, py: f32) -> Option<f32> {
+    let dx = s.mean[0] - px;
+    let dy = s.mean[1] - py;
+    let power = -0.5 * (s.conic[0] * dx * dx + s.conic[2] * dy * dy) - s.conic[1] * dx * dy;
+    if power > 0.0 {
+        return None;
+    }
+    let alpha = (s.opacity * power.exp()).min(0.99);
+    (alpha >= 1.0 / 255.0).then_some(alpha)
+}
+
+/// Transmittance below which a pixel stops compositing.
+pub const MIN_TRANSMITTANCE: f32 = 1e-4;
