@@ -33,7 +33,10 @@ pub struct LocalOptimizationOptions {
 
 impl Default for LocalOptimizationOptions {
     fn default() -> Self {
-        Self { iterations: 10, rounds: 3 }
+        Self {
+            iterations: 10,
+            rounds: 3,
+        }
     }
 }
 
@@ -160,11 +163,16 @@ impl PoseEstimate {
     }
 }
 
-/// The answer of a solve: a pose, or no pose with its reason.
+/// The answer of a solve: a pose, or no pose with its reason. Kept unboxed (and `Copy`) so the
+/// real-time loop never allocates for it.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum PoseOutcome {
     Found(PoseEstimate),
-    NoPose { reason: NoPoseReason, ransac: RansacStats },
+    NoPose {
+        reason: NoPoseReason,
+        ransac: RansacStats,
+    },
 }
 
 impl PoseOutcome {
@@ -235,12 +243,20 @@ impl AbsolutePoseSolver {
         for px in points2d {
             // A pixel the lens model cannot invert becomes NaN: never an inlier, never sampled
             // into a valid model.
-            let xn = camera.pixel_to_normalized(px).unwrap_or(Vector2::new(f64::NAN, f64::NAN));
+            let xn = camera
+                .pixel_to_normalized(px)
+                .unwrap_or(Vector2::new(f64::NAN, f64::NAN));
             self.xn.push(xn);
-            self.bearings.push(Vector3::new(xn.x, xn.y, 1.0).normalize());
+            self.bearings
+                .push(Vector3::new(xn.x, xn.y, 1.0).normalize());
         }
         let k = &camera.pinhole;
-        let data = PnpData { xn: &self.xn, xw: &self.xw, fx: k.fx, fy: k.fy };
+        let data = PnpData {
+            xn: &self.xn,
+            xw: &self.xw,
+            fx: k.fx,
+            fy: k.fy,
+        };
         let th2 = opts.max_reproj_px * opts.max_reproj_px;
 
         let mut est = PnpEstimator {
@@ -248,16 +264,25 @@ impl AbsolutePoseSolver {
             bearings: &self.bearings,
             th2,
             indices: &mut self.indices,
-            lm: LmOptions { max_iterations: opts.local.iterations, ..Default::default() },
+            lm: LmOptions {
+                max_iterations: opts.local.iterations,
+                ..Default::default()
+            },
             rounds: opts.local.rounds,
         };
         let (best, ransac) = self.ransac.run(&mut est, &opts.ransac);
         let Some(best) = best else {
-            return Ok(PoseOutcome::NoPose { reason: NoPoseReason::NoModel, ransac });
+            return Ok(PoseOutcome::NoPose {
+                reason: NoPoseReason::NoModel,
+                ransac,
+            });
         };
         let required = opts.min_inliers.max(4);
         if ransac.inliers < required {
-            let reason = NoPoseReason::TooFewInliers { found: ransac.inliers, required };
+            let reason = NoPoseReason::TooFewInliers {
+                found: ransac.inliers,
+                required,
+            };
             return Ok(PoseOutcome::NoPose { reason, ransac });
         }
 
@@ -279,7 +304,10 @@ impl AbsolutePoseSolver {
                 loss_scale = (sigma * refine_opts.scale_sigmas).clamp(0.1, opts.max_reproj_px);
             }
             let lm = LmOptions {
-                loss: RobustLoss { kind: refine_opts.loss, scale_px: loss_scale },
+                loss: RobustLoss {
+                    kind: refine_opts.loss,
+                    scale_px: loss_scale,
+                },
                 max_iterations: refine_opts.max_iterations,
                 ..Default::default()
             };
@@ -294,18 +322,29 @@ impl AbsolutePoseSolver {
         }
         let num_inliers = self.indices.len();
         let Some(summary) = summary.filter(|_| num_inliers >= required) else {
-            let reason = NoPoseReason::TooFewInliers { found: num_inliers, required };
+            let reason = NoPoseReason::TooFewInliers {
+                found: num_inliers,
+                required,
+            };
             return Ok(PoseOutcome::NoPose { reason, ransac });
         };
 
         // σ² from the weighted residuals; 2 residuals per point, 6 pose parameters.
         let dof = (2 * summary.points_used).saturating_sub(6).max(1) as f64;
         let sigma2 = summary.weighted_sq_sum / dof;
-        let Some(info_inv) = summary.normal_matrix.try_inverse().filter(|m| m.iter().all(|v| v.is_finite())) else {
-            return Ok(PoseOutcome::NoPose { reason: NoPoseReason::IllConditioned, ransac });
+        let Some(info_inv) = summary
+            .normal_matrix
+            .try_inverse()
+            .filter(|m| m.iter().all(|v| v.is_finite()))
+        else {
+            return Ok(PoseOutcome::NoPose {
+                reason: NoPoseReason::IllConditioned,
+                ransac,
+            });
         };
         let covariance = info_inv * sigma2;
-        let rms = (self.residuals.iter().map(|r| r * r).sum::<f64>() / num_inliers.max(1) as f64).sqrt();
+        let rms =
+            (self.residuals.iter().map(|r| r * r).sum::<f64>() / num_inliers.max(1) as f64).sqrt();
         for &i in &self.indices {
             self.inlier_mask[i as usize] = true;
         }
@@ -339,17 +378,24 @@ fn validate(
     opts: &AbsolutePoseOptions,
 ) -> Result<(), PnpInputError> {
     if points2d.len() != points3d.len() {
-        return Err(PnpInputError::LengthMismatch { points2d: points2d.len(), points3d: points3d.len() });
+        return Err(PnpInputError::LengthMismatch {
+            points2d: points2d.len(),
+            points3d: points3d.len(),
+        });
     }
     if points2d.len() < 4 {
         return Err(PnpInputError::TooFewPoints(points2d.len()));
     }
     camera.validate()?;
     if !(opts.max_reproj_px > 0.0 && opts.max_reproj_px.is_finite()) {
-        return Err(PnpInputError::BadOptions("max_reproj_px must be positive and finite"));
+        return Err(PnpInputError::BadOptions(
+            "max_reproj_px must be positive and finite",
+        ));
     }
     if !(opts.ransac.success_prob > 0.0 && opts.ransac.success_prob < 1.0) {
-        return Err(PnpInputError::BadOptions("ransac.success_prob must be in (0, 1)"));
+        return Err(PnpInputError::BadOptions(
+            "ransac.success_prob must be in (0, 1)",
+        ));
     }
     if let Some(i) = points2d
         .iter()
@@ -376,13 +422,21 @@ fn validate(
 
 /// Collects inliers (squared error below `th2`) and their residual norms; returns whether the
 /// inlier set differs from what `indices` held before.
-fn select_inliers(data: &PnpData, pose: &CamFromWorld, th2: f64, indices: &mut Vec<u32>, residuals: &mut Vec<f64>) -> bool {
+fn select_inliers(
+    data: &PnpData,
+    pose: &CamFromWorld,
+    th2: f64,
+    indices: &mut Vec<u32>,
+    residuals: &mut Vec<f64>,
+) -> bool {
     let mut pos = 0;
     let mut changed = false;
     let old_len = indices.len();
     residuals.clear();
     for i in 0..data.xw.len() {
-        let Some(r) = data.residual(pose, i) else { continue };
+        let Some(r) = data.residual(pose, i) else {
+            continue;
+        };
         let s = r.norm_squared();
         if s < th2 {
             if pos < old_len {
@@ -422,14 +476,25 @@ impl Estimator for PnpEstimator<'_> {
     }
 
     fn generate(&mut self, sample: &[usize], models: &mut Vec<CamFromWorld>) {
-        let b = [self.bearings[sample[0]], self.bearings[sample[1]], self.bearings[sample[2]]];
-        let x = [self.data.xw[sample[0]], self.data.xw[sample[1]], self.data.xw[sample[2]]];
+        let b = [
+            self.bearings[sample[0]],
+            self.bearings[sample[1]],
+            self.bearings[sample[2]],
+        ];
+        let x = [
+            self.data.xw[sample[0]],
+            self.data.xw[sample[1]],
+            self.data.xw[sample[2]],
+        ];
         p3p(&b, &x, models);
     }
 
     fn score(&self, m: &CamFromWorld, bound: f64) -> Score {
         let (fx, fy, th2) = (self.data.fx, self.data.fy, self.th2);
-        let mut sc = Score { cost: 0.0, inliers: 0 };
+        let mut sc = Score {
+            cost: 0.0,
+            inliers: 0,
+        };
         for (xw, xn) in self.data.xw.iter().zip(self.data.xn) {
             let p = m.r * xw + m.t;
             let mut e = th2;
@@ -463,7 +528,11 @@ impl Estimator for PnpEstimator<'_> {
             // Inliers at the current pose (no residual buffer needed here).
             self.indices.clear();
             for i in 0..self.data.xw.len() {
-                if self.data.residual(&pose, i).is_some_and(|r| r.norm_squared() < self.th2) {
+                if self
+                    .data
+                    .residual(&pose, i)
+                    .is_some_and(|r| r.norm_squared() < self.th2)
+                {
                     self.indices.push(i as u32);
                 }
             }
@@ -502,12 +571,21 @@ mod tests {
     }
 
     /// n correspondences, a fraction of them outliers, Gaussian pixel noise.
-    fn problem(seed: u64, n: usize, outliers: f64, noise: f64) -> (Pose, Vec<Vector2<f64>>, Vec<Vector3<f64>>) {
+    fn problem(
+        seed: u64,
+        n: usize,
+        outliers: f64,
+        noise: f64,
+    ) -> (Pose, Vec<Vector2<f64>>, Vec<Vector3<f64>>) {
         let mut g = Gen(SplitMix64::new(seed));
         let cam = camera();
         let pose = Isometry3::from_parts(
             Translation3::new(g.range(-2.0, 2.0), g.range(-2.0, 2.0), g.range(-2.0, 2.0)),
-            UnitQuaternion::from_scaled_axis(Vector3::new(g.range(-2.0, 2.0), g.range(-2.0, 2.0), g.range(-2.0, 2.0))),
+            UnitQuaternion::from_scaled_axis(Vector3::new(
+                g.range(-2.0, 2.0),
+                g.range(-2.0, 2.0),
+                g.range(-2.0, 2.0),
+            )),
         );
         let (mut px, mut xw) = (Vec::new(), Vec::new());
         for i in 0..n {
@@ -524,7 +602,10 @@ mod tests {
     }
 
     fn errors(a: &Pose, b: &Pose) -> (f64, f64) {
-        (a.rotation.angle_to(&b.rotation).to_degrees(), (a.translation.vector - b.translation.vector).norm())
+        (
+            a.rotation.angle_to(&b.rotation).to_degrees(),
+            (a.translation.vector - b.translation.vector).norm(),
+        )
     }
 
     #[test]
@@ -532,23 +613,35 @@ mod tests {
         let mut solver = AbsolutePoseSolver::default();
         for (seed, outliers) in [(1, 0.0), (2, 0.5), (3, 0.8)] {
             let (gt, px, xw) = problem(seed, 300, outliers, 1.0);
-            let out = solver.solve(&px, &xw, &camera(), &AbsolutePoseOptions::default()).unwrap();
+            let out = solver
+                .solve(&px, &xw, &camera(), &AbsolutePoseOptions::default())
+                .unwrap();
             let est = out.estimate().expect("pose");
             let (r, t) = errors(&est.pose, &gt);
             assert!(r < 0.3 && t < 0.03, "outliers {outliers}: {r} deg {t} m");
             let true_inliers = 300 - (outliers * 300.0) as usize;
-            assert!(est.num_inliers >= true_inliers * 95 / 100 && est.num_inliers <= true_inliers + 3);
+            assert!(
+                est.num_inliers >= true_inliers * 95 / 100 && est.num_inliers <= true_inliers + 3
+            );
             // Outliers are flagged.
-            let flagged_outliers = solver.inlier_mask()[..(outliers * 300.0) as usize].iter().filter(|f| **f).count();
+            let flagged_outliers = solver.inlier_mask()[..(outliers * 300.0) as usize]
+                .iter()
+                .filter(|f| **f)
+                .count();
             assert!(flagged_outliers <= 3);
-            assert!((est.rms_reproj_px - 1.41).abs() < 0.3, "rms {}", est.rms_reproj_px);
+            assert!(
+                (est.rms_reproj_px - 1.41).abs() < 0.3,
+                "rms {}",
+                est.rms_reproj_px
+            );
         }
     }
 
     #[test]
     fn noise_free_problem_is_solved_exactly() {
         let (gt, px, xw) = problem(9, 30, 0.0, 0.0);
-        let est = estimate_absolute_pose(&px, &xw, &camera(), &AbsolutePoseOptions::default()).unwrap();
+        let est =
+            estimate_absolute_pose(&px, &xw, &camera(), &AbsolutePoseOptions::default()).unwrap();
         let (r, t) = errors(&est.pose().unwrap(), &gt);
         assert!(r < 1e-7 && t < 1e-8, "{r} {t}");
     }
@@ -557,7 +650,13 @@ mod tests {
     fn works_with_lens_distortion() {
         let (gt, px, xw) = problem(4, 200, 0.3, 0.5);
         let mut cam = camera();
-        cam.distortion = Some(crate::OpenCvDistortion { k1: -0.2, k2: 0.05, p1: 1e-3, p2: -5e-4, k3: 0.0 });
+        cam.distortion = Some(crate::OpenCvDistortion {
+            k1: -0.2,
+            k2: 0.05,
+            p1: 1e-3,
+            p2: -5e-4,
+            k3: 0.0,
+        });
         // Re-render the observations through the distorted camera.
         let pinhole = camera();
         let px: Vec<_> = px
@@ -574,33 +673,71 @@ mod tests {
         let cam = camera();
         let o = AbsolutePoseOptions::default();
         let (_, px, xw) = problem(5, 20, 0.0, 0.5);
-        assert_eq!(estimate_absolute_pose(&px[..3], &xw[..3], &cam, &o), Err(PnpInputError::TooFewPoints(3)));
-        assert!(matches!(estimate_absolute_pose(&px, &xw[..10], &cam, &o), Err(PnpInputError::LengthMismatch { .. })));
+        assert_eq!(
+            estimate_absolute_pose(&px[..3], &xw[..3], &cam, &o),
+            Err(PnpInputError::TooFewPoints(3))
+        );
+        assert!(matches!(
+            estimate_absolute_pose(&px, &xw[..10], &cam, &o),
+            Err(PnpInputError::LengthMismatch { .. })
+        ));
         let mut bad = px.clone();
         bad[7].y = f64::NAN;
-        assert_eq!(estimate_absolute_pose(&bad, &xw, &cam, &o), Err(PnpInputError::NonFinite(7)));
+        assert_eq!(
+            estimate_absolute_pose(&bad, &xw, &cam, &o),
+            Err(PnpInputError::NonFinite(7))
+        );
         let mut badw = xw.clone();
         badw[2].z = f64::INFINITY;
-        assert_eq!(estimate_absolute_pose(&px, &badw, &cam, &o), Err(PnpInputError::NonFinite(2)));
-        let line: Vec<_> = (0..20).map(|i| Vector3::new(i as f64 * 0.1, 0.0, 5.0)).collect();
-        assert_eq!(estimate_absolute_pose(&px, &line, &cam, &o), Err(PnpInputError::Collinear));
+        assert_eq!(
+            estimate_absolute_pose(&px, &badw, &cam, &o),
+            Err(PnpInputError::NonFinite(2))
+        );
+        let line: Vec<_> = (0..20)
+            .map(|i| Vector3::new(i as f64 * 0.1, 0.0, 5.0))
+            .collect();
+        assert_eq!(
+            estimate_absolute_pose(&px, &line, &cam, &o),
+            Err(PnpInputError::Collinear)
+        );
         let same = vec![Vector3::new(1.0, 2.0, 3.0); 20];
-        assert_eq!(estimate_absolute_pose(&px, &same, &cam, &o), Err(PnpInputError::Collinear));
+        assert_eq!(
+            estimate_absolute_pose(&px, &same, &cam, &o),
+            Err(PnpInputError::Collinear)
+        );
         let mut badcam = cam;
         badcam.pinhole.fy = -1.0;
-        assert!(matches!(estimate_absolute_pose(&px, &xw, &badcam, &o), Err(PnpInputError::Camera(_))));
-        let bad_opts = AbsolutePoseOptions { max_reproj_px: f64::NAN, ..o };
-        assert!(matches!(estimate_absolute_pose(&px, &xw, &cam, &bad_opts), Err(PnpInputError::BadOptions(_))));
+        assert!(matches!(
+            estimate_absolute_pose(&px, &xw, &badcam, &o),
+            Err(PnpInputError::Camera(_))
+        ));
+        let bad_opts = AbsolutePoseOptions {
+            max_reproj_px: f64::NAN,
+            ..o
+        };
+        assert!(matches!(
+            estimate_absolute_pose(&px, &xw, &cam, &bad_opts),
+            Err(PnpInputError::BadOptions(_))
+        ));
     }
 
     #[test]
     fn pure_outliers_give_no_pose_with_a_reason() {
         let (_, _, xw) = problem(6, 100, 0.0, 0.0);
         let mut g = Gen(SplitMix64::new(77));
-        let px: Vec<_> = (0..100).map(|_| Vector2::new(g.range(0.0, 639.0), g.range(0.0, 479.0))).collect();
-        let o = AbsolutePoseOptions { max_reproj_px: 2.0, min_inliers: 12, ..Default::default() };
+        let px: Vec<_> = (0..100)
+            .map(|_| Vector2::new(g.range(0.0, 639.0), g.range(0.0, 479.0)))
+            .collect();
+        let o = AbsolutePoseOptions {
+            max_reproj_px: 2.0,
+            min_inliers: 12,
+            ..Default::default()
+        };
         match estimate_absolute_pose(&px, &xw, &camera(), &o).unwrap() {
-            PoseOutcome::NoPose { reason: NoPoseReason::TooFewInliers { found, required }, .. } => {
+            PoseOutcome::NoPose {
+                reason: NoPoseReason::TooFewInliers { found, required },
+                ..
+            } => {
                 assert!(found < required && required == 12);
             }
             other => panic!("expected no pose, got {other:?}"),
@@ -611,7 +748,11 @@ mod tests {
     fn fixed_budget_mode_is_deterministic_and_accurate() {
         let (gt, px, xw) = problem(8, 500, 0.6, 1.0);
         let o = AbsolutePoseOptions {
-            ransac: RansacOptions { mode: RansacMode::Fixed, fixed_iterations: 200, ..Default::default() },
+            ransac: RansacOptions {
+                mode: RansacMode::Fixed,
+                fixed_iterations: 200,
+                ..Default::default()
+            },
             ..Default::default()
         };
         let mut solver = AbsolutePoseSolver::with_capacity(500);
@@ -638,8 +779,15 @@ mod tests {
         let mut rot_sq = 0.0;
         let mut rot_pred = 0.0;
         for _ in 0..trials {
-            let px: Vec<_> = px_clean.iter().map(|p| p + Vector2::new(g.gauss(), g.gauss()) * noise).collect();
-            let est = *solver.solve(&px, &xw, &cam, &AbsolutePoseOptions::default()).unwrap().estimate().unwrap();
+            let px: Vec<_> = px_clean
+                .iter()
+                .map(|p| p + Vector2::new(g.gauss(), g.gauss()) * noise)
+                .collect();
+            let est = *solver
+                .solve(&px, &xw, &cam, &AbsolutePoseOptions::default())
+                .unwrap()
+                .estimate()
+                .unwrap();
             sq_err += (est.pose.translation.vector - gt.translation.vector).norm_squared();
             predicted += est.position_covariance_world().trace();
             rot_sq += est.pose.rotation.angle_to(&gt.rotation).powi(2);
@@ -647,7 +795,13 @@ mod tests {
         }
         let ratio = (sq_err / predicted).sqrt();
         let rot_ratio = (rot_sq / rot_pred).sqrt();
-        assert!((0.75..1.33).contains(&ratio), "position: empirical / predicted std = {ratio}");
-        assert!((0.75..1.33).contains(&rot_ratio), "rotation: empirical / predicted std = {rot_ratio}");
+        assert!(
+            (0.75..1.33).contains(&ratio),
+            "position: empirical / predicted std = {ratio}"
+        );
+        assert!(
+            (0.75..1.33).contains(&rot_ratio),
+            "rotation: empirical / predicted std = {rot_ratio}"
+        );
     }
 }

@@ -4,16 +4,22 @@
 //! [`nalgebra::Isometry3<f64>`], metres, OpenCV camera axes (x right, y down, z forward).
 //! Pixel coordinates: the centre of the top-left pixel is (0, 0).
 
+// `!(x > 0.0)` is deliberate throughout: it rejects NaN, which `x <= 0.0` would let through.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod absolute_pose;
+pub mod align;
 pub mod camera;
+pub mod metrics;
 pub mod p3p;
 pub mod pose;
 pub mod ransac;
 pub mod refine;
+pub mod triangulation;
 
+pub use absolute_pose::{
+    AbsolutePoseOptions, AbsolutePoseSolver, NoPoseReason, PnpInputError, PoseEstimate,
+    PoseOutcome, estimate_absolute_pose,
+};
 pub use camera::{Camera, CameraError, OpenCvDistortion, Pinhole};
 pub use pose::{CamFromWorld, Pose, PoseError};
-pub use absolute_pose::{
-    AbsolutePoseOptions, AbsolutePoseSolver, NoPoseReason, PnpInputError, PoseEstimate, PoseOutcome,
-    estimate_absolute_pose,
-};

@@ -18,7 +18,10 @@ pub struct Score {
 }
 
 impl Score {
-    pub const WORST: Self = Self { cost: f64::INFINITY, inliers: 0 };
+    pub const WORST: Self = Self {
+        cost: f64::INFINITY,
+        inliers: 0,
+    };
 }
 
 /// A problem RANSAC can solve.
@@ -80,7 +83,7 @@ impl Default for RansacOptions {
             fixed_iterations: 300,
             local_optimization: true,
             max_local_optimizations: 20,
-            seed: 0x5eed_0f_91ab,
+            seed: 0x005e_ed0f_91ab,
         }
     }
 }
@@ -152,22 +155,35 @@ impl<M: Copy> Default for Ransac<M> {
 
 impl<M: Copy> Ransac<M> {
     pub fn new() -> Self {
-        Self { sample: Vec::new(), models: Vec::new() }
+        Self {
+            sample: Vec::new(),
+            models: Vec::new(),
+        }
     }
 
     /// Runners with buffers sized for `E`, so that not even the first run allocates.
     pub fn for_estimator<E: Estimator<Model = M>>() -> Self {
-        Self { sample: Vec::with_capacity(E::SAMPLE_SIZE), models: Vec::with_capacity(E::MAX_MODELS) }
+        Self {
+            sample: Vec::with_capacity(E::SAMPLE_SIZE),
+            models: Vec::with_capacity(E::MAX_MODELS),
+        }
     }
 
     /// Runs LO-RANSAC. `None` (with stats) when there is too little data or no sample gave a
     /// model.
-    pub fn run<E: Estimator<Model = M>>(&mut self, est: &mut E, opts: &RansacOptions) -> (Option<M>, RansacStats) {
+    pub fn run<E: Estimator<Model = M>>(
+        &mut self,
+        est: &mut E,
+        opts: &RansacOptions,
+    ) -> (Option<M>, RansacStats) {
         self.sample.clear();
         self.models.clear();
         self.sample.reserve(E::SAMPLE_SIZE);
         self.models.reserve(E::MAX_MODELS);
-        let mut stats = RansacStats { cost: f64::INFINITY, ..Default::default() };
+        let mut stats = RansacStats {
+            cost: f64::INFINITY,
+            ..Default::default()
+        };
         let n = est.num_data();
         let s = E::SAMPLE_SIZE;
         if n < s || s == 0 {
@@ -175,7 +191,10 @@ impl<M: Copy> Ransac<M> {
         }
         let mut rng = SplitMix64::new(opts.seed);
         let (min_iter, max_iter) = match opts.mode {
-            RansacMode::Adaptive => (opts.min_iterations.min(opts.max_iterations), opts.max_iterations),
+            RansacMode::Adaptive => (
+                opts.min_iterations.min(opts.max_iterations),
+                opts.max_iterations,
+            ),
             RansacMode::Fixed => (opts.fixed_iterations, opts.fixed_iterations),
         };
         let mut needed = max_iter;
@@ -201,22 +220,27 @@ impl<M: Copy> Ransac<M> {
             if !improved {
                 continue;
             }
-            if opts.local_optimization && stats.local_optimizations < opts.max_local_optimizations {
-                if let Some(current) = best {
-                    stats.local_optimizations += 1;
-                    if let Some(refined) = est.refine(&current) {
-                        let sc = est.score(&refined, best_score.cost);
-                        if sc.cost < best_score.cost {
-                            best_score = sc;
-                            best = Some(refined);
-                        }
+            if opts.local_optimization
+                && stats.local_optimizations < opts.max_local_optimizations
+                && let Some(current) = best
+            {
+                stats.local_optimizations += 1;
+                if let Some(refined) = est.refine(&current) {
+                    let sc = est.score(&refined, best_score.cost);
+                    if sc.cost < best_score.cost {
+                        best_score = sc;
+                        best = Some(refined);
                     }
                 }
             }
             if opts.mode == RansacMode::Adaptive {
                 let w = best_score.inliers as f64 / n as f64;
                 let k = required_iterations(w, s, opts.success_prob);
-                needed = if k.is_finite() { (k.ceil() as usize).min(max_iter) } else { max_iter };
+                needed = if k.is_finite() {
+                    (k.ceil() as usize).min(max_iter)
+                } else {
+                    max_iter
+                };
             }
         }
         stats.inliers = best_score.inliers;
@@ -259,7 +283,10 @@ mod tests {
         }
         fn score(&self, m: &f64, _bound: f64) -> Score {
             let t2 = self.threshold * self.threshold;
-            let mut sc = Score { cost: 0.0, inliers: 0 };
+            let mut sc = Score {
+                cost: 0.0,
+                inliers: 0,
+            };
             for x in &self.data {
                 let e = (x - m) * (x - m);
                 if e < t2 {
@@ -272,7 +299,11 @@ mod tests {
         fn refine(&mut self, m: &f64) -> Option<f64> {
             self.refits += 1;
             let t = self.threshold;
-            let (sum, cnt) = self.data.iter().filter(|x| (*x - m).abs() < t).fold((0.0, 0), |(s, c), x| (s + x, c + 1));
+            let (sum, cnt) = self
+                .data
+                .iter()
+                .filter(|x| (*x - m).abs() < t)
+                .fold((0.0, 0), |(s, c), x| (s + x, c + 1));
             (cnt > 0).then(|| sum / cnt as f64)
         }
     }
@@ -282,22 +313,38 @@ mod tests {
         let data = (0..n)
             .map(|i| {
                 let u = (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
-                if (i as f64) < inlier_ratio * n as f64 { 5.0 + (u - 0.5) * 0.1 } else { 100.0 + u * 1000.0 }
+                if (i as f64) < inlier_ratio * n as f64 {
+                    5.0 + (u - 0.5) * 0.1
+                } else {
+                    100.0 + u * 1000.0
+                }
             })
             .collect();
-        Mean { data, threshold: 0.2, refits: 0 }
+        Mean {
+            data,
+            threshold: 0.2,
+            refits: 0,
+        }
     }
 
     #[test]
     fn adaptive_stopping_follows_the_bound() {
-        let opts = RansacOptions { min_iterations: 1, ..Default::default() };
+        let opts = RansacOptions {
+            min_iterations: 1,
+            ..Default::default()
+        };
         for ratio in [0.3, 0.5, 0.8] {
             let mut est = problem(ratio, 400);
             let (model, stats) = Ransac::new().run(&mut est, &opts);
             assert!((model.unwrap() - 5.0).abs() < 0.02);
             // Once the true inlier set is found the run stops at the bound for its ratio.
-            let bound = required_iterations(stats.inliers as f64 / 400.0, 1, opts.success_prob).ceil() as usize;
-            assert!(stats.iterations <= bound.max(1) + 1, "ratio {ratio}: {} > {bound}", stats.iterations);
+            let bound = required_iterations(stats.inliers as f64 / 400.0, 1, opts.success_prob)
+                .ceil() as usize;
+            assert!(
+                stats.iterations <= bound.max(1) + 1,
+                "ratio {ratio}: {} > {bound}",
+                stats.iterations
+            );
             assert!(stats.iterations >= bound, "stopped before the bound");
             assert_eq!(stats.inliers, (ratio * 400.0) as usize);
         }
@@ -310,10 +357,17 @@ mod tests {
     #[test]
     fn min_and_max_iterations_bound_the_run() {
         let mut est = problem(0.9, 100);
-        let opts = RansacOptions { min_iterations: 40, ..Default::default() };
+        let opts = RansacOptions {
+            min_iterations: 40,
+            ..Default::default()
+        };
         assert_eq!(Ransac::new().run(&mut est, &opts).1.iterations, 40);
         let mut hopeless = problem(0.0, 100);
-        let opts = RansacOptions { min_iterations: 1, max_iterations: 77, ..Default::default() };
+        let opts = RansacOptions {
+            min_iterations: 1,
+            max_iterations: 77,
+            ..Default::default()
+        };
         assert_eq!(Ransac::new().run(&mut hopeless, &opts).1.iterations, 77);
     }
 
@@ -334,7 +388,11 @@ mod tests {
 
     #[test]
     fn too_little_data_is_no_model() {
-        let mut est = Mean { data: vec![], threshold: 1.0, refits: 0 };
+        let mut est = Mean {
+            data: vec![],
+            threshold: 1.0,
+            refits: 0,
+        };
         let (m, stats) = Ransac::new().run(&mut est, &RansacOptions::default());
         assert!(m.is_none() && stats.iterations == 0);
     }

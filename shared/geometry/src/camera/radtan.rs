@@ -83,7 +83,9 @@ impl OpenCvDistortion {
 
     /// True when all coefficients are finite.
     pub fn is_valid(&self) -> bool {
-        [self.k1, self.k2, self.p1, self.p2, self.k3].iter().all(|v| v.is_finite())
+        [self.k1, self.k2, self.p1, self.p2, self.k3]
+            .iter()
+            .all(|v| v.is_finite())
     }
 }
 
@@ -93,7 +95,13 @@ mod tests {
 
     // A typical wide-ish webcam calibration (values of the size OpenCV reports).
     fn d() -> OpenCvDistortion {
-        OpenCvDistortion { k1: -0.28, k2: 0.09, p1: 1.2e-3, p2: -8e-4, k3: -0.012 }
+        OpenCvDistortion {
+            k1: -0.28,
+            k2: 0.09,
+            p1: 1.2e-3,
+            p2: -8e-4,
+            k3: -0.012,
+        }
     }
 
     #[test]
@@ -127,7 +135,10 @@ mod tests {
     fn beyond_the_fold_is_reported_not_invented() {
         // Strong barrel distortion folds back at r ~ 1.29; distorted radii past the
         // maximum (~0.86) have no preimage.
-        let d = OpenCvDistortion { k1: -0.2, ..Default::default() };
+        let d = OpenCvDistortion {
+            k1: -0.2,
+            ..Default::default()
+        };
         assert!(d.undistort(&Vector2::new(1.5, 0.0)).is_none());
         assert!(d.undistort(&Vector2::new(f64::NAN, 0.0)).is_none());
     }
