@@ -1,1 +1,44 @@
-fn main() {}
+//! plumb-build: the workstation pipeline that turns SLAM keyframes and a 3DGS map into one
+//! deployable map bundle. One module per subcommand under `cmd/`.
+
+mod cmd;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// plumb-build: build and inspect plumb map bundles on the workstation.
+///
+/// A map bundle is one file holding everything the robot needs to localise on a site:
+/// Gaussians, reference views (keyframes and renders), retrieval index, ALIKED features and
+/// neural models. Copy it to the robot and check it there with `plumb-run verify`.
+#[derive(Parser)]
+#[command(name = "plumb-build", version, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// List a bundle's sections, sizes, counts and metadata.
+    Inspect(cmd::inspect::Args),
+    /// Write a small example bundle (one keyframe, two renders) to try inspect and verify on.
+    ExampleBundle(cmd::example_bundle::Args),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Inspect(args) => cmd::inspect::run(args),
+        Command::ExampleBundle(args) => cmd::example_bundle::run(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            // One line, the whole cause chain: "what failed: why".
+            eprintln!("plumb-build: error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -1,1 +1,42 @@
-fn main() {}
+//! plumb-run: the on-robot localisation process. One module per subcommand under `cmd/`.
+
+mod cmd;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// plumb-run: localise the robot against a plumb map bundle.
+///
+/// Continuous poses come from scene coordinate regression on every camera frame; a precision
+/// fix (HGVL) is computed on request before a critical operation. Bundles are built on the
+/// workstation with `plumb-build` and copied here as one file.
+#[derive(Parser)]
+#[command(name = "plumb-run", version, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Check a bundle completely (layout, every checksum, contents) and print a summary.
+    ///
+    /// Run it after copying a bundle to the robot. Exit code 0 when the bundle is sound,
+    /// 2 with one line on stderr naming the file and the problem otherwise.
+    Verify(cmd::verify::Args),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Verify(args) => cmd::verify::run(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("plumb-run: error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}

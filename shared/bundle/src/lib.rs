@@ -9,11 +9,13 @@
 //! Depends on plumb-geometry (pose and camera conversions of the records) only.
 
 mod error;
+pub mod example;
 pub mod format;
 mod layout;
 mod metadata;
 mod reader;
 mod records;
+mod summary;
 mod writer;
 
 pub use error::{BundleError, Damage};
@@ -21,6 +23,7 @@ pub use format::{SectionEntry, SectionKind, FORMAT_MAJOR, FORMAT_MINOR};
 pub use metadata::Metadata;
 pub use reader::{Bundle, Section};
 pub use records::*;
+pub use summary::{BundleSummary, SectionSummary};
 pub use writer::{BundleWriter, SectionStream};
 
 /// Checks the layout of raw bytes without keeping them: the entry point for fuzzing.

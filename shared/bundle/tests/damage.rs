@@ -25,13 +25,13 @@ fn intact_bundle_opens_and_verifies() {
     let b = Bundle::open(&path).unwrap();
     b.verify().unwrap();
     assert_eq!(b.file_len(), bytes.len() as u64);
-    assert_eq!(b.metadata().unwrap().site, "test-site");
+    assert_eq!(b.metadata().unwrap().site, "example-site");
     assert_eq!(b.views().unwrap().len(), 3);
     assert_eq!(b.views().unwrap()[2].name_str(), "frame-000002");
     assert!((b.views().unwrap()[1].pose().translation.vector.x - 1.0).abs() < 1e-12);
     let (dim, desc) = b.require(SectionKind::LocalDescriptors).unwrap().as_rows::<f32>().unwrap();
     assert_eq!((dim, desc.len()), (128, 6 * 128));
-    assert_eq!(b.section_named(SectionKind::NeuralModel, "aliked-n16").unwrap().bytes(), b"onnx!");
+    assert_eq!(b.section_named(SectionKind::NeuralModel, "example-not-onnx").unwrap().bytes(), b"bytes");
     for s in b.sections() {
         assert_eq!(s.entry.offset % 64, 0, "every section 64-byte aligned");
     }
@@ -228,4 +228,15 @@ fn writer_refuses_inconsistent_sections() {
     assert!(w.add_section(SectionKind::NeuralModel, "m", 4, 3, b"12345").is_err());
     assert!(w.add_section(SectionKind::Cameras, "c", 8, 1, &[0; 8]).is_err(), "wrong record size for a known kind");
     assert!(w.add_section(SectionKind::NeuralModel, "a-name-that-is-far-too-long-for-the-table", 1, 1, b"x").is_err());
+}
+
+#[test]
+fn every_listed_damage_kind_is_an_error() {
+    let b = fresh();
+    for (label, bytes) in example::damaged_variants(&b) {
+        let e = open_err(&bytes);
+        let msg = e.to_string();
+        assert!(!msg.contains('\n'), "{label}: one line: {msg}");
+        assert!(msg.starts_with("damaged.plumb: "), "{label}: names the file: {msg}");
+    }
 }

@@ -1,0 +1,4 @@
+//! One module per subcommand: `Args` (clap) and `run(args)`.
+
+pub mod inspect;
+pub mod example_bundle;

@@ -1,0 +1,63 @@
+//! `plumb-run verify` as a separate process: every damaged-file kind exits 2 with exactly one
+//! stderr line naming the file, never a panic; a sound bundle exits 0 with a summary.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn verify(path: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_plumb-run")).arg("verify").arg(path).output().unwrap()
+}
+
+#[test]
+fn sound_bundle_verifies() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = plumb_bundle::example::write_example(&dir.path().join("site.plumb")).unwrap();
+    let out = verify(&path);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("verify: ok (7 sections"), "{stdout}");
+    assert!(stdout.contains("reference_views"), "{stdout}");
+}
+
+#[test]
+fn every_damage_kind_exits_2_with_one_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = plumb_bundle::example::write_example(&dir.path().join("site.plumb")).unwrap();
+    let valid = std::fs::read(&good).unwrap();
+    let mut cases: Vec<(String, std::path::PathBuf)> = Vec::new();
+    for (label, bytes) in plumb_bundle::example::damaged_variants(&valid) {
+        let p = dir.path().join(format!("{label}.plumb"));
+        std::fs::write(&p, bytes).unwrap();
+        cases.push((label.to_string(), p));
+    }
+    let sub = dir.path().join("a-directory.plumb");
+    std::fs::create_dir(&sub).unwrap();
+    cases.push(("directory".into(), sub));
+    cases.push(("missing".into(), dir.path().join("missing.plumb")));
+
+    for (label, path) in cases {
+        let out = verify(&path);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{label}: {stderr}");
+        assert_eq!(stderr.lines().count(), 1, "{label}: exactly one line: {stderr}");
+        let name = path.file_name().unwrap().to_str().unwrap();
+        assert!(stderr.contains(name), "{label}: names the file: {stderr}");
+        assert!(!stderr.contains("panicked"), "{label}: {stderr}");
+        assert!(out.stdout.is_empty(), "{label}: nothing on stdout");
+    }
+}
+
+#[test]
+fn newer_major_says_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = plumb_bundle::example::write_example(&dir.path().join("site.plumb")).unwrap();
+    let valid = std::fs::read(&good).unwrap();
+    let (_, bytes) = plumb_bundle::example::damaged_variants(&valid)
+        .into_iter()
+        .find(|(l, _)| *l == "newer-major-version")
+        .unwrap();
+    let p = dir.path().join("newer.plumb");
+    std::fs::write(&p, bytes).unwrap();
+    let stderr = String::from_utf8_lossy(&verify(&p).stderr).to_string();
+    assert!(stderr.contains("format 2.0") && stderr.contains("update plumb"), "{stderr}");
+}
