@@ -1,0 +1,58 @@
+//! ONNX Runtime start-up: the provisioned library is loaded once per process (ort's
+//! `load-dynamic`), then sessions are created from model files with explicit thread counts.
+
+use std::path::Path;
+use std::sync::OnceLock;
+
+use ort::environment::Environment;
+use ort::session::Session;
+use ort::session::builder::GraphOptimizationLevel;
+
+use crate::error::{FeaturesError, Result, ort_err};
+use crate::locate;
+
+/// The process's one ONNX Runtime environment (ort allows one), or why it failed.
+static ENV: OnceLock<std::result::Result<Environment, String>> = OnceLock::new();
+
+/// Loads ONNX Runtime from the plumb cache and creates the environment (idempotent; later
+/// calls return the first outcome).
+pub fn init() -> Result<&'static Environment> {
+    let lib = locate::ort_library()?;
+    let outcome = ENV.get_or_init(|| {
+        let builder = ort::init_from(&lib).map_err(|e| e.to_string())?;
+        builder.with_name("plumb").build().map_err(|e| e.to_string())
+    });
+    outcome.as_ref().map_err(|reason| FeaturesError::LibraryLoad { path: lib, reason: reason.clone() })
+}
+
+/// Session settings shared by every model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct SessionOptions {
+    /// Intra-op threads (the robot gives each model a fixed count; 2 on the CI machines).
+    pub intra_threads: usize,
+}
+
+impl Default for SessionOptions {
+    fn default() -> Self {
+        Self { intra_threads: 2 }
+    }
+}
+
+/// Opens `path` as an ONNX Runtime session (CPU provider, all graph optimisations).
+pub fn session(path: &Path, opts: SessionOptions) -> Result<Session> {
+    let env = init()?;
+    if !path.is_file() {
+        return Err(FeaturesError::ModelMissing(path.to_path_buf()));
+    }
+    let what = format!("loading {}", path.display());
+    Session::builder(env)
+        .map_err(ort_err(what.clone()))?
+        .with_optimization_level(GraphOptimizationLevel::Level3)
+        .map_err(ort_err(what.clone()))?
+        .with_intra_threads(opts.intra_threads.max(1))
+        .map_err(ort_err(what.clone()))?
+        .with_inter_threads(1)
+        .map_err(ort_err(what.clone()))?
+        .commit_from_file(path)
+        .map_err(ort_err(what))
+}
