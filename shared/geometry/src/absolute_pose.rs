@@ -55,6 +55,11 @@ pub struct RefinementOptions {
     pub max_iterations: usize,
     /// Re-select inliers at the refined pose and refine again, at most this many times.
     pub reselect_rounds: usize,
+    /// Re-selected inliers must be within this many estimated noise sigmas (and within the
+    /// RANSAC threshold); 0 keeps the RANSAC threshold. 3.5 σ keeps 99.8 % of Gaussian inliers.
+    pub inlier_sigmas: f64,
+    /// Lower bound of that tightened threshold, pixels.
+    pub min_inlier_threshold_px: f64,
 }
 
 impl Default for RefinementOptions {
@@ -63,9 +68,11 @@ impl Default for RefinementOptions {
             loss: LossKind::Huber,
             scale_px: 1.0,
             adaptive_scale: true,
-            scale_sigmas: 2.0,
+            scale_sigmas: 3.0,
             max_iterations: 50,
-            reselect_rounds: 2,
+            reselect_rounds: 3,
+            inlier_sigmas: 3.5,
+            min_inlier_threshold_px: 1.0,
         }
     }
 }
@@ -194,6 +201,7 @@ pub struct AbsolutePoseSolver {
     xw: Vec<Vector3<f64>>,
     indices: Vec<u32>,
     residuals: Vec<f64>,
+    scratch: Vec<f64>,
     inlier_mask: Vec<bool>,
     ransac: Ransac<CamFromWorld>,
 }
@@ -213,6 +221,7 @@ impl AbsolutePoseSolver {
             xw: Vec::with_capacity(max_points),
             indices: Vec::with_capacity(max_points),
             residuals: Vec::with_capacity(max_points),
+            scratch: Vec::with_capacity(max_points),
             inlier_mask: Vec::with_capacity(max_points),
             ransac: Ransac::for_estimator::<PnpEstimator>(),
         }
@@ -286,7 +295,10 @@ impl AbsolutePoseSolver {
             return Ok(PoseOutcome::NoPose { reason, ransac });
         }
 
-        // Final robust refinement on all inliers, re-selecting them at the refined pose.
+        // Final robust refinement on all inliers. After each refit the inliers are re-selected
+        // at the refined pose, with the threshold tightened to `inlier_sigmas` times the noise
+        // estimated from the residuals (a few px of slack lets near outliers in when the noise
+        // is far below the RANSAC threshold).
         let mut pose = best.orthonormalized();
         let refine_opts = &opts.refinement;
         let mut summary = None;
@@ -297,26 +309,25 @@ impl AbsolutePoseSolver {
             if self.indices.len() < required {
                 break;
             }
+            let sigma = robust_sigma(&self.residuals, &mut self.scratch);
             if refine_opts.adaptive_scale {
-                let mid = self.residuals.len() / 2;
-                let (_, median, _) = self.residuals.select_nth_unstable_by(mid, f64::total_cmp);
-                let sigma = *median / 1.1774;
                 loss_scale = (sigma * refine_opts.scale_sigmas).clamp(0.1, opts.max_reproj_px);
             }
             let lm = LmOptions {
-                loss: RobustLoss {
-                    kind: refine_opts.loss,
-                    scale_px: loss_scale,
-                },
+                loss: RobustLoss { kind: refine_opts.loss, scale_px: loss_scale },
                 max_iterations: refine_opts.max_iterations,
                 ..Default::default()
             };
-            let before = self.indices.len();
             let s = refine_absolute_pose(&data, &mut pose, &self.indices, &lm);
             iterations += s.iterations;
             summary = Some(s);
-            let changed = select_inliers(&data, &pose, th2, &mut self.indices, &mut self.residuals);
-            if !changed && self.indices.len() == before {
+            let th_select = if refine_opts.inlier_sigmas > 0.0 {
+                (refine_opts.inlier_sigmas * sigma).clamp(refine_opts.min_inlier_threshold_px.min(opts.max_reproj_px), opts.max_reproj_px)
+            } else {
+                opts.max_reproj_px
+            };
+            let changed = select_inliers(&data, &pose, th_select * th_select, &mut self.indices, &mut self.residuals);
+            if !changed {
                 break;
             }
         }
@@ -418,6 +429,18 @@ fn validate(
         return Err(PnpInputError::Collinear);
     }
     Ok(())
+}
+
+/// Noise sigma of 2D Gaussian residuals from their norms: median / sqrt(2 ln 2).
+fn robust_sigma(residual_norms: &[f64], scratch: &mut Vec<f64>) -> f64 {
+    if residual_norms.is_empty() {
+        return 0.0;
+    }
+    scratch.clear();
+    scratch.extend_from_slice(residual_norms);
+    let mid = scratch.len() / 2;
+    let (_, median, _) = scratch.select_nth_unstable_by(mid, f64::total_cmp);
+    *median / 1.1774
 }
 
 /// Collects inliers (squared error below `th2`) and their residual norms; returns whether the
