@@ -1,3 +1,53 @@
 #!/usr/bin/env bash
+# `make demo`: the main job on the embedded default. Until the whole pipeline exists it runs
+# every stage that does and says which are still missing.
 set -euo pipefail
-echo "demo: not yet"
+cd "$(dirname "$0")/.."
+: "${PLUMB_CACHE:=$HOME/.cache/plumb}"
+out="${PLUMB_DEMO_DIR:-$PLUMB_CACHE/demo}"
+mkdir -p "$out"
+
+cargo build -q --release --locked -p plumb-offline-builder -p plumb-robot-runtime
+bin="${CARGO_TARGET_DIR:-target}/release"
+build="$bin/plumb-build"
+run="$bin/plumb-run"
+has() { "$1" help "$2" >/dev/null 2>&1; }
+step() { printf '\n== %s\n' "$*"; }
+missing=()
+
+if has "$build" synth; then
+  step "synthetic construction hall (preset ci, seed 1) -> $out/hall"
+  time "$build" synth --preset ci --seed 1 --out "$out/hall"
+else
+  missing+=("plumb-build synth (synthetic hall, issue 6)")
+fi
+
+if has "$build" build && [ -d "$out/hall/mapping" ]; then
+  step "build the map bundle from the mapping run"
+  time "$build" build --dataset "$out/hall/mapping" --out "$out/hall.plumb"
+  bundle="$out/hall.plumb"
+else
+  missing+=("plumb-build build (offline builder, issue 7)")
+  step "example bundle (stand-in until the builder exists)"
+  "$build" example-bundle --out "$out/example.plumb"
+  bundle="$out/example.plumb"
+fi
+
+step "plumb-build inspect $bundle"
+"$build" inspect "$bundle"
+step "plumb-run verify $bundle (deploy-time check)"
+"$run" verify "$bundle"
+
+if has "$run" replay && [ -d "$out/hall/query" ] && [ "$bundle" = "$out/hall.plumb" ]; then
+  for method in scr hgvl; do
+    step "replay the localisation run with $method"
+    "$run" replay --bundle "$bundle" --sequence "$out/hall/query" --method "$method" --report "$out/replay-$method.json"
+  done
+else
+  missing+=("plumb-run replay --method hgvl|scr (issues 8 and 9)")
+fi
+
+if [ ${#missing[@]} -gt 0 ]; then
+  step "not built yet"
+  printf '  - %s\n' "${missing[@]}"
+fi
