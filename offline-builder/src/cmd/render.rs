@@ -1,0 +1,119 @@
+//! `plumb-build render`: render colour and depth from a 3DGS PLY at given poses.
+//!
+//! POSES has one view per line, `name tx ty tz qx qy qz qw` (camera-to-world, TUM order);
+//! blank lines and lines starting with `#` are skipped. DIR receives `name.color.png` (RGB8)
+//! and `name.depth.png` (uint16 millimetres, 0 where the render's alpha is below 0.5).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use plumb_geometry::Pose;
+use plumb_render::{GpuRenderer, RenderCamera, RenderOptions, RenderOutput, render_cpu};
+
+/// Arguments of `plumb-build render`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// 3DGS PLY (INRIA / gsplat layout).
+    #[arg(long)]
+    pub gaussians: PathBuf,
+    /// Lines `name tx ty tz qx qy qz qw`, camera-to-world.
+    #[arg(long)]
+    pub poses: PathBuf,
+    /// 3x3 K as text (camera-intrinsics.txt layout), for the output size.
+    #[arg(long)]
+    pub intrinsics: PathBuf,
+    #[arg(long)]
+    pub width: u32,
+    #[arg(long)]
+    pub height: u32,
+    /// Output folder (created if missing).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Render on the CPU even where a wgpu adapter exists.
+    #[arg(long)]
+    pub cpu: bool,
+    /// Apply the Mip-Splatting opacity compensation.
+    #[arg(long)]
+    pub mip: bool,
+}
+
+/// Reads a named pose file; errors name the file and line.
+pub fn read_named_poses(path: &Path) -> anyhow::Result<Vec<(String, Pose)>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let at = || format!("{}:{}", path.display(), i + 1);
+        let words: Vec<&str> = line.split_whitespace().collect();
+        if words.len() != 8 {
+            bail!("{}: expected `name tx ty tz qx qy qz qw`, found {} fields", at(), words.len());
+        }
+        let name = words[0];
+        if name.starts_with('.') || name.contains(['/', '\\']) {
+            bail!("{}: pose name {name:?} is not a plain file name", at());
+        }
+        let mut v = [0.0f64; 7];
+        for (k, w) in words[1..].iter().enumerate() {
+            v[k] = w.parse().with_context(|| format!("{}: {w:?} is not a number", at()))?;
+        }
+        let pose = plumb_geometry::pose::pose_from_tum(&v).with_context(|| format!("{}: non-finite value or zero quaternion", at()))?;
+        out.push((name.to_string(), pose));
+    }
+    if out.is_empty() {
+        bail!("{}: no poses", path.display());
+    }
+    Ok(out)
+}
+
+fn write_view(dir: &Path, name: &str, out: &RenderOutput) -> anyhow::Result<()> {
+    let rgb = image::RgbImage::from_raw(out.width, out.height, out.color_rgb8()).context("colour buffer size")?;
+    plumb_dataset::write_color_png(&dir.join(format!("{name}.color.png")), &rgb)?;
+    let depth: Vec<f32> = out.depth.iter().zip(&out.alpha).map(|(&d, &a)| if a >= 0.5 { d } else { 0.0 }).collect();
+    plumb_dataset::write_depth_png(&dir.join(format!("{name}.depth.png")), &depth, out.width, out.height, 1000.0)?;
+    Ok(())
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let g = plumb_gaussians::read_ply(&args.gaussians)?;
+    let poses = read_named_poses(&args.poses)?;
+    let k = plumb_dataset::read_intrinsics_txt(&args.intrinsics)?;
+    let cams = poses
+        .iter()
+        .map(|(name, p)| RenderCamera::new(args.width, args.height, &k, p).with_context(|| format!("pose {name}")))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
+    let opts = RenderOptions { mip_compensation: args.mip, ..Default::default() };
+    let start = Instant::now();
+    let gpu = if args.cpu { None } else { GpuRenderer::new().map_err(|e| eprintln!("plumb-build render: {e}; using the CPU renderer")).ok() };
+    let backend = match &gpu {
+        Some(r) => {
+            let scene = r.upload(&g)?;
+            for (chunk_cams, chunk_poses) in cams.chunks(r.max_batch).zip(poses.chunks(r.max_batch)) {
+                for (out, (name, _)) in r.render_batch(&scene, chunk_cams, &opts)?.iter().zip(chunk_poses) {
+                    write_view(&args.out, name, out)?;
+                }
+            }
+            format!("wgpu, {}", r.adapter_name())
+        }
+        None => {
+            for (cam, (name, _)) in cams.iter().zip(&poses) {
+                write_view(&args.out, name, &render_cpu(&g, cam, &opts))?;
+            }
+            "cpu".to_string()
+        }
+    };
+    println!(
+        "rendered {} views of {} Gaussians at {}x{} ({backend}) in {:.2} s into {}",
+        poses.len(),
+        g.len(),
+        args.width,
+        args.height,
+        start.elapsed().as_secs_f64(),
+        args.out.display()
+    );
+    Ok(())
+}
