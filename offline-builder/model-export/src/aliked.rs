@@ -1,14 +1,14 @@
 //! ALIKED (Zhao et al. 2023) as ONNX graphs, built from the published state dicts.
 //!
-//! Three graphs per variant:
-//! - `dense`: padded image -> score map and L2-normalised dense descriptor map (cropped back to
-//!   the unpadded size). Batch norms are folded into the convolutions; the deformable
-//!   convolutions of blocks 3 and 4 are ONNX DeformConv.
+//! Four graphs per variant:
+//! - `dense`: padded image -> score map and the four feature levels the descriptor map is
+//!   made of. Batch norms are folded into the convolutions; the deformable convolutions of
+//!   blocks 3 and 4 are ONNX DeformConv.
 //! - `backbone`: padded image -> block 3 (stride 8) and block 4 (stride 32) features, for
 //!   reuse as an encoder.
-//! - `sddh`: the sparse deformable descriptor head: dense map + 3x3 patches at the keypoints
-//!   + keypoints -> 128-d (64-d for t16) unit descriptors. Keypoint detection (NMS,
-//!   soft-argmax) runs in Rust around these graphs.
+//! - `sddh_offsets`, `sddh_descriptors`: the sparse deformable descriptor head, split where
+//!   it samples the descriptor map (the caller samples). Keypoint detection (NMS,
+//!   soft-argmax) and the sampling run in Rust between these graphs.
 
 use crate::onnx::{Attr, Dim, Elem, Graph};
 use crate::pth::StateDict;
@@ -197,51 +197,62 @@ fn l2_normalize(g: &mut Graph, x: &str, axis: i64) -> String {
     g.op("Div", &[x, &n], vec![])
 }
 
-/// The dense graph: inputs `image` [1,3,H,W] (H, W multiples of 32, replicate-padded),
-/// `crop_begin` / `crop_end` int64 [2] (rows, cols of the unpadded region);
-/// outputs `score_map` [1,1,h,w] and `feature_map` [1,dim,h,w].
-pub fn dense_graph(sd: &StateDict, model: &str, cfg: Config) -> Result<Graph, ExportError> {
+/// The dense graph: input `image` [1,3,H,W] (H, W multiples of 32, replicate-padded);
+/// outputs, all at the padded size:
+/// - `score_map` [1,1,H,W], the keypoint score map (after the sigmoid);
+/// - `x1` [1,dim/4,H,W], `x2` [.., H/2, W/2], `x3` [.., H/8, W/8], `x4` [.., H/32, W/32]:
+///   the four aggregated feature levels (1x1 conv + SELU) before upsampling.
+///
+/// The reference concatenates the four levels upsampled to full resolution (bilinear,
+/// align_corners) and L2-normalises per pixel to get the descriptor map; that map is only
+/// ever sampled at a few thousand points, so it is not materialised here: the caller
+/// evaluates it where needed. The score head's first 1x1 conv is linear and commutes with
+/// the upsampling, so it runs per level at low resolution (8 channels are upsampled, not 96).
+pub fn dense_graph(sd: &StateDict, model: &str) -> Result<Graph, ExportError> {
     let w = W { sd, model };
     let mut g = Graph::new();
     let image = image_input(&mut g);
-    let crop_b = g.input("crop_begin", Elem::I64, vec![Dim::Fixed(2)]);
-    let crop_e = g.input("crop_end", Elem::I64, vec![Dim::Fixed(2)]);
     let b = backbone(&mut g, &w, &image)?;
-    let mut parts = Vec::new();
+    let (s0_shape, s0) = w.get("score_head.0.weight")?; // [8, dim, 1, 1]
+    let (s_out, s_in) = (s0_shape[0], s0_shape[1]);
+    let part = s_in / 4;
+    let mut score_sum: Option<String> = None;
     for (i, (x, scale)) in [(&b.x1, 1.0f32), (&b.x2, 2.0), (&b.x3, 8.0), (&b.x4, 32.0)].into_iter().enumerate() {
         let y = conv_from(&mut g, &w, x, &format!("conv{}", i + 1), false, 0)?;
         let y = selu(&mut g, &y);
-        let y = if scale > 1.0 {
-            let scales = g.f32s(&format!("up{}", scale as i32), &[4], &[1.0, 1.0, scale, scale]);
-            g.op(
-                "Resize",
-                &[&y, "", &scales],
-                vec![("mode", Attr::Str("linear")), ("coordinate_transformation_mode", Attr::Str("align_corners"))],
-            )
+        let name = format!("x{}", i + 1);
+        let dims = if i == 0 {
+            vec![Dim::Fixed(1), Dim::Fixed(part as i64), Dim::Named("height"), Dim::Named("width")]
         } else {
-            y
+            vec![Dim::Fixed(1), Dim::Fixed(part as i64), Dim::Named(["", "h2", "h8", "h32"][i]), Dim::Named(["", "w2", "w8", "w32"][i])]
         };
-        parts.push(y);
+        g.output(&name, &y, Elem::F32, dims);
+        // This level's share of score_head.0: input channels [i*part, (i+1)*part).
+        let mut wi = vec![0.0f32; s_out * part];
+        for o in 0..s_out {
+            wi[o * part..(o + 1) * part].copy_from_slice(&s0[o * s_in + i * part..o * s_in + (i + 1) * part]);
+        }
+        let mut p = conv(&mut g, &y, &format!("score_head.0.part{i}"), &[s_out, part, 1, 1], &wi, None, 0);
+        if scale > 1.0 {
+            let scales = g.f32s(&format!("up{}", scale as i32), &[4], &[1.0, 1.0, scale, scale]);
+            p = g.op(
+                "Resize",
+                &[&p, "", &scales],
+                vec![("mode", Attr::Str("linear")), ("coordinate_transformation_mode", Attr::Str("align_corners"))],
+            );
+        }
+        score_sum = Some(match score_sum {
+            None => p,
+            Some(acc) => g.op("Add", &[&acc, &p], vec![]),
+        });
     }
-    let refs: Vec<&str> = parts.iter().map(String::as_str).collect();
-    let x1234 = g.op("Concat", &refs, vec![("axis", Attr::Int(1))]);
-    let mut s = conv_from(&mut g, &w, &x1234, "score_head.0", false, 0)?;
+    let mut s = score_sum.expect("four levels");
     for k in [2, 4, 6] {
         s = selu(&mut g, &s);
         s = conv_from(&mut g, &w, &s, &format!("score_head.{k}"), false, 1)?;
     }
     let score = g.op("Sigmoid", &[&s], vec![]);
-    let feat = l2_normalize(&mut g, &x1234, 1);
-    let axes = g.i64s(&[2, 3]);
-    let score = g.op("Slice", &[&score, &crop_b, &crop_e, &axes], vec![]);
-    let feat = g.op("Slice", &[&feat, &crop_b, &crop_e, &axes], vec![]);
-    g.output("score_map", &score, Elem::F32, vec![Dim::Fixed(1), Dim::Fixed(1), Dim::Named("h"), Dim::Named("w")]);
-    g.output(
-        "feature_map",
-        &feat,
-        Elem::F32,
-        vec![Dim::Fixed(1), Dim::Fixed(cfg.dim as i64), Dim::Named("h"), Dim::Named("w")],
-    );
+    g.output("score_map", &score, Elem::F32, vec![Dim::Fixed(1), Dim::Fixed(1), Dim::Named("height"), Dim::Named("width")]);
     Ok(g)
 }
 
@@ -267,55 +278,33 @@ pub fn backbone_graph(sd: &StateDict, model: &str, cfg: Config) -> Result<Graph,
     Ok(g)
 }
 
-/// The SDDH descriptor head: inputs `feature_map` [1,C,h,w], `patches` [N,C,3,3] (the map
-/// at rows/cols corner..corner+3 around each keypoint, gathered by the caller) and
-/// `keypoints` [N,2] (x, y in map pixels); output `descriptors` [N,dim], unit length.
-pub fn sddh_graph(sd: &StateDict, model: &str, cfg: Config) -> Result<Graph, ExportError> {
+/// SDDH step 1, the per-keypoint sampling offsets: `patches` [N,dim,3,3] (the descriptor map
+/// around each keypoint) -> `offsets` [N,2*M] (x offsets of the M positions, then y), not
+/// yet clamped to +-max(h,w)/4 (the caller knows h and w).
+pub fn sddh_offsets_graph(sd: &StateDict, model: &str, cfg: Config) -> Result<Graph, ExportError> {
     let w = W { sd, model };
     let mut g = Graph::new();
     let c = cfg.dim as i64;
     let k = cfg.kernel as i64;
-    let m = cfg.n_pos as i64;
-    let fm = g.input("feature_map", Elem::F32, vec![Dim::Fixed(1), Dim::Fixed(c), Dim::Named("h"), Dim::Named("w")]);
     let patches = g.input("patches", Elem::F32, vec![Dim::Named("n"), Dim::Fixed(c), Dim::Fixed(k), Dim::Fixed(k)]);
-    let kpts = g.input("keypoints", Elem::F32, vec![Dim::Named("n"), Dim::Fixed(2)]);
-
-    // Offsets per keypoint: conv KxK (valid) -> SELU -> conv 1x1, clamped.
     let off = conv_from(&mut g, &w, &patches, "desc_head.offset_conv.0", true, 0)?;
     let off = selu(&mut g, &off);
     let off = conv_from(&mut g, &w, &off, "desc_head.offset_conv.2", true, 0)?;
-    let (lo, hi) = max_offset(&mut g, &fm);
-    let off = g.op("Clip", &[&off, &lo, &hi], vec![]);
-    let shape = g.i64s(&[-1, 2, m]);
+    let shape = g.i64s(&[-1, 2 * cfg.n_pos as i64]);
     let off = g.op("Reshape", &[&off, &shape], vec![]);
-    let off = g.op("Transpose", &[&off], vec![("perm", Attr::Ints(vec![0, 2, 1]))]); // [N, M, 2] (x, y)
-    let ax1 = g.i64s(&[1]);
-    let kp = g.op("Unsqueeze", &[&kpts, &ax1], vec![]);
-    let pos = g.op("Add", &[&kp, &off], vec![]);
+    g.output("offsets", &off, Elem::F32, vec![Dim::Named("n"), Dim::Fixed(2 * cfg.n_pos as i64)]);
+    Ok(g)
+}
 
-    // Normalise to [-1, 1] with (w-1, h-1), as align_corners sampling expects.
-    let fshape = g.op("Shape", &[&fm], vec![]);
-    let idx = g.i64s(&[3, 2]);
-    let wh = g.op("Gather", &[&fshape, &idx], vec![("axis", Attr::Int(0))]);
-    let wh = g.op("Cast", &[&wh], vec![("to", Attr::Int(Elem::F32 as i64))]);
-    let one = g.scalar(1.0);
-    let wh = g.op("Sub", &[&wh, &one], vec![]);
-    let two = g.scalar(2.0);
-    let pos2 = g.op("Mul", &[&pos, &two], vec![]);
-    let grid = g.op("Div", &[&pos2, &wh], vec![]);
-    let grid = g.op("Sub", &[&grid, &one], vec![]);
-    let gshape = g.i64s(&[1, -1, 1, 2]);
-    let grid = g.op("Reshape", &[&grid, &gshape], vec![]);
-    let sampled = g.op(
-        "GridSample",
-        &[&fm, &grid],
-        vec![("mode", Attr::Str("bilinear")), ("padding_mode", Attr::Str("zeros")), ("align_corners", Attr::Int(1))],
-    ); // [1, C, N*M, 1]
-    let s2 = g.i64s(&[c, -1]);
-    let f = g.op("Reshape", &[&sampled, &s2], vec![]);
-    let f = g.op("Transpose", &[&f], vec![("perm", Attr::Ints(vec![1, 0]))]); // [N*M, C]
-
-    // 1x1 conv on the samples, SELU, then the per-position aggregation einsum "ncp,pcd->nd".
+/// SDDH step 2: `samples` [N,M,dim] (the descriptor map sampled at the M deformed positions
+/// of each keypoint) -> `descriptors` [N,dim]: 1x1 conv, SELU, the per-position aggregation
+/// (einsum "ncp,pcd->nd") and L2 normalisation.
+pub fn sddh_descriptors_graph(sd: &StateDict, model: &str, cfg: Config) -> Result<Graph, ExportError> {
+    let w = W { sd, model };
+    let mut g = Graph::new();
+    let c = cfg.dim as i64;
+    let m = cfg.n_pos as i64;
+    let f = g.input("samples", Elem::F32, vec![Dim::Named("n"), Dim::Fixed(m), Dim::Fixed(c)]);
     let (sf_shape, sf) = w.get("desc_head.sf_conv.weight")?;
     let (o, i) = (sf_shape[0], sf_shape[1]);
     let mut sft = vec![0.0f32; o * i];

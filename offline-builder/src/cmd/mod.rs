@@ -2,3 +2,4 @@
 
 pub mod inspect;
 pub mod example_bundle;
+pub mod features;

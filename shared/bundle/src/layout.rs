@@ -39,7 +39,7 @@ pub fn parse(bytes: &[u8]) -> Result<Layout, Result<(u16, u16), Damage>> {
     if (header.header_size as usize) < HEADER_SIZE {
         return Err(Err(Damage::BadHeaderSize(header.header_size)));
     }
-    if header.table_offset % ALIGN != 0 {
+    if !header.table_offset.is_multiple_of(ALIGN) {
         return Err(Err(Damage::TableMisaligned(header.table_offset)));
     }
     let payload_start = align_up(header.header_size as u64);

@@ -200,16 +200,14 @@ impl Bundle {
         if let Some(k) = keypoints.iter().position(|k| !(k.x.is_finite() && k.y.is_finite() && k.point.iter().all(|p| p.is_finite()))) {
             return Err(self.invalid(format!("keypoint {k} has a non-finite value")));
         }
-        if let Some(d) = self.section(SectionKind::LocalDescriptors) {
-            if d.element_count() != keypoints.len() as u64 {
+        if let Some(d) = self.section(SectionKind::LocalDescriptors)
+            && d.element_count() != keypoints.len() as u64 {
                 return Err(self.invalid(format!("{} local descriptors for {} keypoints", d.element_count(), keypoints.len())));
             }
-        }
-        if let Some(d) = self.section(SectionKind::GlobalDescriptors) {
-            if d.element_count() != views.len() as u64 {
+        if let Some(d) = self.section(SectionKind::GlobalDescriptors)
+            && d.element_count() != views.len() as u64 {
                 return Err(self.invalid(format!("{} global descriptors for {} views", d.element_count(), views.len())));
             }
-        }
         Ok(())
     }
 
@@ -247,7 +245,7 @@ impl<'a> Section<'a> {
     /// returns the row length and the flat slice.
     pub fn as_rows<T: Pod>(&self) -> Result<(usize, &'a [T]), BundleError> {
         let size = size_of::<T>();
-        if size == 0 || self.entry.element_size as usize % size != 0 {
+        if size == 0 || !(self.entry.element_size as usize).is_multiple_of(size) {
             return Err(self.invalid(format!("element size {} is not a whole number of {size}-byte values", self.entry.element_size)));
         }
         let flat = bytemuck::try_cast_slice(self.bytes).map_err(|e| self.invalid(format!("cannot view as values: {e}")))?;

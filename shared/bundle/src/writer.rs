@@ -207,7 +207,7 @@ impl SectionStream<'_> {
     /// Closes the section. Fails when the length is not a whole number of elements.
     pub fn finish(mut self) -> Result<(), BundleError> {
         let size = self.entry.element_size as u64;
-        if self.entry.length % size != 0 {
+        if !self.entry.length.is_multiple_of(size) {
             return Err(self.writer.invalid(format!(
                 "section {}: {} bytes is not a multiple of the element size {size}",
                 SectionKind::from_code(self.entry.kind).label(),

@@ -75,23 +75,161 @@ impl Features {
     }
 }
 
-/// ALIKED's dense outputs at input resolution: what the sparse features are taken from.
+/// One feature level of the dense graph: C x H x W at the padded image's scale / `stride`.
+#[derive(Debug, Clone)]
+pub struct Level {
+    pub channels: usize,
+    pub height: usize,
+    pub width: usize,
+    pub data: Vec<f32>,
+}
+
+/// ALIKED's dense outputs: the score map and the four feature levels the descriptor map is
+/// made of (the reference's descriptor map is their bilinear (align_corners) upsampling to
+/// full resolution, concatenated and L2-normalised per pixel; [`DenseMaps::descriptor_at`]
+/// evaluates it at one pixel, [`DenseMaps::descriptor_map`] everywhere).
 #[derive(Debug, Clone)]
 pub struct DenseMaps {
     pub width: usize,
     pub height: usize,
     /// Keypoint score map, height x width, in (0, 1).
     pub score_map: Vec<f32>,
-    /// Descriptor map, dim x height x width, unit length per pixel.
-    pub feature_map: Vec<f32>,
-    pub dim: usize,
+    /// Levels at strides 1, 2, 8, 32 of the padded image.
+    pub levels: [Level; 4],
+    /// Padding added on the left and top (the image sits at these offsets in the levels).
+    pub pad_left: usize,
+    pub pad_top: usize,
+    pub padded_width: usize,
+    pub padded_height: usize,
 }
 
-/// An image padded for the network, with the region to crop back.
+impl DenseMaps {
+    /// Descriptor dimension (sum of the levels' channels).
+    pub fn dim(&self) -> usize {
+        self.levels.iter().map(|l| l.channels).sum()
+    }
+
+    fn view(&self) -> LevelsView<'_> {
+        LevelsView {
+            parts: std::array::from_fn(|i| {
+                let l = &self.levels[i];
+                (l.data.as_slice(), l.channels, l.height, l.width)
+            }),
+            hp: self.padded_height,
+            wp: self.padded_width,
+            top: self.pad_top,
+            left: self.pad_left,
+            h: self.height,
+            w: self.width,
+        }
+    }
+
+    /// The unit descriptor-map vector at pixel (x, y) of the image into `out` (len `dim`).
+    pub fn descriptor_at(&self, x: usize, y: usize, out: &mut [f32]) -> Result<()> {
+        if x >= self.width || y >= self.height || out.len() != self.dim() {
+            return Err(FeaturesError::InvalidInput(format!("pixel ({x}, {y}) or buffer of {} outside the map", out.len())));
+        }
+        self.view().pixel(x as i64, y as i64, out);
+        Ok(())
+    }
+
+    /// The whole descriptor map, dim x height x width (large: 128 x H x W floats).
+    pub fn descriptor_map(&self) -> Vec<f32> {
+        let (dim, n) = (self.dim(), self.width * self.height);
+        let view = self.view();
+        let mut map = vec![0.0f32; dim * n];
+        let mut px = vec![0.0f32; dim];
+        for y in 0..self.height {
+            for x in 0..self.width {
+                view.pixel(x as i64, y as i64, &mut px);
+                for (c, v) in px.iter().enumerate() {
+                    map[c * n + y * self.width + x] = *v;
+                }
+            }
+        }
+        map
+    }
+}
+
+/// Borrowed levels (straight from ONNX Runtime's output buffers) and the crop window.
+struct LevelsView<'a> {
+    /// (data, channels, height, width) per level.
+    parts: [(&'a [f32], usize, usize, usize); 4],
+    hp: usize,
+    wp: usize,
+    top: usize,
+    left: usize,
+    h: usize,
+    w: usize,
+}
+
+/// align_corners source coordinate of output index `i` (as torch: scale in f32, then multiply).
+fn src_coord(i: usize, in_len: usize, out_len: usize) -> (usize, usize, f32) {
+    if in_len == 1 || out_len == 1 {
+        return (0, 0, 0.0);
+    }
+    let scale = (in_len - 1) as f32 / (out_len - 1) as f32;
+    let src = scale * i as f32;
+    let i0 = (src.floor() as usize).min(in_len - 1);
+    let i1 = (i0 + 1).min(in_len - 1);
+    (i0, i1, src - i0 as f32)
+}
+
+impl LevelsView<'_> {
+    /// The unit descriptor at image pixel (x, y); zeros outside the image (grid_sample's
+    /// zero padding). Returns whether the pixel was inside.
+    fn pixel(&self, x: i64, y: i64, out: &mut [f32]) -> bool {
+        if x < 0 || y < 0 || x >= self.w as i64 || y >= self.h as i64 {
+            out.iter_mut().for_each(|v| *v = 0.0);
+            return false;
+        }
+        let (py, px) = (y as usize + self.top, x as usize + self.left);
+        let mut o = 0;
+        for &(data, c, hl, wl) in &self.parts {
+            let plane = hl * wl;
+            if hl == self.hp && wl == self.wp {
+                for ch in 0..c {
+                    out[o + ch] = data[ch * plane + py * wl + px];
+                }
+            } else {
+                let (y0, y1, ly) = src_coord(py, hl, self.hp);
+                let (x0, x1, lx) = src_coord(px, wl, self.wp);
+                let (w00, w01, w10, w11) = ((1.0 - ly) * (1.0 - lx), (1.0 - ly) * lx, ly * (1.0 - lx), ly * lx);
+                for ch in 0..c {
+                    let p = &data[ch * plane..(ch + 1) * plane];
+                    out[o + ch] = w00 * p[y0 * wl + x0] + w01 * p[y0 * wl + x1] + w10 * p[y1 * wl + x0] + w11 * p[y1 * wl + x1];
+                }
+            }
+            o += c;
+        }
+        let norm = out.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
+        out.iter_mut().for_each(|v| *v /= norm);
+        true
+    }
+
+    /// Bilinear sample of the descriptor map at (x, y) in image pixels, zero outside
+    /// (grid_sample bilinear, zeros, align_corners), accumulated into `out`.
+    fn sample(&self, x: f32, y: f32, out: &mut [f32], tmp: &mut [f32]) {
+        out.iter_mut().for_each(|v| *v = 0.0);
+        let (x0, y0) = (x.floor(), y.floor());
+        let (ax, ay) = (x - x0, y - y0);
+        for (dx, dy, wgt) in [(0, 0, (1.0 - ax) * (1.0 - ay)), (1, 0, ax * (1.0 - ay)), (0, 1, (1.0 - ax) * ay), (1, 1, ax * ay)] {
+            if self.pixel(x0 as i64 + dx, y0 as i64 + dy, tmp) {
+                for (o, t) in out.iter_mut().zip(tmp.iter()) {
+                    *o += wgt * t;
+                }
+            }
+        }
+    }
+}
+
+/// An image padded for the network.
 struct Padded {
     tensor: Tensor<f32>,
-    crop_begin: Tensor<i64>,
-    crop_end: Tensor<i64>,
+    left: usize,
+    top: usize,
+    wp: usize,
+    hp: usize,
 }
 
 fn pad_image(img: &RgbImage) -> Result<Padded> {
@@ -113,26 +251,26 @@ fn pad_image(img: &RgbImage) -> Result<Padded> {
     for c in 0..3 {
         for y in 0..hp {
             let sy = y.saturating_sub(top).min(h - 1);
-            for x in 0..wp {
-                let sx = x.saturating_sub(left).min(w - 1);
-                data[(c * hp + y) * wp + x] = img.data[(c * h + sy) * w + sx];
-            }
+            let row = &img.data[(c * h + sy) * w..(c * h + sy + 1) * w];
+            let dst = &mut data[(c * hp + y) * wp..(c * hp + y + 1) * wp];
+            dst[..left].fill(row[0]);
+            dst[left..left + w].copy_from_slice(row);
+            dst[left + w..].fill(row[w - 1]);
         }
     }
-    let t = |shape: Vec<i64>, v: Vec<i64>| Tensor::from_array((shape, v)).map_err(ort_err("creating input"));
-    Ok(Padded {
-        tensor: Tensor::from_array((vec![1i64, 3, hp as i64, wp as i64], data)).map_err(ort_err("creating input"))?,
-        crop_begin: t(vec![2], vec![top as i64, left as i64])?,
-        crop_end: t(vec![2], vec![(top + h) as i64, (left + w) as i64])?,
-    })
+    let tensor = Tensor::from_array((vec![1i64, 3, hp as i64, wp as i64], data)).map_err(ort_err("creating input"))?;
+    Ok(Padded { tensor, left, top, wp, hp })
 }
 
-/// The ALIKED extractor (dense + descriptor-head sessions).
+/// The ALIKED extractor (dense graph + the two descriptor-head graphs).
 pub struct Aliked {
     opts: AlikedOptions,
     dense: Session,
-    sddh: Session,
+    offsets: Session,
+    descriptors: Session,
 }
+
+const LEVELS: [&str; 4] = ["x1", "x2", "x3", "x4"];
 
 impl Aliked {
     /// Opens the provisioned graphs of `opts.model`.
@@ -141,30 +279,36 @@ impl Aliked {
             return Err(FeaturesError::UnknownModel(opts.model.clone()));
         }
         runtime::init()?;
-        let dense = runtime::session(&locate::model_file(&format!("{}.dense.onnx", opts.model))?, opts.session)?;
-        let sddh = runtime::session(&locate::model_file(&format!("{}.sddh.onnx", opts.model))?, opts.session)?;
-        Ok(Self { opts, dense, sddh })
+        let open = |part: &str| runtime::session(&locate::model_file(&format!("{}.{part}.onnx", opts.model))?, opts.session);
+        let dense = open("dense")?;
+        let offsets = open("sddh_offsets")?;
+        let descriptors = open("sddh_descriptors")?;
+        Ok(Self { opts, dense, offsets, descriptors })
     }
 
     pub fn options(&self) -> &AlikedOptions {
         &self.opts
     }
 
-    /// Dense score and descriptor maps at the image's resolution (copied out).
+    /// The dense score map and feature levels of `img` (copied out).
     pub fn dense_maps(&mut self, img: &RgbImage) -> Result<DenseMaps> {
         let p = pad_image(img)?;
-        let out = self
-            .dense
-            .run(ort::inputs!["image" => p.tensor, "crop_begin" => p.crop_begin, "crop_end" => p.crop_end])
-            .map_err(ort_err("running the ALIKED dense graph"))?;
+        let out = self.dense.run(ort::inputs!["image" => p.tensor]).map_err(ort_err("running the ALIKED dense graph"))?;
         let (_, score) = out["score_map"].try_extract_tensor::<f32>().map_err(ort_err("reading score_map"))?;
-        let (shape, feat) = out["feature_map"].try_extract_tensor::<f32>().map_err(ort_err("reading feature_map"))?;
+        let mut levels = Vec::new();
+        for name in LEVELS {
+            let (s, d) = out[name].try_extract_tensor::<f32>().map_err(ort_err(format!("reading {name}")))?;
+            levels.push(Level { channels: s[1] as usize, height: s[2] as usize, width: s[3] as usize, data: d.to_vec() });
+        }
         Ok(DenseMaps {
             width: img.width,
             height: img.height,
-            score_map: score.to_vec(),
-            feature_map: feat.to_vec(),
-            dim: shape[1] as usize,
+            score_map: crop(score, p.wp, p.left, p.top, img.width, img.height),
+            levels: levels.try_into().expect("four levels"),
+            pad_left: p.left,
+            pad_top: p.top,
+            padded_width: p.wp,
+            padded_height: p.hp,
         })
     }
 
@@ -172,15 +316,25 @@ impl Aliked {
     pub fn extract(&mut self, img: &RgbImage) -> Result<Features> {
         let (w, h) = (img.width, img.height);
         let p = pad_image(img)?;
-        let out = self
-            .dense
-            .run(ort::inputs!["image" => p.tensor, "crop_begin" => p.crop_begin, "crop_end" => p.crop_end])
-            .map_err(ort_err("running the ALIKED dense graph"))?;
-        let (_, score) = out["score_map"].try_extract_tensor::<f32>().map_err(ort_err("reading score_map"))?;
-        let det = dkd::detect(score, w, h, &self.opts.detection);
-        let fm_value = &out["feature_map"];
-        let (shape, fm) = fm_value.try_extract_tensor::<f32>().map_err(ort_err("reading feature_map"))?;
-        let dim = shape[1] as usize;
+        let out = self.dense.run(ort::inputs!["image" => p.tensor]).map_err(ort_err("running the ALIKED dense graph"))?;
+        let (_, score_padded) = out["score_map"].try_extract_tensor::<f32>().map_err(ort_err("reading score_map"))?;
+        let score = crop(score_padded, p.wp, p.left, p.top, w, h);
+        let det = dkd::detect(&score, w, h, &self.opts.detection);
+        let mut parts: Vec<(&[f32], usize, usize, usize)> = Vec::new();
+        for name in LEVELS {
+            let (s, d) = out[name].try_extract_tensor::<f32>().map_err(ort_err(format!("reading {name}")))?;
+            parts.push((d, s[1] as usize, s[2] as usize, s[3] as usize));
+        }
+        let view = LevelsView {
+            parts: [parts[0], parts[1], parts[2], parts[3]],
+            hp: p.hp,
+            wp: p.wp,
+            top: p.top,
+            left: p.left,
+            h,
+            w,
+        };
+        let dim: usize = parts.iter().map(|p| p.1).sum();
         let n = det.normalized.len();
         let wh = [(w - 1) as f32, (h - 1) as f32];
         let mut features = Features { width: w, height: h, dim, ..Default::default() };
@@ -188,34 +342,52 @@ impl Aliked {
             return Ok(features);
         }
 
-        // SDDH inputs: keypoints back in map pixels, and the 3x3 patch at each.
-        let mut kpts = Vec::with_capacity(2 * n);
+        // SDDH step 1: the 3x3 descriptor-map patch at each keypoint -> sampling offsets.
+        let kpts: Vec<[f32; 2]> =
+            det.normalized.iter().map(|nk| [(nk[0] / 2.0 + 0.5) * wh[0], (nk[1] / 2.0 + 0.5) * wh[1]]).collect();
         let mut patches = vec![0.0f32; n * dim * PATCH * PATCH];
-        for (k, nk) in det.normalized.iter().enumerate() {
-            let px = (nk[0] / 2.0 + 0.5) * wh[0];
-            let py = (nk[1] / 2.0 + 0.5) * wh[1];
-            kpts.extend_from_slice(&[px, py]);
+        let mut px = vec![0.0f32; dim];
+        for (k, kp) in kpts.iter().enumerate() {
             // corner = long(long(kpt) - ps/2 + 1), clamped so the patch stays inside.
             let corner = |v: f32, size: usize| -> usize {
                 let c = ((v as i64) as f32 - PATCH as f32 / 2.0 + 1.0) as i64;
-                c.clamp(0, size as i64 - 1 - PATCH as i64).max(0) as usize
+                c.clamp(0, size as i64 - 1 - PATCH as i64) as usize
             };
-            let (cx, cy) = (corner(px, w), corner(py, h));
-            for c in 0..dim {
-                for a in 0..PATCH {
-                    for b in 0..PATCH {
-                        patches[((k * dim + c) * PATCH + a) * PATCH + b] = fm[(c * h + cy + a) * w + cx + b];
+            let (cx, cy) = (corner(kp[0], w), corner(kp[1], h));
+            for a in 0..PATCH {
+                for b in 0..PATCH {
+                    view.pixel((cx + b) as i64, (cy + a) as i64, &mut px);
+                    for (c, v) in px.iter().enumerate() {
+                        patches[((k * dim + c) * PATCH + a) * PATCH + b] = *v;
                     }
                 }
             }
         }
         let patches = Tensor::from_array((vec![n as i64, dim as i64, PATCH as i64, PATCH as i64], patches))
             .map_err(ort_err("creating patches"))?;
-        let kp_t = Tensor::from_array((vec![n as i64, 2], kpts)).map_err(ort_err("creating keypoints"))?;
-        let desc_out = self
-            .sddh
-            .run(ort::inputs!["feature_map" => fm_value, "patches" => patches, "keypoints" => kp_t])
-            .map_err(ort_err("running the ALIKED descriptor head"))?;
+        let off_out = self.offsets.run(ort::inputs!["patches" => patches]).map_err(ort_err("running the SDDH offsets"))?;
+        let (off_shape, offsets) = off_out["offsets"].try_extract_tensor::<f32>().map_err(ort_err("reading offsets"))?;
+        let m = off_shape[1] as usize / 2;
+
+        // Sample the descriptor map at keypoint + offset (clamped to +-max(h, w)/4).
+        let max_off = w.max(h) as f32 / 4.0;
+        let mut samples = vec![0.0f32; n * m * dim];
+        let mut tmp = vec![0.0f32; dim];
+        for (k, kp) in kpts.iter().enumerate() {
+            for j in 0..m {
+                let ox = offsets[k * 2 * m + j].clamp(-max_off, max_off);
+                let oy = offsets[k * 2 * m + m + j].clamp(-max_off, max_off);
+                // Through [-1, 1] and back, as grid_sample(align_corners=True) does.
+                let gx = 2.0 * (kp[0] + ox) / wh[0] - 1.0;
+                let gy = 2.0 * (kp[1] + oy) / wh[1] - 1.0;
+                let (sx, sy) = ((gx + 1.0) / 2.0 * wh[0], (gy + 1.0) / 2.0 * wh[1]);
+                view.sample(sx, sy, &mut samples[(k * m + j) * dim..(k * m + j + 1) * dim], &mut tmp);
+            }
+        }
+        drop(off_out);
+        let samples = Tensor::from_array((vec![n as i64, m as i64, dim as i64], samples)).map_err(ort_err("creating samples"))?;
+        let desc_out =
+            self.descriptors.run(ort::inputs!["samples" => samples]).map_err(ort_err("running the SDDH descriptor graph"))?;
         let (_, desc) = desc_out["descriptors"].try_extract_tensor::<f32>().map_err(ort_err("reading descriptors"))?;
         features.descriptors = desc.to_vec();
         // Output convention of the reference: wh * (n + 1) / 2, then (k + 0.5) / 1 - 0.5.
@@ -231,6 +403,15 @@ impl Aliked {
         features.scores = det.scores;
         Ok(features)
     }
+}
+
+/// The `w` x `h` window at (left, top) of a padded map `wp` wide.
+fn crop(padded: &[f32], wp: usize, left: usize, top: usize, w: usize, h: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(w * h);
+    for y in 0..h {
+        out.extend_from_slice(&padded[(top + y) * wp + left..(top + y) * wp + left + w]);
+    }
+    out
 }
 
 /// ALIKED's backbone alone (blocks 1-4): stride-8 and stride-32 features, e.g. as an

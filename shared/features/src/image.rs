@@ -49,10 +49,15 @@ impl RgbImage {
     /// Bilinear resize to `width` (height keeps the aspect ratio, rounded), with area
     /// averaging when shrinking so that fine texture does not alias.
     pub fn resized_to_width(&self, width: usize) -> Result<Self> {
-        if width == 0 {
-            return Err(FeaturesError::InvalidInput("resize width must be positive".into()));
-        }
         let height = ((self.height as f64 * width as f64 / self.width as f64).round() as usize).max(1);
+        self.resized(width, height)
+    }
+
+    /// Resize to exactly `width` x `height` (see [`Self::resized_to_width`]).
+    pub fn resized(&self, width: usize, height: usize) -> Result<Self> {
+        if width == 0 || height == 0 {
+            return Err(FeaturesError::InvalidInput("resize size must be positive".into()));
+        }
         let (sx, sy) = (self.width as f32 / width as f32, self.height as f32 / height as f32);
         let n_in = self.width * self.height;
         let n = width * height;

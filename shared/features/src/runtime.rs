@@ -27,14 +27,18 @@ pub fn init() -> Result<&'static Environment> {
 
 /// Session settings shared by every model.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct SessionOptions {
     /// Intra-op threads (the robot gives each model a fixed count; 2 on the CI machines).
     pub intra_threads: usize,
+    /// Let idle intra-op threads spin-wait for work: lower latency on cores reserved for the
+    /// model, wasted CPU where cores are shared (the default, off).
+    pub spin_wait: bool,
 }
 
 impl Default for SessionOptions {
     fn default() -> Self {
-        Self { intra_threads: 2 }
+        Self { intra_threads: 2, spin_wait: false }
     }
 }
 
@@ -52,6 +56,8 @@ pub fn session(path: &Path, opts: SessionOptions) -> Result<Session> {
         .with_intra_threads(opts.intra_threads.max(1))
         .map_err(ort_err(what.clone()))?
         .with_inter_threads(1)
+        .map_err(ort_err(what.clone()))?
+        .with_intra_op_spinning(opts.spin_wait)
         .map_err(ort_err(what.clone()))?
         .commit_from_file(path)
         .map_err(ort_err(what))

@@ -1,0 +1,145 @@
+//! features-bench: times ALIKED, LightGlue and the nearest-neighbour matcher on this machine
+//! and writes the numbers as JSON.
+//!
+//!   features-bench [--image PNG] [--image2 PNG] [--threads N] [--iters N] [--spin] [--out FILE]
+//!
+//! Wall-clock and process CPU time are both reported: on a machine shared with other work
+//! the wall clock includes waiting for a core, the CPU time does not.
+//!
+//! Defaults: kitchen50 frames 000150 / 000160 from ../shared/data, 2 intra-op threads,
+//! 10 timed runs after 2 warm-up runs, JSON to stdout.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use plumb_features::{
+    Aliked, AlikedBackbone, AlikedOptions, LightGlue, LightGlueOptions, MatchInput, NnOptions, RgbImage, SessionOptions,
+    match_nn,
+};
+use serde_json::json;
+
+type Res<T> = Result<T, Box<dyn std::error::Error>>;
+
+struct Args {
+    image: PathBuf,
+    image2: PathBuf,
+    threads: usize,
+    iters: usize,
+    out: Option<PathBuf>,
+    spin: bool,
+}
+
+fn parse() -> Res<Args> {
+    let kit = PathBuf::from("../shared/data/kitchen50");
+    let mut a = Args {
+        image: kit.join("frame-000150.color.png"),
+        image2: kit.join("frame-000160.color.png"),
+        threads: 2,
+        iters: 10,
+        out: None,
+        spin: false,
+    };
+    let mut it = std::env::args().skip(1);
+    while let Some(flag) = it.next() {
+        let mut val = || it.next().ok_or_else(|| format!("{flag} needs a value"));
+        match flag.as_str() {
+            "--image" => a.image = val()?.into(),
+            "--image2" => a.image2 = val()?.into(),
+            "--threads" => a.threads = val()?.parse()?,
+            "--iters" => a.iters = val()?.parse()?,
+            "--out" => a.out = Some(val()?.into()),
+            "--spin" => a.spin = true,
+            other => return Err(format!("unknown argument {other}").into()),
+        }
+    }
+    Ok(a)
+}
+
+/// Times `f` (2 warm-up runs, then `iters`), returning stats in milliseconds.
+fn time<T>(iters: usize, mut f: impl FnMut() -> Res<T>) -> Res<(serde_json::Value, T)> {
+    let mut last = f()?;
+    last = f().map(|_| last)?;
+    let mut ms = Vec::with_capacity(iters);
+    let cpu0 = process_cpu_ms();
+    for _ in 0..iters {
+        let t = Instant::now();
+        last = f()?;
+        ms.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let cpu_ms = (process_cpu_ms() - cpu0) / iters as f64;
+    ms.sort_by(f64::total_cmp);
+    let pct = |p: f64| ms[((ms.len() - 1) as f64 * p).round() as usize];
+    let stats = json!({
+        "runs": ms.len(), "min_ms": ms[0], "p50_ms": pct(0.5), "p90_ms": pct(0.9), "max_ms": ms[ms.len() - 1],
+        "mean_ms": ms.iter().sum::<f64>() / ms.len() as f64, "cpu_ms_per_run": cpu_ms,
+    });
+    Ok((stats, last))
+}
+
+/// User + system CPU time of this process (all threads) from /proc/self/stat, in ms.
+fn process_cpu_ms() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let rest = stat.rsplit_once(')').map(|(_, r)| r).unwrap_or("");
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    // Linux reports these in USER_HZ, 100 per second on every mainstream configuration.
+    (ticks(11) + ticks(12)) * 10.0
+}
+
+fn main() -> Res<()> {
+    let args = parse()?;
+    let session = SessionOptions { intra_threads: args.threads, spin_wait: args.spin };
+    let img = RgbImage::open(&args.image)?;
+    let img2 = RgbImage::open(&args.image2)?;
+
+    let mut aliked_rows = Vec::new();
+    let mut aliked = Aliked::new(AlikedOptions { session, ..Default::default() })?;
+    for (w, h) in [(480usize, 270usize), (640, 480), (960, 540)] {
+        let im = if (w, h) == (img.width, img.height) { img.clone() } else { img.resized(w, h)? };
+        let (stats, f) = time(args.iters, || Ok(aliked.extract(&im)?))?;
+        eprintln!("aliked-n16 {w}x{h}: {} keypoints, p50 {:.1} ms", f.len(), stats["p50_ms"].as_f64().unwrap_or(0.0));
+        let (dense, _) = time(args.iters, || Ok(aliked.dense_maps(&im)?.score_map.len()))?;
+        aliked_rows.push(json!({"model": "aliked-n16", "width": w, "height": h, "keypoints": f.len(),
+            "extract": stats, "dense_graph_with_copy_out": dense}));
+    }
+    let mut backbone = AlikedBackbone::new("aliked-n16", session)?;
+    let bb_img = img.resized(480, 288)?;
+    let (bb, _) = time(args.iters, || Ok(backbone.run(&bb_img)?.s8.len()))?;
+
+    let mut lg_rows = Vec::new();
+    let mut nn_rows = Vec::new();
+    for n in [512usize, 1024] {
+        let mut ex = Aliked::new(AlikedOptions { session, ..Default::default() }.with_limits(0.0, Some(n)))?;
+        let (fa, fb) = (ex.extract(&img)?, ex.extract(&img2)?);
+        for (mode, opts) in [("adaptive", LightGlueOptions::default()), ("all_layers", LightGlueOptions::non_adaptive())] {
+            let mut lg = LightGlue::new(LightGlueOptions { session, ..opts })?;
+            let (stats, m) = time(args.iters, || Ok(lg.match_pair(&MatchInput::from(&fa), &MatchInput::from(&fb))?))?;
+            eprintln!("lightglue {n}x{n} {mode}: {} matches, {} layers, p50 {:.1} ms", m.matches.len(), m.layers_run,
+                stats["p50_ms"].as_f64().unwrap_or(0.0));
+            lg_rows.push(json!({"keypoints": [fa.len(), fb.len()], "mode": mode, "matches": m.matches.len(),
+                "layers_run": m.layers_run, "time": stats}));
+        }
+        let (stats, m) = time(args.iters, || Ok(match_nn(&fa.descriptors, &fb.descriptors, 128, &NnOptions::default())?))?;
+        nn_rows.push(json!({"keypoints": [fa.len(), fb.len()], "matches": m.matches.len(), "time": stats}));
+    }
+
+    let report = json!({
+        "bench": "features-bench",
+        "onnxruntime": plumb_features::locate::ORT_VERSION,
+        "intra_op_threads": args.threads,
+        "inter_op_threads": 1,
+        "available_cpus": std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0),
+        "images": [args.image.display().to_string(), args.image2.display().to_string()],
+        "aliked": aliked_rows,
+        "aliked_backbone_480x288": bb,
+        "lightglue": lg_rows,
+        "mutual_nn": nn_rows,
+    });
+    let text = serde_json::to_string_pretty(&report)?;
+    match args.out {
+        Some(p) => std::fs::write(&p, text + "\n")?,
+        None => println!("{text}"),
+    }
+    Ok(())
+}
