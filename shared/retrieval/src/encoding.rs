@@ -1,0 +1,169 @@
+//! Row encodings of descriptors in a bundle and exact top-k search over them.
+//!
+//! - `f32`: as is.
+//! - `f16`: IEEE half per value (unit vectors lose ~1e-3 relative per value).
+//! - `i8`: `q = round(127 * x)` clamped, value = `q / 127`: for unit-length descriptors, whose
+//!   values lie in [-1, 1].
+//!
+//! Search is a dot product against every row (descriptors are unit length, so this ranks by
+//! cosine), rows contiguous in memory, the k best kept in a small sorted buffer.
+
+use half::f16;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::{Result, RetrievalError, check_rows};
+
+/// How descriptor rows are stored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Encoding {
+    F32,
+    F16,
+    I8,
+}
+
+impl Encoding {
+    pub fn bytes_per_value(self) -> usize {
+        match self {
+            Self::F32 => 4,
+            Self::F16 => 2,
+            Self::I8 => 1,
+        }
+    }
+    /// Short label used in section names (`vlad:f16`).
+    pub fn label(self) -> &'static str {
+        match self {
+            Self::F32 => "f32",
+            Self::F16 => "f16",
+            Self::I8 => "i8",
+        }
+    }
+    pub fn from_label(s: &str) -> Option<Self> {
+        [Self::F32, Self::F16, Self::I8].into_iter().find(|e| e.label() == s)
+    }
+}
+
+/// Encodes rows of `dim` as little-endian bytes.
+pub fn encode_rows(values: &[f32], enc: Encoding) -> Vec<u8> {
+    match enc {
+        Encoding::F32 => values.iter().flat_map(|v| v.to_le_bytes()).collect(),
+        Encoding::F16 => values.iter().flat_map(|v| f16::from_f32(*v).to_le_bytes()).collect(),
+        Encoding::I8 => values.iter().map(|v| ((v * 127.0).round().clamp(-127.0, 127.0) as i8) as u8).collect(),
+    }
+}
+
+/// Decodes bytes written by [`encode_rows`].
+pub fn decode_rows(bytes: &[u8], enc: Encoding) -> Result<Vec<f32>> {
+    let b = enc.bytes_per_value();
+    if bytes.len() % b != 0 {
+        return Err(RetrievalError::BadLength { what: "encoded rows", len: bytes.len(), dim: b });
+    }
+    Ok(match enc {
+        Encoding::F32 => bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
+        Encoding::F16 => bytes.chunks_exact(2).map(|c| f16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
+        Encoding::I8 => bytes.iter().map(|&q| q as i8 as f32 / 127.0).collect(),
+    })
+}
+
+/// One search result: row index and similarity (dot product).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Hit {
+    pub index: usize,
+    pub score: f32,
+}
+
+/// The `k` rows of `db` (rows of `query.len()`, encoded as `enc`) with the largest dot product
+/// with `query`, best first; ties go to the lower index.
+pub fn top_k(db: &[u8], enc: Encoding, query: &[f32], k: usize) -> Result<Vec<Hit>> {
+    let dim = query.len();
+    check_rows("query", query, dim.max(1))?;
+    let row_bytes = dim * enc.bytes_per_value();
+    if dim == 0 || db.len() % row_bytes != 0 {
+        return Err(RetrievalError::BadLength { what: "descriptor rows", len: db.len(), dim: row_bytes.max(1) });
+    }
+    if k == 0 {
+        return Ok(Vec::new());
+    }
+    // Rows in blocks, each block's best k merged: parallel without sharing state.
+    let block = 4096;
+    let partial: Vec<Vec<Hit>> = db
+        .par_chunks(block * row_bytes)
+        .enumerate()
+        .map(|(b, chunk)| {
+            let mut best: Vec<Hit> = Vec::with_capacity(k + 1);
+            for (i, row) in chunk.chunks_exact(row_bytes).enumerate() {
+                let score = match enc {
+                    Encoding::F32 => row.chunks_exact(4).zip(query).map(|(c, q)| f32::from_le_bytes([c[0], c[1], c[2], c[3]]) * q).sum(),
+                    Encoding::F16 => row.chunks_exact(2).zip(query).map(|(c, q)| f16::from_le_bytes([c[0], c[1]]).to_f32() * q).sum(),
+                    Encoding::I8 => row.iter().zip(query).map(|(&c, q)| (c as i8) as f32 * q).sum::<f32>() / 127.0,
+                };
+                push_best(&mut best, Hit { index: b * block + i, score }, k);
+            }
+            best
+        })
+        .collect();
+    let mut best = Vec::with_capacity(k + 1);
+    for h in partial.into_iter().flatten() {
+        push_best(&mut best, h, k);
+    }
+    Ok(best)
+}
+
+fn push_best(best: &mut Vec<Hit>, h: Hit, k: usize) {
+    if best.len() == k && !better(&h, best.last().expect("k > 0")) {
+        return;
+    }
+    let at = best.partition_point(|b| better(b, &h));
+    best.insert(at, h);
+    best.truncate(k);
+}
+
+fn better(a: &Hit, b: &Hit) -> bool {
+    a.score > b.score || (a.score == b.score && a.index < b.index)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn encodings_round_trip_within_their_precision() {
+        let v: Vec<f32> = vec![0.0, 1.0, -1.0, 0.3333, -0.05, 0.7071];
+        assert_eq!(decode_rows(&encode_rows(&v, Encoding::F32), Encoding::F32).unwrap(), v);
+        for (enc, tol) in [(Encoding::F16, 5e-4), (Encoding::I8, 0.5 / 127.0 + 1e-6)] {
+            let d = decode_rows(&encode_rows(&v, enc), enc).unwrap();
+            for (a, b) in v.iter().zip(&d) {
+                assert!((a - b).abs() <= tol, "{enc:?}: {a} -> {b}");
+            }
+        }
+        assert!(decode_rows(&[0u8; 3], Encoding::F16).is_err());
+    }
+
+    #[test]
+    fn top_k_equals_a_full_sort_on_every_encoding() {
+        let dim = 16;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut db: Vec<f32> = (0..9000 * dim).map(|_| rng.random::<f32>() - 0.5).collect();
+        for r in db.chunks_exact_mut(dim) {
+            crate::normalise(r);
+        }
+        let query = db[1234 * dim..1235 * dim].to_vec();
+        for enc in [Encoding::F32, Encoding::F16, Encoding::I8] {
+            let bytes = encode_rows(&db, enc);
+            let decoded = decode_rows(&bytes, enc).unwrap();
+            let mut all: Vec<Hit> = decoded.chunks_exact(dim).enumerate().map(|(index, r)| Hit { index, score: crate::dot(r, &query) }).collect();
+            all.sort_by(|a, b| b.score.total_cmp(&a.score).then(a.index.cmp(&b.index)));
+            let hits = top_k(&bytes, enc, &query, 10).unwrap();
+            assert_eq!(hits.len(), 10);
+            assert_eq!(hits[0].index, 1234, "{enc:?}: a row finds itself first");
+            for (h, a) in hits.iter().zip(&all) {
+                assert_eq!(h.index, a.index, "{enc:?}");
+                assert!((h.score - a.score).abs() < 1e-4);
+            }
+        }
+        assert!(top_k(&[0u8; 10], Encoding::F32, &query, 3).is_err());
+        assert!(top_k(&encode_rows(&db, Encoding::F32), Encoding::F32, &query, 0).unwrap().is_empty());
+    }
+}
