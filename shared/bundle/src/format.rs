@@ -114,6 +114,9 @@ pub enum SectionKind {
     ScrHead,
     /// [`ScrNormalisation`](crate::ScrNormalisation): the SCR output's centre and scale.
     ScrNormalisation,
+    /// Byte blob of the global-descriptor model (plumb-retrieval `VladModel`: vocabulary + PCA);
+    /// the section name says which (`vlad`).
+    RetrievalModel,
     /// A kind this reader does not know (written by a newer minor version); skipped.
     Unknown(u32),
 }
@@ -131,6 +134,7 @@ impl SectionKind {
             Self::NeuralModel => 8,
             Self::ScrHead => 9,
             Self::ScrNormalisation => 10,
+            Self::RetrievalModel => 11,
             Self::Unknown(c) => c,
         }
     }
@@ -147,6 +151,7 @@ impl SectionKind {
             8 => Self::NeuralModel,
             9 => Self::ScrHead,
             10 => Self::ScrNormalisation,
+            11 => Self::RetrievalModel,
             c => Self::Unknown(c),
         }
     }
@@ -164,6 +169,7 @@ impl SectionKind {
             Self::NeuralModel => "neural_model".into(),
             Self::ScrHead => "scr_head".into(),
             Self::ScrNormalisation => "scr_normalisation".into(),
+            Self::RetrievalModel => "retrieval_model".into(),
             Self::Unknown(c) => format!("unknown_{c}"),
         }
     }
@@ -177,7 +183,9 @@ impl SectionKind {
             Self::ReferenceViews => size_of::<ViewRecord>() as u32,
             Self::Keypoints => size_of::<KeypointRecord>() as u32,
             Self::ScrNormalisation => size_of::<ScrNormalisation>() as u32,
-            Self::Gaussians | Self::GlobalDescriptors | Self::LocalDescriptors | Self::Unknown(_) => return None,
+            Self::Gaussians | Self::GlobalDescriptors | Self::LocalDescriptors | Self::RetrievalModel | Self::Unknown(_) => {
+                return None;
+            }
         })
     }
 }

@@ -63,3 +63,57 @@ fn aliked_n16_reproduces_the_reference_keypoints_scores_and_descriptors() {
         }
     }
 }
+
+#[test]
+fn dense_maps_and_backbone_agree_with_the_sparse_output() {
+    use plumb_features::AlikedBackbone;
+    let mut aliked = Aliked::new(AlikedOptions::default()).unwrap();
+    // 500x300 needs padding on both axes (to 512x320).
+    let img = RgbImage::open(&image_path("frame-000150.color.png")).unwrap().resized(500, 300).unwrap();
+    let f = aliked.extract(&img).unwrap();
+    let dense = aliked.dense_maps(&img).unwrap();
+    assert_eq!((dense.width, dense.height, dense.dim()), (500, 300, 128));
+    assert_eq!((dense.padded_width, dense.padded_height, dense.pad_left, dense.pad_top), (512, 320, 6, 10));
+    assert!(f.len() > 50);
+    let mut px = vec![0.0f32; 128];
+    for (k, s) in f.keypoints.iter().zip(&f.scores) {
+        // The score is the score map sampled at the keypoint.
+        let (x0, y0) = (k[0].floor() as usize, k[1].floor() as usize);
+        let (ax, ay) = (k[0] - x0 as f32, k[1] - y0 as f32);
+        let at = |x: usize, y: usize| dense.score_map[y * 500 + x];
+        let bil = at(x0, y0) * (1.0 - ax) * (1.0 - ay) + at(x0 + 1, y0) * ax * (1.0 - ay)
+            + at(x0, y0 + 1) * (1.0 - ax) * ay + at(x0 + 1, y0 + 1) * ax * ay;
+        assert!((bil - s).abs() < 1e-5, "score {s} vs map {bil}");
+        dense.descriptor_at(x0, y0, &mut px).unwrap();
+        let n = px.iter().map(|v| v * v).sum::<f32>().sqrt();
+        assert!((n - 1.0).abs() < 1e-4);
+    }
+    assert!(dense.descriptor_at(500, 0, &mut px).is_err());
+
+    let mut bb = AlikedBackbone::new("aliked-n16", Default::default()).unwrap();
+    let out = bb.run(&RgbImage::open(&image_path("frame-000150.color.png")).unwrap().resized(480, 288).unwrap()).unwrap();
+    assert_eq!(out.s8_shape, [64, 36, 60]);
+    assert_eq!(out.s32_shape, [128, 9, 15]);
+    assert!(out.s8.iter().chain(&out.s32).all(|v| v.is_finite()));
+    assert!(bb.run(&img).is_err(), "500x300 is not a multiple of 32");
+}
+
+#[test]
+fn other_variants_run_and_bad_images_are_rejected() {
+    let img = RgbImage::open(&image_path("frame-000150.color.png")).unwrap();
+    for (model, dim) in [("aliked-t16", 64), ("aliked-n32", 128)] {
+        let mut a = Aliked::new(AlikedOptions { model: model.into(), ..Default::default() }.with_limits(0.0, Some(200))).unwrap();
+        let f = a.extract(&img).unwrap();
+        assert_eq!((f.len(), f.dim), (200, dim), "{model}: top-200 mode");
+        assert!(f.scores[0] > f.scores[f.len() - 1], "{model}: top-k comes best first");
+    }
+    let mut a = Aliked::new(AlikedOptions::default()).unwrap();
+    let mut bad = img.clone();
+    bad.data[7] = f32::NAN;
+    assert!(a.extract(&bad).is_err());
+    assert!(a.extract(&RgbImage { width: 4, height: 4, data: vec![0.5; 48] }).is_err());
+    assert!(a.extract(&RgbImage { width: 640, height: 480, data: vec![0.5; 10] }).is_err());
+    // A flat grey image has no peaks above the threshold: the reference falls back to the mean.
+    let flat = RgbImage { width: 64, height: 64, data: vec![0.5; 3 * 64 * 64] };
+    assert!(a.extract(&flat).is_ok());
+}
