@@ -49,14 +49,15 @@ pub struct RefinementOptions {
     /// Loss scale in pixels when `adaptive_scale` is off.
     pub scale_px: f64,
     /// Set the scale to `scale_sigmas` times the noise estimated from the inlier residuals
-    /// (median of a 2D Gaussian's residual norm = 1.1774 σ), within [0.1 px, threshold].
+    /// (median of a 2D Gaussian's residual norm = 1.1774 σ), within [0.1 px, threshold];
+    /// with fewer than 30 inliers (no reliable estimate) to half the threshold.
     pub adaptive_scale: bool,
     pub scale_sigmas: f64,
     pub max_iterations: usize,
     /// Re-select inliers at the refined pose and refine again, at most this many times.
     pub reselect_rounds: usize,
     /// Re-selected inliers must be within this many estimated noise sigmas (and within the
-    /// RANSAC threshold); 0 keeps the RANSAC threshold. 3.5 σ keeps 99.8 % of Gaussian inliers.
+    /// RANSAC threshold); 0 keeps the RANSAC threshold. 4 σ keeps 99.97 % of Gaussian inliers.
     pub inlier_sigmas: f64,
     /// Lower bound of that tightened threshold, pixels.
     pub min_inlier_threshold_px: f64,
@@ -71,7 +72,7 @@ impl Default for RefinementOptions {
             scale_sigmas: 3.0,
             max_iterations: 50,
             reselect_rounds: 3,
-            inlier_sigmas: 3.5,
+            inlier_sigmas: 4.0,
             min_inlier_threshold_px: 1.0,
         }
     }
@@ -309,24 +310,45 @@ impl AbsolutePoseSolver {
             if self.indices.len() < required {
                 break;
             }
-            let sigma = robust_sigma(&self.residuals, &mut self.scratch);
+            // With few inliers the noise estimate is unreliable (and deflated by the fit):
+            // keep the fixed scale and the RANSAC threshold then.
+            let m = self.indices.len();
+            let adaptive = m >= MIN_POINTS_FOR_NOISE_ESTIMATE;
+            let sigma = robust_sigma(&self.residuals, &mut self.scratch)
+                * ((2 * m) as f64 / (2 * m).saturating_sub(6).max(1) as f64).sqrt();
             if refine_opts.adaptive_scale {
-                loss_scale = (sigma * refine_opts.scale_sigmas).clamp(0.1, opts.max_reproj_px);
+                loss_scale = if adaptive {
+                    (sigma * refine_opts.scale_sigmas).clamp(0.1, opts.max_reproj_px)
+                } else {
+                    0.5 * opts.max_reproj_px
+                };
             }
             let lm = LmOptions {
-                loss: RobustLoss { kind: refine_opts.loss, scale_px: loss_scale },
+                loss: RobustLoss {
+                    kind: refine_opts.loss,
+                    scale_px: loss_scale,
+                },
                 max_iterations: refine_opts.max_iterations,
                 ..Default::default()
             };
             let s = refine_absolute_pose(&data, &mut pose, &self.indices, &lm);
             iterations += s.iterations;
             summary = Some(s);
-            let th_select = if refine_opts.inlier_sigmas > 0.0 {
-                (refine_opts.inlier_sigmas * sigma).clamp(refine_opts.min_inlier_threshold_px.min(opts.max_reproj_px), opts.max_reproj_px)
+            let th_select = if refine_opts.inlier_sigmas > 0.0 && adaptive {
+                (refine_opts.inlier_sigmas * sigma).clamp(
+                    refine_opts.min_inlier_threshold_px.min(opts.max_reproj_px),
+                    opts.max_reproj_px,
+                )
             } else {
                 opts.max_reproj_px
             };
-            let changed = select_inliers(&data, &pose, th_select * th_select, &mut self.indices, &mut self.residuals);
+            let changed = select_inliers(
+                &data,
+                &pose,
+                th_select * th_select,
+                &mut self.indices,
+                &mut self.residuals,
+            );
             if !changed {
                 break;
             }
@@ -430,6 +452,10 @@ fn validate(
     }
     Ok(())
 }
+
+/// Inliers needed before the final refinement adapts its loss scale and inlier threshold to
+/// the estimated noise.
+const MIN_POINTS_FOR_NOISE_ESTIMATE: usize = 30;
 
 /// Noise sigma of 2D Gaussian residuals from their norms: median / sqrt(2 ln 2).
 fn robust_sigma(residual_norms: &[f64], scratch: &mut Vec<f64>) -> f64 {
@@ -538,6 +564,10 @@ impl Estimator for PnpEstimator<'_> {
             }
         }
         sc
+    }
+
+    fn score_slack(&self) -> f64 {
+        2.0 * self.th2
     }
 
     fn refine(&mut self, m: &CamFromWorld) -> Option<CamFromWorld> {

@@ -1,12 +1,14 @@
 //! LO-RANSAC, generic over an [`Estimator`], with MSAC scoring and an adaptive stopping rule.
 //!
 //! Per iteration: draw a minimal sample, generate the models it gives, score each (MSAC:
-//! Σ min(e², τ²), lower is better). When a model beats the best so far it is locally optimised
-//! ([`Estimator::refine`], e.g. a non-linear refit on its inliers) and kept if that scores
-//! better still. Adaptive mode stops once `k >= log(1 - p) / log(1 - w^s)` iterations have run
-//! (w the best inlier ratio, s the sample size), clamped to [min, max]. Fixed mode runs exactly
-//! `fixed_iterations` samples, for a known worst-case cost. The runner owns its buffers: after
-//! construction nothing allocates.
+//! Σ min(e², τ²), lower is better; scoring stops early once a model cannot win). A minimal
+//! model that beats every earlier minimal model (lower cost, or more inliers) is locally
+//! optimised ([`Estimator::refine`], e.g. a non-linear refit on its inliers), and the refit is
+//! kept if it beats the best so far. Adaptive mode stops once
+//! `k >= log(1 - p) / log(1 - P(all-inlier sample))` iterations have run, with the exact
+//! without-replacement probability from the best inlier count, clamped to [min, max]. Fixed
+//! mode runs exactly `fixed_iterations` samples, for a known worst-case cost. The runner owns
+//! its buffers: after the first run nothing allocates.
 
 use serde::{Deserialize, Serialize};
 
@@ -39,8 +41,13 @@ pub trait Estimator {
     /// MSAC score of `model`. May stop early and return any cost above `bound` once the
     /// partial sum exceeds it (the model cannot win then).
     fn score(&self, model: &Self::Model, bound: f64) -> Score;
-    /// Local optimisation of a new best model; `None` if it has nothing better to offer.
+    /// Local optimisation of a promising model; `None` if it has nothing better to offer.
     fn refine(&mut self, model: &Self::Model) -> Option<Self::Model>;
+    /// How far past the best cost a model is still scored in full (so that one with more
+    /// inliers is recognised): about the MSAC cost of two outliers. 0 disables that check.
+    fn score_slack(&self) -> f64 {
+        0.0
+    }
 }
 
 /// How long to sample.
@@ -82,7 +89,7 @@ impl Default for RansacOptions {
             success_prob: 0.9999,
             fixed_iterations: 300,
             local_optimization: true,
-            max_local_optimizations: 20,
+            max_local_optimizations: 50,
             seed: 0x005e_ed0f_91ab,
         }
     }
@@ -100,13 +107,17 @@ pub struct RansacStats {
     pub cost: f64,
 }
 
-/// Iterations needed to see an all-inlier sample of size `s` with probability `p`, given an
-/// inlier ratio `w`.
-pub fn required_iterations(w: f64, s: usize, p: f64) -> f64 {
-    if w >= 1.0 {
+/// Iterations needed to see an all-inlier sample of size `s` with probability `p`, given
+/// `inliers` of `n` data points. The chance of one all-inlier draw is the exact
+/// without-replacement product Π_j (k - j) / (n - j): for few inliers it is well below the
+/// textbook w^s (5 of 50, s = 3: 5.1e-4, not 1e-3), which would stop too early.
+pub fn required_iterations(inliers: usize, n: usize, s: usize, p: f64) -> f64 {
+    if inliers >= n {
         return 0.0;
     }
-    let all_inliers = w.powi(s as i32);
+    let all_inliers: f64 = (0..s)
+        .map(|j| inliers.saturating_sub(j) as f64 / (n - j).max(1) as f64)
+        .product();
     if all_inliers <= 0.0 {
         return f64::INFINITY;
     }
@@ -200,32 +211,43 @@ impl<M: Copy> Ransac<M> {
         let mut needed = max_iter;
         let mut best: Option<M> = None;
         let mut best_score = Score::WORST;
+        // Minimal-sample models are compared with each other, not with refined ones: a raw
+        // model that beats every earlier raw model is refined even when an earlier refit
+        // scores better than it, since its refit may be better still (few, noisy inliers).
+        let mut best_raw_cost = f64::INFINITY;
+        // ... or when it has more inliers than any earlier raw model: MSAC alone prefers a
+        // perfectly fitted wrong triple over a noisy true one whose verifying inliers sit near
+        // the threshold. Scoring runs `slack` past the bound to see such models in full.
+        let mut best_raw_inliers = 0;
+        let slack = est.score_slack();
 
         while stats.iterations < needed.max(min_iter).min(max_iter) {
             stats.iterations += 1;
             self.draw_sample(&mut rng, n, s);
             self.models.clear();
             est.generate(&self.sample, &mut self.models);
-            let mut improved = false;
+            let mut candidate: Option<(M, Score)> = None;
             for k in 0..self.models.len() {
                 let m = self.models[k];
                 stats.models_scored += 1;
-                let sc = est.score(&m, best_score.cost);
+                let bound = best_raw_cost.max(best_score.cost) + slack;
+                let sc = est.score(&m, bound);
+                let better_raw = sc.cost < best_raw_cost;
+                let more_inliers = sc.cost <= bound && sc.inliers > best_raw_inliers;
+                if better_raw || more_inliers {
+                    best_raw_cost = best_raw_cost.min(sc.cost);
+                    best_raw_inliers = best_raw_inliers.max(sc.inliers);
+                    candidate = Some((m, sc));
+                }
                 if sc.cost < best_score.cost {
                     best_score = sc;
                     best = Some(m);
-                    improved = true;
                 }
             }
-            if !improved {
-                continue;
-            }
-            if opts.local_optimization
-                && stats.local_optimizations < opts.max_local_optimizations
-                && let Some(current) = best
-            {
+            let Some((raw, _)) = candidate else { continue };
+            if opts.local_optimization && stats.local_optimizations < opts.max_local_optimizations {
                 stats.local_optimizations += 1;
-                if let Some(refined) = est.refine(&current) {
+                if let Some(refined) = est.refine(&raw) {
                     let sc = est.score(&refined, best_score.cost);
                     if sc.cost < best_score.cost {
                         best_score = sc;
@@ -234,8 +256,7 @@ impl<M: Copy> Ransac<M> {
                 }
             }
             if opts.mode == RansacMode::Adaptive {
-                let w = best_score.inliers as f64 / n as f64;
-                let k = required_iterations(w, s, opts.success_prob);
+                let k = required_iterations(best_score.inliers, n, s, opts.success_prob);
                 needed = if k.is_finite() {
                     (k.ceil() as usize).min(max_iter)
                 } else {
@@ -338,8 +359,8 @@ mod tests {
             let (model, stats) = Ransac::new().run(&mut est, &opts);
             assert!((model.unwrap() - 5.0).abs() < 0.02);
             // Once the true inlier set is found the run stops at the bound for its ratio.
-            let bound = required_iterations(stats.inliers as f64 / 400.0, 1, opts.success_prob)
-                .ceil() as usize;
+            let bound =
+                required_iterations(stats.inliers, 400, 1, opts.success_prob).ceil() as usize;
             assert!(
                 stats.iterations <= bound.max(1) + 1,
                 "ratio {ratio}: {} > {bound}",
@@ -348,10 +369,12 @@ mod tests {
             assert!(stats.iterations >= bound, "stopped before the bound");
             assert_eq!(stats.inliers, (ratio * 400.0) as usize);
         }
-        // The closed form: w = 0.5, s = 1, p = 0.9999 -> log(1e-4)/log(0.5) = 13.29.
-        assert_eq!(required_iterations(0.5, 1, 0.9999).ceil(), 14.0);
-        assert!(required_iterations(0.0, 3, 0.99).is_infinite());
-        assert_eq!(required_iterations(1.0, 3, 0.99), 0.0);
+        // The closed form: half inliers, s = 1, p = 0.9999 -> log(1e-4)/log(0.5) = 13.29.
+        assert_eq!(required_iterations(200, 400, 1, 0.9999).ceil(), 14.0);
+        // Without replacement: 5 of 50, s = 3 -> 1 - 60/117600 per draw -> 18048 draws.
+        assert_eq!(required_iterations(5, 50, 3, 0.9999).ceil(), 18048.0);
+        assert!(required_iterations(2, 50, 3, 0.99).is_infinite());
+        assert_eq!(required_iterations(50, 50, 3, 0.99), 0.0);
     }
 
     #[test]
