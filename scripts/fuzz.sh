@@ -11,7 +11,7 @@ command -v cargo-fuzz >/dev/null || cargo install --locked cargo-fuzz
 corpus=fuzz/corpus/bundle_reader
 mkdir -p "$corpus"
 if [ -z "$(ls -A "$corpus")" ]; then
-  cargo run -q -p plumb-offline-builder -- example-bundle --out "$corpus/example.plumb"
+  cargo run -q -p plumb-bundle --example write_fuzz_corpus -- "$corpus"
 fi
 cd fuzz
 CARGO_TARGET_DIR="$PLUMB_CACHE/target-fuzz" cargo fuzz run bundle_reader "../$corpus" -- -max_total_time="$seconds"
