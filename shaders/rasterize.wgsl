@@ -63,6 +63,9 @@ fn rasterize(
                 let cn = s_conic[k];
                 let dx = mo.x - px;
                 let dy = mo.y - py;
+                if (abs(dx) > cn.w || abs(dy) > cn.w) {
+                    continue;
+                }
                 let power = -0.5 * (cn.x * dx * dx + cn.z * dy * dy) - cn.y * dx * dy;
                 if (power > 0.0) {
                     continue;

@@ -68,38 +68,51 @@ struct TileOut {
 }
 
 fn render_tile(tx: u32, ty: u32, list: &[(u64, u32)], splats: &[Option<Splat>], cam: &RenderCamera) -> TileOut {
-    let n = (TILE * TILE) as usize;
-    let mut out = TileOut { color: vec![[0.0; 3]; n], depth: vec![0.0; n], alpha: vec![0.0; n] };
-    for ly in 0..TILE {
-        for lx in 0..TILE {
-            let (x, y) = (tx * TILE + lx, ty * TILE + ly);
-            if x >= cam.width || y >= cam.height {
-                continue;
-            }
-            let (px, py) = (x as f32, y as f32);
-            let mut t = 1.0f32;
-            let mut c = [0.0f32; 3];
-            let mut d = 0.0f32;
-            for &(_, gi) in list {
-                let s = splats[gi as usize].as_ref().expect("listed splats are projected");
-                let Some(alpha) = splat_alpha(s, px, py) else { continue };
-                let next_t = t * (1.0 - alpha);
-                if next_t < MIN_TRANSMITTANCE {
-                    break;
-                }
-                let w = alpha * t;
-                for ch in 0..3 {
-                    c[ch] += s.color[ch] * w;
-                }
-                d += s.depth * w;
-                t = next_t;
-            }
-            let l = (ly * TILE + lx) as usize;
-            let a = 1.0 - t;
-            out.color[l] = c;
-            out.alpha[l] = a;
-            out.depth[l] = if a > 0.0 { d / a } else { 0.0 };
+    const N: usize = (TILE * TILE) as usize;
+    let mut out = TileOut { color: vec![[0.0; 3]; N], depth: vec![0.0; N], alpha: vec![0.0; N] };
+    let mut t = [1.0f32; N];
+    let mut done = [false; N];
+    let (x0, y0) = (tx * TILE, ty * TILE);
+    let (x1, y1) = ((x0 + TILE).min(cam.width), (y0 + TILE).min(cam.height));
+    let mut active = ((x1 - x0) * (y1 - y0)) as usize;
+    // Splat-major: each splat visits only the pixels of its radius box, in list order, so
+    // every pixel still composites front to back and stops on its own.
+    for &(_, gi) in list {
+        if active == 0 {
+            break;
         }
+        let s = splats[gi as usize].as_ref().expect("listed splats are projected");
+        let r = s.radius;
+        let bx0 = ((s.mean[0] - r).floor().max(x0 as f32) as u32).max(x0);
+        let by0 = ((s.mean[1] - r).floor().max(y0 as f32) as u32).max(y0);
+        let bx1 = ((s.mean[0] + r).ceil() + 1.0).clamp(x0 as f32, x1 as f32) as u32;
+        let by1 = ((s.mean[1] + r).ceil() + 1.0).clamp(y0 as f32, y1 as f32) as u32;
+        for y in by0..by1 {
+            for x in bx0..bx1 {
+                let l = ((y - y0) * TILE + (x - x0)) as usize;
+                if done[l] {
+                    continue;
+                }
+                let Some(alpha) = splat_alpha(s, x as f32, y as f32) else { continue };
+                let next_t = t[l] * (1.0 - alpha);
+                if next_t < MIN_TRANSMITTANCE {
+                    done[l] = true;
+                    active -= 1;
+                    continue;
+                }
+                let w = alpha * t[l];
+                for ch in 0..3 {
+                    out.color[l][ch] += s.color[ch] * w;
+                }
+                out.depth[l] += s.depth * w;
+                t[l] = next_t;
+            }
+        }
+    }
+    for l in 0..N {
+        let a = 1.0 - t[l];
+        out.alpha[l] = a;
+        out.depth[l] = if a > 0.0 { out.depth[l] / a } else { 0.0 };
     }
     out
 }

@@ -8,8 +8,8 @@
 //!   far outside the view do not blow up;
 //! - screen covariance + `low_pass` px² on the diagonal; optional Mip-Splatting compensation
 //!   scales opacity by sqrt(det(Σ) / det(Σ + low_pass I));
-//! - radius = ceil(3 sqrt(largest eigenvalue)); tiles are those holding a pixel centre within
-//!   the radius box; order within a tile is (view depth bits, Gaussian index).
+//! - radius = ceil(3 sqrt(largest eigenvalue)); a splat covers the pixel centres within its
+//!   radius box, and the tiles holding them; order within a tile is (view depth bits, index).
 
 use plumb_gaussians::{Gaussians, sh::eval_sh, sigmoid};
 use serde::{Deserialize, Serialize};
@@ -132,11 +132,15 @@ pub fn tile_rect(mean: [f32; 2], radius: f32, cam: &RenderCamera) -> (u32, u32, 
     (x0, y0, x1, y1)
 }
 
-/// Alpha of a splat at a pixel centre, `None` when it contributes nothing (below 1/255).
+/// Alpha of a splat at a pixel centre, `None` when it contributes nothing (outside the radius
+/// box or below 1/255).
 #[inline]
 pub fn splat_alpha(s: &Splat, px: f32, py: f32) -> Option<f32> {
     let dx = s.mean[0] - px;
     let dy = s.mean[1] - py;
+    if dx.abs() > s.radius || dy.abs() > s.radius {
+        return None;
+    }
     let power = -0.5 * (s.conic[0] * dx * dx + s.conic[2] * dy * dy) - s.conic[1] * dx * dy;
     if power > 0.0 {
         return None;

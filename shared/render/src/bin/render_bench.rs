@@ -25,12 +25,16 @@ struct Entry {
     views: usize,
     ms_per_view_median: f64,
     ms_per_view_min: f64,
+    /// Process CPU time (all threads, lavapipe's included) per view, from /proc/self/stat.
+    cpu_ms_per_view: Option<f64>,
     repeats: usize,
 }
 
 #[derive(Serialize)]
 struct Report {
     threads: usize,
+    /// /proc/loadavg at the start: on a shared machine the wall times depend on it.
+    loadavg: Option<String>,
     adapter: Option<String>,
     gpu_error: Option<String>,
     results: Vec<Entry>,
@@ -40,8 +44,19 @@ fn arg<'a>(args: &'a [String], name: &str) -> Option<&'a str> {
     args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).map(String::as_str)
 }
 
-fn time_ms(repeats: usize, mut f: impl FnMut()) -> (f64, f64) {
+/// User + system CPU time of this process in ms (Linux), `None` elsewhere.
+fn process_cpu_ms() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks * 10.0) // USER_HZ = 100 on Linux
+}
+
+/// (median wall ms, min wall ms, CPU ms per run).
+fn time_ms(repeats: usize, mut f: impl FnMut()) -> (f64, f64, Option<f64>) {
     f(); // warm-up
+    let cpu0 = process_cpu_ms();
     let mut t: Vec<f64> = (0..repeats)
         .map(|_| {
             let s = Instant::now();
@@ -49,8 +64,9 @@ fn time_ms(repeats: usize, mut f: impl FnMut()) -> (f64, f64) {
             s.elapsed().as_secs_f64() * 1e3
         })
         .collect();
+    let cpu = process_cpu_ms().zip(cpu0).map(|(b, a)| (b - a) / repeats as f64);
     t.sort_by(f64::total_cmp);
-    (t[t.len() / 2], t[0])
+    (t[t.len() / 2], t[0], cpu)
 }
 
 fn main() {
@@ -78,7 +94,8 @@ fn main() {
     } else {
         (None, None)
     };
-    let mut report = Report { threads: rayon::current_num_threads(), adapter: gpu.as_ref().map(GpuRenderer::adapter_name), gpu_error, results: Vec::new() };
+    let loadavg = std::fs::read_to_string("/proc/loadavg").ok().map(|s| s.trim().to_string());
+    let mut report = Report { threads: rayon::current_num_threads(), loadavg, adapter: gpu.as_ref().map(GpuRenderer::adapter_name), gpu_error, results: Vec::new() };
 
     for &n in &counts {
         let g = random_cloud(n, 42, 2.0, (2.0, 8.0), (0.004, 0.03), 3);
@@ -88,17 +105,18 @@ fn main() {
             let k = Pinhole { fx: f, fy: f, cx: (w as f64 - 1.0) / 2.0, cy: (h as f64 - 1.0) / 2.0 };
             let pose = |i: usize| Isometry3::from_parts(Translation3::new(0.05 * i as f64, 0.0, 0.0), UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 0.02 * i as f64));
             let cams: Vec<RenderCamera> = (0..batch).map(|i| RenderCamera::new(w, h, &k, &pose(i)).unwrap()).collect();
-            let mut push = |backend: &str, views: usize, (med, min): (f64, f64)| {
-                eprintln!("{backend:>10} {n:>8} Gaussians {w}x{h}: {med:.1} ms/view (min {min:.1})");
-                report.results.push(Entry { backend: backend.into(), gaussians: n, width: w, height: h, views, ms_per_view_median: med, ms_per_view_min: min, repeats });
+            let mut push = |backend: &str, views: usize, (med, min, cpu): (f64, f64, Option<f64>)| {
+                let v = views as f64;
+                let cpu = cpu.map(|c| c / v);
+                eprintln!("{backend:>10} {n:>8} Gaussians {w}x{h}: {:.1} ms/view (min {:.1}, CPU {:.0} ms)", med / v, min / v, cpu.unwrap_or(f64::NAN));
+                report.results.push(Entry { backend: backend.into(), gaussians: n, width: w, height: h, views, ms_per_view_median: med / v, ms_per_view_min: min / v, cpu_ms_per_view: cpu, repeats });
             };
             if run_cpu {
                 push("cpu", 1, time_ms(repeats, || drop(render_cpu(&g, &cams[0], &opts))));
             }
             if let (Some(r), Some(s)) = (&gpu, &scene) {
                 push("gpu", 1, time_ms(repeats, || drop(r.render(s, &cams[0], &opts).expect("gpu render"))));
-                let (med, min) = time_ms(repeats, || drop(r.render_batch(s, &cams, &opts).expect("gpu batch")));
-                push("gpu_batch", batch, (med / batch as f64, min / batch as f64));
+                push("gpu_batch", batch, time_ms(repeats, || drop(r.render_batch(s, &cams, &opts).expect("gpu batch"))));
             }
         }
     }
