@@ -169,6 +169,7 @@ def main():
     ap.add_argument("--no-rust", action="store_true", help="reuse the problem files and plumb.json in --dir")
     ap.add_argument("--no-opencv", action="store_true")
     ap.add_argument("--opencv-iterations", type=int, default=10000)
+    ap.add_argument("--opencv-repeats", type=int, default=1, help="OpenCV takes seconds per solve at high outlier ratios")
     args = ap.parse_args()
 
     repo = Path(__file__).resolve().parent.parent
@@ -195,7 +196,7 @@ def main():
     methods[name] = summarise(meta, problems, res)
     if not args.no_opencv:
         print("solving with OpenCV ...", file=sys.stderr)
-        name, res = solve_opencv(meta, problems, args.repeats, args.opencv_iterations)
+        name, res = solve_opencv(meta, problems, args.opencv_repeats, args.opencv_iterations)
         methods[name] = summarise(meta, problems, res)
 
     names = list(methods)

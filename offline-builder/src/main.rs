@@ -25,6 +25,8 @@ enum Command {
     Inspect(cmd::inspect::Args),
     /// Write a small example bundle (one keyframe, two renders) to try inspect and verify on.
     ExampleBundle(cmd::example_bundle::Args),
+    /// Generate the synthetic construction hall: DIR/mapping, DIR/query (dataset layout) and DIR/scene.toml.
+    Synth(cmd::synth::Args),
     /// ALIKED keypoints, scores and descriptors of one image (--json for all values).
     Features(cmd::features::FeaturesArgs),
     /// Match two images' ALIKED features with LightGlue (default) or mutual nearest neighbours.
@@ -36,6 +38,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Inspect(args) => cmd::inspect::run(args),
         Command::ExampleBundle(args) => cmd::example_bundle::run(args),
+        Command::Synth(args) => cmd::synth::run(args),
         Command::Features(args) => cmd::features::run_features(args),
         Command::Match(args) => cmd::features::run_match(args),
     };

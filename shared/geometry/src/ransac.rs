@@ -234,7 +234,10 @@ impl<M: Copy> Ransac<M> {
                 let sc = est.score(&m, bound);
                 let better_raw = sc.cost < best_raw_cost;
                 let more_inliers = sc.cost <= bound && sc.inliers > best_raw_inliers;
-                if better_raw || more_inliers {
+                // ... and only if it could still compete with the best refit (saves refits of
+                // raw models that merely beat other raw models).
+                let promising = sc.cost < best_score.cost || sc.inliers >= best_score.inliers;
+                if (better_raw || more_inliers) && promising {
                     best_raw_cost = best_raw_cost.min(sc.cost);
                     best_raw_inliers = best_raw_inliers.max(sc.inliers);
                     candidate = Some((m, sc));
