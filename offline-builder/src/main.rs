@@ -27,6 +27,8 @@ enum Command {
     ExampleBundle(cmd::example_bundle::Args),
     /// Generate the synthetic construction hall: DIR/mapping, DIR/query (dataset layout) and DIR/scene.toml.
     Synth(cmd::synth::Args),
+    /// Render colour (name.color.png) and depth (name.depth.png, uint16 mm) from a 3DGS PLY at named poses.
+    Render(cmd::render::Args),
     /// ALIKED keypoints, scores and descriptors of one image (--json for all values).
     Features(cmd::features::FeaturesArgs),
     /// Match two images' ALIKED features with LightGlue (default) or mutual nearest neighbours.
@@ -39,6 +41,7 @@ fn main() -> ExitCode {
         Command::Inspect(args) => cmd::inspect::run(args),
         Command::ExampleBundle(args) => cmd::example_bundle::run(args),
         Command::Synth(args) => cmd::synth::run(args),
+        Command::Render(args) => cmd::render::run(args),
         Command::Features(args) => cmd::features::run_features(args),
         Command::Match(args) => cmd::features::run_match(args),
     };

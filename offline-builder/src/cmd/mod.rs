@@ -4,3 +4,4 @@ pub mod inspect;
 pub mod example_bundle;
 pub mod features;
 pub mod synth;
+pub mod render;
