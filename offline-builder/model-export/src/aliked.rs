@@ -49,8 +49,11 @@ impl W<'_> {
     }
 }
 
+/// A conv's (shape, weight, bias).
+type ConvParams = (Vec<usize>, Vec<f32>, Vec<f32>);
+
 /// Conv weight and bias with an eval-mode batch norm folded in.
-fn fold_bn(w: &W, conv: &str, bn: &str, conv_bias: Option<&str>) -> Result<(Vec<usize>, Vec<f32>, Vec<f32>), ExportError> {
+fn fold_bn(w: &W, conv: &str, bn: &str, conv_bias: Option<&str>) -> Result<ConvParams, ExportError> {
     let (shape, weight) = w.get(conv)?;
     let (_, gamma) = w.get(&format!("{bn}.weight"))?;
     let (_, beta) = w.get(&format!("{bn}.bias"))?;

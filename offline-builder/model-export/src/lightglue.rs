@@ -5,6 +5,7 @@
 //! - `layer_i` (i = 0..n): one self + cross attention layer on a pair; for i < n-1 also the
 //!   token confidence and matchability of every point (for early stopping and pruning).
 //! - `assign_i`: the log assignment matrix (without dustbins) from layer i's descriptors.
+//!
 //! All tensors carry a leading batch dimension, so equal-sized pairs can run together.
 
 use crate::onnx::{Attr, Dim, Elem, Graph};
@@ -52,8 +53,10 @@ fn linear(g: &mut Graph, w: &W, x: &str, key: &str, scale: f32) -> Result<String
         wt.iter_mut().for_each(|v| *v *= scale);
         b.iter_mut().for_each(|v| *v *= scale);
     }
-    let wn = g.f32s(&format!("{key}.weight_t"), &[shape[1], shape[0]], &wt);
-    let bn = g.f32s(&format!("{key}.bias"), &[shape[0]], &b);
+    // Scaled copies get their own names: initializers are shared by name.
+    let suffix = if scale != 1.0 { format!("_x{scale}") } else { String::new() };
+    let wn = g.f32s(&format!("{key}.weight_t{suffix}"), &[shape[1], shape[0]], &wt);
+    let bn = g.f32s(&format!("{key}.bias{suffix}"), &[shape[0]], &b);
     let y = g.op("MatMul", &[x, &wn], vec![]);
     Ok(g.op("Add", &[&y, &bn], vec![]))
 }
@@ -80,9 +83,9 @@ fn merge_heads(g: &mut Graph, x: &str) -> String {
 }
 
 fn gelu(g: &mut Graph, x: &str) -> String {
-    // exact GELU: 0.5 x (1 + erf(x / sqrt 2)); ONNX Runtime fuses this pattern.
-    let r = g.scalar(std::f32::consts::FRAC_1_SQRT_2);
-    let t = g.op("Mul", &[x, &r], vec![]);
+    // exact GELU: 0.5 x (1 + erf(x / sqrt 2)), in the Div form ONNX Runtime fuses to one kernel.
+    let r = g.scalar(std::f32::consts::SQRT_2);
+    let t = g.op("Div", &[x, &r], vec![]);
     let e = g.op("Erf", &[&t], vec![]);
     let one = g.scalar(1.0);
     let e = g.op("Add", &[&e, &one], vec![]);
@@ -129,7 +132,11 @@ fn self_block(g: &mut Graph, w: &W, x: &str, cos: &str, sin: &str, rot: &str, ke
     let (_, bqkv) = w.get(&format!("{key}.Wqkv.bias"))?;
     let in_dim = shape[1];
     let mut heads = Vec::new();
+    // The attention scale 1/sqrt(head_dim) is folded into the query projection: the rotary
+    // embedding is linear, so scaling before or after it is the same.
+    let q_scale = (HEAD_DIM as f32).powf(-0.5);
     for (t, name) in ["q", "k", "v"].iter().enumerate() {
+        let sc = if t == 0 { q_scale } else { 1.0 };
         let mut wt = vec![0.0f32; in_dim * DIM];
         let mut b = vec![0.0f32; DIM];
         for h in 0..HEADS {
@@ -137,9 +144,9 @@ fn self_block(g: &mut Graph, w: &W, x: &str, cos: &str, sin: &str, rot: &str, ke
                 let src = h * HEAD_DIM * 3 + d * 3 + t;
                 let dst = h * HEAD_DIM + d;
                 for c in 0..in_dim {
-                    wt[c * DIM + dst] = wqkv[src * in_dim + c];
+                    wt[c * DIM + dst] = wqkv[src * in_dim + c] * sc;
                 }
-                b[dst] = bqkv[src];
+                b[dst] = bqkv[src] * sc;
             }
         }
         let y = linear_raw(g, x, &format!("{key}.W{name}"), &wt, in_dim, DIM, &b);
@@ -149,8 +156,6 @@ fn self_block(g: &mut Graph, w: &W, x: &str, cos: &str, sin: &str, rot: &str, ke
     let k = rotary(g, &heads[1], cos, sin, rot);
     let kt = g.op("Transpose", &[&k], vec![("perm", Attr::Ints(vec![0, 1, 3, 2]))]);
     let sim = g.op("MatMul", &[&q, &kt], vec![]);
-    let s = g.scalar((HEAD_DIM as f32).powf(-0.5));
-    let sim = g.op("Mul", &[&sim, &s], vec![]);
     let attn = g.op("Softmax", &[&sim], vec![("axis", Attr::Int(-1))]);
     let ctx = g.op("MatMul", &[&attn, &heads[2]], vec![]);
     let ctx = merge_heads(g, &ctx);
@@ -159,17 +164,14 @@ fn self_block(g: &mut Graph, w: &W, x: &str, cos: &str, sin: &str, rot: &str, ke
 }
 
 fn cross_block(g: &mut Graph, w: &W, x0: &str, x1: &str, key: &str) -> Result<(String, String), ExportError> {
-    // The shared query/key projection is scaled by head_dim^-1/4 on both sides.
+    // The shared query/key projection is scaled by head_dim^-1/4 on both sides (folded in).
     let s = (HEAD_DIM as f32).powf(-0.25);
-    let qk0 = linear(g, w, x0, &format!("{key}.to_qk"), 1.0)?;
-    let qk1 = linear(g, w, x1, &format!("{key}.to_qk"), 1.0)?;
+    let qk0 = linear(g, w, x0, &format!("{key}.to_qk"), s)?;
+    let qk1 = linear(g, w, x1, &format!("{key}.to_qk"), s)?;
     let v0 = linear(g, w, x0, &format!("{key}.to_v"), 1.0)?;
     let v1 = linear(g, w, x1, &format!("{key}.to_v"), 1.0)?;
-    let sc = g.scalar(s);
     let qk0 = split_heads(g, &qk0);
-    let qk0 = g.op("Mul", &[&qk0, &sc], vec![]);
     let qk1 = split_heads(g, &qk1);
-    let qk1 = g.op("Mul", &[&qk1, &sc], vec![]);
     let v0 = split_heads(g, &v0);
     let v1 = split_heads(g, &v1);
     let qk1t = g.op("Transpose", &[&qk1], vec![("perm", Attr::Ints(vec![0, 1, 3, 2]))]);
@@ -270,11 +272,8 @@ pub fn assign_graph(sd: &StateDict, i: usize) -> Result<Graph, ExportError> {
     let d1 = g.input("desc1", Elem::F32, desc_dims("n"));
     let key = format!("log_assignment.{i}");
     let s = (DIM as f32).powf(-0.25);
-    let m0 = linear(&mut g, &w, &d0, &format!("{key}.final_proj"), 1.0)?;
-    let m1 = linear(&mut g, &w, &d1, &format!("{key}.final_proj"), 1.0)?;
-    let sc = g.scalar(s);
-    let m0 = g.op("Mul", &[&m0, &sc], vec![]);
-    let m1 = g.op("Mul", &[&m1, &sc], vec![]);
+    let m0 = linear(&mut g, &w, &d0, &format!("{key}.final_proj"), s)?;
+    let m1 = linear(&mut g, &w, &d1, &format!("{key}.final_proj"), s)?;
     let m1t = g.op("Transpose", &[&m1], vec![("perm", Attr::Ints(vec![0, 2, 1]))]);
     let sim = g.op("MatMul", &[&m0, &m1t], vec![]);
     let ls0 = g.op("LogSoftmax", &[&sim], vec![("axis", Attr::Int(2))]);

@@ -57,6 +57,8 @@ pub struct Graph {
     inputs: Vec<ValueInfo>,
     outputs: Vec<ValueInfo>,
     next: usize,
+    /// Values renamed to a graph output name: later uses of the old name follow the rename.
+    renamed: std::collections::HashMap<String, String>,
 }
 
 impl Graph {
@@ -75,14 +77,31 @@ impl Graph {
         name.to_string()
     }
 
-    /// Declares `value` as the graph output `name`.
+    /// Declares `value` as the graph output `name`. The producing node's output is renamed
+    /// (an Identity node would cost a full copy at run time); a graph input or initializer
+    /// passed straight through gets an Identity.
     pub fn output(&mut self, name: &str, value: &str, elem: Elem, dims: Vec<Dim>) {
-        self.nodes.push(Node {
-            op: "Identity",
-            inputs: vec![value.to_string()],
-            outputs: vec![name.to_string()],
-            attrs: vec![],
-        });
+        let value = self.renamed.get(value).cloned().unwrap_or_else(|| value.to_string());
+        let value = value.as_str();
+        let produced = self.nodes.iter().any(|n| n.outputs.iter().any(|o| o == value));
+        let already_output = self.outputs.iter().any(|o| o.name == value);
+        if produced && !already_output {
+            self.renamed.insert(value.to_string(), name.to_string());
+            for n in &mut self.nodes {
+                for v in n.inputs.iter_mut().chain(n.outputs.iter_mut()) {
+                    if v == value {
+                        *v = name.to_string();
+                    }
+                }
+            }
+        } else {
+            self.nodes.push(Node {
+                op: "Identity",
+                inputs: vec![value.to_string()],
+                outputs: vec![name.to_string()],
+                attrs: vec![],
+            });
+        }
         self.outputs.push(ValueInfo { name: name.to_string(), elem, dims });
     }
 
@@ -122,9 +141,10 @@ impl Graph {
     /// Adds a node with `n` outputs.
     pub fn op_n(&mut self, op: &'static str, inputs: &[&str], attrs: Vec<(&'static str, Attr)>, n: usize) -> Vec<String> {
         let outputs: Vec<String> = (0..n).map(|_| self.fresh(op)).collect();
+        let inputs = inputs.iter().map(|s| self.renamed.get(*s).cloned().unwrap_or_else(|| s.to_string())).collect();
         self.nodes.push(Node {
             op,
-            inputs: inputs.iter().map(|s| s.to_string()).collect(),
+            inputs,
             outputs: outputs.clone(),
             attrs,
         });
@@ -272,5 +292,20 @@ mod tests {
         let bytes = g.to_model_bytes("t", "");
         assert_eq!(&bytes[..2], &[0x08, 9]);
         assert!(bytes.windows(4).any(|w| w == b"Relu"));
+    }
+
+    #[test]
+    fn outputs_rename_their_producer_and_later_uses_follow() {
+        let mut g = Graph::new();
+        let x = g.input("x", Elem::F32, vec![Dim::Named("n")]);
+        let y = g.op("Relu", &[&x], vec![]);
+        g.output("relu_out", &y, Elem::F32, vec![Dim::Named("n")]);
+        let z = g.op("Sigmoid", &[&y], vec![]);
+        g.output("sig_out", &z, Elem::F32, vec![Dim::Named("n")]);
+        g.output("x_again", &x, Elem::F32, vec![Dim::Named("n")]);
+        assert_eq!(g.nodes[0].outputs, ["relu_out"]);
+        assert_eq!(g.nodes[1].inputs, ["relu_out"]);
+        assert_eq!(g.nodes[1].outputs, ["sig_out"]);
+        assert_eq!(g.nodes[2].op, "Identity", "an input passed through needs a node");
     }
 }
