@@ -89,7 +89,18 @@ pub fn generate(cfg: &SynthConfig, opts: &GenerateOptions) -> Result<SynthSummar
         .enumerate()
         .map(|(i, (p, s))| {
             let (kf, d, a) = scene::nearest_keyframe(p, &kf_poses);
-            QueryEntry { frame: frame_name(i), t_s: s.t, motion: s.motion, nearest_keyframe: frame_name(kf), distance_m: d, angle_deg: a }
+            let (vk, vd, va) = scene::nearest_view(p, &kf_poses);
+            QueryEntry {
+                frame: frame_name(i),
+                t_s: s.t,
+                motion: s.motion,
+                nearest_keyframe: frame_name(kf),
+                distance_m: d,
+                angle_deg: a,
+                nearest_view_keyframe: frame_name(vk),
+                view_distance_m: vd,
+                view_angle_deg: va,
+            }
         })
         .collect();
     let stats = scene::query_stats(&queries);

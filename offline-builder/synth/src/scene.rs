@@ -71,6 +71,10 @@ pub struct QueryStats {
     pub median_angle_deg: f64,
     pub p90_angle_deg: f64,
     pub max_angle_deg: f64,
+    /// The same for the most alike keyframe (see `nearest_view_keyframe`).
+    pub median_view_distance_m: f64,
+    pub median_view_angle_deg: f64,
+    pub p90_view_angle_deg: f64,
     /// Frames per motion kind.
     pub motions: BTreeMap<String, usize>,
 }
@@ -85,6 +89,11 @@ pub struct QueryEntry {
     pub distance_m: f64,
     /// Rotation angle between the query and that keyframe.
     pub angle_deg: f64,
+    /// The keyframe nearest in a combined measure (metres + radians, 1 m per rad): the one
+    /// that sees most alike; with its distance and angle.
+    pub nearest_view_keyframe: String,
+    pub view_distance_m: f64,
+    pub view_angle_deg: f64,
 }
 
 /// Rotation angle between two poses, degrees.
@@ -104,6 +113,25 @@ pub fn nearest_keyframe(q: &Pose, keyframes: &[Pose]) -> (usize, f64, f64) {
         }
     }
     (best, best_d, angle_deg(q, &keyframes[best]))
+}
+
+/// Index of the keyframe minimising distance (m) + angle (rad), its distance and angle.
+pub fn nearest_view(q: &Pose, keyframes: &[Pose]) -> (usize, f64, f64) {
+    let c = q.translation.vector;
+    let (mut best, mut best_score) = (0usize, f64::INFINITY);
+    for (i, k) in keyframes.iter().enumerate() {
+        let d = (k.translation.vector - c).norm();
+        if d > best_score {
+            continue; // the angle term cannot make it better
+        }
+        let score = d + q.rotation.angle_to(&k.rotation);
+        if score < best_score {
+            best = i;
+            best_score = score;
+        }
+    }
+    let k = &keyframes[best];
+    (best, (k.translation.vector - c).norm(), angle_deg(q, k))
 }
 
 fn percentile(v: &[f64], p: f64) -> f64 {
@@ -142,6 +170,8 @@ fn serde_json_like_name(kind: Kind) -> String {
 pub fn query_stats(entries: &[QueryEntry]) -> QueryStats {
     let d: Vec<f64> = entries.iter().map(|e| e.distance_m).collect();
     let a: Vec<f64> = entries.iter().map(|e| e.angle_deg).collect();
+    let vd: Vec<f64> = entries.iter().map(|e| e.view_distance_m).collect();
+    let va: Vec<f64> = entries.iter().map(|e| e.view_angle_deg).collect();
     let mut motions = BTreeMap::new();
     for e in entries {
         let name = toml::Value::try_from(e.motion).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default();
@@ -154,6 +184,9 @@ pub fn query_stats(entries: &[QueryEntry]) -> QueryStats {
         median_angle_deg: percentile(&a, 0.5),
         p90_angle_deg: percentile(&a, 0.9),
         max_angle_deg: percentile(&a, 1.0),
+        median_view_distance_m: percentile(&vd, 0.5),
+        median_view_angle_deg: percentile(&va, 0.5),
+        p90_view_angle_deg: percentile(&va, 0.9),
         motions,
     }
 }
@@ -174,5 +207,10 @@ mod tests {
         assert_eq!(i, 1);
         assert!((d - (0.04f64 + 0.09).sqrt()).abs() < 1e-12);
         assert!((a - 0.5f64.to_degrees()).abs() < 1e-9);
+        // By view, the aligned keyframe at the origin wins over the rotated nearer one.
+        let q = Pose::from_parts(Translation3::new(1.2, 0.0, 0.0), UnitQuaternion::identity());
+        let (i, d, a) = nearest_view(&q, &k);
+        assert_eq!(i, 0);
+        assert!((d - 1.2).abs() < 1e-12 && a.abs() < 1e-9);
     }
 }

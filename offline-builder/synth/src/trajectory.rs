@@ -232,11 +232,16 @@ pub fn query_run(world: &World, graph: &AisleGraph, blocks: &[Block], cfg: &Quer
         let (ux, uy) = ((b[0] - a[0]) / len, (b[1] - a[1]) / len);
         let (nx, ny) = (-uy, ux);
         let cut = (0.3 * len).min(1.0);
+        // Drive a 2-4 m stretch of the aisle, so that a short run still sees many manoeuvres.
+        let span = len - 2.0 * cut;
+        let lane_len = span.min(rng.random_range(2.0..4.0));
+        let s0 = cut + rng.random_range(0.0..=(span - lane_len).max(0.0));
+        let s1 = s0 + lane_len;
         // Pick the lane: the largest feasible lateral offset up to the drawn one.
         let want = rng.random_range(cfg.offset_m[0]..=cfg.offset_m[1]);
         let side = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
         let lane = |o: f64| {
-            ([a[0] + ux * cut + nx * o, a[1] + uy * cut + ny * o], [b[0] - ux * cut + nx * o, b[1] - uy * cut + ny * o])
+            ([a[0] + ux * s0 + nx * o, a[1] + uy * s0 + ny * o], [a[0] + ux * s1 + nx * o, a[1] + uy * s1 + ny * o])
         };
         let mut offset = None;
         'search: for s in [side, -side] {
@@ -288,7 +293,6 @@ pub fn query_run(world: &World, graph: &AisleGraph, blocks: &[Block], cfg: &Quer
                     amp -= 0.1;
                 }
                 let amp = amp.max(0.0);
-                let lane_len = len - 2.0 * cut;
                 let cycles = (lane_len / 4.0).max(0.5);
                 pb.turn(lane_dir, cfg.turn_rate_dps, None);
                 let weave = move |s: f64| amp * (cycles * std::f64::consts::TAU * s).sin();
@@ -301,7 +305,7 @@ pub fn query_run(world: &World, graph: &AisleGraph, blocks: &[Block], cfg: &Quer
         }
         // At the end of some lanes: a turn on the spot, or a diagonal across an open area.
         let r: f64 = rng.random();
-        if r < 0.25 {
+        if r < 0.2 {
             let by = rng.random_range(90.0..300.0f64).to_radians() * if rng.random_bool(0.5) { 1.0 } else { -1.0 };
             pb.turn(0.0, cfg.turn_rate_dps, Some(by));
         } else if r < 0.6 {
@@ -404,6 +408,10 @@ mod tests {
         }
         assert!(q.iter().any(|s| s.motion == Motion::TurnOnSpot));
         assert!(q.iter().any(|s| matches!(s.motion, Motion::OffsetLane | Motion::Crab | Motion::Weave)));
+        let mut kinds: Vec<Motion> = q.iter().map(|s| s.motion).collect();
+        kinds.sort_by_key(|m| *m as u8);
+        kinds.dedup();
+        assert!(kinds.len() >= 4, "only {kinds:?} in the ci query run");
     }
 
     #[test]
