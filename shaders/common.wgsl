@@ -11,7 +11,7 @@ struct View {
     intr: vec4<f32>,      // fx, fy, cx, cy
     params: vec4<f32>,    // width, height, low-pass (px^2), Mip-Splatting compensation (0 / 1)
     dims: vec4<u32>,      // width, height, tiles x, tiles y
-    counts: vec4<u32>,    // Gaussians, SH coefficients per channel, intersection capacity, 0
+    counts: vec4<u32>,    // Gaussians, SH coefficients per channel, 0, u32 words of f16 SH per Gaussian
 }
 
 struct Splat {

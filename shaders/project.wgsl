@@ -5,11 +5,14 @@ struct Gauss {
     pos: vec4<f32>,    // xyz, w = opacity logit
     rot: vec4<f32>,    // quaternion w, x, y, z
     scale: vec4<f32>,  // log-scale xyz
+    dc: vec4<f32>,     // SH degree-0 coefficient, rgb
 }
 
 @group(0) @binding(0) var<uniform> view: View;
 @group(0) @binding(1) var<storage, read> gauss: array<Gauss>;
-@group(0) @binding(2) var<storage, read> sh: array<f32>;
+// Non-DC SH as f16 pairs: Gaussian i owns words [i * counts.w, (i + 1) * counts.w), halves in
+// (coefficient, channel) order.
+@group(0) @binding(2) var<storage, read> sh: array<u32>;
 @group(0) @binding(3) var<storage, read_write> splats: array<Splat>;
 @group(0) @binding(4) var<storage, read_write> depth_keys: array<u32>;
 @group(0) @binding(5) var<storage, read_write> depth_vals: array<u32>;
@@ -18,9 +21,17 @@ struct Gauss {
 const SH_C0: f32 = 0.2820948;
 const SH_C1: f32 = 0.48860252;
 
+fn sh_half(i: u32, h: u32) -> f32 {
+    let pair = unpack2x16float(sh[i * view.counts.w + h / 2u]);
+    return select(pair.x, pair.y, (h & 1u) == 1u);
+}
+
 fn sh_coeff(i: u32, j: u32) -> vec3<f32> {
-    let o = (i * view.counts.y + j) * 3u;
-    return vec3<f32>(sh[o], sh[o + 1u], sh[o + 2u]);
+    if (j == 0u) {
+        return gauss[i].dc.xyz;
+    }
+    let h = (j - 1u) * 3u;
+    return vec3<f32>(sh_half(i, h), sh_half(i, h + 1u), sh_half(i, h + 2u));
 }
 
 fn eval_sh(i: u32, d: vec3<f32>) -> vec3<f32> {

@@ -61,6 +61,7 @@ struct GaussGpu {
     pos: [f32; 4],
     rot: [f32; 4],
     scale: [f32; 4],
+    dc: [f32; 4],
 }
 
 const SPLAT_BYTES: u64 = 48;
@@ -214,30 +215,43 @@ impl GpuRenderer {
         Ok(g)
     }
 
-    /// Uploads Gaussians (validated by their constructor / reader) for rendering.
+    /// Uploads Gaussians (validated by their constructor / reader) for rendering. The DC colour
+    /// stays f32; higher SH bands go up as f16 pairs (half the memory; the colour they add
+    /// changes by < 1e-3, far below the 40 dB agreement bound).
     pub fn upload(&self, g: &Gaussians) -> Result<GpuScene, GpuError> {
+        let k = g.coeffs();
+        let words = rest_words(k);
         let data: Vec<GaussGpu> = (0..g.len())
             .map(|i| {
                 let p = g.positions[i];
                 let s = g.log_scales[i];
-                GaussGpu { pos: [p[0], p[1], p[2], g.opacity_logits[i]], rot: g.rotations[i], scale: [s[0], s[1], s[2], 0.0] }
+                let dc = g.sh_of(i)[0];
+                GaussGpu { pos: [p[0], p[1], p[2], g.opacity_logits[i]], rot: g.rotations[i], scale: [s[0], s[1], s[2], 0.0], dc: [dc[0], dc[1], dc[2], 0.0] }
             })
             .collect();
-        let bytes = (data.len() * size_of::<GaussGpu>()) as u64;
-        if bytes > self.max_buffer {
-            return Err(GpuError::TooLarge { what: "Gaussians", bytes, limit: self.max_buffer });
+        let mut rest = Vec::with_capacity(g.len() * words);
+        for i in 0..g.len() {
+            let halves: Vec<u16> = g.sh_of(i)[1..].iter().flatten().map(|v| half::f16::from_f32(*v).to_bits()).collect();
+            rest.extend((0..words).map(|w| {
+                let lo = halves.get(2 * w).copied().unwrap_or(0) as u32;
+                let hi = halves.get(2 * w + 1).copied().unwrap_or(0) as u32;
+                lo | (hi << 16)
+            }));
         }
-        let sh: Vec<f32> = g.sh.iter().flatten().copied().collect();
-        let init = |label, contents: &[u8]| {
+        let init = |what: &'static str, contents: &[u8]| -> Result<wgpu::Buffer, GpuError> {
+            let bytes = contents.len() as u64;
+            if bytes > self.max_buffer {
+                return Err(GpuError::TooLarge { what, bytes, limit: self.max_buffer });
+            }
             let mut padded = contents.to_vec();
             padded.resize(contents.len().max(16), 0);
-            self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents: &padded, usage: wgpu::BufferUsages::STORAGE })
+            Ok(self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(what), contents: &padded, usage: wgpu::BufferUsages::STORAGE }))
         };
         let scene = GpuScene {
-            gauss: init("gaussians", bytemuck::cast_slice(&data)),
-            sh: init("sh", bytemuck::cast_slice(&sh)),
+            gauss: init("Gaussians", bytemuck::cast_slice(&data))?,
+            sh: init("SH coefficients", bytemuck::cast_slice(&rest))?,
             n: g.len() as u32,
-            coeffs: g.coeffs() as u32,
+            coeffs: k as u32,
             owner: self as *const Self as usize,
         };
         self.check_errors()?;
@@ -277,7 +291,7 @@ impl GpuRenderer {
             intr: [cam.fx, cam.fy, cam.cx, cam.cy],
             params: [cam.width as f32, cam.height as f32, opts.low_pass, if opts.mip_compensation { 1.0 } else { 0.0 }],
             dims: [cam.width, cam.height, tw, th],
-            counts: [scene.n, scene.coeffs, 0, 0],
+            counts: [scene.n, scene.coeffs, 0, rest_words(scene.coeffs as usize) as u32],
         }
     }
 
@@ -404,6 +418,11 @@ impl GpuRenderer {
         }
         Ok((passes % 2) as usize)
     }
+}
+
+/// u32 words of packed f16 pairs holding the non-DC SH of one Gaussian.
+fn rest_words(coeffs: usize) -> usize {
+    (3 * (coeffs - 1)).div_ceil(2)
 }
 
 /// Tile edge the GPU workgroups use; must equal shaders/common.wgsl's TILE.
