@@ -7,7 +7,7 @@ use ort::value::Tensor;
 use crate::dkd::{self, DkdOptions};
 use crate::error::{FeaturesError, Result, ort_err};
 use crate::image::RgbImage;
-use crate::locate;
+use crate::store::{CacheStore, ModelStore};
 use crate::runtime::{self, SessionOptions};
 
 /// The ALIKED variants plumb provisions.
@@ -275,14 +275,24 @@ const LEVELS: [&str; 4] = ["x1", "x2", "x3", "x4"];
 impl Aliked {
     /// Opens the provisioned graphs of `opts.model`.
     pub fn new(opts: AlikedOptions) -> Result<Self> {
+        Self::from_store(opts, &CacheStore)
+    }
+
+    /// The graphs an extractor of `model` needs, by store name.
+    pub fn graph_names(model: &str) -> Vec<String> {
+        ["dense", "sddh_offsets", "sddh_descriptors"].iter().map(|p| format!("{model}.{p}.onnx")).collect()
+    }
+
+    /// Opens the graphs of `opts.model` from `store`.
+    pub fn from_store(opts: AlikedOptions, store: &dyn ModelStore) -> Result<Self> {
         if !MODELS.contains(&opts.model.as_str()) {
             return Err(FeaturesError::UnknownModel(opts.model.clone()));
         }
         runtime::init()?;
-        let open = |part: &str| runtime::session(&locate::model_file(&format!("{}.{part}.onnx", opts.model))?, opts.session);
-        let dense = open("dense")?;
-        let offsets = open("sddh_offsets")?;
-        let descriptors = open("sddh_descriptors")?;
+        let names = Self::graph_names(&opts.model);
+        let dense = store.session(&names[0], opts.session)?;
+        let offsets = store.session(&names[1], opts.session)?;
+        let descriptors = store.session(&names[2], opts.session)?;
         Ok(Self { opts, dense, offsets, descriptors })
     }
 
@@ -431,12 +441,20 @@ pub struct BackboneFeatures {
 
 impl AlikedBackbone {
     pub fn new(model: &str, session: SessionOptions) -> Result<Self> {
+        Self::from_store(model, session, &CacheStore)
+    }
+
+    /// The graph name of `model`'s backbone in a [`ModelStore`].
+    pub fn graph_name(model: &str) -> String {
+        format!("{model}.backbone.onnx")
+    }
+
+    pub fn from_store(model: &str, session: SessionOptions, store: &dyn ModelStore) -> Result<Self> {
         if !MODELS.contains(&model) {
             return Err(FeaturesError::UnknownModel(model.to_string()));
         }
         runtime::init()?;
-        let session = runtime::session(&locate::model_file(&format!("{model}.backbone.onnx"))?, session)?;
-        Ok(Self { session })
+        Ok(Self { session: store.session(&Self::graph_name(model), session)? })
     }
 
     pub fn run(&mut self, img: &RgbImage) -> Result<BackboneFeatures> {

@@ -6,6 +6,7 @@
 //! - [`nn`]: mutual nearest-neighbour matching with a ratio test.
 //! - [`runtime`] / [`locate`]: ONNX Runtime loaded from the plumb cache (`load-dynamic`), the
 //!   exported models found there; scripts/setup.sh provisions both.
+//! - [`store`]: graphs from that cache or from memory (a map bundle's model sections).
 
 pub mod aliked;
 pub mod dkd;
@@ -15,6 +16,7 @@ pub mod lightglue;
 pub mod locate;
 pub mod nn;
 pub mod runtime;
+pub mod store;
 
 pub use aliked::{Aliked, AlikedBackbone, AlikedOptions, DenseMaps, Features};
 pub use error::{FeaturesError, Result};
@@ -22,3 +24,4 @@ pub use image::RgbImage;
 pub use lightglue::{LightGlue, LightGlueOptions, MatchInput, Matches};
 pub use nn::{NnOptions, match_nn};
 pub use runtime::SessionOptions;
+pub use store::{CacheStore, MemoryStore, ModelStore};

@@ -6,8 +6,8 @@ use ort::session::Session;
 use ort::value::Tensor;
 
 use crate::error::{FeaturesError, Result, ort_err};
-use crate::locate;
 use crate::runtime::{self, SessionOptions};
+use crate::store::{CacheStore, ModelStore};
 
 const DIM: usize = 256;
 const HEAD_DIM: usize = 64;
@@ -111,13 +111,26 @@ pub struct LightGlue {
 impl LightGlue {
     /// Opens the provisioned LightGlue graphs.
     pub fn new(opts: LightGlueOptions) -> Result<Self> {
+        Self::from_store(opts, &CacheStore)
+    }
+
+    /// The graphs a matcher with `n_layers` layers needs, by store name.
+    pub fn graph_names(n_layers: usize) -> Vec<String> {
+        let mut names = vec!["lightglue-aliked/encode.onnx".to_string()];
+        for i in 0..n_layers {
+            names.push(format!("lightglue-aliked/layer_{i}.onnx"));
+            names.push(format!("lightglue-aliked/assign_{i}.onnx"));
+        }
+        names
+    }
+
+    /// Opens the LightGlue graphs from `store`.
+    pub fn from_store(opts: LightGlueOptions, store: &dyn ModelStore) -> Result<Self> {
         if !(1..=9).contains(&opts.n_layers) {
             return Err(FeaturesError::InvalidInput(format!("n_layers must be 1..=9, got {}", opts.n_layers)));
         }
         runtime::init()?;
-        let open = |name: String| -> Result<Session> {
-            runtime::session(&locate::model_file(&format!("lightglue-aliked/{name}.onnx"))?, opts.session)
-        };
+        let open = |name: String| -> Result<Session> { store.session(&format!("lightglue-aliked/{name}.onnx"), opts.session) };
         let encode = open("encode".into())?;
         let layers = (0..opts.n_layers).map(|i| open(format!("layer_{i}"))).collect::<Result<Vec<_>>>()?;
         let assign = (0..opts.n_layers).map(|i| open(format!("assign_{i}"))).collect::<Result<Vec<_>>>()?;

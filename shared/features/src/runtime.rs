@@ -42,6 +42,19 @@ impl Default for SessionOptions {
     }
 }
 
+fn builder(env: &Environment, what: &str, opts: SessionOptions) -> Result<ort::session::builder::SessionBuilder> {
+    Session::builder(env)
+        .map_err(ort_err(what))?
+        .with_optimization_level(GraphOptimizationLevel::Level3)
+        .map_err(ort_err(what))?
+        .with_intra_threads(opts.intra_threads.max(1))
+        .map_err(ort_err(what))?
+        .with_inter_threads(1)
+        .map_err(ort_err(what))?
+        .with_intra_op_spinning(opts.spin_wait)
+        .map_err(ort_err(what))
+}
+
 /// Opens `path` as an ONNX Runtime session (CPU provider, all graph optimisations).
 pub fn session(path: &Path, opts: SessionOptions) -> Result<Session> {
     let env = init()?;
@@ -49,16 +62,12 @@ pub fn session(path: &Path, opts: SessionOptions) -> Result<Session> {
         return Err(FeaturesError::ModelMissing(path.to_path_buf()));
     }
     let what = format!("loading {}", path.display());
-    Session::builder(env)
-        .map_err(ort_err(what.clone()))?
-        .with_optimization_level(GraphOptimizationLevel::Level3)
-        .map_err(ort_err(what.clone()))?
-        .with_intra_threads(opts.intra_threads.max(1))
-        .map_err(ort_err(what.clone()))?
-        .with_inter_threads(1)
-        .map_err(ort_err(what.clone()))?
-        .with_intra_op_spinning(opts.spin_wait)
-        .map_err(ort_err(what.clone()))?
-        .commit_from_file(path)
-        .map_err(ort_err(what))
+    builder(env, &what, opts)?.commit_from_file(path).map_err(ort_err(what))
+}
+
+/// Opens an ONNX graph held in memory (`name` is for error messages).
+pub fn session_from_memory(name: &str, bytes: &[u8], opts: SessionOptions) -> Result<Session> {
+    let env = init()?;
+    let what = format!("loading {name} from memory");
+    builder(env, &what, opts)?.commit_from_memory(bytes).map_err(ort_err(what))
 }

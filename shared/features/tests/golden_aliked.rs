@@ -117,3 +117,17 @@ fn other_variants_run_and_bad_images_are_rejected() {
     let flat = RgbImage { width: 64, height: 64, data: vec![0.5; 3 * 64 * 64] };
     assert!(a.extract(&flat).is_ok());
 }
+
+#[test]
+fn graphs_from_memory_give_the_same_features() {
+    use plumb_features::MemoryStore;
+    let img = RgbImage::open(&image_path("frame-000175.color.png")).unwrap().resized(320, 240).unwrap();
+    let store = MemoryStore::from_cache(&Aliked::graph_names("aliked-n16")).unwrap();
+    let a = Aliked::from_store(AlikedOptions::default(), &store).unwrap().extract(&img).unwrap();
+    let b = Aliked::new(AlikedOptions::default()).unwrap().extract(&img).unwrap();
+    assert_eq!(a.keypoints, b.keypoints);
+    assert_eq!(a.descriptors, b.descriptors);
+    let empty = MemoryStore::default();
+    let err = Aliked::from_store(AlikedOptions::default(), &empty).err().unwrap();
+    assert!(err.to_string().contains("aliked-n16.dense.onnx"), "{err}");
+}

@@ -89,6 +89,8 @@ fn process_cpu_ms() -> f64 {
 
 fn main() -> Res<()> {
     let args = parse()?;
+    // Other work on the machine inflates wall-clock times; the load average says how much.
+    let load_start = std::fs::read_to_string("/proc/loadavg").unwrap_or_default().trim().to_string();
     let session = SessionOptions { intra_threads: args.threads, spin_wait: args.spin };
     let img = RgbImage::open(&args.image)?;
     let img2 = RgbImage::open(&args.image2)?;
@@ -103,6 +105,14 @@ fn main() -> Res<()> {
         aliked_rows.push(json!({"model": "aliked-n16", "width": w, "height": h, "keypoints": f.len(),
             "extract": stats, "dense_graph_with_copy_out": dense}));
     }
+    // The Rust part between the graphs: keypoint detection on a 480x270 score map.
+    let small = img.resized(480, 270)?;
+    let maps = aliked.dense_maps(&small)?;
+    let (dkd_stats, n_dkd) = time(args.iters, || {
+        Ok(plumb_features::dkd::detect(&maps.score_map, 480, 270, &aliked.options().detection).scores.len())
+    })?;
+    eprintln!("dkd 480x270: {n_dkd} keypoints, p50 {:.2} ms", dkd_stats["p50_ms"].as_f64().unwrap_or(0.0));
+
     let mut backbone = AlikedBackbone::new("aliked-n16", session)?;
     let bb_img = img.resized(480, 288)?;
     let (bb, _) = time(args.iters, || Ok(backbone.run(&bb_img)?.s8.len()))?;
@@ -130,9 +140,12 @@ fn main() -> Res<()> {
         "intra_op_threads": args.threads,
         "inter_op_threads": 1,
         "available_cpus": std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0),
+        "loadavg_at_start": load_start,
+        "loadavg_at_end": std::fs::read_to_string("/proc/loadavg").unwrap_or_default().trim(),
         "images": [args.image.display().to_string(), args.image2.display().to_string()],
         "aliked": aliked_rows,
         "aliked_backbone_480x288": bb,
+        "dkd_480x270": dkd_stats,
         "lightglue": lg_rows,
         "mutual_nn": nn_rows,
     });
