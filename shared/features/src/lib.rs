@@ -17,6 +17,7 @@ pub mod locate;
 pub mod nn;
 pub mod runtime;
 pub mod store;
+pub mod traits;
 
 pub use aliked::{Aliked, AlikedBackbone, AlikedOptions, DenseMaps, Features};
 pub use error::{FeaturesError, Result};
@@ -25,3 +26,4 @@ pub use lightglue::{LightGlue, LightGlueOptions, MatchInput, Matches};
 pub use nn::{NnOptions, match_nn};
 pub use runtime::SessionOptions;
 pub use store::{CacheStore, MemoryStore, ModelStore};
+pub use traits::{LocalFeatureExtractor, LocalMatcher, NnMatcher};
