@@ -1,6 +1,7 @@
 //! plumb-build: the workstation pipeline that turns SLAM keyframes and a 3DGS map into one
 //! deployable map bundle. One module per subcommand under `cmd/`.
 
+mod build;
 mod cmd;
 
 use std::process::ExitCode;
@@ -21,6 +22,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Build a map bundle from keyframes (and a 3DGS PLY): renders, ALIKED, 3D points, retrieval, models.
+    Build(cmd::build::Args),
     /// List a bundle's sections, sizes, counts and metadata.
     Inspect(cmd::inspect::Args),
     /// Write a small example bundle (one keyframe, two renders) to try inspect and verify on.
@@ -38,6 +41,7 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Build(args) => cmd::build::run(args),
         Command::Inspect(args) => cmd::inspect::run(args),
         Command::ExampleBundle(args) => cmd::example_bundle::run(args),
         Command::Synth(args) => cmd::synth::run(args),

@@ -1,0 +1,307 @@
+//! `plumb-build build`: keyframes (+ a 3DGS PLY) to one bundle. One module per stage:
+//!
+//! 0. [`input`]: dataset, poses, depth, PLY header checked before any work.
+//! 1. [`gaussians`]: PLY or RGB-D initialisation.
+//! 2. [`views`] keyframes: ALIKED on the photos, [`lift`]ed by sensor or rendered depth.
+//! 3. [`views`] renders: N sampled poses per keyframe, rendered, checked, ALIKED + rendered depth.
+//! 4. [`global`]: VLAD vocabulary + PCA from the site, a global descriptor per view.
+//! 5. [`write`]: the bundle with compact encodings and their measured cost.
+//!
+//! Every stage's result lives in the [`cache`] under a key of everything it depends on.
+
+pub mod cache;
+pub mod config;
+pub mod gaussians;
+pub mod global;
+pub mod input;
+pub mod lift;
+pub mod view_file;
+pub mod views;
+pub mod write;
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::Context;
+use indicatif::{ProgressBar, ProgressStyle};
+use plumb_bundle::{Bundle, Metadata, view_kind};
+use serde::Serialize;
+
+pub use config::BuildConfig;
+use lift::LiftStats;
+
+/// Whether a stage ran, came from the cache, or finished what an interrupted run started.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StageOutcome {
+    Computed,
+    Cached,
+    Resumed,
+}
+
+/// Progress lines and bars on stderr (bars only on a terminal).
+pub struct Log {
+    pub quiet: bool,
+}
+
+impl Log {
+    pub fn line(&self, s: impl AsRef<str>) {
+        if !self.quiet {
+            eprintln!("plumb-build: {}", s.as_ref());
+        }
+    }
+    pub fn bar(&self, len: u64, what: &str) -> ProgressBar {
+        if self.quiet {
+            return ProgressBar::hidden();
+        }
+        let b = ProgressBar::new(len);
+        b.set_style(
+            ProgressStyle::with_template("{msg:40} [{bar:30}] {pos}/{len} {elapsed_precise} eta {eta}")
+                .expect("valid template")
+                .progress_chars("=> "),
+        );
+        b.set_message(what.to_string());
+        b
+    }
+}
+
+/// What to build from.
+pub struct BuildArgs {
+    pub dataset: PathBuf,
+    pub gaussians: Option<PathBuf>,
+    pub out: PathBuf,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct StageTime {
+    pub stage: &'static str,
+    pub seconds: f64,
+    pub outcome: StageOutcome,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SectionSize {
+    pub kind: String,
+    pub name: String,
+    pub count: u64,
+    pub bytes: u64,
+}
+
+/// The build's summary: printed at the end and stored in the bundle's metadata (`build`).
+#[derive(Debug, Clone, Serialize)]
+pub struct BuildReport {
+    pub out: PathBuf,
+    pub renderer: Option<String>,
+    pub gaussians: usize,
+    pub gaussians_source: &'static str,
+    pub keyframes: usize,
+    pub render_candidates: usize,
+    pub renders_accepted: usize,
+    pub renders_rejected_inside_geometry: usize,
+    pub renders_rejected_low_coverage: usize,
+    pub renders_rejected_few_keypoints: usize,
+    pub keyframe_lifting: LiftStats,
+    pub render_lifting: LiftStats,
+    pub keypoints: u64,
+    pub global_dim: usize,
+    pub encoding_cost: write::EncodingCost,
+    pub stages: Vec<StageTime>,
+    pub total_seconds: f64,
+    pub bundle_bytes: u64,
+    pub bytes_per_view: f64,
+    /// Views, keypoints, local and global descriptors per view (no models, no Gaussians).
+    pub view_data_bytes_per_view: f64,
+    pub sections: Vec<SectionSize>,
+    pub cache_dir: PathBuf,
+}
+
+/// Removes temporaries of earlier, killed writes of `out` (their process is gone).
+fn remove_stale_temporaries(out: &Path) {
+    let (Some(dir), Some(name)) = (out.parent(), out.file_name().and_then(|n| n.to_str())) else { return };
+    let dir = if dir.as_os_str().is_empty() { Path::new(".") } else { dir };
+    let prefix = format!(".{name}.tmp-");
+    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    for e in entries.flatten() {
+        let file = e.file_name();
+        let Some(pid) = file.to_str().and_then(|f| f.strip_prefix(&prefix)) else { continue };
+        if pid.parse::<u32>().is_ok_and(|p| !Path::new(&format!("/proc/{p}")).exists()) {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
+}
+
+pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<BuildReport> {
+    let t_all = Instant::now();
+    let mut stages = Vec::new();
+    let mut timed = |stage: &'static str, t: Instant, outcome: StageOutcome| {
+        let seconds = t.elapsed().as_secs_f64();
+        log.line(format!("{stage}: {seconds:.2} s ({outcome:?})"));
+        stages.push(StageTime { stage, seconds, outcome });
+    };
+    cfg.check()?;
+    let out_dir = match args.out.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    anyhow::ensure!(out_dir.is_dir(), "{}: output folder does not exist", out_dir.display());
+    anyhow::ensure!(!args.out.is_dir(), "{}: is a folder, expected a bundle file path", args.out.display());
+    remove_stale_temporaries(&args.out);
+
+    let t = Instant::now();
+    let inputs = input::check(&args.dataset, args.gaussians.as_deref(), log)?;
+    // Models are needed at the end; a missing one should fail now, not after rendering.
+    write::model_files(cfg)?;
+    timed("check inputs", t, StageOutcome::Computed);
+    let cache = cache::Cache::open(cfg.cache.dir.as_deref(), cfg.cache.enabled)?;
+
+    let t = Instant::now();
+    let map = gaussians::run(&inputs, cfg, &cache, log)?;
+    timed("gaussians", t, map.outcome);
+    let g = &map.gaussians;
+    let mut tools = views::Tools::new(g, cfg, log);
+
+    let t = Instant::now();
+    let kf = views::keyframes(&inputs, map.key, &mut tools, cfg, &cache, log)?;
+    timed("keyframes", t, kf.outcome);
+
+    let t = Instant::now();
+    let (rs, samples, rejection) = views::renders(&inputs, map.key, &mut tools, cfg, &cache, log)?;
+    timed("renders", t, rs.outcome);
+    log.line(format!(
+        "renders: {} of {} accepted ({} inside geometry, {} low coverage, {} too few 3D keypoints)",
+        rejection.accepted, rejection.candidates, rejection.inside_geometry, rejection.low_coverage, rejection.few_keypoints
+    ));
+
+    let t = Instant::now();
+    let all_files: Vec<PathBuf> = kf.files.iter().chain(&rs.files).cloned().collect();
+    let global = global::run(&all_files, &[kf.key, rs.key], cfg, &cache, log)?;
+    timed("retrieval", t, global.outcome);
+
+    let frames = inputs.dataset.frames();
+    let mut entries: Vec<write::ViewEntry> = frames
+        .iter()
+        .zip(&kf.files)
+        .map(|(f, file)| write::ViewEntry { file: file.clone(), kind: view_kind::KEYFRAME, name: f.name.clone(), source_keyframe: 0 })
+        .collect();
+    for (s, file) in samples.iter().zip(&rs.files) {
+        entries.push(write::ViewEntry {
+            file: file.clone(),
+            kind: view_kind::RENDER,
+            name: format!("{}-r{:03}", frames[s.keyframe].name, s.index),
+            source_keyframe: s.keyframe as u32,
+        });
+    }
+
+    let (kf_lift, _) = views::total_stats(&kf.files)?;
+    let (render_lift, _) = views::total_stats(&rs.files)?;
+    let site = if cfg.site.is_empty() {
+        args.out.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "site".into())
+    } else {
+        cfg.site.clone()
+    };
+    let mut meta = Metadata::new(site, env!("CARGO_PKG_VERSION"));
+    meta.build_config = serde_json::to_value(cfg)?;
+    meta.extra.insert(
+        "inputs".into(),
+        serde_json::json!({
+            "dataset": args.dataset.display().to_string(),
+            "gaussians": args.gaussians.as_ref().map(|p| p.display().to_string()),
+            "inputs_hash": inputs.key.hex(),
+        }),
+    );
+
+    let t = Instant::now();
+    let cost_renderer = tools.renderer()?;
+    // The renderer's description is known now (it may have been opened for the cost check only).
+    let renderer_name = cost_renderer.describe();
+    let first_pose = inputs.poses[0];
+    let mut partial = serde_json::json!({
+        "renderer": renderer_name,
+        "render_candidates": rejection.candidates,
+        "renders_accepted": rejection.accepted,
+        "renders_rejected_inside_geometry": rejection.inside_geometry,
+        "renders_rejected_low_coverage": rejection.low_coverage,
+        "renders_rejected_few_keypoints": rejection.few_keypoints,
+        "keyframe_lifting": kf_lift,
+        "render_lifting": render_lift,
+        "gaussians": g.len(),
+        "gaussians_source": map.source,
+    });
+    partial["stages_so_far"] = serde_json::to_value(&stages)?;
+    meta.extra.insert("build".into(), partial);
+    let camera = *inputs.dataset.color_camera();
+    let cost = write::write_bundle(&args.out, &mut meta, &camera, &entries, &global, g, Some((cost_renderer, first_pose)), cfg)
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    let t_write = t.elapsed().as_secs_f64();
+    log.line(format!("write bundle: {t_write:.2} s"));
+    stages.push(StageTime { stage: "write bundle", seconds: t_write, outcome: StageOutcome::Computed });
+
+    let bundle = Bundle::open(&args.out)?;
+    let summary = bundle.summary();
+    let sections: Vec<SectionSize> =
+        summary.sections.iter().map(|s| SectionSize { kind: s.kind.clone(), name: s.name.clone(), count: s.count, bytes: s.bytes }).collect();
+    let view_bytes: u64 = summary
+        .sections
+        .iter()
+        .filter(|s| ["reference_views", "keypoints", "local_descriptors", "global_descriptors"].contains(&s.kind.as_str()))
+        .map(|s| s.bytes)
+        .sum();
+    let n_views = entries.len().max(1) as f64;
+    Ok(BuildReport {
+        out: args.out.clone(),
+        renderer: tools.renderer_used(),
+        gaussians: g.len(),
+        gaussians_source: map.source,
+        keyframes: frames.len(),
+        render_candidates: rejection.candidates,
+        renders_accepted: rejection.accepted,
+        renders_rejected_inside_geometry: rejection.inside_geometry,
+        renders_rejected_low_coverage: rejection.low_coverage,
+        renders_rejected_few_keypoints: rejection.few_keypoints,
+        keyframe_lifting: kf_lift,
+        render_lifting: render_lift,
+        keypoints: kf_lift.kept() + render_lift.kept(),
+        global_dim: global.model.output_dim(),
+        encoding_cost: cost,
+        stages,
+        total_seconds: t_all.elapsed().as_secs_f64(),
+        bundle_bytes: summary.file_bytes,
+        bytes_per_view: summary.file_bytes as f64 / n_views,
+        view_data_bytes_per_view: view_bytes as f64 / n_views,
+        sections,
+        cache_dir: cache.root().to_path_buf(),
+    })
+}
+
+impl BuildReport {
+    /// The end-of-build summary table.
+    pub fn table(&self) -> String {
+        use std::fmt::Write;
+        let mut s = String::new();
+        let mb = |b: f64| b / (1024.0 * 1024.0);
+        let _ = writeln!(s, "bundle      {} ({:.2} MiB, {:.1} KiB per reference view, {:.1} KiB of view data per view)", self.out.display(), mb(self.bundle_bytes as f64), self.bytes_per_view / 1024.0, self.view_data_bytes_per_view / 1024.0);
+        let _ = writeln!(s, "renderer    {}", self.renderer.as_deref().unwrap_or("none needed (all views cached)"));
+        let _ = writeln!(s, "gaussians   {} ({})", self.gaussians, self.gaussians_source);
+        let _ = writeln!(
+            s,
+            "views       {} keyframes + {} renders ({} candidates; rejected: {} inside geometry, {} low coverage, {} too few 3D keypoints)",
+            self.keyframes, self.renders_accepted, self.render_candidates, self.renders_rejected_inside_geometry, self.renders_rejected_low_coverage, self.renders_rejected_few_keypoints
+        );
+        for (what, l) in [("keyframes", &self.keyframe_lifting), ("renders", &self.render_lifting)] {
+            let _ = writeln!(s, "keypoints   {what}: {} detected, {} kept ({} sensor depth, {} rendered depth; {} sensor/render disagreements), dropped {} no depth, {} edge", l.detected, l.kept(), l.from_sensor, l.from_render, l.sensor_disagrees, l.dropped_no_depth, l.dropped_edge);
+        }
+        let c = &self.encoding_cost;
+        let _ = writeln!(s, "encodings   local {}: cosine mean {:.6} min {:.6}; global {} (dim {}): cosine {:.6}, top-1 agreement {:.4} (f16 {:.4}, int8 {:.4})", c.local_encoding, c.local_mean_cosine, c.local_min_cosine, c.global_encoding, self.global_dim, c.global_mean_cosine, c.global_top1_agreement, c.global_top1_agreement_f16, c.global_top1_agreement_int8);
+        let _ = writeln!(s, "            gaussians SH {} {:.1} B each, max position error {:.2e} m, PSNR {:.1} dB vs f32", c.gaussians_sh_degree, c.gaussians_bytes_per_gaussian, c.gaussians_max_position_error_m, c.gaussians_psnr_db);
+        let _ = writeln!(s, "stages");
+        for st in &self.stages {
+            let _ = writeln!(s, "  {:14} {:9.2} s  {:?}", st.stage, st.seconds, st.outcome);
+        }
+        let _ = writeln!(s, "  {:14} {:9.2} s", "total", self.total_seconds);
+        let _ = writeln!(s, "sections");
+        for sec in &self.sections {
+            let _ = writeln!(s, "  {:20} {:26} {:>10} x  {:>12} B", sec.kind, sec.name, sec.count, sec.bytes);
+        }
+        s
+    }
+}

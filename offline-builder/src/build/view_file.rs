@@ -1,0 +1,110 @@
+//! One reference view's result in the build cache: its pose, its lifted keypoints and their
+//! f32 descriptors, or the reason a render was rejected. Little-endian, bytemuck records.
+
+use std::path::Path;
+
+use anyhow::Context;
+use bytemuck::{Pod, Zeroable};
+use plumb_bundle::KeypointRecord;
+use plumb_geometry::Pose;
+
+use super::lift::LiftStats;
+
+const MAGIC: [u8; 4] = *b"PBV1";
+
+/// Status codes.
+pub const ACCEPTED: u32 = 0;
+pub const INSIDE_GEOMETRY: u32 = 1;
+pub const LOW_COVERAGE: u32 = 2;
+/// Rendered fine, but too few keypoints got a trustworthy 3D point.
+pub const FEW_KEYPOINTS: u32 = 3;
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct Header {
+    magic: [u8; 4],
+    status: u32,
+    count: u32,
+    dim: u32,
+    /// tx ty tz qx qy qz qw
+    pose: [f64; 7],
+    stats: [u64; 6],
+}
+
+/// A view as cached.
+#[derive(Debug, Clone)]
+pub struct ViewData {
+    pub status: u32,
+    pub pose: Pose,
+    pub keypoints: Vec<KeypointRecord>,
+    /// Row-major, `dim` per keypoint.
+    pub descriptors: Vec<f32>,
+    pub dim: usize,
+    pub stats: LiftStats,
+}
+
+fn pose_to(p: &Pose) -> [f64; 7] {
+    let t = p.translation.vector;
+    let q = p.rotation.quaternion();
+    [t.x, t.y, t.z, q.i, q.j, q.k, q.w]
+}
+
+fn pose_from(a: &[f64; 7]) -> Pose {
+    let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(a[6], a[3], a[4], a[5]));
+    Pose::from_parts(nalgebra::Translation3::new(a[0], a[1], a[2]), q)
+}
+
+impl ViewData {
+    pub fn rejected(status: u32, pose: Pose) -> Self {
+        Self { status, pose, keypoints: Vec::new(), descriptors: Vec::new(), dim: 0, stats: LiftStats::default() }
+    }
+
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let s = &self.stats;
+        let h = Header {
+            magic: MAGIC,
+            status: self.status,
+            count: self.keypoints.len() as u32,
+            dim: self.dim as u32,
+            pose: pose_to(&self.pose),
+            stats: [s.detected, s.from_sensor, s.from_render, s.sensor_disagrees, s.dropped_no_depth, s.dropped_edge],
+        };
+        let mut out = bytemuck::bytes_of(&h).to_vec();
+        out.extend_from_slice(bytemuck::cast_slice(&self.keypoints));
+        out.extend_from_slice(bytemuck::cast_slice(&self.descriptors));
+        out
+    }
+
+    pub fn read(path: &Path) -> anyhow::Result<Self> {
+        let bytes = std::fs::read(path).with_context(|| format!("{}", path.display()))?;
+        Self::from_bytes(&bytes).with_context(|| format!("{}: damaged build-cache file (delete it to rebuild)", path.display()))
+    }
+
+    pub fn from_bytes(bytes: &[u8]) -> anyhow::Result<Self> {
+        let hs = size_of::<Header>();
+        anyhow::ensure!(bytes.len() >= hs, "too short");
+        let h: Header = bytemuck::pod_read_unaligned(&bytes[..hs]);
+        anyhow::ensure!(h.magic == MAGIC, "wrong magic");
+        let (n, dim) = (h.count as usize, h.dim as usize);
+        let kb = n * size_of::<KeypointRecord>();
+        anyhow::ensure!(bytes.len() == hs + kb + n * dim * 4, "length does not match its counts");
+        let keypoints = bytes[hs..hs + kb].chunks_exact(size_of::<KeypointRecord>()).map(bytemuck::pod_read_unaligned).collect();
+        let descriptors = bytes[hs + kb..].chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        let s = h.stats;
+        Ok(Self {
+            status: h.status,
+            pose: pose_from(&h.pose),
+            keypoints,
+            descriptors,
+            dim,
+            stats: LiftStats {
+                detected: s[0],
+                from_sensor: s[1],
+                from_render: s[2],
+                sensor_disagrees: s[3],
+                dropped_no_depth: s[4],
+                dropped_edge: s[5],
+            },
+        })
+    }
+}

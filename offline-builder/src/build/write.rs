@@ -1,0 +1,215 @@
+//! Stage 5: the bundle, with compact encodings, and what each encoding costs in accuracy.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use bytemuck::Zeroable;
+use plumb_bundle::{BundleWriter, CameraRecord, Metadata, NONE_U32, SectionKind, ViewRecord, view_kind};
+use plumb_gaussians::{Gaussians, decode_compact, encode_compact};
+use plumb_retrieval::{Encoding, decode_rows, encode_rows, top_k};
+use serde::Serialize;
+
+use super::config::BuildConfig;
+use super::global::GlobalIndex;
+use super::view_file::ViewData;
+use super::views::Renderer;
+
+/// One reference view to write: its cache file, kind and origin.
+pub struct ViewEntry {
+    pub file: PathBuf,
+    pub kind: u32,
+    pub name: String,
+    /// For renders: the keyframe's view id.
+    pub source_keyframe: u32,
+}
+
+/// Accuracy cost of the compact encodings.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct EncodingCost {
+    pub local_encoding: String,
+    pub local_mean_cosine: f64,
+    pub local_min_cosine: f64,
+    pub global_encoding: String,
+    pub global_mean_cosine: f64,
+    /// Leave-one-out top-1 over the reference views: fraction whose best other view is the same
+    /// with encoded rows as with f32 rows.
+    pub global_top1_agreement: f64,
+    pub global_top1_agreement_int8: f64,
+    pub global_top1_agreement_f16: f64,
+    pub gaussians_sh_degree: u8,
+    pub gaussians_bytes_per_gaussian: f64,
+    pub gaussians_max_position_error_m: f64,
+    /// PSNR of a render of the compact map against the f32 map at the first keyframe.
+    pub gaussians_psnr_db: f64,
+}
+
+/// Leave-one-out top-1 agreement of `enc` rows with f32 rows.
+fn top1_agreement(desc: &[f32], dim: usize, enc: Encoding) -> anyhow::Result<f64> {
+    let n = desc.len() / dim;
+    if n < 2 {
+        return Ok(1.0);
+    }
+    let exact = encode_rows(desc, Encoding::F32);
+    let coded = encode_rows(desc, enc);
+    let mut same = 0usize;
+    for i in 0..n {
+        let q = &desc[i * dim..(i + 1) * dim];
+        let best_other = |db: &[u8], e| -> anyhow::Result<usize> {
+            let hits = top_k(db, e, q, 2)?;
+            Ok(hits.iter().find(|h| h.index != i).map(|h| h.index).unwrap_or(usize::MAX))
+        };
+        same += (best_other(&exact, Encoding::F32)? == best_other(&coded, enc)?) as usize;
+    }
+    Ok(same as f64 / n as f64)
+}
+
+fn cosine(a: &[f32], b: &[f32]) -> f64 {
+    let dot: f64 = a.iter().zip(b).map(|(x, y)| (*x as f64) * (*y as f64)).sum();
+    let na: f64 = a.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt();
+    let nb: f64 = b.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt();
+    if na == 0.0 || nb == 0.0 { 1.0 } else { dot / (na * nb) }
+}
+
+/// Model files (name in the bundle, path) to embed.
+pub fn model_files(cfg: &BuildConfig) -> anyhow::Result<Vec<(String, PathBuf)>> {
+    let m = &cfg.features.model;
+    let mut out = Vec::new();
+    for (part, short) in [("dense", "dense"), ("sddh_offsets", "offsets"), ("sddh_descriptors", "descriptors")] {
+        out.push((format!("{m}/{short}"), plumb_features::locate::model_file(&format!("{m}.{part}.onnx"))?));
+    }
+    if cfg.encoding.include_lightglue {
+        out.push(("lightglue/encode".into(), plumb_features::locate::model_file("lightglue-aliked/encode.onnx")?));
+        for l in 0..9 {
+            for part in ["layer", "assign"] {
+                out.push((format!("lightglue/{part}_{l}"), plumb_features::locate::model_file(&format!("lightglue-aliked/{part}_{l}.onnx"))?));
+            }
+        }
+    }
+    Ok(out)
+}
+
+#[allow(clippy::too_many_arguments)]
+pub fn write_bundle(
+    out: &Path,
+    meta: &mut Metadata,
+    camera: &plumb_geometry::Camera,
+    views: &[ViewEntry],
+    global: &GlobalIndex,
+    g: &Gaussians,
+    renderer_for_cost: Option<(&Renderer, plumb_geometry::Pose)>,
+    cfg: &BuildConfig,
+) -> anyhow::Result<EncodingCost> {
+    let enc = &cfg.encoding;
+    let mut cost = EncodingCost { local_encoding: enc.local_descriptors.label().into(), global_encoding: enc.global_descriptors.label().into(), ..Default::default() };
+
+    // Views and keypoint ranges (headers only need counts; read each file once here).
+    let mut records = Vec::with_capacity(views.len());
+    let mut first = 0u64;
+    let mut dim = 0usize;
+    for (id, v) in views.iter().enumerate() {
+        let data = ViewData::read(&v.file)?;
+        dim = dim.max(data.dim);
+        let mut r = ViewRecord::zeroed();
+        r.id = id as u32;
+        r.kind = v.kind;
+        r.camera_id = 0;
+        r.source_keyframe = if v.kind == view_kind::KEYFRAME { NONE_U32 } else { v.source_keyframe };
+        r.set_pose(&data.pose);
+        r.first_keypoint = first;
+        r.keypoint_count = data.keypoints.len() as u32;
+        r.set_name(&v.name);
+        first += data.keypoints.len() as u64;
+        records.push(r);
+    }
+
+    // Gaussians: compact encoding and its cost.
+    let sh = enc.gaussians_sh_degree.min(g.sh_degree);
+    let compact = encode_compact(g, sh);
+    let decoded = decode_compact(&compact)?;
+    cost.gaussians_sh_degree = sh;
+    cost.gaussians_bytes_per_gaussian = compact.byte_len() as f64 / g.len().max(1) as f64;
+    cost.gaussians_max_position_error_m = g
+        .positions
+        .iter()
+        .zip(&decoded.positions)
+        .map(|(a, b)| (0..3).map(|i| (a[i] as f64 - b[i] as f64).abs()).fold(0.0, f64::max))
+        .fold(0.0, f64::max);
+    if let Some((r, pose)) = renderer_for_cost {
+        let cam = plumb_render::RenderCamera::from_camera(camera, &pose)?;
+        let a = r.render(g, &[cam], &cfg.render.options)?.remove(0);
+        // The GPU path renders only its uploaded scene; the compact map goes through the CPU path there too.
+        let b = match r {
+            Renderer::Cpu => r.render(&decoded, &[cam], &cfg.render.options)?.remove(0),
+            Renderer::Gpu { .. } => plumb_render::render_cpu(&decoded, &cam, &cfg.render.options),
+        };
+        let a = match r {
+            Renderer::Cpu => a,
+            Renderer::Gpu { .. } => plumb_render::render_cpu(g, &cam, &cfg.render.options),
+        };
+        cost.gaussians_psnr_db = plumb_render::psnr(&b, &a);
+    }
+
+    // Global descriptors: encoding costs.
+    let gd = global.model.output_dim();
+    let coded = decode_rows(&encode_rows(&global.descriptors, enc.global_descriptors), enc.global_descriptors)?;
+    cost.global_mean_cosine =
+        global.descriptors.chunks_exact(gd).zip(coded.chunks_exact(gd)).map(|(a, b)| cosine(a, b)).sum::<f64>() / views.len().max(1) as f64;
+    cost.global_top1_agreement = top1_agreement(&global.descriptors, gd, enc.global_descriptors)?;
+    cost.global_top1_agreement_f16 = top1_agreement(&global.descriptors, gd, Encoding::F16)?;
+    cost.global_top1_agreement_int8 = top1_agreement(&global.descriptors, gd, Encoding::I8)?;
+
+    let mut w = BundleWriter::create(out)?;
+    // Local-descriptor cosines are known only after streaming them; they go into the metadata,
+    // which is therefore written last among the sections (readers find sections by kind).
+    w.add_records(SectionKind::Cameras, "cameras", &[CameraRecord::from_camera(0, camera)])?;
+    w.add_records(SectionKind::ReferenceViews, "views", &records)?;
+    {
+        let mut s = w.begin_section(SectionKind::Keypoints, "keypoints", size_of::<plumb_bundle::KeypointRecord>() as u32)?;
+        for v in views {
+            let data = ViewData::read(&v.file)?;
+            s.write_all(bytemuck::cast_slice(&data.keypoints)).context("writing keypoints")?;
+        }
+        s.finish()?;
+    }
+    {
+        let lenc = enc.local_descriptors;
+        let name = format!("{}:{}", cfg.features.model, lenc.label());
+        let mut s = w.begin_section(SectionKind::LocalDescriptors, &name, (dim.max(1) * lenc.bytes_per_value()) as u32)?;
+        let (mut sum, mut min, mut n) = (0.0f64, 1.0f64, 0u64);
+        for v in views {
+            let data = ViewData::read(&v.file)?;
+            let bytes = encode_rows(&data.descriptors, lenc);
+            let back = decode_rows(&bytes, lenc)?;
+            for (a, b) in data.descriptors.chunks_exact(dim.max(1)).zip(back.chunks_exact(dim.max(1))) {
+                let c = cosine(a, b);
+                sum += c;
+                min = min.min(c);
+                n += 1;
+            }
+            s.write_all(&bytes).context("writing local descriptors")?;
+        }
+        s.finish()?;
+        cost.local_mean_cosine = if n > 0 { sum / n as f64 } else { 1.0 };
+        cost.local_min_cosine = min;
+    }
+    w.add_section(
+        SectionKind::GlobalDescriptors,
+        &format!("vlad:{}", enc.global_descriptors.label()),
+        (gd * enc.global_descriptors.bytes_per_value()) as u32,
+        views.len() as u64,
+        &encode_rows(&global.descriptors, enc.global_descriptors),
+    )?;
+    let model = global.model.to_bytes();
+    w.add_section(SectionKind::RetrievalModel, "vlad", 1, model.len() as u64, &model)?;
+    let gbytes = compact.to_bytes();
+    w.add_section(SectionKind::Gaussians, &format!("pgc1-sh{sh}"), 1, gbytes.len() as u64, &gbytes)?;
+    for (name, path) in model_files(cfg)? {
+        let bytes = std::fs::read(&path).with_context(|| format!("{}", path.display()))?;
+        w.add_section(SectionKind::NeuralModel, &name, 1, bytes.len() as u64, &bytes)?;
+    }
+    meta.extra.insert("encoding_cost".into(), serde_json::to_value(&cost)?);
+    w.add_metadata(meta)?;
+    w.finish()?;
+    Ok(cost)
+}

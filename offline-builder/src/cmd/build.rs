@@ -1,0 +1,50 @@
+//! `plumb-build build`: keyframes (+ Gaussians) to one deployable bundle (see `crate::build`).
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+
+use crate::build::{BuildArgs, BuildConfig, Log};
+
+/// Arguments of `plumb-build build`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Dataset folder (7-Scenes layout) with the keyframes: colour, poses, optional depth.
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// A trained 3DGS PLY; without it the Gaussians are initialised from the dataset's RGB-D.
+    #[arg(long)]
+    pub gaussians: Option<PathBuf>,
+    /// Novel views sampled per keyframe (overrides novel_views.per_keyframe; 0 = keyframes only).
+    #[arg(long)]
+    pub renders_per_keyframe: Option<usize>,
+    /// Build configuration (TOML, defaults in configs/builder.toml); only differences need be given.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// The bundle to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write the build summary as JSON here.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// No progress output, only the summary.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let mut cfg = match &args.config {
+        Some(p) => BuildConfig::load(p)?,
+        None => BuildConfig::default(),
+    };
+    if let Some(n) = args.renders_per_keyframe {
+        cfg.novel_views.per_keyframe = n;
+    }
+    let log = Log { quiet: args.quiet };
+    let report = crate::build::run(&BuildArgs { dataset: args.dataset, gaussians: args.gaussians, out: args.out }, &cfg, &log)?;
+    print!("{}", report.table());
+    if let Some(p) = &args.report {
+        std::fs::write(p, serde_json::to_string_pretty(&report)?).with_context(|| format!("{}", p.display()))?;
+    }
+    Ok(())
+}

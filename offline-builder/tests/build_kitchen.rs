@@ -1,0 +1,176 @@
+//! `plumb-build build` on a real RGB-D subset (6 kitchen50 frames): keyframes only, then with
+//! renders, then a late-stage change; the bundles open, verify, have consistent counts, and
+//! every keypoint's 3D point reprojects onto it. An interrupted build leaves no bundle and
+//! resumes from the cache.
+
+mod build_common;
+
+use std::path::Path;
+
+use build_common::*;
+use plumb_bundle::{Bundle, KeypointRecord, SectionKind, view_kind};
+
+const FRAMES: [u32; 6] = [150, 158, 166, 174, 182, 190];
+
+fn report(path: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
+}
+
+fn stage_outcome(r: &serde_json::Value, stage: &str) -> String {
+    r["stages"].as_array().unwrap().iter().find(|s| s["stage"] == stage).unwrap()["outcome"].as_str().unwrap().to_string()
+}
+
+/// Opens, verifies and checks a bundle; returns (keyframes, renders).
+fn check_bundle(path: &Path, keyframes: usize) -> (usize, usize) {
+    let b = Bundle::open(path).unwrap();
+    b.verify().unwrap();
+    let cams = b.cameras().unwrap();
+    assert_eq!(cams.len(), 1);
+    let cam = cams[0].to_camera();
+    assert_eq!((cam.width, cam.height), (640, 480));
+    let views = b.views().unwrap();
+    let kps = b.keypoints().unwrap();
+    let kf = views.iter().filter(|v| v.kind == view_kind::KEYFRAME).count();
+    let renders = views.iter().filter(|v| v.kind == view_kind::RENDER).count();
+    assert_eq!(kf, keyframes);
+    assert_eq!(kf + renders, views.len());
+    // Keypoints are grouped by view, in order, covering the section exactly.
+    let mut next = 0u64;
+    for v in views {
+        assert_eq!(v.first_keypoint, next, "view {}", v.id);
+        next += v.keypoint_count as u64;
+        if v.kind == view_kind::RENDER {
+            assert!((v.source_keyframe as usize) < kf, "render {} names keyframe {}", v.id, v.source_keyframe);
+        }
+        assert!(v.keypoint_count > 20, "view {} ({}) kept only {} keypoints", v.id, v.name_str(), v.keypoint_count);
+    }
+    assert_eq!(next, kps.len() as u64);
+    // Every 3D point lies in front of its view and projects onto its keypoint.
+    let mut sensor = 0;
+    for v in views {
+        let pose = v.pose();
+        for k in &kps[v.first_keypoint as usize..(v.first_keypoint + v.keypoint_count as u64) as usize] {
+            let pc = pose.inverse() * nalgebra::Point3::new(k.point[0] as f64, k.point[1] as f64, k.point[2] as f64);
+            assert!(pc.z > 0.1 && pc.z < 10.0, "view {}: depth {}", v.id, pc.z);
+            let u = cam.pinhole.fx * pc.x / pc.z + cam.pinhole.cx;
+            let w = cam.pinhole.fy * pc.y / pc.z + cam.pinhole.cy;
+            let err = ((u - k.x as f64).powi(2) + (w - k.y as f64).powi(2)).sqrt();
+            assert!(err < 0.02, "view {}: point reprojects {err} px from its keypoint", v.id);
+            if k.flags & KeypointRecord::FROM_SENSOR_DEPTH != 0 {
+                assert_eq!(v.kind, view_kind::KEYFRAME, "only keyframes have sensor depth");
+                sensor += 1;
+            }
+        }
+    }
+    assert!(sensor > kps.len() / 4, "kitchen50 keyframes have depth: {sensor} of {} points from it", kps.len());
+    let local = b.section(SectionKind::LocalDescriptors).unwrap();
+    assert_eq!(local.element_count(), kps.len() as u64);
+    let global = b.section(SectionKind::GlobalDescriptors).unwrap();
+    assert_eq!(global.element_count(), views.len() as u64);
+    assert!(b.section(SectionKind::RetrievalModel).is_some());
+    assert!(b.section(SectionKind::Gaussians).is_some());
+    assert!(b.section_named(SectionKind::NeuralModel, "aliked-n16/dense").is_some());
+    (kf, renders)
+}
+
+#[test]
+fn builds_resumes_and_reuses_early_stages() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = kitchen_subset(tmp.path(), &FRAMES);
+    let cfg = fast_config(tmp.path(), "fast", "");
+    let ds_s = ds.to_str().unwrap();
+    let cfg_s = cfg.to_str().unwrap();
+    let out = tmp.path().join("site.plumb");
+    let out_s = out.to_str().unwrap();
+    let rep = tmp.path().join("report.json");
+    let rep_s = rep.to_str().unwrap();
+
+    // (a) keyframes only.
+    let o = plumb_build(&["build", "--dataset", ds_s, "--renders-per-keyframe", "0", "--config", cfg_s, "--out", out_s, "--report", rep_s]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("stages") && text.contains("sections") && text.contains("per reference view"), "{text}");
+    assert_eq!(check_bundle(&out, 6), (6, 0));
+    let b = Bundle::open(&out).unwrap();
+    let meta = b.metadata().unwrap();
+    assert_eq!(meta.build_config["novel_views"]["per_keyframe"], 0);
+    assert_eq!(meta.build_config["retrieval"]["pca"]["dimension"], 32);
+    assert_eq!(meta.build_config["render"]["batch"], 4, "defaults the file did not name are recorded too");
+    let global = b.section(SectionKind::GlobalDescriptors).unwrap();
+    assert_eq!((global.name(), global.element_size()), ("vlad:f16", 64));
+    drop(b);
+
+    // (b) with renders: the Gaussians and keyframes come from the cache.
+    let o = plumb_build(&["build", "--dataset", ds_s, "--renders-per-keyframe", "2", "--config", cfg_s, "--out", out_s, "--report", rep_s]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r = report(&rep);
+    assert_eq!(stage_outcome(&r, "gaussians"), "cached");
+    assert_eq!(stage_outcome(&r, "keyframes"), "cached");
+    assert_eq!(stage_outcome(&r, "renders"), "computed");
+    let candidates = r["render_candidates"].as_u64().unwrap();
+    let accepted = r["renders_accepted"].as_u64().unwrap();
+    assert_eq!(candidates, 12);
+    assert_eq!(
+        accepted
+            + r["renders_rejected_inside_geometry"].as_u64().unwrap()
+            + r["renders_rejected_low_coverage"].as_u64().unwrap()
+            + r["renders_rejected_few_keypoints"].as_u64().unwrap(),
+        candidates
+    );
+    assert!(accepted >= 1, "no render of 12 accepted: {r}");
+    assert_eq!(check_bundle(&out, 6), (6, accepted as usize));
+
+    // A late-stage change (local descriptor encoding) redoes only the bundle writing.
+    let cfg_i8 = fast_config(tmp.path(), "int8", "local_descriptors = \"i8\"");
+    let o = plumb_build(&["build", "--dataset", ds_s, "--renders-per-keyframe", "2", "--config", cfg_i8.to_str().unwrap(), "--out", out_s, "--report", rep_s]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r = report(&rep);
+    for stage in ["gaussians", "keyframes", "renders", "retrieval"] {
+        assert_eq!(stage_outcome(&r, stage), "cached", "{stage}");
+    }
+    let cos = r["encoding_cost"]["local_mean_cosine"].as_f64().unwrap();
+    assert!(cos > 0.99 && cos < 1.0, "int8 local descriptors: mean cosine {cos}");
+    let b = Bundle::open(&out).unwrap();
+    let local = b.section(SectionKind::LocalDescriptors).unwrap();
+    assert_eq!((local.name(), local.element_size()), ("aliked-n16:i8", 128));
+    drop(b);
+
+    // An interrupted build leaves no bundle at the target, and the next run resumes.
+    let out2 = tmp.path().join("interrupted.plumb");
+    let cache = tmp.path().join("cache");
+    let render_dirs = |c: &Path| -> Vec<std::path::PathBuf> {
+        std::fs::read_dir(c).unwrap().flatten().map(|e| e.path()).filter(|p| p.file_name().unwrap().to_string_lossy().starts_with("renders-")).collect()
+    };
+    let before = render_dirs(&cache);
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_plumb-build"))
+        .args(["build", "--dataset", ds_s, "--renders-per-keyframe", "3", "--config", cfg_s, "--out", out2.to_str().unwrap(), "--quiet"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let views_in = |d: &Path| std::fs::read_dir(d).map(|r| r.flatten().filter(|f| f.path().extension().is_some_and(|x| x == "view")).count()).unwrap_or(0);
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(300);
+    let mut killed = false;
+    while std::time::Instant::now() < deadline {
+        if child.try_wait().unwrap().is_some() {
+            break;
+        }
+        // The new renders stage (per_keyframe = 3) has finished its first view.
+        let started = render_dirs(&cache).iter().any(|d| !before.contains(d) && (1..18).contains(&views_in(d)));
+        if started {
+            child.kill().unwrap();
+            child.wait().unwrap();
+            killed = true;
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    assert!(killed, "the build finished or stalled before it could be interrupted");
+    assert!(!out2.exists(), "an interrupted build left a bundle at the target path");
+    let o = plumb_build(&["build", "--dataset", ds_s, "--renders-per-keyframe", "3", "--config", cfg_s, "--out", out2.to_str().unwrap(), "--report", rep_s]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r = report(&rep);
+    assert_eq!(stage_outcome(&r, "renders"), "resumed");
+    assert_eq!(r["render_candidates"], 18);
+    check_bundle(&out2, 6);
+}
