@@ -36,25 +36,32 @@ pub struct Detections {
     pub scores: Vec<f32>,
 }
 
-/// (2r+1)-window max filter with -inf padding, separable.
+/// (2r+1)-window max filter with -inf padding, separable; written as element-wise maxima
+/// of shifted rows so the compiler vectorises it.
 fn max_filter(x: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
-    let mut rows = vec![f32::NEG_INFINITY; w * h];
+    // Horizontal: rows[y][i] = max(x[y][i-r ..= i+r]) (clipped at the borders).
+    let mut rows = x.to_vec();
     for y in 0..h {
         let line = &x[y * w..(y + 1) * w];
-        for xi in 0..w {
-            let (a, b) = (xi.saturating_sub(r), (xi + r).min(w - 1));
-            rows[y * w + xi] = line[a..=b].iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let out = &mut rows[y * w..(y + 1) * w];
+        for k in 1..=r.min(w - 1) {
+            for (o, v) in out[..w - k].iter_mut().zip(&line[k..]) {
+                *o = o.max(*v);
+            }
+            for (o, v) in out[k..].iter_mut().zip(&line[..w - k]) {
+                *o = o.max(*v);
+            }
         }
     }
+    // Vertical: the same over rows.
     let mut out = vec![f32::NEG_INFINITY; w * h];
     for y in 0..h {
         let (a, b) = (y.saturating_sub(r), (y + r).min(h - 1));
-        for xi in 0..w {
-            let mut m = f32::NEG_INFINITY;
-            for yy in a..=b {
-                m = m.max(rows[yy * w + xi]);
+        let dst = &mut out[y * w..(y + 1) * w];
+        for yy in a..=b {
+            for (o, v) in dst.iter_mut().zip(&rows[yy * w..(yy + 1) * w]) {
+                *o = o.max(*v);
             }
-            out[y * w + xi] = m;
         }
     }
     out
@@ -215,6 +222,24 @@ mod tests {
         assert_eq!(d.normalized.len(), 2);
         assert!(d.scores[0] > d.scores[1]);
         assert!((d.scores[0] - 0.7).abs() < 1e-5, "border peak must be suppressed");
+    }
+
+    #[test]
+    fn max_filter_matches_the_naive_window_max() {
+        let (w, h, r) = (13usize, 7usize, 2usize);
+        let x: Vec<f32> = (0..w * h).map(|i| ((i * 7919) % 101) as f32).collect();
+        let fast = max_filter(&x, w, h, r);
+        for y in 0..h {
+            for xi in 0..w {
+                let mut m = f32::NEG_INFINITY;
+                for yy in y.saturating_sub(r)..=(y + r).min(h - 1) {
+                    for xx in xi.saturating_sub(r)..=(xi + r).min(w - 1) {
+                        m = m.max(x[yy * w + xx]);
+                    }
+                }
+                assert_eq!(fast[y * w + xi], m, "at ({xi}, {y})");
+            }
+        }
     }
 
     #[test]
