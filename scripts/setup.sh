@@ -53,6 +53,9 @@ if [ ! -f "$weights_dir/.complete" ]; then
   done
   (cd "$weights_dir" && sha256sum -c --quiet - <<'SUMS'
 5be8704840ed662d9d8c561bf7279c222092674e7eb05fd0feab94899e9d82f2  aliked-n16.pth
+ddf3abbf38e86f6a74540d214e1a9712c54b2d8551abc864542199f2347d7332  aliked-n16rot.pth
+055283fd1624d3ab46a05c3b617b1a79a3f28d1f551737eef2d653e8c8232890  aliked-n32.pth
+56782336919db220144a884e710e2b6af13b3b8f8da15b915a239078ab471085  aliked-t16.pth
 d975e965b105311a6143194852297dff4f02aea5cc2e10cecfed966ca0e22503  aliked_lightglue.pth
 SUMS
   )
