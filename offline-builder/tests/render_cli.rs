@@ -1,5 +1,5 @@
 //! `plumb-build render` writes name.color.png and name.depth.png (uint16 mm) per pose, on the
-//! CPU and (where an adapter exists) on wgpu, with the same pixels.
+//! CPU and on wgpu (`--gpu`; lavapipe in CI), with the same pixels.
 
 use std::process::Command;
 
@@ -51,8 +51,8 @@ fn render_writes_colour_and_depth_per_pose() {
     let image::DynamicImage::ImageLuma16(away) = image::open(dir.path().join("cpu/away.depth.png")).unwrap() else { panic!("depth is not 16-bit") };
     assert!(away.pixels().all(|p| p.0[0] == 0));
 
-    // The default path (wgpu where an adapter exists) gives the same images.
-    let out = render(dir.path(), "auto", &[]);
+    // The wgpu path (lavapipe in CI) gives the same images.
+    let out = render(dir.path(), "auto", &["--gpu"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     for name in ["front.color.png", "front.depth.png"] {
         let a = image::open(dir.path().join("cpu").join(name)).unwrap().into_bytes();

@@ -30,9 +30,13 @@ pub struct Args {
     /// Output folder (created if missing).
     #[arg(long)]
     pub out: PathBuf,
-    /// Render on the CPU even where a wgpu adapter exists.
-    #[arg(long)]
+    /// Render on the CPU even where a GPU exists.
+    #[arg(long, conflicts_with = "gpu")]
     pub cpu: bool,
+    /// Render with wgpu even on a software adapter (lavapipe); fail if there is no adapter.
+    /// By default wgpu is used only on a hardware GPU, the CPU renderer otherwise.
+    #[arg(long)]
+    pub gpu: bool,
     /// Apply the Mip-Splatting opacity compensation.
     #[arg(long)]
     pub mip: bool,
@@ -88,7 +92,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
     let opts = RenderOptions { mip_compensation: args.mip, ..Default::default() };
     let start = Instant::now();
-    let gpu = if args.cpu { None } else { GpuRenderer::new().map_err(|e| eprintln!("plumb-build render: {e}; using the CPU renderer")).ok() };
+    let gpu = match (args.cpu, args.gpu) {
+        (true, _) => None,
+        (false, true) => Some(GpuRenderer::new()?),
+        // Default: a hardware GPU if there is one; lavapipe is slower than the CPU path.
+        (false, false) => GpuRenderer::new().ok().filter(|r| !r.is_software()),
+    };
     let backend = match &gpu {
         Some(r) => {
             let scene = r.upload(&g)?;

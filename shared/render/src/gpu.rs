@@ -175,6 +175,11 @@ impl GpuRenderer {
         format!("{} ({:?})", self.info.name, self.info.device_type)
     }
 
+    /// Whether the adapter is a software rasteriser (lavapipe): there the CPU path is faster.
+    pub fn is_software(&self) -> bool {
+        self.info.device_type == wgpu::DeviceType::Cpu
+    }
+
     fn check_errors(&self) -> Result<(), GpuError> {
         let mut v = self.errors.lock().map_err(|_| GpuError::Wgpu("error sink poisoned".into()))?;
         if v.is_empty() { Ok(()) } else { Err(GpuError::Wgpu(std::mem::take(&mut *v).join("; "))) }
