@@ -115,6 +115,9 @@ pub enum PnpInputError {
     /// A coordinate is NaN or infinite.
     #[error("correspondence {0} has a non-finite coordinate")]
     NonFinite(usize),
+    /// World coordinates so large that their spread overflows.
+    #[error("world coordinates are too large to process")]
+    OutOfRange,
     /// All world points lie on one line (or coincide): the pose is not determined.
     #[error("world points are collinear or coincident")]
     Collinear,
@@ -444,6 +447,11 @@ fn validate(
         let d = x - mean;
         acc + d * d.transpose()
     });
+    // Finite inputs can still overflow here (|x| ~ 1e160); the eigen solver must never see
+    // that.
+    if !scatter.iter().all(|v| v.is_finite()) {
+        return Err(PnpInputError::OutOfRange);
+    }
     let eig = SymmetricEigen::new(scatter).eigenvalues;
     let mut ev = [eig[0], eig[1], eig[2]];
     ev.sort_by(f64::total_cmp);
@@ -758,6 +766,11 @@ mod tests {
             estimate_absolute_pose(&px, &same, &cam, &o),
             Err(PnpInputError::Collinear)
         );
+        let huge: Vec<_> = xw.iter().map(|x| x * 1e200).collect();
+        assert_eq!(
+            estimate_absolute_pose(&px, &huge, &cam, &o),
+            Err(PnpInputError::OutOfRange)
+        );
         let mut badcam = cam;
         badcam.pinhole.fy = -1.0;
         assert!(matches!(
@@ -772,6 +785,29 @@ mod tests {
             estimate_absolute_pose(&px, &xw, &cam, &bad_opts),
             Err(PnpInputError::BadOptions(_))
         ));
+    }
+
+    #[test]
+    fn options_load_from_partial_config() {
+        // A config file names only what it changes; nested sections keep their defaults.
+        let o: AbsolutePoseOptions = serde_json::from_str(
+            r#"{"max_reproj_px": 10.0, "ransac": {"mode": "fixed", "fixed_iterations": 64},
+                "refinement": {"loss": "cauchy"}}"#,
+        )
+        .unwrap();
+        assert_eq!(o.max_reproj_px, 10.0);
+        assert_eq!(o.ransac.mode, RansacMode::Fixed);
+        assert_eq!(o.ransac.fixed_iterations, 64);
+        assert_eq!(o.ransac.success_prob, RansacOptions::default().success_prob);
+        assert_eq!(o.refinement.loss, LossKind::Cauchy);
+        assert_eq!(
+            o.refinement.max_iterations,
+            RefinementOptions::default().max_iterations
+        );
+        assert_eq!(o.local, LocalOptimizationOptions::default());
+        let back: AbsolutePoseOptions =
+            serde_json::from_value(serde_json::to_value(o).unwrap()).unwrap();
+        assert_eq!(back, o);
     }
 
     #[test]

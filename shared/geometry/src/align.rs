@@ -11,7 +11,7 @@ pub enum AlignError {
     LengthMismatch { src: usize, dst: usize },
     #[error("{0} point pairs, at least 3 are needed")]
     TooFewPoints(usize),
-    #[error("a point has a non-finite coordinate")]
+    #[error("a point has a non-finite coordinate, or coordinates so large they overflow")]
     NonFinite,
     #[error("source points are collinear or coincident: the alignment is not unique")]
     Degenerate,
@@ -66,6 +66,10 @@ fn umeyama(
     }
     cov /= n;
     var_s /= n;
+    // Finite inputs can still overflow (|x| ~ 1e160); the SVD must never see that.
+    if !(var_s.is_finite() && cov.iter().all(|v| v.is_finite())) {
+        return Err(AlignError::NonFinite);
+    }
     let svd = cov.svd(true, true);
     let (u, v_t) = (
         svd.u.ok_or(AlignError::Degenerate)?,

@@ -93,6 +93,9 @@ pub fn triangulate(
             a += r.transpose() * r;
         }
     }
+    if !a.iter().all(|v| v.is_finite()) {
+        return Err(TriangulationError::Degenerate);
+    }
     let eig = SymmetricEigen::new(a);
     let k = eig.eigenvalues.imin();
     let hom: Vector4<f64> = eig.eigenvectors.column(k).into_owned();
