@@ -1,0 +1,58 @@
+//! One conformance suite for every LocalMatcher (LightGlue, mutual NN) on real ALIKED
+//! features of kitchen50 frames.
+
+mod common;
+
+use common::*;
+use plumb_features::{
+    Aliked, AlikedOptions, Features, LightGlue, LightGlueOptions, LocalFeatureExtractor, LocalMatcher, MatchInput, NnMatcher,
+    RgbImage,
+};
+
+fn features(ex: &mut dyn LocalFeatureExtractor, frame: &str) -> Features {
+    ex.extract(&RgbImage::open(&image_path(&format!("frame-{frame}.color.png"))).unwrap()).unwrap()
+}
+
+fn check_matcher(name: &str, m: &mut dyn LocalMatcher, a: &Features, b: &Features) {
+    let (ia, ib) = (MatchInput::from(a), MatchInput::from(b));
+    // An image against itself: (almost) every keypoint matches itself.
+    let own = m.match_pair(&ia, &ia).unwrap();
+    let identity = own.matches.iter().filter(|p| p[0] == p[1]).count();
+    assert!(identity as f32 >= 0.9 * a.len() as f32, "{name}: {identity} of {} self-matches", a.len());
+    assert_eq!(identity, own.matches.len(), "{name}: self-matching pairs a point with another");
+
+    // Neighbouring frames: many matches, valid and one-to-one, ascending in A.
+    let ab = m.match_pair(&ia, &ib).unwrap();
+    assert!(ab.matches.len() > 100, "{name}: {} matches", ab.matches.len());
+    assert_eq!(ab.matches.len(), ab.scores.len());
+    assert!(ab.matches.windows(2).all(|w| w[0][0] < w[1][0]), "{name}: ascending in A");
+    let mut used = vec![false; b.len()];
+    for p in &ab.matches {
+        assert!(p[0] < a.len() && p[1] < b.len(), "{name}: index out of range");
+        assert!(!std::mem::replace(&mut used[p[1]], true), "{name}: B point {} matched twice", p[1]);
+    }
+    // Symmetry: B->A finds mostly the same pairs.
+    let ba = m.match_pair(&ib, &ia).unwrap();
+    let common = ba.matches.iter().filter(|p| ab.matches.contains(&[p[1], p[0]])).count();
+    assert!(common as f32 >= 0.8 * ab.matches.len() as f32, "{name}: only {common} of {} symmetric", ab.matches.len());
+
+    // Empty sides give no matches, broken input an error.
+    let none = MatchInput { keypoints: &[], descriptors: &[], width: a.width, height: a.height };
+    assert!(m.match_pair(&ia, &none).unwrap().matches.is_empty());
+    assert!(m.match_pair(&none, &ib).unwrap().matches.is_empty());
+    let short = MatchInput { descriptors: &a.descriptors[..a.descriptors.len() - 1], ..ia };
+    assert!(m.match_pair(&short, &ib).is_err(), "{name}: truncated descriptors accepted");
+}
+
+#[test]
+fn every_matcher_conforms() {
+    let mut aliked = Aliked::new(AlikedOptions::default().with_limits(0.2, Some(512))).unwrap();
+    let a = features(&mut aliked, "000150");
+    let b = features(&mut aliked, "000160");
+    let mut lg = LightGlue::new(LightGlueOptions::default()).unwrap();
+    let mut nn = NnMatcher::default();
+    let matchers: [(&str, &mut dyn LocalMatcher); 2] = [("lightglue", &mut lg), ("nn", &mut nn)];
+    for (name, m) in matchers {
+        check_matcher(name, m, &a, &b);
+    }
+}
