@@ -26,7 +26,7 @@ build: setup
 	$(CARGO) build --workspace --locked --release
 
 test: setup
-	$(CARGO) test --workspace --locked
+	$(CARGO) test --workspace --locked --no-fail-fast
 
 demo: setup
 	@scripts/demo.sh
