@@ -107,7 +107,8 @@ fn key(p: &Vector3<f64>, voxel: f64) -> [i64; 3] {
 
 /// Builds flat-disc Gaussians (SH degree 0) from RGB-D frames.
 pub fn init_from_rgbd(frames: &[RgbdFrame], opts: &InitOptions) -> Result<(Gaussians, InitStats), InitError> {
-    if !(opts.voxel_size > 0.0) || opts.target_count == 0 || opts.pixel_stride == 0 || !(opts.flatness > 0.0) {
+    let positive = |v: f32| v.is_finite() && v > 0.0;
+    if !positive(opts.voxel_size) || opts.target_count == 0 || opts.pixel_stride == 0 || !positive(opts.flatness) {
         return Err(InitError::BadOption("voxel_size, target_count, pixel_stride and flatness must be positive"));
     }
     let mut stats = InitStats { frames: frames.len(), ..Default::default() };

@@ -142,7 +142,7 @@ pub fn read_ply_bytes(bytes: &[u8]) -> Result<Gaussians, PlyError> {
         }
     };
     let names = |prefix: &str, n: usize| (0..n).map(|i| format!("{prefix}{i}")).collect::<Vec<_>>();
-    let pos = ["x", "y", "z"].map(|n| field(n));
+    let pos = ["x", "y", "z"].map(&field);
     let dc = names("f_dc_", 3).iter().map(|n| field(n)).collect::<Result<Vec<_>, _>>()?;
     let opacity = field("opacity")?;
     let scale = names("scale_", 3).iter().map(|n| field(n)).collect::<Result<Vec<_>, _>>()?;
@@ -159,7 +159,7 @@ pub fn read_ply_bytes(bytes: &[u8]) -> Result<Gaussians, PlyError> {
     let rest = names("f_rest_", n_rest).iter().map(|n| field(n)).collect::<Result<Vec<_>, _>>()?;
 
     let data = &bytes[data_start..];
-    let available = if stride == 0 { 0 } else { data.len() / stride };
+    let available = data.len().checked_div(stride).unwrap_or(0);
     if available < count {
         return Err(PlyError::Truncated { expected: count, got: available });
     }

@@ -157,7 +157,7 @@ pub fn judge(check: &ViewCheck, opts: &NovelViewOptions) -> Option<Rejection> {
     if check.near_depth.is_nan() || (check.near_depth as f64) < opts.min_near_depth_m {
         return Some(Rejection::InsideGeometry);
     }
-    if !(check.alpha_coverage as f64 >= opts.min_alpha_coverage) {
+    if check.alpha_coverage.is_nan() || (check.alpha_coverage as f64) < opts.min_alpha_coverage {
         return Some(Rejection::LowCoverage);
     }
     None

@@ -109,10 +109,9 @@ fn render_tile(tx: u32, ty: u32, list: &[(u64, u32)], splats: &[Option<Splat>], 
             }
         }
     }
-    for l in 0..N {
-        let a = 1.0 - t[l];
-        out.alpha[l] = a;
-        out.depth[l] = if a > 0.0 { out.depth[l] / a } else { 0.0 };
+    for ((alpha, depth), t) in out.alpha.iter_mut().zip(out.depth.iter_mut()).zip(t) {
+        *alpha = 1.0 - t;
+        *depth = if *alpha > 0.0 { *depth / *alpha } else { 0.0 };
     }
     out
 }

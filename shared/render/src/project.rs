@@ -54,7 +54,7 @@ pub struct Splat {
 pub fn project_gaussian(g: &Gaussians, i: usize, cam: &RenderCamera, opts: &RenderOptions) -> Option<Splat> {
     let p = g.positions[i];
     let [x, y, z] = cam.to_camera(p);
-    if !(z > opts.near) {
+    if z.is_nan() || z <= opts.near {
         return None;
     }
     // 3D covariance Σ = M Mᵀ, M = R(q) diag(s).
@@ -89,7 +89,7 @@ pub fn project_gaussian(g: &Gaussians, i: usize, cam: &RenderCamera, opts: &Rend
     let c0 = ts[1][0] * t[1][0] + ts[1][1] * t[1][1] + ts[1][2] * t[1][2];
     let (ca, cb, cc) = (a0 + opts.low_pass, b0, c0 + opts.low_pass);
     let det = ca * cc - cb * cb;
-    if !(det > 0.0) {
+    if det.is_nan() || det <= 0.0 {
         return None;
     }
     let mut opacity = sigmoid(g.opacity_logits[i]);

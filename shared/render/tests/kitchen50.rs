@@ -63,10 +63,10 @@ fn init_render_compact_and_novel_views_on_kitchen50() {
         for y in 0..240u32 {
             for x in 0..320u32 {
                 let i = (y * 320 + x) as usize;
-                if let Some(m) = measured.at(2 * x, 2 * y) {
-                    if out.alpha[i] > 0.5 {
-                        rel.push((out.depth[i] - m).abs() / m);
-                    }
+                if let Some(m) = measured.at(2 * x, 2 * y)
+                    && out.alpha[i] > 0.5
+                {
+                    rel.push((out.depth[i] - m).abs() / m);
                 }
             }
         }
