@@ -1,8 +1,8 @@
 //! Times a full generation and prints one JSON line (the measurement behind the README's
 //! numbers; no timing is asserted in tests).
 //!
-//! `cargo run --release -p plumb-synth --example bench_generate -- [ci|hall] [seed] [out_dir]`
-//! Without out_dir a temporary folder is used and removed. RAYON_NUM_THREADS sets the threads.
+//! `cargo run --release -p plumb-synth --example bench_generate -- [ci|hall] [seed] [out_dir|-] [overrides.toml]`
+//! Without out_dir (or with `-`) a temporary folder is used and removed. RAYON_NUM_THREADS sets the threads.
 
 use std::time::Instant;
 
@@ -13,8 +13,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let preset: Preset = args.get(1).map(String::as_str).unwrap_or("ci").parse()?;
     let seed: u64 = args.get(2).map(|s| s.parse()).transpose()?.unwrap_or(1);
     let tmp = tempfile::tempdir()?;
-    let out = args.get(3).map(std::path::PathBuf::from).unwrap_or_else(|| tmp.path().to_path_buf());
-    let cfg = SynthConfig::preset(preset);
+    let out = args.get(3).filter(|a| *a != "-").map(std::path::PathBuf::from).unwrap_or_else(|| tmp.path().to_path_buf());
+    let cfg = match args.get(4) {
+        Some(path) => SynthConfig::with_overrides(preset, &std::fs::read_to_string(path)?)?,
+        None => SynthConfig::preset(preset),
+    };
     let t = Instant::now();
     let s = plumb_synth::generate(&cfg, &GenerateOptions { preset, seed, out, overwrite: true })?;
     let total = t.elapsed().as_secs_f64();

@@ -263,7 +263,7 @@ impl SynthConfig {
                 },
                 camera,
                 render,
-                photometric: PhotometricConfig { motion_blur: true, ..photometric },
+                photometric,
                 depth,
                 mapping,
                 query: QueryConfig { max_frames: 3000, ..query },
@@ -321,7 +321,7 @@ impl SynthConfig {
             return bad("render.aa_samples must be <= 64");
         }
         let p = &self.photometric;
-        if p.gain[0] <= 0.0 || p.gain[1] < p.gain[0] || p.motion_blur_samples == 0 || p.exposure_time_s < 0.0 {
+        if !(p.gain[0] > 0.0 && p.gain[1] >= p.gain[0] && p.gain[1].is_finite()) || p.motion_blur_samples == 0 || !(p.exposure_time_s >= 0.0 && p.exposure_time_s < 1.0) {
             return bad("photometric gain range, blur samples or exposure time invalid");
         }
         let d = &self.depth;
@@ -341,6 +341,24 @@ impl SynthConfig {
         }
         if !(q.offset_m[0] >= 0.0 && q.offset_m[1] >= q.offset_m[0]) {
             return bad("query offset range must be [lo, hi] with 0 <= lo <= hi");
+        }
+        if !(q.heading_offset_deg[0] >= 0.0 && q.heading_offset_deg[1] >= q.heading_offset_deg[0] && q.heading_offset_deg[1] <= 90.0) {
+            return bad("query heading offsets must be [lo, hi] with 0 <= lo <= hi <= 90 deg");
+        }
+        if q.max_frames == 0 || q.max_frames > 1_000_000 {
+            return bad("query.max_frames must be between 1 and 1000000");
+        }
+        if !(q.clearance_m >= 0.0 && q.clearance_m < 1.0) {
+            return bad("query.clearance_m must be in [0, 1) m");
+        }
+        if !(self.render.aa_contrast.is_finite() && self.render.aa_contrast >= 0.0) {
+            return bad("render.aa_contrast must be finite and >= 0");
+        }
+        if !(d.sigma_at_1m.is_finite() && d.sigma_at_1m >= 0.0 && d.low_texture_threshold.is_finite() && d.edge_jump.is_finite() && d.edge_jump > 0.0) {
+            return bad("depth noise parameters must be finite (sigma >= 0, edge_jump > 0)");
+        }
+        if !(p.vignetting.is_finite() && (0.0..1.0).contains(&p.vignetting) && p.read_noise >= 0.0 && p.shot_noise >= 0.0) {
+            return bad("photometric vignetting must be in [0, 1), noise levels >= 0");
         }
         Ok(())
     }
@@ -386,5 +404,8 @@ mod tests {
         assert!(SynthConfig::with_overrides(Preset::Ci, "[camera]\nfocal = 3\n").is_err());
         assert!(SynthConfig::with_overrides(Preset::Ci, "[camera]\ndownscale = 0\n").is_err());
         assert!(SynthConfig::with_overrides(Preset::Ci, "not toml [").is_err());
+        assert!(SynthConfig::with_overrides(Preset::Ci, "[query]\nmax_frames = 0\n").is_err());
+        assert!(SynthConfig::with_overrides(Preset::Ci, "[depth]\nsigma_at_1m = nan\n").is_err());
+        assert!(SynthConfig::with_overrides(Preset::Ci, "[world]\nwidth_m = -3.0\n").is_err());
     }
 }

@@ -198,6 +198,8 @@ struct Grid {
     nx: usize,
     ny: usize,
     objects: Vec<Vec<u32>>,
+    /// Highest object top per cell: rays passing above it skip the cell's objects.
+    top: Vec<f32>,
     marks: Vec<Vec<u32>>,
 }
 
@@ -205,7 +207,7 @@ impl Grid {
     fn new(width: f32, depth: f32, cell: f32) -> Self {
         let nx = (width / cell).ceil().max(1.0) as usize;
         let ny = (depth / cell).ceil().max(1.0) as usize;
-        Grid { cell, nx, ny, objects: vec![Vec::new(); nx * ny], marks: vec![Vec::new(); nx * ny] }
+        Grid { cell, nx, ny, objects: vec![Vec::new(); nx * ny], top: vec![0.0; nx * ny], marks: vec![Vec::new(); nx * ny] }
     }
 
     fn cell_range(&self, min: [f32; 2], max: [f32; 2]) -> (usize, usize, usize, usize) {
@@ -237,7 +239,9 @@ impl World {
         let (x0, x1, y0, y1) = self.grid.cell_range([min.x, min.y], [max.x, max.y]);
         for iy in y0..=y1 {
             for ix in x0..=x1 {
-                self.grid.objects[iy * self.grid.nx + ix].push(id);
+                let c = iy * self.grid.nx + ix;
+                self.grid.objects[c].push(id);
+                self.grid.top[c] = self.grid.top[c].max(max.z);
             }
         }
     }
@@ -307,13 +311,20 @@ impl World {
         let mut t_max_y = if inv_y.is_finite() { (next_bound(iy, step_y) - o.y) * inv_y } else { f32::INFINITY };
         let t_dx = (cell * inv_x).abs();
         let t_dy = (cell * inv_y).abs();
+        let mut t_enter = 0.0f32;
         loop {
-            for &id in &g.objects[iy as usize * g.nx + ix as usize] {
-                if let Some(h) = intersect(&self.objects[id as usize].shape, o, d, best.t) {
-                    best = Hit { surface: Surface::Object(id), ..h };
+            let c = iy as usize * g.nx + ix as usize;
+            let t_exit = t_max_x.min(t_max_y);
+            // Lowest point of the ray inside this cell (the ray is straight, so an end).
+            let z_low = (o.z + d.z * t_enter).min(o.z + d.z * t_exit.min(best.t));
+            if z_low <= g.top[c] {
+                for &id in &g.objects[c] {
+                    if let Some(h) = intersect(&self.objects[id as usize].shape, o, d, best.t) {
+                        best = Hit { surface: Surface::Object(id), ..h };
+                    }
                 }
             }
-            let t_exit = t_max_x.min(t_max_y);
+            t_enter = t_exit;
             if best.t <= t_exit {
                 break;
             }
