@@ -205,8 +205,8 @@ impl LightGlue {
             };
             s0.desc = get("desc0_out")?;
             s1.desc = get("desc1_out")?;
-            // The last trained layer (and a shortened stack's last) has no confidence head use.
-            if i + 1 == n_layers || i + 1 == 9 {
+            // No stopping or pruning after the last layer run (as the reference's last layer).
+            if i + 1 == n_layers {
                 continue;
             }
             let th = confidence_threshold(i, 9);
