@@ -72,3 +72,22 @@ fn lightglue_handles_empty_and_bad_input() {
     let bad = MatchInput { keypoints: &nan, descriptors: &d, width: 640, height: 480 };
     assert!(lg.match_pair(&bad, &one).is_err());
 }
+
+#[test]
+fn a_shorter_fixed_stack_runs_exactly_its_layers() {
+    let ga = golden("aliked-n16_000150.json");
+    let gb = golden("aliked-n16_000160.json");
+    let (ka, da) = (pairs_f32(&ga["keypoints"]), rows_f32(&ga["descriptors"]));
+    let (kb, db) = (pairs_f32(&gb["keypoints"]), rows_f32(&gb["descriptors"]));
+    let ia = MatchInput { keypoints: &ka, descriptors: &da, width: 640, height: 480 };
+    let ib = MatchInput { keypoints: &kb, descriptors: &db, width: 640, height: 480 };
+    let mut lg = LightGlue::new(LightGlueOptions { n_layers: 3, ..LightGlueOptions::non_adaptive() }).unwrap();
+    let m = lg.match_pair(&ia, &ib).unwrap();
+    assert_eq!(m.layers_run, 3);
+    // Fewer layers, still mostly the full model's matches.
+    let full = index_pairs(&golden("lightglue-nonadaptive_000150_000160.json")["matches"]);
+    let common = m.matches.iter().filter(|p| full.contains(p)).count();
+    println!("3 layers: {} matches, {common} shared with the 9-layer reference ({})", m.matches.len(), full.len());
+    assert!(common as f32 >= 0.7 * full.len() as f32);
+    assert!(LightGlue::new(LightGlueOptions { n_layers: 0, ..Default::default() }).is_err());
+}
