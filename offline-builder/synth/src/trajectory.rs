@@ -25,8 +25,10 @@ pub enum Motion {
     Crab,
     /// Weaving across an aisle; the heading follows the curve.
     Weave,
-    /// Diagonally through an intersection or between lanes.
+    /// Diagonally through an intersection or between lanes (more than 20 deg off both aisle axes).
     Diagonal,
+    /// Along an aisle between two manoeuvres.
+    Transit,
     /// Diagonally across an open area.
     OpenAreaDiagonal,
     /// Rotating in place.
@@ -232,11 +234,12 @@ pub fn query_run(world: &World, graph: &AisleGraph, blocks: &[Block], cfg: &Quer
         let (ux, uy) = ((b[0] - a[0]) / len, (b[1] - a[1]) / len);
         let (nx, ny) = (-uy, ux);
         let cut = (0.3 * len).min(1.0);
-        // Drive a 2-4 m stretch of the aisle, so that a short run still sees many manoeuvres.
+        // The lane starts somewhere in the first third of the aisle stretch (joining it
+        // diagonally) and runs to its end.
         let span = len - 2.0 * cut;
-        let lane_len = span.min(rng.random_range(2.0..4.0));
-        let s0 = cut + rng.random_range(0.0..=(span - lane_len).max(0.0));
-        let s1 = s0 + lane_len;
+        let s0 = cut + rng.random_range(0.0..=0.3) * span;
+        let s1 = cut + span;
+        let lane_len = s1 - s0;
         // Pick the lane: the largest feasible lateral offset up to the drawn one.
         let want = rng.random_range(cfg.offset_m[0]..=cfg.offset_m[1]);
         let side = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
@@ -266,13 +269,9 @@ pub fn query_run(world: &World, graph: &AisleGraph, blocks: &[Block], cfg: &Quer
         // Connector from where the robot stands to the lane start: a diagonal crossing.
         let here = [pb.x, pb.y];
         if !segment_free(world, here, p0, clearance) {
-            let dir = (a[1] - pb.y).atan2(a[0] - pb.x);
-            pb.turn(dir, cfg.turn_rate_dps, None);
-            pb.drive(a[0], a[1], cfg.speed_mps, Motion::Diagonal, &|_| 0.0, &|_| 0.0);
+            connect(&mut pb, a, cfg);
         }
-        let dir = (p0[1] - pb.y).atan2(p0[0] - pb.x);
-        pb.turn(dir, cfg.turn_rate_dps, None);
-        pb.drive(p0[0], p0[1], cfg.speed_mps, Motion::Diagonal, &|_| 0.0, &|_| 0.0);
+        connect(&mut pb, p0, cfg);
         // The lane itself.
         let lane_dir = uy.atan2(ux);
         let h_off = rng.random_range(cfg.heading_offset_deg[0]..=cfg.heading_offset_deg[1]).to_radians() * if rng.random_bool(0.5) { 1.0 } else { -1.0 };
@@ -308,7 +307,7 @@ pub fn query_run(world: &World, graph: &AisleGraph, blocks: &[Block], cfg: &Quer
         if r < 0.2 {
             let by = rng.random_range(90.0..300.0f64).to_radians() * if rng.random_bool(0.5) { 1.0 } else { -1.0 };
             pb.turn(0.0, cfg.turn_rate_dps, Some(by));
-        } else if r < 0.6 {
+        } else if r < 0.4 {
             if let Some((c0, c1)) = open_diagonal(world, blocks, [pb.x, pb.y], clearance, &mut rng) {
                 for c in [c0, c1] {
                     if segment_free(world, [pb.x, pb.y], c, clearance) {
@@ -328,6 +327,19 @@ pub fn query_run(world: &World, graph: &AisleGraph, blocks: &[Block], cfg: &Quer
     }
     pb.states.truncate(cfg.max_frames);
     pb.states
+}
+
+/// Turns towards `p` and drives there; labelled diagonal when the drive crosses the aisle
+/// grid at an angle, transit when it follows an aisle.
+fn connect(pb: &mut PathBuilder, p: [f64; 2], cfg: &QueryConfig) {
+    let dir = (p[1] - pb.y).atan2(p[0] - pb.x);
+    let off_axis = {
+        let m = dir.rem_euclid(std::f64::consts::FRAC_PI_2);
+        m.min(std::f64::consts::FRAC_PI_2 - m)
+    };
+    let motion = if off_axis > 20f64.to_radians() { Motion::Diagonal } else { Motion::Transit };
+    pb.turn(dir, cfg.turn_rate_dps, None);
+    pb.drive(p[0], p[1], cfg.speed_mps, motion, &|_| 0.0, &|_| 0.0);
 }
 
 fn nearest_node(graph: &AisleGraph, x: f64, y: f64) -> usize {
