@@ -17,6 +17,7 @@ infinitely wrong ("-" when half or more failed). Tools only: the product never r
 """
 
 import argparse
+import hashlib
 import json
 import math
 import os
@@ -168,6 +169,10 @@ def main():
     ap.add_argument("--seed", type=int, default=2026)
     ap.add_argument("--no-rust", action="store_true", help="reuse the problem files and plumb.json in --dir")
     ap.add_argument("--no-opencv", action="store_true")
+    ap.add_argument(
+        "--reuse-baselines", action="store_true",
+        help="take PoseLib/OpenCV summaries from DIR/compare.json (same problem file) instead of re-solving",
+    )
     ap.add_argument("--opencv-iterations", type=int, default=10000)
     ap.add_argument("--opencv-repeats", type=int, default=1, help="OpenCV takes seconds per solve at high outlier ratios")
     args = ap.parse_args()
@@ -185,6 +190,20 @@ def main():
     plumb = json.loads((args.dir / "plumb.json").read_text())
 
     methods = {"plumb": plumb["settings"]}
+    digest = hashlib.sha256((args.dir / "problems.bin").read_bytes()).hexdigest()
+    if args.reuse_baselines:
+        old = json.loads((args.dir / "compare.json").read_text())
+        if old.get("problems_sha256") != digest:
+            sys.exit("compare.json was made for other problems; run without --reuse-baselines")
+        for m, rows in old["methods"].items():
+            if m != "plumb":
+                methods[m] = rows
+    else:
+        solve_baselines(args, meta, problems, methods)
+    report(args, meta, methods, digest)
+
+
+def solve_baselines(args, meta, problems, methods):
     print("solving with PoseLib (defaults) ...", file=sys.stderr)
     name, res = solve_poselib(meta, problems, args.repeats, {}, "poselib")
     methods[name] = summarise(meta, problems, res)
@@ -199,6 +218,8 @@ def main():
         name, res = solve_opencv(meta, problems, args.opencv_repeats, args.opencv_iterations)
         methods[name] = summarise(meta, problems, res)
 
+
+def report(args, meta, methods, digest):
     names = list(methods)
     header = (
         f"{'camera':>9} {'n':>5} {'out':>4} {'noise':>5} | "
@@ -247,14 +268,17 @@ def main():
     pairs = [
         (x, y)
         for k in range(n)
-        for x, y in zip(methods["plumb"][k]["rot_deg"], methods["poselib"][k]["rot_deg"])
+        for x, y in zip(methods["plumb"][k]["rot_deg"], methods["poselib"][k].get("rot_deg", []))
         if x is not None and y is not None
     ]
     if pairs:
         le = sum(1 for x, y in pairs if x <= y) / len(pairs)
         print(f"per-problem rotation error plumb <= poselib: {100 * le:.1f} % of {len(pairs)} problems")
-    out = {"meta": {k: meta[k] for k in ("threshold_px", "success_rot_deg", "success_trans_m")}, "settings": meta["settings"],
-           "methods": {m: [{k: v for k, v in r.items() if k not in ("rot_deg", "trans_m", "time_ms")} for r in methods[m]] for m in names}}
+    # Per-problem errors are kept so a later --reuse-baselines run can still pair problems.
+    keep = ("success_rate", "median_rot_deg", "median_trans_m", "median_time_ms", "rot_deg", "trans_m")
+    out = {"problems_sha256": digest,
+           "meta": {k: meta[k] for k in ("threshold_px", "success_rot_deg", "success_trans_m")}, "settings": meta["settings"],
+           "methods": {m: [{k: r[k] for k in keep if k in r} for r in methods[m]] for m in names}}
     (args.dir / "compare.json").write_text(json.dumps(out, indent=1))
     print(f"wrote {args.dir / 'compare.json'}")
 

@@ -356,6 +356,22 @@ impl AbsolutePoseSolver {
                 break;
             }
         }
+        // Guard: the refit must not lose the consensus RANSAC found. With very few inliers
+        // the least-squares optimum can slide along a weakly constrained direction; if the
+        // MSAC cost got worse by more than a fraction of one outlier, keep the RANSAC pose.
+        if msac_cost(&data, &pose, th2) > ransac.cost + 0.25 * th2 {
+            pose = best.orthonormalized();
+            select_inliers(&data, &pose, th2, &mut self.indices, &mut self.residuals);
+            let lm = LmOptions {
+                loss: RobustLoss {
+                    kind: refine_opts.loss,
+                    scale_px: loss_scale,
+                },
+                max_iterations: 0,
+                ..Default::default()
+            };
+            summary = Some(refine_absolute_pose(&data, &mut pose, &self.indices, &lm));
+        }
         let num_inliers = self.indices.len();
         let Some(summary) = summary.filter(|_| num_inliers >= required) else {
             let reason = NoPoseReason::TooFewInliers {
@@ -475,6 +491,16 @@ fn robust_sigma(residual_norms: &[f64], scratch: &mut Vec<f64>) -> f64 {
     let mid = scratch.len() / 2;
     let (_, median, _) = scratch.select_nth_unstable_by(mid, f64::total_cmp);
     *median / 1.1774
+}
+
+/// MSAC cost Σ min(e², τ²) of a pose over all points.
+fn msac_cost(data: &PnpData, pose: &CamFromWorld, th2: f64) -> f64 {
+    (0..data.xw.len())
+        .map(|i| {
+            data.residual(pose, i)
+                .map_or(th2, |r| r.norm_squared().min(th2))
+        })
+        .sum()
 }
 
 /// Collects inliers (squared error below `th2`) and their residual norms; returns whether the

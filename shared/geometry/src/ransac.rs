@@ -68,7 +68,9 @@ pub struct RansacOptions {
     pub mode: RansacMode,
     pub min_iterations: usize,
     pub max_iterations: usize,
-    /// Probability of having drawn at least one all-inlier sample when stopping.
+    /// Probability of having drawn at least one all-inlier sample when stopping. Set high
+    /// (1 - 1e-8, about twice the draws of 0.9999): with few inliers many all-inlier triples
+    /// are too ill-conditioned to verify, so the textbook bound is optimistic.
     pub success_prob: f64,
     /// Number of samples in fixed mode.
     pub fixed_iterations: usize,
@@ -86,7 +88,7 @@ impl Default for RansacOptions {
             mode: RansacMode::Adaptive,
             min_iterations: 50,
             max_iterations: 100_000,
-            success_prob: 0.9999,
+            success_prob: 0.999_999_99,
             fixed_iterations: 300,
             local_optimization: true,
             max_local_optimizations: 50,
