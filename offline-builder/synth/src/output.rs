@@ -5,6 +5,7 @@ use std::time::Instant;
 
 use plumb_dataset::{DatasetToml, DepthSection};
 use plumb_geometry::{Pinhole, Pose};
+use rayon::prelude::*;
 
 use crate::config::{Preset, SynthConfig};
 use crate::layout::{self, Layout};
@@ -43,6 +44,8 @@ pub struct SynthSummary {
 pub const MAPPING_DIR: &str = "mapping";
 pub const QUERY_DIR: &str = "query";
 pub const SCENE_FILE: &str = "scene.toml";
+/// Frames rendered together (bounds memory: about 3 MB per 480x270 frame).
+const FRAME_CHUNK: usize = 8;
 
 /// Generates the scene described by `cfg` into `opts.out`.
 pub fn generate(cfg: &SynthConfig, opts: &GenerateOptions) -> Result<SynthSummary, SynthError> {
@@ -211,31 +214,48 @@ fn write_run(
     let ph = &cfg.photometric;
     let mut ae = AutoExposure::new(seed, stream);
     let mut poses = Vec::with_capacity(pick.len());
-    for (i, &si) in pick.iter().enumerate() {
-        let s = states[si];
-        let pose = trajectory::camera_pose(&s, cam.height_m, cam.wobble_deg, seed.wrapping_add(stream));
-        let mut cam_poses = vec![CamPose::from_pose(&pose)];
-        if ph.motion_blur && ph.motion_blur_samples > 1 && ph.exposure_time_s > 0.0 {
-            let n = ph.motion_blur_samples as usize;
-            cam_poses = (0..n)
-                .map(|j| {
-                    let dt = (j as f64 / (n - 1) as f64 - 0.5) * ph.exposure_time_s;
-                    let sj = if j == n / 2 { s } else { state_at(states, s.t + dt) };
-                    CamPose::from_pose(&trajectory::camera_pose(&sj, cam.height_m, cam.wobble_deg, seed.wrapping_add(stream)))
-                })
-                .collect();
-        }
-        let r = render::render(&layout.world, k, width as usize, height as usize, &cam_poses, cfg.render.aa_samples, cfg.render.aa_contrast);
-        let frame_seed = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ (stream << 40) ^ i as u64;
-        let e = ae.next(ph, sensor::mean_luma(&r));
-        let rgb = sensor::develop(&r, e, ph, frame_seed);
-        let depth = sensor::depth_sensor(&r, &cfg.depth, frame_seed);
-        let name = frame_name(i);
-        let img = image::RgbImage::from_raw(width, height, rgb).ok_or_else(|| SynthError::Config("image buffer size".into()))?;
-        plumb_dataset::write_color_png(&dir.join(format!("{name}.color.png")), &img)?;
-        plumb_dataset::write_depth_png(&dir.join(format!("{name}.depth.png")), &depth, width, height, 1000.0)?;
-        plumb_dataset::write_pose_txt(&dir.join(format!("{name}.pose.txt")), &pose)?;
-        poses.push(pose);
+    // Frames are rendered a chunk at a time in parallel (rows inside each frame are parallel
+    // too); only the auto exposure runs in frame order. Results do not depend on scheduling.
+    let indexed: Vec<(usize, usize)> = pick.iter().copied().enumerate().collect();
+    for chunk in indexed.chunks(FRAME_CHUNK) {
+        let renders: Vec<(Pose, render::Render)> = chunk
+            .par_iter()
+            .map(|&(_, si)| {
+                let s = states[si];
+                let pose = trajectory::camera_pose(&s, cam.height_m, cam.wobble_deg, seed.wrapping_add(stream));
+                let mut cam_poses = vec![CamPose::from_pose(&pose)];
+                if ph.motion_blur && ph.motion_blur_samples > 1 && ph.exposure_time_s > 0.0 {
+                    let n = ph.motion_blur_samples as usize;
+                    cam_poses = (0..n)
+                        .map(|j| {
+                            let dt = (j as f64 / (n - 1) as f64 - 0.5) * ph.exposure_time_s;
+                            let sj = if j == n / 2 { s } else { state_at(states, s.t + dt) };
+                            CamPose::from_pose(&trajectory::camera_pose(&sj, cam.height_m, cam.wobble_deg, seed.wrapping_add(stream)))
+                        })
+                        .collect();
+                }
+                let r = render::render(&layout.world, k, width as usize, height as usize, &cam_poses, cfg.render.aa_samples, cfg.render.aa_contrast);
+                (pose, r)
+            })
+            .collect();
+        let exposures: Vec<_> = renders.iter().map(|(_, r)| ae.next(ph, sensor::mean_luma(r))).collect();
+        chunk
+            .par_iter()
+            .zip(renders.par_iter())
+            .zip(exposures.par_iter())
+            .map(|((&(i, _), (pose, r)), e)| {
+                let frame_seed = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ (stream << 40) ^ i as u64;
+                let rgb = sensor::develop(r, *e, ph, frame_seed);
+                let depth = sensor::depth_sensor(r, &cfg.depth, frame_seed);
+                let name = frame_name(i);
+                let img = image::RgbImage::from_raw(width, height, rgb).ok_or_else(|| SynthError::Config("image buffer size".into()))?;
+                plumb_dataset::write_color_png(&dir.join(format!("{name}.color.png")), &img)?;
+                plumb_dataset::write_depth_png(&dir.join(format!("{name}.depth.png")), &depth, width, height, 1000.0)?;
+                plumb_dataset::write_pose_txt(&dir.join(format!("{name}.pose.txt")), pose)?;
+                Ok(())
+            })
+            .collect::<Result<Vec<()>, SynthError>>()?;
+        poses.extend(renders.into_iter().map(|(p, _)| p));
     }
     Ok(poses)
 }
