@@ -5,6 +5,17 @@
 //! they reach Nyquist, stripes are box-filtered analytically. That is the texture half of
 //! antialiasing; geometric edges are handled by adaptive supersampling in the caster.
 
+/// `floor` for the coordinate range of a hall, without the libm call `f32::floor` becomes
+/// on baseline x86-64 (it showed up at 5% of the render time).
+#[inline]
+pub fn ffloor(x: f32) -> f32 {
+    if x.abs() >= 8_388_608.0 || x.is_nan() {
+        return x.floor(); // already integral, or not a number
+    }
+    let t = x as i32 as f32;
+    if t > x { t - 1.0 } else { t }
+}
+
 /// A 32-bit integer hash of a lattice point and a seed (avalanching mix).
 #[inline]
 pub fn hash2(x: i32, y: i32, seed: u32) -> u32 {
@@ -27,7 +38,7 @@ pub fn hash_unit(x: i32, y: i32, seed: u32) -> f32 {
 
 /// 2D value noise in [-1, 1] with quintic interpolation; unit lattice.
 pub fn value_noise(x: f32, y: f32, seed: u32) -> f32 {
-    let (xf, yf) = (x.floor(), y.floor());
+    let (xf, yf) = (ffloor(x), ffloor(y));
     let (ix, iy) = (xf as i32, yf as i32);
     let (fx, fy) = (x - xf, y - yf);
     let q = |t: f32| t * t * t * (t * (t * 6.0 - 15.0) + 10.0);
@@ -73,7 +84,7 @@ pub fn fbm(x: f32, y: f32, seed: u32, base_freq: f32, octaves: u32, gain: f32, w
 /// Integral over [0, x] of the periodic pulse that is 1 on [0, duty) of each unit period.
 #[inline]
 fn pulse_integral(x: f32, duty: f32) -> f32 {
-    let fl = x.floor();
+    let fl = ffloor(x);
     fl * duty + (x - fl).min(duty)
 }
 
@@ -120,6 +131,13 @@ mod tests {
         for i in 0..1000 {
             let v = fbm(i as f32 * 0.137, i as f32 * -0.071, 3, 1.0, 6, 0.5, 0.0);
             assert!(v.abs() <= 1.7, "{v}");
+        }
+    }
+
+    #[test]
+    fn fast_floor_matches_floor() {
+        for x in [-3.5f32, -3.0, -0.2, 0.0, 0.7, 2.0, 1e7, -1e7, 123456.78, -0.0] {
+            assert_eq!(ffloor(x), x.floor(), "{x}");
         }
     }
 

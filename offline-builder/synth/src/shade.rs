@@ -8,7 +8,7 @@
 
 use crate::font;
 use crate::math::{Rgb, V3, mix, scale, smoothstep, srgb};
-use crate::noise::{band, band_weight, fbm, hash_unit, rect, stripes, value_noise};
+use crate::noise::{band, band_weight, fbm, ffloor, hash_unit, rect, stripes, value_noise};
 use crate::world::{Hit, Material, MarkKind, Surface, World};
 
 const YELLOW: Rgb = [0.75, 0.52, 0.02];
@@ -33,7 +33,7 @@ fn irradiance(world: &World, hit: &Hit) -> f32 {
     // Point lamps under the roof, the nearest 3 x 3 of a regular grid, no shadows.
     let s = world.lamp_spacing;
     let lz = world.height - 0.3;
-    let (cx, cy) = ((p.x / s).floor(), (p.y / s).floor());
+    let (cx, cy) = (ffloor(p.x / s), ffloor(p.y / s));
     for j in -1..=1 {
         for i in -1..=1 {
             let l = V3::new((cx + i as f32 + 0.5) * s, (cy + j as f32 + 0.5) * s, lz);
@@ -104,7 +104,7 @@ fn floor(world: &World, x: f32, y: f32, w: f32) -> Rgb {
 
 fn roof(world: &World, x: f32, y: f32, w: f32) -> Rgb {
     let s = world.lamp_spacing;
-    let (lx, ly) = (x - ((x / s).floor() + 0.5) * s, y - ((y / s).floor() + 0.5) * s);
+    let (lx, ly) = (x - (ffloor(x / s) + 0.5) * s, y - (ffloor(y / s) + 0.5) * s);
     if lx.abs() < 0.6 && ly.abs() < 0.15 {
         return [6.0, 6.0, 5.6];
     }
@@ -118,7 +118,7 @@ fn roof(world: &World, x: f32, y: f32, w: f32) -> Rgb {
 fn wall(world: &World, k: u8, u: f32, v: f32, w: f32) -> Rgb {
     let seed = world.seed.wrapping_add(k as u32 * 7919);
     let s = world.pilaster_spacing;
-    let bay = (u / s).floor() as i32;
+    let bay = ffloor(u / s) as i32;
     let bu = u - bay as f32 * s;
     let grime = 1.0 + 0.06 * fbm(u * 3.0, v * 0.25, seed ^ 0x11, 0.6, 4, 0.5, w * 3.0);
     // Precast concrete plinth, joints at each bay.
