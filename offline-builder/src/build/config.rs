@@ -205,7 +205,7 @@ impl BuildConfig {
             let p = self.retrieval.onnx_model.as_ref().ok_or_else(|| anyhow::anyhow!("retrieval.method = \"onnx\" needs retrieval.onnx_model"))?;
             anyhow::ensure!(p.is_file(), "{}: global-descriptor model not found (retrieval.onnx_model)", p.display());
             // The switch and the file check exist so configurations can name a model; running one
-            // is not built yet (see offline-builder/README.md), and silently using VLAD instead would lie.
+            // is not built yet, and silently using VLAD instead would misreport what the bundle holds.
             anyhow::bail!("{}: retrieval.method = \"onnx\" is not supported by this build yet; use \"vlad\"", p.display());
         }
         Ok(())

@@ -60,23 +60,30 @@ pub fn run(view_files: &[PathBuf], upstream: &[Key], cfg: &BuildConfig, cache: &
     let vocabulary = kmeans::train(&sample, dim, &cfg.retrieval.vocabulary)?;
     drop(sample);
 
-    // Pass 2: VLAD per view.
-    let bar = log.bar(view_files.len() as u64, "retrieval: VLAD per view");
-    let mut vlads = Vec::with_capacity(view_files.len() * vocabulary.centroids.len());
+    // Pass 2: VLAD of an evenly spread sample of views, PCA fitted on them (memory: the sample,
+    // not every view's VLAD, which is clusters x 128 floats each).
+    let in_dim = vocabulary.centroids.len();
+    let n = view_files.len();
+    let m = cfg.retrieval.pca.max_samples.clamp(2, n.max(2)).min(n);
+    let mut vlads = Vec::with_capacity(m * in_dim);
+    for j in 0..m {
+        let v = ViewData::read(&view_files[j * n / m])?;
+        vlads.extend(vlad::aggregate(&vocabulary, &v.descriptors)?);
+    }
+    let pca = Pca::fit(&vlads, in_dim, &cfg.retrieval.pca)?;
+    drop(vlads);
+    log.line(format!("retrieval: PCA {in_dim} -> {} (rank {}, from {m} views), whitened: {}", pca.output_dim, pca.rank, cfg.retrieval.pca.whiten));
+    let model = VladModel { vocabulary, pca, whitened: cfg.retrieval.pca.whiten };
+
+    // Pass 3: every view's global descriptor, streamed.
+    let bar = log.bar(n as u64, "retrieval: VLAD + PCA per view");
+    let mut descriptors = Vec::with_capacity(n * model.output_dim());
     for f in view_files {
         let v = ViewData::read(f)?;
-        vlads.extend(vlad::aggregate(&vocabulary, &v.descriptors)?);
+        descriptors.extend(model.describe(&v.descriptors)?);
         bar.inc(1);
     }
     bar.finish_and_clear();
-    let in_dim = vocabulary.centroids.len();
-    let pca = Pca::fit(&vlads, in_dim, &cfg.retrieval.pca)?;
-    log.line(format!("retrieval: PCA {in_dim} -> {} (rank {}), whitened: {}", pca.output_dim, pca.rank, cfg.retrieval.pca.whiten));
-    let model = VladModel { vocabulary, pca, whitened: cfg.retrieval.pca.whiten };
-    let mut descriptors = Vec::with_capacity(view_files.len() * model.output_dim());
-    for row in vlads.chunks_exact(in_dim) {
-        descriptors.extend(model.pca.project(row)?);
-    }
     write_atomic(&desc_path, &plumb_retrieval::encode_rows(&descriptors, plumb_retrieval::Encoding::F32))?;
     write_atomic(&model_path, &model.to_bytes())?;
     Ok(GlobalIndex { model, descriptors, outcome: StageOutcome::Computed })

@@ -44,6 +44,9 @@ pub struct EncodingCost {
     pub gaussians_psnr_db: f64,
 }
 
+/// Queries used for the leave-one-out agreement at most (evenly spread over the views).
+const MAX_AGREEMENT_QUERIES: usize = 2000;
+
 /// Leave-one-out top-1 agreement of `enc` rows with f32 rows.
 fn top1_agreement(desc: &[f32], dim: usize, enc: Encoding) -> anyhow::Result<f64> {
     let n = desc.len() / dim;
@@ -52,8 +55,9 @@ fn top1_agreement(desc: &[f32], dim: usize, enc: Encoding) -> anyhow::Result<f64
     }
     let exact = encode_rows(desc, Encoding::F32);
     let coded = encode_rows(desc, enc);
+    let queries = n.min(MAX_AGREEMENT_QUERIES);
     let mut same = 0usize;
-    for i in 0..n {
+    for i in (0..queries).map(|j| j * n / queries) {
         let q = &desc[i * dim..(i + 1) * dim];
         let best_other = |db: &[u8], e| -> anyhow::Result<usize> {
             let hits = top_k(db, e, q, 2)?;
@@ -61,7 +65,7 @@ fn top1_agreement(desc: &[f32], dim: usize, enc: Encoding) -> anyhow::Result<f64
         };
         same += (best_other(&exact, Encoding::F32)? == best_other(&coded, enc)?) as usize;
     }
-    Ok(same as f64 / n as f64)
+    Ok(same as f64 / queries as f64)
 }
 
 fn cosine(a: &[f32], b: &[f32]) -> f64 {
