@@ -74,6 +74,8 @@ fn check_bundle(path: &Path, keyframes: usize) -> (usize, usize) {
 }
 
 #[test]
+// The child is waited for on every path but a failed assertion, where the test process ends anyway.
+#[allow(clippy::zombie_processes)]
 fn builds_resumes_and_reuses_early_stages() {
     let tmp = tempfile::tempdir().unwrap();
     let ds = kitchen_subset(tmp.path(), &FRAMES);
@@ -164,6 +166,10 @@ fn builds_resumes_and_reuses_early_stages() {
             break;
         }
         std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    if !killed {
+        let _ = child.kill();
+        let _ = child.wait();
     }
     assert!(killed, "the build finished or stalled before it could be interrupted");
     assert!(!out2.exists(), "an interrupted build left a bundle at the target path");

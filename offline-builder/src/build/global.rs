@@ -50,7 +50,7 @@ pub fn run(view_files: &[PathBuf], upstream: &[Key], cfg: &BuildConfig, cache: &
     for f in view_files {
         let v = ViewData::read(f)?;
         for row in v.descriptors.chunks_exact(dim) {
-            if idx % stride == 0 {
+            if idx.is_multiple_of(stride) {
                 sample.extend_from_slice(row);
             }
             idx += 1;

@@ -104,13 +104,12 @@ pub fn lift(
             // Colour pixel -> depth pixel of the co-located depth camera.
             let dx = (x as f64 - k.cx) / k.fx * s.k.fx + s.k.cx;
             let dy = (y as f64 - k.cy) / k.fy * s.k.fy + s.k.cy;
-            if let Depth::Ok(ds) = depth_at(dx as f32, dy as f32, s.depth.width, s.depth.height, opts, |u, v| s.depth.at(u, v)) {
-                if let Depth::Ok(dr) = r {
-                    if (ds - dr).abs() <= opts.sensor_tolerance_abs_m.max(opts.sensor_tolerance_rel * dr) {
-                        chosen = Some((ds, KeypointRecord::FROM_SENSOR_DEPTH));
-                    } else {
-                        stats.sensor_disagrees += 1;
-                    }
+            let ds = depth_at(dx as f32, dy as f32, s.depth.width, s.depth.height, opts, |u, v| s.depth.at(u, v));
+            if let (Depth::Ok(ds), Depth::Ok(dr)) = (ds, &r) {
+                if (ds - dr).abs() <= opts.sensor_tolerance_abs_m.max(opts.sensor_tolerance_rel * dr) {
+                    chosen = Some((ds, KeypointRecord::FROM_SENSOR_DEPTH));
+                } else {
+                    stats.sensor_disagrees += 1;
                 }
             }
         }

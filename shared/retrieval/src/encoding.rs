@@ -56,7 +56,7 @@ pub fn encode_rows(values: &[f32], enc: Encoding) -> Vec<u8> {
 /// Decodes bytes written by [`encode_rows`].
 pub fn decode_rows(bytes: &[u8], enc: Encoding) -> Result<Vec<f32>> {
     let b = enc.bytes_per_value();
-    if bytes.len() % b != 0 {
+    if !bytes.len().is_multiple_of(b) {
         return Err(RetrievalError::BadLength { what: "encoded rows", len: bytes.len(), dim: b });
     }
     Ok(match enc {
@@ -79,7 +79,7 @@ pub fn top_k(db: &[u8], enc: Encoding, query: &[f32], k: usize) -> Result<Vec<Hi
     let dim = query.len();
     check_rows("query", query, dim.max(1))?;
     let row_bytes = dim * enc.bytes_per_value();
-    if dim == 0 || db.len() % row_bytes != 0 {
+    if dim == 0 || !db.len().is_multiple_of(row_bytes) {
         return Err(RetrievalError::BadLength { what: "descriptor rows", len: db.len(), dim: row_bytes.max(1) });
     }
     if k == 0 {
@@ -130,7 +130,7 @@ mod tests {
 
     #[test]
     fn encodings_round_trip_within_their_precision() {
-        let v: Vec<f32> = vec![0.0, 1.0, -1.0, 0.3333, -0.05, 0.7071];
+        let v: Vec<f32> = vec![0.0, 1.0, -1.0, 0.3333, -0.05, 0.7];
         assert_eq!(decode_rows(&encode_rows(&v, Encoding::F32), Encoding::F32).unwrap(), v);
         for (enc, tol) in [(Encoding::F16, 5e-4), (Encoding::I8, 0.5 / 127.0 + 1e-6)] {
             let d = decode_rows(&encode_rows(&v, enc), enc).unwrap();

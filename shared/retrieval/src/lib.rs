@@ -40,7 +40,7 @@ pub enum RetrievalError {
 pub type Result<T> = std::result::Result<T, RetrievalError>;
 
 pub(crate) fn check_rows(what: &'static str, data: &[f32], dim: usize) -> Result<usize> {
-    if dim == 0 || data.len() % dim != 0 {
+    if dim == 0 || !data.len().is_multiple_of(dim) {
         return Err(RetrievalError::BadLength { what, len: data.len(), dim });
     }
     if data.iter().any(|v| !v.is_finite()) {

@@ -49,7 +49,7 @@ pub struct Pca {
 impl Pca {
     /// Fits on `data` (rows of `dim`).
     pub fn fit(data: &[f32], dim: usize, opts: &PcaOptions) -> Result<Self> {
-        if opts.dimension == 0 || opts.max_samples < 2 || !(opts.regularisation >= 0.0) {
+        if opts.dimension == 0 || opts.max_samples < 2 || opts.regularisation.is_nan() || opts.regularisation < 0.0 {
             return Err(RetrievalError::BadOption("pca dimension must be positive, max_samples >= 2, regularisation >= 0".into()));
         }
         let n_all = check_rows("PCA samples", data, dim)?;
