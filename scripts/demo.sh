@@ -15,16 +15,22 @@ has() { "$1" help "$2" >/dev/null 2>&1; }
 step() { printf '\n== %s\n' "$*"; }
 missing=()
 
+renders="${PLUMB_DEMO_RENDERS:-1}"   # novel views per keyframe; the seed's full setting is 25
+
 if has "$build" synth; then
-  step "synthetic construction hall (preset ci, seed 1) -> $out/hall"
-  time "$build" synth --preset ci --seed 1 --out "$out/hall"
+  if [ -f "$out/hall/scene.toml" ]; then
+    step "synthetic construction hall already in $out/hall (deterministic; delete it to regenerate)"
+  else
+    step "synthetic construction hall (preset ci, seed 1) -> $out/hall"
+    time "$build" synth --preset ci --seed 1 --out "$out/hall" --force
+  fi
 else
   missing+=("plumb-build synth (synthetic hall, issue 6)")
 fi
 
 if has "$build" build && [ -d "$out/hall/mapping" ]; then
-  step "build the map bundle from the mapping run"
-  time "$build" build --dataset "$out/hall/mapping" --out "$out/hall.plumb"
+  step "build the map bundle from the mapping run ($renders renders per keyframe; PLUMB_DEMO_RENDERS changes it)"
+  time "$build" build --dataset "$out/hall/mapping" --renders-per-keyframe "$renders" --out "$out/hall.plumb" --report "$out/build-report.json"
   bundle="$out/hall.plumb"
 else
   missing+=("plumb-build build (offline builder, issue 7)")

@@ -45,7 +45,8 @@ impl Default for GaussiansStage {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Backend {
-    /// wgpu when an adapter exists, otherwise the CPU reference.
+    /// wgpu on a hardware GPU; the CPU reference otherwise (also when the only adapter is a
+    /// software one such as lavapipe, which is slower than the CPU path). `gpu` forces wgpu.
     Auto,
     Gpu,
     Cpu,

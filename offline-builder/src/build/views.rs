@@ -32,6 +32,12 @@ impl Renderer {
             Backend::Cpu => None,
             Backend::Gpu => Some(Box::new(GpuRenderer::new().context("render.backend = \"gpu\"")?)),
             Backend::Auto => match GpuRenderer::new() {
+                // A software adapter (Mesa lavapipe) renders 2-4x slower than the CPU reference
+                // (shared/render/README.md), so auto only takes real GPUs.
+                Ok(r) if r.is_software() => {
+                    log.line(format!("render: only a software adapter ({}); using the CPU rasteriser", r.adapter_name()));
+                    None
+                }
                 Ok(r) => Some(Box::new(r)),
                 Err(e) => {
                     log.line(format!("render: no wgpu adapter ({e}); using the CPU rasteriser"));
