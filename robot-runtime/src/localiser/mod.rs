@@ -6,6 +6,8 @@
 
 use plumb_geometry::{Camera, Pose};
 
+pub mod hgvl;
+
 /// One camera frame as the localiser sees it. Ground truth is never part of it.
 pub struct FrameInput<'a> {
     /// 8-bit RGB at the camera's resolution (`camera.width` x `camera.height`).
@@ -27,6 +29,8 @@ pub struct Localised {
     pub failure: Option<String>,
     /// Per-stage wall time in milliseconds, in the order the stages ran.
     pub stages_ms: Vec<(&'static str, f64)>,
+    /// Method-specific detail for the replay report (candidates, hypotheses, ...); may be Null.
+    pub details: serde_json::Value,
 }
 
 /// A per-frame localiser. Errors are for bad input or a broken bundle (the caller stops);
