@@ -1,6 +1,8 @@
 //! plumb-run: the on-robot localisation process. One module per subcommand under `cmd/`.
 
 mod cmd;
+mod config;
+mod localiser;
 
 use std::process::ExitCode;
 
@@ -25,12 +27,19 @@ enum Command {
     /// Run it after copying a bundle to the robot. Exit code 0 when the bundle is sound,
     /// 2 with one line on stderr naming the file and the problem otherwise.
     Verify(cmd::verify::Args),
+    /// Localise every frame of a recorded sequence in order and score it against its poses.
+    ///
+    /// Reports recall at the seed's thresholds (percent of all frames; failures count as
+    /// misses), median errors and latency percentiles, as a table and with --report as JSON.
+    /// --poses-out writes `name tx ty tz qx qy qz qw` (camera-to-world) per localised frame.
+    Replay(cmd::replay::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Verify(args) => cmd::verify::run(args),
+        Command::Replay(args) => cmd::replay::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

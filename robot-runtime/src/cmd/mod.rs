@@ -1,3 +1,4 @@
 //! One module per subcommand: `Args` (clap) and `run(args)`.
 
+pub mod replay;
 pub mod verify;

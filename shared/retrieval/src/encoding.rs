@@ -76,6 +76,12 @@ pub struct Hit {
 /// The `k` rows of `db` (rows of `query.len()`, encoded as `enc`) with the largest dot product
 /// with `query`, best first; ties go to the lower index.
 pub fn top_k(db: &[u8], enc: Encoding, query: &[f32], k: usize) -> Result<Vec<Hit>> {
+    top_k_where(db, enc, query, k, |_| true)
+}
+
+/// [`top_k`] over the rows for which `keep(row index)` holds (e.g. the views a pose prior
+/// allows); the other rows are skipped without being scored.
+pub fn top_k_where(db: &[u8], enc: Encoding, query: &[f32], k: usize, keep: impl Fn(usize) -> bool + Sync) -> Result<Vec<Hit>> {
     let dim = query.len();
     check_rows("query", query, dim.max(1))?;
     let row_bytes = dim * enc.bytes_per_value();
@@ -93,6 +99,9 @@ pub fn top_k(db: &[u8], enc: Encoding, query: &[f32], k: usize) -> Result<Vec<Hi
         .map(|(b, chunk)| {
             let mut best: Vec<Hit> = Vec::with_capacity(k + 1);
             for (i, row) in chunk.chunks_exact(row_bytes).enumerate() {
+                if !keep(b * block + i) {
+                    continue;
+                }
                 let score = match enc {
                     Encoding::F32 => row.chunks_exact(4).zip(query).map(|(c, q)| f32::from_le_bytes([c[0], c[1], c[2], c[3]]) * q).sum(),
                     Encoding::F16 => row.chunks_exact(2).zip(query).map(|(c, q)| f16::from_le_bytes([c[0], c[1]]).to_f32() * q).sum(),
@@ -163,7 +172,16 @@ mod tests {
                 assert!((h.score - a.score).abs() < 1e-4);
             }
         }
+        let odd = top_k_where(&encode_rows(&db, Encoding::F32), Encoding::F32, &query, 5, |i| i % 2 == 1).unwrap();
+        let want: Vec<usize> = all_f32(&db, dim, &query).into_iter().filter(|i| i % 2 == 1).take(5).collect();
+        assert_eq!(odd.iter().map(|h| h.index).collect::<Vec<_>>(), want, "filtered search skips exactly the excluded rows");
         assert!(top_k(&[0u8; 10], Encoding::F32, &query, 3).is_err());
         assert!(top_k(&encode_rows(&db, Encoding::F32), Encoding::F32, &query, 0).unwrap().is_empty());
+    }
+
+    fn all_f32(db: &[f32], dim: usize, query: &[f32]) -> Vec<usize> {
+        let mut all: Vec<(usize, f32)> = db.chunks_exact(dim).enumerate().map(|(i, r)| (i, crate::dot(r, query))).collect();
+        all.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+        all.into_iter().map(|(i, _)| i).collect()
     }
 }

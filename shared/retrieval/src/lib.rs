@@ -12,7 +12,7 @@ pub mod model;
 pub mod pca;
 pub mod vlad;
 
-pub use encoding::{Encoding, Hit, decode_rows, encode_rows, top_k};
+pub use encoding::{Encoding, Hit, decode_rows, encode_rows, top_k, top_k_where};
 pub use kmeans::{KmeansOptions, Vocabulary};
 pub use model::VladModel;
 pub use pca::{Pca, PcaOptions};

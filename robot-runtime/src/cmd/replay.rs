@@ -1,0 +1,313 @@
+//! `plumb-run replay`: localise every frame of a recorded sequence in order, as the robot would,
+//! and score the poses when the sequence has ground truth.
+//!
+//! Ground truth is read only after a frame is localised, for scoring (and for `--prior gt-noise`,
+//! which stands in for the motion model's prediction); the localiser never sees it otherwise.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Context;
+use clap::ValueEnum;
+use indicatif::{ProgressBar, ProgressStyle};
+use nalgebra::{UnitQuaternion, Vector3};
+use plumb_bundle::Bundle;
+use plumb_dataset::Dataset;
+use plumb_geometry::Pose;
+use plumb_geometry::metrics::{PoseErrors, accuracy_report, pose_errors};
+use plumb_geometry::pose::pose_to_tum;
+use rand::{Rng, SeedableRng};
+use serde::Serialize;
+
+use crate::config::RuntimeConfig;
+use crate::localiser::{FrameInput, Localised, Localiser};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// Hierarchical geometry-based localisation: the precision fix.
+    Hgvl,
+    /// Scene coordinate regression: the continuous pose.
+    Scr,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PriorKind {
+    /// No pose prior.
+    None,
+    /// Ground truth perturbed by Gaussian noise (--prior-noise-m, --prior-noise-deg): a stand-in
+    /// for the prediction of a motion model or the last published pose.
+    GtNoise,
+}
+
+/// Arguments of `plumb-run replay`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// The site's map bundle.
+    #[arg(long)]
+    pub bundle: PathBuf,
+    /// A dataset-layout folder (frame-XXXXXX.color.png, camera-intrinsics.txt, optional
+    /// frame-XXXXXX.pose.txt for scoring).
+    #[arg(long)]
+    pub sequence: PathBuf,
+    #[arg(long, value_enum)]
+    pub method: Method,
+    #[arg(long, value_enum, default_value = "none")]
+    pub prior: PriorKind,
+    /// Standard deviation of the prior's position noise per axis, metres (gt-noise).
+    #[arg(long, default_value_t = 0.3)]
+    pub prior_noise_m: f64,
+    /// Standard deviation of the prior's rotation noise per axis, degrees (gt-noise).
+    #[arg(long, default_value_t = 5.0)]
+    pub prior_noise_deg: f64,
+    /// Seed of the prior noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Write `name tx ty tz qx qy qz qw` (camera-to-world) per localised frame; failed frames
+    /// are left out.
+    #[arg(long)]
+    pub poses_out: Option<PathBuf>,
+    /// Write the report (accuracy, latency, per frame) as JSON.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Runtime settings (configs/runtime.toml lists every one with its default).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Localise only every n-th frame.
+    #[arg(long, default_value_t = 1)]
+    pub every: usize,
+    /// Stop after this many frames.
+    #[arg(long)]
+    pub limit: Option<usize>,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// One frame's line of the report.
+#[derive(Debug, Clone, Serialize)]
+pub struct FrameReport {
+    pub name: String,
+    pub localized: bool,
+    pub latency_ms: f64,
+    pub inliers: usize,
+    pub confidence: f64,
+    pub failure: Option<String>,
+    pub rot_err_deg: Option<f64>,
+    pub trans_err_m: Option<f64>,
+    /// Per-stage wall time, in the order the stages ran.
+    pub stages_ms: Vec<(String, f64)>,
+    pub details: serde_json::Value,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Latency {
+    pub p50: f64,
+    pub p95: f64,
+    pub p99: f64,
+    pub max: f64,
+    pub mean: f64,
+}
+
+impl Latency {
+    fn of(values: &[f64]) -> Self {
+        let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+        v.sort_by(f64::total_cmp);
+        // Nearest-rank percentiles: a reported p99 is a latency that really occurred.
+        let q = |p: f64| if v.is_empty() { 0.0 } else { v[((p * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1] };
+        let mean = if v.is_empty() { 0.0 } else { v.iter().sum::<f64>() / v.len() as f64 };
+        Self { p50: q(0.50), p95: q(0.95), p99: q(0.99), max: v.last().copied().unwrap_or(0.0), mean }
+    }
+}
+
+/// The replay report; the accuracy keys exist when the sequence has ground truth.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    pub method: Method,
+    pub bundle: PathBuf,
+    pub sequence: PathBuf,
+    pub prior: PriorKind,
+    pub queries: usize,
+    pub localized: usize,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub recall: Option<std::collections::BTreeMap<String, f64>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub median_rot_deg: Option<Option<f64>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub median_trans_m: Option<Option<f64>>,
+    pub latency_ms: Latency,
+    /// Per-stage latency (p50, p95, max), in the order the stages run.
+    pub stages_ms: Vec<(String, Latency)>,
+    /// Bundle open + localiser set-up (sessions from the bundle's graphs).
+    pub setup_ms: f64,
+    pub frames: Vec<FrameReport>,
+}
+
+fn open_localiser(args: &Args, cfg: &RuntimeConfig) -> anyhow::Result<Box<dyn Localiser>> {
+    let bundle = Bundle::open(&args.bundle)?;
+    Ok(match args.method {
+        Method::Hgvl => Box::new(crate::localiser::hgvl::HgvlLocaliser::open(bundle, &cfg.hgvl)?),
+        Method::Scr => anyhow::bail!("{}: --method scr is not available in this build yet (issue 9)", args.bundle.display()),
+    })
+}
+
+fn noisy(gt: &Pose, sigma_m: f64, sigma_deg: f64, rng: &mut impl Rng) -> Pose {
+    let mut normal = || {
+        // Box-Muller: rand's core crate has no normal distribution.
+        let (u, v): (f64, f64) = (rng.random::<f64>().max(1e-300), rng.random());
+        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+    };
+    let dt = Vector3::new(normal(), normal(), normal()) * sigma_m;
+    let dr = Vector3::new(normal(), normal(), normal()) * sigma_deg.to_radians();
+    let mut p = *gt;
+    p.translation.vector += dt;
+    p.rotation = UnitQuaternion::from_scaled_axis(dr) * p.rotation;
+    p
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    anyhow::ensure!(args.every >= 1, "--every must be at least 1");
+    let cfg = RuntimeConfig::load(args.config.as_deref())?;
+    let ds = Dataset::open(&args.sequence)?;
+    let camera = *ds.color_camera();
+    let frames: Vec<_> = ds.frames().iter().step_by(args.every).take(args.limit.unwrap_or(usize::MAX)).collect();
+    anyhow::ensure!(!frames.is_empty(), "{}: no frames to replay", args.sequence.display());
+    if args.prior == PriorKind::GtNoise && !ds.has_poses() {
+        anyhow::bail!("{}: --prior gt-noise needs frame-XXXXXX.pose.txt files", args.sequence.display());
+    }
+
+    let t = Instant::now();
+    let mut localiser = open_localiser(&args, &cfg)?;
+    let setup_ms = t.elapsed().as_secs_f64() * 1e3;
+
+    let bar = if args.quiet { ProgressBar::hidden() } else { ProgressBar::new(frames.len() as u64) };
+    bar.set_style(ProgressStyle::with_template("{msg:12} [{bar:30}] {pos}/{len} {elapsed_precise} eta {eta}").expect("valid template").progress_chars("=> "));
+    bar.set_message(localiser.name());
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(args.seed);
+    let mut reports = Vec::with_capacity(frames.len());
+    let mut errors: Vec<Option<PoseErrors>> = Vec::with_capacity(frames.len());
+    let mut poses_out = Vec::new();
+    for f in &frames {
+        let gt = if ds.has_poses() { ds.load_pose(f)? } else { None };
+        let prior = match args.prior {
+            PriorKind::None => None,
+            PriorKind::GtNoise => gt.map(|g| noisy(&g, args.prior_noise_m, args.prior_noise_deg, &mut rng)),
+        };
+        // A frame that cannot be read or has the wrong size is a failed frame, not the end of
+        // the replay: the robot's camera can deliver garbage too.
+        let (out, latency_ms) = match ds.load_color(f) {
+            Err(e) => (Localised { failure: Some(format!("frame unreadable: {e}")), ..Default::default() }, 0.0),
+            Ok(img) if img.width() != camera.width || img.height() != camera.height => (
+                Localised {
+                    failure: Some(format!("frame is {}x{}, the camera {}x{}", img.width(), img.height(), camera.width, camera.height)),
+                    ..Default::default()
+                },
+                0.0,
+            ),
+            Ok(img) => {
+                let t = Instant::now();
+                let out = localiser
+                    .localise(&FrameInput { image: &img, camera: &camera, prior })
+                    .with_context(|| format!("{}", f.color_path.display()))?;
+                (out, t.elapsed().as_secs_f64() * 1e3)
+            }
+        };
+        let err = match (&out.pose, &gt) {
+            (Some(p), Some(g)) => Some(pose_errors(p, g)),
+            _ => None,
+        };
+        if ds.has_poses() {
+            errors.push(err);
+        }
+        if let Some(p) = &out.pose {
+            let [tx, ty, tz, qx, qy, qz, qw] = pose_to_tum(p);
+            poses_out.push(format!("{} {tx:.6} {ty:.6} {tz:.6} {qx:.9} {qy:.9} {qz:.9} {qw:.9}", f.name));
+        }
+        reports.push(FrameReport {
+            name: f.name.clone(),
+            localized: out.pose.is_some(),
+            latency_ms,
+            inliers: out.inliers,
+            confidence: out.confidence,
+            failure: out.failure.clone(),
+            rot_err_deg: err.map(|e| e.rot_deg),
+            trans_err_m: err.map(|e| e.trans_m),
+            stages_ms: out.stages_ms.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
+            details: out.details,
+        });
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+
+    let latencies: Vec<f64> = reports.iter().filter(|r| r.latency_ms > 0.0).map(|r| r.latency_ms).collect();
+    let mut stage_names: Vec<String> = Vec::new();
+    for r in &reports {
+        for (k, _) in &r.stages_ms {
+            if !stage_names.contains(k) {
+                stage_names.push(k.clone());
+            }
+        }
+    }
+    let stages_ms = stage_names
+        .iter()
+        .map(|s| {
+            let v: Vec<f64> = reports.iter().flat_map(|r| r.stages_ms.iter().filter(|(k, _)| k == s).map(|(_, v)| *v)).collect();
+            (s.clone(), Latency::of(&v))
+        })
+        .collect();
+    let acc = ds.has_poses().then(|| accuracy_report(&errors));
+    let report = Report {
+        method: args.method,
+        bundle: args.bundle.clone(),
+        sequence: args.sequence.clone(),
+        prior: args.prior,
+        queries: reports.len(),
+        localized: reports.iter().filter(|r| r.localized).count(),
+        recall: acc.as_ref().map(|a| a.recall.clone()),
+        median_rot_deg: acc.as_ref().map(|a| a.median_rot_deg),
+        median_trans_m: acc.as_ref().map(|a| a.median_trans_m),
+        latency_ms: Latency::of(&latencies),
+        stages_ms,
+        setup_ms,
+        frames: reports,
+    };
+    if let Some(path) = &args.poses_out {
+        let mut text = poses_out.join("\n");
+        text.push('\n');
+        std::fs::write(path, if poses_out.is_empty() { String::new() } else { text }).with_context(|| format!("{}", path.display()))?;
+    }
+    if let Some(path) = &args.report {
+        let mut f = std::fs::File::create(path).with_context(|| format!("{}", path.display()))?;
+        f.write_all(serde_json::to_string_pretty(&report)?.as_bytes()).with_context(|| format!("{}", path.display()))?;
+    }
+    print!("{}", table(&report));
+    Ok(())
+}
+
+fn table(r: &Report) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let _ = writeln!(s, "replay {:?} on {} ({} frames, prior {:?})", r.method, r.sequence.display(), r.queries, r.prior);
+    let _ = writeln!(s, "localized   {} of {} ({:.1} %)", r.localized, r.queries, 100.0 * r.localized as f64 / r.queries.max(1) as f64);
+    if let Some(recall) = &r.recall {
+        let _ = writeln!(s, "recall (% of all queries, failures count as misses)");
+        for t in plumb_geometry::metrics::RECALL_THRESHOLDS {
+            let _ = writeln!(s, "  {:14} {:6.1}", t.key, recall.get(t.key).copied().unwrap_or(0.0));
+        }
+        let f = |v: Option<Option<f64>>, unit: &str, scale: f64| match v.flatten() {
+            Some(x) => format!("{:.3} {unit}", x * scale),
+            None => "- (half or more failed)".into(),
+        };
+        let _ = writeln!(s, "median      {} / {}", f(r.median_rot_deg, "deg", 1.0), f(r.median_trans_m, "cm", 100.0));
+    } else {
+        let _ = writeln!(s, "accuracy    - (the sequence has no pose.txt files)");
+    }
+    let l = &r.latency_ms;
+    let _ = writeln!(s, "latency ms  p50 {:.1}  p95 {:.1}  p99 {:.1}  max {:.1}  (set-up {:.0} ms)", l.p50, l.p95, l.p99, l.max, r.setup_ms);
+    for (name, l) in &r.stages_ms {
+        let _ = writeln!(s, "  {:12} p50 {:8.2}  p95 {:8.2}  max {:8.2}", name, l.p50, l.p95, l.max);
+    }
+    s
+}

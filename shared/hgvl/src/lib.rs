@@ -1,0 +1,16 @@
+//! plumb-hgvl: hierarchical geometry-based visual localisation against a plumb map bundle,
+//! the precision fix the robot requests before a critical operation. See README.md.
+
+pub mod error;
+pub mod fuse;
+pub mod localise;
+pub mod map;
+pub mod options;
+pub mod retrieve;
+
+pub use error::HgvlError;
+pub use fuse::{FuseError, FuseOptions, FusedPose, fuse_stationary};
+pub use localise::{CandidateReport, Hgvl, HgvlResult, StageTimes};
+pub use map::{BundleModels, ReferenceMap, section_for_graph};
+pub use options::{HgvlOptions, MatcherKind, ModelKind, PriorMode};
+pub use retrieve::{Candidate, Retrieved, frustum_overlap, probe_points, retrieve};

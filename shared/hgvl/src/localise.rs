@@ -1,0 +1,378 @@
+//! The HGVL query path: features -> retrieval -> re-rank -> matching -> 2D-3D -> PnP.
+
+use std::time::Instant;
+
+use nalgebra::{Vector2, Vector3};
+use plumb_bundle::Bundle;
+use plumb_features::{Aliked, AlikedOptions, Features, LightGlue, LightGlueOptions, MatchInput, Matches, RgbImage, match_nn};
+use plumb_geometry::triangulation::{Observation, triangulate};
+use plumb_geometry::{AbsolutePoseSolver, Camera, Pose, PoseEstimate, PoseOutcome};
+use serde::Serialize;
+
+use crate::error::HgvlError;
+use crate::map::ReferenceMap;
+use crate::options::{HgvlOptions, MatcherKind, ModelKind};
+use crate::retrieve::{Candidate, retrieve};
+
+/// Wall time of each stage, milliseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct StageTimes {
+    pub features_ms: f64,
+    pub retrieval_ms: f64,
+    pub rerank_ms: f64,
+    pub matching_ms: f64,
+    /// Building the 2D-3D set (triangulation in that mode).
+    pub model_ms: f64,
+    pub pnp_ms: f64,
+    pub total_ms: f64,
+}
+
+/// What happened to one retrieved candidate.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CandidateReport {
+    pub view: usize,
+    pub name: String,
+    pub global_score: f32,
+    pub overlap: Option<f32>,
+    /// Mutual-nearest-neighbour matches (the re-rank score), when computed.
+    pub nn_matches: Option<usize>,
+    /// Matches of the expensive matcher, when it ran on this candidate.
+    pub matches: Option<usize>,
+    pub lightglue_layers: Option<usize>,
+}
+
+/// The answer of one HGVL query.
+#[derive(Debug, Clone, Serialize)]
+pub struct HgvlResult {
+    /// Camera-to-world, `None` when no trustworthy pose was found.
+    #[serde(skip)]
+    pub pose: Option<Pose>,
+    #[serde(skip)]
+    pub estimate: Option<PoseEstimate>,
+    /// Why there is no pose (one line).
+    pub failure: Option<String>,
+    pub inliers: usize,
+    pub correspondences: usize,
+    pub query_keypoints: usize,
+    pub candidates: Vec<CandidateReport>,
+    /// Candidates the expensive matcher ran on.
+    pub matched_candidates: usize,
+    /// The matching stopped early because the pose was already well constrained.
+    pub stopped_early: bool,
+    /// A prior was given but no reference view overlapped it; all views were searched.
+    pub prior_ignored: bool,
+    pub timings: StageTimes,
+}
+
+impl HgvlResult {
+    /// In [0, 1], rising with the inlier count (about 0.9 at 115 inliers).
+    pub fn confidence(&self) -> f64 {
+        if self.pose.is_none() { 0.0 } else { 1.0 - (-(self.inliers as f64) / 50.0).exp() }
+    }
+
+    fn failed(reason: String, query_keypoints: usize, timings: StageTimes) -> Self {
+        Self {
+            pose: None,
+            estimate: None,
+            failure: Some(reason),
+            inliers: 0,
+            correspondences: 0,
+            query_keypoints,
+            candidates: Vec::new(),
+            matched_candidates: 0,
+            stopped_early: false,
+            prior_ignored: false,
+            timings,
+        }
+    }
+}
+
+/// The HGVL localiser of one site: the map, the models and reusable buffers.
+pub struct Hgvl {
+    map: ReferenceMap,
+    opts: HgvlOptions,
+    aliked: Aliked,
+    lightglue: Option<LightGlue>,
+    solver: AbsolutePoseSolver,
+    descriptors: Vec<f32>,
+}
+
+/// A PnP answer: a pose, or the one-line reason there is none.
+enum Solved {
+    Found(Box<PoseEstimate>),
+    NoPose(String),
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+/// Query keypoints with their 3D partners.
+#[derive(Default)]
+struct Correspondences {
+    points2d: Vec<Vector2<f64>>,
+    points3d: Vec<Vector3<f64>>,
+    /// Per query keypoint: (view, pixel in that view) of every candidate keypoint it matched.
+    tracks: Vec<Vec<(usize, Vector2<f64>)>>,
+}
+
+impl Hgvl {
+    /// Opens HGVL on `bundle`: checks its contents and starts the ONNX sessions from the
+    /// bundle's own graphs (nothing is read from elsewhere).
+    pub fn open(bundle: Bundle, opts: HgvlOptions) -> Result<Self, HgvlError> {
+        opts.check().map_err(HgvlError::Options)?;
+        let map = ReferenceMap::new(bundle)?;
+        let f = map.features().clone();
+        let mut aopts = AlikedOptions { model: f.model.clone(), session: opts.session, ..AlikedOptions::default() }
+            .with_limits(opts.query.detection_threshold.unwrap_or(f.detection_threshold), Some(opts.query.max_keypoints));
+        aopts.detection.radius = f.nms_radius;
+        let aliked = Aliked::from_store(aopts, &map.models())?;
+        let lightglue = match opts.matcher {
+            MatcherKind::LightGlue => {
+                let l = opts.lightglue;
+                let lo = LightGlueOptions {
+                    depth_confidence: l.depth_confidence,
+                    width_confidence: l.width_confidence,
+                    filter_threshold: l.filter_threshold,
+                    n_layers: l.n_layers,
+                    session: opts.session,
+                };
+                Some(LightGlue::from_store(lo, &map.models()).map_err(|e| match e {
+                    plumb_features::FeaturesError::ModelMissing(p) => HgvlError::Bundle(format!(
+                        "{}: LightGlue graphs missing (rebuild with encoding.include_lightglue = true, or set matcher = \"nn\")",
+                        p.display()
+                    )),
+                    other => other.into(),
+                })?)
+            }
+            MatcherKind::Nn => None,
+        };
+        Ok(Self { map, opts, aliked, lightglue, solver: AbsolutePoseSolver::with_capacity(4096), descriptors: Vec::new() })
+    }
+
+    pub fn map(&self) -> &ReferenceMap {
+        &self.map
+    }
+    pub fn options(&self) -> &HgvlOptions {
+        &self.opts
+    }
+
+    /// Localises one frame taken with `camera` (the image must be `camera`'s size).
+    pub fn localise(&mut self, image: &RgbImage, camera: &Camera, prior: Option<&Pose>) -> Result<HgvlResult, HgvlError> {
+        let t_all = Instant::now();
+        let mut times = StageTimes::default();
+        camera.validate().map_err(|e| HgvlError::Input(format!("camera: {e}")))?;
+        if image.width != camera.width as usize || image.height != camera.height as usize {
+            return Err(HgvlError::Input(format!("image is {}x{}, the camera {}x{}", image.width, image.height, camera.width, camera.height)));
+        }
+        if image.data.len() != 3 * image.width * image.height || image.data.iter().any(|v| !v.is_finite()) {
+            return Err(HgvlError::Input("image data has the wrong length or non-finite values".into()));
+        }
+        let prior = match prior {
+            Some(p) if !p.translation.vector.iter().chain(p.rotation.coords.iter()).all(|v| v.is_finite()) => {
+                return Err(HgvlError::Input("pose prior is not finite".into()));
+            }
+            p => p,
+        };
+
+        let t = Instant::now();
+        let query = self.aliked.extract(image)?;
+        times.features_ms = ms(t);
+        let nq = query.len();
+        if nq < 8 {
+            times.total_ms = ms(t_all);
+            return Ok(HgvlResult::failed(format!("{nq} keypoints in the query (texture-less, dark or blurred frame?)"), nq, times));
+        }
+
+        let t = Instant::now();
+        let global = self.map.vlad().describe(&query.descriptors).map_err(|e| HgvlError::Input(format!("global descriptor: {e}")))?;
+        let retrieved = retrieve(&self.map, &global, prior.map(|p| (p, camera)), &self.opts.retrieval)?;
+        times.retrieval_ms = ms(t);
+
+        let t = Instant::now();
+        let mut reports: Vec<CandidateReport> = retrieved.candidates.iter().map(|c| self.report(c)).collect::<Result<_, _>>()?;
+        let need_nn = self.opts.rerank.enabled || self.opts.matcher == MatcherKind::Nn;
+        let mut nn: Vec<Option<Matches>> = vec![None; reports.len()];
+        if need_nn {
+            for (i, c) in retrieved.candidates.iter().enumerate() {
+                self.map.local_descriptors(c.view, &mut self.descriptors)?;
+                let m = match_nn(&query.descriptors, &self.descriptors, query.dim, &self.opts.nn)?;
+                reports[i].nn_matches = Some(m.matches.len());
+                nn[i] = Some(m);
+            }
+        }
+        let mut order: Vec<usize> = (0..reports.len()).collect();
+        if self.opts.rerank.enabled {
+            // Stable: ties keep the global ranking.
+            order.sort_by_key(|&i| std::cmp::Reverse(reports[i].nn_matches.unwrap_or(0)));
+            let r = self.opts.rerank;
+            let mut kept: Vec<usize> = Vec::new();
+            for (rank, &i) in order.iter().enumerate() {
+                if kept.len() < r.keep && (rank == 0 || reports[i].nn_matches.unwrap_or(0) >= r.min_matches) {
+                    kept.push(i);
+                }
+            }
+            order = kept;
+        }
+        times.rerank_ms = if self.opts.rerank.enabled { ms(t) } else { 0.0 };
+
+        let mut corr = Correspondences { tracks: vec![Vec::new(); nq], ..Default::default() };
+        let mut outcome: Option<Solved> = None;
+        let mut matched = 0;
+        let mut stopped_early = false;
+        let min_candidates = match self.opts.model {
+            ModelKind::Points => self.opts.early_stop.min_candidates.max(1),
+            ModelKind::Triangulate => self.opts.early_stop.min_candidates.max(2),
+        };
+        for (step, &i) in order.iter().enumerate() {
+            let view = retrieved.candidates[i].view;
+            let t = Instant::now();
+            let matches = match (&mut self.lightglue, nn[i].take()) {
+                (Some(lg), _) => {
+                    let kps = self.map.keypoints(view)?;
+                    let pixels: Vec<[f32; 2]> = kps.iter().map(|k| [k.x, k.y]).collect();
+                    self.map.local_descriptors(view, &mut self.descriptors)?;
+                    let cam = self.map.camera();
+                    let reference = MatchInput { keypoints: &pixels, descriptors: &self.descriptors, width: cam.width as usize, height: cam.height as usize };
+                    let m = lg.match_pair(&MatchInput::from(&query), &reference)?;
+                    reports[i].lightglue_layers = Some(m.layers_run);
+                    m
+                }
+                (None, Some(m)) => m,
+                (None, None) => {
+                    self.map.local_descriptors(view, &mut self.descriptors)?;
+                    match_nn(&query.descriptors, &self.descriptors, query.dim, &self.opts.nn)?
+                }
+            };
+            times.matching_ms += ms(t);
+            reports[i].matches = Some(matches.matches.len());
+            matched += 1;
+
+            let t = Instant::now();
+            self.add_matches(&query, view, &matches, &mut corr)?;
+            times.model_ms += ms(t);
+            let last = step + 1 == order.len();
+            let may_stop = self.opts.early_stop.enabled && step + 1 >= min_candidates;
+            if last || may_stop {
+                let t = Instant::now();
+                if self.opts.model == ModelKind::Triangulate {
+                    let (p2, p3) = model_from_tracks(&self.map, &query.keypoints, &corr.tracks, &self.opts.triangulation);
+                    corr.points2d = p2;
+                    corr.points3d = p3;
+                }
+                times.model_ms += ms(t);
+                let t = Instant::now();
+                let o = self.solve(&corr.points2d, &corr.points3d, camera);
+                times.pnp_ms += ms(t);
+                let good = matches!(&o, Solved::Found(e) if e.num_inliers >= self.opts.early_stop.min_inliers);
+                outcome = Some(o);
+                if good && may_stop && !last {
+                    stopped_early = true;
+                    break;
+                }
+            }
+        }
+        times.total_ms = ms(t_all);
+        let correspondences = corr.points2d.len();
+        let mut result = HgvlResult {
+            pose: None,
+            estimate: None,
+            failure: None,
+            inliers: 0,
+            correspondences,
+            query_keypoints: nq,
+            candidates: reports,
+            matched_candidates: matched,
+            stopped_early,
+            prior_ignored: retrieved.prior_ignored,
+            timings: times,
+        };
+        match outcome {
+            Some(Solved::Found(e)) => {
+                result.pose = Some(e.pose);
+                result.estimate = Some(*e);
+                result.inliers = e.num_inliers;
+            }
+            Some(Solved::NoPose(reason)) => {
+                result.failure = Some(format!("{reason} ({correspondences} 2D-3D correspondences from {matched} candidates)"));
+            }
+            None => result.failure = Some("no candidate views to match".into()),
+        }
+        Ok(result)
+    }
+
+    fn report(&self, c: &Candidate) -> Result<CandidateReport, HgvlError> {
+        Ok(CandidateReport {
+            view: c.view,
+            name: self.map.view(c.view)?.name_str().to_string(),
+            global_score: c.global_score,
+            overlap: c.overlap,
+            nn_matches: None,
+            matches: None,
+            lightglue_layers: None,
+        })
+    }
+
+    /// Appends the 2D-3D pairs (points mode) or track observations (triangulate mode).
+    fn add_matches(&self, query: &Features, view: usize, matches: &Matches, corr: &mut Correspondences) -> Result<(), HgvlError> {
+        let kps = self.map.keypoints(view)?;
+        for &[qi, ri] in &matches.matches {
+            let (Some(q), Some(k)) = (query.keypoints.get(qi), kps.get(ri)) else {
+                return Err(HgvlError::Bundle(format!("matcher returned an index outside view {view}'s keypoints")));
+            };
+            match self.opts.model {
+                ModelKind::Points => {
+                    let p = Vector3::new(k.point[0] as f64, k.point[1] as f64, k.point[2] as f64);
+                    if p.iter().all(|v| v.is_finite()) {
+                        corr.points2d.push(Vector2::new(q[0] as f64, q[1] as f64));
+                        corr.points3d.push(p);
+                    }
+                }
+                ModelKind::Triangulate => corr.tracks[qi].push((view, Vector2::new(k.x as f64, k.y as f64))),
+            }
+        }
+        Ok(())
+    }
+
+    fn solve(&mut self, p2: &[Vector2<f64>], p3: &[Vector3<f64>], camera: &Camera) -> Solved {
+        match self.solver.solve(p2, p3, camera, &self.opts.pnp) {
+            Ok(PoseOutcome::Found(e)) => Solved::Found(Box::new(e)),
+            Ok(PoseOutcome::NoPose { reason, .. }) => Solved::NoPose(reason.to_string()),
+            // Too few or degenerate correspondences: a property of this frame, not an error.
+            Err(e) => Solved::NoPose(e.to_string()),
+        }
+    }
+}
+
+/// Points triangulated from the reference views each query keypoint matched (two or more
+/// distinct views), paired with that keypoint.
+pub fn model_from_tracks(
+    map: &ReferenceMap,
+    query_keypoints: &[[f32; 2]],
+    tracks: &[Vec<(usize, Vector2<f64>)>],
+    opts: &plumb_geometry::triangulation::TriangulationOptions,
+) -> (Vec<Vector2<f64>>, Vec<Vector3<f64>>) {
+    let mut p2 = Vec::new();
+    let mut p3 = Vec::new();
+    let mut obs = Vec::new();
+    for (qi, track) in tracks.iter().enumerate() {
+        obs.clear();
+        for &(view, pixel) in track {
+            // One observation per view: a keypoint matched twice in one view is ambiguous.
+            if obs.iter().any(|o: &(usize, Observation)| o.0 == view) {
+                continue;
+            }
+            obs.push((view, Observation { pose: *map.pose(view), camera: *map.camera(), pixel }));
+        }
+        if obs.len() < 2 {
+            continue;
+        }
+        let o: Vec<Observation> = obs.iter().map(|o| o.1).collect();
+        if let Ok(t) = triangulate(&o, opts) {
+            let q = query_keypoints[qi];
+            p2.push(Vector2::new(q[0] as f64, q[1] as f64));
+            p3.push(t.point);
+        }
+    }
+    (p2, p3)
+}
