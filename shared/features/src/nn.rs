@@ -40,22 +40,30 @@ pub fn match_nn(a: &[f32], b: &[f32], dim: usize, opts: &NnOptions) -> Result<Ma
     if na == 0 || nb == 0 {
         return Ok(out);
     }
-    let dot = |x: &[f32], y: &[f32]| x.iter().zip(y).map(|(p, q)| p * q).sum::<f32>();
-    // Best and second-best similarity per row of A; best per column of B.
+    // Best and second-best similarity per row of A; best per column of B. The similarities
+    // come from a blocked matrix product (nalgebra's sgemm): ~10x the naive double loop.
     let mut row = vec![(0usize, f32::NEG_INFINITY, f32::NEG_INFINITY); na];
     let mut col = vec![(0usize, f32::NEG_INFINITY); nb];
-    for (i, da) in a.chunks_exact(dim).enumerate() {
-        for (j, db) in b.chunks_exact(dim).enumerate() {
-            let s = dot(da, db);
-            let r = &mut row[i];
-            if s > r.1 {
-                r.2 = r.1;
-                *r = (j, s, r.2);
-            } else if s > r.2 {
-                r.2 = s;
-            }
-            if s > col[j].1 {
-                col[j] = (i, s);
+    // B^T as dim x nb (column j = descriptor j, contiguous).
+    let bt = nalgebra::DMatrix::<f32>::from_column_slice(dim, nb, b);
+    const BLOCK: usize = 256;
+    for i0 in (0..na).step_by(BLOCK) {
+        let len = BLOCK.min(na - i0);
+        let ab = nalgebra::DMatrix::<f32>::from_row_slice(len, dim, &a[i0 * dim..(i0 + len) * dim]);
+        let sims = ab * &bt; // len x nb, column-major: column j holds A-rows' similarity to B_j
+        for (j, column) in sims.column_iter().enumerate() {
+            for (k, &s) in column.iter().enumerate() {
+                let i = i0 + k;
+                let r = &mut row[i];
+                if s > r.1 {
+                    r.2 = r.1;
+                    *r = (j, s, r.2);
+                } else if s > r.2 {
+                    r.2 = s;
+                }
+                if s > col[j].1 {
+                    col[j] = (i, s);
+                }
             }
         }
     }
@@ -101,6 +109,33 @@ mod tests {
         assert_eq!(m.matches, vec![[0, 1], [2, 0]]);
         let m = match_nn(&a, &b, 3, &NnOptions { ratio: 1.0, ..Default::default() }).unwrap();
         assert_eq!(m.matches.len(), 3);
+    }
+
+    #[test]
+    fn blocked_product_equals_brute_force_on_random_descriptors() {
+        // 600 x 300 rows spans several 256-row blocks.
+        let mut x = 12345u64;
+        let mut rnd = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x % 2001) as f32 / 1000.0 - 1.0
+        };
+        let dim = 16;
+        let a: Vec<f32> = (0..600).flat_map(|_| unit(&(0..dim).map(|_| rnd()).collect::<Vec<_>>())).collect();
+        let b: Vec<f32> = (0..300).flat_map(|_| unit(&(0..dim).map(|_| rnd()).collect::<Vec<_>>())).collect();
+        let opts = NnOptions { ratio: 0.95, ..Default::default() };
+        let m = match_nn(&a, &b, dim, &opts).unwrap();
+        let dot = |i: usize, j: usize| (0..dim).map(|k| a[i * dim + k] * b[j * dim + k]).sum::<f32>();
+        let best_b = |i: usize| (0..300).max_by(|&p, &q| dot(i, p).total_cmp(&dot(i, q))).unwrap();
+        let best_a = |j: usize| (0..600).max_by(|&p, &q| dot(p, j).total_cmp(&dot(q, j))).unwrap();
+        assert!(m.matches.len() > 20);
+        for &[i, j] in &m.matches {
+            assert_eq!(best_b(i), j);
+            assert_eq!(best_a(j), i, "mutual");
+        }
+        let mutual = (0..600).filter(|&i| best_a(best_b(i)) == i).count();
+        assert!(m.matches.len() <= mutual);
     }
 
     #[test]

@@ -107,13 +107,22 @@ fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
-/// Query keypoints with their 3D partners.
+/// One match of a query keypoint: the reference view, its keypoint's pixel and 3D point.
+#[derive(Debug, Clone, Copy)]
+pub struct TrackObservation {
+    pub view: usize,
+    pub pixel: Vector2<f64>,
+    /// The keypoint's lifted 3D point (None when not finite).
+    pub point: Option<Vector3<f64>>,
+}
+
+/// The 2D-3D set and what it is built from.
 #[derive(Default)]
 struct Correspondences {
     points2d: Vec<Vector2<f64>>,
     points3d: Vec<Vector3<f64>>,
-    /// Per query keypoint: (view, pixel in that view) of every candidate keypoint it matched.
-    tracks: Vec<Vec<(usize, Vector2<f64>)>>,
+    /// Per query keypoint: every reference keypoint it matched.
+    tracks: Vec<Vec<TrackObservation>>,
 }
 
 impl Hgvl {
@@ -222,7 +231,7 @@ impl Hgvl {
         let mut stopped_early = false;
         let min_candidates = match self.opts.model {
             ModelKind::Points => self.opts.early_stop.min_candidates.max(1),
-            ModelKind::Triangulate => self.opts.early_stop.min_candidates.max(2),
+            ModelKind::Triangulate | ModelKind::Hybrid => self.opts.early_stop.min_candidates.max(2),
         };
         for (step, &i) in order.iter().enumerate() {
             let view = retrieved.candidates[i].view;
@@ -255,11 +264,9 @@ impl Hgvl {
             let may_stop = self.opts.early_stop.enabled && step + 1 >= min_candidates;
             if last || may_stop {
                 let t = Instant::now();
-                if self.opts.model == ModelKind::Triangulate {
-                    let (p2, p3) = model_from_tracks(&self.map, &query.keypoints, &corr.tracks, &self.opts.triangulation);
-                    corr.points2d = p2;
-                    corr.points3d = p3;
-                }
+                let (p2, p3) = model_from_tracks(&self.map, &query.keypoints, &corr.tracks, self.opts.model, &self.opts.triangulation);
+                corr.points2d = p2;
+                corr.points3d = p3;
                 times.model_ms += ms(t);
                 let t = Instant::now();
                 let o = self.solve(&corr.points2d, &corr.points3d, camera);
@@ -313,23 +320,16 @@ impl Hgvl {
         })
     }
 
-    /// Appends the 2D-3D pairs (points mode) or track observations (triangulate mode).
+    /// Records each match on its query keypoint's track.
     fn add_matches(&self, query: &Features, view: usize, matches: &Matches, corr: &mut Correspondences) -> Result<(), HgvlError> {
         let kps = self.map.keypoints(view)?;
         for &[qi, ri] in &matches.matches {
-            let (Some(q), Some(k)) = (query.keypoints.get(qi), kps.get(ri)) else {
+            let (Some(_), Some(k)) = (query.keypoints.get(qi), kps.get(ri)) else {
                 return Err(HgvlError::Bundle(format!("matcher returned an index outside view {view}'s keypoints")));
             };
-            match self.opts.model {
-                ModelKind::Points => {
-                    let p = Vector3::new(k.point[0] as f64, k.point[1] as f64, k.point[2] as f64);
-                    if p.iter().all(|v| v.is_finite()) {
-                        corr.points2d.push(Vector2::new(q[0] as f64, q[1] as f64));
-                        corr.points3d.push(p);
-                    }
-                }
-                ModelKind::Triangulate => corr.tracks[qi].push((view, Vector2::new(k.x as f64, k.y as f64))),
-            }
+            let p = Vector3::new(k.point[0] as f64, k.point[1] as f64, k.point[2] as f64);
+            let point = p.iter().all(|v| v.is_finite()).then_some(p);
+            corr.tracks[qi].push(TrackObservation { view, pixel: Vector2::new(k.x as f64, k.y as f64), point });
         }
         Ok(())
     }
@@ -344,34 +344,51 @@ impl Hgvl {
     }
 }
 
-/// Points triangulated from the reference views each query keypoint matched (two or more
-/// distinct views), paired with that keypoint.
+/// The 2D-3D set of `mode` from the tracks:
+/// - points: every matched reference keypoint's lifted 3D point;
+/// - triangulate: a point triangulated from the track's views (two or more distinct views)
+///   with their known poses, no depth used; tracks that do not triangulate are dropped;
+/// - hybrid: the triangulated point where the track triangulates, else its lifted points.
 pub fn model_from_tracks(
     map: &ReferenceMap,
     query_keypoints: &[[f32; 2]],
-    tracks: &[Vec<(usize, Vector2<f64>)>],
+    tracks: &[Vec<TrackObservation>],
+    mode: ModelKind,
     opts: &plumb_geometry::triangulation::TriangulationOptions,
 ) -> (Vec<Vector2<f64>>, Vec<Vector3<f64>>) {
     let mut p2 = Vec::new();
     let mut p3 = Vec::new();
-    let mut obs = Vec::new();
+    let mut obs: Vec<(usize, Observation)> = Vec::new();
     for (qi, track) in tracks.iter().enumerate() {
-        obs.clear();
-        for &(view, pixel) in track {
-            // One observation per view: a keypoint matched twice in one view is ambiguous.
-            if obs.iter().any(|o: &(usize, Observation)| o.0 == view) {
-                continue;
-            }
-            obs.push((view, Observation { pose: *map.pose(view), camera: *map.camera(), pixel }));
-        }
-        if obs.len() < 2 {
+        if track.is_empty() {
             continue;
         }
-        let o: Vec<Observation> = obs.iter().map(|o| o.1).collect();
-        if let Ok(t) = triangulate(&o, opts) {
-            let q = query_keypoints[qi];
-            p2.push(Vector2::new(q[0] as f64, q[1] as f64));
-            p3.push(t.point);
+        let q = Vector2::new(query_keypoints[qi][0] as f64, query_keypoints[qi][1] as f64);
+        if mode != ModelKind::Points {
+            obs.clear();
+            for o in track {
+                // One observation per view: a keypoint matched twice in one view is ambiguous.
+                if !obs.iter().any(|(v, _)| *v == o.view) {
+                    obs.push((o.view, Observation { pose: *map.pose(o.view), camera: *map.camera(), pixel: o.pixel }));
+                }
+            }
+            if obs.len() >= 2 {
+                let views: Vec<Observation> = obs.iter().map(|o| o.1).collect();
+                if let Ok(t) = triangulate(&views, opts) {
+                    p2.push(q);
+                    p3.push(t.point);
+                    continue;
+                }
+            }
+            if mode == ModelKind::Triangulate {
+                continue;
+            }
+        }
+        for o in track {
+            if let Some(p) = o.point {
+                p2.push(q);
+                p3.push(p);
+            }
         }
     }
     (p2, p3)

@@ -36,7 +36,7 @@ impl Default for HgvlOptions {
             matcher: MatcherKind::LightGlue,
             lightglue: LightGlueSettings::default(),
             nn: NnOptions { ratio: 0.9, min_similarity: 0.0, mutual: true },
-            model: ModelKind::Points,
+            model: ModelKind::Hybrid,
             triangulation: TriangulationOptions::default(),
             early_stop: EarlyStopOptions::default(),
             pnp,
@@ -125,6 +125,10 @@ pub enum ModelKind {
     /// Points triangulated from the candidates' 2D keypoints that match the same query
     /// keypoint, with the candidates' known poses (the seed's local model; no depth used).
     Triangulate,
+    /// Triangulated where a query keypoint matched two or more views and the point
+    /// triangulates, the lifted 3D points otherwise: the precision of multi-view geometry
+    /// (lifted depth is noisy at range), the coverage of depth.
+    Hybrid,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -1,0 +1,145 @@
+//! `plumb-run replay --method hgvl` end to end, as separate processes: `plumb-build build` maps
+//! 12 real kitchen50 frames (even numbers), the odd frames in between are localised. Garbage
+//! and wrong-size frames in the sequence are flagged and skipped without ending the replay;
+//! the report and the poses file keep their documented keys and format.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use plumb_hil_tests::workspace_binary;
+
+const KITCHEN: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/kitchen50");
+const MAP: [u32; 12] = [150, 152, 154, 156, 158, 160, 162, 164, 166, 168, 170, 172];
+const QUERIES: [u32; 6] = [151, 155, 159, 163, 167, 171];
+
+fn copy_frames(ds: &Path, numbers: &[u32]) {
+    std::fs::create_dir_all(ds).unwrap();
+    for n in numbers {
+        for part in ["color.png", "depth.png", "pose.txt"] {
+            let name = format!("frame-{n:06}.{part}");
+            std::fs::copy(Path::new(KITCHEN).join(&name), ds.join(&name)).unwrap();
+        }
+    }
+    for f in ["camera-intrinsics.txt", "depth-intrinsics.txt"] {
+        std::fs::copy(Path::new(KITCHEN).join(f), ds.join(f)).unwrap();
+    }
+}
+
+fn run(bin: &str, args: &[&str]) -> Output {
+    Command::new(workspace_binary(bin)).args(args).output().unwrap()
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+/// Maps the even frames with `plumb-build build` (keyframes only, small vocabulary).
+fn bundle(dir: &Path) -> PathBuf {
+    let ds = dir.join("map");
+    copy_frames(&ds, &MAP);
+    let cfg = dir.join("fast.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[init]\nvoxel_size = 0.02\n[features]\nmax_keypoints = 1024\n[retrieval.vocabulary]\nclusters = 8\n\
+             [retrieval.pca]\ndimension = 32\n[cache]\ndir = \"{}\"\n",
+            dir.join("cache").display()
+        ),
+    )
+    .unwrap();
+    let out = dir.join("kitchen.plumb");
+    let o = run("plumb-build", &["build", "--dataset", ds.to_str().unwrap(), "--renders-per-keyframe", "0", "--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap(), "--quiet"]);
+    assert!(o.status.success(), "plumb-build failed: {}", text(&o.stderr));
+    out
+}
+
+#[test]
+fn replay_hgvl_localises_real_frames_and_flags_garbage() {
+    let dir = tempfile::tempdir().unwrap();
+    let bundle = bundle(dir.path());
+    let seq = dir.path().join("query");
+    copy_frames(&seq, &QUERIES);
+    // Garbage: random bytes named as a PNG, and a readable PNG of the wrong size. Both carry a
+    // pose so they count as queries (misses).
+    std::fs::write(seq.join("frame-000901.color.png"), (0..5000u32).map(|i| (i.wrapping_mul(2654435761) >> 24) as u8).collect::<Vec<_>>()).unwrap();
+    image::RgbImage::from_pixel(64, 48, image::Rgb([90, 90, 90])).save(seq.join("frame-000903.color.png")).unwrap();
+    for n in [901, 903] {
+        std::fs::copy(Path::new(KITCHEN).join("frame-000151.pose.txt"), seq.join(format!("frame-{n:06}.pose.txt"))).unwrap();
+    }
+    let report = dir.path().join("r.json");
+    let poses = dir.path().join("poses.txt");
+    let o = run(
+        "plumb-run",
+        &["replay", "--bundle", bundle.to_str().unwrap(), "--sequence", seq.to_str().unwrap(), "--method", "hgvl", "--report", report.to_str().unwrap(), "--poses-out", poses.to_str().unwrap(), "--quiet"],
+    );
+    assert!(o.status.success(), "replay failed: {}", text(&o.stderr));
+    let table = text(&o.stdout);
+    assert!(table.contains("recall") && table.contains("0.5deg_0.02m") && table.contains("p95"), "{table}");
+
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    assert_eq!(r["queries"], 8);
+    for key in ["0.5deg_0.02m", "1.5deg_0.05m", "3deg_0.1m", "5deg_0.5m", "10deg_1m", "5deg_0.05m"] {
+        assert!(r["recall"][key].is_f64(), "recall lacks {key}: {}", r["recall"]);
+    }
+    for key in ["p50", "p95", "p99", "max"] {
+        assert!(r["latency_ms"][key].as_f64().unwrap() > 0.0, "latency_ms.{key}");
+    }
+    let frames = r["frames"].as_array().unwrap();
+    let by_name = |n: u32| frames.iter().find(|f| f["name"] == format!("frame-{n:06}")).unwrap();
+    assert!(by_name(901)["failure"].as_str().unwrap().contains("unreadable"), "{}", by_name(901));
+    assert!(by_name(903)["failure"].as_str().unwrap().contains("64x48"), "{}", by_name(903));
+    // The six real frames sit between mapped frames 2 cm - 5 cm apart: every one is localised
+    // well, and recall counts the two garbage frames as misses (6 of 8 = 75 %).
+    let localized = r["localized"].as_u64().unwrap();
+    assert_eq!(localized, 6, "{}", serde_json::to_string_pretty(frames).unwrap());
+    assert!(r["recall"]["3deg_0.1m"].as_f64().unwrap() >= 74.9, "{}", r["recall"]);
+    assert!(r["recall"]["1.5deg_0.05m"].as_f64().unwrap() >= 62.4, "{}", r["recall"]);
+    assert!(r["median_trans_m"].as_f64().unwrap() < 0.05, "{}", r["median_trans_m"]);
+    for n in QUERIES {
+        let f = by_name(n);
+        assert!(f["inliers"].as_u64().unwrap() >= 15, "{f}");
+        assert!(f["rot_err_deg"].as_f64().unwrap() < 3.0 && f["trans_err_m"].as_f64().unwrap() < 0.1, "{f}");
+    }
+
+    // Poses file: one `name tx ty tz qx qy qz qw` line per localised frame, unit quaternions.
+    let lines: Vec<String> = std::fs::read_to_string(&poses).unwrap().lines().map(str::to_string).collect();
+    assert_eq!(lines.len(), 6);
+    for (line, n) in lines.iter().zip(QUERIES) {
+        let parts: Vec<&str> = line.split_whitespace().collect();
+        assert_eq!(parts.len(), 8, "{line}");
+        assert_eq!(parts[0], format!("frame-{n:06}"));
+        let v: Vec<f64> = parts[1..].iter().map(|p| p.parse().unwrap()).collect();
+        let qn = (v[3] * v[3] + v[4] * v[4] + v[5] * v[5] + v[6] * v[6]).sqrt();
+        assert!((qn - 1.0).abs() < 1e-6, "{line}");
+    }
+
+    // A noisy prior restricts retrieval to overlapping views and still localises.
+    let o = run(
+        "plumb-run",
+        &["replay", "--bundle", bundle.to_str().unwrap(), "--sequence", seq.to_str().unwrap(), "--method", "hgvl", "--prior", "gt-noise", "--report", report.to_str().unwrap(), "--quiet"],
+    );
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    assert_eq!(r["localized"], 6);
+    let f = &r["frames"][0]["details"]["candidates"][0];
+    assert!(f["overlap"].as_f64().unwrap() >= 0.25, "{f}");
+
+    // Bad invocations: one line on stderr naming the problem, exit 2.
+    let damaged = dir.path().join("damaged.plumb");
+    let mut bytes = std::fs::read(&bundle).unwrap();
+    bytes.truncate(bytes.len() / 2);
+    std::fs::write(&damaged, bytes).unwrap();
+    for (args, want) in [
+        (vec!["--bundle", damaged.to_str().unwrap(), "--sequence", seq.to_str().unwrap()], "damaged.plumb"),
+        (vec!["--bundle", bundle.to_str().unwrap(), "--sequence", "/nonexistent/seq"], "/nonexistent/seq"),
+    ] {
+        let mut a = vec!["replay", "--method", "hgvl"];
+        a.extend(args);
+        let o = run("plumb-run", &a);
+        let err = text(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+        assert!(err.contains(want), "{err}");
+        assert!(o.stdout.is_empty());
+    }
+}
