@@ -124,6 +124,23 @@ fn replay_hgvl_localises_real_frames_and_flags_garbage() {
     let f = &r["frames"][0]["details"]["candidates"][0];
     assert!(f["overlap"].as_f64().unwrap() >= 0.25, "{f}");
 
+    // Multi-frame fix: the same frame twice agrees with itself; a frame taken 9 cm and 12 deg away
+    // is rejected as not stationary; two disagreeing frames give no fix (exit 1).
+    let fix = |frames: &str| {
+        run("plumb-run", &["fix", "--bundle", bundle.to_str().unwrap(), "--sequence", seq.to_str().unwrap(), "--frames", frames, "--json"])
+    };
+    let o = fix("frame-000151,frame-000151,frame-000171");
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let f: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(f["fix"], true);
+    assert_eq!(f["rejected"], serde_json::json!(["frame-000171"]), "{f}");
+    assert!(f["spread_trans_m"].as_f64().unwrap() < 1e-9, "{f}");
+    let o = fix("frame-000151,frame-000171");
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o.stdout));
+    let f: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(f["fix"], false);
+    assert!(f["reason"].as_str().unwrap().contains("agree"), "{f}");
+
     // Bad invocations: one line on stderr naming the problem, exit 2.
     let damaged = dir.path().join("damaged.plumb");
     let mut bytes = std::fs::read(&bundle).unwrap();

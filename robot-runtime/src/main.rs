@@ -33,16 +33,23 @@ enum Command {
     /// misses), median errors and latency percentiles, as a table and with --report as JSON.
     /// --poses-out writes `name tx ty tz qx qy qz qw` (camera-to-world) per localised frame.
     Replay(cmd::replay::Args),
+    /// Precision fix before a critical operation: K frames of the standing robot localised with
+    /// HGVL and fused robustly, with their spread.
+    ///
+    /// Exit code 0 with a fix, 1 when the frames give none (too few localised, or they disagree
+    /// beyond --max-rot-deg / --max-trans-m), 2 for bad input.
+    Fix(cmd::fix::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Verify(args) => cmd::verify::run(args),
-        Command::Replay(args) => cmd::replay::run(args),
+        Command::Verify(args) => cmd::verify::run(args).map(|()| ExitCode::SUCCESS),
+        Command::Replay(args) => cmd::replay::run(args).map(|()| ExitCode::SUCCESS),
+        Command::Fix(args) => cmd::fix::run(args),
     };
     match result {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => code,
         Err(e) => {
             eprintln!("plumb-run: error: {e:#}");
             ExitCode::from(2)

@@ -17,7 +17,7 @@ pub struct FuseOptions {
     /// A pose agrees with the medoid within these bounds.
     pub max_rot_deg: f64,
     pub max_trans_m: f64,
-    /// At least this fraction of the given poses must agree (else no fix).
+    /// More than this fraction of the given poses must agree (else no fix): 0.5 = a majority.
     pub min_agreeing_fraction: f64,
 }
 
@@ -75,8 +75,7 @@ pub fn fuse_stationary(poses: &[Pose], opts: &FuseOptions) -> Result<FusedPose, 
         })
         .unwrap_or(0);
     let (used, rejected): (Vec<usize>, Vec<usize>) = (0..poses.len()).partition(|&i| distance(&poses[medoid], &poses[i], opts) <= 1.0);
-    let needed = (opts.min_agreeing_fraction * poses.len() as f64).ceil() as usize;
-    if used.len() < needed.max(1) {
+    if (used.len() as f64) <= opts.min_agreeing_fraction * poses.len() as f64 {
         return Err(FuseError::Disagree { agreeing: used.len(), total: poses.len(), rot_deg: opts.max_rot_deg, trans_m: opts.max_trans_m });
     }
     let anchor = poses[medoid].rotation.quaternion().coords;
@@ -137,6 +136,8 @@ mod tests {
         assert_eq!(fuse_stationary(&[], &opts), Err(FuseError::Empty));
         let spread = [pose([0.0; 3], [0.0; 3]), pose([1.0, 0.0, 0.0], [0.0; 3]), pose([2.0, 0.0, 0.0], [0.0; 3])];
         assert!(matches!(fuse_stationary(&spread, &opts), Err(FuseError::Disagree { agreeing: 1, total: 3, .. })));
+        // Two poses that disagree have no majority.
+        assert!(matches!(fuse_stationary(&spread[..2], &opts), Err(FuseError::Disagree { agreeing: 1, total: 2, .. })));
         let nan = pose([f64::NAN, 0.0, 0.0], [0.0; 3]);
         assert_eq!(fuse_stationary(&[nan], &opts), Err(FuseError::NonFinite(0)));
     }
