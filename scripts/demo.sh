@@ -45,10 +45,23 @@ step "plumb-run verify $bundle (deploy-time check)"
 "$run" verify "$bundle"
 
 if has "$run" replay && [ -d "$out/hall/query" ] && [ "$bundle" = "$out/hall.plumb" ]; then
-  for method in scr hgvl; do
-    step "replay the localisation run with $method"
-    "$run" replay --bundle "$bundle" --sequence "$out/hall/query" --method "$method" --report "$out/replay-$method.json"
+  methods=(hgvl)
+  if "$build" inspect "$bundle" | grep -q scr_head; then
+    methods=(scr hgvl)
+  else
+    missing+=("SCR in the bundle and plumb-run replay --method scr (issue 9)")
+  fi
+  # HGVL is the precision fix (about a third of a second per frame here): every 5th frame.
+  for method in "${methods[@]}"; do
+    every=1; [ "$method" = hgvl ] && every="${PLUMB_DEMO_HGVL_EVERY:-5}"
+    step "replay the localisation run with $method (every $every. frame)"
+    "$run" replay --bundle "$bundle" --sequence "$out/hall/query" --method "$method" --every "$every" \
+      --report "$out/replay-$method.json" --poses-out "$out/poses-$method.txt"
   done
+  # The query run keeps moving (~4 cm between frames), so the agreement bounds are widened
+  # here; a standing robot uses the defaults (1 deg, 3 cm).
+  step "precision fix: the first 3 query frames fused"
+  "$run" fix --bundle "$bundle" --sequence "$out/hall/query" --count 3 --max-trans-m 0.1 --max-rot-deg 3 || true
 else
   missing+=("plumb-run replay --method hgvl|scr (issues 8 and 9)")
 fi
