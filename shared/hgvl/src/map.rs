@@ -194,3 +194,18 @@ impl ModelStore for BundleModels<'_> {
         plumb_features::runtime::session_from_memory(name, s.bytes(), opts)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::section_for_graph;
+
+    #[test]
+    fn graph_names_map_to_the_builders_section_names() {
+        assert_eq!(section_for_graph("aliked-n16.dense.onnx").as_deref(), Some("aliked-n16/dense"));
+        assert_eq!(section_for_graph("aliked-n16.sddh_offsets.onnx").as_deref(), Some("aliked-n16/offsets"));
+        assert_eq!(section_for_graph("aliked-t16.sddh_descriptors.onnx").as_deref(), Some("aliked-t16/descriptors"));
+        assert_eq!(section_for_graph("lightglue-aliked/layer_3.onnx").as_deref(), Some("lightglue/layer_3"));
+        assert_eq!(section_for_graph("lightglue-aliked/encode.onnx").as_deref(), Some("lightglue/encode"));
+        assert_eq!(section_for_graph("no-suffix"), None);
+    }
+}

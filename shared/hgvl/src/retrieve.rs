@@ -93,3 +93,24 @@ pub fn retrieve(map: &ReferenceMap, query: &[f32], prior: Option<(&Pose, &Camera
     let candidates = hits.iter().map(|h| Candidate { view: h.index, global_score: h.score, overlap: None }).collect();
     Ok(Retrieved { candidates, prior_ignored: false, eligible: map.len() })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    #[test]
+    fn probes_lie_in_front_of_the_prior_and_inside_its_image() {
+        let cam = Camera::pinhole(480, 270, 275.0, 275.0, 239.5, 134.5);
+        let prior = Pose::from_parts(Translation3::new(1.0, -2.0, 0.5), UnitQuaternion::from_euler_angles(0.3, -0.2, 1.1));
+        let probes = probe_points(&prior, &cam);
+        assert_eq!(probes.len(), 27);
+        let to_cam = plumb_geometry::CamFromWorld::from_pose(&prior);
+        for p in &probes {
+            let c = to_cam.transform(p);
+            assert!(PROBE_DEPTHS.iter().any(|d| (c.z - d).abs() < 1e-9), "depth {}", c.z);
+            let px = cam.project(&c).unwrap();
+            assert!(px.x > 0.0 && px.x < 479.0 && px.y > 0.0 && px.y < 269.0, "{px:?}");
+        }
+    }
+}
