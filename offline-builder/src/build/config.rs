@@ -25,6 +25,7 @@ pub struct BuildConfig {
     pub retrieval: RetrievalStage,
     pub encoding: EncodingStage,
     pub cache: CacheStage,
+    pub scr: ScrStage,
 }
 
 /// Where the Gaussians come from when they are initialised from the dataset.
@@ -182,6 +183,40 @@ impl Default for CacheStage {
     }
 }
 
+/// Scene coordinate regression: the site head trained on frozen-encoder features.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ScrStage {
+    /// Train the head and put the SCR sections into the bundle.
+    pub enabled: bool,
+    /// Network input size; with `keep_aspect` the height follows the camera's aspect ratio
+    /// (a 16:9 camera gets exactly `input_width` x `input_height`).
+    pub input_width: usize,
+    pub input_height: usize,
+    pub keep_aspect: bool,
+    /// Append the backbone's stride-32 features to the stride-8 ones (more context per cell).
+    pub use_s32: bool,
+    /// Cells in the training buffer at most (cells per image shrink to fit).
+    pub max_buffer_samples: usize,
+    pub buffer: plumb_scr_train::BufferOptions,
+    pub train: plumb_scr_train::TrainOptions,
+}
+
+impl Default for ScrStage {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            input_width: 480,
+            input_height: 270,
+            keep_aspect: true,
+            use_s32: true,
+            max_buffer_samples: 400_000,
+            buffer: plumb_scr_train::BufferOptions::default(),
+            train: plumb_scr_train::TrainOptions::default(),
+        }
+    }
+}
+
 impl BuildConfig {
     /// Reads a config file; missing keys keep their defaults, unknown keys are errors.
     pub fn load(path: &Path) -> anyhow::Result<Self> {
@@ -202,6 +237,9 @@ impl BuildConfig {
             (0.0..=1.0).contains(&self.lift.min_alpha) && self.lift.max_edge_ratio >= 0.0 && self.lift.min_depth_m < self.lift.max_depth_m,
             "lift: min_alpha in [0, 1], max_edge_ratio >= 0 and min_depth_m < max_depth_m"
         );
+        plumb_scr::InputGeometry::new(self.scr.input_width, self.scr.input_height).map_err(|e| anyhow::anyhow!("scr: {e}"))?;
+        self.scr.train.check().map_err(|e| anyhow::anyhow!("scr.train: {e}"))?;
+        anyhow::ensure!(self.scr.max_buffer_samples >= 16 && self.scr.buffer.cells_per_image >= 1, "scr: max_buffer_samples >= 16 and buffer.cells_per_image >= 1");
         if self.retrieval.method == GlobalMethod::Onnx {
             let p = self.retrieval.onnx_model.as_ref().ok_or_else(|| anyhow::anyhow!("retrieval.method = \"onnx\" needs retrieval.onnx_model"))?;
             anyhow::ensure!(p.is_file(), "{}: global-descriptor model not found (retrieval.onnx_model)", p.display());

@@ -5,7 +5,8 @@
 //! 2. [`views`] keyframes: ALIKED on the photos, [`lift`]ed by sensor or rendered depth.
 //! 3. [`views`] renders: N sampled poses per keyframe, rendered, checked, ALIKED + rendered depth.
 //! 4. [`global`]: VLAD vocabulary + PCA from the site, a global descriptor per view.
-//! 5. [`write`]: the bundle with compact encodings and their measured cost.
+//! 5. [`scr`]: the SCR head trained on keyframes and renders (depth + reprojection loss).
+//! 6. [`write`]: the bundle with compact encodings and their measured cost.
 //!
 //! Every stage's result lives in the [`cache`] under a key of everything it depends on.
 
@@ -15,6 +16,7 @@ pub mod gaussians;
 pub mod global;
 pub mod input;
 pub mod lift;
+pub mod scr;
 pub mod view_file;
 pub mod views;
 pub mod write;
@@ -177,6 +179,12 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
     let global = global::run(&all_files, &[kf.key, rs.key], cfg, &cache, log)?;
     timed("retrieval", t, global.outcome);
 
+    let t = Instant::now();
+    let scr_model = scr::run(&inputs, [kf.key, rs.key], &samples, &mut tools, cfg, &cache, log)?;
+    if let Some(m) = &scr_model {
+        timed("scr", t, m.outcome);
+    }
+
     let frames = inputs.dataset.frames();
     let mut entries: Vec<write::ViewEntry> = frames
         .iter()
@@ -229,8 +237,11 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
     });
     partial["stages_so_far"] = serde_json::to_value(&stages)?;
     meta.extra.insert("build".into(), partial);
+    if let Some(m) = &scr_model {
+        meta.extra.insert("scr".into(), serde_json::to_value(&m.report)?);
+    }
     let camera = *inputs.dataset.color_camera();
-    let cost = write::write_bundle(&args.out, &mut meta, &camera, &entries, &global, g, Some((cost_renderer, first_pose)), cfg)
+    let cost = write::write_bundle(&args.out, &mut meta, &camera, &entries, &global, g, Some((cost_renderer, first_pose)), scr_model.as_ref(), cfg)
         .with_context(|| format!("writing {}", args.out.display()))?;
     let t_write = t.elapsed().as_secs_f64();
     log.line(format!("write bundle: {t_write:.2} s"));

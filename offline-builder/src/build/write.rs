@@ -102,6 +102,7 @@ pub fn write_bundle(
     global: &GlobalIndex,
     g: &Gaussians,
     renderer_for_cost: Option<(&Renderer, plumb_geometry::Pose)>,
+    scr: Option<&super::scr::ScrModel>,
     cfg: &BuildConfig,
 ) -> anyhow::Result<EncodingCost> {
     let enc = &cfg.encoding;
@@ -211,6 +212,13 @@ pub fn write_bundle(
     for (name, path) in model_files(cfg)? {
         let bytes = std::fs::read(&path).with_context(|| format!("{}", path.display()))?;
         w.add_section(SectionKind::NeuralModel, &name, 1, bytes.len() as u64, &bytes)?;
+    }
+    if let Some(m) = scr {
+        // SCR: the frozen encoder, the site head and its normalisation (plumb-scr reads them).
+        let enc = std::fs::read(&m.encoder_path).with_context(|| format!("{}", m.encoder_path.display()))?;
+        w.add_section(SectionKind::NeuralModel, plumb_scr::sections::ENCODER, 1, enc.len() as u64, &enc)?;
+        w.add_section(SectionKind::ScrHead, plumb_scr::sections::HEAD, 1, m.head_onnx.len() as u64, &m.head_onnx)?;
+        w.add_records(SectionKind::ScrNormalisation, plumb_scr::sections::NORMALISATION, &[m.normalisation])?;
     }
     meta.extra.insert("encoding_cost".into(), serde_json::to_value(&cost)?);
     w.add_metadata(meta)?;

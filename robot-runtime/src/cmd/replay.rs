@@ -149,7 +149,7 @@ fn open_localiser(args: &Args, cfg: &RuntimeConfig) -> anyhow::Result<Box<dyn Lo
     let bundle = Bundle::open(&args.bundle)?;
     Ok(match args.method {
         Method::Hgvl => Box::new(crate::localiser::hgvl::HgvlLocaliser::open(bundle, &cfg.hgvl)?),
-        Method::Scr => anyhow::bail!("{}: --method scr is not available in this build yet (issue 9)", args.bundle.display()),
+        Method::Scr => Box::new(crate::localiser::scr::ScrLocaliser::open(&bundle, &plumb_scr::ScrOptions::default())?),
     })
 }
 

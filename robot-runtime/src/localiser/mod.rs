@@ -7,6 +7,7 @@
 use plumb_geometry::{Camera, Pose};
 
 pub mod hgvl;
+pub mod scr;
 
 /// One camera frame as the localiser sees it. Ground truth is never part of it.
 pub struct FrameInput<'a> {

@@ -1,0 +1,87 @@
+//! Training and export: the exported ONNX head (run by plumb-scr on ONNX Runtime) equals the
+//! training-time forward pass; training on a small synthetic scene fits its coordinates.
+
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use plumb_scr::Head;
+use plumb_scr_train::{FeatureBuffer, HeadShape, TrainOptions, normalisation, train};
+
+/// A synthetic buffer: 6 cameras looking at a 4 m wall; each sample's "features" are random
+/// Fourier features of its true world point (a learnable, ambiguity-free encoder stand-in).
+fn synthetic(n_per_cam: usize, dim: usize) -> FeatureBuffer {
+    let mut b = FeatureBuffer { dim, ..Default::default() };
+    let freq: Vec<[f32; 3]> = (0..dim / 2).map(|i| [((i * 37 % 17) as f32 - 8.0) * 0.25, ((i * 11 % 13) as f32 - 6.0) * 0.3, ((i * 5 % 7) as f32 - 3.0) * 0.4]).collect();
+    let f = 275.0f64;
+    for cam in 0..6 {
+        let pose = Isometry3::from_parts(Translation3::new(cam as f64 * 0.4 - 1.0, 0.0, 0.0), UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.05 * cam as f64, 0.0)));
+        let inv = pose.inverse();
+        let r = inv.rotation.to_rotation_matrix().into_inner();
+        for k in 0..n_per_cam {
+            let (u, v) = ((k * 7919 % 480) as f64, (k * 104729 % 270) as f64);
+            let (xn, yn) = ((u - 239.5) / f, (v - 134.5) / f);
+            let depth = 4.0 + 0.3 * (u / 480.0);
+            let p = pose * Point3::new(xn * depth, yn * depth, depth);
+            for fr in &freq {
+                let a = fr[0] * p.x as f32 + fr[1] * p.y as f32 + fr[2] * p.z as f32;
+                b.features.push(a.sin());
+                b.features.push(a.cos());
+            }
+            b.ray.push([xn as f32, yn as f32]);
+            b.rotation.push(std::array::from_fn(|i| r[(i / 3, i % 3)] as f32));
+            let t = inv.translation.vector;
+            b.translation.push([t.x as f32, t.y as f32, t.z as f32]);
+            b.focal_px.push(f as f32);
+            // Every third sample has no depth: only the reprojection loss supervises it.
+            b.target.push(if k % 3 == 0 { [f32::NAN; 3] } else { [p.x as f32, p.y as f32, p.z as f32] });
+            let q = pose * Point3::new(xn * 10.0, yn * 10.0, 10.0);
+            b.pseudo.push([q.x as f32, q.y as f32, q.z as f32]);
+        }
+        b.images += 1;
+    }
+    b
+}
+
+#[test]
+fn training_fits_a_synthetic_scene_and_the_onnx_head_matches() {
+    let buf = synthetic(1500, 64);
+    let (centre, scale) = normalisation(&buf);
+    let opts = TrainOptions { head: HeadShape { hidden: 64, layers: 2 }, iterations: 600, batch: 1024, ..Default::default() };
+    let mut seen = 0;
+    let (head, stats) = train(&buf, centre, scale, &opts, &mut |_, _| seen += 1).unwrap();
+    assert!(seen >= 600 / 25);
+    assert!(stats.loss_end < 0.2 * stats.loss_start, "{stats:?}");
+    assert!(stats.median_error_m < 0.05 && stats.within_10cm > 0.8, "{stats:?}");
+    assert!(stats.reproj_within_10px > 0.8, "{stats:?}");
+
+    // The exported graph on ONNX Runtime vs the f64 forward pass, on a 4 x 5 grid of samples.
+    let (rows, cols) = (4, 5);
+    let mut ort_head = Head::new(&head.to_onnx(), rows, cols, Default::default()).unwrap();
+    assert_eq!(ort_head.dim(), 64);
+    let n = rows * cols;
+    let input = ort_head.input_mut();
+    for cell in 0..n {
+        for c in 0..64 {
+            input[c * n + cell] = buf.features[(cell * 97) * 64 + c];
+        }
+    }
+    ort_head.run().unwrap();
+    let out = ort_head.output();
+    for cell in 0..n {
+        let want = head.forward(&buf.features[(cell * 97) * 64..(cell * 97 + 1) * 64]);
+        for k in 0..3 {
+            assert!((out[k * n + cell] - want[k]).abs() < 1e-4 * (1.0 + want[k].abs()), "cell {cell} channel {k}: {} vs {}", out[k * n + cell], want[k]);
+        }
+    }
+}
+
+#[test]
+fn bad_buffers_and_options_are_errors() {
+    let mut buf = synthetic(10, 8);
+    let (c, s) = normalisation(&buf);
+    let e = train(&buf, c, s, &TrainOptions { iterations: 0, ..Default::default() }, &mut |_, _| {}).unwrap_err();
+    assert!(e.to_string().contains("options"), "{e}");
+    buf.features[3] = f32::NAN;
+    let e = train(&buf, c, s, &TrainOptions { iterations: 5, ..Default::default() }, &mut |_, _| {}).unwrap_err();
+    assert!(e.to_string().contains("non-finite"), "{e}");
+    let empty = FeatureBuffer { dim: 8, ..Default::default() };
+    assert!(train(&empty, c, s, &TrainOptions::default(), &mut |_, _| {}).is_err());
+}

@@ -1,0 +1,153 @@
+//! Stage: the site's SCR head (plumb-scr-train). The frozen encoder (the ALIKED backbone
+//! graph) runs on augmented keyframes (sensor depth as targets) and accepted renders (rendered
+//! depth where alpha >= lift.min_alpha), re-rendered here since the views stage keeps no
+//! images; the head is trained on the sampled cells and cached as ONNX with its
+//! normalisation, so a rebuild with the same inputs and [scr] settings skips all of it.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use plumb_bundle::ScrNormalisation;
+use plumb_features::{AlikedBackbone, SessionOptions};
+use plumb_gaussians::SampledPose;
+use plumb_render::RenderCamera;
+use plumb_scr::{Encoder, InputGeometry};
+use plumb_scr_train::{BufferBuilder, BufferOptions, DepthMap, TrainStats, TrainingImage};
+use serde::{Deserialize, Serialize};
+
+use super::cache::{Cache, Key, KeyBuilder, write_atomic};
+use super::config::BuildConfig;
+use super::input::Inputs;
+use super::views::Tools;
+use super::{Log, StageOutcome};
+
+/// What the bundle gets.
+pub struct ScrModel {
+    pub encoder_path: PathBuf,
+    pub head_onnx: Vec<u8>,
+    pub normalisation: ScrNormalisation,
+    pub report: ScrReport,
+    pub outcome: StageOutcome,
+}
+
+/// The stage's record in the cache and in the bundle metadata (`scr`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ScrReport {
+    pub input_width: u32,
+    pub input_height: u32,
+    pub encoder: String,
+    pub with_s32: bool,
+    pub centre: [f32; 3],
+    pub scale: f32,
+    pub keyframe_images: usize,
+    pub render_images: usize,
+    pub cells_per_image: usize,
+    pub buffer_seconds: f64,
+    pub training: TrainStats,
+}
+
+const HEAD_FILE: &str = "head.onnx";
+const REPORT_FILE: &str = "scr.json";
+
+fn load(dir: &Path) -> Option<(Vec<u8>, ScrReport)> {
+    let head = std::fs::read(dir.join(HEAD_FILE)).ok()?;
+    let report = serde_json::from_slice(&std::fs::read(dir.join(REPORT_FILE)).ok()?).ok()?;
+    Some((head, report))
+}
+
+fn normalisation(r: &ScrReport) -> ScrNormalisation {
+    ScrNormalisation { centre: r.centre, scale: r.scale, input_width: r.input_width, input_height: r.input_height, stride: plumb_scr::input::STRIDE as u32, reserved: 0 }
+}
+
+/// Trains (or takes from the cache) the head; `None` when `[scr] enabled = false`.
+#[allow(clippy::too_many_arguments)]
+pub fn run(inputs: &Inputs, views_keys: [Key; 2], renders: &[SampledPose], tools: &mut Tools, cfg: &BuildConfig, cache: &Cache, log: &Log) -> anyhow::Result<Option<ScrModel>> {
+    let s = &cfg.scr;
+    if !s.enabled {
+        return Ok(None);
+    }
+    let encoder_path = plumb_features::locate::model_file(&AlikedBackbone::graph_name(&cfg.features.model))?;
+    let key = KeyBuilder::new("scr", 1).config(s).config(&cfg.lift).key(views_keys[0]).key(views_keys[1]).file(&encoder_path)?.finish();
+    let dir = cache.stage_dir("scr", key)?;
+    if let Some((head_onnx, report)) = load(&dir) {
+        return Ok(Some(ScrModel { encoder_path, head_onnx, normalisation: normalisation(&report), report, outcome: StageOutcome::Cached }));
+    }
+
+    let ds = &inputs.dataset;
+    let cam = *ds.color_camera();
+    let depth_k = ds.depth_camera().map(|c| c.pinhole).unwrap_or(cam.pinhole);
+    let geom = InputGeometry::for_camera(s.input_width, s.input_height, s.keep_aspect, cam.width, cam.height)?;
+    let bytes = std::fs::read(&encoder_path).with_context(|| format!("{}", encoder_path.display()))?;
+    let encoder = Encoder::new(&bytes, geom, SessionOptions { intra_threads: cfg.features.threads, ..Default::default() })?;
+    let images = ds.frames().len() + renders.len();
+    // passes = 0: as many augmented passes as fill the buffer (at most 16): a site with few
+    // keyframes gets more augmented copies of each.
+    let passes = if s.buffer.passes == 0 { (s.max_buffer_samples / (images * s.buffer.cells_per_image).max(1)).clamp(1, 16) } else { s.buffer.passes };
+    let per_image = s.buffer.cells_per_image.min(s.max_buffer_samples / (images * passes).max(1)).max(1);
+    let opts = BufferOptions { cells_per_image: per_image, passes, ..s.buffer };
+    let mut builder = BufferBuilder::new(encoder, s.use_s32, opts);
+    log.line(format!("scr: encoder {} at {}x{} (padded {}x{}), {} images x {} passes x {} cells", cfg.features.model, geom.width, geom.height, geom.padded_width, geom.padded_height, images, opts.passes.max(1), per_image));
+
+    let t = std::time::Instant::now();
+    let bar = log.bar(images as u64, "scr: encoder features");
+    for (i, f) in ds.frames().iter().enumerate() {
+        let color = ds.load_color(f)?;
+        let depth = ds.load_depth_m(f)?;
+        let depth = depth.as_ref().map(|d| DepthMap { metres: &d.metres, width: d.width as usize, height: d.height as usize, k: depth_k });
+        builder.add(&TrainingImage { rgb: color.as_raw(), camera: cam, pose: inputs.poses[i], depth }).with_context(|| f.name.clone())?;
+        bar.inc(1);
+    }
+    for chunk in renders.chunks(cfg.render.batch.max(1)) {
+        let cams: Vec<RenderCamera> = chunk.iter().map(|r| RenderCamera::from_camera(&cam, &r.pose)).collect::<Result<_, _>>()?;
+        for (out, r) in tools.render(&cams)?.iter().zip(chunk) {
+            let rgb = out.color_rgb8();
+            let metres: Vec<f32> = out.depth.iter().zip(&out.alpha).map(|(d, a)| if *a >= cfg.lift.min_alpha { *d } else { 0.0 }).collect();
+            let depth = Some(DepthMap { metres: &metres, width: out.width as usize, height: out.height as usize, k: cam.pinhole });
+            builder.add(&TrainingImage { rgb: &rgb, camera: cam, pose: r.pose, depth })?;
+            bar.inc(1);
+        }
+    }
+    bar.finish_and_clear();
+    let buffer_seconds = t.elapsed().as_secs_f64();
+    let buf = builder.buffer;
+    let (centre, scale) = plumb_scr_train::normalisation(&buf);
+    log.line(format!("scr: buffer of {} cells ({} with depth) in {buffer_seconds:.1} s; training {} steps of {}", buf.len(), buf.with_target(), s.train.iterations, s.train.batch));
+
+    let bar = log.bar(s.train.iterations as u64, "scr: training the head");
+    let every = (s.train.iterations / 5).max(1);
+    let (head, training) = plumb_scr_train::train(&buf, centre, scale, &s.train, &mut |step, loss| {
+        bar.set_position(step as u64 + 1);
+        bar.set_message(format!("scr: training the head, loss {loss:.2}"));
+        if step % every == 0 && bar.is_hidden() {
+            log.line(format!("scr: step {step}, loss {loss:.2}"));
+        }
+    })?;
+    bar.finish_and_clear();
+    log.line(format!(
+        "scr: trained {} steps in {:.1} s, loss {:.2} -> {:.2}; on the buffer: median error {:.3} m, {:.1} % within 10 cm, {:.1} % within 10 px",
+        training.iterations,
+        training.seconds,
+        training.loss_start,
+        training.loss_end,
+        training.median_error_m,
+        100.0 * training.within_10cm,
+        100.0 * training.reproj_within_10px
+    ));
+    let report = ScrReport {
+        input_width: geom.width as u32,
+        input_height: geom.height as u32,
+        encoder: AlikedBackbone::graph_name(&cfg.features.model),
+        with_s32: s.use_s32,
+        centre,
+        scale,
+        keyframe_images: ds.frames().len(),
+        render_images: renders.len(),
+        cells_per_image: per_image,
+        buffer_seconds,
+        training,
+    };
+    let head_onnx = head.to_onnx();
+    write_atomic(&dir.join(HEAD_FILE), &head_onnx)?;
+    write_atomic(&dir.join(REPORT_FILE), &serde_json::to_vec_pretty(&report)?)?;
+    Ok(Some(ScrModel { encoder_path, head_onnx, normalisation: normalisation(&report), report, outcome: StageOutcome::Computed }))
+}

@@ -1,0 +1,203 @@
+//! plumb-scr: scene coordinate regression at run time, at a fixed cost per frame.
+//!
+//! Per frame ([`Scr::localise`]): the camera image is resampled into the fixed network input
+//! ([`input`], 480 x 270 by default, padded to 480 x 288), the frozen encoder and the site's
+//! head run on ONNX Runtime ([`network`]) giving one scene coordinate per stride-8 cell, and a
+//! DSAC*-style RANSAC with a fixed hypothesis budget turns them into a pose ([`ransac`]).
+//! All buffers are allocated when the bundle is opened; the per-frame path of this crate does
+//! not allocate (ONNX Runtime's own work inside a run is outside Rust's allocator; see the
+//! README for what was measured).
+//!
+//! Bundle sections ([`sections`]): the encoder graph (`neural_model` `scr/encoder`), the head
+//! graph (`scr_head` `scr/head`) and the [`ScrNormalisation`] (`scr_normalisation` `scr`).
+
+pub mod error;
+pub mod input;
+pub mod network;
+pub mod ransac;
+
+use std::time::Instant;
+
+use nalgebra::{Vector2, Vector3};
+use plumb_bundle::{Bundle, ScrNormalisation, SectionKind};
+use plumb_features::SessionOptions;
+use plumb_geometry::{Camera, Pose};
+use serde::{Deserialize, Serialize};
+
+pub use error::{Result, ScrError};
+pub use input::{Affine, InputGeometry, Photometric, resample};
+pub use network::{Encoder, Head};
+pub use ransac::{NoPose, RansacOptions, RansacResult, ScrRansac};
+
+/// Section names in the bundle.
+pub mod sections {
+    /// `neural_model`: the frozen encoder (ALIKED-n16 backbone graph).
+    pub const ENCODER: &str = "scr/encoder";
+    /// `scr_head`: the site head graph.
+    pub const HEAD: &str = "scr/head";
+    /// `scr_normalisation`: one [`plumb_bundle::ScrNormalisation`].
+    pub const NORMALISATION: &str = "scr";
+}
+
+/// Run-time settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct ScrOptions {
+    pub session: SessionOptions,
+    pub ransac: RansacOptions,
+}
+
+/// Wall time of one frame's stages, milliseconds.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct StageTimes {
+    pub resample_ms: f64,
+    pub encoder_ms: f64,
+    pub head_ms: f64,
+    pub ransac_ms: f64,
+}
+
+/// One frame's answer.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScrOutput {
+    /// Camera-to-world; `None` when `failure` says why not.
+    pub pose: Option<Pose>,
+    pub failure: Option<NoPose>,
+    pub inliers: usize,
+    /// Cells with a finite prediction.
+    pub cells: usize,
+    /// Soft inlier count of the winning hypothesis.
+    pub soft_inliers: f64,
+    /// Inlier fraction of the cells, in [0, 1].
+    pub confidence: f64,
+    pub times: StageTimes,
+}
+
+/// The SCR localiser with everything it needs preallocated.
+pub struct Scr {
+    geom: InputGeometry,
+    norm: ScrNormalisation,
+    encoder: Encoder,
+    head: Head,
+    with_s32: bool,
+    ransac: ScrRansac,
+    /// Grid cells on the image (row-major grid indices) and their centres.
+    cells: Vec<usize>,
+    centres: Vec<Vector2<f64>>,
+    points: Vec<Vector3<f64>>,
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+impl Scr {
+    /// Opens the SCR sections of `bundle`.
+    pub fn from_bundle(bundle: &Bundle, opts: ScrOptions) -> Result<Self> {
+        let path = bundle.path().to_path_buf();
+        let missing = |what| ScrError::MissingSection { path: path.clone(), what };
+        let encoder = bundle.section_named(SectionKind::NeuralModel, sections::ENCODER).ok_or_else(|| missing("neural_model `scr/encoder`"))?;
+        let head = bundle.section_named(SectionKind::ScrHead, sections::HEAD).ok_or_else(|| missing("scr_head `scr/head`"))?;
+        let norm = bundle.section_named(SectionKind::ScrNormalisation, sections::NORMALISATION).ok_or_else(|| missing("scr_normalisation `scr`"))?;
+        let norm: &[ScrNormalisation] = norm.as_slice()?;
+        let [norm] = norm else {
+            return Err(ScrError::BadSection { path, what: format!("scr_normalisation holds {} records, expected 1", norm.len()) });
+        };
+        Self::from_parts(encoder.bytes(), head.bytes(), *norm, opts).map_err(|e| match e {
+            ScrError::BadOptions(what) | ScrError::BadInput(what) => ScrError::BadSection { path: bundle.path().to_path_buf(), what },
+            other => other,
+        })
+    }
+
+    /// From the graphs' bytes and the normalisation.
+    pub fn from_parts(encoder: &[u8], head: &[u8], norm: ScrNormalisation, opts: ScrOptions) -> Result<Self> {
+        if !(norm.scale > 0.0 && norm.scale.is_finite() && norm.centre.iter().all(|v| v.is_finite())) {
+            return Err(ScrError::BadOptions(format!("SCR normalisation has scale {} and centre {:?}", norm.scale, norm.centre)));
+        }
+        if norm.stride as usize != input::STRIDE {
+            return Err(ScrError::BadOptions(format!("SCR stride {} is not supported (only {})", norm.stride, input::STRIDE)));
+        }
+        let geom = InputGeometry::new(norm.input_width as usize, norm.input_height as usize)?;
+        let encoder = Encoder::new(encoder, geom, opts.session)?;
+        let (rows, cols) = encoder.grid();
+        let head = Head::new(head, rows, cols, opts.session)?;
+        let with_s32 = if head.dim() == encoder.feature_dim(true) {
+            true
+        } else if head.dim() == encoder.feature_dim(false) {
+            false
+        } else {
+            return Err(ScrError::Graph {
+                graph: "head",
+                what: format!("takes {} channels; the encoder gives {} (s8) or {} (s8 + s32)", head.dim(), encoder.feature_dim(false), encoder.feature_dim(true)),
+            });
+        };
+        let cells = geom.image_cells();
+        let centres = cells.iter().map(|&i| { let (x, y) = geom.cell_centre(i / cols, i % cols); Vector2::new(x, y) }).collect();
+        let ransac = ScrRansac::new(opts.ransac, cells.len())?;
+        Ok(Self { geom, norm, encoder, head, with_s32, ransac, points: Vec::with_capacity(cells.len()), cells, centres })
+    }
+
+    pub fn geometry(&self) -> &InputGeometry {
+        &self.geom
+    }
+
+    /// Whether the head takes the s32 features too.
+    pub fn uses_s32(&self) -> bool {
+        self.with_s32
+    }
+
+    /// Scene coordinates of the last frame, one per on-image cell (world, metres).
+    pub fn coordinates(&self) -> &[Vector3<f64>] {
+        &self.points
+    }
+
+    /// Centres of the on-image cells, input pixels (same order as [`Self::coordinates`]).
+    pub fn cell_centres(&self) -> &[Vector2<f64>] {
+        &self.centres
+    }
+
+    /// Localises one frame: interleaved 8-bit RGB `rgb` of `camera`'s size.
+    pub fn localise(&mut self, rgb: &[u8], camera: &Camera) -> Result<ScrOutput> {
+        camera.validate().map_err(|e| ScrError::BadInput(format!("camera: {e}")))?;
+        let (w, h) = (camera.width as usize, camera.height as usize);
+        if rgb.len() != 3 * w * h {
+            return Err(ScrError::BadInput(format!("image of {} bytes for a {w}x{h} camera (expected {})", rgb.len(), 3 * w * h)));
+        }
+        let mut times = StageTimes::default();
+        let t = Instant::now();
+        let map = Affine::resize(w, h, &self.geom);
+        resample(rgb, w, h, &map, Photometric::IDENTITY, &self.geom, self.encoder.input_mut())?;
+        times.resample_ms = ms(t);
+
+        let t = Instant::now();
+        self.encoder.run()?;
+        times.encoder_ms = ms(t);
+
+        let t = Instant::now();
+        self.encoder.assemble(self.with_s32, self.head.input_mut())?;
+        self.head.run()?;
+        let out = self.head.output();
+        let (rows, cols) = self.geom.grid();
+        let n = rows * cols;
+        let (c, s) = (self.norm.centre, self.norm.scale as f64);
+        self.points.clear();
+        for &i in &self.cells {
+            self.points.push(Vector3::new(c[0] as f64 + s * out[i] as f64, c[1] as f64 + s * out[n + i] as f64, c[2] as f64 + s * out[2 * n + i] as f64));
+        }
+        times.head_ms = ms(t);
+
+        let t = Instant::now();
+        let cam = self.geom.scale_camera(camera);
+        let r = self.ransac.solve(&self.centres, &self.points, &cam)?;
+        times.ransac_ms = ms(t);
+        let pose = if r.failure.is_none() { r.pose.map(|p| p.to_pose()) } else { None };
+        Ok(ScrOutput {
+            pose,
+            failure: r.failure,
+            inliers: r.inliers,
+            cells: r.cells,
+            soft_inliers: r.soft_inliers,
+            confidence: if pose.is_some() { r.inliers as f64 / r.cells.max(1) as f64 } else { 0.0 },
+            times,
+        })
+    }
+}

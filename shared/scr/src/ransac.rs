@@ -1,0 +1,341 @@
+//! DSAC*-style RANSAC on dense scene coordinates, with a fixed cost per frame:
+//!
+//! 1. exactly `hypotheses` pose hypotheses, each from P3P (plumb-geometry) on three sampled
+//!    cells, the P3P solution chosen by a fourth cell (as DSAC* samples four); a sample whose
+//!    best solution misses the fourth cell by more than the threshold is redrawn, at most
+//!    `max_draws` draws in all;
+//! 2. soft inlier scoring: `Σ sigmoid(beta (tau - e_i))` over all cells, e_i the reprojection
+//!    error in input pixels, so nearly-inliers count a little and the score is smooth;
+//! 3. the best hypothesis is refined on its inliers (e < tau) with plumb-geometry's robust
+//!    Levenberg-Marquardt, re-selecting the inliers after each refit until they stop changing.
+//!
+//! Every buffer is sized at construction: solving does not touch the heap.
+
+use nalgebra::{Vector2, Vector3};
+use plumb_geometry::Camera;
+use plumb_geometry::p3p::p3p;
+use plumb_geometry::pose::CamFromWorld;
+use plumb_geometry::ransac::SplitMix64;
+use plumb_geometry::refine::{LmOptions, LossKind, PnpData, RobustLoss, refine_absolute_pose};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Result, ScrError};
+
+/// RANSAC settings; defaults as DSAC* (64 hypotheses, 10 px, beta 0.5) at 480 x 270.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RansacOptions {
+    /// Hypotheses scored per frame.
+    pub hypotheses: usize,
+    /// Most minimal samples drawn per frame (hypotheses whose fourth cell disagrees are redrawn).
+    pub max_draws: usize,
+    /// Inlier threshold tau, input pixels.
+    pub inlier_threshold_px: f64,
+    /// Sharpness of the soft inlier count, 1 / px.
+    pub soft_beta: f64,
+    /// Inlier re-selection rounds of the final refinement.
+    pub refine_rounds: usize,
+    /// LM iterations per refinement round.
+    pub refine_iterations: usize,
+    /// Fewer inliers than this is "no pose".
+    pub min_inliers: usize,
+    /// Sampled world points closer than this (metres) are a degenerate sample.
+    pub min_sample_spread_m: f64,
+    pub seed: u64,
+}
+
+impl Default for RansacOptions {
+    fn default() -> Self {
+        Self {
+            hypotheses: 64,
+            max_draws: 2048,
+            inlier_threshold_px: 10.0,
+            soft_beta: 0.5,
+            refine_rounds: 8,
+            refine_iterations: 10,
+            min_inliers: 30,
+            min_sample_spread_m: 0.05,
+            seed: 0x5c4_0001,
+        }
+    }
+}
+
+impl RansacOptions {
+    pub fn check(&self) -> Result<()> {
+        let ok = self.hypotheses >= 1
+            && self.max_draws >= self.hypotheses
+            && self.inlier_threshold_px > 0.0
+            && self.inlier_threshold_px.is_finite()
+            && self.soft_beta > 0.0
+            && self.soft_beta.is_finite()
+            && self.min_inliers >= 4
+            && self.min_sample_spread_m >= 0.0;
+        if ok {
+            Ok(())
+        } else {
+            Err(ScrError::BadOptions(format!("ransac options out of range: {self:?} (hypotheses >= 1, max_draws >= hypotheses, threshold and beta > 0, min_inliers >= 4)")))
+        }
+    }
+}
+
+/// Why a frame has no pose.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NoPose {
+    /// Fewer than 4 cells with a finite prediction.
+    TooFewCells,
+    /// No sample gave a P3P solution consistent with its fourth cell.
+    NoHypothesis,
+    /// The refined pose has too few inliers.
+    TooFewInliers,
+}
+
+impl std::fmt::Display for NoPose {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::TooFewCells => "fewer than 4 cells with a finite scene coordinate",
+            Self::NoHypothesis => "no sample gave a consistent pose hypothesis",
+            Self::TooFewInliers => "too few inliers",
+        })
+    }
+}
+
+/// One frame's RANSAC result.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RansacResult {
+    /// World-to-camera of the best refined hypothesis (also when `failure` is set, if any).
+    pub pose: Option<CamFromWorld>,
+    pub failure: Option<NoPose>,
+    /// Cells within the threshold at the final pose.
+    pub inliers: usize,
+    /// Soft inlier count of the winning hypothesis before refinement.
+    pub soft_inliers: f64,
+    /// Cells that took part (finite predictions).
+    pub cells: usize,
+    /// Hypotheses scored and samples drawn.
+    pub hypotheses: usize,
+    pub draws: usize,
+}
+
+/// The solver and its buffers.
+pub struct ScrRansac {
+    opts: RansacOptions,
+    xn: Vec<Vector2<f64>>,
+    xw: Vec<Vector3<f64>>,
+    indices: Vec<u32>,
+    models: Vec<CamFromWorld>,
+}
+
+impl ScrRansac {
+    /// A solver for frames of at most `max_cells` correspondences.
+    pub fn new(opts: RansacOptions, max_cells: usize) -> Result<Self> {
+        opts.check()?;
+        Ok(Self {
+            opts,
+            xn: Vec::with_capacity(max_cells),
+            xw: Vec::with_capacity(max_cells),
+            indices: Vec::with_capacity(max_cells),
+            models: Vec::with_capacity(8),
+        })
+    }
+
+    pub fn options(&self) -> &RansacOptions {
+        &self.opts
+    }
+
+    /// Pose from `pixels` (of `camera`) and their predicted world points. Pairs with a
+    /// non-finite value are skipped; more pairs than the capacity is an error.
+    pub fn solve(&mut self, pixels: &[Vector2<f64>], points: &[Vector3<f64>], camera: &Camera) -> Result<RansacResult> {
+        if pixels.len() != points.len() || pixels.len() > self.xn.capacity() {
+            return Err(ScrError::BadInput(format!("{} pixels and {} points for a solver of {} cells", pixels.len(), points.len(), self.xn.capacity())));
+        }
+        camera.validate().map_err(|e| ScrError::BadInput(format!("camera: {e}")))?;
+        self.xn.clear();
+        self.xw.clear();
+        for (p, x) in pixels.iter().zip(points) {
+            if !(x.iter().all(|v| v.is_finite()) && p.iter().all(|v| v.is_finite())) {
+                continue;
+            }
+            if let Some(n) = camera.pixel_to_normalized(p) {
+                self.xn.push(n);
+                self.xw.push(*x);
+            }
+        }
+        let o = self.opts;
+        let n = self.xn.len();
+        let mut result = RansacResult { pose: None, failure: None, inliers: 0, soft_inliers: 0.0, cells: n, hypotheses: 0, draws: 0 };
+        if n < 4 {
+            result.failure = Some(NoPose::TooFewCells);
+            return Ok(result);
+        }
+        let data = PnpData { xn: &self.xn, xw: &self.xw, fx: camera.pinhole.fx, fy: camera.pinhole.fy };
+        let tau2 = o.inlier_threshold_px * o.inlier_threshold_px;
+        let spread2 = o.min_sample_spread_m * o.min_sample_spread_m;
+        let mut rng = SplitMix64::new(o.seed);
+        let mut best: Option<(CamFromWorld, f64)> = None;
+        while result.hypotheses < o.hypotheses && result.draws < o.max_draws {
+            result.draws += 1;
+            let s = [rng.below(n), rng.below(n), rng.below(n), rng.below(n)];
+            if s[0] == s[1] || s[0] == s[2] || s[1] == s[2] || s[3] == s[0] || s[3] == s[1] || s[3] == s[2] {
+                continue;
+            }
+            let x = [self.xw[s[0]], self.xw[s[1]], self.xw[s[2]]];
+            if (x[0] - x[1]).norm_squared() < spread2 || (x[0] - x[2]).norm_squared() < spread2 || (x[1] - x[2]).norm_squared() < spread2 {
+                continue;
+            }
+            let b = [s[0], s[1], s[2]].map(|i| Vector3::new(self.xn[i].x, self.xn[i].y, 1.0));
+            self.models.clear();
+            p3p(&b, &x, &mut self.models);
+            // The solution the fourth cell agrees with most.
+            let mut chosen: Option<(CamFromWorld, f64)> = None;
+            for m in &self.models {
+                let e = data.residual(m, s[3]).map_or(f64::INFINITY, |r| r.norm_squared());
+                if chosen.is_none_or(|(_, ce)| e < ce) {
+                    chosen = Some((*m, e));
+                }
+            }
+            let Some((model, e4)) = chosen.filter(|(_, e)| *e < tau2) else { continue };
+            let _ = e4;
+            result.hypotheses += 1;
+            let score = soft_score(&data, &model, o.inlier_threshold_px, o.soft_beta);
+            if best.is_none_or(|(_, bs)| score > bs) {
+                best = Some((model, score));
+            }
+        }
+        let Some((mut pose, soft)) = best else {
+            result.failure = Some(NoPose::NoHypothesis);
+            return Ok(result);
+        };
+        result.soft_inliers = soft;
+        let lm = LmOptions { loss: RobustLoss { kind: LossKind::Huber, scale_px: 0.5 * o.inlier_threshold_px }, max_iterations: o.refine_iterations, ..Default::default() };
+        select(&data, &pose, tau2, &mut self.indices);
+        for _ in 0..o.refine_rounds {
+            if self.indices.len() < 4 {
+                break;
+            }
+            let mut candidate = pose;
+            refine_absolute_pose(&data, &mut candidate, &self.indices, &lm);
+            if !candidate.is_finite() {
+                break;
+            }
+            let before = self.indices.len();
+            let changed = select(&data, &candidate, tau2, &mut self.indices);
+            if self.indices.len() + 2 < before {
+                // The refit lost consensus: keep the previous pose and its inliers.
+                select(&data, &pose, tau2, &mut self.indices);
+                break;
+            }
+            pose = candidate;
+            if !changed {
+                break;
+            }
+        }
+        result.inliers = self.indices.len();
+        result.pose = Some(pose);
+        if result.inliers < o.min_inliers {
+            result.failure = Some(NoPose::TooFewInliers);
+        }
+        Ok(result)
+    }
+}
+
+/// `Σ sigmoid(beta (tau - e_i))`; cells behind the camera count 0.
+fn soft_score(data: &PnpData, m: &CamFromWorld, tau: f64, beta: f64) -> f64 {
+    let mut s = 0.0;
+    for (xw, xn) in data.xw.iter().zip(data.xn) {
+        let p = m.r * xw + m.t;
+        if p.z > 1e-6 {
+            let iz = 1.0 / p.z;
+            let du = data.fx * (p.x * iz - xn.x);
+            let dv = data.fy * (p.y * iz - xn.y);
+            let e = (du * du + dv * dv).sqrt();
+            s += 1.0 / (1.0 + (-beta * (tau - e)).exp());
+        }
+    }
+    s
+}
+
+/// Inliers (squared error below `tau2`) into `indices`; whether the set changed.
+fn select(data: &PnpData, pose: &CamFromWorld, tau2: f64, indices: &mut Vec<u32>) -> bool {
+    let old = indices.len();
+    let mut changed = false;
+    let mut k = 0;
+    for i in 0..data.xw.len() {
+        if data.residual(pose, i).is_some_and(|r| r.norm_squared() < tau2) {
+            if k < old {
+                changed |= indices[k] != i as u32;
+                indices[k] = i as u32;
+            } else {
+                changed = true;
+                indices.push(i as u32);
+            }
+            k += 1;
+        }
+    }
+    changed |= k != old;
+    indices.truncate(k);
+    changed
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
+    use plumb_geometry::Pose;
+
+    /// A 60 x 34 grid of cells seeing a box room, `outliers` of them with random coordinates.
+    pub(crate) fn problem(outliers: f64, noise_m: f64, seed: u64) -> (Camera, Pose, Vec<Vector2<f64>>, Vec<Vector3<f64>>) {
+        let cam = Camera::pinhole(480, 270, 275.0, 275.0, 239.5, 134.5);
+        let pose = Isometry3::from_parts(Translation3::new(1.0, -0.5, 0.3), UnitQuaternion::from_scaled_axis(Vector3::new(0.1, 0.8, -0.05)));
+        let mut rng = SplitMix64::new(seed);
+        let mut u = move || (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+        let (mut px, mut xw) = (Vec::new(), Vec::new());
+        for r in 0..34 {
+            for c in 0..60 {
+                let p = Vector2::new(8.0 * c as f64 + 3.5, 8.0 * r as f64 + 2.5);
+                let depth = 2.0 + 4.0 * u();
+                let xc = cam.unproject(&p).unwrap() * depth;
+                let mut w = (pose * Point3::from(xc)).coords;
+                if u() < outliers {
+                    w = Vector3::new(10.0 * u() - 5.0, 10.0 * u() - 5.0, 10.0 * u() - 5.0);
+                } else {
+                    w += Vector3::new(u() - 0.5, u() - 0.5, u() - 0.5) * (2.0 * noise_m);
+                }
+                px.push(p);
+                xw.push(w);
+            }
+        }
+        (cam, pose, px, xw)
+    }
+
+    #[test]
+    fn recovers_a_known_pose_through_outliers() {
+        for (outliers, seed) in [(0.3, 1), (0.5, 2), (0.7, 3)] {
+            let (cam, truth, px, xw) = problem(outliers, 0.01, seed);
+            let mut r = ScrRansac::new(RansacOptions::default(), px.len()).unwrap();
+            let out = r.solve(&px, &xw, &cam).unwrap();
+            assert_eq!(out.failure, None, "outliers {outliers}");
+            // All-inlier samples of four are rare at 80 % outliers: the draw budget may end first.
+            assert!(out.hypotheses == 64 || (outliers > 0.5 && out.hypotheses >= 16 && out.draws == 2048), "{out:?}");
+            let est = out.pose.unwrap().to_pose();
+            let dt = (est.translation.vector - truth.translation.vector).norm();
+            let dr = est.rotation.angle_to(&truth.rotation).to_degrees();
+            assert!(dt < 0.02 && dr < 0.3, "outliers {outliers}: {dt} m, {dr} deg");
+            let expect = (1.0 - outliers) * px.len() as f64;
+            assert!((out.inliers as f64) > 0.8 * expect, "{} inliers, about {expect} expected", out.inliers);
+        }
+    }
+
+    #[test]
+    fn garbage_gives_no_pose_with_a_reason() {
+        let (cam, _, px, xw) = problem(1.0, 0.0, 4);
+        let mut r = ScrRansac::new(RansacOptions::default(), px.len()).unwrap();
+        let out = r.solve(&px, &xw, &cam).unwrap();
+        assert!(out.failure.is_some(), "{out:?}");
+        let nan = vec![Vector3::new(f64::NAN, 0.0, 0.0); px.len()];
+        let out = r.solve(&px, &nan, &cam).unwrap();
+        assert_eq!(out.failure, Some(NoPose::TooFewCells));
+        assert!(r.solve(&px[1..], &xw, &cam).is_err());
+        assert!(ScrRansac::new(RansacOptions { hypotheses: 0, ..Default::default() }, 10).is_err());
+    }
+}

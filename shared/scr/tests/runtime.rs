@@ -1,0 +1,166 @@
+//! The SCR runtime on the real encoder (ALIKED-n16 backbone from the plumb cache) with a
+//! random head: bad input is a clear error, a bundle without SCR sections says so, the bound
+//! encoder output equals a plain ONNX Runtime run, and steady-state frames do not allocate
+//! in Rust's allocator (a counting allocator in this test binary).
+#![allow(unsafe_code)]
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use plumb_bundle::ScrNormalisation;
+use plumb_geometry::Camera;
+use plumb_model_export::onnx::{Attr, Dim, Elem, Graph};
+use plumb_scr::{Scr, ScrError, ScrOptions};
+
+thread_local! {
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+struct Counting;
+
+// SAFETY: every call is forwarded unchanged to the system allocator; the only addition is a
+// thread-local counter increment (const-initialised, so it never allocates itself).
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.with(|c| c.set(c.get() + 1));
+        // SAFETY: same layout the caller gave us.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: ptr was allocated by System.alloc with this layout.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.with(|c| c.set(c.get() + 1));
+        // SAFETY: forwarded contract of GlobalAlloc::realloc.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocations() -> usize {
+    ALLOCATIONS.with(|c| c.get())
+}
+
+fn encoder_bytes() -> Vec<u8> {
+    let p = plumb_features::locate::model_file("aliked-n16.backbone.onnx").expect("scripts/setup.sh provisions the ALIKED backbone");
+    std::fs::read(p).unwrap()
+}
+
+/// A random 1x1-conv head `dim -> 32 -> 3` whose output points roughly 3 m in front of a
+/// camera at the origin looking along +z (so RANSAC has something to work on).
+fn head_bytes(dim: usize) -> Vec<u8> {
+    let mut g = Graph::new();
+    let x = g.input("features", Elem::F32, vec![Dim::Fixed(1), Dim::Fixed(dim as i64), Dim::Named("h"), Dim::Named("w")]);
+    let w1: Vec<f32> = (0..32 * dim).map(|i| ((i * 7919 % 1000) as f32 / 1000.0 - 0.5) * 0.2).collect();
+    let w1 = g.f32s("w1", &[32, dim, 1, 1], &w1);
+    let b1 = g.f32s("b1", &[32], &[0.01; 32]);
+    let h = g.op("Conv", &[&x, &w1, &b1], vec![("kernel_shape", Attr::Ints(vec![1, 1]))]);
+    let h = g.op("Relu", &[&h], vec![]);
+    let w2: Vec<f32> = (0..3 * 32).map(|i| ((i * 104729 % 1000) as f32 / 1000.0 - 0.5) * 0.1).collect();
+    let w2 = g.f32s("w2", &[3, 32, 1, 1], &w2);
+    let b2 = g.f32s("b2", &[3], &[0.0, 0.0, 3.0]);
+    let y = g.op("Conv", &[&h, &w2, &b2], vec![("kernel_shape", Attr::Ints(vec![1, 1]))]);
+    g.output("coords", &y, Elem::F32, vec![Dim::Fixed(1), Dim::Fixed(3), Dim::Named("h"), Dim::Named("w")]);
+    g.to_model_bytes("test-head", "")
+}
+
+fn norm() -> ScrNormalisation {
+    ScrNormalisation { centre: [0.0; 3], scale: 1.0, input_width: 480, input_height: 270, stride: 8, reserved: 0 }
+}
+
+fn frame(w: usize, h: usize, seed: usize) -> Vec<u8> {
+    (0..w * h * 3).map(|i| (((i / 3 % w) * 3 + (i / 3 / w) * 5 + seed * 11 + (i % 3) * 40) % 256) as u8).collect()
+}
+
+#[test]
+fn bad_input_and_bad_parts_are_clear_errors() {
+    let enc = encoder_bytes();
+    let e = Scr::from_parts(&enc, &head_bytes(100), norm(), ScrOptions::default()).err().expect("a 100-channel head does not fit");
+    assert!(e.to_string().contains("100 channels"), "{e}");
+    let e = Scr::from_parts(&enc, b"not onnx", norm(), ScrOptions::default()).err().unwrap();
+    assert!(e.to_string().contains("scr/head"), "{e}");
+    let e = Scr::from_parts(&enc, &head_bytes(192), ScrNormalisation { scale: f32::NAN, ..norm() }, ScrOptions::default()).err().unwrap();
+    assert!(matches!(e, ScrError::BadOptions(_)), "{e}");
+
+    let mut scr = Scr::from_parts(&enc, &head_bytes(192), norm(), ScrOptions::default()).unwrap();
+    assert!(scr.uses_s32());
+    let cam = Camera::pinhole(640, 360, 500.0, 500.0, 319.5, 179.5);
+    let e = scr.localise(&frame(640, 359, 0), &cam).unwrap_err();
+    assert!(e.to_string().contains("640x360"), "{e}");
+    let bad = Camera::pinhole(640, 360, f64::NAN, 500.0, 319.5, 179.5);
+    let e = scr.localise(&frame(640, 360, 0), &bad).unwrap_err();
+    assert!(e.to_string().contains("camera"), "{e}");
+    // A well-formed frame gives a result (pose or a reason), never a panic.
+    let out = scr.localise(&frame(640, 360, 0), &cam).unwrap();
+    assert!(out.pose.is_some() || out.failure.is_some());
+    assert_eq!(out.cells, 60 * 34);
+}
+
+#[test]
+fn a_bundle_without_scr_sections_says_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = plumb_bundle::example::write_example(&dir.path().join("x.plumb")).unwrap();
+    let b = plumb_bundle::Bundle::open(&p).unwrap();
+    let e = Scr::from_bundle(&b, ScrOptions::default()).err().unwrap();
+    let msg = e.to_string();
+    assert!(msg.contains("x.plumb") && msg.contains("scr/encoder") && msg.contains("without SCR"), "{msg}");
+}
+
+#[test]
+fn steady_state_frames_do_not_allocate() {
+    let mut scr = Scr::from_parts(&encoder_bytes(), &head_bytes(192), norm(), ScrOptions::default()).unwrap();
+    let cam = Camera::pinhole(960, 540, 700.0, 700.0, 479.5, 269.5);
+    let frames: Vec<Vec<u8>> = (0..4).map(|s| frame(960, 540, s)).collect();
+    scr.localise(&frames[0], &cam).unwrap();
+    let mut per_frame = Vec::new();
+    for f in &frames {
+        let before = allocations();
+        let out = scr.localise(f, &cam).unwrap();
+        per_frame.push(allocations() - before);
+        assert_eq!(out.cells, 60 * 34);
+    }
+    // ort's run_binding returns an outputs map (a few small Rust allocations per session run);
+    // everything plumb-scr does itself is allocation-free. Report what the run costs.
+    eprintln!("Rust heap allocations per frame (two ort runs included): {per_frame:?}");
+    assert!(per_frame.iter().all(|&n| n <= 16), "allocations per frame: {per_frame:?}");
+}
+
+#[test]
+fn resampling_and_ransac_alone_do_not_allocate_and_the_bound_encoder_matches_a_plain_run() {
+    use plumb_scr::{Affine, Encoder, InputGeometry, Photometric, RansacOptions, ScrRansac, resample};
+    let geom = InputGeometry::new(480, 270).unwrap();
+    let mut enc = Encoder::new(&encoder_bytes(), geom, Default::default()).unwrap();
+    let src = frame(640, 360, 3);
+    let map = Affine::resize(640, 360, &geom);
+    resample(&src, 640, 360, &map, Photometric::IDENTITY, &geom, enc.input_mut()).unwrap();
+    let padded = enc.input_mut().to_vec();
+    enc.run().unwrap();
+    let (rows, cols) = enc.grid();
+    let mut s8 = vec![0.0; enc.feature_dim(false) * rows * cols];
+    enc.assemble(false, &mut s8).unwrap();
+    let mut plain = plumb_features::AlikedBackbone::new("aliked-n16", Default::default()).unwrap();
+    let img = plumb_features::RgbImage { width: geom.padded_width, height: geom.padded_height, data: padded };
+    let reference = plain.run(&img).unwrap();
+    assert_eq!(reference.s8.len(), s8.len());
+    let max = reference.s8.iter().zip(&s8).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    assert!(max < 1e-5, "bound output differs from a plain run by {max}");
+
+    // Resampling and RANSAC on the grid: no heap allocation after construction.
+    let mut scr = Scr::from_parts(&encoder_bytes(), &head_bytes(192), norm(), ScrOptions::default()).unwrap();
+    let cam = Camera::pinhole(640, 360, 500.0, 500.0, 319.5, 179.5);
+    scr.localise(&src, &cam).unwrap();
+    let (px, xw) = (scr.cell_centres().to_vec(), scr.coordinates().to_vec());
+    let mut ransac = ScrRansac::new(RansacOptions::default(), px.len()).unwrap();
+    let small = geom.scale_camera(&cam);
+    ransac.solve(&px, &xw, &small).unwrap();
+    let mut buf = vec![0.0; geom.tensor_len()];
+    let before = allocations();
+    for _ in 0..3 {
+        resample(&src, 640, 360, &map, Photometric::IDENTITY, &geom, &mut buf).unwrap();
+        ransac.solve(&px, &xw, &small).unwrap();
+    }
+    assert_eq!(allocations() - before, 0);
+}
