@@ -21,6 +21,8 @@ CONFIGS = {
     "LightGlue 5 layers": "[hgvl.lightglue]\nn_layers = 5\n",
     "query 512 keypoints": "[hgvl.query]\nmax_keypoints = 512\n",
     "no LightGlue (MNN only, 4 candidates)": '[hgvl]\nmatcher = "nn"\n',
+    "no LightGlue (MNN only, all 10 candidates)": '[hgvl]\nmatcher = "nn"\n[hgvl.rerank]\nkeep = 10\n[hgvl.early_stop]\nenabled = false\n',
+    "PnP threshold 6 px": "[hgvl.pnp]\nmax_reproj_px = 6.0\n",
     "model = points (lifted depth only)": '[hgvl]\nmodel = "points"\n',
     "model = triangulate (seed's local model)": '[hgvl]\nmodel = "triangulate"\n',
 }

@@ -226,6 +226,18 @@ impl Hgvl {
         times.rerank_ms = if self.opts.rerank.enabled { ms(t) } else { 0.0 };
 
         let mut corr = Correspondences { tracks: vec![Vec::new(); nq], ..Default::default() };
+        if self.opts.rerank.enabled && self.opts.rerank.nn_matches_of_the_rest {
+            // The candidates LightGlue will not see still add their mutual-NN matches: few
+            // but precise, and free (computed for the re-rank).
+            for i in 0..reports.len() {
+                if !order.contains(&i)
+                    && let Some(m) = nn[i].as_ref()
+                    && m.matches.len() >= self.opts.rerank.min_matches
+                {
+                    self.add_matches(&query, retrieved.candidates[i].view, m, &mut corr)?;
+                }
+            }
+        }
         let mut outcome: Option<Solved> = None;
         let mut matched = 0;
         let mut stopped_early = false;

@@ -25,10 +25,11 @@ pub struct HgvlOptions {
 impl Default for HgvlOptions {
     fn default() -> Self {
         let mut pnp = AbsolutePoseOptions::default();
-        // Below this many inliers a fix is not trusted for drilling; ALIKED on 480x270 frames
-        // keeps a few hundred matches when the pose is right.
+        // Below this many inliers a fix is not trusted for drilling. The tight 3 px threshold
+        // keeps slightly-off matches (neighbouring keypoints, noisy depth at range) out of the
+        // final refinement: on the synthetic hall it doubled recall at 0.5 deg / 2 cm over 6 px.
         pnp.min_inliers = 15;
-        pnp.max_reproj_px = 6.0;
+        pnp.max_reproj_px = 3.0;
         Self {
             query: QueryOptions::default(),
             retrieval: RetrievalOptions::default(),
@@ -99,11 +100,13 @@ pub struct RerankOptions {
     pub keep: usize,
     /// Candidates with fewer mutual-NN matches than this are dropped (never the best one).
     pub min_matches: usize,
+    /// Candidates not passed to LightGlue still contribute their mutual-NN matches.
+    pub nn_matches_of_the_rest: bool,
 }
 
 impl Default for RerankOptions {
     fn default() -> Self {
-        Self { enabled: true, keep: 4, min_matches: 8 }
+        Self { enabled: true, keep: 4, min_matches: 8, nn_matches_of_the_rest: true }
     }
 }
 
