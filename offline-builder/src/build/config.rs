@@ -194,6 +194,8 @@ pub struct ScrStage {
     pub input_width: usize,
     pub input_height: usize,
     pub keep_aspect: bool,
+    /// Frozen encoder: the backbone of this ALIKED variant (aliked-n16, aliked-t16, ...).
+    pub encoder: String,
     /// Append the backbone's stride-32 features to the stride-8 ones (more context per cell).
     pub use_s32: bool,
     /// Cells in the training buffer at most (cells per image shrink to fit).
@@ -209,6 +211,7 @@ impl Default for ScrStage {
             input_width: 480,
             input_height: 270,
             keep_aspect: true,
+            encoder: "aliked-n16".into(),
             use_s32: true,
             max_buffer_samples: 400_000,
             buffer: plumb_scr_train::BufferOptions::default(),
@@ -238,6 +241,7 @@ impl BuildConfig {
             "lift: min_alpha in [0, 1], max_edge_ratio >= 0 and min_depth_m < max_depth_m"
         );
         plumb_scr::InputGeometry::new(self.scr.input_width, self.scr.input_height).map_err(|e| anyhow::anyhow!("scr: {e}"))?;
+        anyhow::ensure!(plumb_features::aliked::MODELS.contains(&self.scr.encoder.as_str()), "scr.encoder = {:?}: expected one of {:?}", self.scr.encoder, plumb_features::aliked::MODELS);
         self.scr.train.check().map_err(|e| anyhow::anyhow!("scr.train: {e}"))?;
         anyhow::ensure!(self.scr.max_buffer_samples >= 16 && self.scr.buffer.cells_per_image >= 1, "scr: max_buffer_samples >= 16 and buffer.cells_per_image >= 1");
         if self.retrieval.method == GlobalMethod::Onnx {

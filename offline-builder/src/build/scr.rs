@@ -66,8 +66,8 @@ pub fn run(inputs: &Inputs, views_keys: [Key; 2], renders: &[SampledPose], tools
     if !s.enabled {
         return Ok(None);
     }
-    let encoder_path = plumb_features::locate::model_file(&AlikedBackbone::graph_name(&cfg.features.model))?;
-    let key = KeyBuilder::new("scr", 1).config(s).config(&cfg.lift).key(views_keys[0]).key(views_keys[1]).file(&encoder_path)?.finish();
+    let encoder_path = plumb_features::locate::model_file(&AlikedBackbone::graph_name(&s.encoder))?;
+    let key = KeyBuilder::new("scr", 2).config(s).config(&cfg.lift).key(views_keys[0]).key(views_keys[1]).file(&encoder_path)?.finish();
     let dir = cache.stage_dir("scr", key)?;
     if let Some((head_onnx, report)) = load(&dir) {
         return Ok(Some(ScrModel { encoder_path, head_onnx, normalisation: normalisation(&report), report, outcome: StageOutcome::Cached }));
@@ -86,7 +86,7 @@ pub fn run(inputs: &Inputs, views_keys: [Key; 2], renders: &[SampledPose], tools
     let per_image = s.buffer.cells_per_image.min(s.max_buffer_samples / (images * passes).max(1)).max(1);
     let opts = BufferOptions { cells_per_image: per_image, passes, ..s.buffer };
     let mut builder = BufferBuilder::new(encoder, s.use_s32, opts);
-    log.line(format!("scr: encoder {} at {}x{} (padded {}x{}), {} images x {} passes x {} cells", cfg.features.model, geom.width, geom.height, geom.padded_width, geom.padded_height, images, opts.passes.max(1), per_image));
+    log.line(format!("scr: encoder {} at {}x{} (padded {}x{}), {} images x {} passes x {} cells", s.encoder, geom.width, geom.height, geom.padded_width, geom.padded_height, images, opts.passes.max(1), per_image));
 
     let t = std::time::Instant::now();
     let bar = log.bar(images as u64, "scr: encoder features");
@@ -136,7 +136,7 @@ pub fn run(inputs: &Inputs, views_keys: [Key; 2], renders: &[SampledPose], tools
     let report = ScrReport {
         input_width: geom.width as u32,
         input_height: geom.height as u32,
-        encoder: AlikedBackbone::graph_name(&cfg.features.model),
+        encoder: AlikedBackbone::graph_name(&s.encoder),
         with_s32: s.use_s32,
         centre,
         scale,
