@@ -30,7 +30,8 @@ pub fn fast_config(dir: &Path, name: &str, encoding: &str) -> PathBuf {
         &p,
         format!(
             "[init]\nvoxel_size = 0.02\n[features]\nmax_keypoints = 400\n[retrieval.vocabulary]\nclusters = 8\n\
-             [retrieval.pca]\ndimension = 32\n[encoding]\ninclude_lightglue = false\n{encoding}\n[cache]\ndir = \"{}\"\n",
+             [retrieval.pca]\ndimension = 32\n[encoding]\ninclude_lightglue = false\n{encoding}\n[cache]\ndir = \"{}\"\n\
+             [scr]\nmax_buffer_samples = 20000\n[scr.train]\niterations = 60\nbatch = 512\n[scr.train.head]\nhidden = 32\nlayers = 2\n",
             cache.display()
         ),
     )
