@@ -16,3 +16,23 @@ pub fn workspace_binary(name: &str) -> PathBuf {
     );
     path
 }
+
+/// The team kit's 50 real RGB-D kitchen frames (../shared/data/kitchen50 beside the checkout).
+pub const KITCHEN50: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/kitchen50");
+
+/// Copies kitchen50 frames `numbers` (colour, depth, pose) and both intrinsics files into `ds`,
+/// making a dataset-layout folder.
+pub fn kitchen_frames(ds: &std::path::Path, numbers: &[u32]) -> std::io::Result<()> {
+    let src = std::path::Path::new(KITCHEN50);
+    std::fs::create_dir_all(ds)?;
+    for n in numbers {
+        for part in ["color.png", "depth.png", "pose.txt"] {
+            let name = format!("frame-{n:06}.{part}");
+            std::fs::copy(src.join(&name), ds.join(&name))?;
+        }
+    }
+    for f in ["camera-intrinsics.txt", "depth-intrinsics.txt"] {
+        std::fs::copy(src.join(f), ds.join(f))?;
+    }
+    Ok(())
+}

@@ -6,23 +6,13 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use plumb_hil_tests::workspace_binary;
+use plumb_hil_tests::{KITCHEN50 as KITCHEN, kitchen_frames, workspace_binary};
 
-const KITCHEN: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/kitchen50");
 const MAP: [u32; 12] = [150, 152, 154, 156, 158, 160, 162, 164, 166, 168, 170, 172];
 const QUERIES: [u32; 6] = [151, 155, 159, 163, 167, 171];
 
 fn copy_frames(ds: &Path, numbers: &[u32]) {
-    std::fs::create_dir_all(ds).unwrap();
-    for n in numbers {
-        for part in ["color.png", "depth.png", "pose.txt"] {
-            let name = format!("frame-{n:06}.{part}");
-            std::fs::copy(Path::new(KITCHEN).join(&name), ds.join(&name)).unwrap();
-        }
-    }
-    for f in ["camera-intrinsics.txt", "depth-intrinsics.txt"] {
-        std::fs::copy(Path::new(KITCHEN).join(f), ds.join(f)).unwrap();
-    }
+    kitchen_frames(ds, numbers).unwrap();
 }
 
 fn run(bin: &str, args: &[&str]) -> Output {

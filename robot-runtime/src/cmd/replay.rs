@@ -142,6 +142,8 @@ pub struct Report {
     pub stages_ms: Vec<(String, Latency)>,
     /// Bundle open + localiser set-up (sessions from the bundle's graphs).
     pub setup_ms: f64,
+    /// The effective runtime settings (defaults with --config applied).
+    pub config: RuntimeConfig,
     pub frames: Vec<FrameReport>,
 }
 
@@ -271,6 +273,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         latency_ms: Latency::of(&latencies),
         stages_ms,
         setup_ms,
+        config: cfg.clone(),
         frames: reports,
     };
     if let Some(path) = &args.poses_out {
