@@ -18,9 +18,27 @@ impl RuntimeConfig {
     pub fn load(path: Option<&Path>) -> anyhow::Result<Self> {
         let Some(path) = path else { return Ok(Self::default()) };
         let text = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        let cfg: Self = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.message()))?;
+        let file: toml::Table = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.message()))?;
+        // Merge over the serialised defaults rather than deserialising the file alone: a partial
+        // nested table (say `[hgvl.pnp]` with one key) must keep HGVL's defaults for the rest,
+        // not the nested type's own (plumb-geometry's generic PnP defaults).
+        let mut merged = toml::Table::try_from(Self::default())?;
+        merge(&mut merged, file);
+        let cfg: Self = toml::Value::Table(merged).try_into().map_err(|e: toml::de::Error| anyhow::anyhow!("{}: {}", path.display(), e.message()))?;
         cfg.hgvl.check().map_err(|e| anyhow::anyhow!("{}: hgvl.{e}", path.display()))?;
         Ok(cfg)
+    }
+}
+
+/// `over`'s keys replace `base`'s, tables recursively.
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
     }
 }
 
@@ -50,6 +68,18 @@ mod tests {
         keys(&file, "", &mut have);
         let missing: Vec<_> = want.iter().filter(|k| !have.contains(k)).collect();
         assert!(missing.is_empty(), "runtime.toml lacks {missing:?}");
+    }
+
+    #[test]
+    fn a_partial_table_keeps_the_runtime_defaults_for_the_rest() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("r.toml");
+        std::fs::write(&p, "[hgvl.pnp]\nmax_reproj_px = 4.5\n").unwrap();
+        let cfg = RuntimeConfig::load(Some(&p)).unwrap();
+        let d = RuntimeConfig::default();
+        assert_eq!(cfg.hgvl.pnp.max_reproj_px, 4.5);
+        assert_eq!(cfg.hgvl.pnp.min_inliers, d.hgvl.pnp.min_inliers, "not plumb-geometry's generic default");
+        assert_eq!(cfg.hgvl.pnp.ransac, d.hgvl.pnp.ransac);
     }
 
     #[test]
