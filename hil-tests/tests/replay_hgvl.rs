@@ -23,7 +23,8 @@ fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
 }
 
-/// Maps the even frames with `plumb-build build` (keyframes only, small vocabulary).
+/// Maps the even frames with `plumb-build build` (keyframes only, small vocabulary, no SCR:
+/// this test is about HGVL).
 fn bundle(dir: &Path) -> PathBuf {
     let ds = dir.join("map");
     copy_frames(&ds, &MAP);
@@ -32,7 +33,7 @@ fn bundle(dir: &Path) -> PathBuf {
         &cfg,
         format!(
             "[init]\nvoxel_size = 0.02\n[features]\nmax_keypoints = 1024\n[retrieval.vocabulary]\nclusters = 8\n\
-             [retrieval.pca]\ndimension = 32\n[cache]\ndir = \"{}\"\n",
+             [retrieval.pca]\ndimension = 32\n[scr]\nenabled = false\n[cache]\ndir = \"{}\"\n",
             dir.join("cache").display()
         ),
     )
