@@ -39,6 +39,10 @@ pub struct RansacOptions {
     pub refine_iterations: usize,
     /// Fewer inliers than this is "no pose".
     pub min_inliers: usize,
+    /// Nor is a pose whose inliers are fewer than this fraction of the cells: on the kitchen
+    /// every correct pose had > 70 % inliers, on the synthetic hall every wrong one < 10 %
+    /// (a wrong pose costs more than none).
+    pub min_inlier_ratio: f64,
     /// Sampled world points closer than this (metres) are a degenerate sample.
     pub min_sample_spread_m: f64,
     pub seed: u64,
@@ -54,6 +58,7 @@ impl Default for RansacOptions {
             refine_rounds: 8,
             refine_iterations: 10,
             min_inliers: 30,
+            min_inlier_ratio: 0.1,
             min_sample_spread_m: 0.05,
             seed: 0x5c4_0001,
         }
@@ -69,11 +74,12 @@ impl RansacOptions {
             && self.soft_beta > 0.0
             && self.soft_beta.is_finite()
             && self.min_inliers >= 4
+            && (0.0..=1.0).contains(&self.min_inlier_ratio)
             && self.min_sample_spread_m >= 0.0;
         if ok {
             Ok(())
         } else {
-            Err(ScrError::BadOptions(format!("ransac options out of range: {self:?} (hypotheses >= 1, max_draws >= hypotheses, threshold and beta > 0, min_inliers >= 4)")))
+            Err(ScrError::BadOptions(format!("ransac options out of range: {self:?} (hypotheses >= 1, max_draws >= hypotheses, threshold and beta > 0, min_inliers >= 4, min_inlier_ratio in [0, 1])")))
         }
     }
 }
@@ -232,7 +238,7 @@ impl ScrRansac {
         }
         result.inliers = self.indices.len();
         result.pose = Some(pose);
-        if result.inliers < o.min_inliers {
+        if result.inliers < o.min_inliers || (result.inliers as f64) < o.min_inlier_ratio * n as f64 {
             result.failure = Some(NoPose::TooFewInliers);
         }
         Ok(result)

@@ -38,6 +38,9 @@ struct Args {
     threads: usize,
     #[arg(long, default_value_t = 64)]
     hypotheses: usize,
+    /// Let ONNX Runtime's idle threads spin (lower latency on cores reserved for SCR).
+    #[arg(long)]
+    spin: bool,
     #[arg(long)]
     out: Option<PathBuf>,
 }
@@ -68,6 +71,7 @@ struct Report {
     padded_input: [usize; 2],
     with_s32: bool,
     intra_threads: usize,
+    spin_wait: bool,
     hypotheses: usize,
     timed_frames: usize,
     distinct_frames: usize,
@@ -91,7 +95,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let t0 = Instant::now();
     let bundle = Bundle::open(&args.bundle)?;
     let opts = ScrOptions {
-        session: plumb_features::SessionOptions { intra_threads: args.threads, ..Default::default() },
+        session: plumb_features::SessionOptions { intra_threads: args.threads, spin_wait: args.spin },
         ransac: RansacOptions { hypotheses: args.hypotheses, ..Default::default() },
     };
     let mut scr = Scr::from_bundle(&bundle, opts)?;
@@ -141,6 +145,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         padded_input: [g.padded_width, g.padded_height],
         with_s32: scr.uses_s32(),
         intra_threads: args.threads,
+        spin_wait: args.spin,
         hypotheses: args.hypotheses,
         timed_frames: total.len(),
         distinct_frames: frames.len(),
