@@ -11,6 +11,8 @@ use serde::{Deserialize, Serialize};
 pub struct RuntimeConfig {
     /// The precision fix.
     pub hgvl: HgvlOptions,
+    /// The continuous pose (scene coordinate regression).
+    pub scr: plumb_scr::ScrOptions,
 }
 
 impl RuntimeConfig {
@@ -26,6 +28,7 @@ impl RuntimeConfig {
         merge(&mut merged, file);
         let cfg: Self = toml::Value::Table(merged).try_into().map_err(|e: toml::de::Error| anyhow::anyhow!("{}: {}", path.display(), e.message()))?;
         cfg.hgvl.check().map_err(|e| anyhow::anyhow!("{}: hgvl.{e}", path.display()))?;
+
         Ok(cfg)
     }
 }

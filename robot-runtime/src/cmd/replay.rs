@@ -151,7 +151,7 @@ fn open_localiser(args: &Args, cfg: &RuntimeConfig) -> anyhow::Result<Box<dyn Lo
     let bundle = Bundle::open(&args.bundle)?;
     Ok(match args.method {
         Method::Hgvl => Box::new(crate::localiser::hgvl::HgvlLocaliser::open(bundle, &cfg.hgvl)?),
-        Method::Scr => Box::new(crate::localiser::scr::ScrLocaliser::open(&bundle, &plumb_scr::ScrOptions::default())?),
+        Method::Scr => Box::new(crate::localiser::scr::ScrLocaliser::open(&bundle, &cfg.scr)?),
     })
 }
 
