@@ -6,6 +6,8 @@ cd "$(dirname "$0")/.."
 : "${PLUMB_CACHE:=$HOME/.cache/plumb}"
 out="${PLUMB_DEMO_DIR:-$PLUMB_CACHE/demo}"
 mkdir -p "$out"
+# The Vulkan loader (lavapipe probe) complains on every start without a runtime dir.
+if [ -z "${XDG_RUNTIME_DIR:-}" ]; then export XDG_RUNTIME_DIR="$out/.xdg-runtime"; mkdir -p -m 700 "$XDG_RUNTIME_DIR"; fi
 
 cargo build -q --release --locked -p plumb-offline-builder -p plumb-robot-runtime
 bin="${CARGO_TARGET_DIR:-target}/release"
