@@ -1,46 +1,13 @@
 //! The runtime's real-time loop reuses one solver: after a warm-up solve, fixed-budget solves
 //! must not touch the heap. A counting global allocator (this test binary only) shows it.
-#![allow(unsafe_code)]
-
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector2, Vector3};
 use plumb_geometry::ransac::{RansacMode, RansacOptions, SplitMix64};
 use plumb_geometry::{AbsolutePoseOptions, AbsolutePoseSolver, Camera};
 
-thread_local! {
-    // Const-initialised, no destructor: reading it never allocates.
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-}
-
-struct Counting;
-
-// SAFETY: every call is forwarded unchanged to the system allocator, which upholds the
-// GlobalAlloc contract; the only addition is a thread-local counter increment.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.with(|c| c.set(c.get() + 1));
-        // SAFETY: same layout the caller gave us.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: ptr was allocated by System.alloc with this layout.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.with(|c| c.set(c.get() + 1));
-        // SAFETY: forwarded contract of GlobalAlloc::realloc.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
+use plumb_alloc_count::allocations;
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn allocations() -> usize {
-    ALLOCATIONS.with(|c| c.get())
-}
+static GLOBAL: plumb_alloc_count::Counting = plumb_alloc_count::Counting;
 
 fn problem(seed: u64, n: usize, outliers: f64) -> (Vec<Vector2<f64>>, Vec<Vector3<f64>>) {
     let mut rng = SplitMix64::new(seed);

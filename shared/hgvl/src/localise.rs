@@ -94,7 +94,6 @@ pub struct Hgvl {
     aliked: Aliked,
     lightglue: Option<LightGlue>,
     solver: AbsolutePoseSolver,
-    descriptors: Vec<f32>,
 }
 
 /// A PnP answer: a pose, or the one-line reason there is none.
@@ -156,7 +155,7 @@ impl Hgvl {
             }
             MatcherKind::Nn => None,
         };
-        Ok(Self { map, opts, aliked, lightglue, solver: AbsolutePoseSolver::with_capacity(4096), descriptors: Vec::new() })
+        Ok(Self { map, opts, aliked, lightglue, solver: AbsolutePoseSolver::with_capacity(4096) })
     }
 
     pub fn map(&self) -> &ReferenceMap {
@@ -202,12 +201,15 @@ impl Hgvl {
         let mut reports: Vec<CandidateReport> = retrieved.candidates.iter().map(|c| self.report(c)).collect::<Result<_, _>>()?;
         let need_nn = self.opts.rerank.enabled || self.opts.matcher == MatcherKind::Nn;
         let mut nn: Vec<Option<Matches>> = vec![None; reports.len()];
+        // Decoded once here and kept for LightGlue, which runs on some of the same candidates.
+        let mut decoded: Vec<Option<Vec<f32>>> = vec![None; reports.len()];
         if need_nn {
             for (i, c) in retrieved.candidates.iter().enumerate() {
-                self.map.local_descriptors(c.view, &mut self.descriptors)?;
-                let m = match_nn(&query.descriptors, &self.descriptors, query.dim, &self.opts.nn)?;
+                let d = self.map.local_descriptors(c.view)?;
+                let m = match_nn(&query.descriptors, &d, query.dim, &self.opts.nn)?;
                 reports[i].nn_matches = Some(m.matches.len());
                 nn[i] = Some(m);
+                decoded[i] = Some(d);
             }
         }
         let mut order: Vec<usize> = (0..reports.len()).collect();
@@ -229,9 +231,9 @@ impl Hgvl {
         if self.opts.rerank.enabled && self.opts.rerank.nn_matches_of_the_rest {
             // The candidates LightGlue will not see still add their mutual-NN matches: few
             // but precise, and free (computed for the re-rank).
-            for i in 0..reports.len() {
+            for (i, m) in nn.iter().enumerate() {
                 if !order.contains(&i)
-                    && let Some(m) = nn[i].as_ref()
+                    && let Some(m) = m.as_ref()
                     && m.matches.len() >= self.opts.rerank.min_matches
                 {
                     self.add_matches(&query, retrieved.candidates[i].view, m, &mut corr)?;
@@ -252,18 +254,19 @@ impl Hgvl {
                 (Some(lg), _) => {
                     let kps = self.map.keypoints(view)?;
                     let pixels: Vec<[f32; 2]> = kps.iter().map(|k| [k.x, k.y]).collect();
-                    self.map.local_descriptors(view, &mut self.descriptors)?;
+                    let descriptors = match decoded[i].take() {
+                        Some(d) => d,
+                        None => self.map.local_descriptors(view)?,
+                    };
                     let cam = self.map.camera();
-                    let reference = MatchInput { keypoints: &pixels, descriptors: &self.descriptors, width: cam.width as usize, height: cam.height as usize };
+                    let reference = MatchInput { keypoints: &pixels, descriptors: &descriptors, width: cam.width as usize, height: cam.height as usize };
                     let m = lg.match_pair(&MatchInput::from(&query), &reference)?;
                     reports[i].lightglue_layers = Some(m.layers_run);
                     m
                 }
                 (None, Some(m)) => m,
-                (None, None) => {
-                    self.map.local_descriptors(view, &mut self.descriptors)?;
-                    match_nn(&query.descriptors, &self.descriptors, query.dim, &self.opts.nn)?
-                }
+                // need_nn holds whenever there is no LightGlue, so every candidate has its matches.
+                (None, None) => return Err(HgvlError::Options("internal: nearest-neighbour matches missing".into())),
             };
             times.matching_ms += ms(t);
             reports[i].matches = Some(matches.matches.len());

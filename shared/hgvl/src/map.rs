@@ -133,15 +133,14 @@ impl ReferenceMap {
         Ok(&all[start..start + v.keypoint_count as usize])
     }
 
-    /// The view's local descriptors decoded to f32 into `out` (keypoints x 128).
-    pub fn local_descriptors(&self, view: usize, out: &mut Vec<f32>) -> Result<(), HgvlError> {
+    /// The view's local descriptors decoded to f32 (keypoints x 128).
+    pub fn local_descriptors(&self, view: usize) -> Result<Vec<f32>, HgvlError> {
         let v = self.view(view)?;
         let section = self.bundle.require(SectionKind::LocalDescriptors).map_err(|e| HgvlError::Bundle(e.to_string()))?;
         let row = section.element_size() as usize;
         let start = v.first_keypoint as usize * row;
         let bytes = &section.bytes()[start..start + v.keypoint_count as usize * row];
-        *out = decode_rows(bytes, self.local_encoding).map_err(|e| HgvlError::Bundle(format!("local descriptors: {e}")))?;
-        Ok(())
+        decode_rows(bytes, self.local_encoding).map_err(|e| HgvlError::Bundle(format!("local descriptors: {e}")))
     }
 
     /// The global index: encoded rows, one per view.

@@ -24,12 +24,10 @@ pub struct HgvlOptions {
 
 impl Default for HgvlOptions {
     fn default() -> Self {
-        let mut pnp = AbsolutePoseOptions::default();
-        // Below this many inliers a fix is not trusted for drilling. The tight 3 px threshold
-        // keeps slightly-off matches (neighbouring keypoints, noisy depth at range) out of the
-        // final refinement: on the synthetic hall it doubled recall at 0.5 deg / 2 cm over 6 px.
-        pnp.min_inliers = 15;
-        pnp.max_reproj_px = 3.0;
+        // Below 15 inliers a fix is not trusted for drilling. The tight 3 px threshold keeps
+        // slightly-off matches (neighbouring keypoints, noisy depth at range) out of the final
+        // refinement: on the synthetic hall it doubled recall at 0.5 deg / 2 cm over 6 px.
+        let pnp = AbsolutePoseOptions { min_inliers: 15, max_reproj_px: 3.0, ..AbsolutePoseOptions::default() };
         Self {
             query: QueryOptions::default(),
             retrieval: RetrievalOptions::default(),

@@ -2,47 +2,15 @@
 //! random head: bad input is a clear error, a bundle without SCR sections says so, the bound
 //! encoder output equals a plain ONNX Runtime run, and steady-state frames do not allocate
 //! in Rust's allocator (a counting allocator in this test binary).
-#![allow(unsafe_code)]
-
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use plumb_bundle::ScrNormalisation;
 use plumb_geometry::Camera;
 use plumb_model_export::onnx::{Attr, Dim, Elem, Graph};
 use plumb_scr::{Scr, ScrError, ScrOptions};
 
-thread_local! {
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-}
-
-struct Counting;
-
-// SAFETY: every call is forwarded unchanged to the system allocator; the only addition is a
-// thread-local counter increment (const-initialised, so it never allocates itself).
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.with(|c| c.set(c.get() + 1));
-        // SAFETY: same layout the caller gave us.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: ptr was allocated by System.alloc with this layout.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.with(|c| c.set(c.get() + 1));
-        // SAFETY: forwarded contract of GlobalAlloc::realloc.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
+use plumb_alloc_count::allocations;
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn allocations() -> usize {
-    ALLOCATIONS.with(|c| c.get())
-}
+static GLOBAL: plumb_alloc_count::Counting = plumb_alloc_count::Counting;
 
 fn encoder_bytes() -> Vec<u8> {
     let p = plumb_features::locate::model_file("aliked-n16.backbone.onnx").expect("scripts/setup.sh provisions the ALIKED backbone");
