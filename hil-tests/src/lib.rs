@@ -9,11 +9,7 @@ pub fn workspace_binary(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
     let dir = exe.parent().and_then(|deps| deps.parent()).expect("target/<profile>/deps");
     let path = dir.join(name);
-    assert!(
-        path.is_file(),
-        "{} not built: run the tests with `cargo test --workspace` (or `make test`)",
-        path.display()
-    );
+    assert!(path.is_file(), "{} not built: run the tests with `cargo test --workspace` (or `make test`)", path.display());
     path
 }
 

@@ -3,8 +3,8 @@
 //! finished temporary file over the target.
 
 use std::process::Command;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use plumb_hil_tests::workspace_binary;
 

@@ -39,7 +39,21 @@ fn bundle(dir: &Path) -> PathBuf {
     )
     .unwrap();
     let out = dir.join("kitchen.plumb");
-    let o = run("plumb-build", &["build", "--dataset", ds.to_str().unwrap(), "--renders-per-keyframe", "0", "--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap(), "--quiet"]);
+    let o = run(
+        "plumb-build",
+        &[
+            "build",
+            "--dataset",
+            ds.to_str().unwrap(),
+            "--renders-per-keyframe",
+            "0",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--quiet",
+        ],
+    );
     assert!(o.status.success(), "plumb-build failed: {}", text(&o.stderr));
     out
 }
@@ -61,7 +75,20 @@ fn replay_hgvl_localises_real_frames_and_flags_garbage() {
     let poses = dir.path().join("poses.txt");
     let o = run(
         "plumb-run",
-        &["replay", "--bundle", bundle.to_str().unwrap(), "--sequence", seq.to_str().unwrap(), "--method", "hgvl", "--report", report.to_str().unwrap(), "--poses-out", poses.to_str().unwrap(), "--quiet"],
+        &[
+            "replay",
+            "--bundle",
+            bundle.to_str().unwrap(),
+            "--sequence",
+            seq.to_str().unwrap(),
+            "--method",
+            "hgvl",
+            "--report",
+            report.to_str().unwrap(),
+            "--poses-out",
+            poses.to_str().unwrap(),
+            "--quiet",
+        ],
     );
     assert!(o.status.success(), "replay failed: {}", text(&o.stderr));
     let table = text(&o.stdout);
@@ -107,7 +134,20 @@ fn replay_hgvl_localises_real_frames_and_flags_garbage() {
     // A noisy prior restricts retrieval to overlapping views and still localises.
     let o = run(
         "plumb-run",
-        &["replay", "--bundle", bundle.to_str().unwrap(), "--sequence", seq.to_str().unwrap(), "--method", "hgvl", "--prior", "gt-noise", "--report", report.to_str().unwrap(), "--quiet"],
+        &[
+            "replay",
+            "--bundle",
+            bundle.to_str().unwrap(),
+            "--sequence",
+            seq.to_str().unwrap(),
+            "--method",
+            "hgvl",
+            "--prior",
+            "gt-noise",
+            "--report",
+            report.to_str().unwrap(),
+            "--quiet",
+        ],
     );
     assert!(o.status.success(), "{}", text(&o.stderr));
     let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
@@ -117,9 +157,8 @@ fn replay_hgvl_localises_real_frames_and_flags_garbage() {
 
     // Multi-frame fix: the same frame twice agrees with itself; a frame taken 9 cm and 12 deg away
     // is rejected as not stationary; two disagreeing frames give no fix (exit 1).
-    let fix = |frames: &str| {
-        run("plumb-run", &["fix", "--bundle", bundle.to_str().unwrap(), "--sequence", seq.to_str().unwrap(), "--frames", frames, "--json"])
-    };
+    let fix =
+        |frames: &str| run("plumb-run", &["fix", "--bundle", bundle.to_str().unwrap(), "--sequence", seq.to_str().unwrap(), "--frames", frames, "--json"]);
     let o = fix("frame-000151,frame-000151,frame-000171");
     assert!(o.status.success(), "{}", text(&o.stderr));
     let f: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();

@@ -72,7 +72,11 @@ fn bad_datasets_name_the_file() {
 
     // A PLY that is a point cloud, not 3DGS.
     let ply = tmp.path().join("cloud.ply");
-    std::fs::write(&ply, "ply\nformat binary_little_endian 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n\0\0\0\0\0\0\0\0\0\0\0\0").unwrap();
+    std::fs::write(
+        &ply,
+        "ply\nformat binary_little_endian 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n\0\0\0\0\0\0\0\0\0\0\0\0",
+    )
+    .unwrap();
     let e = fails(&ds, &["--gaussians", ply.to_str().unwrap()], tmp.path());
     assert!(e.contains("cloud.ply") && e.contains("3DGS"), "{e}");
     std::fs::write(&ply, b"not a ply at all").unwrap();

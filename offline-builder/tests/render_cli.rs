@@ -11,7 +11,12 @@ fn wall() -> Gaussians {
     for i in -30..=30 {
         for j in -30..=30 {
             g.push(
-                Gaussian { position: [i as f32 * 0.05, j as f32 * 0.05, 2.0], rotation: [1.0, 0.0, 0.0, 0.0], log_scale: [(0.04f32).ln(), (0.04f32).ln(), (0.004f32).ln()], opacity_logit: logit(0.95) },
+                Gaussian {
+                    position: [i as f32 * 0.05, j as f32 * 0.05, 2.0],
+                    rotation: [1.0, 0.0, 0.0, 0.0],
+                    log_scale: [(0.04f32).ln(), (0.04f32).ln(), (0.004f32).ln()],
+                    opacity_logit: logit(0.95),
+                },
                 &[rgb_to_dc([0.9, 0.1, 0.1])],
             );
         }

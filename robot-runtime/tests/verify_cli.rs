@@ -52,10 +52,7 @@ fn newer_major_says_so() {
     let dir = tempfile::tempdir().unwrap();
     let good = plumb_bundle::example::write_example(&dir.path().join("site.plumb")).unwrap();
     let valid = std::fs::read(&good).unwrap();
-    let (_, bytes) = plumb_bundle::example::damaged_variants(&valid)
-        .into_iter()
-        .find(|(l, _)| *l == "newer-major-version")
-        .unwrap();
+    let (_, bytes) = plumb_bundle::example::damaged_variants(&valid).into_iter().find(|(l, _)| *l == "newer-major-version").unwrap();
     let p = dir.path().join("newer.plumb");
     std::fs::write(&p, bytes).unwrap();
     let stderr = String::from_utf8_lossy(&verify(&p).stderr).to_string();

@@ -10,9 +10,9 @@
 //!   it samples the descriptor map (the caller samples). Keypoint detection (NMS,
 //!   soft-argmax) and the sampling run in Rust between these graphs.
 
+use crate::ExportError;
 use crate::onnx::{Attr, Dim, Elem, Graph};
 use crate::pth::StateDict;
-use crate::ExportError;
 
 /// Channel configuration of one ALIKED variant: c1..c4, descriptor dim, SDDH kernel, positions.
 #[derive(Debug, Clone, Copy)]
@@ -41,10 +41,7 @@ struct W<'a> {
 
 impl W<'_> {
     fn get(&self, key: &str) -> Result<(&[usize], &[f32]), ExportError> {
-        let t = self
-            .sd
-            .get(key)
-            .ok_or_else(|| ExportError::MissingWeight { model: self.model.to_string(), key: key.to_string() })?;
+        let t = self.sd.get(key).ok_or_else(|| ExportError::MissingWeight { model: self.model.to_string(), key: key.to_string() })?;
         Ok((&t.shape, &t.data))
     }
 }
@@ -81,11 +78,7 @@ fn fold_bn(w: &W, conv: &str, bn: &str, conv_bias: Option<&str>) -> Result<ConvP
 fn conv(g: &mut Graph, x: &str, name: &str, shape: &[usize], w: &[f32], b: Option<&[f32]>, pad: i64) -> String {
     let wn = g.f32s(&format!("{name}.weight"), shape, w);
     let k = shape[2] as i64;
-    let attrs = vec![
-        ("kernel_shape", Attr::Ints(vec![k, k])),
-        ("pads", Attr::Ints(vec![pad, pad, pad, pad])),
-        ("strides", Attr::Ints(vec![1, 1])),
-    ];
+    let attrs = vec![("kernel_shape", Attr::Ints(vec![k, k])), ("pads", Attr::Ints(vec![pad, pad, pad, pad])), ("strides", Attr::Ints(vec![1, 1]))];
     match b {
         Some(b) => {
             let bn = g.f32s(&format!("{name}.bias"), &[shape[0]], b);
@@ -238,11 +231,7 @@ pub fn dense_graph(sd: &StateDict, model: &str) -> Result<Graph, ExportError> {
         let mut p = conv(&mut g, &y, &format!("score_head.0.part{i}"), &[s_out, part, 1, 1], &wi, None, 0);
         if scale > 1.0 {
             let scales = g.f32s(&format!("up{}", scale as i32), &[4], &[1.0, 1.0, scale, scale]);
-            p = g.op(
-                "Resize",
-                &[&p, "", &scales],
-                vec![("mode", Attr::Str("linear")), ("coordinate_transformation_mode", Attr::Str("align_corners"))],
-            );
+            p = g.op("Resize", &[&p, "", &scales], vec![("mode", Attr::Str("linear")), ("coordinate_transformation_mode", Attr::Str("align_corners"))]);
         }
         score_sum = Some(match score_sum {
             None => p,
@@ -266,18 +255,8 @@ pub fn backbone_graph(sd: &StateDict, model: &str, cfg: Config) -> Result<Graph,
     let mut g = Graph::new();
     let image = image_input(&mut g);
     let b = backbone(&mut g, &w, &image)?;
-    g.output(
-        "features_s8",
-        &b.x3,
-        Elem::F32,
-        vec![Dim::Fixed(1), Dim::Fixed(cfg.c[2] as i64), Dim::Named("h8"), Dim::Named("w8")],
-    );
-    g.output(
-        "features_s32",
-        &b.x4,
-        Elem::F32,
-        vec![Dim::Fixed(1), Dim::Fixed(cfg.c[3] as i64), Dim::Named("h32"), Dim::Named("w32")],
-    );
+    g.output("features_s8", &b.x3, Elem::F32, vec![Dim::Fixed(1), Dim::Fixed(cfg.c[2] as i64), Dim::Named("h8"), Dim::Named("w8")]);
+    g.output("features_s32", &b.x4, Elem::F32, vec![Dim::Fixed(1), Dim::Fixed(cfg.c[3] as i64), Dim::Named("h32"), Dim::Named("w32")]);
     Ok(g)
 }
 

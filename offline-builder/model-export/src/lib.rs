@@ -82,11 +82,7 @@ pub fn export_all(weights: &Path, out: &Path) -> Result<Vec<String>, ExportError
         files.push(rel);
     }
     let list: Vec<String> = files.iter().map(|f| format!("\"{f}\"")).collect();
-    let manifest = format!(
-        "{{\"format\": {MODEL_FORMAT}, \"lightglue_layers\": {}, \"files\": [{}]}}\n",
-        lightglue::N_LAYERS,
-        list.join(", ")
-    );
+    let manifest = format!("{{\"format\": {MODEL_FORMAT}, \"lightglue_layers\": {}, \"files\": [{}]}}\n", lightglue::N_LAYERS, list.join(", "));
     write(&tmp.join("manifest.json"), manifest.as_bytes())?;
     let _ = std::fs::remove_dir_all(out);
     std::fs::rename(&tmp, out).map_err(|source| ExportError::Write { path: out.to_path_buf(), source })?;

@@ -8,9 +8,9 @@
 //!
 //! All tensors carry a leading batch dimension, so equal-sized pairs can run together.
 
+use crate::ExportError;
 use crate::onnx::{Attr, Dim, Elem, Graph};
 use crate::pth::StateDict;
-use crate::ExportError;
 
 /// Layers and widths of the published ALIKED LightGlue.
 pub const N_LAYERS: usize = 9;
@@ -24,10 +24,7 @@ struct W<'a> {
 
 impl W<'_> {
     fn get(&self, key: &str) -> Result<(&[usize], &[f32]), ExportError> {
-        let t = self
-            .sd
-            .get(key)
-            .ok_or_else(|| ExportError::MissingWeight { model: "aliked_lightglue".into(), key: key.to_string() })?;
+        let t = self.sd.get(key).ok_or_else(|| ExportError::MissingWeight { model: "aliked_lightglue".into(), key: key.to_string() })?;
         Ok((&t.shape, &t.data))
     }
 }

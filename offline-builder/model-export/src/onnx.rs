@@ -95,12 +95,7 @@ impl Graph {
                 }
             }
         } else {
-            self.nodes.push(Node {
-                op: "Identity",
-                inputs: vec![value.to_string()],
-                outputs: vec![name.to_string()],
-                attrs: vec![],
-            });
+            self.nodes.push(Node { op: "Identity", inputs: vec![value.to_string()], outputs: vec![name.to_string()], attrs: vec![] });
         }
         self.outputs.push(ValueInfo { name: name.to_string(), elem, dims });
     }
@@ -142,12 +137,7 @@ impl Graph {
     pub fn op_n(&mut self, op: &'static str, inputs: &[&str], attrs: Vec<(&'static str, Attr)>, n: usize) -> Vec<String> {
         let outputs: Vec<String> = (0..n).map(|_| self.fresh(op)).collect();
         let inputs = inputs.iter().map(|s| self.renamed.get(*s).cloned().unwrap_or_else(|| s.to_string())).collect();
-        self.nodes.push(Node {
-            op,
-            inputs,
-            outputs: outputs.clone(),
-            attrs,
-        });
+        self.nodes.push(Node { op, inputs, outputs: outputs.clone(), attrs });
         outputs
     }
 

@@ -68,9 +68,7 @@ pub fn read_state_dict(path: &Path) -> Result<StateDict, PthError> {
         let Value::Str(name) = k else { continue };
         let Value::Tensor(t) = v else { continue };
         let tensor_err = |reason: String| PthError::Tensor { path: p.clone(), name: name.clone(), reason };
-        let raw = zip
-            .entry(&format!("{prefix}data/{}", t.storage_key))
-            .map_err(&tensor_err)?;
+        let raw = zip.entry(&format!("{prefix}data/{}", t.storage_key)).map_err(&tensor_err)?;
         let elem = match t.dtype {
             DType::F32 => 4,
             DType::I64 => 8,
@@ -83,9 +81,7 @@ pub fn read_state_dict(path: &Path) -> Result<StateDict, PthError> {
             let mut idx = vec![0usize; t.shape.len()];
             for _ in 0..numel {
                 let off = t.offset + idx.iter().zip(&t.stride).map(|(i, s)| i * s).sum::<usize>();
-                let b = raw
-                    .get(off * elem..off * elem + 4)
-                    .ok_or_else(|| tensor_err(format!("storage of {} bytes too short", raw.len())))?;
+                let b = raw.get(off * elem..off * elem + 4).ok_or_else(|| tensor_err(format!("storage of {} bytes too short", raw.len())))?;
                 data.push(f32::from_le_bytes([b[0], b[1], b[2], b[3]]));
                 for d in (0..idx.len()).rev() {
                     idx[d] += 1;
@@ -113,24 +109,18 @@ fn u16_at(b: &[u8], o: usize) -> Result<u16, String> {
     b.get(o..o + 2).map(|s| u16::from_le_bytes([s[0], s[1]])).ok_or_else(|| "truncated".to_string())
 }
 fn u32_at(b: &[u8], o: usize) -> Result<u32, String> {
-    b.get(o..o + 4)
-        .map(|s| u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
-        .ok_or_else(|| "truncated".to_string())
+    b.get(o..o + 4).map(|s| u32::from_le_bytes([s[0], s[1], s[2], s[3]])).ok_or_else(|| "truncated".to_string())
 }
 fn u64_at(b: &[u8], o: usize) -> Result<u64, String> {
-    b.get(o..o + 8)
-        .map(|s| u64::from_le_bytes(s.try_into().expect("8 bytes")))
-        .ok_or_else(|| "truncated".to_string())
+    b.get(o..o + 8).map(|s| u64::from_le_bytes(s.try_into().expect("8 bytes"))).ok_or_else(|| "truncated".to_string())
 }
 
 impl<'a> Zip<'a> {
     fn parse(bytes: &'a [u8]) -> Result<Self, String> {
         // End of central directory: last occurrence of its signature within the final 64 KiB + 22.
         let start = bytes.len().saturating_sub(65_557);
-        let eocd = (start..bytes.len().saturating_sub(21))
-            .rev()
-            .find(|&i| bytes[i..i + 4] == [0x50, 0x4b, 0x05, 0x06])
-            .ok_or("no end-of-central-directory record")?;
+        let eocd =
+            (start..bytes.len().saturating_sub(21)).rev().find(|&i| bytes[i..i + 4] == [0x50, 0x4b, 0x05, 0x06]).ok_or("no end-of-central-directory record")?;
         let mut count = u16_at(bytes, eocd + 10)? as u64;
         let mut cd_off = u32_at(bytes, eocd + 16)? as u64;
         if count == 0xffff || cd_off == 0xffff_ffff {
@@ -158,9 +148,7 @@ impl<'a> Zip<'a> {
             let extra_len = u16_at(bytes, o + 30)? as usize;
             let comment_len = u16_at(bytes, o + 32)? as usize;
             let mut local = u32_at(bytes, o + 42)? as u64;
-            let name = std::str::from_utf8(bytes.get(o + 46..o + 46 + name_len).ok_or("truncated")?)
-                .map_err(|_| "entry name is not UTF-8")?
-                .to_string();
+            let name = std::str::from_utf8(bytes.get(o + 46..o + 46 + name_len).ok_or("truncated")?).map_err(|_| "entry name is not UTF-8")?.to_string();
             // zip64 extra field carries the real size/offset when the 32-bit ones are saturated.
             let mut e = o + 46 + name_len;
             let extra_end = e + extra_len;
@@ -195,8 +183,7 @@ impl<'a> Zip<'a> {
     }
 
     fn entry(&self, name: &str) -> Result<&'a [u8], String> {
-        let (_, local, size) =
-            self.entries.iter().find(|(n, _, _)| n == name).ok_or_else(|| format!("no entry {name}"))?;
+        let (_, local, size) = self.entries.iter().find(|(n, _, _)| n == name).ok_or_else(|| format!("no entry {name}"))?;
         if u32_at(self.bytes, *local)? != 0x0403_4b50 {
             return Err(format!("bad local header for {name}"));
         }

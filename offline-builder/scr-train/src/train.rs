@@ -136,7 +136,13 @@ fn moments(buf: &FeatureBuffer) -> (Vec<f32>, Vec<f32>) {
 
 /// Trains a head on `buf`; the head predicts `(world - centre) / scale`. `progress` gets
 /// (step, loss) every 25 steps.
-pub fn train(buf: &FeatureBuffer, centre: [f32; 3], scale: f32, opts: &TrainOptions, progress: &mut dyn FnMut(usize, f64)) -> Result<(TrainedHead, TrainStats), TrainError> {
+pub fn train(
+    buf: &FeatureBuffer,
+    centre: [f32; 3],
+    scale: f32,
+    opts: &TrainOptions,
+    progress: &mut dyn FnMut(usize, f64),
+) -> Result<(TrainedHead, TrainStats), TrainError> {
     opts.check()?;
     let n = buf.len();
     if n < 16 {

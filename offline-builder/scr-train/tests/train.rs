@@ -9,10 +9,14 @@ use plumb_scr_train::{FeatureBuffer, HeadShape, TrainOptions, normalisation, tra
 /// Fourier features of its true world point (a learnable, ambiguity-free encoder stand-in).
 fn synthetic(n_per_cam: usize, dim: usize) -> FeatureBuffer {
     let mut b = FeatureBuffer { dim, ..Default::default() };
-    let freq: Vec<[f32; 3]> = (0..dim / 2).map(|i| [((i * 37 % 17) as f32 - 8.0) * 0.25, ((i * 11 % 13) as f32 - 6.0) * 0.3, ((i * 5 % 7) as f32 - 3.0) * 0.4]).collect();
+    let freq: Vec<[f32; 3]> =
+        (0..dim / 2).map(|i| [((i * 37 % 17) as f32 - 8.0) * 0.25, ((i * 11 % 13) as f32 - 6.0) * 0.3, ((i * 5 % 7) as f32 - 3.0) * 0.4]).collect();
     let f = 275.0f64;
     for cam in 0..6 {
-        let pose = Isometry3::from_parts(Translation3::new(cam as f64 * 0.4 - 1.0, 0.0, 0.0), UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.05 * cam as f64, 0.0)));
+        let pose = Isometry3::from_parts(
+            Translation3::new(cam as f64 * 0.4 - 1.0, 0.0, 0.0),
+            UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.05 * cam as f64, 0.0)),
+        );
         let inv = pose.inverse();
         let r = inv.rotation.to_rotation_matrix().into_inner();
         for k in 0..n_per_cam {

@@ -241,9 +241,17 @@ impl BuildConfig {
             "lift: min_alpha in [0, 1], max_edge_ratio >= 0 and min_depth_m < max_depth_m"
         );
         plumb_scr::InputGeometry::new(self.scr.input_width, self.scr.input_height).map_err(|e| anyhow::anyhow!("scr: {e}"))?;
-        anyhow::ensure!(plumb_features::aliked::MODELS.contains(&self.scr.encoder.as_str()), "scr.encoder = {:?}: expected one of {:?}", self.scr.encoder, plumb_features::aliked::MODELS);
+        anyhow::ensure!(
+            plumb_features::aliked::MODELS.contains(&self.scr.encoder.as_str()),
+            "scr.encoder = {:?}: expected one of {:?}",
+            self.scr.encoder,
+            plumb_features::aliked::MODELS
+        );
         self.scr.train.check().map_err(|e| anyhow::anyhow!("scr.train: {e}"))?;
-        anyhow::ensure!(self.scr.max_buffer_samples >= 16 && self.scr.buffer.cells_per_image >= 1, "scr: max_buffer_samples >= 16 and buffer.cells_per_image >= 1");
+        anyhow::ensure!(
+            self.scr.max_buffer_samples >= 16 && self.scr.buffer.cells_per_image >= 1,
+            "scr: max_buffer_samples >= 16 and buffer.cells_per_image >= 1"
+        );
         if self.retrieval.method == GlobalMethod::Onnx {
             let p = self.retrieval.onnx_model.as_ref().ok_or_else(|| anyhow::anyhow!("retrieval.method = \"onnx\" needs retrieval.onnx_model"))?;
             anyhow::ensure!(p.is_file(), "{}: global-descriptor model not found (retrieval.onnx_model)", p.display());

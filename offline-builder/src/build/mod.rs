@@ -57,11 +57,7 @@ impl Log {
             return ProgressBar::hidden();
         }
         let b = ProgressBar::new(len);
-        b.set_style(
-            ProgressStyle::with_template("{msg:40} [{bar:30}] {pos}/{len} {elapsed_precise} eta {eta}")
-                .expect("valid template")
-                .progress_chars("=> "),
-        );
+        b.set_style(ProgressStyle::with_template("{msg:40} [{bar:30}] {pos}/{len} {elapsed_precise} eta {eta}").expect("valid template").progress_chars("=> "));
         b.set_message(what.to_string());
         b
     }
@@ -202,11 +198,8 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
 
     let (kf_lift, _) = views::total_stats(&kf.files)?;
     let (render_lift, _) = views::total_stats(&rs.files)?;
-    let site = if cfg.site.is_empty() {
-        args.out.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "site".into())
-    } else {
-        cfg.site.clone()
-    };
+    let site =
+        if cfg.site.is_empty() { args.out.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "site".into()) } else { cfg.site.clone() };
     let mut meta = Metadata::new(site, env!("CARGO_PKG_VERSION"));
     meta.build_config = serde_json::to_value(cfg)?;
     meta.extra.insert(
@@ -290,20 +283,58 @@ impl BuildReport {
         use std::fmt::Write;
         let mut s = String::new();
         let mb = |b: f64| b / (1024.0 * 1024.0);
-        let _ = writeln!(s, "bundle      {} ({:.2} MiB, {:.1} KiB per reference view, {:.1} KiB of view data per view)", self.out.display(), mb(self.bundle_bytes as f64), self.bytes_per_view / 1024.0, self.view_data_bytes_per_view / 1024.0);
+        let _ = writeln!(
+            s,
+            "bundle      {} ({:.2} MiB, {:.1} KiB per reference view, {:.1} KiB of view data per view)",
+            self.out.display(),
+            mb(self.bundle_bytes as f64),
+            self.bytes_per_view / 1024.0,
+            self.view_data_bytes_per_view / 1024.0
+        );
         let _ = writeln!(s, "renderer    {}", self.renderer.as_deref().unwrap_or("none needed (all views cached)"));
         let _ = writeln!(s, "gaussians   {} ({})", self.gaussians, self.gaussians_source);
         let _ = writeln!(
             s,
             "views       {} keyframes + {} renders ({} candidates; rejected: {} inside geometry, {} low coverage, {} too few 3D keypoints)",
-            self.keyframes, self.renders_accepted, self.render_candidates, self.renders_rejected_inside_geometry, self.renders_rejected_low_coverage, self.renders_rejected_few_keypoints
+            self.keyframes,
+            self.renders_accepted,
+            self.render_candidates,
+            self.renders_rejected_inside_geometry,
+            self.renders_rejected_low_coverage,
+            self.renders_rejected_few_keypoints
         );
         for (what, l) in [("keyframes", &self.keyframe_lifting), ("renders", &self.render_lifting)] {
-            let _ = writeln!(s, "keypoints   {what}: {} detected, {} kept ({} sensor depth, {} rendered depth; {} sensor/render disagreements), dropped {} no depth, {} edge", l.detected, l.kept(), l.from_sensor, l.from_render, l.sensor_disagrees, l.dropped_no_depth, l.dropped_edge);
+            let _ = writeln!(
+                s,
+                "keypoints   {what}: {} detected, {} kept ({} sensor depth, {} rendered depth; {} sensor/render disagreements), dropped {} no depth, {} edge",
+                l.detected,
+                l.kept(),
+                l.from_sensor,
+                l.from_render,
+                l.sensor_disagrees,
+                l.dropped_no_depth,
+                l.dropped_edge
+            );
         }
         let c = &self.encoding_cost;
-        let _ = writeln!(s, "encodings   local {}: cosine mean {:.6} min {:.6}; global {} (dim {}): cosine {:.6}, top-1 agreement {:.4} (f16 {:.4}, int8 {:.4})", c.local_encoding, c.local_mean_cosine, c.local_min_cosine, c.global_encoding, self.global_dim, c.global_mean_cosine, c.global_top1_agreement, c.global_top1_agreement_f16, c.global_top1_agreement_int8);
-        let _ = writeln!(s, "            gaussians SH {} {:.1} B each, max position error {:.2e} m, PSNR {:.1} dB vs f32", c.gaussians_sh_degree, c.gaussians_bytes_per_gaussian, c.gaussians_max_position_error_m, c.gaussians_psnr_db);
+        let _ = writeln!(
+            s,
+            "encodings   local {}: cosine mean {:.6} min {:.6}; global {} (dim {}): cosine {:.6}, top-1 agreement {:.4} (f16 {:.4}, int8 {:.4})",
+            c.local_encoding,
+            c.local_mean_cosine,
+            c.local_min_cosine,
+            c.global_encoding,
+            self.global_dim,
+            c.global_mean_cosine,
+            c.global_top1_agreement,
+            c.global_top1_agreement_f16,
+            c.global_top1_agreement_int8
+        );
+        let _ = writeln!(
+            s,
+            "            gaussians SH {} {:.1} B each, max position error {:.2e} m, PSNR {:.1} dB vs f32",
+            c.gaussians_sh_degree, c.gaussians_bytes_per_gaussian, c.gaussians_max_position_error_m, c.gaussians_psnr_db
+        );
         let _ = writeln!(s, "stages");
         for st in &self.stages {
             let _ = writeln!(s, "  {:14} {:9.2} s  {:?}", st.stage, st.seconds, st.outcome);

@@ -56,12 +56,27 @@ fn load(dir: &Path) -> Option<(Vec<u8>, ScrReport)> {
 }
 
 fn normalisation(r: &ScrReport) -> ScrNormalisation {
-    ScrNormalisation { centre: r.centre, scale: r.scale, input_width: r.input_width, input_height: r.input_height, stride: plumb_scr::input::STRIDE as u32, reserved: 0 }
+    ScrNormalisation {
+        centre: r.centre,
+        scale: r.scale,
+        input_width: r.input_width,
+        input_height: r.input_height,
+        stride: plumb_scr::input::STRIDE as u32,
+        reserved: 0,
+    }
 }
 
 /// Trains (or takes from the cache) the head; `None` when `[scr] enabled = false`.
 #[allow(clippy::too_many_arguments)]
-pub fn run(inputs: &Inputs, views_keys: [Key; 2], renders: &[SampledPose], tools: &mut Tools, cfg: &BuildConfig, cache: &Cache, log: &Log) -> anyhow::Result<Option<ScrModel>> {
+pub fn run(
+    inputs: &Inputs,
+    views_keys: [Key; 2],
+    renders: &[SampledPose],
+    tools: &mut Tools,
+    cfg: &BuildConfig,
+    cache: &Cache,
+    log: &Log,
+) -> anyhow::Result<Option<ScrModel>> {
     let s = &cfg.scr;
     if !s.enabled {
         return Ok(None);
@@ -86,7 +101,17 @@ pub fn run(inputs: &Inputs, views_keys: [Key; 2], renders: &[SampledPose], tools
     let per_image = s.buffer.cells_per_image.min(s.max_buffer_samples / (images * passes).max(1)).max(1);
     let opts = BufferOptions { cells_per_image: per_image, passes, ..s.buffer };
     let mut builder = BufferBuilder::new(encoder, s.use_s32, opts);
-    log.line(format!("scr: encoder {} at {}x{} (padded {}x{}), {} images x {} passes x {} cells", s.encoder, geom.width, geom.height, geom.padded_width, geom.padded_height, images, opts.passes.max(1), per_image));
+    log.line(format!(
+        "scr: encoder {} at {}x{} (padded {}x{}), {} images x {} passes x {} cells",
+        s.encoder,
+        geom.width,
+        geom.height,
+        geom.padded_width,
+        geom.padded_height,
+        images,
+        opts.passes.max(1),
+        per_image
+    ));
 
     let t = std::time::Instant::now();
     let bar = log.bar(images as u64, "scr: encoder features");
@@ -111,7 +136,13 @@ pub fn run(inputs: &Inputs, views_keys: [Key; 2], renders: &[SampledPose], tools
     let buffer_seconds = t.elapsed().as_secs_f64();
     let buf = builder.buffer;
     let (centre, scale) = plumb_scr_train::normalisation(&buf);
-    log.line(format!("scr: buffer of {} cells ({} with depth) in {buffer_seconds:.1} s; training {} steps of {}", buf.len(), buf.with_target(), s.train.iterations, s.train.batch));
+    log.line(format!(
+        "scr: buffer of {} cells ({} with depth) in {buffer_seconds:.1} s; training {} steps of {}",
+        buf.len(),
+        buf.with_target(),
+        s.train.iterations,
+        s.train.batch
+    ));
 
     let bar = log.bar(s.train.iterations as u64, "scr: training the head");
     let every = (s.train.iterations / 5).max(1);

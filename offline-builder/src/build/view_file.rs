@@ -97,14 +97,7 @@ impl ViewData {
             keypoints,
             descriptors,
             dim,
-            stats: LiftStats {
-                detected: s[0],
-                from_sensor: s[1],
-                from_render: s[2],
-                sensor_disagrees: s[3],
-                dropped_no_depth: s[4],
-                dropped_edge: s[5],
-            },
+            stats: LiftStats { detected: s[0], from_sensor: s[1], from_render: s[2], sensor_disagrees: s[3], dropped_no_depth: s[4], dropped_edge: s[5] },
         })
     }
 }

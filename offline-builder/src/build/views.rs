@@ -22,7 +22,10 @@ use super::{Log, StageOutcome};
 /// The rasteriser in use.
 pub enum Renderer {
     /// Boxed: a scene is tied to its renderer's address, which must not move after upload.
-    Gpu { gpu: Box<GpuRenderer>, scene: plumb_render::gpu::GpuScene },
+    Gpu {
+        gpu: Box<GpuRenderer>,
+        scene: plumb_render::gpu::GpuScene,
+    },
     Cpu,
 }
 
@@ -135,7 +138,14 @@ fn extract(aliked: &mut Aliked, rgb: &[u8], w: u32, h: u32) -> anyhow::Result<pl
     Ok(aliked.extract(&img)?)
 }
 
-fn view_from(features: &plumb_features::Features, cam: &Camera, pose: &Pose, rendered: &RenderOutput, sensor: Option<&SensorDepth>, cfg: &BuildConfig) -> ViewData {
+fn view_from(
+    features: &plumb_features::Features,
+    cam: &Camera,
+    pose: &Pose,
+    rendered: &RenderOutput,
+    sensor: Option<&SensorDepth>,
+    cfg: &BuildConfig,
+) -> ViewData {
     let (keypoints, kept, stats) = lift(&features.keypoints, &features.scores, &cam.pinhole, pose, rendered, sensor, &cfg.lift);
     let mut descriptors = Vec::with_capacity(kept.len() * features.dim);
     for &i in &kept {
@@ -145,14 +155,7 @@ fn view_from(features: &plumb_features::Features, cam: &Camera, pose: &Pose, ren
 }
 
 /// Keyframes: ALIKED on the photos; depth from the sensor where it agrees with the render.
-pub fn keyframes(
-    inputs: &Inputs,
-    gaussians_key: Key,
-    tools: &mut Tools,
-    cfg: &BuildConfig,
-    cache: &Cache,
-    log: &Log,
-) -> anyhow::Result<ViewSet> {
+pub fn keyframes(inputs: &Inputs, gaussians_key: Key, tools: &mut Tools, cfg: &BuildConfig, cache: &Cache, log: &Log) -> anyhow::Result<ViewSet> {
     let key = features_key(cfg).key(gaussians_key).key(inputs.key).finish();
     let dir = cache.stage_dir("keyframes", key)?;
     let ds = &inputs.dataset;
@@ -220,8 +223,7 @@ pub fn renders(
         let bar = log.bar(samples.len() as u64, "renders: render + check + ALIKED");
         bar.inc((samples.len() - todo.len()) as u64);
         for chunk in todo.chunks(cfg.render.batch) {
-            let cams: Vec<RenderCamera> =
-                chunk.iter().map(|&i| RenderCamera::from_camera(cam, &samples[i].pose)).collect::<Result<_, _>>()?;
+            let cams: Vec<RenderCamera> = chunk.iter().map(|&i| RenderCamera::from_camera(cam, &samples[i].pose)).collect::<Result<_, _>>()?;
             let outs = tools.render(&cams)?;
             for (&i, out) in chunk.iter().zip(outs) {
                 let pose = samples[i].pose;

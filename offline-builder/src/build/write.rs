@@ -106,7 +106,8 @@ pub fn write_bundle(
     cfg: &BuildConfig,
 ) -> anyhow::Result<EncodingCost> {
     let enc = &cfg.encoding;
-    let mut cost = EncodingCost { local_encoding: enc.local_descriptors.label().into(), global_encoding: enc.global_descriptors.label().into(), ..Default::default() };
+    let mut cost =
+        EncodingCost { local_encoding: enc.local_descriptors.label().into(), global_encoding: enc.global_descriptors.label().into(), ..Default::default() };
 
     // Views and keypoint ranges (headers only need counts; read each file once here).
     let mut records = Vec::with_capacity(views.len());
@@ -134,12 +135,8 @@ pub fn write_bundle(
     let decoded = decode_compact(&compact)?;
     cost.gaussians_sh_degree = sh;
     cost.gaussians_bytes_per_gaussian = compact.byte_len() as f64 / g.len().max(1) as f64;
-    cost.gaussians_max_position_error_m = g
-        .positions
-        .iter()
-        .zip(&decoded.positions)
-        .map(|(a, b)| (0..3).map(|i| (a[i] as f64 - b[i] as f64).abs()).fold(0.0, f64::max))
-        .fold(0.0, f64::max);
+    cost.gaussians_max_position_error_m =
+        g.positions.iter().zip(&decoded.positions).map(|(a, b)| (0..3).map(|i| (a[i] as f64 - b[i] as f64).abs()).fold(0.0, f64::max)).fold(0.0, f64::max);
     if let Some((r, pose)) = renderer_for_cost {
         let cam = plumb_render::RenderCamera::from_camera(camera, &pose)?;
         let a = r.render(g, &[cam], &cfg.render.options)?.remove(0);

@@ -55,12 +55,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         s.median_query_distance_m,
         s.median_query_angle_deg
     );
-    println!(
-        "time: world {:.2} s, mapping {:.2} s, query {:.2} s; wrote {}",
-        s.seconds_world,
-        s.seconds_mapping,
-        s.seconds_query,
-        args.out.display()
-    );
+    println!("time: world {:.2} s, mapping {:.2} s, query {:.2} s; wrote {}", s.seconds_world, s.seconds_mapping, s.seconds_query, args.out.display());
     Ok(())
 }

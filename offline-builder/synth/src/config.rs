@@ -173,17 +173,8 @@ pub struct QueryConfig {
 
 impl SynthConfig {
     pub fn preset(preset: Preset) -> Self {
-        let camera = CameraConfig {
-            full_width: 1920,
-            full_height: 1080,
-            fx: 1100.0,
-            fy: 1100.0,
-            cx: 959.5,
-            cy: 539.5,
-            downscale: 4,
-            height_m: 1.2,
-            wobble_deg: 0.4,
-        };
+        let camera =
+            CameraConfig { full_width: 1920, full_height: 1080, fx: 1100.0, fy: 1100.0, cx: 959.5, cy: 539.5, downscale: 4, height_m: 1.2, wobble_deg: 0.4 };
         let render = RenderConfig { aa_samples: 4, aa_contrast: 0.04 };
         let photometric = PhotometricConfig {
             exposure_step_ev: 0.06,
@@ -198,22 +189,9 @@ impl SynthConfig {
             exposure_time_s: 1.0 / 60.0,
             motion_blur_samples: 4,
         };
-        let depth = DepthNoiseConfig {
-            sigma_at_1m: 0.0015,
-            min_range_m: 0.3,
-            max_range_m: 10.0,
-            low_texture_threshold: 0.012,
-            edge_hole_px: 1,
-            edge_jump: 0.02,
-        };
-        let mapping = MappingConfig {
-            speed_mps: 0.5,
-            turn_rate_dps: 30.0,
-            fps: 10.0,
-            keyframe_distance_m: 0.5,
-            keyframe_angle_deg: 15.0,
-            wander_m: 0.08,
-        };
+        let depth =
+            DepthNoiseConfig { sigma_at_1m: 0.0015, min_range_m: 0.3, max_range_m: 10.0, low_texture_threshold: 0.012, edge_hole_px: 1, edge_jump: 0.02 };
+        let mapping = MappingConfig { speed_mps: 0.5, turn_rate_dps: 30.0, fps: 10.0, keyframe_distance_m: 0.5, keyframe_angle_deg: 15.0, wander_m: 0.08 };
         let query = QueryConfig {
             fps: 10.0,
             speed_mps: 0.6,
@@ -274,13 +252,10 @@ impl SynthConfig {
     /// The preset with the fields of a TOML document laid over it (tables merge deeply,
     /// so `[photometric] motion_blur = true` leaves the other photometric fields alone).
     pub fn with_overrides(preset: Preset, toml_text: &str) -> Result<Self, SynthError> {
-        let base = toml::Value::try_from(Self::preset(preset))
-            .map_err(|e| SynthError::Config(format!("cannot serialise preset: {e}")))?;
-        let over: toml::Value =
-            toml::from_str(toml_text).map_err(|e| SynthError::Config(format!("bad config TOML: {e}")))?;
+        let base = toml::Value::try_from(Self::preset(preset)).map_err(|e| SynthError::Config(format!("cannot serialise preset: {e}")))?;
+        let over: toml::Value = toml::from_str(toml_text).map_err(|e| SynthError::Config(format!("bad config TOML: {e}")))?;
         let merged = merge(base, over);
-        let cfg: SynthConfig =
-            merged.try_into().map_err(|e| SynthError::Config(format!("bad config: {e}")))?;
+        let cfg: SynthConfig = merged.try_into().map_err(|e| SynthError::Config(format!("bad config: {e}")))?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -321,7 +296,10 @@ impl SynthConfig {
             return bad("render.aa_samples must be <= 64");
         }
         let p = &self.photometric;
-        if !(p.gain[0] > 0.0 && p.gain[1] >= p.gain[0] && p.gain[1].is_finite()) || p.motion_blur_samples == 0 || !(p.exposure_time_s >= 0.0 && p.exposure_time_s < 1.0) {
+        if !(p.gain[0] > 0.0 && p.gain[1] >= p.gain[0] && p.gain[1].is_finite())
+            || p.motion_blur_samples == 0
+            || !(p.exposure_time_s >= 0.0 && p.exposure_time_s < 1.0)
+        {
             return bad("photometric gain range, blur samples or exposure time invalid");
         }
         let d = &self.depth;

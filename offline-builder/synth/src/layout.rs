@@ -114,11 +114,8 @@ pub fn generate(cfg: &WorldConfig, seed: u64) -> Layout {
                     ];
                     shuffle(&mut contents, &mut rng);
                 }
-                let content = if rng.random_bool(cfg.p_open_block.clamp(0.0, 1.0)) {
-                    BlockContent::Open
-                } else {
-                    contents.pop().unwrap_or(BlockContent::Mixed)
-                };
+                let content =
+                    if rng.random_bool(cfg.p_open_block.clamp(0.0, 1.0)) { BlockContent::Open } else { contents.pop().unwrap_or(BlockContent::Mixed) };
                 blocks.push(Block { min: [x0, y0], max: [x1, y1], content });
             }
         }
@@ -196,13 +193,7 @@ fn build_graph(xs: &[(f64, f64)], ys: &[(f64, f64)]) -> AisleGraph {
 }
 
 /// Interior columns on the structural grid, pushed out of aisles; returns their footprints.
-fn place_columns(
-    world: &mut World,
-    cfg: &WorldConfig,
-    xs: &[(f64, f64)],
-    ys: &[(f64, f64)],
-    rng: &mut ChaCha8Rng,
-) -> Vec<[f64; 4]> {
+fn place_columns(world: &mut World, cfg: &WorldConfig, xs: &[(f64, f64)], ys: &[(f64, f64)], rng: &mut ChaCha8Rng) -> Vec<[f64; 4]> {
     let s = cfg.column_spacing_m;
     let style = rng.random_range(0..3);
     let colour = [srgb(170, 40, 35), srgb(40, 80, 150), srgb(120, 120, 125)][rng.random_range(0..3)];
@@ -588,7 +579,17 @@ impl Filler<'_> {
                 _ => {
                     // Wrapped machine part: low texture.
                     let hh = self.rng.random_range(0.4..0.9);
-                    self.put(long_x, a + 0.1, b + 0.1, z, a + pl - 0.1, b + pw - 0.1, z + hh, Material::Paint { colour: srgb(220, 222, 225), seed: 9 }, Kind::Goods);
+                    self.put(
+                        long_x,
+                        a + 0.1,
+                        b + 0.1,
+                        z,
+                        a + pl - 0.1,
+                        b + pw - 0.1,
+                        z + hh,
+                        Material::Paint { colour: srgb(220, 222, 225), seed: 9 },
+                        Kind::Goods,
+                    );
                     hh
                 }
             };
@@ -629,19 +630,49 @@ impl Filler<'_> {
             let mut z = 0.0;
             // Sleepers under the stack.
             for s in [a + 0.3, a + len * 0.5, a + len - 0.4] {
-                self.put(long_x, s, b, 0.0, s + 0.1, b + per_layer as f32 * (bw + 0.02), 0.08, Material::Timber { colour: srgb(120, 95, 60), seed: 2, grain_axis: 1 - grain_axis }, Kind::Timber);
+                self.put(
+                    long_x,
+                    s,
+                    b,
+                    0.0,
+                    s + 0.1,
+                    b + per_layer as f32 * (bw + 0.02),
+                    0.08,
+                    Material::Timber { colour: srgb(120, 95, 60), seed: 2, grain_axis: 1 - grain_axis },
+                    Kind::Timber,
+                );
             }
             z += 0.08;
             for l in 0..layers {
                 let seed: u32 = self.rng.random();
                 for i in 0..per_layer {
                     let bb = b + i as f32 * (bw + 0.02);
-                    self.put(long_x, a, bb, z, a + len, bb + bw, z + bh, Material::Timber { colour, seed: seed.wrapping_add(i as u32), grain_axis }, Kind::Timber);
+                    self.put(
+                        long_x,
+                        a,
+                        bb,
+                        z,
+                        a + len,
+                        bb + bw,
+                        z + bh,
+                        Material::Timber { colour, seed: seed.wrapping_add(i as u32), grain_axis },
+                        Kind::Timber,
+                    );
                 }
                 z += bh;
                 if l + 1 < layers {
                     for s in [a + 0.3, a + len - 0.4] {
-                        self.put(long_x, s, b, z, s + 0.04, b + per_layer as f32 * (bw + 0.02), z + 0.025, Material::Timber { colour: srgb(150, 120, 80), seed: 5, grain_axis: 1 - grain_axis }, Kind::Timber);
+                        self.put(
+                            long_x,
+                            s,
+                            b,
+                            z,
+                            s + 0.04,
+                            b + per_layer as f32 * (bw + 0.02),
+                            z + 0.025,
+                            Material::Timber { colour: srgb(150, 120, 80), seed: 5, grain_axis: 1 - grain_axis },
+                            Kind::Timber,
+                        );
                     }
                     z += 0.025;
                 }
@@ -681,7 +712,17 @@ impl Filler<'_> {
                 let (hgt, fl) = (self.rng.random_range(0.2..0.4f32), self.rng.random_range(0.12..0.2f32));
                 let per = ((0.9 / (fl + 0.05)).floor() as usize).clamp(2, 6);
                 for s in [a + 0.4, a + len - 0.5] {
-                    self.put(long_x, s, b, 0.0, s + 0.1, b + per as f32 * (fl + 0.05), 0.1, Material::Timber { colour: srgb(120, 95, 60), seed: 7, grain_axis: if long_x { 1 } else { 0 } }, Kind::Timber);
+                    self.put(
+                        long_x,
+                        s,
+                        b,
+                        0.0,
+                        s + 0.1,
+                        b + per as f32 * (fl + 0.05),
+                        0.1,
+                        Material::Timber { colour: srgb(120, 95, 60), seed: 7, grain_axis: if long_x { 1 } else { 0 } },
+                        Kind::Timber,
+                    );
                 }
                 let mut z = 0.1;
                 for _ in 0..self.rng.random_range(1..=3) {
@@ -722,9 +763,29 @@ impl Filler<'_> {
             text[..2].copy_from_slice(b"M-");
             text[2] = CHARSET[(index / 10) % 10];
             text[3] = CHARSET[index % 10];
-            self.put(true, mx + 0.3, my - 0.02, h - 0.5, mx + 0.9, my, h - 0.25, Material::Sign { bg: srgb(240, 240, 235), fg: srgb(20, 20, 20), text, len: 4 }, Kind::Sign);
+            self.put(
+                true,
+                mx + 0.3,
+                my - 0.02,
+                h - 0.5,
+                mx + 0.9,
+                my,
+                h - 0.25,
+                Material::Sign { bg: srgb(240, 240, 235), fg: srgb(20, 20, 20), text, len: 4 },
+                Kind::Sign,
+            );
             if x1 - (mx + w) > 0.7 {
-                self.put(true, mx + w + 0.1, my, 0.0, mx + w + 0.6, my + 0.4, 1.8, Material::Machine { colour: srgb(150, 150, 150), seed: seed ^ 3 }, Kind::Machinery);
+                self.put(
+                    true,
+                    mx + w + 0.1,
+                    my,
+                    0.0,
+                    mx + w + 0.6,
+                    my + 0.4,
+                    1.8,
+                    Material::Machine { colour: srgb(150, 150, 150), seed: seed ^ 3 },
+                    Kind::Machinery,
+                );
             }
         }
         // Hazard barriers along part of the block edge.
@@ -747,7 +808,13 @@ impl Filler<'_> {
                 1 => {
                     // Drums.
                     let r = 0.29;
-                    if x - r >= x0 && x + r <= x1 && y - r >= y0 && y + r <= y1 && self.free(x - r, y - r, x + r, y + r) && self.world.clearance(x, y, r + 0.05, 2.0) > r + 0.02 {
+                    if x - r >= x0
+                        && x + r <= x1
+                        && y - r >= y0
+                        && y + r <= y1
+                        && self.free(x - r, y - r, x + r, y + r)
+                        && self.world.clearance(x, y, r + 0.05, 2.0) > r + 0.02
+                    {
                         let colour = [srgb(30, 80, 170), srgb(190, 40, 30), srgb(60, 60, 60)][self.rng.random_range(0..3)];
                         self.world.add(Shape::Cylinder { axis: 2, c: [x, y], r, lo: 0.0, hi: 0.88 }, Material::Paint { colour, seed: 1 }, Kind::Goods);
                     }

@@ -19,9 +19,7 @@ pub fn ffloor(x: f32) -> f32 {
 /// A 32-bit integer hash of a lattice point and a seed (avalanching mix).
 #[inline]
 pub fn hash2(x: i32, y: i32, seed: u32) -> u32 {
-    let mut h = (x as u32).wrapping_mul(0x8da6_b343)
-        ^ (y as u32).wrapping_mul(0xd816_3841)
-        ^ seed.wrapping_mul(0xcb1a_b31f).wrapping_add(0x9e37_79b9);
+    let mut h = (x as u32).wrapping_mul(0x8da6_b343) ^ (y as u32).wrapping_mul(0xd816_3841) ^ seed.wrapping_mul(0xcb1a_b31f).wrapping_add(0x9e37_79b9);
     h ^= h >> 16;
     h = h.wrapping_mul(0x7feb_352d);
     h ^= h >> 15;

@@ -7,13 +7,13 @@ use plumb_dataset::{DatasetToml, DepthSection};
 use plumb_geometry::{Pinhole, Pose};
 use rayon::prelude::*;
 
+use crate::SynthError;
 use crate::config::{Preset, SynthConfig};
 use crate::layout::{self, Layout};
 use crate::render::{self, CamPose};
 use crate::scene::{self, CameraSection, QueryEntry, RunSection, SceneToml};
 use crate::sensor::{self, AutoExposure};
 use crate::trajectory::{self, State};
-use crate::SynthError;
 
 /// How to run a generation (what to generate is [`SynthConfig`]).
 #[derive(Debug, Clone)]
@@ -135,7 +135,12 @@ pub fn generate(cfg: &SynthConfig, opts: &GenerateOptions) -> Result<SynthSummar
             cx: k.cx,
             cy: k.cy,
         },
-        mapping: RunSection { dir: MAPPING_DIR.into(), frames: kf_poses.len(), duration_s: run_duration(&kf_states), path_length_m: path_length(&mapping.states) },
+        mapping: RunSection {
+            dir: MAPPING_DIR.into(),
+            frames: kf_poses.len(),
+            duration_s: run_duration(&kf_states),
+            path_length_m: path_length(&mapping.states),
+        },
         query: RunSection { dir: QUERY_DIR.into(), frames: q_poses.len(), duration_s: run_duration(&query), path_length_m: path_length(&query) },
         query_stats: stats,
         queries,

@@ -49,7 +49,7 @@ fn sample_offset(k: u32, n: u32, px: usize, py: usize) -> (f32, f32) {
     // Stratified in u, a rotated pattern in v, and a per-pixel rotation so that the
     // pattern does not repeat as a visible texture.
     let base = (k as f32 + 0.5) / n as f32;
-    let shift = hash_unit(px as i32, py as i32, 0x5eed) ;
+    let shift = hash_unit(px as i32, py as i32, 0x5eed);
     let u = (base + shift).fract() - 0.5;
     let v = ((k as f32 * 0.618_034 + 0.5 * shift + 0.25).fract()) - 0.5;
     (u, v)
@@ -86,32 +86,27 @@ pub fn render(world: &World, k: &Pinhole, width: usize, height: usize, poses: &[
     let mut depth = vec![0.0f32; width * height];
     let mut ids = vec![0u64; width * height];
     let blur = poses.len() > 1;
-    radiance
-        .par_chunks_mut(width)
-        .zip(depth.par_chunks_mut(width))
-        .zip(ids.par_chunks_mut(width))
-        .enumerate()
-        .for_each(|(py, ((rad, dep), id))| {
-            for px in 0..width {
-                let s = cast(world, k, &mid, px as f32, py as f32);
-                dep[px] = s.z;
-                id[px] = s.id;
-                if blur {
-                    let n = poses.len() as u32;
-                    let mut acc = [0.0f32; 3];
-                    for (i, pose) in poses.iter().enumerate() {
-                        let (du, dv) = sample_offset(i as u32, n, px, py);
-                        let c = cast(world, k, pose, px as f32 + du, py as f32 + dv).colour;
-                        for ch in 0..3 {
-                            acc[ch] += c[ch];
-                        }
+    radiance.par_chunks_mut(width).zip(depth.par_chunks_mut(width)).zip(ids.par_chunks_mut(width)).enumerate().for_each(|(py, ((rad, dep), id))| {
+        for px in 0..width {
+            let s = cast(world, k, &mid, px as f32, py as f32);
+            dep[px] = s.z;
+            id[px] = s.id;
+            if blur {
+                let n = poses.len() as u32;
+                let mut acc = [0.0f32; 3];
+                for (i, pose) in poses.iter().enumerate() {
+                    let (du, dv) = sample_offset(i as u32, n, px, py);
+                    let c = cast(world, k, pose, px as f32 + du, py as f32 + dv).colour;
+                    for ch in 0..3 {
+                        acc[ch] += c[ch];
                     }
-                    rad[px] = acc.map(|a| a / n as f32);
-                } else {
-                    rad[px] = s.colour;
                 }
+                rad[px] = acc.map(|a| a / n as f32);
+            } else {
+                rad[px] = s.colour;
             }
-        });
+        }
+    });
     if !blur && aa_samples > 0 {
         let first = radiance.clone();
         let tone = |c: Rgb| luma(c).max(0.0).sqrt();

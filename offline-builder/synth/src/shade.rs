@@ -9,7 +9,7 @@
 use crate::font;
 use crate::math::{Rgb, V3, mix, scale, smoothstep, srgb};
 use crate::noise::{band, band_weight, fbm, ffloor, hash_unit, rect, stripes, value_noise};
-use crate::world::{Hit, Material, MarkKind, Surface, World};
+use crate::world::{Hit, MarkKind, Material, Surface, World};
 
 const YELLOW: Rgb = [0.75, 0.52, 0.02];
 const BLACK: Rgb = [0.02, 0.02, 0.02];
@@ -318,4 +318,3 @@ fn grain_coords(hit: &Hit, grain_axis: usize) -> (f32, f32) {
         (u, v)
     }
 }
-

@@ -243,9 +243,7 @@ pub fn query_run(world: &World, graph: &AisleGraph, blocks: &[Block], cfg: &Quer
         // Pick the lane: the largest feasible lateral offset up to the drawn one.
         let want = rng.random_range(cfg.offset_m[0]..=cfg.offset_m[1]);
         let side = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
-        let lane = |o: f64| {
-            ([a[0] + ux * s0 + nx * o, a[1] + uy * s0 + ny * o], [a[0] + ux * s1 + nx * o, a[1] + uy * s1 + ny * o])
-        };
+        let lane = |o: f64| ([a[0] + ux * s0 + nx * o, a[1] + uy * s0 + ny * o], [a[0] + ux * s1 + nx * o, a[1] + uy * s1 + ny * o]);
         let mut offset = None;
         'search: for s in [side, -side] {
             let mut o = want;

@@ -43,10 +43,19 @@ impl Kind {
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Shape {
-    Box { min: V3, max: V3 },
+    Box {
+        min: V3,
+        max: V3,
+    },
     /// Axis along world axis `axis`; `c` is the centre in the other two axes (ascending
     /// order), `lo..hi` its extent along the axis.
-    Cylinder { axis: u8, c: [f32; 2], r: f32, lo: f32, hi: f32 },
+    Cylinder {
+        axis: u8,
+        c: [f32; 2],
+        r: f32,
+        lo: f32,
+        hi: f32,
+    },
 }
 
 impl Shape {
@@ -89,22 +98,61 @@ fn set(v: &mut V3, axis: usize, value: f32) {
 /// (rack bays, pallets) repeat exactly, as they do in real halls.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Material {
-    Concrete { tone: f32, seed: u32 },
+    Concrete {
+        tone: f32,
+        seed: u32,
+    },
     /// Smooth paint: deliberately low texture.
-    Paint { colour: Rgb, seed: u32 },
+    Paint {
+        colour: Rgb,
+        seed: u32,
+    },
     /// Painted steel with a hazard-striped foot.
-    SteelColumn { colour: Rgb, seed: u32 },
-    Timber { colour: Rgb, seed: u32, grain_axis: u8 },
-    Pallet { seed: u32 },
-    Cardboard { seed: u32 },
-    Sacks { colour: Rgb, seed: u32 },
-    Bricks { seed: u32 },
-    Metal { seed: u32, rust: f32 },
-    Machine { colour: Rgb, seed: u32 },
-    Rack { colour: Rgb },
-    RollerDoor { colour: Rgb },
-    Door { colour: Rgb },
-    Sign { bg: Rgb, fg: Rgb, text: [u8; 8], len: u8 },
+    SteelColumn {
+        colour: Rgb,
+        seed: u32,
+    },
+    Timber {
+        colour: Rgb,
+        seed: u32,
+        grain_axis: u8,
+    },
+    Pallet {
+        seed: u32,
+    },
+    Cardboard {
+        seed: u32,
+    },
+    Sacks {
+        colour: Rgb,
+        seed: u32,
+    },
+    Bricks {
+        seed: u32,
+    },
+    Metal {
+        seed: u32,
+        rust: f32,
+    },
+    Machine {
+        colour: Rgb,
+        seed: u32,
+    },
+    Rack {
+        colour: Rgb,
+    },
+    RollerDoor {
+        colour: Rgb,
+    },
+    Door {
+        colour: Rgb,
+    },
+    Sign {
+        bg: Rgb,
+        fg: Rgb,
+        text: [u8; 8],
+        len: u8,
+    },
     Hazard,
 }
 
@@ -122,7 +170,10 @@ pub enum MarkKind {
     /// Diagonal yellow/black hatching of a keep-clear zone.
     Hatch,
     /// Painted lettering (zone labels), read along +x.
-    Text { text: [u8; 4], len: u8 },
+    Text {
+        text: [u8; 4],
+        len: u8,
+    },
 }
 
 /// A painted rectangle on the floor.

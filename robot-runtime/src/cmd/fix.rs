@@ -85,7 +85,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let only: Vec<_> = poses.iter().map(|p| p.1).collect();
     // Enough frames must be localised at all before they can agree.
     let enough = poses.len() * 2 > frames.len();
-    let fused = if enough { fuse_stationary(&only, &opts).map_err(|e| e.to_string()) } else { Err(format!("only {} of {} frames localised", poses.len(), frames.len())) };
+    let fused = if enough {
+        fuse_stationary(&only, &opts).map_err(|e| e.to_string())
+    } else {
+        Err(format!("only {} of {} frames localised", poses.len(), frames.len()))
+    };
     let out = match &fused {
         Ok(f) => serde_json::json!({
             "fix": true,
@@ -106,7 +110,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             Ok(f) => {
                 let [tx, ty, tz, qx, qy, qz, qw] = pose_to_tum(&f.pose);
                 println!("fix         {tx:.4} {ty:.4} {tz:.4}  q {qx:.6} {qy:.6} {qz:.6} {qw:.6} (camera-to-world)");
-                println!("spread      {:.3} deg, {:.2} cm over {} frames ({} rejected)", f.spread_rot_deg, f.spread_trans_m * 100.0, f.used.len(), f.rejected.len());
+                println!(
+                    "spread      {:.3} deg, {:.2} cm over {} frames ({} rejected)",
+                    f.spread_rot_deg,
+                    f.spread_trans_m * 100.0,
+                    f.used.len(),
+                    f.rejected.len()
+                );
             }
             Err(reason) => println!("no fix      {reason}"),
         }

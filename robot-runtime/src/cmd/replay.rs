@@ -210,9 +210,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             ),
             Ok(img) => {
                 let t = Instant::now();
-                let out = localiser
-                    .localise(&FrameInput { image: &img, camera: &camera, prior })
-                    .with_context(|| format!("{}", f.color_path.display()))?;
+                let out = localiser.localise(&FrameInput { image: &img, camera: &camera, prior }).with_context(|| format!("{}", f.color_path.display()))?;
                 (out, t.elapsed().as_secs_f64() * 1e3)
             }
         };

@@ -13,12 +13,8 @@ pub fn write_example(path: &Path) -> Result<PathBuf, BundleError> {
     let mut meta = Metadata::new("example-site", env!("CARGO_PKG_VERSION"));
     meta.build_config = serde_json::json!({"renders_per_keyframe": 2, "note": "plumb_bundle::example"});
     w.add_metadata(&meta)?;
-    let cam = plumb_geometry::Camera {
-        width: 640,
-        height: 480,
-        pinhole: plumb_geometry::Pinhole { fx: 525.0, fy: 525.0, cx: 319.5, cy: 239.5 },
-        distortion: None,
-    };
+    let cam =
+        plumb_geometry::Camera { width: 640, height: 480, pinhole: plumb_geometry::Pinhole { fx: 525.0, fy: 525.0, cx: 319.5, cy: 239.5 }, distortion: None };
     w.add_records(SectionKind::Cameras, "cameras", &[CameraRecord::from_camera(0, &cam)])?;
     let views: Vec<ViewRecord> = (0..3u32)
         .map(|i| {
@@ -34,9 +30,8 @@ pub fn write_example(path: &Path) -> Result<PathBuf, BundleError> {
         })
         .collect();
     w.add_records(SectionKind::ReferenceViews, "views", &views)?;
-    let kps: Vec<KeypointRecord> = (0..6)
-        .map(|i| KeypointRecord { x: i as f32, y: 2.0 * i as f32, score: 0.5, flags: 0, point: [1.0, 2.0, i as f32], reserved: 0 })
-        .collect();
+    let kps: Vec<KeypointRecord> =
+        (0..6).map(|i| KeypointRecord { x: i as f32, y: 2.0 * i as f32, score: 0.5, flags: 0, point: [1.0, 2.0, i as f32], reserved: 0 }).collect();
     w.add_records(SectionKind::Keypoints, "keypoints", &kps)?;
     let desc: Vec<f32> = (0..6 * 128).map(|i| (i % 7) as f32 / 7.0).collect();
     w.add_section(SectionKind::LocalDescriptors, "aliked-f32", 128 * 4, 6, bytemuck::cast_slice(&desc))?;

@@ -52,8 +52,7 @@ pub fn parse(bytes: &[u8]) -> Result<Layout, Result<(u16, u16), Damage>> {
     if checksum(table) != header.table_checksum {
         return Err(Err(Damage::TableChecksum));
     }
-    let entries: Vec<SectionEntry> =
-        table.chunks_exact(ENTRY_SIZE).map(bytemuck::pod_read_unaligned::<SectionEntry>).collect();
+    let entries: Vec<SectionEntry> = table.chunks_exact(ENTRY_SIZE).map(bytemuck::pod_read_unaligned::<SectionEntry>).collect();
 
     for (index, e) in entries.iter().enumerate() {
         let kind_enum = SectionKind::from_code(e.kind);
@@ -66,13 +65,7 @@ pub fn parse(bytes: &[u8]) -> Result<Layout, Result<(u16, u16), Damage>> {
             return Err(Err(Damage::SectionOutOfRange { index, kind, offset: e.offset, end }));
         }
         if e.element_size == 0 || (e.element_size as u128) * (e.element_count as u128) != e.length as u128 {
-            return Err(Err(Damage::CountMismatch {
-                index,
-                kind,
-                count: e.element_count,
-                size: e.element_size,
-                length: e.length,
-            }));
+            return Err(Err(Damage::CountMismatch { index, kind, count: e.element_count, size: e.element_size, length: e.length }));
         }
         if let Some(expected) = kind_enum.fixed_element_size().filter(|s| *s != e.element_size) {
             return Err(Err(Damage::ElementSize { index, kind, found: e.element_size, expected }));
@@ -98,11 +91,7 @@ pub fn check_payload_checksums(bytes: &[u8], layout: &Layout) -> Result<(), Dama
     for (index, e) in layout.entries.iter().enumerate() {
         let payload = &bytes[e.offset as usize..(e.offset + e.length) as usize];
         if checksum(payload) != e.checksum {
-            return Err(Damage::PayloadChecksum {
-                index,
-                kind: SectionKind::from_code(e.kind).label(),
-                name: e.name_str().unwrap_or("").to_string(),
-            });
+            return Err(Damage::PayloadChecksum { index, kind: SectionKind::from_code(e.kind).label(), name: e.name_str().unwrap_or("").to_string() });
         }
     }
     Ok(())

@@ -19,7 +19,7 @@ mod summary;
 mod writer;
 
 pub use error::{BundleError, Damage};
-pub use format::{SectionEntry, SectionKind, FORMAT_MAJOR, FORMAT_MINOR};
+pub use format::{FORMAT_MAJOR, FORMAT_MINOR, SectionEntry, SectionKind};
 pub use metadata::Metadata;
 pub use reader::{Bundle, Section};
 pub use records::*;

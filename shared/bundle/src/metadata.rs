@@ -33,8 +33,7 @@ pub struct Metadata {
 impl Metadata {
     /// Metadata with plumb's conventions filled in.
     pub fn new(site: impl Into<String>, builder_version: impl Into<String>) -> Self {
-        let created_unix_s =
-            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+        let created_unix_s = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
         Self {
             site: site.into(),
             builder_version: builder_version.into(),

@@ -4,11 +4,11 @@ use std::path::{Path, PathBuf};
 
 use bytemuck::Pod;
 
+use crate::Metadata;
 use crate::error::{BundleError, Damage};
 use crate::format::*;
 use crate::layout::{self, Layout};
 use crate::records::*;
-use crate::Metadata;
 
 /// The bundle's bytes: a read-only map of the file, or an aligned copy (tests, fuzzing).
 enum Storage {
@@ -91,13 +91,7 @@ impl Bundle {
                 } else {
                     "it was written by an older plumb-build: rebuild the bundle"
                 };
-                return Err(BundleError::UnsupportedVersion {
-                    path,
-                    found_major,
-                    found_minor,
-                    supported: FORMAT_MAJOR,
-                    hint,
-                });
+                return Err(BundleError::UnsupportedVersion { path, found_major, found_minor, supported: FORMAT_MAJOR, hint });
             }
         };
         Ok(Self { path, storage, owned_len, layout })
@@ -173,8 +167,7 @@ impl Bundle {
     /// Checks every payload checksum, then the contents of the known sections (metadata parses,
     /// views name existing cameras, keypoint ranges fit, descriptor counts match).
     pub fn verify(&self) -> Result<(), BundleError> {
-        layout::check_payload_checksums(self.bytes(), &self.layout)
-            .map_err(|problem| BundleError::Damaged { path: self.path.clone(), problem })?;
+        layout::check_payload_checksums(self.bytes(), &self.layout).map_err(|problem| BundleError::Damaged { path: self.path.clone(), problem })?;
         self.metadata()?;
         let cameras = self.cameras()?;
         let views = self.views()?;
@@ -201,13 +194,15 @@ impl Bundle {
             return Err(self.invalid(format!("keypoint {k} has a non-finite value")));
         }
         if let Some(d) = self.section(SectionKind::LocalDescriptors)
-            && d.element_count() != keypoints.len() as u64 {
-                return Err(self.invalid(format!("{} local descriptors for {} keypoints", d.element_count(), keypoints.len())));
-            }
+            && d.element_count() != keypoints.len() as u64
+        {
+            return Err(self.invalid(format!("{} local descriptors for {} keypoints", d.element_count(), keypoints.len())));
+        }
         if let Some(d) = self.section(SectionKind::GlobalDescriptors)
-            && d.element_count() != views.len() as u64 {
-                return Err(self.invalid(format!("{} global descriptors for {} views", d.element_count(), views.len())));
-            }
+            && d.element_count() != views.len() as u64
+        {
+            return Err(self.invalid(format!("{} global descriptors for {} views", d.element_count(), views.len())));
+        }
         Ok(())
     }
 

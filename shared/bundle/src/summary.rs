@@ -61,20 +61,11 @@ impl Bundle {
 impl BundleSummary {
     /// A human-readable table of the sections.
     pub fn table(&self) -> String {
-        let mut s = format!(
-            "{}: plumb bundle v{}.{}, {} bytes, {} sections\n",
-            self.path,
-            self.format_major,
-            self.format_minor,
-            self.file_bytes,
-            self.sections.len()
-        );
+        let mut s =
+            format!("{}: plumb bundle v{}.{}, {} bytes, {} sections\n", self.path, self.format_major, self.format_minor, self.file_bytes, self.sections.len());
         s += &format!("{:>3}  {:<20} {:<24} {:>12} {:>10} {:>8}\n", "#", "kind", "name", "bytes", "count", "elem");
         for x in &self.sections {
-            s += &format!(
-                "{:>3}  {:<20} {:<24} {:>12} {:>10} {:>8}\n",
-                x.index, x.kind, x.name, x.bytes, x.count, x.element_size
-            );
+            s += &format!("{:>3}  {:<20} {:<24} {:>12} {:>10} {:>8}\n", x.index, x.kind, x.name, x.bytes, x.count, x.element_size);
         }
         if let Some(m) = &self.metadata {
             s += &format!(

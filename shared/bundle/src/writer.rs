@@ -24,10 +24,8 @@ impl BundleWriter {
     /// Starts a bundle that will appear at `target` when finished. The target's folder must exist.
     pub fn create(target: impl AsRef<Path>) -> Result<Self, BundleError> {
         let target = target.as_ref().to_path_buf();
-        let file_name = target
-            .file_name()
-            .and_then(|n| n.to_str())
-            .ok_or_else(|| BundleError::Invalid { path: target.clone(), reason: "not a file path".into() })?;
+        let file_name =
+            target.file_name().and_then(|n| n.to_str()).ok_or_else(|| BundleError::Invalid { path: target.clone(), reason: "not a file path".into() })?;
         if target.is_dir() {
             return Err(BundleError::IsDirectory(target));
         }
@@ -55,20 +53,9 @@ impl BundleWriter {
     }
 
     /// Adds a section from bytes. `bytes.len()` must be `element_size * element_count`.
-    pub fn add_section(
-        &mut self,
-        kind: SectionKind,
-        name: &str,
-        element_size: u32,
-        element_count: u64,
-        bytes: &[u8],
-    ) -> Result<(), BundleError> {
+    pub fn add_section(&mut self, kind: SectionKind, name: &str, element_size: u32, element_count: u64, bytes: &[u8]) -> Result<(), BundleError> {
         if (element_size as u64).checked_mul(element_count) != Some(bytes.len() as u64) {
-            return Err(self.invalid(format!(
-                "section {}: {element_count} elements of {element_size} bytes but {} bytes given",
-                kind.label(),
-                bytes.len()
-            )));
+            return Err(self.invalid(format!("section {}: {element_count} elements of {element_size} bytes but {} bytes given", kind.label(), bytes.len())));
         }
         let mut s = self.begin_section(kind, name, element_size)?;
         s.write_all(bytes).map_err(|e| BundleError::io(&s.writer.tmp.clone(), e))?;

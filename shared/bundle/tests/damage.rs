@@ -89,9 +89,7 @@ fn flipped_bytes_in_header_table_and_payload() {
             Err(BundleError::Damaged { problem: Damage::PayloadChecksum { .. }, .. }) => {}
             Ok(()) => {
                 // A flip in inter-section padding changes no section; that is the only way to pass.
-                let inside = opened.sections().any(|s| {
-                    (s.entry.offset as usize..(s.entry.offset + s.entry.length) as usize).contains(&byte)
-                });
+                let inside = opened.sections().any(|s| (s.entry.offset as usize..(s.entry.offset + s.entry.length) as usize).contains(&byte));
                 assert!(!inside, "payload byte {byte} flipped but verify passed");
             }
             Err(e) => panic!("payload byte {byte}: unexpected {e}"),

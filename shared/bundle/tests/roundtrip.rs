@@ -16,8 +16,12 @@ fn random_section() -> impl Strategy<Value = RandomSection> {
     // Kinds whose element size is free (so any size is legal) plus unknown kinds.
     let kind = prop_oneof![Just(4u32), Just(5), Just(7), 11u32..2000];
     (kind, "[a-z0-9-]{0,24}", 1u32..40, 0usize..50).prop_flat_map(|(kind, name, size, count)| {
-        proptest::collection::vec(any::<u8>(), size as usize * count)
-            .prop_map(move |bytes| RandomSection { kind, name: name.clone(), element_size: size, bytes })
+        proptest::collection::vec(any::<u8>(), size as usize * count).prop_map(move |bytes| RandomSection {
+            kind,
+            name: name.clone(),
+            element_size: size,
+            bytes,
+        })
     })
 }
 

@@ -23,11 +23,7 @@ pub enum DatasetError {
 
 impl DatasetError {
     pub(crate) fn io(path: &Path, source: std::io::Error) -> Self {
-        if source.kind() == std::io::ErrorKind::NotFound {
-            Self::Missing(path.to_path_buf())
-        } else {
-            Self::Io { path: path.to_path_buf(), source }
-        }
+        if source.kind() == std::io::ErrorKind::NotFound { Self::Missing(path.to_path_buf()) } else { Self::Io { path: path.to_path_buf(), source } }
     }
     pub(crate) fn image(path: &Path, source: image::ImageError) -> Self {
         match source {

@@ -26,7 +26,7 @@ use plumb_geometry::{Camera, OpenCvDistortion, Pinhole, Pose};
 
 pub use error::DatasetError;
 pub use matrix_text::{read_intrinsics_txt, read_pose_txt};
-pub use meta::{DatasetToml, DepthSection, CameraSection, DEFAULT_DEPTH_UNITS_PER_METRE};
+pub use meta::{CameraSection, DEFAULT_DEPTH_UNITS_PER_METRE, DatasetToml, DepthSection};
 pub use write::{write_color_png, write_depth_png, write_intrinsics_txt, write_pose_txt};
 
 /// File name of the colour intrinsics.
@@ -99,19 +99,8 @@ impl Dataset {
         if !k_path.is_file() {
             return Err(DatasetError::Missing(k_path));
         }
-        let distortion = meta.camera.distortion.map(|d| OpenCvDistortion {
-            k1: d[0],
-            k2: d[1],
-            p1: d[2],
-            p2: d[3],
-            k3: d[4],
-        });
-        let color_camera = Camera {
-            width,
-            height,
-            pinhole: read_intrinsics_txt(&k_path)?,
-            distortion: distortion.filter(|d| !d.is_zero()),
-        };
+        let distortion = meta.camera.distortion.map(|d| OpenCvDistortion { k1: d[0], k2: d[1], p1: d[2], p2: d[3], k3: d[4] });
+        let color_camera = Camera { width, height, pinhole: read_intrinsics_txt(&k_path)?, distortion: distortion.filter(|d| !d.is_zero()) };
 
         let depth_k_path = root.join(DEPTH_INTRINSICS_FILE);
         let depth_camera = if depth_k_path.is_file() {
@@ -156,10 +145,7 @@ impl Dataset {
     /// depth sizes equal the depth camera's, pose files parse as rigid transforms.
     /// Returns the first problem, naming the file.
     pub fn validate(&self) -> Result<(), DatasetError> {
-        let depth_size = self
-            .depth_camera
-            .map(|c| (c.width, c.height))
-            .unwrap_or((self.color_camera.width, self.color_camera.height));
+        let depth_size = self.depth_camera.map(|c| (c.width, c.height)).unwrap_or((self.color_camera.width, self.color_camera.height));
         for f in &self.frames {
             let size = image_size(&f.color_path)?;
             let expected = (self.color_camera.width, self.color_camera.height);
@@ -195,10 +181,7 @@ impl Dataset {
         let Some(path) = &frame.depth_path else { return Ok(None) };
         let img = image::open(path).map_err(|e| DatasetError::image(path, e))?;
         let image::DynamicImage::ImageLuma16(raw) = img else {
-            return Err(DatasetError::Malformed {
-                path: path.clone(),
-                reason: format!("depth must be a 16-bit single-channel PNG, found {:?}", img.color()),
-            });
+            return Err(DatasetError::Malformed { path: path.clone(), reason: format!("depth must be a 16-bit single-channel PNG, found {:?}", img.color()) });
         };
         let units = self.meta.depth.units_per_metre as f32;
         let max = self.meta.depth.max_range_m.unwrap_or(f64::INFINITY) as f32;
@@ -247,10 +230,9 @@ fn list_frames(root: &Path, meta: &DatasetToml) -> Result<Vec<Frame>, DatasetErr
             continue;
         }
         let Some(digits) = stem.strip_prefix("frame-") else { continue };
-        let number: u64 = digits.parse().map_err(|_| DatasetError::Malformed {
-            path: entry.path(),
-            reason: "frame number after `frame-` is not a decimal integer".into(),
-        })?;
+        let number: u64 = digits
+            .parse()
+            .map_err(|_| DatasetError::Malformed { path: entry.path(), reason: "frame number after `frame-` is not a decimal integer".into() })?;
         let depth = root.join(format!("{stem}.depth.png"));
         let pose = root.join(format!("{stem}.pose.txt"));
         frames.push(Frame {
@@ -264,10 +246,7 @@ fn list_frames(root: &Path, meta: &DatasetToml) -> Result<Vec<Frame>, DatasetErr
     }
     frames.sort_by(|a, b| a.number.cmp(&b.number).then_with(|| a.name.cmp(&b.name)));
     if let Some(w) = frames.windows(2).find(|w| w[0].number == w[1].number) {
-        return Err(DatasetError::Malformed {
-            path: w[1].color_path.clone(),
-            reason: format!("frame number {} appears twice (png and jpg?)", w[1].number),
-        });
+        return Err(DatasetError::Malformed { path: w[1].color_path.clone(), reason: format!("frame number {} appears twice (png and jpg?)", w[1].number) });
     }
     meta.assign_timestamps(root, &mut frames)?;
     Ok(frames)

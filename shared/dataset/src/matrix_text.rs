@@ -13,9 +13,7 @@ fn read_numbers<const N: usize>(path: &Path, rows: usize) -> Result<[f64; N], Da
     let mut out = [0.0; N];
     let mut n = 0;
     for token in text.lines().map(|l| l.split('#').next().unwrap_or("")).flat_map(str::split_whitespace) {
-        let v: f64 = token
-            .parse()
-            .map_err(|_| DatasetError::malformed(path, format!("`{token}` is not a number")))?;
+        let v: f64 = token.parse().map_err(|_| DatasetError::malformed(path, format!("`{token}` is not a number")))?;
         if !v.is_finite() {
             return Err(DatasetError::malformed(path, format!("non-finite value `{token}`")));
         }

@@ -96,9 +96,7 @@ impl DatasetToml {
                 stamps.insert(name.to_string(), t);
             }
             for f in frames.iter_mut() {
-                f.timestamp_s = Some(*stamps.get(&f.name).ok_or_else(|| {
-                    DatasetError::malformed(&path, format!("no timestamp for {}", f.name))
-                })?);
+                f.timestamp_s = Some(*stamps.get(&f.name).ok_or_else(|| DatasetError::malformed(&path, format!("no timestamp for {}", f.name)))?);
             }
         } else if let Some(rate) = self.frame_rate {
             for (i, f) in frames.iter_mut().enumerate() {

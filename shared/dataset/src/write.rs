@@ -26,13 +26,7 @@ pub fn write_intrinsics_txt(path: &Path, k: &Pinhole) -> Result<(), DatasetError
 
 /// Writes metric depth (metres; 0, negative or non-finite = invalid) as a uint16 PNG with
 /// `units_per_metre` per metre. Depth beyond the uint16 range is written as invalid.
-pub fn write_depth_png(
-    path: &Path,
-    depth_m: &[f32],
-    width: u32,
-    height: u32,
-    units_per_metre: f64,
-) -> Result<(), DatasetError> {
+pub fn write_depth_png(path: &Path, depth_m: &[f32], width: u32, height: u32, units_per_metre: f64) -> Result<(), DatasetError> {
     if depth_m.len() != (width as usize) * (height as usize) {
         return Err(DatasetError::malformed(path, format!("{} depth values for a {width}x{height} image", depth_m.len())));
     }
@@ -43,8 +37,7 @@ pub fn write_depth_png(
             if d.is_finite() && d > 0.0 && v >= 1.0 && v <= u16::MAX as f64 { v as u16 } else { 0 }
         })
         .collect();
-    let img = image::ImageBuffer::<image::Luma<u16>, _>::from_raw(width, height, raw)
-        .ok_or_else(|| DatasetError::malformed(path, "depth buffer size"))?;
+    let img = image::ImageBuffer::<image::Luma<u16>, _>::from_raw(width, height, raw).ok_or_else(|| DatasetError::malformed(path, "depth buffer size"))?;
     img.save(path).map_err(|e| DatasetError::image(path, e))
 }
 

@@ -7,8 +7,8 @@ use ort::value::Tensor;
 use crate::dkd::{self, DkdOptions};
 use crate::error::{FeaturesError, Result, ort_err};
 use crate::image::RgbImage;
-use crate::store::{CacheStore, ModelStore};
 use crate::runtime::{self, SessionOptions};
+use crate::store::{CacheStore, ModelStore};
 
 /// The ALIKED variants plumb provisions.
 pub const MODELS: [&str; 4] = ["aliked-n16", "aliked-t16", "aliked-n32", "aliked-n16rot"];
@@ -335,15 +335,7 @@ impl Aliked {
             let (s, d) = out[name].try_extract_tensor::<f32>().map_err(ort_err(format!("reading {name}")))?;
             parts.push((d, s[1] as usize, s[2] as usize, s[3] as usize));
         }
-        let view = LevelsView {
-            parts: [parts[0], parts[1], parts[2], parts[3]],
-            hp: p.hp,
-            wp: p.wp,
-            top: p.top,
-            left: p.left,
-            h,
-            w,
-        };
+        let view = LevelsView { parts: [parts[0], parts[1], parts[2], parts[3]], hp: p.hp, wp: p.wp, top: p.top, left: p.left, h, w };
         let dim: usize = parts.iter().map(|p| p.1).sum();
         let n = det.normalized.len();
         let wh = [(w - 1) as f32, (h - 1) as f32];
@@ -353,8 +345,7 @@ impl Aliked {
         }
 
         // SDDH step 1: the 3x3 descriptor-map patch at each keypoint -> sampling offsets.
-        let kpts: Vec<[f32; 2]> =
-            det.normalized.iter().map(|nk| [(nk[0] / 2.0 + 0.5) * wh[0], (nk[1] / 2.0 + 0.5) * wh[1]]).collect();
+        let kpts: Vec<[f32; 2]> = det.normalized.iter().map(|nk| [(nk[0] / 2.0 + 0.5) * wh[0], (nk[1] / 2.0 + 0.5) * wh[1]]).collect();
         let mut patches = vec![0.0f32; n * dim * PATCH * PATCH];
         let mut px = vec![0.0f32; dim];
         for (k, kp) in kpts.iter().enumerate() {
@@ -373,8 +364,7 @@ impl Aliked {
                 }
             }
         }
-        let patches = Tensor::from_array((vec![n as i64, dim as i64, PATCH as i64, PATCH as i64], patches))
-            .map_err(ort_err("creating patches"))?;
+        let patches = Tensor::from_array((vec![n as i64, dim as i64, PATCH as i64, PATCH as i64], patches)).map_err(ort_err("creating patches"))?;
         let off_out = self.offsets.run(ort::inputs!["patches" => patches]).map_err(ort_err("running the SDDH offsets"))?;
         let (off_shape, offsets) = off_out["offsets"].try_extract_tensor::<f32>().map_err(ort_err("reading offsets"))?;
         let m = off_shape[1] as usize / 2;
@@ -396,8 +386,7 @@ impl Aliked {
         }
         drop(off_out);
         let samples = Tensor::from_array((vec![n as i64, m as i64, dim as i64], samples)).map_err(ort_err("creating samples"))?;
-        let desc_out =
-            self.descriptors.run(ort::inputs!["samples" => samples]).map_err(ort_err("running the SDDH descriptor graph"))?;
+        let desc_out = self.descriptors.run(ort::inputs!["samples" => samples]).map_err(ort_err("running the SDDH descriptor graph"))?;
         let (_, desc) = desc_out["descriptors"].try_extract_tensor::<f32>().map_err(ort_err("reading descriptors"))?;
         features.descriptors = desc.to_vec();
         // Output convention of the reference: wh * (n + 1) / 2, then (k + 0.5) / 1 - 0.5.
@@ -459,16 +448,12 @@ impl AlikedBackbone {
 
     pub fn run(&mut self, img: &RgbImage) -> Result<BackboneFeatures> {
         if !img.width.is_multiple_of(PAD_TO) || !img.height.is_multiple_of(PAD_TO) || img.width == 0 || img.height == 0 {
-            return Err(FeaturesError::InvalidInput(format!(
-                "backbone input {}x{} is not a positive multiple of {PAD_TO}",
-                img.width, img.height
-            )));
+            return Err(FeaturesError::InvalidInput(format!("backbone input {}x{} is not a positive multiple of {PAD_TO}", img.width, img.height)));
         }
         if img.data.len() != 3 * img.width * img.height || img.data.iter().any(|v| !v.is_finite()) {
             return Err(FeaturesError::InvalidInput("image data has the wrong size or non-finite values".into()));
         }
-        let t = Tensor::from_array((vec![1i64, 3, img.height as i64, img.width as i64], img.data.clone()))
-            .map_err(ort_err("creating input"))?;
+        let t = Tensor::from_array((vec![1i64, 3, img.height as i64, img.width as i64], img.data.clone())).map_err(ort_err("creating input"))?;
         let out = self.session.run(ort::inputs!["image" => t]).map_err(ort_err("running the ALIKED backbone"))?;
         let get = |name: &str| -> Result<(Vec<f32>, [usize; 3])> {
             let (s, d) = out[name].try_extract_tensor::<f32>().map_err(ort_err(format!("reading {name}")))?;

@@ -89,17 +89,9 @@ pub fn simple_nms(scores: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
 pub(crate) fn bilinear_zero(map: &[f32], w: usize, h: usize, x: f32, y: f32) -> f32 {
     let (x0, y0) = (x.floor(), y.floor());
     let (ax, ay) = (x - x0, y - y0);
-    let at = |xi: f32, yi: f32| -> f32 {
-        if xi < 0.0 || yi < 0.0 || xi > (w - 1) as f32 || yi > (h - 1) as f32 {
-            0.0
-        } else {
-            map[yi as usize * w + xi as usize]
-        }
-    };
-    at(x0, y0) * (1.0 - ax) * (1.0 - ay)
-        + at(x0 + 1.0, y0) * ax * (1.0 - ay)
-        + at(x0, y0 + 1.0) * (1.0 - ax) * ay
-        + at(x0 + 1.0, y0 + 1.0) * ax * ay
+    let at =
+        |xi: f32, yi: f32| -> f32 { if xi < 0.0 || yi < 0.0 || xi > (w - 1) as f32 || yi > (h - 1) as f32 { 0.0 } else { map[yi as usize * w + xi as usize] } };
+    at(x0, y0) * (1.0 - ax) * (1.0 - ay) + at(x0 + 1.0, y0) * ax * (1.0 - ay) + at(x0, y0 + 1.0) * (1.0 - ax) * ay + at(x0 + 1.0, y0 + 1.0) * ax * ay
 }
 
 /// Detects keypoints on a `w` x `h` score map (row-major).
@@ -156,11 +148,7 @@ pub fn detect(score: &[f32], w: usize, h: usize, opts: &DkdOptions) -> Detection
             for a in 0..ks {
                 for b in 0..ks {
                     let (yy, xx) = ((i / w) as isize + a as isize - r as isize, (i % w) as isize + b as isize - r as isize);
-                    patch[a * ks + b] = if yy < 0 || xx < 0 || yy >= h as isize || xx >= w as isize {
-                        0.0
-                    } else {
-                        score[yy as usize * w + xx as usize]
-                    };
+                    patch[a * ks + b] = if yy < 0 || xx < 0 || yy >= h as isize || xx >= w as isize { 0.0 } else { score[yy as usize * w + xx as usize] };
                 }
             }
             let max_v = patch.iter().copied().fold(f32::NEG_INFINITY, f32::max);

@@ -17,10 +17,7 @@ impl RgbImage {
     /// From interleaved 8-bit RGB (HxWx3), as decoded from a file.
     pub fn from_rgb8(width: usize, height: usize, rgb: &[u8]) -> Result<Self> {
         if width == 0 || height == 0 || rgb.len() != width * height * 3 {
-            return Err(FeaturesError::InvalidInput(format!(
-                "RGB buffer of {} bytes does not match {width}x{height}x3",
-                rgb.len()
-            )));
+            return Err(FeaturesError::InvalidInput(format!("RGB buffer of {} bytes does not match {width}x{height}x3", rgb.len())));
         }
         let n = width * height;
         let mut data = vec![0.0f32; 3 * n];

@@ -86,9 +86,7 @@ impl Side {
     }
 
     fn keep(&mut self, keep: &[bool]) {
-        let gather = |v: &[f32], d: usize| -> Vec<f32> {
-            v.chunks_exact(d).zip(keep).filter(|(_, k)| **k).flat_map(|(r, _)| r.iter().copied()).collect()
-        };
+        let gather = |v: &[f32], d: usize| -> Vec<f32> { v.chunks_exact(d).zip(keep).filter(|(_, k)| **k).flat_map(|(r, _)| r.iter().copied()).collect() };
         self.desc = gather(&self.desc, DIM);
         self.cos = gather(&self.cos, HEAD_DIM);
         self.sin = gather(&self.sin, HEAD_DIM);
@@ -166,9 +164,7 @@ impl LightGlue {
                 "descriptors" => tensor(vec![1, n as i64, 128], x.descriptors.to_vec())?
             ])
             .map_err(ort_err("running the LightGlue encoder"))?;
-        let get = |name: &str| -> Result<Vec<f32>> {
-            Ok(out[name].try_extract_tensor::<f32>().map_err(ort_err(format!("reading {name}")))?.1.to_vec())
-        };
+        let get = |name: &str| -> Result<Vec<f32>> { Ok(out[name].try_extract_tensor::<f32>().map_err(ort_err(format!("reading {name}")))?.1.to_vec()) };
         Ok(Side { desc: get("desc")?, cos: get("cos")?, sin: get("sin")?, index: (0..n).collect() })
     }
 
@@ -200,9 +196,7 @@ impl LightGlue {
                     "sin1" => tensor(vec![1, 1, l1, HEAD_DIM as i64], s1.sin.clone())?
                 ])
                 .map_err(ort_err(format!("running LightGlue layer {i}")))?;
-            let get = |name: &str| -> Result<Vec<f32>> {
-                Ok(out[name].try_extract_tensor::<f32>().map_err(ort_err(format!("reading {name}")))?.1.to_vec())
-            };
+            let get = |name: &str| -> Result<Vec<f32>> { Ok(out[name].try_extract_tensor::<f32>().map_err(ort_err(format!("reading {name}")))?.1.to_vec()) };
             s0.desc = get("desc0_out")?;
             s1.desc = get("desc1_out")?;
             // No stopping or pruning after the last layer run (as the reference's last layer).
@@ -222,9 +216,7 @@ impl LightGlue {
                 let min_match = 1.0 - self.opts.width_confidence;
                 let (g0, g1) = (get("match0")?, get("match1")?);
                 // Low-confidence points are never pruned (confidences exist only with early stopping).
-                let keep = |g: &[f32], c: &[f32]| -> Vec<bool> {
-                    g.iter().zip(c).map(|(&g, &c)| g > min_match || (early_stop && c <= th)).collect()
-                };
+                let keep = |g: &[f32], c: &[f32]| -> Vec<bool> { g.iter().zip(c).map(|(&g, &c)| g > min_match || (early_stop && c <= th)).collect() };
                 let (keep0, keep1) = (keep(&g0, &c0), keep(&g1, &c1));
                 s0.keep(&keep0);
                 s1.keep(&keep1);

@@ -18,9 +18,7 @@ static CACHE_OVERRIDE: OnceLock<PathBuf> = OnceLock::new();
 /// Uses `dir` instead of the environment's cache for the rest of the process (a runtime
 /// configured with an explicit folder). Fails if an override was already set.
 pub fn set_cache_dir(dir: &Path) -> Result<()> {
-    CACHE_OVERRIDE
-        .set(dir.to_path_buf())
-        .map_err(|_| FeaturesError::InvalidInput("the plumb cache folder was already set for this process".into()))
+    CACHE_OVERRIDE.set(dir.to_path_buf()).map_err(|_| FeaturesError::InvalidInput("the plumb cache folder was already set for this process".into()))
 }
 
 /// The plumb cache folder: the override, else `$PLUMB_CACHE`, else `$HOME/.cache/plumb`.

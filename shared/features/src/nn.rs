@@ -26,11 +26,7 @@ impl Default for NnOptions {
 /// the cosine similarity.
 pub fn match_nn(a: &[f32], b: &[f32], dim: usize, opts: &NnOptions) -> Result<Matches> {
     if dim == 0 || !a.len().is_multiple_of(dim) || !b.len().is_multiple_of(dim) {
-        return Err(FeaturesError::InvalidInput(format!(
-            "descriptor buffers of {} and {} values are not multiples of dim {dim}",
-            a.len(),
-            b.len()
-        )));
+        return Err(FeaturesError::InvalidInput(format!("descriptor buffers of {} and {} values are not multiples of dim {dim}", a.len(), b.len())));
     }
     if a.iter().chain(b).any(|v| !v.is_finite()) {
         return Err(FeaturesError::InvalidInput("descriptors contain NaN or infinite values".into()));
@@ -98,13 +94,7 @@ mod tests {
     fn finds_permuted_copies_and_rejects_ambiguous_ones() {
         let a: Vec<f32> = [unit(&[1.0, 0.0, 0.0]), unit(&[0.0, 1.0, 0.0]), unit(&[0.0, 0.0, 1.0])].concat();
         // B: A2, A0 (slightly perturbed), and two near-copies of A1 (ambiguous)
-        let b: Vec<f32> = [
-            unit(&[0.0, 0.0, 1.0]),
-            unit(&[1.0, 0.1, 0.0]),
-            unit(&[0.0, 1.0, 0.01]),
-            unit(&[0.01, 1.0, 0.0]),
-        ]
-        .concat();
+        let b: Vec<f32> = [unit(&[0.0, 0.0, 1.0]), unit(&[1.0, 0.1, 0.0]), unit(&[0.0, 1.0, 0.01]), unit(&[0.01, 1.0, 0.0])].concat();
         let m = match_nn(&a, &b, 3, &NnOptions { ratio: 0.8, ..Default::default() }).unwrap();
         assert_eq!(m.matches, vec![[0, 1], [2, 0]]);
         let m = match_nn(&a, &b, 3, &NnOptions { ratio: 1.0, ..Default::default() }).unwrap();

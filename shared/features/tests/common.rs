@@ -23,7 +23,14 @@ pub fn floats(v: &serde_json::Value) -> Vec<f32> {
 }
 
 pub fn pairs_f32(v: &serde_json::Value) -> Vec<[f32; 2]> {
-    v.as_array().expect("array").iter().map(|p| { let f = floats(p); [f[0], f[1]] }).collect()
+    v.as_array()
+        .expect("array")
+        .iter()
+        .map(|p| {
+            let f = floats(p);
+            [f[0], f[1]]
+        })
+        .collect()
 }
 
 pub fn rows_f32(v: &serde_json::Value) -> Vec<f32> {

@@ -4,10 +4,7 @@
 mod common;
 
 use common::*;
-use plumb_features::{
-    Aliked, AlikedOptions, Features, LightGlue, LightGlueOptions, LocalFeatureExtractor, LocalMatcher, MatchInput, NnMatcher,
-    RgbImage,
-};
+use plumb_features::{Aliked, AlikedOptions, Features, LightGlue, LightGlueOptions, LocalFeatureExtractor, LocalMatcher, MatchInput, NnMatcher, RgbImage};
 
 fn features(ex: &mut dyn LocalFeatureExtractor, frame: &str) -> Features {
     ex.extract(&RgbImage::open(&image_path(&format!("frame-{frame}.color.png"))).unwrap()).unwrap()

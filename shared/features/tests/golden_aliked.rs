@@ -81,8 +81,7 @@ fn dense_maps_and_backbone_agree_with_the_sparse_output() {
         let (x0, y0) = (k[0].floor() as usize, k[1].floor() as usize);
         let (ax, ay) = (k[0] - x0 as f32, k[1] - y0 as f32);
         let at = |x: usize, y: usize| dense.score_map[y * 500 + x];
-        let bil = at(x0, y0) * (1.0 - ax) * (1.0 - ay) + at(x0 + 1, y0) * ax * (1.0 - ay)
-            + at(x0, y0 + 1) * (1.0 - ax) * ay + at(x0 + 1, y0 + 1) * ax * ay;
+        let bil = at(x0, y0) * (1.0 - ax) * (1.0 - ay) + at(x0 + 1, y0) * ax * (1.0 - ay) + at(x0, y0 + 1) * (1.0 - ax) * ay + at(x0 + 1, y0 + 1) * ax * ay;
         assert!((bil - s).abs() < 1e-5, "score {s} vs map {bil}");
         dense.descriptor_at(x0, y0, &mut px).unwrap();
         let n = px.iter().map(|v| v * v).sum::<f32>().sqrt();

@@ -137,8 +137,20 @@ pub fn init_from_rgbd(frames: &[RgbdFrame], opts: &InitOptions) -> Result<(Gauss
             for u in (0..dw).step_by(s) {
                 let Some(pc) = back(u, v) else { continue };
                 // Normal from the neighbours one stride away (forward differences, else backward).
-                let du = if u + s < dw { back(u + s, v).map(|q| q - pc) } else if u >= s { back(u - s, v).map(|q| pc - q) } else { None };
-                let dv = if v + s < dh { back(u, v + s).map(|q| q - pc) } else if v >= s { back(u, v - s).map(|q| pc - q) } else { None };
+                let du = if u + s < dw {
+                    back(u + s, v).map(|q| q - pc)
+                } else if u >= s {
+                    back(u - s, v).map(|q| pc - q)
+                } else {
+                    None
+                };
+                let dv = if v + s < dh {
+                    back(u, v + s).map(|q| q - pc)
+                } else if v >= s {
+                    back(u, v - s).map(|q| pc - q)
+                } else {
+                    None
+                };
                 let mut normal = match (du, dv) {
                     (Some(a), Some(b)) => a.cross(&b).try_normalize(1e-12).unwrap_or(-pc.normalize()),
                     _ => -pc.normalize(),
@@ -157,13 +169,7 @@ pub fn init_from_rgbd(frames: &[RgbdFrame], opts: &InitOptions) -> Result<(Gauss
                 let o = (vi as usize * cw + ui as usize) * 3;
                 let rgb = Vector3::new(f.color[o] as f64, f.color[o + 1] as f64, f.color[o + 2] as f64) / 255.0;
                 let pw = f.pose * Point3::from(pc);
-                let cell = Cell {
-                    pos: pw.coords,
-                    rgb,
-                    normal: f.pose.rotation * normal,
-                    footprint: pc.z / dk.fx.min(dk.fy) * s as f64,
-                    n: 1.0,
-                };
+                let cell = Cell { pos: pw.coords, rgb, normal: f.pose.rotation * normal, footprint: pc.z / dk.fx.min(dk.fy) * s as f64, n: 1.0 };
                 stats.points += 1;
                 grid.entry(key(&pw.coords, voxel)).or_default().add(&cell);
             }
@@ -217,7 +223,15 @@ mod tests {
     /// A camera 2 m in front of a wall (plane z = 2 in camera frame), wall colour red.
     fn wall_frame<'a>(color: &'a [u8], depth: &'a [f32]) -> RgbdFrame<'a> {
         let k = Pinhole { fx: 50.0, fy: 50.0, cx: 31.5, cy: 23.5 };
-        RgbdFrame { color, color_size: (64, 48), color_k: k, depth, depth_size: (64, 48), depth_k: k, pose: Isometry3::from_parts(Translation3::new(1.0, 0.0, 0.0), UnitQuaternion::identity()) }
+        RgbdFrame {
+            color,
+            color_size: (64, 48),
+            color_k: k,
+            depth,
+            depth_size: (64, 48),
+            depth_k: k,
+            pose: Isometry3::from_parts(Translation3::new(1.0, 0.0, 0.0), UnitQuaternion::identity()),
+        }
     }
 
     #[test]

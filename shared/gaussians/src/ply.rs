@@ -247,10 +247,7 @@ mod tests {
         for i in 0..n {
             let f = i as f32;
             let sh: Vec<[f32; 3]> = (0..sh_coeffs(degree)).map(|j| [f + j as f32, -f, 0.5 * j as f32]).collect();
-            g.push(
-                Gaussian { position: [f, 2.0 * f, -f], rotation: [0.5, 0.5, 0.5, 0.5], log_scale: [-1.0, -2.0, -3.0], opacity_logit: f - 1.0 },
-                &sh,
-            );
+            g.push(Gaussian { position: [f, 2.0 * f, -f], rotation: [0.5, 0.5, 0.5, 0.5], log_scale: [-1.0, -2.0, -3.0], opacity_logit: f - 1.0 }, &sh);
         }
         g
     }

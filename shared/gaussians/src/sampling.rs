@@ -123,10 +123,7 @@ pub fn sample_novel_poses(keyframes: &[Pose], opts: &NovelViewOptions) -> Vec<Sa
     if keyframes.is_empty() {
         return Vec::new();
     }
-    let up = opts
-        .up
-        .and_then(|u| Vector3::from(u).try_normalize(1e-9))
-        .unwrap_or_else(|| estimate_up(keyframes));
+    let up = opts.up.and_then(|u| Vector3::from(u).try_normalize(1e-9)).unwrap_or_else(|| estimate_up(keyframes));
     let up_axis = Unit::new_unchecked(up);
     let mut out = Vec::with_capacity(keyframes.len() * opts.per_keyframe);
     for (k, kf) in keyframes.iter().enumerate() {

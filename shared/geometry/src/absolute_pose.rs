@@ -33,10 +33,7 @@ pub struct LocalOptimizationOptions {
 
 impl Default for LocalOptimizationOptions {
     fn default() -> Self {
-        Self {
-            iterations: 10,
-            rounds: 3,
-        }
+        Self { iterations: 10, rounds: 3 }
     }
 }
 
@@ -180,10 +177,7 @@ impl PoseEstimate {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum PoseOutcome {
     Found(PoseEstimate),
-    NoPose {
-        reason: NoPoseReason,
-        ransac: RansacStats,
-    },
+    NoPose { reason: NoPoseReason, ransac: RansacStats },
 }
 
 impl PoseOutcome {
@@ -256,20 +250,12 @@ impl AbsolutePoseSolver {
         for px in points2d {
             // A pixel the lens model cannot invert becomes NaN: never an inlier, never sampled
             // into a valid model.
-            let xn = camera
-                .pixel_to_normalized(px)
-                .unwrap_or(Vector2::new(f64::NAN, f64::NAN));
+            let xn = camera.pixel_to_normalized(px).unwrap_or(Vector2::new(f64::NAN, f64::NAN));
             self.xn.push(xn);
-            self.bearings
-                .push(Vector3::new(xn.x, xn.y, 1.0).normalize());
+            self.bearings.push(Vector3::new(xn.x, xn.y, 1.0).normalize());
         }
         let k = &camera.pinhole;
-        let data = PnpData {
-            xn: &self.xn,
-            xw: &self.xw,
-            fx: k.fx,
-            fy: k.fy,
-        };
+        let data = PnpData { xn: &self.xn, xw: &self.xw, fx: k.fx, fy: k.fy };
         let th2 = opts.max_reproj_px * opts.max_reproj_px;
 
         let mut est = PnpEstimator {
@@ -277,25 +263,16 @@ impl AbsolutePoseSolver {
             bearings: &self.bearings,
             th2,
             indices: &mut self.indices,
-            lm: LmOptions {
-                max_iterations: opts.local.iterations,
-                ..Default::default()
-            },
+            lm: LmOptions { max_iterations: opts.local.iterations, ..Default::default() },
             rounds: opts.local.rounds,
         };
         let (best, ransac) = self.ransac.run(&mut est, &opts.ransac);
         let Some(best) = best else {
-            return Ok(PoseOutcome::NoPose {
-                reason: NoPoseReason::NoModel,
-                ransac,
-            });
+            return Ok(PoseOutcome::NoPose { reason: NoPoseReason::NoModel, ransac });
         };
         let required = opts.min_inliers.max(4);
         if ransac.inliers < required {
-            let reason = NoPoseReason::TooFewInliers {
-                found: ransac.inliers,
-                required,
-            };
+            let reason = NoPoseReason::TooFewInliers { found: ransac.inliers, required };
             return Ok(PoseOutcome::NoPose { reason, ransac });
         }
 
@@ -317,20 +294,12 @@ impl AbsolutePoseSolver {
             // keep the fixed scale and the RANSAC threshold then.
             let m = self.indices.len();
             let adaptive = m >= MIN_POINTS_FOR_NOISE_ESTIMATE;
-            let sigma = robust_sigma(&self.residuals, &mut self.scratch)
-                * ((2 * m) as f64 / (2 * m).saturating_sub(6).max(1) as f64).sqrt();
+            let sigma = robust_sigma(&self.residuals, &mut self.scratch) * ((2 * m) as f64 / (2 * m).saturating_sub(6).max(1) as f64).sqrt();
             if refine_opts.adaptive_scale {
-                loss_scale = if adaptive {
-                    (sigma * refine_opts.scale_sigmas).clamp(0.1, opts.max_reproj_px)
-                } else {
-                    0.5 * opts.max_reproj_px
-                };
+                loss_scale = if adaptive { (sigma * refine_opts.scale_sigmas).clamp(0.1, opts.max_reproj_px) } else { 0.5 * opts.max_reproj_px };
             }
             let lm = LmOptions {
-                loss: RobustLoss {
-                    kind: refine_opts.loss,
-                    scale_px: loss_scale,
-                },
+                loss: RobustLoss { kind: refine_opts.loss, scale_px: loss_scale },
                 max_iterations: refine_opts.max_iterations,
                 ..Default::default()
             };
@@ -338,20 +307,11 @@ impl AbsolutePoseSolver {
             iterations += s.iterations;
             summary = Some(s);
             let th_select = if refine_opts.inlier_sigmas > 0.0 && adaptive {
-                (refine_opts.inlier_sigmas * sigma).clamp(
-                    refine_opts.min_inlier_threshold_px.min(opts.max_reproj_px),
-                    opts.max_reproj_px,
-                )
+                (refine_opts.inlier_sigmas * sigma).clamp(refine_opts.min_inlier_threshold_px.min(opts.max_reproj_px), opts.max_reproj_px)
             } else {
                 opts.max_reproj_px
             };
-            let changed = select_inliers(
-                &data,
-                &pose,
-                th_select * th_select,
-                &mut self.indices,
-                &mut self.residuals,
-            );
+            let changed = select_inliers(&data, &pose, th_select * th_select, &mut self.indices, &mut self.residuals);
             if !changed {
                 break;
             }
@@ -362,41 +322,23 @@ impl AbsolutePoseSolver {
         if msac_cost(&data, &pose, th2) > ransac.cost + 0.25 * th2 {
             pose = best.orthonormalized();
             select_inliers(&data, &pose, th2, &mut self.indices, &mut self.residuals);
-            let lm = LmOptions {
-                loss: RobustLoss {
-                    kind: refine_opts.loss,
-                    scale_px: loss_scale,
-                },
-                max_iterations: 0,
-                ..Default::default()
-            };
+            let lm = LmOptions { loss: RobustLoss { kind: refine_opts.loss, scale_px: loss_scale }, max_iterations: 0, ..Default::default() };
             summary = Some(refine_absolute_pose(&data, &mut pose, &self.indices, &lm));
         }
         let num_inliers = self.indices.len();
         let Some(summary) = summary.filter(|_| num_inliers >= required) else {
-            let reason = NoPoseReason::TooFewInliers {
-                found: num_inliers,
-                required,
-            };
+            let reason = NoPoseReason::TooFewInliers { found: num_inliers, required };
             return Ok(PoseOutcome::NoPose { reason, ransac });
         };
 
         // σ² from the weighted residuals; 2 residuals per point, 6 pose parameters.
         let dof = (2 * summary.points_used).saturating_sub(6).max(1) as f64;
         let sigma2 = summary.weighted_sq_sum / dof;
-        let Some(info_inv) = summary
-            .normal_matrix
-            .try_inverse()
-            .filter(|m| m.iter().all(|v| v.is_finite()))
-        else {
-            return Ok(PoseOutcome::NoPose {
-                reason: NoPoseReason::IllConditioned,
-                ransac,
-            });
+        let Some(info_inv) = summary.normal_matrix.try_inverse().filter(|m| m.iter().all(|v| v.is_finite())) else {
+            return Ok(PoseOutcome::NoPose { reason: NoPoseReason::IllConditioned, ransac });
         };
         let covariance = info_inv * sigma2;
-        let rms =
-            (self.residuals.iter().map(|r| r * r).sum::<f64>() / num_inliers.max(1) as f64).sqrt();
+        let rms = (self.residuals.iter().map(|r| r * r).sum::<f64>() / num_inliers.max(1) as f64).sqrt();
         for &i in &self.indices {
             self.inlier_mask[i as usize] = true;
         }
@@ -423,37 +365,21 @@ pub fn estimate_absolute_pose(
     AbsolutePoseSolver::with_capacity(points2d.len()).solve(points2d, points3d, camera, opts)
 }
 
-fn validate(
-    points2d: &[Vector2<f64>],
-    points3d: &[Vector3<f64>],
-    camera: &Camera,
-    opts: &AbsolutePoseOptions,
-) -> Result<(), PnpInputError> {
+fn validate(points2d: &[Vector2<f64>], points3d: &[Vector3<f64>], camera: &Camera, opts: &AbsolutePoseOptions) -> Result<(), PnpInputError> {
     if points2d.len() != points3d.len() {
-        return Err(PnpInputError::LengthMismatch {
-            points2d: points2d.len(),
-            points3d: points3d.len(),
-        });
+        return Err(PnpInputError::LengthMismatch { points2d: points2d.len(), points3d: points3d.len() });
     }
     if points2d.len() < 4 {
         return Err(PnpInputError::TooFewPoints(points2d.len()));
     }
     camera.validate()?;
     if !(opts.max_reproj_px > 0.0 && opts.max_reproj_px.is_finite()) {
-        return Err(PnpInputError::BadOptions(
-            "max_reproj_px must be positive and finite",
-        ));
+        return Err(PnpInputError::BadOptions("max_reproj_px must be positive and finite"));
     }
     if !(opts.ransac.success_prob > 0.0 && opts.ransac.success_prob < 1.0) {
-        return Err(PnpInputError::BadOptions(
-            "ransac.success_prob must be in (0, 1)",
-        ));
+        return Err(PnpInputError::BadOptions("ransac.success_prob must be in (0, 1)"));
     }
-    if let Some(i) = points2d
-        .iter()
-        .zip(points3d)
-        .position(|(p, x)| !(p.iter().all(|v| v.is_finite()) && x.iter().all(|v| v.is_finite())))
-    {
+    if let Some(i) = points2d.iter().zip(points3d).position(|(p, x)| !(p.iter().all(|v| v.is_finite()) && x.iter().all(|v| v.is_finite()))) {
         return Err(PnpInputError::NonFinite(i));
     }
     // Collinear (or coincident) world points: the scatter has rank < 2.
@@ -495,23 +421,12 @@ fn robust_sigma(residual_norms: &[f64], scratch: &mut Vec<f64>) -> f64 {
 
 /// MSAC cost Σ min(e², τ²) of a pose over all points.
 fn msac_cost(data: &PnpData, pose: &CamFromWorld, th2: f64) -> f64 {
-    (0..data.xw.len())
-        .map(|i| {
-            data.residual(pose, i)
-                .map_or(th2, |r| r.norm_squared().min(th2))
-        })
-        .sum()
+    (0..data.xw.len()).map(|i| data.residual(pose, i).map_or(th2, |r| r.norm_squared().min(th2))).sum()
 }
 
 /// Collects inliers (squared error below `th2`) and their residual norms; returns whether the
 /// inlier set differs from what `indices` held before.
-fn select_inliers(
-    data: &PnpData,
-    pose: &CamFromWorld,
-    th2: f64,
-    indices: &mut Vec<u32>,
-    residuals: &mut Vec<f64>,
-) -> bool {
+fn select_inliers(data: &PnpData, pose: &CamFromWorld, th2: f64, indices: &mut Vec<u32>, residuals: &mut Vec<f64>) -> bool {
     let mut pos = 0;
     let mut changed = false;
     let old_len = indices.len();
@@ -559,25 +474,14 @@ impl Estimator for PnpEstimator<'_> {
     }
 
     fn generate(&mut self, sample: &[usize], models: &mut Vec<CamFromWorld>) {
-        let b = [
-            self.bearings[sample[0]],
-            self.bearings[sample[1]],
-            self.bearings[sample[2]],
-        ];
-        let x = [
-            self.data.xw[sample[0]],
-            self.data.xw[sample[1]],
-            self.data.xw[sample[2]],
-        ];
+        let b = [self.bearings[sample[0]], self.bearings[sample[1]], self.bearings[sample[2]]];
+        let x = [self.data.xw[sample[0]], self.data.xw[sample[1]], self.data.xw[sample[2]]];
         p3p(&b, &x, models);
     }
 
     fn score(&self, m: &CamFromWorld, bound: f64) -> Score {
         let (fx, fy, th2) = (self.data.fx, self.data.fy, self.th2);
-        let mut sc = Score {
-            cost: 0.0,
-            inliers: 0,
-        };
+        let mut sc = Score { cost: 0.0, inliers: 0 };
         for (xw, xn) in self.data.xw.iter().zip(self.data.xn) {
             let p = m.r * xw + m.t;
             let mut e = th2;
@@ -615,11 +519,7 @@ impl Estimator for PnpEstimator<'_> {
             // Inliers at the current pose (no residual buffer needed here).
             self.indices.clear();
             for i in 0..self.data.xw.len() {
-                if self
-                    .data
-                    .residual(&pose, i)
-                    .is_some_and(|r| r.norm_squared() < self.th2)
-                {
+                if self.data.residual(&pose, i).is_some_and(|r| r.norm_squared() < self.th2) {
                     self.indices.push(i as u32);
                 }
             }
@@ -658,21 +558,12 @@ mod tests {
     }
 
     /// n correspondences, a fraction of them outliers, Gaussian pixel noise.
-    fn problem(
-        seed: u64,
-        n: usize,
-        outliers: f64,
-        noise: f64,
-    ) -> (Pose, Vec<Vector2<f64>>, Vec<Vector3<f64>>) {
+    fn problem(seed: u64, n: usize, outliers: f64, noise: f64) -> (Pose, Vec<Vector2<f64>>, Vec<Vector3<f64>>) {
         let mut g = Gen(SplitMix64::new(seed));
         let cam = camera();
         let pose = Isometry3::from_parts(
             Translation3::new(g.range(-2.0, 2.0), g.range(-2.0, 2.0), g.range(-2.0, 2.0)),
-            UnitQuaternion::from_scaled_axis(Vector3::new(
-                g.range(-2.0, 2.0),
-                g.range(-2.0, 2.0),
-                g.range(-2.0, 2.0),
-            )),
+            UnitQuaternion::from_scaled_axis(Vector3::new(g.range(-2.0, 2.0), g.range(-2.0, 2.0), g.range(-2.0, 2.0))),
         );
         let (mut px, mut xw) = (Vec::new(), Vec::new());
         for i in 0..n {
@@ -689,10 +580,7 @@ mod tests {
     }
 
     fn errors(a: &Pose, b: &Pose) -> (f64, f64) {
-        (
-            a.rotation.angle_to(&b.rotation).to_degrees(),
-            (a.translation.vector - b.translation.vector).norm(),
-        )
+        (a.rotation.angle_to(&b.rotation).to_degrees(), (a.translation.vector - b.translation.vector).norm())
     }
 
     #[test]
@@ -700,35 +588,23 @@ mod tests {
         let mut solver = AbsolutePoseSolver::default();
         for (seed, outliers) in [(1, 0.0), (2, 0.5), (3, 0.8)] {
             let (gt, px, xw) = problem(seed, 300, outliers, 1.0);
-            let out = solver
-                .solve(&px, &xw, &camera(), &AbsolutePoseOptions::default())
-                .unwrap();
+            let out = solver.solve(&px, &xw, &camera(), &AbsolutePoseOptions::default()).unwrap();
             let est = out.estimate().expect("pose");
             let (r, t) = errors(&est.pose, &gt);
             assert!(r < 0.3 && t < 0.03, "outliers {outliers}: {r} deg {t} m");
             let true_inliers = 300 - (outliers * 300.0) as usize;
-            assert!(
-                est.num_inliers >= true_inliers * 95 / 100 && est.num_inliers <= true_inliers + 3
-            );
+            assert!(est.num_inliers >= true_inliers * 95 / 100 && est.num_inliers <= true_inliers + 3);
             // Outliers are flagged.
-            let flagged_outliers = solver.inlier_mask()[..(outliers * 300.0) as usize]
-                .iter()
-                .filter(|f| **f)
-                .count();
+            let flagged_outliers = solver.inlier_mask()[..(outliers * 300.0) as usize].iter().filter(|f| **f).count();
             assert!(flagged_outliers <= 3);
-            assert!(
-                (est.rms_reproj_px - 1.41).abs() < 0.3,
-                "rms {}",
-                est.rms_reproj_px
-            );
+            assert!((est.rms_reproj_px - 1.41).abs() < 0.3, "rms {}", est.rms_reproj_px);
         }
     }
 
     #[test]
     fn noise_free_problem_is_solved_exactly() {
         let (gt, px, xw) = problem(9, 30, 0.0, 0.0);
-        let est =
-            estimate_absolute_pose(&px, &xw, &camera(), &AbsolutePoseOptions::default()).unwrap();
+        let est = estimate_absolute_pose(&px, &xw, &camera(), &AbsolutePoseOptions::default()).unwrap();
         let (r, t) = errors(&est.pose().unwrap(), &gt);
         assert!(r < 1e-7 && t < 1e-8, "{r} {t}");
     }
@@ -737,19 +613,10 @@ mod tests {
     fn works_with_lens_distortion() {
         let (gt, px, xw) = problem(4, 200, 0.3, 0.5);
         let mut cam = camera();
-        cam.distortion = Some(crate::OpenCvDistortion {
-            k1: -0.2,
-            k2: 0.05,
-            p1: 1e-3,
-            p2: -5e-4,
-            k3: 0.0,
-        });
+        cam.distortion = Some(crate::OpenCvDistortion { k1: -0.2, k2: 0.05, p1: 1e-3, p2: -5e-4, k3: 0.0 });
         // Re-render the observations through the distorted camera.
         let pinhole = camera();
-        let px: Vec<_> = px
-            .iter()
-            .map(|p| cam.normalized_to_pixel(&pinhole.pixel_to_normalized(p).unwrap()))
-            .collect();
+        let px: Vec<_> = px.iter().map(|p| cam.normalized_to_pixel(&pinhole.pixel_to_normalized(p).unwrap())).collect();
         let est = estimate_absolute_pose(&px, &xw, &cam, &AbsolutePoseOptions::default()).unwrap();
         let (r, t) = errors(&est.pose().unwrap(), &gt);
         assert!(r < 0.3 && t < 0.03, "{r} {t}");
@@ -760,57 +627,25 @@ mod tests {
         let cam = camera();
         let o = AbsolutePoseOptions::default();
         let (_, px, xw) = problem(5, 20, 0.0, 0.5);
-        assert_eq!(
-            estimate_absolute_pose(&px[..3], &xw[..3], &cam, &o),
-            Err(PnpInputError::TooFewPoints(3))
-        );
-        assert!(matches!(
-            estimate_absolute_pose(&px, &xw[..10], &cam, &o),
-            Err(PnpInputError::LengthMismatch { .. })
-        ));
+        assert_eq!(estimate_absolute_pose(&px[..3], &xw[..3], &cam, &o), Err(PnpInputError::TooFewPoints(3)));
+        assert!(matches!(estimate_absolute_pose(&px, &xw[..10], &cam, &o), Err(PnpInputError::LengthMismatch { .. })));
         let mut bad = px.clone();
         bad[7].y = f64::NAN;
-        assert_eq!(
-            estimate_absolute_pose(&bad, &xw, &cam, &o),
-            Err(PnpInputError::NonFinite(7))
-        );
+        assert_eq!(estimate_absolute_pose(&bad, &xw, &cam, &o), Err(PnpInputError::NonFinite(7)));
         let mut badw = xw.clone();
         badw[2].z = f64::INFINITY;
-        assert_eq!(
-            estimate_absolute_pose(&px, &badw, &cam, &o),
-            Err(PnpInputError::NonFinite(2))
-        );
-        let line: Vec<_> = (0..20)
-            .map(|i| Vector3::new(i as f64 * 0.1, 0.0, 5.0))
-            .collect();
-        assert_eq!(
-            estimate_absolute_pose(&px, &line, &cam, &o),
-            Err(PnpInputError::Collinear)
-        );
+        assert_eq!(estimate_absolute_pose(&px, &badw, &cam, &o), Err(PnpInputError::NonFinite(2)));
+        let line: Vec<_> = (0..20).map(|i| Vector3::new(i as f64 * 0.1, 0.0, 5.0)).collect();
+        assert_eq!(estimate_absolute_pose(&px, &line, &cam, &o), Err(PnpInputError::Collinear));
         let same = vec![Vector3::new(1.0, 2.0, 3.0); 20];
-        assert_eq!(
-            estimate_absolute_pose(&px, &same, &cam, &o),
-            Err(PnpInputError::Collinear)
-        );
+        assert_eq!(estimate_absolute_pose(&px, &same, &cam, &o), Err(PnpInputError::Collinear));
         let huge: Vec<_> = xw.iter().map(|x| x * 1e200).collect();
-        assert_eq!(
-            estimate_absolute_pose(&px, &huge, &cam, &o),
-            Err(PnpInputError::OutOfRange)
-        );
+        assert_eq!(estimate_absolute_pose(&px, &huge, &cam, &o), Err(PnpInputError::OutOfRange));
         let mut badcam = cam;
         badcam.pinhole.fy = -1.0;
-        assert!(matches!(
-            estimate_absolute_pose(&px, &xw, &badcam, &o),
-            Err(PnpInputError::Camera(_))
-        ));
-        let bad_opts = AbsolutePoseOptions {
-            max_reproj_px: f64::NAN,
-            ..o
-        };
-        assert!(matches!(
-            estimate_absolute_pose(&px, &xw, &cam, &bad_opts),
-            Err(PnpInputError::BadOptions(_))
-        ));
+        assert!(matches!(estimate_absolute_pose(&px, &xw, &badcam, &o), Err(PnpInputError::Camera(_))));
+        let bad_opts = AbsolutePoseOptions { max_reproj_px: f64::NAN, ..o };
+        assert!(matches!(estimate_absolute_pose(&px, &xw, &cam, &bad_opts), Err(PnpInputError::BadOptions(_))));
     }
 
     #[test]
@@ -826,13 +661,9 @@ mod tests {
         assert_eq!(o.ransac.fixed_iterations, 64);
         assert_eq!(o.ransac.success_prob, RansacOptions::default().success_prob);
         assert_eq!(o.refinement.loss, LossKind::Cauchy);
-        assert_eq!(
-            o.refinement.max_iterations,
-            RefinementOptions::default().max_iterations
-        );
+        assert_eq!(o.refinement.max_iterations, RefinementOptions::default().max_iterations);
         assert_eq!(o.local, LocalOptimizationOptions::default());
-        let back: AbsolutePoseOptions =
-            serde_json::from_value(serde_json::to_value(o).unwrap()).unwrap();
+        let back: AbsolutePoseOptions = serde_json::from_value(serde_json::to_value(o).unwrap()).unwrap();
         assert_eq!(back, o);
     }
 
@@ -840,19 +671,10 @@ mod tests {
     fn pure_outliers_give_no_pose_with_a_reason() {
         let (_, _, xw) = problem(6, 100, 0.0, 0.0);
         let mut g = Gen(SplitMix64::new(77));
-        let px: Vec<_> = (0..100)
-            .map(|_| Vector2::new(g.range(0.0, 639.0), g.range(0.0, 479.0)))
-            .collect();
-        let o = AbsolutePoseOptions {
-            max_reproj_px: 2.0,
-            min_inliers: 12,
-            ..Default::default()
-        };
+        let px: Vec<_> = (0..100).map(|_| Vector2::new(g.range(0.0, 639.0), g.range(0.0, 479.0))).collect();
+        let o = AbsolutePoseOptions { max_reproj_px: 2.0, min_inliers: 12, ..Default::default() };
         match estimate_absolute_pose(&px, &xw, &camera(), &o).unwrap() {
-            PoseOutcome::NoPose {
-                reason: NoPoseReason::TooFewInliers { found, required },
-                ..
-            } => {
+            PoseOutcome::NoPose { reason: NoPoseReason::TooFewInliers { found, required }, .. } => {
                 assert!(found < required && required == 12);
             }
             other => panic!("expected no pose, got {other:?}"),
@@ -862,14 +684,7 @@ mod tests {
     #[test]
     fn fixed_budget_mode_is_deterministic_and_accurate() {
         let (gt, px, xw) = problem(8, 500, 0.6, 1.0);
-        let o = AbsolutePoseOptions {
-            ransac: RansacOptions {
-                mode: RansacMode::Fixed,
-                fixed_iterations: 200,
-                ..Default::default()
-            },
-            ..Default::default()
-        };
+        let o = AbsolutePoseOptions { ransac: RansacOptions { mode: RansacMode::Fixed, fixed_iterations: 200, ..Default::default() }, ..Default::default() };
         let mut solver = AbsolutePoseSolver::with_capacity(500);
         let a = solver.solve(&px, &xw, &camera(), &o).unwrap();
         let b = solver.solve(&px, &xw, &camera(), &o).unwrap();
@@ -894,15 +709,8 @@ mod tests {
         let mut rot_sq = 0.0;
         let mut rot_pred = 0.0;
         for _ in 0..trials {
-            let px: Vec<_> = px_clean
-                .iter()
-                .map(|p| p + Vector2::new(g.gauss(), g.gauss()) * noise)
-                .collect();
-            let est = *solver
-                .solve(&px, &xw, &cam, &AbsolutePoseOptions::default())
-                .unwrap()
-                .estimate()
-                .unwrap();
+            let px: Vec<_> = px_clean.iter().map(|p| p + Vector2::new(g.gauss(), g.gauss()) * noise).collect();
+            let est = *solver.solve(&px, &xw, &cam, &AbsolutePoseOptions::default()).unwrap().estimate().unwrap();
             sq_err += (est.pose.translation.vector - gt.translation.vector).norm_squared();
             predicted += est.position_covariance_world().trace();
             rot_sq += est.pose.rotation.angle_to(&gt.rotation).powi(2);
@@ -910,13 +718,7 @@ mod tests {
         }
         let ratio = (sq_err / predicted).sqrt();
         let rot_ratio = (rot_sq / rot_pred).sqrt();
-        assert!(
-            (0.75..1.33).contains(&ratio),
-            "position: empirical / predicted std = {ratio}"
-        );
-        assert!(
-            (0.75..1.33).contains(&rot_ratio),
-            "rotation: empirical / predicted std = {rot_ratio}"
-        );
+        assert!((0.75..1.33).contains(&ratio), "position: empirical / predicted std = {ratio}");
+        assert!((0.75..1.33).contains(&rot_ratio), "rotation: empirical / predicted std = {rot_ratio}");
     }
 }

@@ -18,40 +18,23 @@ pub enum AlignError {
 }
 
 /// Rigid (SE(3)) alignment: `dst ≈ R src + t` (scale fixed at 1).
-pub fn align_se3(
-    src: &[Vector3<f64>],
-    dst: &[Vector3<f64>],
-) -> Result<Similarity3<f64>, AlignError> {
+pub fn align_se3(src: &[Vector3<f64>], dst: &[Vector3<f64>]) -> Result<Similarity3<f64>, AlignError> {
     umeyama(src, dst, false)
 }
 
 /// Similarity (Sim(3)) alignment: `dst ≈ s R src + t`.
-pub fn align_sim3(
-    src: &[Vector3<f64>],
-    dst: &[Vector3<f64>],
-) -> Result<Similarity3<f64>, AlignError> {
+pub fn align_sim3(src: &[Vector3<f64>], dst: &[Vector3<f64>]) -> Result<Similarity3<f64>, AlignError> {
     umeyama(src, dst, true)
 }
 
-fn umeyama(
-    src: &[Vector3<f64>],
-    dst: &[Vector3<f64>],
-    with_scale: bool,
-) -> Result<Similarity3<f64>, AlignError> {
+fn umeyama(src: &[Vector3<f64>], dst: &[Vector3<f64>], with_scale: bool) -> Result<Similarity3<f64>, AlignError> {
     if src.len() != dst.len() {
-        return Err(AlignError::LengthMismatch {
-            src: src.len(),
-            dst: dst.len(),
-        });
+        return Err(AlignError::LengthMismatch { src: src.len(), dst: dst.len() });
     }
     if src.len() < 3 {
         return Err(AlignError::TooFewPoints(src.len()));
     }
-    if src
-        .iter()
-        .chain(dst)
-        .any(|p| !p.iter().all(|v| v.is_finite()))
-    {
+    if src.iter().chain(dst).any(|p| !p.iter().all(|v| v.is_finite())) {
         return Err(AlignError::NonFinite);
     }
     let n = src.len() as f64;
@@ -71,10 +54,7 @@ fn umeyama(
         return Err(AlignError::NonFinite);
     }
     let svd = cov.svd(true, true);
-    let (u, v_t) = (
-        svd.u.ok_or(AlignError::Degenerate)?,
-        svd.v_t.ok_or(AlignError::Degenerate)?,
-    );
+    let (u, v_t) = (svd.u.ok_or(AlignError::Degenerate)?, svd.v_t.ok_or(AlignError::Degenerate)?);
     let mut sv = svd.singular_values;
     // Sort-independent rank test: the two largest singular values must be non-zero.
     let mut sorted = [sv[0], sv[1], sv[2]];
@@ -93,11 +73,7 @@ fn umeyama(
     let scale = if with_scale { sv.sum() / var_s } else { 1.0 };
     let t = mu_d - r * mu_s * scale;
     let rotation = UnitQuaternion::from_matrix(&r);
-    Ok(Similarity3::from_parts(
-        Translation3::from(t),
-        rotation,
-        scale,
-    ))
+    Ok(Similarity3::from_parts(Translation3::from(t), rotation, scale))
 }
 
 #[cfg(test)]
@@ -116,16 +92,9 @@ mod tests {
 
     #[test]
     fn recovers_a_similarity_exactly() {
-        let truth = Similarity3::from_parts(
-            Translation3::new(1.0, -2.0, 0.5),
-            UnitQuaternion::from_scaled_axis(Vector3::new(0.4, -0.9, 2.1)),
-            2.5,
-        );
+        let truth = Similarity3::from_parts(Translation3::new(1.0, -2.0, 0.5), UnitQuaternion::from_scaled_axis(Vector3::new(0.4, -0.9, 2.1)), 2.5);
         let src = cloud();
-        let dst: Vec<_> = src
-            .iter()
-            .map(|p| (truth * Point3::from(*p)).coords)
-            .collect();
+        let dst: Vec<_> = src.iter().map(|p| (truth * Point3::from(*p)).coords).collect();
         let est = align_sim3(&src, &dst).unwrap();
         assert!((est.to_homogeneous() - truth.to_homogeneous()).abs().max() < 1e-9);
         // SE(3) keeps scale 1 and still recovers the rotation.
@@ -137,36 +106,18 @@ mod tests {
     #[test]
     fn planar_points_and_reflection_guard() {
         // Planar source: unique alignment, and the result is a rotation, not a reflection.
-        let src: Vec<_> = cloud()
-            .iter()
-            .map(|p| Vector3::new(p.x, p.y, 0.0))
-            .collect();
+        let src: Vec<_> = cloud().iter().map(|p| Vector3::new(p.x, p.y, 0.0)).collect();
         let mirror: Vec<_> = src.iter().map(|p| Vector3::new(p.x, -p.y, p.z)).collect();
         let est = align_se3(&src, &mirror).unwrap();
-        assert!(
-            (est.isometry
-                .rotation
-                .to_rotation_matrix()
-                .matrix()
-                .determinant()
-                - 1.0)
-                .abs()
-                < 1e-9
-        );
+        assert!((est.isometry.rotation.to_rotation_matrix().matrix().determinant() - 1.0).abs() < 1e-9);
     }
 
     #[test]
     fn degenerate_inputs_are_errors() {
         let line: Vec<_> = (0..5).map(|i| Vector3::new(i as f64, 0.0, 0.0)).collect();
         assert_eq!(align_sim3(&line, &line), Err(AlignError::Degenerate));
-        assert_eq!(
-            align_sim3(&line[..2], &line[..2]),
-            Err(AlignError::TooFewPoints(2))
-        );
-        assert!(matches!(
-            align_se3(&line, &line[..4]),
-            Err(AlignError::LengthMismatch { .. })
-        ));
+        assert_eq!(align_sim3(&line[..2], &line[..2]), Err(AlignError::TooFewPoints(2)));
+        assert!(matches!(align_se3(&line, &line[..4]), Err(AlignError::LengthMismatch { .. })));
         let mut nan = line.clone();
         nan[1].y = f64::NAN;
         assert_eq!(align_se3(&nan, &line), Err(AlignError::NonFinite));

@@ -32,9 +32,7 @@ pub struct OpenCvDistortion {
 
 impl OpenCvDistortion {
     pub fn is_zero(&self) -> bool {
-        [self.k1, self.k2, self.p1, self.p2, self.k3]
-            .iter()
-            .all(|c| *c == 0.0)
+        [self.k1, self.k2, self.p1, self.p2, self.k3].iter().all(|c| *c == 0.0)
     }
 }
 
@@ -71,21 +69,13 @@ pub enum CameraError {
 impl Camera {
     /// A camera without lens distortion.
     pub fn pinhole(width: u32, height: u32, fx: f64, fy: f64, cx: f64, cy: f64) -> Self {
-        Self {
-            width,
-            height,
-            pinhole: Pinhole { fx, fy, cx, cy },
-            distortion: None,
-        }
+        Self { width, height, pinhole: Pinhole { fx, fy, cx, cy }, distortion: None }
     }
 
     /// Checks that the intrinsics can be used for projection.
     pub fn validate(&self) -> Result<(), CameraError> {
         if self.width == 0 || self.height == 0 {
-            return Err(CameraError::EmptyImage {
-                width: self.width,
-                height: self.height,
-            });
+            return Err(CameraError::EmptyImage { width: self.width, height: self.height });
         }
         if !self.pinhole.is_valid() {
             return Err(CameraError::BadIntrinsics);
@@ -131,15 +121,13 @@ impl Camera {
 
     /// Pixel -> viewing ray in the camera frame, scaled to z = 1.
     pub fn unproject(&self, px: &Vector2<f64>) -> Option<Vector3<f64>> {
-        self.pixel_to_normalized(px)
-            .map(|xn| Vector3::new(xn.x, xn.y, 1.0))
+        self.pixel_to_normalized(px).map(|xn| Vector3::new(xn.x, xn.y, 1.0))
     }
 
     /// Pixel -> pixel of the ideal (distortion-free) camera with the same pinhole intrinsics,
     /// as OpenCV's `undistortPoints(.., P = K)`.
     pub fn undistort_point(&self, px: &Vector2<f64>) -> Option<Vector2<f64>> {
-        self.pixel_to_normalized(px)
-            .map(|xn| self.pinhole.normalized_to_pixel(&xn))
+        self.pixel_to_normalized(px).map(|xn| self.pinhole.normalized_to_pixel(&xn))
     }
 
     /// [`Self::undistort_point`] for many points; failures are `None` in place.
@@ -149,10 +137,7 @@ impl Camera {
 
     /// Whether a pixel lies inside the image (pixel centres at integers, edges at -0.5).
     pub fn contains(&self, px: &Vector2<f64>) -> bool {
-        px.x >= -0.5
-            && px.y >= -0.5
-            && px.x < self.width as f64 - 0.5
-            && px.y < self.height as f64 - 0.5
+        px.x >= -0.5 && px.y >= -0.5 && px.x < self.width as f64 - 0.5 && px.y < self.height as f64 - 0.5
     }
 }
 
@@ -164,19 +149,8 @@ mod tests {
         Camera {
             width: 640,
             height: 480,
-            pinhole: Pinhole {
-                fx: 520.0,
-                fy: 518.0,
-                cx: 319.5,
-                cy: 239.5,
-            },
-            distortion: Some(OpenCvDistortion {
-                k1: -0.25,
-                k2: 0.08,
-                p1: 7e-4,
-                p2: -3e-4,
-                k3: -0.01,
-            }),
+            pinhole: Pinhole { fx: 520.0, fy: 518.0, cx: 319.5, cy: 239.5 },
+            distortion: Some(OpenCvDistortion { k1: -0.25, k2: 0.08, p1: 7e-4, p2: -3e-4, k3: -0.01 }),
         }
     }
 
@@ -219,15 +193,8 @@ mod tests {
         cam.distortion.as_mut().unwrap().k2 = f64::NAN;
         assert_eq!(cam.validate(), Err(CameraError::BadDistortion));
         cam.width = 0;
-        assert!(matches!(
-            cam.validate(),
-            Err(CameraError::EmptyImage { .. })
-        ));
-        assert!(
-            distorted_camera()
-                .unproject(&Vector2::new(f64::NAN, 1.0))
-                .is_none()
-        );
+        assert!(matches!(cam.validate(), Err(CameraError::EmptyImage { .. })));
+        assert!(distorted_camera().unproject(&Vector2::new(f64::NAN, 1.0)).is_none());
     }
 
     #[test]

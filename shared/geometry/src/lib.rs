@@ -17,9 +17,6 @@ pub mod ransac;
 pub mod refine;
 pub mod triangulation;
 
-pub use absolute_pose::{
-    AbsolutePoseOptions, AbsolutePoseSolver, NoPoseReason, PnpInputError, PoseEstimate,
-    PoseOutcome, estimate_absolute_pose,
-};
+pub use absolute_pose::{AbsolutePoseOptions, AbsolutePoseSolver, NoPoseReason, PnpInputError, PoseEstimate, PoseOutcome, estimate_absolute_pose};
 pub use camera::{Camera, CameraError, OpenCvDistortion, Pinhole};
 pub use pose::{CamFromWorld, Pose, PoseError};

@@ -21,36 +21,12 @@ pub struct RecallThreshold {
 
 /// The thresholds of every accuracy report, with their exact report keys.
 pub const RECALL_THRESHOLDS: [RecallThreshold; 6] = [
-    RecallThreshold {
-        key: "0.5deg_0.02m",
-        rot_deg: 0.5,
-        trans_m: 0.02,
-    },
-    RecallThreshold {
-        key: "1.5deg_0.05m",
-        rot_deg: 1.5,
-        trans_m: 0.05,
-    },
-    RecallThreshold {
-        key: "3deg_0.1m",
-        rot_deg: 3.0,
-        trans_m: 0.1,
-    },
-    RecallThreshold {
-        key: "5deg_0.5m",
-        rot_deg: 5.0,
-        trans_m: 0.5,
-    },
-    RecallThreshold {
-        key: "10deg_1m",
-        rot_deg: 10.0,
-        trans_m: 1.0,
-    },
-    RecallThreshold {
-        key: "5deg_0.05m",
-        rot_deg: 5.0,
-        trans_m: 0.05,
-    },
+    RecallThreshold { key: "0.5deg_0.02m", rot_deg: 0.5, trans_m: 0.02 },
+    RecallThreshold { key: "1.5deg_0.05m", rot_deg: 1.5, trans_m: 0.05 },
+    RecallThreshold { key: "3deg_0.1m", rot_deg: 3.0, trans_m: 0.1 },
+    RecallThreshold { key: "5deg_0.5m", rot_deg: 5.0, trans_m: 0.5 },
+    RecallThreshold { key: "10deg_1m", rot_deg: 10.0, trans_m: 1.0 },
+    RecallThreshold { key: "5deg_0.05m", rot_deg: 5.0, trans_m: 0.05 },
 ];
 
 /// Errors of one estimated camera-to-world pose against ground truth.
@@ -71,10 +47,7 @@ pub fn rotation_error_deg(est: &UnitQuaternion<f64>, gt: &UnitQuaternion<f64>) -
 
 /// Errors of `est` against a ground-truth pose.
 pub fn pose_errors(est: &Pose, gt: &Pose) -> PoseErrors {
-    PoseErrors {
-        rot_deg: rotation_error_deg(&est.rotation, &gt.rotation),
-        trans_m: (est.translation.vector - gt.translation.vector).norm(),
-    }
+    PoseErrors { rot_deg: rotation_error_deg(&est.rotation, &gt.rotation), trans_m: (est.translation.vector - gt.translation.vector).norm() }
 }
 
 /// Errors of `est` against a ground-truth 4x4 camera-to-world matrix as datasets store it:
@@ -87,10 +60,7 @@ pub fn pose_errors_to_matrix(est: &Pose, gt: &Matrix4<f64>) -> Result<PoseErrors
 
 /// Rotation error against a raw ground-truth rotation matrix, projected onto SO(3) first.
 pub fn rotation_error_to_matrix_deg(est: &UnitQuaternion<f64>, gt: &Matrix3<f64>) -> f64 {
-    rotation_error_deg(
-        est,
-        &UnitQuaternion::from_rotation_matrix(&project_to_so3(gt)),
-    )
+    rotation_error_deg(est, &UnitQuaternion::from_rotation_matrix(&project_to_so3(gt)))
 }
 
 /// The accuracy summary of a set of queries (report keys as in [`RECALL_THRESHOLDS`]).
@@ -108,19 +78,13 @@ pub struct AccuracyReport {
 
 /// Median with `None` entries as +∞; `None` when the median itself is +∞ or there is no data.
 pub fn median_with_failures(values: impl Iterator<Item = Option<f64>>) -> Option<f64> {
-    let mut v: Vec<f64> = values
-        .map(|x| x.filter(|x| x.is_finite()).unwrap_or(f64::INFINITY))
-        .collect();
+    let mut v: Vec<f64> = values.map(|x| x.filter(|x| x.is_finite()).unwrap_or(f64::INFINITY)).collect();
     if v.is_empty() {
         return None;
     }
     v.sort_by(f64::total_cmp);
     let n = v.len();
-    let m = if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    };
+    let m = if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) };
     m.is_finite().then_some(m)
 }
 
@@ -131,16 +95,8 @@ pub fn accuracy_report(errors: &[Option<PoseErrors>]) -> AccuracyReport {
     let recall = RECALL_THRESHOLDS
         .iter()
         .map(|t| {
-            let hits = errors
-                .iter()
-                .flatten()
-                .filter(|e| e.rot_deg <= t.rot_deg && e.trans_m <= t.trans_m)
-                .count();
-            let pct = if queries == 0 {
-                0.0
-            } else {
-                100.0 * hits as f64 / queries as f64
-            };
+            let hits = errors.iter().flatten().filter(|e| e.rot_deg <= t.rot_deg && e.trans_m <= t.trans_m).count();
+            let pct = if queries == 0 { 0.0 } else { 100.0 * hits as f64 / queries as f64 };
             (t.key.to_string(), pct)
         })
         .collect();
@@ -157,11 +113,7 @@ pub fn accuracy_report(errors: &[Option<PoseErrors>]) -> AccuracyReport {
 /// estimates onto the ground truth.
 pub fn ate_rmse_sim3(est: &[Vector3<f64>], gt: &[Vector3<f64>]) -> Result<f64, AlignError> {
     let s = align_sim3(est, gt)?;
-    let sq: f64 = est
-        .iter()
-        .zip(gt)
-        .map(|(e, g)| (s * nalgebra::Point3::from(*e) - nalgebra::Point3::from(*g)).norm_squared())
-        .sum();
+    let sq: f64 = est.iter().zip(gt).map(|(e, g)| (s * nalgebra::Point3::from(*e) - nalgebra::Point3::from(*g)).norm_squared()).sum();
     Ok((sq / est.len() as f64).sqrt())
 }
 
@@ -197,23 +149,11 @@ mod tests {
 
     #[test]
     fn recall_counts_failures_as_misses_and_uses_the_report_keys() {
-        let e = |r, t| {
-            Some(PoseErrors {
-                rot_deg: r,
-                trans_m: t,
-            })
-        };
+        let e = |r, t| Some(PoseErrors { rot_deg: r, trans_m: t });
         let errors = [e(0.4, 0.01), e(1.0, 0.04), e(4.0, 0.3), e(4.0, 0.04), None];
         let rep = accuracy_report(&errors);
         let keys: Vec<_> = rep.recall.keys().cloned().collect();
-        let mut expected = [
-            "0.5deg_0.02m",
-            "1.5deg_0.05m",
-            "3deg_0.1m",
-            "5deg_0.5m",
-            "10deg_1m",
-            "5deg_0.05m",
-        ];
+        let mut expected = ["0.5deg_0.02m", "1.5deg_0.05m", "3deg_0.1m", "5deg_0.5m", "10deg_1m", "5deg_0.05m"];
         expected.sort();
         assert_eq!(keys, expected);
         assert_eq!(rep.recall["0.5deg_0.02m"], 20.0);
@@ -223,34 +163,18 @@ mod tests {
         assert_eq!(rep.failures, 1);
         assert_eq!(rep.median_rot_deg, Some(4.0));
         assert_eq!(rep.median_trans_m, Some(0.04));
-        assert_eq!(
-            accuracy_report(&[None, None, e(1.0, 1.0)]).median_rot_deg,
-            None
-        );
+        assert_eq!(accuracy_report(&[None, None, e(1.0, 1.0)]).median_rot_deg, None);
         let json = serde_json::to_value(&rep).unwrap();
         assert_eq!(json["recall"]["10deg_1m"], 80.0);
     }
 
     #[test]
     fn ate_is_zero_for_a_similar_trajectory_and_measures_noise() {
-        let gt: Vec<_> = (0..20)
-            .map(|i| Vector3::new(i as f64 * 0.3, (i as f64).sin(), 0.1 * i as f64))
-            .collect();
-        let s = Similarity3::from_parts(
-            Translation3::new(5.0, 1.0, -2.0),
-            UnitQuaternion::from_scaled_axis(Vector3::new(0.3, 0.2, 1.0)),
-            0.3,
-        );
-        let est: Vec<_> = gt
-            .iter()
-            .map(|p| (s * nalgebra::Point3::from(*p)).coords)
-            .collect();
+        let gt: Vec<_> = (0..20).map(|i| Vector3::new(i as f64 * 0.3, (i as f64).sin(), 0.1 * i as f64)).collect();
+        let s = Similarity3::from_parts(Translation3::new(5.0, 1.0, -2.0), UnitQuaternion::from_scaled_axis(Vector3::new(0.3, 0.2, 1.0)), 0.3);
+        let est: Vec<_> = gt.iter().map(|p| (s * nalgebra::Point3::from(*p)).coords).collect();
         assert!(ate_rmse_sim3(&est, &gt).unwrap() < 1e-9);
-        let noisy: Vec<_> = gt
-            .iter()
-            .enumerate()
-            .map(|(i, p)| p + Vector3::new(0.0, 0.0, if i % 2 == 0 { 0.01 } else { -0.01 }))
-            .collect();
+        let noisy: Vec<_> = gt.iter().enumerate().map(|(i, p)| p + Vector3::new(0.0, 0.0, if i % 2 == 0 { 0.01 } else { -0.01 })).collect();
         let ate = ate_rmse_sim3(&noisy, &gt).unwrap();
         assert!(ate > 0.005 && ate <= 0.0101, "{ate}");
     }

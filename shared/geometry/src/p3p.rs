@@ -23,17 +23,9 @@ use crate::pose::CamFromWorld;
 /// Up to four world-to-camera poses `X_c = R X_w + t` with all three points in front of the
 /// camera are pushed to `out` (no allocation when `out` has room for four more); returns how
 /// many were pushed.
-pub fn p3p(
-    bearings: &[Vector3<f64>; 3],
-    points: &[Vector3<f64>; 3],
-    out: &mut Vec<CamFromWorld>,
-) -> usize {
+pub fn p3p(bearings: &[Vector3<f64>; 3], points: &[Vector3<f64>; 3], out: &mut Vec<CamFromWorld>) -> usize {
     let before = out.len();
-    let y = [
-        bearings[0].normalize(),
-        bearings[1].normalize(),
-        bearings[2].normalize(),
-    ];
+    let y = [bearings[0].normalize(), bearings[1].normalize(), bearings[2].normalize()];
     let x = points;
     let (d12, d13) = (x[0] - x[1], x[0] - x[2]);
     let n_world = d12.cross(&d13);
@@ -42,9 +34,7 @@ pub fn p3p(
     let Some(xinv) = xmat.try_inverse() else {
         return 0;
     };
-    if !xinv.iter().all(|v| v.is_finite())
-        || n_world.norm_squared() < 1e-20 * d12.norm_squared() * d13.norm_squared()
-    {
+    if !xinv.iter().all(|v| v.is_finite()) || n_world.norm_squared() < 1e-20 * d12.norm_squared() * d13.norm_squared() {
         return 0;
     }
     let a12 = d12.norm_squared();
@@ -91,9 +81,7 @@ pub fn p3p(
         for sign in [1.0, -1.0] {
             let n = e1 - e2 * (sign * s);
             // Eliminate the depth with the largest plane coefficient.
-            let k = (0..3)
-                .max_by(|&p, &r| n[p].abs().total_cmp(&n[r].abs()))
-                .unwrap_or(0);
+            let k = (0..3).max_by(|&p, &r| n[p].abs().total_cmp(&n[r].abs())).unwrap_or(0);
             let (i, j) = match k {
                 0 => (1, 2),
                 1 => (0, 2),
@@ -132,10 +120,7 @@ pub fn p3p(
                 let (e12, e13) = (p[0] - p[1], p[0] - p[2]);
                 let ymat = Matrix3::from_columns(&[e12, e13, e12.cross(&e13)]);
                 let r = ymat * xinv;
-                let pose = CamFromWorld {
-                    r,
-                    t: p[0] - r * x[0],
-                };
+                let pose = CamFromWorld { r, t: p[0] - r * x[0] };
                 if pose.is_finite() && out.len() - before < 4 {
                     out.push(pose);
                 }
@@ -152,9 +137,7 @@ pub fn p3p(
 fn factor_degenerate_conic(d0: &Matrix3<f64>) -> Option<(Vector3<f64>, Vector3<f64>, f64)> {
     let e3 = largest_cross(d0)?;
     let trace = d0.trace();
-    let minors = d0[(0, 0)] * d0[(1, 1)] - d0[(0, 1)] * d0[(1, 0)] + d0[(0, 0)] * d0[(2, 2)]
-        - d0[(0, 2)] * d0[(2, 0)]
-        + d0[(1, 1)] * d0[(2, 2)]
+    let minors = d0[(0, 0)] * d0[(1, 1)] - d0[(0, 1)] * d0[(1, 0)] + d0[(0, 0)] * d0[(2, 2)] - d0[(0, 2)] * d0[(2, 0)] + d0[(1, 1)] * d0[(2, 2)]
         - d0[(1, 2)] * d0[(2, 1)];
     // σ1 σ2 = minors (σ3 = 0); indefinite means minors < 0.
     if !(minors < 0.0) {
@@ -165,11 +148,7 @@ fn factor_degenerate_conic(d0: &Matrix3<f64>) -> Option<(Vector3<f64>, Vector3<f
     let sigma2 = 0.5 * trace - root;
     let e1 = largest_cross(&(d0 - Matrix3::identity() * sigma1)).unwrap_or_else(|| {
         // Fall back to any unit vector orthogonal to e3.
-        let helper = if e3.x.abs() < 0.9 {
-            Vector3::x()
-        } else {
-            Vector3::y()
-        };
+        let helper = if e3.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
         e3.cross(&helper).normalize()
     });
     let e2 = e3.cross(&e1);
@@ -178,15 +157,9 @@ fn factor_degenerate_conic(d0: &Matrix3<f64>) -> Option<(Vector3<f64>, Vector3<f
 
 /// Unit null vector of a rank-2 symmetric matrix: the largest cross product of two rows.
 fn largest_cross(m: &Matrix3<f64>) -> Option<Vector3<f64>> {
-    let r = [
-        m.row(0).transpose(),
-        m.row(1).transpose(),
-        m.row(2).transpose(),
-    ];
+    let r = [m.row(0).transpose(), m.row(1).transpose(), m.row(2).transpose()];
     let c = [r[0].cross(&r[1]), r[0].cross(&r[2]), r[1].cross(&r[2])];
-    let best = c
-        .iter()
-        .max_by(|p, q| p.norm_squared().total_cmp(&q.norm_squared()))?;
+    let best = c.iter().max_by(|p, q| p.norm_squared().total_cmp(&q.norm_squared()))?;
     let n = best.norm();
     (n > 1e-300 && n.is_finite()).then(|| best / n)
 }
@@ -284,11 +257,7 @@ fn real_cubic_roots(c3: f64, c2: f64, c1: f64, c0: f64, out: &mut [f64; 3]) -> u
     } else {
         // Three real roots (trigonometric form); p <= 0 here.
         let m = 2.0 * (-p / 3.0).max(0.0).sqrt();
-        let arg = if m > 0.0 {
-            (3.0 * q / (p * m)).clamp(-1.0, 1.0)
-        } else {
-            0.0
-        };
+        let arg = if m > 0.0 { (3.0 * q / (p * m)).clamp(-1.0, 1.0) } else { 0.0 };
         let theta = arg.acos() / 3.0;
         for (k, o) in out.iter_mut().enumerate() {
             *o = m * (theta - 2.0 * std::f64::consts::PI * k as f64 / 3.0).cos() + shift;
@@ -319,10 +288,7 @@ mod tests {
     struct Lcg(u64);
     impl Lcg {
         fn uniform(&mut self) -> f64 {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
+            self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             (self.0 >> 11) as f64 / (1u64 << 53) as f64
         }
         fn range(&mut self, lo: f64, hi: f64) -> f64 {
@@ -331,24 +297,12 @@ mod tests {
     }
 
     fn random_problem(rng: &mut Lcg) -> (CamFromWorld, [Vector3<f64>; 3], [Vector3<f64>; 3]) {
-        let r = Rotation3::new(Vector3::new(
-            rng.range(-3.0, 3.0),
-            rng.range(-3.0, 3.0),
-            rng.range(-3.0, 3.0),
-        ));
-        let gt = CamFromWorld {
-            r: r.into_inner(),
-            t: Vector3::new(
-                rng.range(-2.0, 2.0),
-                rng.range(-2.0, 2.0),
-                rng.range(-2.0, 2.0),
-            ),
-        };
+        let r = Rotation3::new(Vector3::new(rng.range(-3.0, 3.0), rng.range(-3.0, 3.0), rng.range(-3.0, 3.0)));
+        let gt = CamFromWorld { r: r.into_inner(), t: Vector3::new(rng.range(-2.0, 2.0), rng.range(-2.0, 2.0), rng.range(-2.0, 2.0)) };
         let mut xw = [Vector3::zeros(); 3];
         let mut yb = [Vector3::zeros(); 3];
         for k in 0..3 {
-            let xc =
-                Vector3::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), 1.0) * rng.range(0.5, 8.0);
+            let xc = Vector3::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), 1.0) * rng.range(0.5, 8.0);
             xw[k] = gt.r.transpose() * (xc - gt.t);
             yb[k] = xc;
         }
@@ -366,10 +320,7 @@ mod tests {
             out.clear();
             let n = p3p(&y, &x, &mut out);
             assert!(n <= 4 && n == out.len());
-            let best = out
-                .iter()
-                .map(|s| (s.r - gt.r).abs().max() + (s.t - gt.t).abs().max())
-                .fold(f64::INFINITY, f64::min);
+            let best = out.iter().map(|s| (s.r - gt.r).abs().max() + (s.t - gt.t).abs().max()).fold(f64::INFINITY, f64::min);
             if best > 1e-6 {
                 misses += 1;
             } else {
@@ -385,33 +336,18 @@ mod tests {
             }
         }
         // Near-degenerate random triangles may lose precision; they must be rare.
-        assert!(
-            misses <= 4,
-            "{misses} of 2000 problems without the true pose"
-        );
+        assert!(misses <= 4, "{misses} of 2000 problems without the true pose");
         assert!(worst < 1e-6);
     }
 
     #[test]
     fn collinear_points_give_no_solution() {
-        let y = [
-            Vector3::new(0.0, 0.0, 1.0),
-            Vector3::new(0.1, 0.0, 1.0),
-            Vector3::new(0.2, 0.0, 1.0),
-        ];
-        let x = [
-            Vector3::new(0.0, 0.0, 5.0),
-            Vector3::new(0.5, 0.0, 5.0),
-            Vector3::new(1.0, 0.0, 5.0),
-        ];
+        let y = [Vector3::new(0.0, 0.0, 1.0), Vector3::new(0.1, 0.0, 1.0), Vector3::new(0.2, 0.0, 1.0)];
+        let x = [Vector3::new(0.0, 0.0, 5.0), Vector3::new(0.5, 0.0, 5.0), Vector3::new(1.0, 0.0, 5.0)];
         let mut out = Vec::new();
         assert_eq!(p3p(&y, &x, &mut out), 0);
         let nan = [Vector3::new(f64::NAN, 0.0, 1.0), y[1], y[2]];
-        let x2 = [
-            Vector3::new(0.0, 0.0, 5.0),
-            Vector3::new(0.5, 0.1, 5.0),
-            Vector3::new(1.0, 0.3, 4.0),
-        ];
+        let x2 = [Vector3::new(0.0, 0.0, 5.0), Vector3::new(0.5, 0.1, 5.0), Vector3::new(1.0, 0.3, 4.0)];
         assert_eq!(p3p(&nan, &x2, &mut out), 0);
     }
 
@@ -422,9 +358,7 @@ mod tests {
         assert_eq!(real_cubic_roots(1.0, -2.0, -5.0, 6.0, &mut r), 3);
         let mut s = r;
         s.sort_by(f64::total_cmp);
-        assert!(
-            (s[0] + 2.0).abs() < 1e-12 && (s[1] - 1.0).abs() < 1e-12 && (s[2] - 3.0).abs() < 1e-12
-        );
+        assert!((s[0] + 2.0).abs() < 1e-12 && (s[1] - 1.0).abs() < 1e-12 && (s[2] - 3.0).abs() < 1e-12);
         // x³ + x + 1 has one real root near -0.6823.
         assert_eq!(real_cubic_roots(2.0, 0.0, 2.0, 2.0, &mut r), 1);
         assert!((r[0] + 0.682_327_803_828_019_3).abs() < 1e-12);

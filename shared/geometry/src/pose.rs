@@ -1,8 +1,6 @@
 //! Rigid poses and their conversions (4x4 matrices, TUM quaternion order).
 
-use nalgebra::{
-    Isometry3, Matrix3, Matrix4, Quaternion, Rotation3, Translation3, UnitQuaternion, Vector3,
-};
+use nalgebra::{Isometry3, Matrix3, Matrix4, Quaternion, Rotation3, Translation3, UnitQuaternion, Vector3};
 
 /// A camera-to-world rigid transform (`T_wc`), metres.
 pub type Pose = Isometry3<f64>;
@@ -17,9 +15,7 @@ pub enum PoseError {
     #[error("bottom row is not 0 0 0 1")]
     BadBottomRow,
     /// The rotation block is not orthonormal with determinant +1 within tolerance.
-    #[error(
-        "rotation block is not a rotation (max |R^T R - I| = {orthogonality:.2e}, det = {det:.4})"
-    )]
+    #[error("rotation block is not a rotation (max |R^T R - I| = {orthogonality:.2e}, det = {det:.4})")]
     NotARotation { orthogonality: f64, det: f64 },
 }
 
@@ -31,10 +27,7 @@ pub const ROTATION_TOLERANCE: f64 = 5e-2;
 /// Projects a nearly orthonormal 3x3 matrix onto SO(3) (closest rotation in Frobenius norm).
 pub fn project_to_so3(m: &Matrix3<f64>) -> Rotation3<f64> {
     let svd = m.svd(true, true);
-    let (u, v_t) = (
-        svd.u.expect("svd u requested"),
-        svd.v_t.expect("svd v_t requested"),
-    );
+    let (u, v_t) = (svd.u.expect("svd u requested"), svd.v_t.expect("svd v_t requested"));
     let mut d = Matrix3::identity();
     if (u * v_t).determinant() < 0.0 {
         d[(2, 2)] = -1.0;
@@ -49,11 +42,7 @@ pub fn pose_from_matrix(m: &Matrix4<f64>) -> Result<Pose, PoseError> {
         return Err(PoseError::NonFinite);
     }
     let bottom = [m[(3, 0)], m[(3, 1)], m[(3, 2)], m[(3, 3)]];
-    if bottom
-        .iter()
-        .zip([0.0, 0.0, 0.0, 1.0])
-        .any(|(a, b)| (a - b).abs() > 1e-6)
-    {
+    if bottom.iter().zip([0.0, 0.0, 0.0, 1.0]).any(|(a, b)| (a - b).abs() > 1e-6) {
         return Err(PoseError::BadBottomRow);
     }
     let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
@@ -84,10 +73,7 @@ pub fn pose_from_tum(v: &[f64; 7]) -> Option<Pose> {
     if q.norm() < 1e-12 {
         return None;
     }
-    Some(Isometry3::from_parts(
-        Translation3::new(v[0], v[1], v[2]),
-        UnitQuaternion::from_quaternion(q),
-    ))
+    Some(Isometry3::from_parts(Translation3::new(v[0], v[1], v[2]), UnitQuaternion::from_quaternion(q)))
 }
 
 /// World-to-camera transform `X_c = R X_w + t` as a plain matrix and vector: the form the
@@ -102,10 +88,7 @@ impl CamFromWorld {
     /// The world-to-camera transform of a camera-to-world pose.
     pub fn from_pose(pose: &Pose) -> Self {
         let inv = pose.inverse();
-        Self {
-            r: inv.rotation.to_rotation_matrix().into_inner(),
-            t: inv.translation.vector,
-        }
+        Self { r: inv.rotation.to_rotation_matrix().into_inner(), t: inv.translation.vector }
     }
 
     /// World point -> camera frame.
@@ -123,10 +106,7 @@ impl CamFromWorld {
 
     /// Same transform with the rotation projected onto SO(3) (after a minimal solver).
     pub fn orthonormalized(&self) -> Self {
-        Self {
-            r: project_to_so3(&self.r).into_inner(),
-            t: self.t,
-        }
+        Self { r: project_to_so3(&self.r).into_inner(), t: self.t }
     }
 
     /// True when every entry is finite.
@@ -146,12 +126,7 @@ mod tests {
         let x_w = Vector3::new(0.3, 0.2, 4.0);
         let x_c = c.transform(&x_w);
         assert!((p.transform_vector(&x_c) + p.translation.vector - x_w).norm() < 1e-12);
-        assert!(
-            (c.to_pose().to_homogeneous() - p.to_homogeneous())
-                .abs()
-                .max()
-                < 1e-12
-        );
+        assert!((c.to_pose().to_homogeneous() - p.to_homogeneous()).abs().max() < 1e-12);
     }
 
     #[test]
@@ -165,10 +140,7 @@ mod tests {
     fn rejects_non_rotation() {
         let mut m = Matrix4::identity();
         m[(0, 0)] = 2.0;
-        assert!(matches!(
-            pose_from_matrix(&m),
-            Err(PoseError::NotARotation { .. })
-        ));
+        assert!(matches!(pose_from_matrix(&m), Err(PoseError::NotARotation { .. })));
         m[(0, 0)] = f64::NAN;
         assert_eq!(pose_from_matrix(&m), Err(PoseError::NonFinite));
     }

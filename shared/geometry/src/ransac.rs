@@ -20,10 +20,7 @@ pub struct Score {
 }
 
 impl Score {
-    pub const WORST: Self = Self {
-        cost: f64::INFINITY,
-        inliers: 0,
-    };
+    pub const WORST: Self = Self { cost: f64::INFINITY, inliers: 0 };
 }
 
 /// A problem RANSAC can solve.
@@ -117,9 +114,7 @@ pub fn required_iterations(inliers: usize, n: usize, s: usize, p: f64) -> f64 {
     if inliers >= n {
         return 0.0;
     }
-    let all_inliers: f64 = (0..s)
-        .map(|j| inliers.saturating_sub(j) as f64 / (n - j).max(1) as f64)
-        .product();
+    let all_inliers: f64 = (0..s).map(|j| inliers.saturating_sub(j) as f64 / (n - j).max(1) as f64).product();
     if all_inliers <= 0.0 {
         return f64::INFINITY;
     }
@@ -168,35 +163,22 @@ impl<M: Copy> Default for Ransac<M> {
 
 impl<M: Copy> Ransac<M> {
     pub fn new() -> Self {
-        Self {
-            sample: Vec::new(),
-            models: Vec::new(),
-        }
+        Self { sample: Vec::new(), models: Vec::new() }
     }
 
     /// Runners with buffers sized for `E`, so that not even the first run allocates.
     pub fn for_estimator<E: Estimator<Model = M>>() -> Self {
-        Self {
-            sample: Vec::with_capacity(E::SAMPLE_SIZE),
-            models: Vec::with_capacity(E::MAX_MODELS),
-        }
+        Self { sample: Vec::with_capacity(E::SAMPLE_SIZE), models: Vec::with_capacity(E::MAX_MODELS) }
     }
 
     /// Runs LO-RANSAC. `None` (with stats) when there is too little data or no sample gave a
     /// model.
-    pub fn run<E: Estimator<Model = M>>(
-        &mut self,
-        est: &mut E,
-        opts: &RansacOptions,
-    ) -> (Option<M>, RansacStats) {
+    pub fn run<E: Estimator<Model = M>>(&mut self, est: &mut E, opts: &RansacOptions) -> (Option<M>, RansacStats) {
         self.sample.clear();
         self.models.clear();
         self.sample.reserve(E::SAMPLE_SIZE);
         self.models.reserve(E::MAX_MODELS);
-        let mut stats = RansacStats {
-            cost: f64::INFINITY,
-            ..Default::default()
-        };
+        let mut stats = RansacStats { cost: f64::INFINITY, ..Default::default() };
         let n = est.num_data();
         let s = E::SAMPLE_SIZE;
         if n < s || s == 0 {
@@ -204,10 +186,7 @@ impl<M: Copy> Ransac<M> {
         }
         let mut rng = SplitMix64::new(opts.seed);
         let (min_iter, max_iter) = match opts.mode {
-            RansacMode::Adaptive => (
-                opts.min_iterations.min(opts.max_iterations),
-                opts.max_iterations,
-            ),
+            RansacMode::Adaptive => (opts.min_iterations.min(opts.max_iterations), opts.max_iterations),
             RansacMode::Fixed => (opts.fixed_iterations, opts.fixed_iterations),
         };
         let mut needed = max_iter;
@@ -262,11 +241,7 @@ impl<M: Copy> Ransac<M> {
             }
             if opts.mode == RansacMode::Adaptive {
                 let k = required_iterations(best_score.inliers, n, s, opts.success_prob);
-                needed = if k.is_finite() {
-                    (k.ceil() as usize).min(max_iter)
-                } else {
-                    max_iter
-                };
+                needed = if k.is_finite() { (k.ceil() as usize).min(max_iter) } else { max_iter };
             }
         }
         stats.inliers = best_score.inliers;
@@ -309,10 +284,7 @@ mod tests {
         }
         fn score(&self, m: &f64, _bound: f64) -> Score {
             let t2 = self.threshold * self.threshold;
-            let mut sc = Score {
-                cost: 0.0,
-                inliers: 0,
-            };
+            let mut sc = Score { cost: 0.0, inliers: 0 };
             for x in &self.data {
                 let e = (x - m) * (x - m);
                 if e < t2 {
@@ -325,11 +297,7 @@ mod tests {
         fn refine(&mut self, m: &f64) -> Option<f64> {
             self.refits += 1;
             let t = self.threshold;
-            let (sum, cnt) = self
-                .data
-                .iter()
-                .filter(|x| (*x - m).abs() < t)
-                .fold((0.0, 0), |(s, c), x| (s + x, c + 1));
+            let (sum, cnt) = self.data.iter().filter(|x| (*x - m).abs() < t).fold((0.0, 0), |(s, c), x| (s + x, c + 1));
             (cnt > 0).then(|| sum / cnt as f64)
         }
     }
@@ -339,38 +307,22 @@ mod tests {
         let data = (0..n)
             .map(|i| {
                 let u = (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
-                if (i as f64) < inlier_ratio * n as f64 {
-                    5.0 + (u - 0.5) * 0.1
-                } else {
-                    100.0 + u * 1000.0
-                }
+                if (i as f64) < inlier_ratio * n as f64 { 5.0 + (u - 0.5) * 0.1 } else { 100.0 + u * 1000.0 }
             })
             .collect();
-        Mean {
-            data,
-            threshold: 0.2,
-            refits: 0,
-        }
+        Mean { data, threshold: 0.2, refits: 0 }
     }
 
     #[test]
     fn adaptive_stopping_follows_the_bound() {
-        let opts = RansacOptions {
-            min_iterations: 1,
-            ..Default::default()
-        };
+        let opts = RansacOptions { min_iterations: 1, ..Default::default() };
         for ratio in [0.3, 0.5, 0.8] {
             let mut est = problem(ratio, 400);
             let (model, stats) = Ransac::new().run(&mut est, &opts);
             assert!((model.unwrap() - 5.0).abs() < 0.02);
             // Once the true inlier set is found the run stops at the bound for its ratio.
-            let bound =
-                required_iterations(stats.inliers, 400, 1, opts.success_prob).ceil() as usize;
-            assert!(
-                stats.iterations <= bound.max(1) + 1,
-                "ratio {ratio}: {} > {bound}",
-                stats.iterations
-            );
+            let bound = required_iterations(stats.inliers, 400, 1, opts.success_prob).ceil() as usize;
+            assert!(stats.iterations <= bound.max(1) + 1, "ratio {ratio}: {} > {bound}", stats.iterations);
             assert!(stats.iterations >= bound, "stopped before the bound");
             assert_eq!(stats.inliers, (ratio * 400.0) as usize);
         }
@@ -385,29 +337,17 @@ mod tests {
     #[test]
     fn min_and_max_iterations_bound_the_run() {
         let mut est = problem(0.9, 100);
-        let opts = RansacOptions {
-            min_iterations: 40,
-            ..Default::default()
-        };
+        let opts = RansacOptions { min_iterations: 40, ..Default::default() };
         assert_eq!(Ransac::new().run(&mut est, &opts).1.iterations, 40);
         let mut hopeless = problem(0.0, 100);
-        let opts = RansacOptions {
-            min_iterations: 1,
-            max_iterations: 77,
-            ..Default::default()
-        };
+        let opts = RansacOptions { min_iterations: 1, max_iterations: 77, ..Default::default() };
         assert_eq!(Ransac::new().run(&mut hopeless, &opts).1.iterations, 77);
     }
 
     #[test]
     fn fixed_mode_runs_exactly_its_budget() {
         let mut est = problem(0.9, 100);
-        let opts = RansacOptions {
-            mode: RansacMode::Fixed,
-            fixed_iterations: 123,
-            max_local_optimizations: 2,
-            ..Default::default()
-        };
+        let opts = RansacOptions { mode: RansacMode::Fixed, fixed_iterations: 123, max_local_optimizations: 2, ..Default::default() };
         let (model, stats) = Ransac::new().run(&mut est, &opts);
         assert!(model.is_some());
         assert_eq!(stats.iterations, 123);
@@ -416,11 +356,7 @@ mod tests {
 
     #[test]
     fn too_little_data_is_no_model() {
-        let mut est = Mean {
-            data: vec![],
-            threshold: 1.0,
-            refits: 0,
-        };
+        let mut est = Mean { data: vec![], threshold: 1.0, refits: 0 };
         let (m, stats) = Ransac::new().run(&mut est, &RansacOptions::default());
         assert!(m.is_none() && stats.iterations == 0);
     }

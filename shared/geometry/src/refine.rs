@@ -39,10 +39,7 @@ pub struct RobustLoss {
 }
 
 impl RobustLoss {
-    pub const TRIVIAL: Self = Self {
-        kind: LossKind::Trivial,
-        scale_px: 1.0,
-    };
+    pub const TRIVIAL: Self = Self { kind: LossKind::Trivial, scale_px: 1.0 };
 
     /// ρ(s).
     #[inline]
@@ -107,19 +104,12 @@ impl PnpData<'_> {
             return None;
         }
         let iz = 1.0 / p.z;
-        Some(Vector2::new(
-            self.fx * (p.x * iz - self.xn[i].x),
-            self.fy * (p.y * iz - self.xn[i].y),
-        ))
+        Some(Vector2::new(self.fx * (p.x * iz - self.xn[i].x), self.fy * (p.y * iz - self.xn[i].y)))
     }
 
     /// Residual and its Jacobian with respect to the left perturbation ξ = (ω, v).
     #[inline]
-    pub fn residual_jacobian(
-        &self,
-        pose: &CamFromWorld,
-        i: usize,
-    ) -> Option<(Vector2<f64>, Matrix2x6<f64>)> {
+    pub fn residual_jacobian(&self, pose: &CamFromWorld, i: usize) -> Option<(Vector2<f64>, Matrix2x6<f64>)> {
         let p = pose.transform(&self.xw[i]);
         if !(p.z > crate::camera::MIN_DEPTH) {
             return None;
@@ -141,10 +131,7 @@ impl PnpData<'_> {
 #[inline]
 pub fn apply_update(pose: &CamFromWorld, xi: &Vector6<f64>) -> CamFromWorld {
     let dr = Rotation3::new(Vector3::new(xi[0], xi[1], xi[2])).into_inner();
-    CamFromWorld {
-        r: dr * pose.r,
-        t: dr * pose.t + Vector3::new(xi[3], xi[4], xi[5]),
-    }
+    CamFromWorld { r: dr * pose.r, t: dr * pose.t + Vector3::new(xi[3], xi[4], xi[5]) }
 }
 
 /// Options of one Levenberg-Marquardt run.
@@ -160,12 +147,7 @@ pub struct LmOptions {
 
 impl Default for LmOptions {
     fn default() -> Self {
-        Self {
-            loss: RobustLoss::TRIVIAL,
-            max_iterations: 25,
-            step_tolerance: 1e-10,
-            cost_tolerance: 1e-12,
-        }
+        Self { loss: RobustLoss::TRIVIAL, max_iterations: 25, step_tolerance: 1e-10, cost_tolerance: 1e-12 }
     }
 }
 
@@ -195,19 +177,8 @@ struct Linearisation {
     used: usize,
 }
 
-fn linearise(
-    data: &PnpData,
-    pose: &CamFromWorld,
-    indices: &[u32],
-    loss: &RobustLoss,
-) -> Linearisation {
-    let mut lin = Linearisation {
-        cost: 0.0,
-        h: Matrix6::zeros(),
-        g: Vector6::zeros(),
-        wss: 0.0,
-        used: 0,
-    };
+fn linearise(data: &PnpData, pose: &CamFromWorld, indices: &[u32], loss: &RobustLoss) -> Linearisation {
+    let mut lin = Linearisation { cost: 0.0, h: Matrix6::zeros(), g: Vector6::zeros(), wss: 0.0, used: 0 };
     for &i in indices {
         match data.residual_jacobian(pose, i as usize) {
             Some((r, j)) => {
@@ -230,24 +201,11 @@ fn linearise(
 
 /// Robust cost Σ ρ(s_i) of `pose` over `indices`.
 pub fn pose_cost(data: &PnpData, pose: &CamFromWorld, indices: &[u32], loss: &RobustLoss) -> f64 {
-    indices
-        .iter()
-        .map(|&i| {
-            loss.cost(
-                data.residual(pose, i as usize)
-                    .map_or(BEHIND_CAMERA_SQ_PX, |r| r.norm_squared()),
-            )
-        })
-        .sum()
+    indices.iter().map(|&i| loss.cost(data.residual(pose, i as usize).map_or(BEHIND_CAMERA_SQ_PX, |r| r.norm_squared()))).sum()
 }
 
 /// Levenberg-Marquardt on the points `indices`, starting from (and updating) `pose`.
-pub fn refine_absolute_pose(
-    data: &PnpData,
-    pose: &mut CamFromWorld,
-    indices: &[u32],
-    opts: &LmOptions,
-) -> LmSummary {
+pub fn refine_absolute_pose(data: &PnpData, pose: &mut CamFromWorld, indices: &[u32], opts: &LmOptions) -> LmSummary {
     let mut lin = linearise(data, pose, indices, &opts.loss);
     let initial_cost = lin.cost;
     let mut lambda = 1e-4;
@@ -283,14 +241,7 @@ pub fn refine_absolute_pose(
             }
         }
     }
-    LmSummary {
-        initial_cost,
-        cost: lin.cost,
-        iterations,
-        normal_matrix: lin.h,
-        weighted_sq_sum: lin.wss,
-        points_used: lin.used,
-    }
+    LmSummary { initial_cost, cost: lin.cost, iterations, normal_matrix: lin.h, weighted_sq_sum: lin.wss, points_used: lin.used }
 }
 
 #[cfg(test)]
@@ -298,25 +249,15 @@ mod tests {
     use super::*;
 
     fn scene() -> (CamFromWorld, Vec<Vector2<f64>>, Vec<Vector3<f64>>) {
-        let gt = CamFromWorld {
-            r: Rotation3::new(Vector3::new(0.2, -0.4, 0.1)).into_inner(),
-            t: Vector3::new(0.3, -0.1, 0.5),
-        };
+        let gt = CamFromWorld { r: Rotation3::new(Vector3::new(0.2, -0.4, 0.1)).into_inner(), t: Vector3::new(0.3, -0.1, 0.5) };
         let mut xn = Vec::new();
         let mut xw = Vec::new();
         for k in 0..40 {
             let f = k as f64;
-            let xc = Vector3::new(
-                (f * 0.37).sin(),
-                (f * 0.61).cos() * 0.6,
-                2.0 + (f * 0.13).sin().abs() * 4.0,
-            );
+            let xc = Vector3::new((f * 0.37).sin(), (f * 0.61).cos() * 0.6, 2.0 + (f * 0.13).sin().abs() * 4.0);
             xw.push(gt.r.transpose() * (xc - gt.t));
             // Small deterministic "noise" so the optimum is not exactly the ground truth.
-            xn.push(Vector2::new(
-                xc.x / xc.z + 1e-4 * (f * 1.7).sin(),
-                xc.y / xc.z + 1e-4 * (f * 2.3).cos(),
-            ));
+            xn.push(Vector2::new(xc.x / xc.z + 1e-4 * (f * 1.7).sin(), xc.y / xc.z + 1e-4 * (f * 2.3).cos()));
         }
         (gt, xn, xw)
     }
@@ -324,12 +265,7 @@ mod tests {
     #[test]
     fn jacobian_matches_finite_differences() {
         let (gt, xn, xw) = scene();
-        let data = PnpData {
-            xn: &xn,
-            xw: &xw,
-            fx: 500.0,
-            fy: 480.0,
-        };
+        let data = PnpData { xn: &xn, xw: &xw, fx: 500.0, fy: 480.0 };
         let h = 1e-7;
         for i in [0, 7, 23] {
             let (_, j) = data.residual_jacobian(&gt, i).unwrap();
@@ -340,11 +276,7 @@ mod tests {
                 let minus = data.residual(&apply_update(&gt, &(-d)), i).unwrap();
                 let fd = (plus - minus) / (2.0 * h);
                 let err = (fd - j.column(c)).norm();
-                assert!(
-                    err < 1e-4 * (1.0 + fd.norm()),
-                    "point {i} param {c}: fd {fd} vs {}",
-                    j.column(c)
-                );
+                assert!(err < 1e-4 * (1.0 + fd.norm()), "point {i} param {c}: fd {fd} vs {}", j.column(c));
             }
         }
     }
@@ -352,10 +284,7 @@ mod tests {
     #[test]
     fn robust_weights_are_loss_derivatives() {
         for kind in [LossKind::Trivial, LossKind::Huber, LossKind::Cauchy] {
-            let loss = RobustLoss {
-                kind,
-                scale_px: 2.0,
-            };
+            let loss = RobustLoss { kind, scale_px: 2.0 };
             for s in [0.5, 3.9, 4.1, 30.0] {
                 let h = 1e-6;
                 let fd = (loss.cost(s + h) - loss.cost(s - h)) / (2.0 * h);
@@ -367,28 +296,12 @@ mod tests {
     #[test]
     fn converges_from_a_perturbed_pose() {
         let (gt, xn, xw) = scene();
-        let data = PnpData {
-            xn: &xn,
-            xw: &xw,
-            fx: 500.0,
-            fy: 500.0,
-        };
+        let data = PnpData { xn: &xn, xw: &xw, fx: 500.0, fy: 500.0 };
         let idx: Vec<u32> = (0..xn.len() as u32).collect();
         let mut pose = apply_update(&gt, &Vector6::new(0.05, -0.03, 0.02, 0.1, -0.05, 0.2));
-        let opts = LmOptions {
-            loss: RobustLoss {
-                kind: LossKind::Huber,
-                scale_px: 1.0,
-            },
-            ..Default::default()
-        };
+        let opts = LmOptions { loss: RobustLoss { kind: LossKind::Huber, scale_px: 1.0 }, ..Default::default() };
         let s = refine_absolute_pose(&data, &mut pose, &idx, &opts);
-        assert!(
-            s.cost < s.initial_cost * 1e-3,
-            "{} -> {}",
-            s.initial_cost,
-            s.cost
-        );
+        assert!(s.cost < s.initial_cost * 1e-3, "{} -> {}", s.initial_cost, s.cost);
         assert!((pose.r - gt.r).abs().max() < 1e-3 && (pose.t - gt.t).norm() < 1e-3);
         // At the optimum one more run does not move.
         let before = pose;

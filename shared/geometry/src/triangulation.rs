@@ -32,11 +32,7 @@ pub struct TriangulationOptions {
 
 impl Default for TriangulationOptions {
     fn default() -> Self {
-        Self {
-            min_angle_deg: 1.5,
-            max_reproj_px: 4.0,
-            refine_iterations: 10,
-        }
+        Self { min_angle_deg: 1.5, max_reproj_px: 4.0, refine_iterations: 10 }
     }
 }
 
@@ -68,21 +64,17 @@ pub enum TriangulationError {
 }
 
 /// Triangulates one point seen in `obs` (at least two views).
-pub fn triangulate(
-    obs: &[Observation],
-    opts: &TriangulationOptions,
-) -> Result<TriangulatedPoint, TriangulationError> {
+pub fn triangulate(obs: &[Observation], opts: &TriangulationOptions) -> Result<TriangulatedPoint, TriangulationError> {
     if obs.len() < 2 {
         return Err(TriangulationError::TooFewViews(obs.len()));
     }
     // Normalised observations and world-to-camera transforms.
     let mut a = Matrix4::zeros();
     for (k, o) in obs.iter().enumerate() {
-        let xn = (o.camera.validate().is_ok()
-            && o.pose.to_homogeneous().iter().all(|v| v.is_finite()))
-        .then(|| o.camera.pixel_to_normalized(&o.pixel))
-        .flatten()
-        .ok_or(TriangulationError::BadObservation(k))?;
+        let xn = (o.camera.validate().is_ok() && o.pose.to_homogeneous().iter().all(|v| v.is_finite()))
+            .then(|| o.camera.pixel_to_normalized(&o.pixel))
+            .flatten()
+            .ok_or(TriangulationError::BadObservation(k))?;
         let m = CamFromWorld::from_pose(&o.pose);
         let p = m.r.insert_column(3, 0.0);
         let mut p = p;
@@ -147,10 +139,7 @@ pub fn triangulate(
         };
         let err = (px - o.pixel).norm();
         if !(err <= opts.max_reproj_px) {
-            return Err(TriangulationError::Reprojection {
-                view: k,
-                error_px: err,
-            });
+            return Err(TriangulationError::Reprojection { view: k, error_px: err });
         }
         max_err = max_err.max(err);
         sum_err += err;
@@ -166,12 +155,7 @@ pub fn triangulate(
     if angle_deg < opts.min_angle_deg {
         return Err(TriangulationError::SmallAngle { angle_deg });
     }
-    Ok(TriangulatedPoint {
-        point: x,
-        max_angle_deg: angle_deg,
-        max_reproj_px: max_err,
-        mean_reproj_px: sum_err / obs.len() as f64,
-    })
+    Ok(TriangulatedPoint { point: x, max_angle_deg: angle_deg, max_reproj_px: max_err, mean_reproj_px: sum_err / obs.len() as f64 })
 }
 
 #[cfg(test)]
@@ -193,73 +177,33 @@ mod tests {
 
     fn observe(pose: &Pose, x: &Vector3<f64>, noise: Vector2<f64>) -> Observation {
         let pc = pose.inverse() * Point3::from(*x);
-        Observation {
-            pose: *pose,
-            camera: cam(),
-            pixel: cam().project(&pc.coords).unwrap() + noise,
-        }
+        Observation { pose: *pose, camera: cam(), pixel: cam().project(&pc.coords).unwrap() + noise }
     }
 
     #[test]
     fn recovers_a_point_from_noisy_views() {
         let x = Vector3::new(0.3, -0.2, 0.5);
-        let noises = [
-            Vector2::new(0.5, -0.3),
-            Vector2::new(-0.4, 0.2),
-            Vector2::new(0.1, 0.6),
-        ];
-        let obs: Vec<_> = [-0.3, 0.0, 0.35]
-            .iter()
-            .zip(noises)
-            .map(|(a, n)| observe(&view(*a), &x, n))
-            .collect();
+        let noises = [Vector2::new(0.5, -0.3), Vector2::new(-0.4, 0.2), Vector2::new(0.1, 0.6)];
+        let obs: Vec<_> = [-0.3, 0.0, 0.35].iter().zip(noises).map(|(a, n)| observe(&view(*a), &x, n)).collect();
         let t = triangulate(&obs, &TriangulationOptions::default()).unwrap();
         assert!((t.point - x).norm() < 0.01, "{}", t.point);
         assert!(t.max_angle_deg > 30.0 && t.max_reproj_px < 1.0);
         // Exact data: exact point.
-        let exact: Vec<_> = [-0.2, 0.3]
-            .iter()
-            .map(|a| observe(&view(*a), &x, Vector2::zeros()))
-            .collect();
-        assert!(
-            (triangulate(&exact, &TriangulationOptions::default())
-                .unwrap()
-                .point
-                - x)
-                .norm()
-                < 1e-9
-        );
+        let exact: Vec<_> = [-0.2, 0.3].iter().map(|a| observe(&view(*a), &x, Vector2::zeros())).collect();
+        assert!((triangulate(&exact, &TriangulationOptions::default()).unwrap().point - x).norm() < 1e-9);
     }
 
     #[test]
     fn rejects_what_it_should() {
         let x = Vector3::new(0.3, -0.2, 0.5);
         let o = TriangulationOptions::default();
-        let narrow: Vec<_> = [0.0, 0.01]
-            .iter()
-            .map(|a| observe(&view(*a), &x, Vector2::zeros()))
-            .collect();
-        assert!(matches!(
-            triangulate(&narrow, &o),
-            Err(TriangulationError::SmallAngle { .. })
-        ));
-        let mut bad: Vec<_> = [-0.3, 0.0, 0.3]
-            .iter()
-            .map(|a| observe(&view(*a), &x, Vector2::zeros()))
-            .collect();
+        let narrow: Vec<_> = [0.0, 0.01].iter().map(|a| observe(&view(*a), &x, Vector2::zeros())).collect();
+        assert!(matches!(triangulate(&narrow, &o), Err(TriangulationError::SmallAngle { .. })));
+        let mut bad: Vec<_> = [-0.3, 0.0, 0.3].iter().map(|a| observe(&view(*a), &x, Vector2::zeros())).collect();
         bad[1].pixel.x += 40.0;
-        assert!(matches!(
-            triangulate(&bad, &o),
-            Err(TriangulationError::Reprojection { .. })
-        ));
-        assert_eq!(
-            triangulate(&bad[..1], &o),
-            Err(TriangulationError::TooFewViews(1))
-        );
+        assert!(matches!(triangulate(&bad, &o), Err(TriangulationError::Reprojection { .. })));
+        assert_eq!(triangulate(&bad[..1], &o), Err(TriangulationError::TooFewViews(1)));
         bad[2].pixel.y = f64::NAN;
-        assert_eq!(
-            triangulate(&bad, &o),
-            Err(TriangulationError::BadObservation(2))
-        );
+        assert_eq!(triangulate(&bad, &o), Err(TriangulationError::BadObservation(2)));
     }
 }

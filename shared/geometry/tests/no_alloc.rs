@@ -13,21 +13,14 @@ fn problem(seed: u64, n: usize, outliers: f64) -> (Vec<Vector2<f64>>, Vec<Vector
     let mut rng = SplitMix64::new(seed);
     let mut uni = move || (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
     let cam = camera();
-    let pose = Isometry3::from_parts(
-        Translation3::new(0.5, -0.2, 1.0),
-        UnitQuaternion::from_scaled_axis(Vector3::new(0.3, -1.2, 0.4)),
-    );
+    let pose = Isometry3::from_parts(Translation3::new(0.5, -0.2, 1.0), UnitQuaternion::from_scaled_axis(Vector3::new(0.3, -1.2, 0.4)));
     let (mut px, mut xw) = (Vec::with_capacity(n), Vec::with_capacity(n));
     for i in 0..n {
         let u = Vector2::new(uni() * 479.0, uni() * 269.0);
         let xc = cam.unproject(&u).unwrap() * (1.0 + 7.0 * uni());
         xw.push((pose * Point3::from(xc)).coords);
         let noise = Vector2::new(uni() - 0.5, uni() - 0.5) * 2.0;
-        px.push(if (i as f64) < outliers * n as f64 {
-            Vector2::new(uni() * 479.0, uni() * 269.0)
-        } else {
-            u + noise
-        });
+        px.push(if (i as f64) < outliers * n as f64 { Vector2::new(uni() * 479.0, uni() * 269.0) } else { u + noise });
     }
     (px, xw)
 }
@@ -40,21 +33,13 @@ fn camera() -> Camera {
 fn fixed_budget_solves_do_not_allocate() {
     let opts = AbsolutePoseOptions {
         max_reproj_px: 5.0,
-        ransac: RansacOptions {
-            mode: RansacMode::Fixed,
-            fixed_iterations: 150,
-            ..Default::default()
-        },
+        ransac: RansacOptions { mode: RansacMode::Fixed, fixed_iterations: 150, ..Default::default() },
         ..Default::default()
     };
-    let problems: Vec<_> = (0..5)
-        .map(|s| problem(s, 600 - 50 * s as usize, 0.1 * s as f64))
-        .collect();
+    let problems: Vec<_> = (0..5).map(|s| problem(s, 600 - 50 * s as usize, 0.1 * s as f64)).collect();
     let mut solver = AbsolutePoseSolver::with_capacity(600);
     // Warm-up: the one solve that may size buffers.
-    solver
-        .solve(&problems[0].0, &problems[0].1, &camera(), &opts)
-        .unwrap();
+    solver.solve(&problems[0].0, &problems[0].1, &camera(), &opts).unwrap();
 
     let before = allocations();
     let mut found = 0;
@@ -64,12 +49,7 @@ fn fixed_budget_solves_do_not_allocate() {
     }
     let during = allocations() - before;
     assert_eq!(found, problems.len());
-    assert_eq!(
-        during,
-        0,
-        "{during} heap allocations in {} steady-state solves",
-        problems.len()
-    );
+    assert_eq!(during, 0, "{during} heap allocations in {} steady-state solves", problems.len());
 
     // The counter does see allocations (the test would be vacuous otherwise).
     let v: Vec<u8> = Vec::with_capacity(16);

@@ -11,9 +11,7 @@ use plumb_geometry::AbsolutePoseOptions;
 fn bench_round_trips_its_problem_files_and_solves_them() {
     let mut settings = bench::full_grid();
     assert_eq!(settings.len(), 80);
-    settings.retain(|s| {
-        s.points == 200 && s.noise_px == 2.0 && (s.outlier_ratio == 0.0 || s.outlier_ratio == 0.5)
-    });
+    settings.retain(|s| s.points == 200 && s.noise_px == 2.0 && (s.outlier_ratio == 0.0 || s.outlier_ratio == 0.5));
     let problems = bench::generate(&settings, 2, 1);
     let dir = std::env::temp_dir().join(format!("plumb-pnp-bench-smoke-{}", std::process::id()));
     bench::write_problems(&dir, &settings, &problems, 5.0).unwrap();
@@ -21,10 +19,7 @@ fn bench_round_trips_its_problem_files_and_solves_them() {
     assert_eq!(read.len(), problems.len());
     assert_eq!(read[3].px, problems[3].px);
     assert_eq!(read[3].xw, problems[3].xw);
-    let opts = AbsolutePoseOptions {
-        max_reproj_px: set.threshold_px,
-        ..Default::default()
-    };
+    let opts = AbsolutePoseOptions { max_reproj_px: set.threshold_px, ..Default::default() };
     let report = bench::solve_all(&set, &read, &opts, 1);
     for r in &report.settings {
         assert_eq!(r.problems, 2);

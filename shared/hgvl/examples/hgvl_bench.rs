@@ -190,7 +190,8 @@ fn main() -> Res<()> {
     let (db, enc, dim) = hgvl.map().global_index()?;
     let real_rows = decode_rows(db, enc)?;
     let mut aliked = plumb_features::Aliked::from_store(
-        plumb_features::AlikedOptions { model: hgvl.map().features().model.clone(), ..Default::default() }.with_limits(hgvl.map().features().detection_threshold, Some(1024)),
+        plumb_features::AlikedOptions { model: hgvl.map().features().model.clone(), ..Default::default() }
+            .with_limits(hgvl.map().features().detection_threshold, Some(1024)),
         &hgvl.map().models(),
     )?;
     let qdesc: Vec<Vec<f32>> = queries.iter().take(10).map(|q| Ok(hgvl.map().vlad().describe(&aliked.extract(&q.image)?.descriptors)?)).collect::<Res<_>>()?;

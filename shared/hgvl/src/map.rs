@@ -4,7 +4,7 @@
 
 use plumb_bundle::{Bundle, KeypointRecord, SectionKind, ViewRecord};
 use plumb_features::{FeaturesError, ModelStore, SessionOptions};
-use plumb_geometry::{Camera, CamFromWorld, Pose};
+use plumb_geometry::{CamFromWorld, Camera, Pose};
 use plumb_retrieval::{Encoding, VladModel, decode_rows};
 
 use crate::error::HgvlError;

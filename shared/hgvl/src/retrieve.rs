@@ -52,8 +52,7 @@ pub fn frustum_overlap(map: &ReferenceMap, view: usize, probes: &[Vector3<f64>])
         .iter()
         .filter(|x| {
             let xc = t.transform(x);
-            xc.z > 0.05
-                && cam.project(&xc).is_some_and(|p| p.x >= 0.0 && p.y >= 0.0 && p.x <= cam.width as f64 - 1.0 && p.y <= cam.height as f64 - 1.0)
+            xc.z > 0.05 && cam.project(&xc).is_some_and(|p| p.x >= 0.0 && p.y >= 0.0 && p.x <= cam.width as f64 - 1.0 && p.y <= cam.height as f64 - 1.0)
         })
         .count();
     seen as f32 / probes.len() as f32

@@ -137,7 +137,9 @@ impl GpuRenderer {
                 v.push(e.to_string());
             }
         }));
-        let module = |label: &str, src: String| device.create_shader_module(wgpu::ShaderModuleDescriptor { label: Some(label), source: wgpu::ShaderSource::Wgsl(src.into()) });
+        let module = |label: &str, src: String| {
+            device.create_shader_module(wgpu::ShaderModuleDescriptor { label: Some(label), source: wgpu::ShaderSource::Wgsl(src.into()) })
+        };
         let project = module("project", format!("{COMMON}\n{PROJECT}"));
         let tiles = module("tiles", format!("{COMMON}\n{TILES}"));
         let scan = module("scan", SCAN.to_string());
@@ -190,7 +192,12 @@ impl GpuRenderer {
         if bytes > self.max_buffer {
             return Err(GpuError::TooLarge { what, bytes, limit: self.max_buffer });
         }
-        Ok(self.device.create_buffer(&wgpu::BufferDescriptor { label: Some(what), size: bytes, usage: wgpu::BufferUsages::STORAGE | extra, mapped_at_creation: false }))
+        Ok(self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(what),
+            size: bytes,
+            usage: wgpu::BufferUsages::STORAGE | extra,
+            mapped_at_creation: false,
+        }))
     }
 
     fn uniform<T: Pod>(&self, v: &T) -> wgpu::Buffer {
@@ -198,7 +205,8 @@ impl GpuRenderer {
     }
 
     fn bind(&self, pipe: &wgpu::ComputePipeline, entries: &[(u32, &wgpu::Buffer)]) -> wgpu::BindGroup {
-        let entries: Vec<wgpu::BindGroupEntry> = entries.iter().map(|(b, buf)| wgpu::BindGroupEntry { binding: *b, resource: buf.as_entire_binding() }).collect();
+        let entries: Vec<wgpu::BindGroupEntry> =
+            entries.iter().map(|(b, buf)| wgpu::BindGroupEntry { binding: *b, resource: buf.as_entire_binding() }).collect();
         self.device.create_bind_group(&wgpu::BindGroupDescriptor { label: None, layout: &pipe.get_bind_group_layout(0), entries: &entries })
     }
 
@@ -306,7 +314,12 @@ impl GpuRenderer {
         let rw = wgpu::BufferUsages::empty();
         let src = wgpu::BufferUsages::COPY_SRC;
         let mut enc = self.device.create_command_encoder(&Default::default());
-        let totals = self.device.create_buffer(&wgpu::BufferDescriptor { label: Some("totals"), size: 4 * cams.len() as u64, usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false });
+        let totals = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("totals"),
+            size: 4 * cams.len() as u64,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
         let mut phase_a = Vec::with_capacity(cams.len());
         for (v, cam) in cams.iter().enumerate() {
             let uniform = self.uniform(&Self::view_uniform(cam, opts, scene));
@@ -315,7 +328,8 @@ impl GpuRenderer {
             let vals = [self.storage("depth vals", n4, rw)?, self.storage("depth vals", n4, rw)?];
             let touched = self.storage("touched", n4, rw)?;
             let touched_sorted = self.storage("offsets", n4, rw)?;
-            let bg = self.bind(&self.pipes.project, &[(0, &uniform), (1, &scene.gauss), (2, &scene.sh), (3, &splats), (4, &keys[0]), (5, &vals[0]), (6, &touched)]);
+            let bg =
+                self.bind(&self.pipes.project, &[(0, &uniform), (1, &scene.gauss), (2, &scene.sh), (3, &splats), (4, &keys[0]), (5, &vals[0]), (6, &touched)]);
             Self::dispatch(&mut enc, &self.pipes.project, &bg, self.groups(n, 256)?, 1);
             let s = self.encode_sort(&mut enc, &keys, &vals, n, 32)?;
             let [va, vb] = vals;
@@ -342,7 +356,8 @@ impl GpuRenderer {
             let ranges = self.storage("tile ranges", num_tiles as u64 * 8, wgpu::BufferUsages::COPY_DST)?;
             enc.clear_buffer(&ranges, 0, None);
             let params = self.uniform(&[n, m, num_tiles, 0]);
-            let bg = self.bind(&self.pipes.duplicate, &[(0, &a.uniform), (1, &a.depth_vals), (4, offsets), (5, &a.splats), (6, &keys[0]), (7, &vals[0]), (10, &params)]);
+            let bg = self
+                .bind(&self.pipes.duplicate, &[(0, &a.uniform), (1, &a.depth_vals), (4, offsets), (5, &a.splats), (6, &keys[0]), (7, &vals[0]), (10, &params)]);
             Self::dispatch(&mut enc, &self.pipes.duplicate, &bg, self.groups(n, 256)?, 1);
             let tile_bits = 32 - (num_tiles.max(2) - 1).leading_zeros();
             let s = if m > 0 { self.encode_sort(&mut enc, &keys, &vals, m, tile_bits)? } else { 0 };
@@ -353,7 +368,12 @@ impl GpuRenderer {
             let depth = self.storage("depth", px * 4, src)?;
             let bg = self.bind(&self.pipes.rasterize, &[(0, &a.uniform), (1, &ranges), (2, &vals[s]), (3, &a.splats), (4, &color), (5, &depth)]);
             Self::dispatch(&mut enc, &self.pipes.rasterize, &bg, tw, th);
-            let read = self.device.create_buffer(&wgpu::BufferDescriptor { label: Some("readback"), size: px * 20, usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false });
+            let read = self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("readback"),
+                size: px * 20,
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
             enc.copy_buffer_to_buffer(&color, 0, &read, 0, px * 16);
             enc.copy_buffer_to_buffer(&depth, 0, &read, px * 16, px * 4);
             staging.push(read);

@@ -14,9 +14,8 @@ pub fn random_cloud(n: usize, seed: u64, extent: f32, z: (f32, f32), scale: (f32
     for _ in 0..n {
         let q: [f32; 4] = std::array::from_fn(|_| rng.random_range(-1.0f32..1.0));
         let qn = q.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-3);
-        let sh: Vec<[f32; 3]> = (0..k)
-            .map(|j| std::array::from_fn(|_| if j == 0 { rng.random_range(-1.5f32..1.5) } else { rng.random_range(-0.3f32..0.3) }))
-            .collect();
+        let sh: Vec<[f32; 3]> =
+            (0..k).map(|j| std::array::from_fn(|_| if j == 0 { rng.random_range(-1.5f32..1.5) } else { rng.random_range(-0.3f32..0.3) })).collect();
         g.push(
             Gaussian {
                 position: [rng.random_range(-extent..extent), rng.random_range(-extent..extent), rng.random_range(z.0..z.1)],

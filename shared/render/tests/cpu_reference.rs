@@ -54,7 +54,12 @@ fn front_surface_hides_back_and_depth_is_expected() {
         for i in -20..=20 {
             for j in -20..=20 {
                 g.push(
-                    Gaussian { position: [i as f32 * 0.05 * z, j as f32 * 0.05 * z, z], rotation: [1.0, 0.0, 0.0, 0.0], log_scale: [(0.05 * z).ln(), (0.05 * z).ln(), (0.001f32).ln()], opacity_logit: logit(0.99) },
+                    Gaussian {
+                        position: [i as f32 * 0.05 * z, j as f32 * 0.05 * z, z],
+                        rotation: [1.0, 0.0, 0.0, 0.0],
+                        log_scale: [(0.05 * z).ln(), (0.05 * z).ln(), (0.001f32).ln()],
+                        opacity_logit: logit(0.99),
+                    },
                     &[rgb_to_dc(rgb)],
                 );
             }

@@ -88,14 +88,24 @@ fn gpu_matches_cpu_at_the_near_plane() {
     for i in -15..=15 {
         for j in -15..=15 {
             g.push(
-                Gaussian { position: [i as f32 * 0.2, j as f32 * 0.2, 4.0], rotation: [1.0, 0.0, 0.0, 0.0], log_scale: [(0.15f32).ln(), (0.15f32).ln(), (0.01f32).ln()], opacity_logit: logit(0.9) },
+                Gaussian {
+                    position: [i as f32 * 0.2, j as f32 * 0.2, 4.0],
+                    rotation: [1.0, 0.0, 0.0, 0.0],
+                    log_scale: [(0.15f32).ln(), (0.15f32).ln(), (0.01f32).ln()],
+                    opacity_logit: logit(0.9),
+                },
                 &[rgb_to_dc([0.2 + 0.02 * (i + 15) as f32, 0.5, 0.8 - 0.02 * (j + 15) as f32])],
             );
         }
     }
     for (k, z) in [0.06f32, 0.08, 0.12, 0.3, -0.05, -1.0].iter().enumerate() {
         g.push(
-            Gaussian { position: [0.02 * k as f32 - 0.05, 0.01, *z], rotation: [0.9, 0.1, 0.3, 0.2], log_scale: [(0.1f32).ln(), (0.02f32).ln(), (0.2f32).ln()], opacity_logit: logit(0.3) },
+            Gaussian {
+                position: [0.02 * k as f32 - 0.05, 0.01, *z],
+                rotation: [0.9, 0.1, 0.3, 0.2],
+                log_scale: [(0.1f32).ln(), (0.02f32).ln(), (0.2f32).ln()],
+                opacity_logit: logit(0.3),
+            },
             &[rgb_to_dc([0.9, 0.1 * k as f32, 0.3])],
         );
     }

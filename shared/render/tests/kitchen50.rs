@@ -6,8 +6,7 @@ use std::path::PathBuf;
 
 use plumb_dataset::{Dataset, scale_pinhole};
 use plumb_gaussians::{
-    Gaussians, InitOptions, NovelViewOptions, RgbdFrame, decode_compact, encode_compact, filter_samples, init_from_rgbd,
-    sample_novel_poses,
+    Gaussians, InitOptions, NovelViewOptions, RgbdFrame, decode_compact, encode_compact, filter_samples, init_from_rgbd, sample_novel_poses,
 };
 use plumb_render::synthetic::random_cloud;
 use plumb_render::{RenderCamera, RenderOptions, psnr, render_cpu, view_check};
@@ -101,10 +100,7 @@ fn init_render_compact_and_novel_views_on_kitchen50() {
         let back = decode_compact(&encode_compact(&cloud, d)).unwrap().with_sh_degree(3).unwrap();
         cloud_psnr.push((d, psnr(&render_cpu(&cloud, &cloud_cam, &opts), &render_cpu(&back, &cloud_cam, &opts))));
     }
-    eprintln!(
-        "compact: kitchen map {} B/Gaussian, PSNR {p_real:.1} dB vs f32; degree-3 cloud (SH kept, PSNR): {cloud_psnr:?}",
-        c.byte_len() / g.len()
-    );
+    eprintln!("compact: kitchen map {} B/Gaussian, PSNR {p_real:.1} dB vs f32; degree-3 cloud (SH kept, PSNR): {cloud_psnr:?}", c.byte_len() / g.len());
     assert!(p_real >= 40.0, "compact encoding costs too much: {p_real} dB");
     assert!(cloud_psnr[0].1 >= 40.0, "compact degree-3 encoding: {} dB", cloud_psnr[0].1);
 

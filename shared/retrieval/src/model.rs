@@ -40,15 +40,8 @@ impl VladModel {
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut out = Vec::with_capacity(HEADER + 4 * (self.vocabulary.centroids.len() + self.pca.mean.len() + self.pca.projection.len()));
         out.extend_from_slice(&MAGIC);
-        for v in [
-            VERSION,
-            self.vocabulary.dim as u32,
-            self.vocabulary.len() as u32,
-            self.pca.output_dim as u32,
-            self.pca.rank as u32,
-            self.whitened as u32,
-            0,
-        ] {
+        for v in [VERSION, self.vocabulary.dim as u32, self.vocabulary.len() as u32, self.pca.output_dim as u32, self.pca.rank as u32, self.whitened as u32, 0]
+        {
             out.extend_from_slice(&v.to_le_bytes());
         }
         for a in [&self.vocabulary.centroids, &self.pca.mean, &self.pca.projection] {
@@ -74,10 +67,7 @@ impl VladModel {
             return Err(bad(format!("bad sizes (local_dim {dim}, clusters {k}, output_dim {out_dim}, rank {rank})")));
         }
         let in_dim = dim.checked_mul(k).ok_or_else(|| bad("sizes overflow".into()))?;
-        let floats = in_dim
-            .checked_mul(out_dim)
-            .and_then(|p| p.checked_add(2 * in_dim))
-            .ok_or_else(|| bad("sizes overflow".into()))?;
+        let floats = in_dim.checked_mul(out_dim).and_then(|p| p.checked_add(2 * in_dim)).ok_or_else(|| bad("sizes overflow".into()))?;
         if Some(bytes.len()) != floats.checked_mul(4).and_then(|b| b.checked_add(HEADER)) {
             return Err(bad(format!("{} bytes, sizes need {} floats after the header", bytes.len(), floats)));
         }
@@ -87,14 +77,7 @@ impl VladModel {
         let (mean, projection) = rest.split_at(in_dim);
         Ok(Self {
             vocabulary: Vocabulary { dim, centroids: centroids.to_vec() },
-            pca: Pca {
-                input_dim: in_dim,
-                output_dim: out_dim,
-                rank,
-                mean: mean.to_vec(),
-                projection: projection.to_vec(),
-                eigenvalues: Vec::new(),
-            },
+            pca: Pca { input_dim: in_dim, output_dim: out_dim, rank, mean: mean.to_vec(), projection: projection.to_vec(), eigenvalues: Vec::new() },
             whitened: flags & 1 == 1,
         })
     }

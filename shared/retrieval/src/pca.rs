@@ -114,9 +114,7 @@ mod tests {
     fn finds_the_dominant_directions_and_whitens() {
         // 3-d data spread mostly along x, less along y, not at all along z.
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
-        let data: Vec<f32> = (0..200)
-            .flat_map(|_| [10.0 * (rng.random::<f32>() - 0.5), 1.0 * (rng.random::<f32>() - 0.5), 3.0])
-            .collect();
+        let data: Vec<f32> = (0..200).flat_map(|_| [10.0 * (rng.random::<f32>() - 0.5), 1.0 * (rng.random::<f32>() - 0.5), 3.0]).collect();
         let p = Pca::fit(&data, 3, &PcaOptions { dimension: 4, whiten: true, regularisation: 0.0, max_samples: 1000 }).unwrap();
         assert_eq!(p.rank, 2, "z is constant, so the rank is 2");
         assert!(p.eigenvalues[0] > 50.0 * p.eigenvalues[1]);
@@ -124,10 +122,13 @@ mod tests {
         assert!(first[0].abs() > 100.0 * first[1].abs().max(first[2].abs()), "first component along x: {first:?}");
         assert_eq!(&p.projection[6..], &[0.0; 6], "components beyond the rank are zero");
         // Whitened: projected training data has unit variance per kept component.
-        let ys: Vec<Vec<f32>> = data.chunks_exact(3).map(|x| {
-            let c: Vec<f32> = x.iter().zip(&p.mean).map(|(a, m)| a - m).collect();
-            p.projection.chunks_exact(3).map(|r| dot(r, &c)).collect()
-        }).collect();
+        let ys: Vec<Vec<f32>> = data
+            .chunks_exact(3)
+            .map(|x| {
+                let c: Vec<f32> = x.iter().zip(&p.mean).map(|(a, m)| a - m).collect();
+                p.projection.chunks_exact(3).map(|r| dot(r, &c)).collect()
+            })
+            .collect();
         for c in 0..2 {
             let var = ys.iter().map(|y| y[c] * y[c]).sum::<f32>() / ys.len() as f32;
             assert!((var - 1.0).abs() < 1e-2, "component {c} variance {var}");

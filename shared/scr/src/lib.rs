@@ -127,11 +127,22 @@ impl Scr {
         } else {
             return Err(ScrError::Graph {
                 graph: "head",
-                what: format!("takes {} channels; the encoder gives {} (s8) or {} (s8 + s32)", head.dim(), encoder.feature_dim(false), encoder.feature_dim(true)),
+                what: format!(
+                    "takes {} channels; the encoder gives {} (s8) or {} (s8 + s32)",
+                    head.dim(),
+                    encoder.feature_dim(false),
+                    encoder.feature_dim(true)
+                ),
             });
         };
         let cells = geom.image_cells();
-        let centres = cells.iter().map(|&i| { let (x, y) = geom.cell_centre(i / cols, i % cols); Vector2::new(x, y) }).collect();
+        let centres = cells
+            .iter()
+            .map(|&i| {
+                let (x, y) = geom.cell_centre(i / cols, i % cols);
+                Vector2::new(x, y)
+            })
+            .collect();
         let ransac = ScrRansac::new(opts.ransac, cells.len())?;
         Ok(Self { geom, norm, encoder, head, with_s32, ransac, points: Vec::with_capacity(cells.len()), cells, centres })
     }

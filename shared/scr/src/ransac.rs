@@ -79,7 +79,9 @@ impl RansacOptions {
         if ok {
             Ok(())
         } else {
-            Err(ScrError::BadOptions(format!("ransac options out of range: {self:?} (hypotheses >= 1, max_draws >= hypotheses, threshold and beta > 0, min_inliers >= 4, min_inlier_ratio in [0, 1])")))
+            Err(ScrError::BadOptions(format!(
+                "ransac options out of range: {self:?} (hypotheses >= 1, max_draws >= hypotheses, threshold and beta > 0, min_inliers >= 4, min_inlier_ratio in [0, 1])"
+            )))
         }
     }
 }
@@ -213,7 +215,11 @@ impl ScrRansac {
             return Ok(result);
         };
         result.soft_inliers = soft;
-        let lm = LmOptions { loss: RobustLoss { kind: LossKind::Huber, scale_px: 0.5 * o.inlier_threshold_px }, max_iterations: o.refine_iterations, ..Default::default() };
+        let lm = LmOptions {
+            loss: RobustLoss { kind: LossKind::Huber, scale_px: 0.5 * o.inlier_threshold_px },
+            max_iterations: o.refine_iterations,
+            ..Default::default()
+        };
         select(&data, &pose, tau2, &mut self.indices);
         for _ in 0..o.refine_rounds {
             if self.indices.len() < 4 {

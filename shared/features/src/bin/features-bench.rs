@@ -12,10 +12,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use plumb_features::{
-    Aliked, AlikedBackbone, AlikedOptions, LightGlue, LightGlueOptions, MatchInput, NnOptions, RgbImage, SessionOptions,
-    match_nn,
-};
+use plumb_features::{Aliked, AlikedBackbone, AlikedOptions, LightGlue, LightGlueOptions, MatchInput, NnOptions, RgbImage, SessionOptions, match_nn};
 use serde_json::json;
 
 type Res<T> = Result<T, Box<dyn std::error::Error>>;
@@ -31,14 +28,7 @@ struct Args {
 
 fn parse() -> Res<Args> {
     let kit = PathBuf::from("../shared/data/kitchen50");
-    let mut a = Args {
-        image: kit.join("frame-000150.color.png"),
-        image2: kit.join("frame-000160.color.png"),
-        threads: 2,
-        iters: 10,
-        out: None,
-        spin: false,
-    };
+    let mut a = Args { image: kit.join("frame-000150.color.png"), image2: kit.join("frame-000160.color.png"), threads: 2, iters: 10, out: None, spin: false };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
         let mut val = || it.next().ok_or_else(|| format!("{flag} needs a value"));
@@ -108,9 +98,7 @@ fn main() -> Res<()> {
     // The Rust part between the graphs: keypoint detection on a 480x270 score map.
     let small = img.resized(480, 270)?;
     let maps = aliked.dense_maps(&small)?;
-    let (dkd_stats, n_dkd) = time(args.iters, || {
-        Ok(plumb_features::dkd::detect(&maps.score_map, 480, 270, &aliked.options().detection).scores.len())
-    })?;
+    let (dkd_stats, n_dkd) = time(args.iters, || Ok(plumb_features::dkd::detect(&maps.score_map, 480, 270, &aliked.options().detection).scores.len()))?;
     eprintln!("dkd 480x270: {n_dkd} keypoints, p50 {:.2} ms", dkd_stats["p50_ms"].as_f64().unwrap_or(0.0));
 
     let mut backbone = AlikedBackbone::new("aliked-n16", session)?;
@@ -125,8 +113,7 @@ fn main() -> Res<()> {
         for (mode, opts) in [("adaptive", LightGlueOptions::default()), ("all_layers", LightGlueOptions::non_adaptive())] {
             let mut lg = LightGlue::new(LightGlueOptions { session, ..opts })?;
             let (stats, m) = time(args.iters, || Ok(lg.match_pair(&MatchInput::from(&fa), &MatchInput::from(&fb))?))?;
-            eprintln!("lightglue {n}x{n} {mode}: {} matches, {} layers, p50 {:.1} ms", m.matches.len(), m.layers_run,
-                stats["p50_ms"].as_f64().unwrap_or(0.0));
+            eprintln!("lightglue {n}x{n} {mode}: {} matches, {} layers, p50 {:.1} ms", m.matches.len(), m.layers_run, stats["p50_ms"].as_f64().unwrap_or(0.0));
             lg_rows.push(json!({"keypoints": [fa.len(), fb.len()], "mode": mode, "matches": m.matches.len(),
                 "layers_run": m.layers_run, "time": stats}));
         }

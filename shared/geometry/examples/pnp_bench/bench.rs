@@ -40,14 +40,7 @@ pub struct Setting {
 impl Setting {
     pub fn camera_model(&self) -> Camera {
         let (w, h) = (self.width as f64, self.height as f64);
-        Camera::pinhole(
-            self.width,
-            self.height,
-            self.fx,
-            self.fx,
-            (w - 1.0) / 2.0,
-            (h - 1.0) / 2.0,
-        )
+        Camera::pinhole(self.width, self.height, self.fx, self.fx, (w - 1.0) / 2.0, (h - 1.0) / 2.0)
     }
 }
 
@@ -85,15 +78,7 @@ pub fn full_grid() -> Vec<Setting> {
         for &points in &[50usize, 200, 1000, 2000] {
             for &outlier_ratio in &[0.0, 0.25, 0.5, 0.75, 0.9] {
                 for &noise_px in &[0.5, 2.0] {
-                    out.push(Setting {
-                        camera: name.into(),
-                        width: w,
-                        height: h,
-                        fx: f(w as f64),
-                        points,
-                        outlier_ratio,
-                        noise_px,
-                    });
+                    out.push(Setting { camera: name.into(), width: w, height: h, fx: f(w as f64), points, outlier_ratio, noise_px });
                 }
             }
         }
@@ -115,29 +100,15 @@ pub fn generate(settings: &[Setting], per_setting: usize, seed: u64) -> Vec<Prob
     for (k, s) in settings.iter().enumerate() {
         let cam = s.camera_model();
         for _ in 0..per_setting {
-            let q = Quaternion::new(
-                gauss(&mut rng),
-                gauss(&mut rng),
-                gauss(&mut rng),
-                gauss(&mut rng),
-            );
+            let q = Quaternion::new(gauss(&mut rng), gauss(&mut rng), gauss(&mut rng), gauss(&mut rng));
             let gt = Isometry3::from_parts(
-                Translation3::new(
-                    rng.random_range(-5.0..5.0),
-                    rng.random_range(-5.0..5.0),
-                    rng.random_range(-5.0..5.0),
-                ),
+                Translation3::new(rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0)),
                 UnitQuaternion::from_quaternion(q),
             );
             let n_out = (s.outlier_ratio * s.points as f64).round() as usize;
             let mut px = Vec::with_capacity(s.points);
             let mut xw = Vec::with_capacity(s.points);
-            let rand_px = |rng: &mut ChaCha8Rng| {
-                Vector2::new(
-                    rng.random_range(0.0..(s.width - 1) as f64),
-                    rng.random_range(0.0..(s.height - 1) as f64),
-                )
-            };
+            let rand_px = |rng: &mut ChaCha8Rng| Vector2::new(rng.random_range(0.0..(s.width - 1) as f64), rng.random_range(0.0..(s.height - 1) as f64));
             for i in 0..s.points {
                 let u = rand_px(&mut rng);
                 let xc = cam.unproject(&u).expect("pinhole") * rng.random_range(1.0..10.0);
@@ -154,23 +125,13 @@ pub fn generate(settings: &[Setting], per_setting: usize, seed: u64) -> Vec<Prob
                 px.swap(i, j);
                 xw.swap(i, j);
             }
-            out.push(Problem {
-                setting: k,
-                gt,
-                px,
-                xw,
-            });
+            out.push(Problem { setting: k, gt, px, xw });
         }
     }
     out
 }
 
-pub fn write_problems(
-    dir: &Path,
-    settings: &[Setting],
-    problems: &[Problem],
-    threshold_px: f64,
-) -> std::io::Result<()> {
+pub fn write_problems(dir: &Path, settings: &[Setting], problems: &[Problem], threshold_px: f64) -> std::io::Result<()> {
     fs::create_dir_all(dir)?;
     let mut bin = std::io::BufWriter::new(fs::File::create(dir.join("problems.bin"))?);
     let mut entries = Vec::new();
@@ -181,57 +142,26 @@ pub fn write_problems(
                 bin.write_all(&v.to_le_bytes())?;
             }
         }
-        entries.push(ProblemEntry {
-            setting: p.setting,
-            n: p.px.len(),
-            offset,
-            gt_pose_wc_tum: pose_to_tum(&p.gt),
-        });
+        entries.push(ProblemEntry { setting: p.setting, n: p.px.len(), offset, gt_pose_wc_tum: pose_to_tum(&p.gt) });
         offset += 5 * p.px.len();
     }
     bin.flush()?;
-    let set = ProblemSet {
-        threshold_px,
-        success_rot_deg: SUCCESS_ROT_DEG,
-        success_trans_m: SUCCESS_TRANS_M,
-        settings: settings.to_vec(),
-        problems: entries,
-    };
-    fs::write(
-        dir.join("problems.json"),
-        serde_json::to_string_pretty(&set)?,
-    )
+    let set = ProblemSet { threshold_px, success_rot_deg: SUCCESS_ROT_DEG, success_trans_m: SUCCESS_TRANS_M, settings: settings.to_vec(), problems: entries };
+    fs::write(dir.join("problems.json"), serde_json::to_string_pretty(&set)?)
 }
 
 /// Reads the problem files back (the solver runs on what was written, like the Python side).
 pub fn read_problems(dir: &Path) -> std::io::Result<(ProblemSet, Vec<Problem>)> {
     let set: ProblemSet = serde_json::from_str(&fs::read_to_string(dir.join("problems.json"))?)?;
     let raw = fs::read(dir.join("problems.bin"))?;
-    let vals: Vec<f64> = raw
-        .chunks_exact(8)
-        .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
-        .collect();
+    let vals: Vec<f64> = raw.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes"))).collect();
     let mut problems = Vec::new();
     for e in &set.problems {
-        let rows = vals.get(e.offset..e.offset + 5 * e.n).ok_or_else(|| {
-            std::io::Error::other("problems.bin is shorter than problems.json says")
-        })?;
-        let px = rows
-            .chunks_exact(5)
-            .map(|r| Vector2::new(r[0], r[1]))
-            .collect();
-        let xw = rows
-            .chunks_exact(5)
-            .map(|r| Vector3::new(r[2], r[3], r[4]))
-            .collect();
-        let gt = pose_from_tum(&e.gt_pose_wc_tum)
-            .ok_or_else(|| std::io::Error::other("bad ground-truth pose"))?;
-        problems.push(Problem {
-            setting: e.setting,
-            gt,
-            px,
-            xw,
-        });
+        let rows = vals.get(e.offset..e.offset + 5 * e.n).ok_or_else(|| std::io::Error::other("problems.bin is shorter than problems.json says"))?;
+        let px = rows.chunks_exact(5).map(|r| Vector2::new(r[0], r[1])).collect();
+        let xw = rows.chunks_exact(5).map(|r| Vector3::new(r[2], r[3], r[4])).collect();
+        let gt = pose_from_tum(&e.gt_pose_wc_tum).ok_or_else(|| std::io::Error::other("bad ground-truth pose"))?;
+        problems.push(Problem { setting: e.setting, gt, px, xw });
     }
     Ok((set, problems))
 }
@@ -274,22 +204,11 @@ fn quantile(v: &[f64], q: f64) -> f64 {
 
 /// Solves every problem `repeats` times with one reused solver; the time of a problem is its
 /// fastest repeat.
-pub fn solve_all(
-    set: &ProblemSet,
-    problems: &[Problem],
-    opts: &AbsolutePoseOptions,
-    repeats: usize,
-) -> BenchReport {
+pub fn solve_all(set: &ProblemSet, problems: &[Problem], opts: &AbsolutePoseOptions, repeats: usize) -> BenchReport {
     let max_n = problems.iter().map(|p| p.px.len()).max().unwrap_or(0);
     let mut solver = AbsolutePoseSolver::with_capacity(max_n);
-    type Columns = (
-        Vec<Option<f64>>,
-        Vec<Option<f64>>,
-        Vec<f64>,
-        Vec<Option<[f64; 7]>>,
-    );
-    let mut per_setting: Vec<Columns> =
-        vec![(Vec::new(), Vec::new(), Vec::new(), Vec::new()); set.settings.len()];
+    type Columns = (Vec<Option<f64>>, Vec<Option<f64>>, Vec<f64>, Vec<Option<[f64; 7]>>);
+    let mut per_setting: Vec<Columns> = vec![(Vec::new(), Vec::new(), Vec::new(), Vec::new()); set.settings.len()];
     for p in problems {
         let cam = set.settings[p.setting].camera_model();
         let mut best_ms = f64::INFINITY;
@@ -312,22 +231,13 @@ pub fn solve_all(
         .iter()
         .zip(per_setting)
         .map(|(s, (rot, trans, time, poses))| {
-            let ok = rot
-                .iter()
-                .zip(&trans)
-                .filter(|(r, t)| {
-                    r.is_some_and(|r| r <= SUCCESS_ROT_DEG)
-                        && t.is_some_and(|t| t <= SUCCESS_TRANS_M)
-                })
-                .count();
+            let ok = rot.iter().zip(&trans).filter(|(r, t)| r.is_some_and(|r| r <= SUCCESS_ROT_DEG) && t.is_some_and(|t| t <= SUCCESS_TRANS_M)).count();
             SettingResult {
                 setting: s.clone(),
                 problems: rot.len(),
                 success_rate: ok as f64 / rot.len().max(1) as f64,
                 median_rot_deg: plumb_geometry::metrics::median_with_failures(rot.iter().copied()),
-                median_trans_m: plumb_geometry::metrics::median_with_failures(
-                    trans.iter().copied(),
-                ),
+                median_trans_m: plumb_geometry::metrics::median_with_failures(trans.iter().copied()),
                 median_time_ms: quantile(&time, 0.5),
                 p90_time_ms: quantile(&time, 0.9),
                 rot_deg: rot,
@@ -337,10 +247,5 @@ pub fn solve_all(
             }
         })
         .collect();
-    BenchReport {
-        method: "plumb".into(),
-        threshold_px: set.threshold_px,
-        repeats,
-        settings,
-    }
+    BenchReport { method: "plumb".into(), threshold_px: set.threshold_px, repeats, settings }
 }

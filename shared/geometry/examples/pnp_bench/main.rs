@@ -29,14 +29,10 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
         .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache/plumb")))
         .ok_or("neither PLUMB_CACHE nor HOME is set")?;
     let mut out = cache.join("pnp_bench");
-    let (mut per_setting, mut repeats, mut seed, mut threshold, mut smoke) =
-        (20usize, 3usize, 2026u64, 5.0f64, false);
+    let (mut per_setting, mut repeats, mut seed, mut threshold, mut smoke) = (20usize, 3usize, 2026u64, 5.0f64, false);
     // Library defaults, except the shared threshold and PoseLib's acceptance rule (a pose with
     // more than 3 inliers counts), so success rates compare like with like.
-    let mut opts = AbsolutePoseOptions {
-        min_inliers: 4,
-        ..Default::default()
-    };
+    let mut opts = AbsolutePoseOptions { min_inliers: 4, ..Default::default() };
     let mut outlier_filter: Option<Vec<f64>> = None;
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
@@ -50,17 +46,10 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
             "--smoke" => smoke = true,
             "--options" => opts = serde_json::from_str(&val()?)?,
             "--outliers" => {
-                outlier_filter = Some(
-                    val()?
-                        .split(',')
-                        .map(str::parse)
-                        .collect::<Result<Vec<f64>, _>>()?,
-                );
+                outlier_filter = Some(val()?.split(',').map(str::parse).collect::<Result<Vec<f64>, _>>()?);
             }
             other => {
-                return Err(
-                    format!("unknown argument {other} (see the file header for usage)").into(),
-                );
+                return Err(format!("unknown argument {other} (see the file header for usage)").into());
             }
         }
     }
@@ -77,14 +66,8 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
     let (set, problems) = bench::read_problems(&out)?;
     opts.max_reproj_px = threshold;
     let report = bench::solve_all(&set, &problems, &opts, repeats);
-    std::fs::write(
-        out.join("plumb.json"),
-        serde_json::to_string_pretty(&report)?,
-    )?;
-    println!(
-        "{:>9} {:>5} {:>5} {:>5} | {:>7} {:>9} {:>9} {:>9}",
-        "camera", "n", "out", "noise", "success", "rot_deg", "trans_m", "ms"
-    );
+    std::fs::write(out.join("plumb.json"), serde_json::to_string_pretty(&report)?)?;
+    println!("{:>9} {:>5} {:>5} {:>5} | {:>7} {:>9} {:>9} {:>9}", "camera", "n", "out", "noise", "success", "rot_deg", "trans_m", "ms");
     for r in &report.settings {
         let s = &r.setting;
         let f = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));

@@ -35,14 +35,7 @@ impl Pinhole {
     #[inline]
     pub fn project_jacobian(&self, p_cam: &Vector3<f64>) -> Matrix2x3<f64> {
         let iz = 1.0 / p_cam.z;
-        Matrix2x3::new(
-            self.fx * iz,
-            0.0,
-            -self.fx * p_cam.x * iz * iz,
-            0.0,
-            self.fy * iz,
-            -self.fy * p_cam.y * iz * iz,
-        )
+        Matrix2x3::new(self.fx * iz, 0.0, -self.fx * p_cam.x * iz * iz, 0.0, self.fy * iz, -self.fy * p_cam.y * iz * iz)
     }
 
     /// Pixel -> ray with z = 1 in the camera frame.
@@ -54,11 +47,7 @@ impl Pinhole {
 
     /// True when all four values are finite and both focal lengths are positive.
     pub fn is_valid(&self) -> bool {
-        [self.fx, self.fy, self.cx, self.cy]
-            .iter()
-            .all(|v| v.is_finite())
-            && self.fx > 0.0
-            && self.fy > 0.0
+        [self.fx, self.fy, self.cx, self.cy].iter().all(|v| v.is_finite()) && self.fx > 0.0 && self.fy > 0.0
     }
 }
 
@@ -67,31 +56,19 @@ mod tests {
     use super::*;
 
     fn k() -> Pinhole {
-        Pinhole {
-            fx: 400.0,
-            fy: 390.0,
-            cx: 239.5,
-            cy: 134.5,
-        }
+        Pinhole { fx: 400.0, fy: 390.0, cx: 239.5, cy: 134.5 }
     }
 
     #[test]
     fn project_unproject_round_trip() {
         let k = k();
-        for p in [
-            Vector3::new(0.3, -0.2, 2.0),
-            Vector3::new(-1.0, 0.5, 0.7),
-            Vector3::new(0.0, 0.0, 9.0),
-        ] {
+        for p in [Vector3::new(0.3, -0.2, 2.0), Vector3::new(-1.0, 0.5, 0.7), Vector3::new(0.0, 0.0, 9.0)] {
             let px = k.project(&p).unwrap();
             let ray = k.unproject(&px);
             assert!((ray * p.z - p).norm() < 1e-12);
         }
         // The principal point is the optical axis.
-        assert_eq!(
-            k.project(&Vector3::new(0.0, 0.0, 3.0)).unwrap(),
-            Vector2::new(239.5, 134.5)
-        );
+        assert_eq!(k.project(&Vector3::new(0.0, 0.0, 3.0)).unwrap(), Vector2::new(239.5, 134.5));
     }
 
     #[test]
@@ -111,11 +88,7 @@ mod tests {
             let mut dp = Vector3::zeros();
             dp[c] = h;
             let fd = (k.project(&(p + dp)).unwrap() - k.project(&(p - dp)).unwrap()) / (2.0 * h);
-            assert!(
-                (fd - j.column(c)).norm() < 1e-5,
-                "column {c}: {fd} vs {}",
-                j.column(c)
-            );
+            assert!((fd - j.column(c)).norm() < 1e-5, "column {c}: {fd} vs {}", j.column(c));
         }
     }
 }

@@ -24,10 +24,7 @@ impl OpenCvDistortion {
         let (x, y) = (xn.x, xn.y);
         let r2 = x * x + y * y;
         let radial = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3));
-        Vector2::new(
-            x * radial + 2.0 * self.p1 * x * y + self.p2 * (r2 + 2.0 * x * x),
-            y * radial + self.p1 * (r2 + 2.0 * y * y) + 2.0 * self.p2 * x * y,
-        )
+        Vector2::new(x * radial + 2.0 * self.p1 * x * y + self.p2 * (r2 + 2.0 * x * x), y * radial + self.p1 * (r2 + 2.0 * y * y) + 2.0 * self.p2 * x * y)
     }
 
     /// Jacobian d distort / d xn.
@@ -39,12 +36,7 @@ impl OpenCvDistortion {
         // d radial / d(r²), times 2 for d/dx = 2x d/d(r²).
         let dr = 2.0 * (self.k1 + r2 * (2.0 * self.k2 + 3.0 * r2 * self.k3));
         let off = dr * x * y + 2.0 * self.p1 * x + 2.0 * self.p2 * y;
-        Matrix2::new(
-            radial + dr * x * x + 2.0 * self.p1 * y + 6.0 * self.p2 * x,
-            off,
-            off,
-            radial + dr * y * y + 6.0 * self.p1 * y + 2.0 * self.p2 * x,
-        )
+        Matrix2::new(radial + dr * x * x + 2.0 * self.p1 * y + 6.0 * self.p2 * x, off, off, radial + dr * y * y + 6.0 * self.p1 * y + 2.0 * self.p2 * x)
     }
 
     /// Distorted normalised point -> undistorted normalised point; `None` when the iteration
@@ -75,17 +67,13 @@ impl OpenCvDistortion {
         // require a Jacobian with positive determinant and trace (locally orientation- and
         // direction-preserving).
         let j = self.distort_jacobian(&x);
-        let ok = (self.distort(&x) - xd).norm() < UNDISTORT_TOLERANCE * 10.0
-            && j.determinant() > 0.0
-            && j.trace() > 0.0;
+        let ok = (self.distort(&x) - xd).norm() < UNDISTORT_TOLERANCE * 10.0 && j.determinant() > 0.0 && j.trace() > 0.0;
         ok.then_some(x)
     }
 
     /// True when all coefficients are finite.
     pub fn is_valid(&self) -> bool {
-        [self.k1, self.k2, self.p1, self.p2, self.k3]
-            .iter()
-            .all(|v| v.is_finite())
+        [self.k1, self.k2, self.p1, self.p2, self.k3].iter().all(|v| v.is_finite())
     }
 }
 
@@ -95,13 +83,7 @@ mod tests {
 
     // A typical wide-ish webcam calibration (values of the size OpenCV reports).
     fn d() -> OpenCvDistortion {
-        OpenCvDistortion {
-            k1: -0.28,
-            k2: 0.09,
-            p1: 1.2e-3,
-            p2: -8e-4,
-            k3: -0.012,
-        }
+        OpenCvDistortion { k1: -0.28, k2: 0.09, p1: 1.2e-3, p2: -8e-4, k3: -0.012 }
     }
 
     #[test]
@@ -135,10 +117,7 @@ mod tests {
     fn beyond_the_fold_is_reported_not_invented() {
         // Strong barrel distortion folds back at r ~ 1.29; distorted radii past the
         // maximum (~0.86) have no preimage.
-        let d = OpenCvDistortion {
-            k1: -0.2,
-            ..Default::default()
-        };
+        let d = OpenCvDistortion { k1: -0.2, ..Default::default() };
         assert!(d.undistort(&Vector2::new(1.5, 0.0)).is_none());
         assert!(d.undistort(&Vector2::new(f64::NAN, 0.0)).is_none());
     }

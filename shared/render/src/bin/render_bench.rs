@@ -95,7 +95,8 @@ fn main() {
         (None, None)
     };
     let loadavg = std::fs::read_to_string("/proc/loadavg").ok().map(|s| s.trim().to_string());
-    let mut report = Report { threads: rayon::current_num_threads(), loadavg, adapter: gpu.as_ref().map(GpuRenderer::adapter_name), gpu_error, results: Vec::new() };
+    let mut report =
+        Report { threads: rayon::current_num_threads(), loadavg, adapter: gpu.as_ref().map(GpuRenderer::adapter_name), gpu_error, results: Vec::new() };
 
     for &n in &counts {
         let g = random_cloud(n, 42, 2.0, (2.0, 8.0), (0.004, 0.03), 3);
@@ -103,13 +104,25 @@ fn main() {
         for &(w, h) in &sizes {
             let f = w as f64 / (2.0 * 30f64.to_radians().tan());
             let k = Pinhole { fx: f, fy: f, cx: (w as f64 - 1.0) / 2.0, cy: (h as f64 - 1.0) / 2.0 };
-            let pose = |i: usize| Isometry3::from_parts(Translation3::new(0.05 * i as f64, 0.0, 0.0), UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 0.02 * i as f64));
+            let pose = |i: usize| {
+                Isometry3::from_parts(Translation3::new(0.05 * i as f64, 0.0, 0.0), UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 0.02 * i as f64))
+            };
             let cams: Vec<RenderCamera> = (0..batch).map(|i| RenderCamera::new(w, h, &k, &pose(i)).unwrap()).collect();
             let mut push = |backend: &str, views: usize, (med, min, cpu): (f64, f64, Option<f64>)| {
                 let v = views as f64;
                 let cpu = cpu.map(|c| c / v);
                 eprintln!("{backend:>10} {n:>8} Gaussians {w}x{h}: {:.1} ms/view (min {:.1}, CPU {:.0} ms)", med / v, min / v, cpu.unwrap_or(f64::NAN));
-                report.results.push(Entry { backend: backend.into(), gaussians: n, width: w, height: h, views, ms_per_view_median: med / v, ms_per_view_min: min / v, cpu_ms_per_view: cpu, repeats });
+                report.results.push(Entry {
+                    backend: backend.into(),
+                    gaussians: n,
+                    width: w,
+                    height: h,
+                    views,
+                    ms_per_view_median: med / v,
+                    ms_per_view_min: min / v,
+                    cpu_ms_per_view: cpu,
+                    repeats,
+                });
             };
             if run_cpu {
                 push("cpu", 1, time_ms(repeats, || drop(render_cpu(&g, &cams[0], &opts))));

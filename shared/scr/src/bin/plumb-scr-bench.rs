@@ -150,7 +150,10 @@ fn run(args: Args) -> anyhow::Result<()> {
         timed_frames: total.len(),
         distinct_frames: frames.len(),
         setup_ms,
-        ms: [("resample", resample), ("encoder", encoder), ("head", head), ("ransac", ransac), ("total", total)].into_iter().map(|(k, v)| (k, percentiles(v))).collect(),
+        ms: [("resample", resample), ("encoder", encoder), ("head", head), ("ransac", ransac), ("total", total)]
+            .into_iter()
+            .map(|(k, v)| (k, percentiles(v)))
+            .collect(),
         accuracy: has_gt.then(|| accuracy_report(&errors)),
         localised,
         mean_inliers: inliers as f64 / frames.len() as f64,
