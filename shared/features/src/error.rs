@@ -27,6 +27,20 @@ pub enum FeaturesError {
     /// An image file could not be read or decoded.
     #[error("cannot read image {path}: {reason}")]
     Image { path: PathBuf, reason: String },
+    /// A setting is out of range.
+    #[error("bad option: {0}")]
+    BadOption(#[from] OptionError),
+}
+
+/// A setting whose value is outside what it can mean: the dotted key (relative to the struct
+/// whose `validate()` refused it), the value and the range. The same shape as
+/// `plumb_geometry::OptionError` (this crate depends on no other plumb crate).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{key} = {value} is out of range: {allowed}")]
+pub struct OptionError {
+    pub key: String,
+    pub value: String,
+    pub allowed: String,
 }
 
 pub type Result<T> = std::result::Result<T, FeaturesError>;

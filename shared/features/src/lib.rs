@@ -20,7 +20,7 @@ pub mod store;
 pub mod traits;
 
 pub use aliked::{Aliked, AlikedBackbone, AlikedOptions, DenseMaps, Features};
-pub use error::{FeaturesError, Result};
+pub use error::{FeaturesError, OptionError, Result};
 pub use image::RgbImage;
 pub use lightglue::{LightGlue, LightGlueOptions, MatchInput, Matches};
 pub use nn::{NnOptions, match_nn};

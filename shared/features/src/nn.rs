@@ -1,11 +1,11 @@
 //! Mutual nearest-neighbour matching with Lowe's ratio test: the fast fallback matcher.
 
-use crate::error::{FeaturesError, Result};
+use crate::error::{FeaturesError, OptionError, Result};
 use crate::lightglue::Matches;
 
 /// Nearest-neighbour matcher settings.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct NnOptions {
     /// Keep a match only if its descriptor distance is below `ratio` times the second
     /// nearest's (1.0 disables the test).
@@ -22,9 +22,27 @@ impl Default for NnOptions {
     }
 }
 
+impl NnOptions {
+    /// Every value within what it can mean; [`match_nn`] refuses options this refuses.
+    pub fn validate(&self) -> std::result::Result<(), OptionError> {
+        if !(self.ratio > 0.0 && self.ratio <= 1.0) {
+            return Err(OptionError { key: "ratio".into(), value: self.ratio.to_string(), allowed: "must be in (0, 1] (1 disables the test)".into() });
+        }
+        if !(-1.0..=1.0).contains(&self.min_similarity) {
+            return Err(OptionError {
+                key: "min_similarity".into(),
+                value: self.min_similarity.to_string(),
+                allowed: "must be a cosine similarity, in [-1, 1]".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
 /// Matches unit-length descriptors `a` (n_a x dim) against `b` (n_b x dim); match score is
 /// the cosine similarity.
 pub fn match_nn(a: &[f32], b: &[f32], dim: usize, opts: &NnOptions) -> Result<Matches> {
+    opts.validate()?;
     if dim == 0 || !a.len().is_multiple_of(dim) || !b.len().is_multiple_of(dim) {
         return Err(FeaturesError::InvalidInput(format!("descriptor buffers of {} and {} values are not multiples of dim {dim}", a.len(), b.len())));
     }
@@ -84,6 +102,24 @@ pub fn match_nn(a: &[f32], b: &[f32], dim: usize, opts: &NnOptions) -> Result<Ma
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn options_out_of_range_are_refused_by_the_matcher_with_their_key() {
+        assert!(NnOptions::default().validate().is_ok());
+        for (o, key) in [
+            (NnOptions { ratio: 0.0, ..Default::default() }, "ratio"),
+            (NnOptions { ratio: f32::NAN, ..Default::default() }, "ratio"),
+            (NnOptions { min_similarity: 1.5, ..Default::default() }, "min_similarity"),
+        ] {
+            assert_eq!(o.validate().unwrap_err().key, key);
+            match match_nn(&[1.0, 0.0], &[1.0, 0.0], 2, &o) {
+                Err(FeaturesError::BadOption(e)) => assert_eq!(e.key, key),
+                other => panic!("{other:?}"),
+            }
+        }
+        let e = crate::SessionOptions { intra_threads: 512, spin_wait: false }.validate().unwrap_err();
+        assert_eq!(e.to_string(), "intra_threads = 512 is out of range: must be 1..=64");
+    }
 
     fn unit(v: &[f32]) -> Vec<f32> {
         let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();

@@ -8,7 +8,7 @@ use ort::environment::Environment;
 use ort::session::Session;
 use ort::session::builder::GraphOptimizationLevel;
 
-use crate::error::{FeaturesError, Result, ort_err};
+use crate::error::{FeaturesError, OptionError, Result, ort_err};
 use crate::locate;
 
 /// The process's one ONNX Runtime environment (ort allows one), or why it failed.
@@ -27,7 +27,7 @@ pub fn init() -> Result<&'static Environment> {
 
 /// Session settings shared by every model.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct SessionOptions {
     /// Intra-op threads (the robot gives each model a fixed count; 2 on the CI machines).
     pub intra_threads: usize,
@@ -42,7 +42,26 @@ impl Default for SessionOptions {
     }
 }
 
+/// Most intra-op threads a session may ask for. Far more threads than cores do not help, and
+/// hundreds of them (spin-waiting or not) stall ONNX Runtime's thread pool.
+pub const MAX_INTRA_THREADS: usize = 64;
+
+impl SessionOptions {
+    /// Every value within what it can mean; session creation refuses options this refuses.
+    pub fn validate(&self) -> std::result::Result<(), OptionError> {
+        if !(1..=MAX_INTRA_THREADS).contains(&self.intra_threads) {
+            return Err(OptionError {
+                key: "intra_threads".into(),
+                value: self.intra_threads.to_string(),
+                allowed: format!("must be 1..={MAX_INTRA_THREADS}"),
+            });
+        }
+        Ok(())
+    }
+}
+
 fn builder(env: &Environment, what: &str, opts: SessionOptions) -> Result<ort::session::builder::SessionBuilder> {
+    opts.validate()?;
     Session::builder(env)
         .map_err(ort_err(what))?
         .with_optimization_level(GraphOptimizationLevel::Level3)

@@ -16,6 +16,7 @@ use nalgebra::{Matrix3, Matrix6, SymmetricEigen, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::camera::{Camera, CameraError};
+use crate::options::{OptionError, Validated, count, in_range, positive};
 use crate::p3p::p3p;
 use crate::pose::{CamFromWorld, Pose};
 use crate::ransac::{Estimator, Ransac, RansacOptions, RansacStats, Score};
@@ -23,7 +24,7 @@ use crate::refine::{LmOptions, LossKind, PnpData, RobustLoss, refine_absolute_po
 
 /// Local optimisation inside RANSAC: least-squares refits on the current inliers.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct LocalOptimizationOptions {
     /// LM iterations per refit.
     pub iterations: usize,
@@ -39,7 +40,7 @@ impl Default for LocalOptimizationOptions {
 
 /// The final refinement on all inliers of the RANSAC winner.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct RefinementOptions {
     /// Robust loss (Huber or Cauchy recommended).
     pub loss: LossKind,
@@ -77,7 +78,7 @@ impl Default for RefinementOptions {
 
 /// Options of [`AbsolutePoseSolver::solve`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct AbsolutePoseOptions {
     /// Inlier threshold on the reprojection error, pixels.
     pub max_reproj_px: f64,
@@ -97,6 +98,46 @@ impl Default for AbsolutePoseOptions {
             local: LocalOptimizationOptions::default(),
             refinement: RefinementOptions::default(),
         }
+    }
+}
+
+/// Most LM iterations of one refit or refinement.
+pub const MAX_LM_ITERATIONS: usize = 1000;
+/// Most inlier re-selection rounds.
+pub const MAX_ROUNDS: usize = 100;
+/// Largest pixel threshold or scale (beyond it every correspondence is an inlier).
+pub const MAX_PIXELS: f64 = 1e4;
+/// Largest `min_inliers`: more correspondences than any query has keypoints.
+pub const MAX_MIN_INLIERS: usize = 100_000;
+
+impl LocalOptimizationOptions {
+    pub fn validate(&self) -> Validated {
+        count("iterations", self.iterations, 0, MAX_LM_ITERATIONS)?;
+        count("rounds", self.rounds, 0, MAX_ROUNDS)
+    }
+}
+
+impl RefinementOptions {
+    pub fn validate(&self) -> Validated {
+        positive("scale_px", self.scale_px, MAX_PIXELS)?;
+        positive("scale_sigmas", self.scale_sigmas, 100.0)?;
+        count("max_iterations", self.max_iterations, 0, MAX_LM_ITERATIONS)?;
+        count("reselect_rounds", self.reselect_rounds, 0, MAX_ROUNDS)?;
+        in_range("inlier_sigmas", self.inlier_sigmas, 0.0, 100.0)?;
+        in_range("min_inlier_threshold_px", self.min_inlier_threshold_px, 0.0, MAX_PIXELS)
+    }
+}
+
+impl AbsolutePoseOptions {
+    /// Every value within what it can mean; [`AbsolutePoseSolver::solve`] refuses options this
+    /// refuses (`PnpInputError::BadOptions`). Keys are relative to this struct (`ransac.seed`).
+    pub fn validate(&self) -> Validated {
+        positive("max_reproj_px", self.max_reproj_px, MAX_PIXELS)?;
+        // Below 4 the solver asks for 4 anyway (P3P + one verifying point).
+        count("min_inliers", self.min_inliers, 0, MAX_MIN_INLIERS)?;
+        self.ransac.validate().map_err(|e| e.under("ransac"))?;
+        self.local.validate().map_err(|e| e.under("local"))?;
+        self.refinement.validate().map_err(|e| e.under("refinement"))
     }
 }
 
@@ -123,7 +164,7 @@ pub enum PnpInputError {
     Camera(#[from] CameraError),
     /// An option is out of range.
     #[error("bad option: {0}")]
-    BadOptions(&'static str),
+    BadOptions(OptionError),
 }
 
 /// Why a well-formed problem gave no pose.
@@ -373,12 +414,7 @@ fn validate(points2d: &[Vector2<f64>], points3d: &[Vector3<f64>], camera: &Camer
         return Err(PnpInputError::TooFewPoints(points2d.len()));
     }
     camera.validate()?;
-    if !(opts.max_reproj_px > 0.0 && opts.max_reproj_px.is_finite()) {
-        return Err(PnpInputError::BadOptions("max_reproj_px must be positive and finite"));
-    }
-    if !(opts.ransac.success_prob > 0.0 && opts.ransac.success_prob < 1.0) {
-        return Err(PnpInputError::BadOptions("ransac.success_prob must be in (0, 1)"));
-    }
+    opts.validate().map_err(PnpInputError::BadOptions)?;
     if let Some(i) = points2d.iter().zip(points3d).position(|(p, x)| !(p.iter().all(|v| v.is_finite()) && x.iter().all(|v| v.is_finite()))) {
         return Err(PnpInputError::NonFinite(i));
     }
@@ -646,6 +682,14 @@ mod tests {
         assert!(matches!(estimate_absolute_pose(&px, &xw, &badcam, &o), Err(PnpInputError::Camera(_))));
         let bad_opts = AbsolutePoseOptions { max_reproj_px: f64::NAN, ..o };
         assert!(matches!(estimate_absolute_pose(&px, &xw, &cam, &bad_opts), Err(PnpInputError::BadOptions(_))));
+        // The solver refuses exactly what `validate` refuses, with the same dotted key.
+        let spin = AbsolutePoseOptions { ransac: RansacOptions { mode: crate::ransac::RansacMode::Fixed, fixed_iterations: 100_000_000_000, ..o.ransac }, ..o };
+        let want = spin.validate().unwrap_err();
+        assert_eq!(want.key, "ransac.fixed_iterations");
+        assert_eq!(estimate_absolute_pose(&px, &xw, &cam, &spin), Err(PnpInputError::BadOptions(want)));
+        let swapped = AbsolutePoseOptions { ransac: RansacOptions { min_iterations: 10, max_iterations: 5, ..o.ransac }, ..o };
+        assert_eq!(swapped.validate().unwrap_err().key, "ransac.min_iterations");
+        assert!(AbsolutePoseOptions::default().validate().is_ok());
     }
 
     #[test]

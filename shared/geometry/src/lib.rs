@@ -11,12 +11,15 @@ pub mod absolute_pose;
 pub mod align;
 pub mod camera;
 pub mod metrics;
+pub mod options;
 pub mod p3p;
 pub mod pose;
 pub mod ransac;
 pub mod refine;
+pub mod stats;
 pub mod triangulation;
 
 pub use absolute_pose::{AbsolutePoseOptions, AbsolutePoseSolver, NoPoseReason, PnpInputError, PoseEstimate, PoseOutcome, estimate_absolute_pose};
 pub use camera::{Camera, CameraError, OpenCvDistortion, Pinhole};
+pub use options::OptionError;
 pub use pose::{CamFromWorld, Pose, PoseError};

@@ -12,6 +12,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::options::{OptionError, Validated, count, open_unit};
+
 /// Quality of one model on the data: MSAC cost (lower is better) and inlier count.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Score {
@@ -60,7 +62,7 @@ pub enum RansacMode {
 
 /// Sampling and stopping options.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct RansacOptions {
     pub mode: RansacMode,
     pub min_iterations: usize,
@@ -91,6 +93,23 @@ impl Default for RansacOptions {
             max_local_optimizations: 50,
             seed: 0x005e_ed0f_91ab,
         }
+    }
+}
+
+/// Most iterations (and local optimisations) a run may be given: about ten seconds of P3P and
+/// scoring at a thousand correspondences, so no setting can spin for minutes per problem.
+pub const MAX_ITERATIONS: usize = 1_000_000;
+
+impl RansacOptions {
+    /// Every value within what it can mean (key names relative to this struct).
+    pub fn validate(&self) -> Validated {
+        count("max_iterations", self.max_iterations, 1, MAX_ITERATIONS)?;
+        count("min_iterations", self.min_iterations, 0, self.max_iterations)
+            .map_err(|e| OptionError { allowed: format!("must be 0..=max_iterations ({})", self.max_iterations), ..e })?;
+        open_unit("success_prob", self.success_prob)?;
+        count("fixed_iterations", self.fixed_iterations, 1, MAX_ITERATIONS)?;
+        count("max_local_optimizations", self.max_local_optimizations, 0, MAX_ITERATIONS)?;
+        Ok(())
     }
 }
 

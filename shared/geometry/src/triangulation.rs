@@ -7,6 +7,7 @@ use nalgebra::{Matrix3, Matrix4, SymmetricEigen, Vector2, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 
 use crate::camera::Camera;
+use crate::options::{OptionError, Validated, count, in_range, positive};
 use crate::pose::{CamFromWorld, Pose};
 
 /// One observation of the point.
@@ -20,7 +21,7 @@ pub struct Observation {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct TriangulationOptions {
     /// The largest angle between two viewing rays must reach this (degrees).
     pub min_angle_deg: f64,
@@ -36,6 +37,15 @@ impl Default for TriangulationOptions {
     }
 }
 
+impl TriangulationOptions {
+    /// Every value within what it can mean; [`triangulate`] refuses options this refuses.
+    pub fn validate(&self) -> Validated {
+        in_range("min_angle_deg", self.min_angle_deg, 0.0, 90.0)?;
+        positive("max_reproj_px", self.max_reproj_px, crate::absolute_pose::MAX_PIXELS)?;
+        count("refine_iterations", self.refine_iterations, 0, crate::absolute_pose::MAX_LM_ITERATIONS)
+    }
+}
+
 /// A triangulated point and its quality.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TriangulatedPoint {
@@ -47,8 +57,10 @@ pub struct TriangulatedPoint {
 }
 
 /// Why no point was accepted.
-#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum TriangulationError {
+    #[error("bad option: {0}")]
+    BadOptions(OptionError),
     #[error("{0} observations, at least 2 are needed")]
     TooFewViews(usize),
     #[error("observation {0} has a non-finite value or an unusable camera")]
@@ -65,6 +77,7 @@ pub enum TriangulationError {
 
 /// Triangulates one point seen in `obs` (at least two views).
 pub fn triangulate(obs: &[Observation], opts: &TriangulationOptions) -> Result<TriangulatedPoint, TriangulationError> {
+    opts.validate().map_err(TriangulationError::BadOptions)?;
     if obs.len() < 2 {
         return Err(TriangulationError::TooFewViews(obs.len()));
     }
@@ -178,6 +191,18 @@ mod tests {
     fn observe(pose: &Pose, x: &Vector3<f64>, noise: Vector2<f64>) -> Observation {
         let pc = pose.inverse() * Point3::from(*x);
         Observation { pose: *pose, camera: cam(), pixel: cam().project(&pc.coords).unwrap() + noise }
+    }
+
+    #[test]
+    fn options_out_of_range_are_refused_by_the_solver_with_their_key() {
+        let obs = [Observation { pose: Pose::identity(), camera: Camera::pinhole(640, 480, 500.0, 500.0, 319.5, 239.5), pixel: Vector2::new(1.0, 2.0) }; 2];
+        let bad = TriangulationOptions { max_reproj_px: f64::NAN, ..Default::default() };
+        match triangulate(&obs, &bad) {
+            Err(TriangulationError::BadOptions(e)) => assert_eq!(e.key, "max_reproj_px"),
+            other => panic!("{other:?}"),
+        }
+        assert!(TriangulationOptions::default().validate().is_ok());
+        assert_eq!(TriangulationOptions { refine_iterations: 1 << 40, ..Default::default() }.validate().unwrap_err().key, "refine_iterations");
     }
 
     #[test]

@@ -88,6 +88,8 @@ pub fn top_k_where(db: &[u8], enc: Encoding, query: &[f32], k: usize, keep: impl
     if dim == 0 || !db.len().is_multiple_of(row_bytes) {
         return Err(RetrievalError::BadLength { what: "descriptor rows", len: db.len(), dim: row_bytes.max(1) });
     }
+    // No more hits than rows: a huge k must not size a buffer (k = 1e12 aborted on allocation).
+    let k = k.min(db.len() / row_bytes);
     if k == 0 {
         return Ok(Vec::new());
     }
@@ -97,7 +99,7 @@ pub fn top_k_where(db: &[u8], enc: Encoding, query: &[f32], k: usize, keep: impl
         .par_chunks(block * row_bytes)
         .enumerate()
         .map(|(b, chunk)| {
-            let mut best: Vec<Hit> = Vec::with_capacity(k + 1);
+            let mut best: Vec<Hit> = Vec::with_capacity(k.min(block) + 1);
             for (i, row) in chunk.chunks_exact(row_bytes).enumerate() {
                 if !keep(b * block + i) {
                     continue;
@@ -177,6 +179,16 @@ mod tests {
         assert_eq!(odd.iter().map(|h| h.index).collect::<Vec<_>>(), want, "filtered search skips exactly the excluded rows");
         assert!(top_k(&[0u8; 10], Encoding::F32, &query, 3).is_err());
         assert!(top_k(&encode_rows(&db, Encoding::F32), Encoding::F32, &query, 0).unwrap().is_empty());
+    }
+
+    #[test]
+    fn a_k_beyond_the_row_count_returns_every_row_without_sizing_a_buffer_by_k() {
+        let db: Vec<f32> = vec![1.0, 0.0, 0.0, 1.0, 0.6, 0.8];
+        let bytes = encode_rows(&db, Encoding::F32);
+        // k = 1e12 used to ask for a 16 TB buffer and abort the process.
+        let hits = top_k(&bytes, Encoding::F32, &[1.0, 0.0], 1_000_000_000_000).unwrap();
+        assert_eq!(hits.iter().map(|h| h.index).collect::<Vec<_>>(), vec![0, 2, 1]);
+        assert_eq!(top_k(&bytes, Encoding::F32, &[1.0, 0.0], usize::MAX).unwrap().len(), 3);
     }
 
     fn all_f32(db: &[f32], dim: usize, query: &[f32]) -> Vec<usize> {
