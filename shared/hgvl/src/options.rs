@@ -1,8 +1,8 @@
 //! Every HGVL setting with its default (configs/runtime.toml's `[hgvl]` mirrors these).
 
 use plumb_features::{NnOptions, SessionOptions};
-use plumb_geometry::AbsolutePoseOptions;
 use plumb_geometry::triangulation::TriangulationOptions;
+use plumb_geometry::{AbsolutePoseOptions, OptionError};
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -166,24 +166,71 @@ impl Default for EarlyStopOptions {
     }
 }
 
+/// Most candidates from the global index (`retrieval.k`, `rerank.keep`, `early_stop.min_candidates`):
+/// each costs a re-rank; HGVL uses at most the map's view count whatever is asked.
+pub const MAX_CANDIDATES: usize = 10_000;
+/// Most query keypoints (LightGlue's cost grows with their square).
+pub const MAX_KEYPOINTS: usize = 32_768;
+/// Largest match or inlier count a setting may ask for.
+pub const MAX_COUNT: usize = 100_000;
+
 impl HgvlOptions {
-    /// One-line reason when a setting cannot work.
+    /// Every value within what it can mean (keys relative to `[hgvl]`, e.g. `pnp.ransac.success_prob`);
+    /// `Hgvl::open` refuses options this refuses, and the runtime config loader calls it when the file loads.
+    pub fn validate(&self) -> Result<(), OptionError> {
+        use plumb_geometry::options::{count, in_range};
+        count("query.max_keypoints", self.query.max_keypoints, 8, MAX_KEYPOINTS)?;
+        if let Some(t) = self.query.detection_threshold {
+            in_range("query.detection_threshold", t, 0.0, 1.0)?;
+        }
+        count("retrieval.k", self.retrieval.k, 1, MAX_CANDIDATES)?;
+        in_range("retrieval.min_overlap", self.retrieval.min_overlap, 0.0, 1.0)?;
+        if self.rerank.enabled {
+            count("rerank.keep", self.rerank.keep, 1, MAX_CANDIDATES)?;
+        }
+        count("rerank.min_matches", self.rerank.min_matches, 0, MAX_COUNT)?;
+        count("lightglue.n_layers", self.lightglue.n_layers, 1, 9)?;
+        in_range("lightglue.depth_confidence", self.lightglue.depth_confidence, -1.0, 1.0)?;
+        in_range("lightglue.width_confidence", self.lightglue.width_confidence, -1.0, 1.0)?;
+        in_range("lightglue.filter_threshold", self.lightglue.filter_threshold, 0.0, 1.0)?;
+        let features = |e: plumb_features::OptionError, table: &str| OptionError { key: e.key, value: e.value, allowed: e.allowed }.under(table);
+        self.nn.validate().map_err(|e| features(e, "nn"))?;
+        self.triangulation.validate().map_err(|e| e.under("triangulation"))?;
+        count("early_stop.min_inliers", self.early_stop.min_inliers, 0, MAX_COUNT)?;
+        count("early_stop.min_candidates", self.early_stop.min_candidates, 0, MAX_CANDIDATES)?;
+        self.pnp.validate().map_err(|e| e.under("pnp"))?;
+        self.session.validate().map_err(|e| features(e, "session"))
+    }
+
+    /// One-line reason when a setting cannot work ([`HgvlOptions::validate`] as text).
     pub fn check(&self) -> Result<(), String> {
-        if self.retrieval.k == 0 {
-            return Err("retrieval.k must be at least 1".into());
+        self.validate().map_err(|e| e.to_string())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn validate_names_the_dotted_key_of_every_nested_struct() {
+        assert!(HgvlOptions::default().validate().is_ok());
+        let d = HgvlOptions::default;
+        let cases: Vec<(HgvlOptions, &str)> = vec![
+            (HgvlOptions { retrieval: RetrievalOptions { k: 1_000_000_000_000, ..Default::default() }, ..d() }, "retrieval.k"),
+            (HgvlOptions { retrieval: RetrievalOptions { min_overlap: f32::NAN, ..Default::default() }, ..d() }, "retrieval.min_overlap"),
+            (HgvlOptions { query: QueryOptions { detection_threshold: Some(2.0), ..Default::default() }, ..d() }, "query.detection_threshold"),
+            (HgvlOptions { nn: NnOptions { ratio: 0.0, ..d().nn }, ..d() }, "nn.ratio"),
+            (HgvlOptions { pnp: AbsolutePoseOptions { max_reproj_px: 0.0, ..d().pnp }, ..d() }, "pnp.max_reproj_px"),
+            (HgvlOptions { triangulation: TriangulationOptions { min_angle_deg: -1.0, ..d().triangulation }, ..d() }, "triangulation.min_angle_deg"),
+            (HgvlOptions { session: SessionOptions { intra_threads: 512, spin_wait: false }, ..d() }, "session.intra_threads"),
+        ];
+        for (o, key) in cases {
+            let e = o.validate().unwrap_err();
+            assert_eq!(e.key, key);
+            assert_eq!(o.check().unwrap_err(), e.to_string(), "check() is validate() as text");
         }
-        if !(0.0..=1.0).contains(&self.retrieval.min_overlap) {
-            return Err("retrieval.min_overlap must be in [0, 1]".into());
-        }
-        if self.rerank.enabled && self.rerank.keep == 0 {
-            return Err("rerank.keep must be at least 1".into());
-        }
-        if !(1..=9).contains(&self.lightglue.n_layers) {
-            return Err("lightglue.n_layers must be 1..=9".into());
-        }
-        if self.query.max_keypoints < 8 {
-            return Err("query.max_keypoints must be at least 8".into());
-        }
-        Ok(())
+        // A disabled re-rank's keep is not used.
+        assert!(HgvlOptions { rerank: RerankOptions { enabled: false, keep: 0, ..Default::default() }, ..d() }.validate().is_ok());
     }
 }
