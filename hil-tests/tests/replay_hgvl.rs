@@ -172,7 +172,7 @@ fn replay_hgvl_localises_real_frames_and_flags_garbage() {
     assert!(f["reason"].as_str().unwrap().contains("agree"), "{f}");
 
     // The library refuses bad frames with a clear error instead of guessing.
-    let mut hgvl = plumb_hgvl::Hgvl::open(plumb_bundle::Bundle::open(&bundle).unwrap(), Default::default()).unwrap();
+    let mut hgvl = plumb_hgvl::Hgvl::open(&std::sync::Arc::new(plumb_bundle::Bundle::load(&bundle).unwrap()), &Default::default()).unwrap();
     let cam = plumb_geometry::Camera::pinhole(640, 480, 525.0, 525.0, 320.0, 240.0);
     let grey = plumb_features::RgbImage::from_rgb8(640, 480, &vec![128u8; 640 * 480 * 3]).unwrap();
     let small = plumb_features::RgbImage::from_rgb8(64, 48, &vec![128u8; 64 * 48 * 3]).unwrap();
@@ -186,7 +186,7 @@ fn replay_hgvl_localises_real_frames_and_flags_garbage() {
     assert!(hgvl.localise(&grey, &cam, Some(&bad_prior)).unwrap_err().to_string().contains("prior"));
     // A uniform grey frame matches nothing: no pose, with the reason, not an error.
     let r = hgvl.localise(&grey, &cam, None).unwrap();
-    assert!(r.pose.is_none() && r.failure.is_some(), "{:?}", r.failure);
+    assert!(r.pose().is_none() && r.outcome.no_pose().is_some(), "{:?}", r.outcome);
 
     // Bad invocations: one line on stderr naming the problem, exit 2.
     let damaged = dir.path().join("damaged.plumb");

@@ -71,7 +71,7 @@ fn check_bundle(path: &Path, keyframes: usize) -> (usize, usize) {
     assert!(b.section(SectionKind::Gaussians).is_some());
     assert!(b.section_named(SectionKind::NeuralModel, "aliked-n16/dense").is_some());
     // The SCR sections open as a localiser (a tiny head here: the fast config trains 60 steps).
-    let scr = plumb_scr::Scr::from_bundle(&b, Default::default()).unwrap();
+    let scr = plumb_scr::Scr::open(&b, &Default::default()).unwrap();
     assert_eq!((scr.geometry().width, scr.geometry().height), (480, 360));
     (kf, renders)
 }

@@ -8,11 +8,28 @@ fn verify(path: &Path) -> Output {
     Command::new(env!("CARGO_BIN_EXE_plumb-run")).arg("verify").arg(path).output().unwrap()
 }
 
+fn verify_format(path: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_plumb-run")).args(["verify", "--format-only"]).arg(path).output().unwrap()
+}
+
+#[test]
+fn the_example_bundle_is_sound_but_not_a_map_the_runtime_can_serve() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = plumb_bundle::example::write_example(&dir.path().join("site.plumb")).unwrap();
+    // Without --format-only, verify checks what replay and fix check when they open the map:
+    // the example (fake model, no feature settings) would not open there, so it fails here.
+    let out = verify(&path);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(stderr.contains("site.plumb") && stderr.contains("feature settings"), "{stderr}");
+}
+
 #[test]
 fn sound_bundle_verifies() {
     let dir = tempfile::tempdir().unwrap();
     let path = plumb_bundle::example::write_example(&dir.path().join("site.plumb")).unwrap();
-    let out = verify(&path);
+    let out = verify_format(&path);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{stdout}{}", String::from_utf8_lossy(&out.stderr));
     assert!(stdout.contains("verify: ok (7 sections"), "{stdout}");

@@ -7,7 +7,6 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::Context;
-use plumb_bundle::Bundle;
 use plumb_dataset::Dataset;
 use plumb_geometry::pose::pose_to_tum;
 use plumb_hgvl::{FuseOptions, Hgvl, fuse_stationary};
@@ -59,7 +58,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             .collect::<anyhow::Result<_>>()?
     };
     let t = Instant::now();
-    let mut hgvl = Hgvl::open(Bundle::open(&args.bundle)?, cfg.hgvl.clone()).map_err(|e| anyhow::anyhow!("{}: {e}", args.bundle.display()))?;
+    let map = crate::localiser::load_map(&args.bundle)?;
+    let mut hgvl = Hgvl::open(&map, &cfg.hgvl)?;
     let mut poses = Vec::new();
     let mut per_frame = Vec::new();
     for f in &frames {
@@ -75,8 +75,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         );
         let rgb = plumb_features::RgbImage::from_rgb8(img.width() as usize, img.height() as usize, img.as_raw())?;
         let r = hgvl.localise(&rgb, &camera, None).with_context(|| format!("{}", f.color_path.display()))?;
-        per_frame.push(serde_json::json!({"name": f.name, "localized": r.pose.is_some(), "inliers": r.inliers, "failure": r.failure}));
-        if let Some(p) = r.pose {
+        let failure = r.outcome.no_pose().map(|reason| reason.to_string());
+        per_frame.push(serde_json::json!({"name": f.name, "localized": r.pose().is_some(), "inliers": r.inliers, "failure": failure}));
+        if let Some(p) = r.pose() {
             poses.push((f.name.clone(), p));
         }
     }

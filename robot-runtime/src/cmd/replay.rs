@@ -12,7 +12,6 @@ use anyhow::Context;
 use clap::ValueEnum;
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::{UnitQuaternion, Vector3};
-use plumb_bundle::Bundle;
 use plumb_dataset::Dataset;
 use plumb_geometry::Pose;
 use plumb_geometry::metrics::{PoseErrors, accuracy_report, pose_errors};
@@ -148,10 +147,10 @@ pub struct Report {
 }
 
 fn open_localiser(args: &Args, cfg: &RuntimeConfig) -> anyhow::Result<Box<dyn Localiser>> {
-    let bundle = Bundle::open(&args.bundle)?;
+    let map = crate::localiser::load_map(&args.bundle)?;
     Ok(match args.method {
-        Method::Hgvl => Box::new(crate::localiser::hgvl::HgvlLocaliser::open(bundle, &cfg.hgvl)?),
-        Method::Scr => Box::new(crate::localiser::scr::ScrLocaliser::open(&bundle, &cfg.scr)?),
+        Method::Hgvl => Box::new(crate::localiser::hgvl::HgvlLocaliser::open(&map, &cfg.hgvl)?),
+        Method::Scr => Box::new(crate::localiser::scr::ScrLocaliser::open(&map, &cfg.scr)?),
     })
 }
 
@@ -199,43 +198,43 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         };
         // A frame that cannot be read or has the wrong size is a failed frame, not the end of
         // the replay: the robot's camera can deliver garbage too.
-        let (out, latency_ms) = match ds.load_color(f) {
-            Err(e) => (Localised { failure: Some(format!("frame unreadable: {e}")), ..Default::default() }, 0.0),
-            Ok(img) if img.width() != camera.width || img.height() != camera.height => (
-                Localised {
-                    failure: Some(format!("frame is {}x{}, the camera {}x{}", img.width(), img.height(), camera.width, camera.height)),
-                    ..Default::default()
-                },
-                0.0,
-            ),
+        let (out, latency_ms): (Result<Localised, String>, f64) = match ds.load_color(f) {
+            Err(e) => (Err(format!("frame unreadable: {e}")), 0.0),
+            Ok(img) if img.width() != camera.width || img.height() != camera.height => {
+                (Err(format!("frame is {}x{}, the camera {}x{}", img.width(), img.height(), camera.width, camera.height)), 0.0)
+            }
             Ok(img) => {
                 let t = Instant::now();
-                let out = localiser.localise(&FrameInput { image: &img, camera: &camera, prior }).with_context(|| format!("{}", f.color_path.display()))?;
+                let out = localiser.localise(&FrameInput { image: &img, camera: &camera, prior }).map_err(|e| format!("bad frame: {e}"));
                 (out, t.elapsed().as_secs_f64() * 1e3)
             }
         };
-        let err = match (&out.pose, &gt) {
+        let pose = out.as_ref().ok().and_then(Localised::pose);
+        let err = match (&pose, &gt) {
             (Some(p), Some(g)) => Some(pose_errors(p, g)),
             _ => None,
         };
         if ds.has_poses() {
             errors.push(err);
         }
-        if let Some(p) = &out.pose {
+        if let Some(p) = &pose {
             let [tx, ty, tz, qx, qy, qz, qw] = pose_to_tum(p);
             poses_out.push(format!("{} {tx:.6} {ty:.6} {tz:.6} {qx:.9} {qy:.9} {qz:.9} {qw:.9}", f.name));
         }
         reports.push(FrameReport {
             name: f.name.clone(),
-            localized: out.pose.is_some(),
+            localized: pose.is_some(),
             latency_ms,
-            inliers: out.inliers,
-            confidence: out.confidence,
-            failure: out.failure.clone(),
+            inliers: out.as_ref().map_or(0, |o| o.inliers),
+            confidence: out.as_ref().map_or(0.0, Localised::confidence),
+            failure: match &out {
+                Err(flag) => Some(flag.clone()),
+                Ok(o) => o.no_pose().map(|r| r.to_string()),
+            },
             rot_err_deg: err.map(|e| e.rot_deg),
             trans_err_m: err.map(|e| e.trans_m),
-            stages_ms: out.stages_ms.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
-            details: out.details,
+            stages_ms: out.as_ref().map(|o| o.stages.named().map(|(k, v)| (k.to_string(), v)).collect()).unwrap_or_default(),
+            details: if out.is_ok() { localiser.details() } else { serde_json::Value::Null },
         });
         bar.inc(1);
     }

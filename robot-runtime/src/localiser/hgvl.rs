@@ -1,19 +1,17 @@
 //! HGVL behind the [`Localiser`] interface: the precision fix.
 
-use plumb_bundle::Bundle;
-use plumb_hgvl::{Hgvl, HgvlOptions};
+use plumb_hgvl::{Hgvl, HgvlOptions, HgvlOutcome, HgvlResult};
 
-use super::{FrameInput, Localised, Localiser};
+use super::{FrameError, FrameInput, Localised, Localiser, NoPose, OpenError, Outcome, SharedMap, StageTimes};
 
 pub struct HgvlLocaliser {
     hgvl: Hgvl,
+    last: Option<HgvlResult>,
 }
 
 impl HgvlLocaliser {
-    pub fn open(bundle: Bundle, opts: &HgvlOptions) -> anyhow::Result<Self> {
-        let path = bundle.path().display().to_string();
-        let hgvl = Hgvl::open(bundle, opts.clone()).map_err(|e| anyhow::anyhow!("{path}: {e}"))?;
-        Ok(Self { hgvl })
+    pub fn open(map: &SharedMap, opts: &HgvlOptions) -> Result<Self, OpenError> {
+        Ok(Self { hgvl: Hgvl::open(map, opts)?, last: None })
     }
 }
 
@@ -22,25 +20,21 @@ impl Localiser for HgvlLocaliser {
         "hgvl"
     }
 
-    fn localise(&mut self, frame: &FrameInput) -> anyhow::Result<Localised> {
+    fn localise(&mut self, frame: &FrameInput) -> Result<Localised, FrameError> {
         let img = frame.image;
-        let rgb = plumb_features::RgbImage::from_rgb8(img.width() as usize, img.height() as usize, img.as_raw())?;
-        let r = self.hgvl.localise(&rgb, frame.camera, frame.prior.as_ref())?;
-        let t = r.timings;
-        Ok(Localised {
-            pose: r.pose,
-            inliers: r.inliers,
-            confidence: r.confidence(),
-            failure: r.failure.clone(),
-            stages_ms: vec![
-                ("features", t.features_ms),
-                ("retrieval", t.retrieval_ms),
-                ("rerank", t.rerank_ms),
-                ("matching", t.matching_ms),
-                ("model", t.model_ms),
-                ("pnp", t.pnp_ms),
-            ],
-            details: serde_json::to_value(&r)?,
-        })
+        let rgb = plumb_features::RgbImage::from_rgb8(img.width() as usize, img.height() as usize, img.as_raw())
+            .map_err(|e| FrameError::BadInput(e.to_string()))?;
+        let r = self.hgvl.localise(&rgb, frame.camera, frame.prior.as_ref()).map_err(|e| FrameError::BadInput(e.to_string()))?;
+        let outcome = match &r.outcome {
+            HgvlOutcome::Found(e) => Outcome::Found(super::Fix { pose: e.pose, covariance: Some(e.covariance), confidence: r.confidence() }),
+            HgvlOutcome::NoPose(reason) => Outcome::NoPose(NoPose::Hgvl(reason.clone())),
+        };
+        let out = Localised { outcome, inliers: r.inliers, stages: StageTimes::Hgvl(r.timings) };
+        self.last = Some(r);
+        Ok(out)
+    }
+
+    fn details(&self) -> serde_json::Value {
+        self.last.as_ref().and_then(|r| serde_json::to_value(r).ok()).unwrap_or(serde_json::Value::Null)
     }
 }

@@ -1,21 +1,21 @@
 //! SCR behind the [`Localiser`] interface: the continuous pose on every frame (plumb-scr:
 //! fixed-size encoder + site head on ONNX Runtime, fixed-budget DSAC*-style RANSAC).
 
-use plumb_bundle::Bundle;
-use plumb_scr::{Scr, ScrOptions};
+use plumb_scr::{Scr, ScrOptions, ScrOutcome, ScrOutput};
 
-use super::{FrameInput, Localised, Localiser};
+use super::{Fix, FrameError, FrameInput, Localised, Localiser, NoPose, OpenError, Outcome, SharedMap, StageTimes};
 
 pub struct ScrLocaliser {
     scr: Scr,
+    last: Option<ScrOutput>,
 }
 
 impl ScrLocaliser {
-    /// Opens the bundle's SCR sections (`scr/encoder`, `scr/head`, `scr`) and allocates every
+    /// Opens the map's SCR sections (`scr/encoder`, `scr/head`, `scr`) and allocates every
     /// per-frame buffer; fails with the bundle named when it was built without SCR.
-    pub fn open(bundle: &Bundle, opts: &ScrOptions) -> anyhow::Result<Self> {
-        let scr = Scr::from_bundle(bundle, *opts).map_err(|e| anyhow::anyhow!("{}: {e}", bundle.path().display()))?;
-        Ok(Self { scr })
+    pub fn open(map: &SharedMap, opts: &ScrOptions) -> Result<Self, OpenError> {
+        let scr = Scr::open(map, opts).map_err(|source| OpenError::Scr { path: map.path().to_path_buf(), source })?;
+        Ok(Self { scr, last: None })
     }
 }
 
@@ -24,25 +24,31 @@ impl Localiser for ScrLocaliser {
         "scr"
     }
 
-    fn localise(&mut self, frame: &FrameInput) -> anyhow::Result<Localised> {
+    /// Does not allocate (tested): SCR's outcome and times are plain data.
+    fn localise(&mut self, frame: &FrameInput) -> Result<Localised, FrameError> {
         let img = frame.image;
-        anyhow::ensure!(
-            img.width() == frame.camera.width && img.height() == frame.camera.height,
-            "frame is {}x{}, the camera {}x{}",
-            img.width(),
-            img.height(),
-            frame.camera.width,
-            frame.camera.height
-        );
-        let r = self.scr.localise(img.as_raw(), frame.camera)?;
-        let t = r.times;
-        Ok(Localised {
-            pose: r.pose,
-            inliers: r.inliers,
-            confidence: r.confidence,
-            failure: r.failure.map(|f| f.to_string()),
-            stages_ms: vec![("resample", t.resample_ms), ("encoder", t.encoder_ms), ("head", t.head_ms), ("ransac", t.ransac_ms)],
-            details: serde_json::json!({ "cells": r.cells, "soft_inliers": r.soft_inliers }),
-        })
+        if img.width() != frame.camera.width || img.height() != frame.camera.height {
+            return Err(FrameError::BadInput(format!(
+                "frame is {}x{}, the camera {}x{}",
+                img.width(),
+                img.height(),
+                frame.camera.width,
+                frame.camera.height
+            )));
+        }
+        let r = self.scr.localise(img.as_raw(), frame.camera).map_err(|e| FrameError::BadInput(e.to_string()))?;
+        self.last = Some(r);
+        let outcome = match r.outcome {
+            ScrOutcome::Found(e) => Outcome::Found(Fix { pose: e.pose, covariance: None, confidence: e.confidence }),
+            ScrOutcome::NoPose(reason) => Outcome::NoPose(NoPose::Scr(reason)),
+        };
+        Ok(Localised { outcome, inliers: r.inliers, stages: StageTimes::Scr(r.times) })
+    }
+
+    fn details(&self) -> serde_json::Value {
+        match &self.last {
+            Some(r) => serde_json::json!({ "cells": r.cells, "soft_inliers": r.soft_inliers }),
+            None => serde_json::Value::Null,
+        }
     }
 }

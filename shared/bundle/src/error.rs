@@ -10,8 +10,10 @@ pub enum BundleError {
     IsDirectory(PathBuf),
     #[error("{path}: {problem}")]
     Damaged { path: PathBuf, problem: Damage },
-    #[error("{path}: bundle format {found_major}.{found_minor} is not supported by this plumb (reads {supported}.x); {hint}")]
-    UnsupportedVersion { path: PathBuf, found_major: u16, found_minor: u16, supported: u16, hint: &'static str },
+    #[error("{path}: bundle format {found_major}.{found_minor} is not supported by this plumb (reads {supported}.0 to {supported}.{supported_minor}); {hint}")]
+    UnsupportedVersion { path: PathBuf, found_major: u16, found_minor: u16, supported: u16, supported_minor: u16, hint: &'static str },
+    #[error("{path}: changed while it was being read (deploy a bundle by writing a new file and renaming it over the old one)")]
+    ChangedWhileReading { path: PathBuf },
     #[error("{path}: {reason}")]
     Invalid { path: PathBuf, reason: String },
 }
@@ -49,6 +51,8 @@ pub enum Damage {
     ElementSize { index: usize, kind: String, found: u32, expected: u32 },
     #[error("section {index} ({kind}): name is not UTF-8")]
     BadName { index: usize, kind: String },
+    #[error("sections {first} and {second} are both {kind} sections of the same name (or two metadata sections)")]
+    DuplicateSection { first: usize, second: usize, kind: String },
     #[error("section {index} ({kind}, \"{name}\"): checksum mismatch (payload damaged)")]
     PayloadChecksum { index: usize, kind: String, name: String },
 }

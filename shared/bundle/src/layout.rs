@@ -30,7 +30,8 @@ pub fn parse(bytes: &[u8]) -> Result<Layout, Result<(u16, u16), Damage>> {
         return Err(Err(Damage::HeaderChecksum));
     }
     // Version is checked after the header checksum so a flipped version byte reads as damage.
-    if header.format_major != FORMAT_MAJOR {
+    // A newer minor may carry encodings this reader would misread: refused like a new major.
+    if header.format_major != FORMAT_MAJOR || header.format_minor > FORMAT_MINOR {
         return Err(Ok((header.format_major, header.format_minor)));
     }
     if header.file_length != len {
@@ -72,6 +73,16 @@ pub fn parse(bytes: &[u8]) -> Result<Layout, Result<(u16, u16), Damage>> {
         }
         if e.name_str().is_none() {
             return Err(Err(Damage::BadName { index, kind }));
+        }
+    }
+    // One section per (kind, name), and one metadata section: a reader looking a section up
+    // must not depend on which of two copies it finds first.
+    for (index, e) in entries.iter().enumerate() {
+        let duplicate = entries[..index]
+            .iter()
+            .position(|f| f.kind == e.kind && (f.name == e.name || SectionKind::from_code(e.kind) == SectionKind::Metadata));
+        if let Some(first) = duplicate {
+            return Err(Err(Damage::DuplicateSection { first, second: index, kind: SectionKind::from_code(e.kind).label() }));
         }
     }
     let mut order: Vec<usize> = (0..entries.len()).collect();

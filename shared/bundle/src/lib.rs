@@ -8,6 +8,7 @@
 //!
 //! Depends on plumb-geometry (pose and camera conversions of the records) only.
 
+pub mod contract;
 mod error;
 pub mod example;
 pub mod format;

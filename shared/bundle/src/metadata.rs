@@ -2,6 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::contract::{FeatureSettings, ManifestEntry};
+
 /// What a bundle says about itself. Unknown JSON fields are kept in `extra` so that a newer
 /// builder's metadata survives a round trip through an older tool.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -23,9 +25,20 @@ pub struct Metadata {
     pub camera_axes: String,
     /// Pixel-centre convention of every stored pixel coordinate.
     pub pixel_centre: String,
-    /// The full build configuration that produced this bundle.
+    /// The full build configuration that produced this bundle (informational: readers use
+    /// the typed fields below, never this).
     #[serde(default)]
     pub build_config: serde_json::Value,
+    /// The builder's ALIKED settings; required by HGVL (a bundle without them is refused).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub features: Option<FeatureSettings>,
+    /// Every other section as the writer wrote it (filled in by [`crate::BundleWriter`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub sections: Vec<ManifestEntry>,
+    /// Identity of this map: xxh3-64 of the manifest, 16 hex digits (filled in by the writer).
+    /// Poses published against the map carry it.
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub map_id: String,
     #[serde(flatten)]
     pub extra: serde_json::Map<String, serde_json::Value>,
 }
@@ -44,6 +57,9 @@ impl Metadata {
             camera_axes: "opencv (x right, y down, z forward)".into(),
             pixel_centre: "centre of the top-left pixel is (0, 0)".into(),
             build_config: serde_json::Value::Null,
+            features: None,
+            sections: Vec::new(),
+            map_id: String::new(),
             extra: Default::default(),
         }
     }

@@ -37,6 +37,8 @@ pub struct Bundle {
     storage: Storage,
     owned_len: usize,
     layout: Layout,
+    /// The file version the bytes came from (None for in-memory bundles).
+    identity: Option<FileIdentity>,
 }
 
 /// A view of one section. Its bytes live as long as the bundle.
@@ -52,11 +54,9 @@ impl Bundle {
     /// Opens and memory-maps a bundle, checking header, table, every bound and alignment.
     pub fn open(path: impl AsRef<Path>) -> Result<Self, BundleError> {
         let path = path.as_ref().to_path_buf();
-        let md = std::fs::metadata(&path).map_err(|e| BundleError::io(&path, e))?;
-        if md.is_dir() {
-            return Err(BundleError::IsDirectory(path));
-        }
-        if md.len() == 0 {
+        // Also refuses FIFOs and devices, which would block or never end.
+        let identity = FileIdentity::of(&path)?;
+        if identity.len == 0 {
             // A zero-length file cannot be mapped; report it as the damage it is.
             return Err(BundleError::Damaged { path, problem: Damage::Empty });
         }
@@ -65,19 +65,53 @@ impl Bundle {
         // SAFETY: memmap2 requires that the file is not modified while mapped. Bundles are
         // immutable once written: the writer only ever renames a complete new file over the
         // target (new inode), so an existing map keeps seeing the old bytes. Every read of the
-        // map goes through bounds checked by `layout::parse` first.
+        // map goes through bounds checked by `layout::parse` first. A file rewritten in place
+        // (`cp` over it) breaks the contract; that is why the robot runtime reads a private,
+        // verified copy with [`Bundle::load`] and only short-lived tools (inspect, verify)
+        // map, and why deployment is documented as write-then-rename.
         let map = unsafe { memmap2::MmapOptions::new().map(&file) }.map_err(|e| BundleError::io(&path, e))?;
-        Self::from_storage(path, Storage::Mapped(map), 0)
+        Self::from_storage(path, Storage::Mapped(map), 0, Some(identity))
+    }
+
+    /// Reads the whole bundle into private memory and verifies it (every checksum, the
+    /// manifest, the contents): what the robot runtime uses. Nothing done to the file
+    /// afterwards (`cp` over it while localising, truncation) can reach the localiser, which a
+    /// shared map cannot promise: a truncated mapped file raises SIGBUS on the next read. The
+    /// cost is memory equal to the file and one read at start (the same pass `verify` makes).
+    /// A file that changes while it is read (size, inode or modification time) is refused.
+    pub fn load(path: impl AsRef<Path>) -> Result<Self, BundleError> {
+        use std::io::Read;
+        let path = path.as_ref().to_path_buf();
+        let before = FileIdentity::of(&path)?;
+        if before.len == 0 {
+            return Err(BundleError::Damaged { path, problem: Damage::Empty });
+        }
+        let mut file = std::fs::File::open(&path).map_err(|e| BundleError::io(&path, e))?;
+        let len = usize::try_from(before.len).map_err(|_| BundleError::Invalid { path: path.clone(), reason: "larger than this machine's address space".into() })?;
+        let mut blocks = vec![AlignedBlock([0; 64]); len.div_ceil(64)];
+        let buf = &mut bytemuck::cast_slice_mut::<AlignedBlock, u8>(&mut blocks)[..len];
+        file.read_exact(buf).map_err(|e| match e.kind() {
+            std::io::ErrorKind::UnexpectedEof => BundleError::ChangedWhileReading { path: path.clone() },
+            _ => BundleError::io(&path, e),
+        })?;
+        // One byte more would mean the file grew while it was read.
+        let grew = file.read(&mut [0u8; 1]).map_err(|e| BundleError::io(&path, e))? > 0;
+        if grew || FileIdentity::of(&path)? != before {
+            return Err(BundleError::ChangedWhileReading { path });
+        }
+        let bundle = Self::from_storage(path, Storage::Owned(blocks), len, Some(before))?;
+        bundle.verify()?;
+        Ok(bundle)
     }
 
     /// Opens a bundle held in memory (copied into aligned storage). `name` is used in messages.
     pub fn from_bytes(name: impl Into<PathBuf>, bytes: &[u8]) -> Result<Self, BundleError> {
         let mut blocks = vec![AlignedBlock([0; 64]); bytes.len().div_ceil(64)];
         bytemuck::cast_slice_mut::<AlignedBlock, u8>(&mut blocks)[..bytes.len()].copy_from_slice(bytes);
-        Self::from_storage(name.into(), Storage::Owned(blocks), bytes.len())
+        Self::from_storage(name.into(), Storage::Owned(blocks), bytes.len(), None)
     }
 
-    fn from_storage(path: PathBuf, storage: Storage, owned_len: usize) -> Result<Self, BundleError> {
+    fn from_storage(path: PathBuf, storage: Storage, owned_len: usize, identity: Option<FileIdentity>) -> Result<Self, BundleError> {
         let bytes = match &storage {
             Storage::Mapped(m) => &m[..],
             Storage::Owned(_) => &storage.bytes()[..owned_len],
@@ -86,15 +120,15 @@ impl Bundle {
             Ok(l) => l,
             Err(Err(problem)) => return Err(BundleError::Damaged { path, problem }),
             Err(Ok((found_major, found_minor))) => {
-                let hint = if found_major > FORMAT_MAJOR {
+                let hint = if found_major > FORMAT_MAJOR || (found_major == FORMAT_MAJOR && found_minor > FORMAT_MINOR) {
                     "it was written by a newer plumb-build: update plumb on this machine"
                 } else {
                     "it was written by an older plumb-build: rebuild the bundle"
                 };
-                return Err(BundleError::UnsupportedVersion { path, found_major, found_minor, supported: FORMAT_MAJOR, hint });
+                return Err(BundleError::UnsupportedVersion { path, found_major, found_minor, supported: FORMAT_MAJOR, supported_minor: FORMAT_MINOR, hint });
             }
         };
-        Ok(Self { path, storage, owned_len, layout })
+        Ok(Self { path, storage, owned_len, layout, identity })
     }
 
     fn bytes(&self) -> &[u8] {
@@ -156,6 +190,21 @@ impl Bundle {
         self.records(SectionKind::Keypoints)
     }
 
+    /// The builder's feature settings (typed metadata), checked. A bundle without them was
+    /// written by an older plumb-build and is refused: the robot never guesses them.
+    pub fn feature_settings(&self) -> Result<crate::contract::FeatureSettings, BundleError> {
+        let f = self.metadata()?.features.ok_or_else(|| {
+            self.invalid("metadata has no feature settings (written by an older plumb-build): rebuild the bundle with this plumb-build".into())
+        })?;
+        f.validate().map_err(|reason| self.invalid(format!("metadata: {reason}")))?;
+        Ok(f)
+    }
+
+    /// The map's identity (metadata `map_id`), empty for bundles without a manifest.
+    pub fn map_id(&self) -> Result<String, BundleError> {
+        Ok(self.metadata()?.map_id)
+    }
+
     /// Typed records of a section; an empty slice when the section is absent.
     pub fn records<T: Pod>(&self, kind: SectionKind) -> Result<&[T], BundleError> {
         match self.section(kind) {
@@ -168,7 +217,8 @@ impl Bundle {
     /// views name existing cameras, keypoint ranges fit, descriptor counts match).
     pub fn verify(&self) -> Result<(), BundleError> {
         layout::check_payload_checksums(self.bytes(), &self.layout).map_err(|problem| BundleError::Damaged { path: self.path.clone(), problem })?;
-        self.metadata()?;
+        let meta = self.metadata()?;
+        self.check_manifest(&meta)?;
         let cameras = self.cameras()?;
         let views = self.views()?;
         let keypoints = self.keypoints()?;
@@ -206,8 +256,66 @@ impl Bundle {
         Ok(())
     }
 
+    /// The metadata's manifest must list exactly the other sections, with their checksums:
+    /// a section swapped in from another bundle (table checksums recomputed) is caught here.
+    fn check_manifest(&self, meta: &Metadata) -> Result<(), BundleError> {
+        if meta.sections.is_empty() {
+            return Err(self.invalid("metadata has no section manifest (written by an older plumb-build): rebuild the bundle".into()));
+        }
+        let written: Vec<_> = self.layout.entries.iter().filter(|e| SectionKind::from_code(e.kind) != SectionKind::Metadata).collect();
+        for e in &written {
+            let m = crate::writer::manifest_entry(e);
+            if !meta.sections.contains(&m) {
+                return Err(self.invalid(format!(
+                    "section {} \"{}\" is not the one the builder wrote (not in the metadata's manifest): sections of another bundle?",
+                    m.kind, m.name
+                )));
+            }
+        }
+        if written.len() != meta.sections.len() {
+            return Err(self.invalid(format!("the manifest lists {} sections, the bundle holds {}", meta.sections.len(), written.len())));
+        }
+        if crate::writer::map_id(&meta.sections) != meta.map_id {
+            return Err(self.invalid("metadata map_id does not match its manifest".into()));
+        }
+        Ok(())
+    }
+
     fn invalid(&self, reason: String) -> BundleError {
         BundleError::Invalid { path: self.path.clone(), reason }
+    }
+
+    /// Whether the file at [`path`](Self::path) is no longer the one this bundle was read
+    /// from (replaced by a rename, rewritten, or removed): a long-running service polls this
+    /// to reopen a newly deployed map. Always false for bundles not read from a file.
+    pub fn source_changed(&self) -> bool {
+        match &self.identity {
+            Some(id) => FileIdentity::of(&self.path).map_or(true, |now| now != *id),
+            None => false,
+        }
+    }
+}
+
+/// What identifies one version of a file: replaced (new inode), rewritten (size, mtime).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct FileIdentity {
+    dev: u64,
+    ino: u64,
+    len: u64,
+    mtime_ns: i128,
+}
+
+impl FileIdentity {
+    fn of(path: &Path) -> Result<Self, BundleError> {
+        use std::os::unix::fs::MetadataExt;
+        let md = std::fs::metadata(path).map_err(|e| BundleError::io(path, e))?;
+        if md.is_dir() {
+            return Err(BundleError::IsDirectory(path.to_path_buf()));
+        }
+        if !md.is_file() {
+            return Err(BundleError::Invalid { path: path.to_path_buf(), reason: "not a regular file".into() });
+        }
+        Ok(Self { dev: md.dev(), ino: md.ino(), len: md.len(), mtime_ns: md.mtime() as i128 * 1_000_000_000 + md.mtime_nsec() as i128 })
     }
 }
 

@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 use bytemuck::Pod;
 
 use crate::format::*;
+use crate::contract::ManifestEntry;
 use crate::{BundleError, Metadata};
 
 /// Writes one bundle. Dropping it without [`finish`](Self::finish) removes the temporary file.
@@ -18,6 +19,8 @@ pub struct BundleWriter {
     out: Option<BufWriter<File>>,
     pos: u64,
     entries: Vec<SectionEntry>,
+    /// Written last by `finish`, with the manifest of every other section.
+    metadata: Option<Metadata>,
 }
 
 impl BundleWriter {
@@ -39,7 +42,7 @@ impl BundleWriter {
         let mut out = BufWriter::with_capacity(1 << 20, file);
         // Placeholder header; the real one is written by `finish`.
         out.write_all(&[0u8; HEADER_SIZE]).map_err(|e| BundleError::io(&tmp, e))?;
-        Ok(Self { target, tmp, out: Some(out), pos: HEADER_SIZE as u64, entries: Vec::new() })
+        Ok(Self { target, tmp, out: Some(out), pos: HEADER_SIZE as u64, entries: Vec::new(), metadata: None })
     }
 
     /// Where the finished bundle will be.
@@ -67,10 +70,15 @@ impl BundleWriter {
         self.add_section(kind, name, size_of::<T>() as u32, records.len() as u64, bytemuck::cast_slice(records))
     }
 
-    /// Adds the metadata section.
+    /// Sets the metadata. It is written by [`finish`](Self::finish) as the last section, with
+    /// the manifest (kind, name, length, checksum of every other section) and the map id
+    /// filled in, so the metadata vouches for exactly the sections of this bundle.
     pub fn add_metadata(&mut self, meta: &Metadata) -> Result<(), BundleError> {
-        let json = serde_json::to_vec_pretty(meta).map_err(|e| self.invalid(format!("metadata: {e}")))?;
-        self.add_section(SectionKind::Metadata, "metadata", 1, json.len() as u64, &json)
+        if self.metadata.is_some() {
+            return Err(self.invalid("metadata added twice".into()));
+        }
+        self.metadata = Some(meta.clone());
+        Ok(())
     }
 
     /// Starts a section whose bytes are streamed through [`Write`]; its element count is the
@@ -78,6 +86,12 @@ impl BundleWriter {
     pub fn begin_section(&mut self, kind: SectionKind, name: &str, element_size: u32) -> Result<SectionStream<'_>, BundleError> {
         if element_size == 0 {
             return Err(self.invalid(format!("section {}: element size 0", kind.label())));
+        }
+        if kind == SectionKind::Metadata && name != crate::contract::METADATA {
+            return Err(self.invalid("the metadata section is written through add_metadata".into()));
+        }
+        if self.entries.iter().any(|e| e.kind == kind.code() && e.name_str() == Some(name)) {
+            return Err(self.invalid(format!("section {} \"{name}\" added twice", kind.label())));
         }
         if name.len() > NAME_LEN || name.contains('\0') {
             return Err(self.invalid(format!("section name \"{name}\" is longer than {NAME_LEN} bytes or has NUL")));
@@ -98,6 +112,12 @@ impl BundleWriter {
 
     /// Writes table and header, fsyncs, renames onto the target and fsyncs the folder.
     pub fn finish(mut self) -> Result<PathBuf, BundleError> {
+        if let Some(mut meta) = self.metadata.take() {
+            meta.sections = self.entries.iter().map(manifest_entry).collect();
+            meta.map_id = map_id(&meta.sections);
+            let json = serde_json::to_vec_pretty(&meta).map_err(|e| self.invalid(format!("metadata: {e}")))?;
+            self.add_section(SectionKind::Metadata, crate::contract::METADATA, 1, json.len() as u64, &json)?;
+        }
         let table_offset = align_up(self.pos);
         self.pad_to(table_offset)?;
         let table: &[u8] = bytemuck::cast_slice(&self.entries);
@@ -149,6 +169,28 @@ impl BundleWriter {
     fn invalid(&self, reason: String) -> BundleError {
         BundleError::Invalid { path: self.target.clone(), reason }
     }
+}
+
+/// What the manifest says of a section.
+pub(crate) fn manifest_entry(e: &SectionEntry) -> ManifestEntry {
+    ManifestEntry {
+        kind: SectionKind::from_code(e.kind).label(),
+        name: e.name_str().unwrap_or("").to_string(),
+        length: e.length,
+        checksum: format!("{:016x}", e.checksum),
+    }
+}
+
+/// The map id: xxh3-64 over the manifest's entries.
+pub(crate) fn map_id(manifest: &[ManifestEntry]) -> String {
+    let mut h = xxhash_rust::xxh3::Xxh3::new();
+    for m in manifest {
+        for part in [m.kind.as_bytes(), m.name.as_bytes(), &m.length.to_le_bytes(), m.checksum.as_bytes()] {
+            h.update(&(part.len() as u64).to_le_bytes());
+            h.update(part);
+        }
+    }
+    format!("{:016x}", h.digest())
 }
 
 impl Drop for BundleWriter {

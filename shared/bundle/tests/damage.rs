@@ -98,16 +98,15 @@ fn flipped_bytes_in_header_table_and_payload() {
 }
 
 #[test]
-fn newer_major_is_refused_and_newer_minor_with_unknown_kinds_opens() {
+fn newer_versions_are_refused_and_unknown_kinds_of_this_version_open() {
     let mut b = fresh();
     b[8..10].copy_from_slice(&2u16.to_le_bytes());
     reseal_header(&mut b);
     let e = open_err(&b);
     let msg = e.to_string();
     assert!(matches!(e, BundleError::UnsupportedVersion { found_major: 2, .. }), "{msg}");
-    assert!(msg.contains("newer plumb-build"), "{msg}");
-
-    // A newer minor with a section kind this reader does not know still opens and verifies.
+    assert!(msg.contains("newer plumb-build"), "{msg}");    // A section kind this reader does not know, in this format version, opens and verifies
+    // (readers skip it) ...
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("newer.plumb");
     let mut w = BundleWriter::create(&path).unwrap();
@@ -115,13 +114,92 @@ fn newer_major_is_refused_and_newer_minor_with_unknown_kinds_opens() {
     w.add_section(SectionKind::Unknown(999), "future", 3, 2, b"abcdef").unwrap();
     w.finish().unwrap();
     let mut b = std::fs::read(&path).unwrap();
-    b[10..12].copy_from_slice(&7u16.to_le_bytes());
-    reseal_header(&mut b);
-    let opened = Bundle::from_bytes("newer", &b).unwrap();
+    let opened = Bundle::from_bytes("same", &b).unwrap();
     opened.verify().unwrap();
-    assert_eq!(opened.header().format_minor, 7);
     assert_eq!(opened.section(SectionKind::Unknown(999)).unwrap().bytes(), b"abcdef");
+    // ... but a newer minor may hold encodings this reader would misread: refused by name.
+    b[10..12].copy_from_slice(&(FORMAT_MINOR + 99).to_le_bytes());
+    reseal_header(&mut b);
+    let e = Bundle::from_bytes("newer", &b).err().expect("a newer minor is refused");
+    let msg = e.to_string();
+    assert!(matches!(e, BundleError::UnsupportedVersion { found_minor: 99, .. }), "{msg}");
+    assert!(msg.contains("update plumb"), "{msg}");
 }
+
+#[test]
+fn duplicate_sections_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("dup.plumb");
+    let mut w = BundleWriter::create(&path).unwrap();
+    w.add_section(SectionKind::NeuralModel, "a", 1, 1, b"x").unwrap();
+    w.add_section(SectionKind::NeuralModel, "b", 1, 1, b"y").unwrap();
+    assert!(w.add_section(SectionKind::NeuralModel, "b", 1, 1, b"z").is_err(), "the writer refuses a second section of one kind and name");
+    w.add_metadata(&Metadata::new("s", "0")).unwrap();
+    assert!(w.add_metadata(&Metadata::new("s", "0")).is_err(), "metadata twice");
+    w.finish().unwrap();
+    let b = std::fs::read(&path).unwrap();
+    // Rename section 1 to section 0's name (table resealed): which one would a reader get?
+    let d = edit_entry(&b, 1, |e| e.name[0] = b'a');
+    assert!(matches!(open_err(&d).damage(), Some(Damage::DuplicateSection { first: 0, second: 1, .. })));
+    // Two metadata sections, whatever their names.
+    let d = edit_entry(&b, 0, |e| e.kind = SectionKind::Metadata.code());
+    assert!(matches!(open_err(&d).damage(), Some(Damage::DuplicateSection { .. })), "{}", open_err(&d));
+}
+
+#[test]
+fn a_section_swapped_in_from_another_bundle_is_refused_by_verify() {
+    let dir = tempfile::tempdir().unwrap();
+    let write = |name: &str, payload: &[u8]| {
+        let path = dir.path().join(name);
+        let mut w = BundleWriter::create(&path).unwrap();
+        w.add_metadata(&Metadata::new(name, "0")).unwrap();
+        w.add_section(SectionKind::ScrHead, "scr/head", 1, payload.len() as u64, payload).unwrap();
+        w.finish().unwrap();
+        std::fs::read(path).unwrap()
+    };
+    let a = write("a.plumb", b"head of site A..");
+    let b = write("b.plumb", b"head of site B..");
+    let ma = Bundle::from_bytes("a", &a).unwrap().metadata().unwrap();
+    assert_eq!(ma.sections.len(), 1, "the manifest lists the other sections");
+    assert_eq!(ma.map_id.len(), 16);
+    assert_ne!(ma.map_id, Bundle::from_bytes("b", &b).unwrap().map_id().unwrap(), "different maps, different ids");
+    // B's head into A (same length), with A's table checksums recomputed: layout-sound.
+    let head = |bytes: &[u8]| {
+        let bundle = Bundle::from_bytes("x", bytes).unwrap();
+        let s = bundle.section(SectionKind::ScrHead).unwrap();
+        (s.entry.offset as usize, s.entry.length as usize, s.index)
+    };
+    let (off_a, len, index) = head(&a);
+    let (off_b, _, _) = head(&b);
+    let mut swapped = a.clone();
+    swapped[off_a..off_a + len].copy_from_slice(&b[off_b..off_b + len]);
+    let swapped = edit_entry(&swapped, index, |e| e.checksum = format::checksum(&b[off_b..off_b + len]));
+    let opened = Bundle::from_bytes("swapped", &swapped).unwrap();
+    let e = opened.verify().unwrap_err().to_string();
+    assert!(e.contains("scr/head") && e.contains("manifest"), "{e}");
+}
+
+#[test]
+fn a_loaded_bundle_is_immune_to_the_file_being_overwritten_in_place() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("site.plumb");
+    let valid = sample_bundle(&path);
+    let loaded = Bundle::load(&path).unwrap();
+    assert!(!loaded.source_changed());
+    // `cp other site.plumb` rewrites the same inode: truncate, then write other bytes.
+    std::fs::write(&path, b"short").unwrap();
+    assert!(loaded.source_changed(), "the service can see that a new map was deployed");
+    loaded.verify().unwrap();
+    let views = loaded.views().unwrap();
+    assert_eq!(views.len(), 3);
+    let total: usize = loaded.sections().map(|s| s.bytes().len()).sum();
+    assert!(total > 0 && total < valid.len());
+    // Loading a damaged file fails with the file named, like verify.
+    let e = Bundle::load(&path).err().unwrap().to_string();
+    assert!(e.contains("site.plumb"), "{e}");
+}
+
+
 
 /// Edits table entry `i` with `edit`, then reseals checksums so the semantic check must catch it.
 fn edit_entry(b: &[u8], i: usize, edit: impl Fn(&mut format::SectionEntry)) -> Vec<u8> {

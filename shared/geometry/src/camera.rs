@@ -64,12 +64,49 @@ pub enum CameraError {
     /// A distortion coefficient is NaN or infinite.
     #[error("camera distortion has a non-finite coefficient")]
     BadDistortion,
+    /// A distortion coefficient is beyond what a real lens of this model has.
+    #[error("camera distortion coefficient {name} = {value} is outside [-{limit}, {limit}]")]
+    DistortionOutOfRange { name: &'static str, value: f64, limit: f64 },
+    /// The lens model folds or moves pixels absurdly far inside the image: poses through it
+    /// would be confidently wrong.
+    #[error("camera distortion is not invertible over the image (at pixel ({x:.0}, {y:.0}))")]
+    DistortionNotInvertible { x: f64, y: f64 },
+    /// The principal point or focal length do not fit the image: intrinsics of another camera
+    /// or another resolution.
+    #[error(
+        "camera intrinsics do not fit a {width}x{height} image (principal point ({cx:.1}, {cy:.1}), focal {fx:.1} px): intrinsics of another camera or resolution?"
+    )]
+    IntrinsicsDoNotFitImage { width: u32, height: u32, fx: f64, cx: f64, cy: f64 },
 }
+
+/// Largest accepted |k1|, |k2|, |k3| and |p1|, |p2| of the OpenCV 5-coefficient model. Real
+/// lenses that this model describes well stay far inside (wide-angle: |k1| ~ 0.3).
+const MAX_RADIAL: f64 = 5.0;
+const MAX_TANGENTIAL: f64 = 0.5;
+/// The principal point may sit at most this fraction of the image size off its centre.
+const MAX_PRINCIPAL_OFFSET: f64 = 0.25;
+/// Horizontal field of view accepted for a pinhole-like camera, degrees.
+const FOV_RANGE_DEG: (f64, f64) = (5.0, 170.0);
+/// Pixels of the image grid whose undistortion must round-trip, per side.
+const LENS_PROBES: usize = 9;
 
 impl Camera {
     /// A camera without lens distortion.
     pub fn pinhole(width: u32, height: u32, fx: f64, fy: f64, cx: f64, cy: f64) -> Self {
         Self { width, height, pinhole: Pinhole { fx, fy, cx, cy }, distortion: None }
+    }
+
+    /// The same camera at another image size: intrinsics scaled with plumb's pixel-centre
+    /// convention (c -> (c + 0.5) s - 0.5); the lens model (normalised coordinates) is unchanged.
+    pub fn resized(&self, width: u32, height: u32) -> Self {
+        let (sx, sy) = (width as f64 / self.width as f64, height as f64 / self.height as f64);
+        let k = &self.pinhole;
+        Self {
+            width,
+            height,
+            pinhole: Pinhole { fx: k.fx * sx, fy: k.fy * sy, cx: (k.cx + 0.5) * sx - 0.5, cy: (k.cy + 0.5) * sy - 0.5 },
+            distortion: self.distortion,
+        }
     }
 
     /// Checks that the intrinsics can be used for projection.
@@ -82,6 +119,58 @@ impl Camera {
         }
         if self.distortion.is_some_and(|d| !d.is_valid()) {
             return Err(CameraError::BadDistortion);
+        }
+        self.check_fits_image()?;
+        if let Some(d) = self.active_distortion() {
+            self.check_lens(d)?;
+        }
+        Ok(())
+    }
+
+    /// Principal point near the image centre and a plausible field of view: catches the
+    /// intrinsics of another camera or another resolution (the kitchen's K on hall frames).
+    fn check_fits_image(&self) -> Result<(), CameraError> {
+        let (w, h) = (self.width as f64, self.height as f64);
+        let p = &self.pinhole;
+        let off_x = (p.cx - (w - 1.0) / 2.0).abs() / w;
+        let off_y = (p.cy - (h - 1.0) / 2.0).abs() / h;
+        let fov_deg = 2.0 * (w / (2.0 * p.fx)).atan().to_degrees();
+        let aspect = p.fx / p.fy;
+        if off_x > MAX_PRINCIPAL_OFFSET
+            || off_y > MAX_PRINCIPAL_OFFSET
+            || !(FOV_RANGE_DEG.0..=FOV_RANGE_DEG.1).contains(&fov_deg)
+            || !(0.5..=2.0).contains(&aspect)
+        {
+            return Err(CameraError::IntrinsicsDoNotFitImage { width: self.width, height: self.height, fx: p.fx, cx: p.cx, cy: p.cy });
+        }
+        Ok(())
+    }
+
+    /// Coefficients within real-lens bounds, and over a grid of the image every pixel
+    /// undistorts to a point that distorts back onto it, moved less than the image diagonal.
+    fn check_lens(&self, d: &OpenCvDistortion) -> Result<(), CameraError> {
+        for (name, value, limit) in
+            [("k1", d.k1, MAX_RADIAL), ("k2", d.k2, MAX_RADIAL), ("k3", d.k3, MAX_RADIAL), ("p1", d.p1, MAX_TANGENTIAL), ("p2", d.p2, MAX_TANGENTIAL)]
+        {
+            if value.abs() > limit {
+                return Err(CameraError::DistortionOutOfRange { name, value, limit });
+            }
+        }
+        let (w, h) = (self.width as f64, self.height as f64);
+        let diagonal = w.hypot(h);
+        for j in 0..LENS_PROBES {
+            for i in 0..LENS_PROBES {
+                let px = Vector2::new(-0.5 + w * i as f64 / (LENS_PROBES - 1) as f64, -0.5 + h * j as f64 / (LENS_PROBES - 1) as f64);
+                let xd = self.pinhole.pixel_to_normalized(&px);
+                let ok = d.undistort(&xd).is_some_and(|xn| {
+                    let undistorted_px = self.pinhole.normalized_to_pixel(&xn);
+                    let back = self.pinhole.normalized_to_pixel(&d.distort(&xn));
+                    (back - px).norm() < 0.01 && (undistorted_px - px).norm() < diagonal && d.distort_jacobian(&xn).determinant() > 0.0
+                });
+                if !ok {
+                    return Err(CameraError::DistortionNotInvertible { x: px.x, y: px.y });
+                }
+            }
         }
         Ok(())
     }

@@ -144,7 +144,7 @@ fn load_queries(dir: &Path, n: usize) -> Res<(Vec<Query>, plumb_geometry::Camera
 
 fn localise_all(bundle: &Path, queries: &[Query], camera: &plumb_geometry::Camera) -> Res<serde_json::Value> {
     let t = Instant::now();
-    let mut hgvl = Hgvl::open(Bundle::open(bundle)?, HgvlOptions::default())?;
+    let mut hgvl = Hgvl::open(&std::sync::Arc::new(Bundle::load(bundle)?), &HgvlOptions::default())?;
     let setup_ms = t.elapsed().as_secs_f64() * 1e3;
     let (mut lat, mut retr, mut errs) = (Vec::new(), Vec::new(), Vec::new());
     let mut distractor_candidates = 0usize;
@@ -154,7 +154,7 @@ fn localise_all(bundle: &Path, queries: &[Query], camera: &plumb_geometry::Camer
         lat.push(t.elapsed().as_secs_f64() * 1e3);
         retr.push(r.timings.retrieval_ms);
         distractor_candidates += r.candidates.iter().filter(|c| c.name.starts_with("distractor-")).count();
-        errs.push(match (r.pose, q.gt) {
+        errs.push(match (r.pose(), q.gt) {
             (Some(p), Some(g)) => Some(pose_errors(&p, &g)),
             _ => None,
         });
@@ -186,7 +186,7 @@ fn main() -> Res<()> {
     let (queries, camera) = load_queries(&query_dir, nq)?;
 
     // 1. Retrieval scaling over contiguous f16 rows.
-    let hgvl = Hgvl::open(Bundle::open(&bundle_path)?, HgvlOptions::default())?;
+    let hgvl = Hgvl::open(&std::sync::Arc::new(Bundle::load(&bundle_path)?), &HgvlOptions::default())?;
     let (db, enc, dim) = hgvl.map().global_index()?;
     let real_rows = decode_rows(db, enc)?;
     let mut aliked = plumb_features::Aliked::from_store(

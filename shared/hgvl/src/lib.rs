@@ -6,11 +6,13 @@ pub mod fuse;
 pub mod localise;
 pub mod map;
 pub mod options;
+pub mod outcome;
 pub mod retrieve;
 
-pub use error::HgvlError;
+pub use error::{FrameError, HgvlError};
 pub use fuse::{FuseError, FuseOptions, FusedPose, fuse_stationary};
 pub use localise::{CandidateReport, Hgvl, HgvlResult, StageTimes};
-pub use map::{BundleModels, ReferenceMap, section_for_graph};
+pub use map::{BundleModels, ReferenceMap};
+pub use outcome::{HgvlOutcome, NoPose, PnpFailure};
 pub use options::{HgvlOptions, MatcherKind, ModelKind, PriorMode};
 pub use retrieve::{Candidate, Retrieved, frustum_overlap, probe_points, retrieve};

@@ -1,16 +1,18 @@
 //! The HGVL query path: features -> retrieval -> re-rank -> matching -> 2D-3D -> PnP.
 
+use std::sync::Arc;
 use std::time::Instant;
 
 use nalgebra::{Vector2, Vector3};
 use plumb_bundle::Bundle;
 use plumb_features::{Aliked, AlikedOptions, Features, LightGlue, LightGlueOptions, MatchInput, Matches, RgbImage, match_nn};
 use plumb_geometry::triangulation::{Observation, triangulate};
-use plumb_geometry::{AbsolutePoseSolver, Camera, Pose, PoseEstimate, PoseOutcome};
+use plumb_geometry::{AbsolutePoseSolver, Camera, Pose, PoseOutcome};
 use serde::Serialize;
 
-use crate::error::HgvlError;
+use crate::error::{FrameError, HgvlError};
 use crate::map::ReferenceMap;
+use crate::outcome::{HgvlOutcome, NoPose, PnpFailure};
 use crate::options::{HgvlOptions, MatcherKind, ModelKind};
 use crate::retrieve::{Candidate, retrieve};
 
@@ -41,19 +43,20 @@ pub struct CandidateReport {
     pub lightglue_layers: Option<usize>,
 }
 
-/// The answer of one HGVL query.
+/// Query frames larger than this are refused (a 8K frame is 33 Mpx).
+pub const MAX_QUERY_PIXELS: usize = 40_000_000;
+
+/// The answer of one HGVL query: the outcome and what led to it.
 #[derive(Debug, Clone, Serialize)]
 pub struct HgvlResult {
-    /// Camera-to-world, `None` when no trustworthy pose was found.
-    #[serde(skip)]
-    pub pose: Option<Pose>,
-    #[serde(skip)]
-    pub estimate: Option<PoseEstimate>,
-    /// Why there is no pose (one line).
-    pub failure: Option<String>,
+    /// The pose estimate, or why there is none (serialised as the one-line reason, or null).
+    #[serde(rename = "failure", serialize_with = "failure_line")]
+    pub outcome: HgvlOutcome,
     pub inliers: usize,
     pub correspondences: usize,
     pub query_keypoints: usize,
+    /// The query was resized by this factor to the map's working resolution (1 = as taken).
+    pub query_scale: f64,
     pub candidates: Vec<CandidateReport>,
     /// Candidates the expensive matcher ran on.
     pub matched_candidates: usize,
@@ -64,20 +67,31 @@ pub struct HgvlResult {
     pub timings: StageTimes,
 }
 
+fn failure_line<S: serde::Serializer>(o: &HgvlOutcome, s: S) -> Result<S::Ok, S::Error> {
+    match o {
+        HgvlOutcome::Found(_) => s.serialize_none(),
+        HgvlOutcome::NoPose(r) => s.serialize_str(&r.to_string()),
+    }
+}
+
 impl HgvlResult {
-    /// In [0, 1], rising with the inlier count (about 0.9 at 115 inliers).
-    pub fn confidence(&self) -> f64 {
-        if self.pose.is_none() { 0.0 } else { 1.0 - (-(self.inliers as f64) / 50.0).exp() }
+    /// Camera-to-world, `None` when no trustworthy pose was found.
+    pub fn pose(&self) -> Option<Pose> {
+        self.outcome.estimate().map(|e| e.pose)
     }
 
-    fn failed(reason: String, query_keypoints: usize, timings: StageTimes) -> Self {
+    /// In [0, 1], rising with the inlier count (about 0.9 at 115 inliers).
+    pub fn confidence(&self) -> f64 {
+        if self.outcome.estimate().is_none() { 0.0 } else { 1.0 - (-(self.inliers as f64) / 50.0).exp() }
+    }
+
+    fn failed(reason: NoPose, query_keypoints: usize, query_scale: f64, timings: StageTimes) -> Self {
         Self {
-            pose: None,
-            estimate: None,
-            failure: Some(reason),
+            outcome: HgvlOutcome::NoPose(reason),
             inliers: 0,
             correspondences: 0,
             query_keypoints,
+            query_scale,
             candidates: Vec::new(),
             matched_candidates: 0,
             stopped_early: false,
@@ -96,11 +110,9 @@ pub struct Hgvl {
     solver: AbsolutePoseSolver,
 }
 
-/// A PnP answer: a pose, or the one-line reason there is none.
-enum Solved {
-    Found(Box<PoseEstimate>),
-    NoPose(String),
-}
+
+/// The solver's answer, or why the correspondences could not be solved at all.
+type PoseOutcomeOrInput = Result<PoseOutcome, plumb_geometry::PnpInputError>;
 
 fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
@@ -125,9 +137,10 @@ struct Correspondences {
 }
 
 impl Hgvl {
-    /// Opens HGVL on `bundle`: checks its contents and starts the ONNX sessions from the
-    /// bundle's own graphs (nothing is read from elsewhere).
-    pub fn open(bundle: Bundle, opts: HgvlOptions) -> Result<Self, HgvlError> {
+    /// Opens HGVL on the shared `bundle`: checks its contents and starts the ONNX sessions
+    /// from the bundle's own graphs (nothing is read from elsewhere).
+    pub fn open(bundle: &Arc<Bundle>, opts: &HgvlOptions) -> Result<Self, HgvlError> {
+        let opts = opts.clone();
         opts.check().map_err(HgvlError::Options)?;
         let map = ReferenceMap::new(bundle)?;
         let f = map.features().clone();
@@ -146,10 +159,10 @@ impl Hgvl {
                     session: opts.session,
                 };
                 Some(LightGlue::from_store(lo, &map.models()).map_err(|e| match e {
-                    plumb_features::FeaturesError::ModelMissing(p) => HgvlError::Bundle(format!(
-                        "{}: LightGlue graphs missing (rebuild with encoding.include_lightglue = true, or set matcher = \"nn\")",
-                        p.display()
-                    )),
+                    plumb_features::FeaturesError::ModelMissing(_) => HgvlError::Map {
+                        path: map.bundle().path().to_path_buf(),
+                        what: "LightGlue graphs missing (rebuild with encoding.include_lightglue = true, or set matcher = \"nn\")".into(),
+                    },
                     other => other.into(),
                 })?)
             }
@@ -165,35 +178,64 @@ impl Hgvl {
         &self.opts
     }
 
-    /// Localises one frame taken with `camera` (the image must be `camera`'s size).
-    pub fn localise(&mut self, image: &RgbImage, camera: &Camera, prior: Option<&Pose>) -> Result<HgvlResult, HgvlError> {
+    /// Localises one frame taken with `camera` (the image must be `camera`'s size). A frame
+    /// larger than the map's views is resized to the map's working resolution first (ALIKED's
+    /// cost and memory grow with the pixels; the references were described at that size).
+    /// Errors are for bad input only; everything else is an outcome.
+    pub fn localise(&mut self, image: &RgbImage, camera: &Camera, prior: Option<&Pose>) -> Result<HgvlResult, FrameError> {
         let t_all = Instant::now();
-        let mut times = StageTimes::default();
-        camera.validate().map_err(|e| HgvlError::Input(format!("camera: {e}")))?;
+        camera.validate().map_err(|e| FrameError::Input(format!("camera: {e}")))?;
         if image.width != camera.width as usize || image.height != camera.height as usize {
-            return Err(HgvlError::Input(format!("image is {}x{}, the camera {}x{}", image.width, image.height, camera.width, camera.height)));
+            return Err(FrameError::Input(format!("image is {}x{}, the camera {}x{}", image.width, image.height, camera.width, camera.height)));
+        }
+        if image.width * image.height > MAX_QUERY_PIXELS {
+            return Err(FrameError::Input(format!("image of {}x{} pixels exceeds {MAX_QUERY_PIXELS}", image.width, image.height)));
         }
         if image.data.len() != 3 * image.width * image.height || image.data.iter().any(|v| !v.is_finite()) {
-            return Err(HgvlError::Input("image data has the wrong length or non-finite values".into()));
+            return Err(FrameError::Input("image data has the wrong length or non-finite values".into()));
         }
-        let prior = match prior {
-            Some(p) if !p.translation.vector.iter().chain(p.rotation.coords.iter()).all(|v| v.is_finite()) => {
-                return Err(HgvlError::Input("pose prior is not finite".into()));
-            }
-            p => p,
+        if let Some(p) = prior
+            && !p.translation.vector.iter().chain(p.rotation.coords.iter()).all(|v| v.is_finite())
+        {
+            return Err(FrameError::Input("pose prior is not finite".into()));
+        }
+        let (resized, camera, scale) = self.to_working_resolution(image, camera).map_err(|e| FrameError::Input(format!("resize: {e}")))?;
+        let image = resized.as_ref().unwrap_or(image);
+        let mut result = match self.localise_checked(image, &camera, prior, scale) {
+            Ok(r) => r,
+            // Past the input checks nothing should fail; if the engine does, the frame is
+            // flagged with the cause and the caller goes on.
+            Err(e) => HgvlResult::failed(NoPose::Engine(e.to_string()), 0, scale, StageTimes::default()),
         };
+        result.timings.total_ms = ms(t_all);
+        Ok(result)
+    }
 
+    /// The frame at the map's working resolution: frames wider than the reference views by
+    /// more than 25 % are shrunk to the views' width (aspect kept), with the camera scaled.
+    fn to_working_resolution(&self, image: &RgbImage, camera: &Camera) -> plumb_features::Result<(Option<RgbImage>, Camera, f64)> {
+        let map_width = self.map.camera().width as usize;
+        if image.width * 4 <= map_width * 5 {
+            return Ok((None, *camera, 1.0));
+        }
+        let scale = map_width as f64 / image.width as f64;
+        let height = ((image.height as f64 * scale).round() as usize).max(1);
+        let small = image.resized(map_width, height)?;
+        Ok((Some(small), camera.resized(map_width as u32, height as u32), scale))
+    }
+
+    fn localise_checked(&mut self, image: &RgbImage, camera: &Camera, prior: Option<&Pose>, scale: f64) -> Result<HgvlResult, HgvlError> {
+        let mut times = StageTimes::default();
         let t = Instant::now();
         let query = self.aliked.extract(image)?;
         times.features_ms = ms(t);
         let nq = query.len();
         if nq < 8 {
-            times.total_ms = ms(t_all);
-            return Ok(HgvlResult::failed(format!("{nq} keypoints in the query (texture-less, dark or blurred frame?)"), nq, times));
+            return Ok(HgvlResult::failed(NoPose::FewKeypoints { found: nq }, nq, scale, times));
         }
 
         let t = Instant::now();
-        let global = self.map.vlad().describe(&query.descriptors).map_err(|e| HgvlError::Input(format!("global descriptor: {e}")))?;
+        let global = self.map.vlad().describe(&query.descriptors).map_err(|e| HgvlError::Internal(format!("global descriptor: {e}")))?;
         let retrieved = retrieve(&self.map, &global, prior.map(|p| (p, camera)), &self.opts.retrieval)?;
         times.retrieval_ms = ms(t);
 
@@ -240,7 +282,7 @@ impl Hgvl {
                 }
             }
         }
-        let mut outcome: Option<Solved> = None;
+        let mut outcome: Option<PoseOutcomeOrInput> = None;
         let mut matched = 0;
         let mut stopped_early = false;
         let min_candidates = match self.opts.model {
@@ -266,7 +308,7 @@ impl Hgvl {
                 }
                 (None, Some(m)) => m,
                 // need_nn holds whenever there is no LightGlue, so every candidate has its matches.
-                (None, None) => return Err(HgvlError::Options("internal: nearest-neighbour matches missing".into())),
+                (None, None) => return Err(HgvlError::Internal("nearest-neighbour matches missing".into())),
             };
             times.matching_ms += ms(t);
             reports[i].matches = Some(matches.matches.len());
@@ -286,7 +328,7 @@ impl Hgvl {
                 let t = Instant::now();
                 let o = self.solve(&corr.points2d, &corr.points3d, camera);
                 times.pnp_ms += ms(t);
-                let good = matches!(&o, Solved::Found(e) if e.num_inliers >= self.opts.early_stop.min_inliers);
+                let good = matches!(&o, Ok(PoseOutcome::Found(e)) if e.num_inliers >= self.opts.early_stop.min_inliers);
                 outcome = Some(o);
                 if good && may_stop && !last {
                     stopped_early = true;
@@ -294,33 +336,27 @@ impl Hgvl {
                 }
             }
         }
-        times.total_ms = ms(t_all);
         let correspondences = corr.points2d.len();
-        let mut result = HgvlResult {
-            pose: None,
-            estimate: None,
-            failure: None,
-            inliers: 0,
+        let no_pose = |reason| HgvlOutcome::NoPose(NoPose::Pnp { reason, correspondences, candidates: matched });
+        let (outcome, inliers) = match outcome {
+            Some(Ok(PoseOutcome::Found(e))) => (HgvlOutcome::Found(Box::new(e)), e.num_inliers),
+            Some(Ok(PoseOutcome::NoPose { reason, .. })) => (no_pose(PnpFailure::Solver(reason)), 0),
+            // Too few or degenerate correspondences: a property of this frame, not an error.
+            Some(Err(e)) => (no_pose(PnpFailure::Input(e)), 0),
+            None => (HgvlOutcome::NoPose(NoPose::NoCandidates), 0),
+        };
+        Ok(HgvlResult {
+            outcome,
+            inliers,
             correspondences,
             query_keypoints: nq,
+            query_scale: scale,
             candidates: reports,
             matched_candidates: matched,
             stopped_early,
             prior_ignored: retrieved.prior_ignored,
             timings: times,
-        };
-        match outcome {
-            Some(Solved::Found(e)) => {
-                result.pose = Some(e.pose);
-                result.estimate = Some(*e);
-                result.inliers = e.num_inliers;
-            }
-            Some(Solved::NoPose(reason)) => {
-                result.failure = Some(format!("{reason} ({correspondences} 2D-3D correspondences from {matched} candidates)"));
-            }
-            None => result.failure = Some("no candidate views to match".into()),
-        }
-        Ok(result)
+        })
     }
 
     fn report(&self, c: &Candidate) -> Result<CandidateReport, HgvlError> {
@@ -340,7 +376,7 @@ impl Hgvl {
         let kps = self.map.keypoints(view)?;
         for &[qi, ri] in &matches.matches {
             let (Some(_), Some(k)) = (query.keypoints.get(qi), kps.get(ri)) else {
-                return Err(HgvlError::Bundle(format!("matcher returned an index outside view {view}'s keypoints")));
+                return Err(HgvlError::Internal(format!("matcher returned an index outside view {view}'s keypoints")));
             };
             let p = Vector3::new(k.point[0] as f64, k.point[1] as f64, k.point[2] as f64);
             let point = p.iter().all(|v| v.is_finite()).then_some(p);
@@ -349,13 +385,8 @@ impl Hgvl {
         Ok(())
     }
 
-    fn solve(&mut self, p2: &[Vector2<f64>], p3: &[Vector3<f64>], camera: &Camera) -> Solved {
-        match self.solver.solve(p2, p3, camera, &self.opts.pnp) {
-            Ok(PoseOutcome::Found(e)) => Solved::Found(Box::new(e)),
-            Ok(PoseOutcome::NoPose { reason, .. }) => Solved::NoPose(reason.to_string()),
-            // Too few or degenerate correspondences: a property of this frame, not an error.
-            Err(e) => Solved::NoPose(e.to_string()),
-        }
+    fn solve(&mut self, p2: &[Vector2<f64>], p3: &[Vector3<f64>], camera: &Camera) -> PoseOutcomeOrInput {
+        self.solver.solve(p2, p3, camera, &self.opts.pnp)
     }
 }
 

@@ -2,6 +2,9 @@
 //! local and global descriptors, the VLAD model and the neural graphs. Everything is checked
 //! once at open; per-view reads afterwards are bounds-checked slices of the mapped file.
 
+use std::sync::Arc;
+
+use plumb_bundle::contract::{self, FeatureSettings};
 use plumb_bundle::{Bundle, KeypointRecord, SectionKind, ViewRecord};
 use plumb_features::{FeaturesError, ModelStore, SessionOptions};
 use plumb_geometry::{CamFromWorld, Camera, Pose};
@@ -9,87 +12,99 @@ use plumb_retrieval::{Encoding, VladModel, decode_rows};
 
 use crate::error::HgvlError;
 
-/// The builder's ALIKED settings, read from the bundle's metadata so the query is described
-/// like the references were.
-#[derive(Debug, Clone, PartialEq)]
-pub struct FeatureSettings {
-    pub model: String,
-    pub detection_threshold: f32,
-    pub nms_radius: usize,
-}
-
 pub struct ReferenceMap {
-    bundle: Bundle,
+    bundle: Arc<Bundle>,
     camera: Camera,
     poses: Vec<Pose>,
     /// World-to-camera of each view (for frustum tests without recomputing inverses).
     world_to_cam: Vec<CamFromWorld>,
+    local_section: String,
     local_encoding: Encoding,
     local_dim: usize,
+    global_section: String,
     global_encoding: Encoding,
     global_dim: usize,
     vlad: VladModel,
     features: FeatureSettings,
 }
 
-fn encoding_of(section_name: &str, what: &'static str) -> Result<Encoding, HgvlError> {
-    let label = section_name.rsplit(':').next().unwrap_or("");
-    Encoding::from_label(label).ok_or_else(|| HgvlError::Bundle(format!("{what} section '{section_name}' names no known encoding (f32, f16, i8)")))
-}
-
 impl ReferenceMap {
-    /// Takes the bundle and checks that it holds everything HGVL needs.
-    pub fn new(bundle: Bundle) -> Result<Self, HgvlError> {
-        let b = |e: plumb_bundle::BundleError| HgvlError::Bundle(e.to_string());
-        let cameras = bundle.cameras().map_err(b)?;
-        let camera = cameras.first().ok_or_else(|| HgvlError::Bundle("bundle has no camera".into()))?.to_camera();
-        camera.validate().map_err(|e| HgvlError::Bundle(format!("bundle camera: {e}")))?;
-        let views = bundle.views().map_err(b)?;
+    /// Checks that the (shared) bundle holds everything HGVL needs; keeps a reference to it.
+    pub fn new(bundle: &Arc<Bundle>) -> Result<Self, HgvlError> {
+        let bundle = Arc::clone(bundle);
+        let path = bundle.path().to_path_buf();
+        let bad = |what: String| HgvlError::Map { path: path.clone(), what };
+        let features = bundle.feature_settings()?;
+        let cameras = bundle.cameras()?;
+        let camera = cameras.first().ok_or_else(|| bad("bundle has no camera".into()))?.to_camera();
+        camera.validate().map_err(|e| bad(format!("bundle camera: {e}")))?;
+        let views = bundle.views()?;
         if views.is_empty() {
-            return Err(HgvlError::Bundle("bundle has no reference views".into()));
+            return Err(bad("bundle has no reference views".into()));
         }
         if views.iter().any(|v| v.camera_id != 0) {
-            return Err(HgvlError::Bundle("reference views with several cameras are not supported yet".into()));
+            return Err(bad("reference views with several cameras are not supported yet".into()));
         }
-        let keypoints = bundle.keypoints().map_err(b)?;
+        let keypoints = bundle.keypoints()?;
         for v in views {
             let end = v.first_keypoint.checked_add(v.keypoint_count as u64);
             if end.is_none_or(|e| e > keypoints.len() as u64) {
-                return Err(HgvlError::Bundle(format!("view {} keypoint range exceeds the keypoint section", v.name_str())));
+                return Err(bad(format!("view {} keypoint range exceeds the keypoint section", v.name_str())));
             }
         }
-        let local = bundle.require(SectionKind::LocalDescriptors).map_err(b)?;
-        let local_encoding = encoding_of(local.name(), "local descriptor")?;
-        let local_dim = local.element_size() as usize / local_encoding.bytes_per_value();
-        if local.element_count() != keypoints.len() as u64 || local_dim != 128 {
-            return Err(HgvlError::Bundle(format!(
-                "local descriptors: {} rows of {local_dim} values for {} keypoints; 128-d ALIKED rows, one per keypoint, expected",
-                local.element_count(),
+        let encoded = |kind: SectionKind, name: String, what: &str| -> Result<(String, Encoding, usize, u64), HgvlError> {
+            let s = bundle.require(kind)?;
+            let label = contract::encoding_label(s.name()).unwrap_or("");
+            let encoding = Encoding::from_label(label).ok_or_else(|| bad(format!("{what} section '{}' names no known encoding (f32, f16, i8)", s.name())))?;
+            if s.name() != name.replace("{}", label) {
+                return Err(bad(format!("{what} section is '{}', expected '{}'", s.name(), name.replace("{}", label))));
+            }
+            Ok((s.name().to_string(), encoding, s.element_size() as usize / encoding.bytes_per_value(), s.element_count()))
+        };
+        let (local_section, local_encoding, local_dim, local_rows) =
+            encoded(SectionKind::LocalDescriptors, contract::local_descriptors(&features.model, "{}"), "local descriptor")?;
+        if local_rows != keypoints.len() as u64 || local_dim != 128 {
+            return Err(bad(format!(
+                "local descriptors: {local_rows} rows of {local_dim} values for {} keypoints; 128-d ALIKED rows, one per keypoint, expected",
                 keypoints.len()
             )));
         }
-        let global = bundle.require(SectionKind::GlobalDescriptors).map_err(b)?;
-        let global_encoding = encoding_of(global.name(), "global descriptor")?;
-        let global_dim = global.element_size() as usize / global_encoding.bytes_per_value();
-        if global.element_count() != views.len() as u64 {
-            return Err(HgvlError::Bundle(format!("{} global descriptors for {} views", global.element_count(), views.len())));
+        let (global_section, global_encoding, global_dim, global_rows) =
+            encoded(SectionKind::GlobalDescriptors, contract::global_descriptors("{}"), "global descriptor")?;
+        if global_rows != views.len() as u64 {
+            return Err(bad(format!("{global_rows} global descriptors for {} views", views.len())));
         }
-        let vlad_bytes = bundle.require(SectionKind::RetrievalModel).map_err(b)?.bytes();
-        let vlad = VladModel::from_bytes(vlad_bytes).map_err(|e| HgvlError::Bundle(format!("retrieval model: {e}")))?;
+        let vlad_bytes = bundle
+            .section_named(SectionKind::RetrievalModel, contract::RETRIEVAL_MODEL)
+            .ok_or_else(|| bad(format!("no retrieval_model section '{}'", contract::RETRIEVAL_MODEL)))?
+            .bytes();
+        let vlad = VladModel::from_bytes(vlad_bytes).map_err(|e| bad(format!("retrieval model: {e}")))?;
         if vlad.output_dim() != global_dim || vlad.local_dim() != local_dim {
-            return Err(HgvlError::Bundle(format!(
+            return Err(bad(format!(
                 "retrieval model maps {}-d descriptors to {} values, the index holds {global_dim}-d rows of {local_dim}-d features",
                 vlad.local_dim(),
                 vlad.output_dim()
             )));
         }
-        let features = feature_settings(&bundle)?;
         let poses: Vec<Pose> = views.iter().map(ViewRecord::pose).collect();
-        if poses.iter().any(|p| !p.translation.vector.iter().all(|x| x.is_finite())) {
-            return Err(HgvlError::Bundle("a reference view has a non-finite pose".into()));
+        if poses.iter().any(|p| !p.translation.vector.iter().chain(p.rotation.coords.iter()).all(|x| x.is_finite())) {
+            return Err(bad("a reference view has a non-finite pose".into()));
         }
         let world_to_cam = poses.iter().map(CamFromWorld::from_pose).collect();
-        Ok(Self { bundle, camera, poses, world_to_cam, local_encoding, local_dim, global_encoding, global_dim, vlad, features })
+        Ok(Self {
+            bundle,
+            camera,
+            poses,
+            world_to_cam,
+            local_section,
+            local_encoding,
+            local_dim,
+            global_section,
+            global_encoding,
+            global_dim,
+            vlad,
+            features,
+        })
     }
 
     pub fn bundle(&self) -> &Bundle {
@@ -121,63 +136,49 @@ impl ReferenceMap {
         self.local_dim
     }
 
-    pub fn view(&self, view: usize) -> Result<&ViewRecord, HgvlError> {
-        self.bundle.views().map_err(|e| HgvlError::Bundle(e.to_string()))?.get(view).ok_or(HgvlError::Bundle(format!("no view {view}")))
+    fn missing_view(&self, view: usize) -> HgvlError {
+        HgvlError::Map { path: self.bundle.path().to_path_buf(), what: format!("no reference view {view}") }
     }
 
-    /// The view's keypoints (pixels in the bundle camera, world points).
+    pub fn view(&self, view: usize) -> Result<&ViewRecord, HgvlError> {
+        self.bundle.views()?.get(view).ok_or_else(|| self.missing_view(view))
+    }
+
+    /// The view's keypoints (pixels in the bundle camera, world points). Ranges were checked
+    /// against the section when the map was opened.
     pub fn keypoints(&self, view: usize) -> Result<&[KeypointRecord], HgvlError> {
         let v = self.view(view)?;
-        let all = self.bundle.keypoints().map_err(|e| HgvlError::Bundle(e.to_string()))?;
         let start = v.first_keypoint as usize;
-        Ok(&all[start..start + v.keypoint_count as usize])
+        self.bundle.keypoints()?.get(start..start + v.keypoint_count as usize).ok_or_else(|| self.missing_view(view))
     }
 
     /// The view's local descriptors decoded to f32 (keypoints x 128).
     pub fn local_descriptors(&self, view: usize) -> Result<Vec<f32>, HgvlError> {
         let v = self.view(view)?;
-        let section = self.bundle.require(SectionKind::LocalDescriptors).map_err(|e| HgvlError::Bundle(e.to_string()))?;
+        let section = self.section(SectionKind::LocalDescriptors, &self.local_section)?;
         let row = section.element_size() as usize;
         let start = v.first_keypoint as usize * row;
-        let bytes = &section.bytes()[start..start + v.keypoint_count as usize * row];
-        decode_rows(bytes, self.local_encoding).map_err(|e| HgvlError::Bundle(format!("local descriptors: {e}")))
+        let bytes = section.bytes().get(start..start + v.keypoint_count as usize * row).ok_or_else(|| self.missing_view(view))?;
+        decode_rows(bytes, self.local_encoding)
+            .map_err(|e| HgvlError::Map { path: self.bundle.path().to_path_buf(), what: format!("local descriptors: {e}") })
     }
 
     /// The global index: encoded rows, one per view.
     pub fn global_index(&self) -> Result<(&[u8], Encoding, usize), HgvlError> {
-        let s = self.bundle.require(SectionKind::GlobalDescriptors).map_err(|e| HgvlError::Bundle(e.to_string()))?;
+        let s = self.section(SectionKind::GlobalDescriptors, &self.global_section)?;
         Ok((s.bytes(), self.global_encoding, self.global_dim))
+    }
+
+    fn section(&self, kind: SectionKind, name: &str) -> Result<plumb_bundle::Section<'_>, HgvlError> {
+        self.bundle
+            .section_named(kind, name)
+            .ok_or_else(|| HgvlError::Map { path: self.bundle.path().to_path_buf(), what: format!("no {} section '{name}'", kind.label()) })
     }
 
     /// The bundle's neural graphs as a [`ModelStore`].
     pub fn models(&self) -> BundleModels<'_> {
         BundleModels { bundle: &self.bundle }
     }
-}
-
-fn feature_settings(bundle: &Bundle) -> Result<FeatureSettings, HgvlError> {
-    let meta = bundle.metadata().map_err(|e| HgvlError::Bundle(e.to_string()))?;
-    let f = &meta.build_config["features"];
-    let model = f["model"].as_str().unwrap_or("aliked-n16").to_string();
-    let detection_threshold = f["detection_threshold"].as_f64().unwrap_or(0.2) as f32;
-    let nms_radius = f["nms_radius"].as_u64().unwrap_or(2) as usize;
-    Ok(FeatureSettings { model, detection_threshold, nms_radius })
-}
-
-/// The bundle section holding graph `graph` (a models-folder name such as
-/// `aliked-n16.dense.onnx` or `lightglue-aliked/layer_0.onnx`), as plumb-build names them.
-pub fn section_for_graph(graph: &str) -> Option<String> {
-    let stem = graph.strip_suffix(".onnx")?;
-    if let Some(part) = stem.strip_prefix("lightglue-aliked/") {
-        return Some(format!("lightglue/{part}"));
-    }
-    let (model, part) = stem.split_once('.')?;
-    let short = match part {
-        "sddh_offsets" => "offsets",
-        "sddh_descriptors" => "descriptors",
-        other => other,
-    };
-    Some(format!("{model}/{short}"))
 }
 
 /// Graphs from a bundle's `neural_model` sections: deploying stays copying one file.
@@ -188,23 +189,8 @@ pub struct BundleModels<'a> {
 impl ModelStore for BundleModels<'_> {
     fn session(&self, name: &str, opts: SessionOptions) -> plumb_features::Result<ort::session::Session> {
         let missing = || FeaturesError::ModelMissing(format!("{}: neural_model {name}", self.bundle.path().display()).into());
-        let section = section_for_graph(name).ok_or_else(missing)?;
+        let section = contract::section_for_graph(name).ok_or_else(missing)?;
         let s = self.bundle.section_named(SectionKind::NeuralModel, &section).ok_or_else(missing)?;
         plumb_features::runtime::session_from_memory(name, s.bytes(), opts)
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::section_for_graph;
-
-    #[test]
-    fn graph_names_map_to_the_builders_section_names() {
-        assert_eq!(section_for_graph("aliked-n16.dense.onnx").as_deref(), Some("aliked-n16/dense"));
-        assert_eq!(section_for_graph("aliked-n16.sddh_offsets.onnx").as_deref(), Some("aliked-n16/offsets"));
-        assert_eq!(section_for_graph("aliked-t16.sddh_descriptors.onnx").as_deref(), Some("aliked-t16/descriptors"));
-        assert_eq!(section_for_graph("lightglue-aliked/layer_3.onnx").as_deref(), Some("lightglue/layer_3"));
-        assert_eq!(section_for_graph("lightglue-aliked/encode.onnx").as_deref(), Some("lightglue/encode"));
-        assert_eq!(section_for_graph("no-suffix"), None);
     }
 }

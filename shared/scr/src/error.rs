@@ -30,6 +30,13 @@ pub enum ScrError {
     Ort { what: &'static str, reason: String },
 }
 
+/// Why one frame cannot be localised at all: bad input only.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FrameError {
+    #[error("{0}")]
+    Input(String),
+}
+
 pub type Result<T> = std::result::Result<T, ScrError>;
 
 /// Maps an ort error into [`ScrError::Ort`] with what was being done.

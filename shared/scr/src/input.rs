@@ -11,6 +11,9 @@ use plumb_geometry::{Camera, Pinhole};
 
 use crate::error::{Result, ScrError};
 
+/// Camera frames with a side longer than this are refused (16K is beyond any site camera).
+pub const MAX_SOURCE_SIDE: usize = 16384;
+
 /// Output stride of the encoder features the head runs on.
 pub const STRIDE: usize = 8;
 /// The backbone needs input sides that are multiples of this.

@@ -12,11 +12,11 @@
 //! Every buffer is sized at construction: solving does not touch the heap.
 
 use nalgebra::{Vector2, Vector3};
-use plumb_geometry::Camera;
 use plumb_geometry::p3p::p3p;
 use plumb_geometry::pose::CamFromWorld;
 use plumb_geometry::ransac::SplitMix64;
 use plumb_geometry::refine::{LmOptions, LossKind, PnpData, RobustLoss, refine_absolute_pose};
+use plumb_geometry::{Camera, OptionError};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, ScrError};
@@ -65,24 +65,32 @@ impl Default for RansacOptions {
     }
 }
 
+/// Most hypotheses per frame (DSAC* uses 64; each scores every cell, ~2000 at 480 x 270).
+pub const MAX_HYPOTHESES: usize = 16_384;
+/// Most minimal samples drawn per frame.
+pub const MAX_DRAWS: usize = 262_144;
+
 impl RansacOptions {
+    /// Every value within what it can mean (keys relative to `[scr.ransac]`); the solver
+    /// refuses options this refuses.
+    pub fn validate(&self) -> std::result::Result<(), OptionError> {
+        use plumb_geometry::absolute_pose::{MAX_LM_ITERATIONS, MAX_MIN_INLIERS, MAX_PIXELS, MAX_ROUNDS};
+        use plumb_geometry::options::{count, in_range, positive};
+        count("hypotheses", self.hypotheses, 1, MAX_HYPOTHESES)?;
+        count("max_draws", self.max_draws, self.hypotheses, MAX_DRAWS)
+            .map_err(|e| OptionError { allowed: format!("must be hypotheses ({})..={MAX_DRAWS}", self.hypotheses), ..e })?;
+        positive("inlier_threshold_px", self.inlier_threshold_px, MAX_PIXELS)?;
+        positive("soft_beta", self.soft_beta, 1e3)?;
+        count("refine_rounds", self.refine_rounds, 0, MAX_ROUNDS)?;
+        count("refine_iterations", self.refine_iterations, 0, MAX_LM_ITERATIONS)?;
+        count("min_inliers", self.min_inliers, 4, MAX_MIN_INLIERS)?;
+        in_range("min_inlier_ratio", self.min_inlier_ratio, 0.0, 1.0)?;
+        in_range("min_sample_spread_m", self.min_sample_spread_m, 0.0, 1e3)
+    }
+
+    /// [`RansacOptions::validate`] as this crate's error.
     pub fn check(&self) -> Result<()> {
-        let ok = self.hypotheses >= 1
-            && self.max_draws >= self.hypotheses
-            && self.inlier_threshold_px > 0.0
-            && self.inlier_threshold_px.is_finite()
-            && self.soft_beta > 0.0
-            && self.soft_beta.is_finite()
-            && self.min_inliers >= 4
-            && (0.0..=1.0).contains(&self.min_inlier_ratio)
-            && self.min_sample_spread_m >= 0.0;
-        if ok {
-            Ok(())
-        } else {
-            Err(ScrError::BadOptions(format!(
-                "ransac options out of range: {self:?} (hypotheses >= 1, max_draws >= hypotheses, threshold and beta > 0, min_inliers >= 4, min_inlier_ratio in [0, 1])"
-            )))
-        }
+        self.validate().map_err(|e| ScrError::BadOptions(format!("ransac.{e}")))
     }
 }
 
@@ -96,6 +104,18 @@ pub enum NoPose {
     NoHypothesis,
     /// The refined pose has too few inliers.
     TooFewInliers,
+    /// ONNX Runtime or a buffer failed inside the frame (never expected; flagged, not fatal).
+    Engine(EngineStage),
+}
+
+/// Where inside a frame the engine failed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EngineStage {
+    Resample,
+    Encoder,
+    Head,
+    Ransac,
 }
 
 impl std::fmt::Display for NoPose {
@@ -104,6 +124,10 @@ impl std::fmt::Display for NoPose {
             Self::TooFewCells => "fewer than 4 cells with a finite scene coordinate",
             Self::NoHypothesis => "no sample gave a consistent pose hypothesis",
             Self::TooFewInliers => "too few inliers",
+            Self::Engine(EngineStage::Resample) => "internal failure resampling the frame",
+            Self::Engine(EngineStage::Encoder) => "internal failure: ONNX Runtime failed in the encoder",
+            Self::Engine(EngineStage::Head) => "internal failure: ONNX Runtime failed in the head",
+            Self::Engine(EngineStage::Ransac) => "internal failure in RANSAC",
         })
     }
 }
@@ -318,6 +342,22 @@ mod tests {
             }
         }
         (cam, pose, px, xw)
+    }
+
+    #[test]
+    fn options_out_of_range_are_refused_with_their_key_by_validate_and_the_solver() {
+        assert!(RansacOptions::default().validate().is_ok());
+        for (o, key) in [
+            (RansacOptions { hypotheses: 100_000_000_000, max_draws: usize::MAX, ..Default::default() }, "hypotheses"),
+            (RansacOptions { max_draws: 10, ..Default::default() }, "max_draws"),
+            (RansacOptions { max_draws: 1 << 40, ..Default::default() }, "max_draws"),
+            (RansacOptions { inlier_threshold_px: f64::NAN, ..Default::default() }, "inlier_threshold_px"),
+            (RansacOptions { min_sample_spread_m: f64::INFINITY, ..Default::default() }, "min_sample_spread_m"),
+        ] {
+            assert_eq!(o.validate().unwrap_err().key, key);
+            let e = ScrRansac::new(o, 16).err().unwrap().to_string();
+            assert!(e.contains(&format!("ransac.{key} = ")), "{e}");
+        }
     }
 
     #[test]

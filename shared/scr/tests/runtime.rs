@@ -63,7 +63,7 @@ fn bad_input_and_bad_parts_are_clear_errors() {
     assert!(e.to_string().contains("camera"), "{e}");
     // A well-formed frame gives a result (pose or a reason), never a panic.
     let out = scr.localise(&frame(640, 360, 0), &cam).unwrap();
-    assert!(out.pose.is_some() || out.failure.is_some());
+    assert!(matches!(out.outcome, plumb_scr::ScrOutcome::Found(_) | plumb_scr::ScrOutcome::NoPose(_)));
     assert_eq!(out.cells, 60 * 34);
 }
 
@@ -72,7 +72,7 @@ fn a_bundle_without_scr_sections_says_so() {
     let dir = tempfile::tempdir().unwrap();
     let p = plumb_bundle::example::write_example(&dir.path().join("x.plumb")).unwrap();
     let b = plumb_bundle::Bundle::open(&p).unwrap();
-    let e = Scr::from_bundle(&b, ScrOptions::default()).err().unwrap();
+    let e = Scr::open(&b, &ScrOptions::default()).err().unwrap();
     let msg = e.to_string();
     assert!(msg.contains("x.plumb") && msg.contains("scr/encoder") && msg.contains("without SCR"), "{msg}");
 }

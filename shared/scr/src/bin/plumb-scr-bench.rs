@@ -98,7 +98,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         session: plumb_features::SessionOptions { intra_threads: args.threads, spin_wait: args.spin },
         ransac: RansacOptions { hypotheses: args.hypotheses, ..Default::default() },
     };
-    let mut scr = Scr::from_bundle(&bundle, opts)?;
+    let mut scr = Scr::open(&bundle, &opts)?;
     let setup_ms = t0.elapsed().as_secs_f64() * 1e3;
     let ds = Dataset::open(&args.sequence)?;
     let cam = *ds.color_camera();
@@ -120,11 +120,11 @@ fn run(args: Args) -> anyhow::Result<()> {
         let out = scr.localise(img.as_raw(), &cam).with_context(|| name.clone())?;
         let ms = t.elapsed().as_secs_f64() * 1e3;
         if k < frames.len() {
-            errors.push(match (out.pose, gt) {
+            errors.push(match (out.outcome.pose(), gt) {
                 (Some(p), Some(g)) => Some(pose_errors(&p, g)),
                 _ => None,
             });
-            localised += out.pose.is_some() as usize;
+            localised += out.outcome.pose().is_some() as usize;
             inliers += out.inliers;
         }
         if k >= args.warmup && total.len() < args.frames {
