@@ -24,19 +24,14 @@ use plumb_features::SessionOptions;
 use plumb_geometry::{Camera, Pose};
 use serde::{Deserialize, Serialize};
 
-pub use error::{Result, ScrError};
+pub use error::{FrameError, Result, ScrError};
 pub use input::{Affine, InputGeometry, Photometric, resample};
 pub use network::{Encoder, Head};
-pub use ransac::{NoPose, RansacOptions, RansacResult, ScrRansac};
+pub use ransac::{EngineStage, NoPose, RansacOptions, RansacResult, ScrRansac};
 
-/// Section names in the bundle.
+/// Section names in the bundle (the builder-to-runtime contract of plumb-bundle).
 pub mod sections {
-    /// `neural_model`: the frozen encoder (ALIKED-n16 backbone graph).
-    pub const ENCODER: &str = "scr/encoder";
-    /// `scr_head`: the site head graph.
-    pub const HEAD: &str = "scr/head";
-    /// `scr_normalisation`: one [`plumb_bundle::ScrNormalisation`].
-    pub const NORMALISATION: &str = "scr";
+    pub use plumb_bundle::contract::{SCR_ENCODER as ENCODER, SCR_HEAD as HEAD, SCR_NORMALISATION as NORMALISATION};
 }
 
 /// Run-time settings.
@@ -66,19 +61,51 @@ pub struct StageTimes {
     pub ransac_ms: f64,
 }
 
-/// One frame's answer.
+/// A pose SCR trusts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScrEstimate {
+    /// Camera-to-world.
+    pub pose: Pose,
+    /// Inlier fraction of the cells, in [0, 1].
+    pub confidence: f64,
+}
+
+/// Found (the estimate) or no pose (the reason): the same shape as plumb-geometry's
+/// `PoseOutcome` and plumb-hgvl's outcome.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ScrOutcome {
+    Found(ScrEstimate),
+    NoPose(NoPose),
+}
+
+impl ScrOutcome {
+    pub fn estimate(&self) -> Option<&ScrEstimate> {
+        match self {
+            Self::Found(e) => Some(e),
+            Self::NoPose(_) => None,
+        }
+    }
+    pub fn pose(&self) -> Option<Pose> {
+        self.estimate().map(|e| e.pose)
+    }
+    pub fn no_pose(&self) -> Option<NoPose> {
+        match self {
+            Self::Found(_) => None,
+            Self::NoPose(r) => Some(*r),
+        }
+    }
+}
+
+/// One frame's answer: the outcome and what led to it (plain data, no heap).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ScrOutput {
-    /// Camera-to-world; `None` when `failure` says why not.
-    pub pose: Option<Pose>,
-    pub failure: Option<NoPose>,
+    pub outcome: ScrOutcome,
+    /// Cells within the threshold at the final pose (also when it was not trusted).
     pub inliers: usize,
     /// Cells with a finite prediction.
     pub cells: usize,
     /// Soft inlier count of the winning hypothesis.
     pub soft_inliers: f64,
-    /// Inlier fraction of the cells, in [0, 1].
-    pub confidence: f64,
     pub times: StageTimes,
 }
 
@@ -101,8 +128,10 @@ fn ms(t: Instant) -> f64 {
 }
 
 impl Scr {
-    /// Opens the SCR sections of `bundle`.
-    pub fn from_bundle(bundle: &Bundle, opts: ScrOptions) -> Result<Self> {
+    /// Opens the SCR sections of `bundle` (the process's shared map: `Scr::open(&map, &opts)`
+    /// like `Hgvl::open`); nothing of the bundle is kept, the graphs go into ONNX Runtime.
+    pub fn open(bundle: &Bundle, opts: &ScrOptions) -> Result<Self> {
+        let opts = *opts;
         let path = bundle.path().to_path_buf();
         let missing = |what| ScrError::MissingSection { path: path.clone(), what };
         let encoder = bundle.section_named(SectionKind::NeuralModel, sections::ENCODER).ok_or_else(|| missing("neural_model `scr/encoder`"))?;
@@ -176,26 +205,38 @@ impl Scr {
         &self.centres
     }
 
-    /// Localises one frame: interleaved 8-bit RGB `rgb` of `camera`'s size.
-    pub fn localise(&mut self, rgb: &[u8], camera: &Camera) -> Result<ScrOutput> {
-        camera.validate().map_err(|e| ScrError::BadInput(format!("camera: {e}")))?;
+    /// Localises one frame: interleaved 8-bit RGB `rgb` of `camera`'s size. Errors are for
+    /// bad input only; an engine failure inside the frame is a flagged outcome.
+    pub fn localise(&mut self, rgb: &[u8], camera: &Camera) -> std::result::Result<ScrOutput, FrameError> {
+        camera.validate().map_err(|e| FrameError::Input(format!("camera: {e}")))?;
         let (w, h) = (camera.width as usize, camera.height as usize);
         if rgb.len() != 3 * w * h {
-            return Err(ScrError::BadInput(format!("image of {} bytes for a {w}x{h} camera (expected {})", rgb.len(), 3 * w * h)));
+            return Err(FrameError::Input(format!("image of {} bytes for a {w}x{h} camera (expected {})", rgb.len(), 3 * w * h)));
+        }
+        if w > input::MAX_SOURCE_SIDE || h > input::MAX_SOURCE_SIDE {
+            return Err(FrameError::Input(format!("image of {w}x{h} pixels: each side must be at most {}", input::MAX_SOURCE_SIDE)));
         }
         let mut times = StageTimes::default();
+        match self.run_frame(rgb, camera, &mut times) {
+            Ok(out) => Ok(out),
+            Err(stage) => Ok(ScrOutput { outcome: ScrOutcome::NoPose(NoPose::Engine(stage)), inliers: 0, cells: 0, soft_inliers: 0.0, times }),
+        }
+    }
+
+    fn run_frame(&mut self, rgb: &[u8], camera: &Camera, times: &mut StageTimes) -> std::result::Result<ScrOutput, EngineStage> {
+        let (w, h) = (camera.width as usize, camera.height as usize);
         let t = Instant::now();
         let map = Affine::resize(w, h, &self.geom);
-        resample(rgb, w, h, &map, Photometric::IDENTITY, &self.geom, self.encoder.input_mut())?;
+        resample(rgb, w, h, &map, Photometric::IDENTITY, &self.geom, self.encoder.input_mut()).map_err(|_| EngineStage::Resample)?;
         times.resample_ms = ms(t);
 
         let t = Instant::now();
-        self.encoder.run()?;
+        self.encoder.run().map_err(|_| EngineStage::Encoder)?;
         times.encoder_ms = ms(t);
 
         let t = Instant::now();
-        self.encoder.assemble(self.with_s32, self.head.input_mut())?;
-        self.head.run()?;
+        self.encoder.assemble(self.with_s32, self.head.input_mut()).map_err(|_| EngineStage::Head)?;
+        self.head.run().map_err(|_| EngineStage::Head)?;
         let out = self.head.output();
         let (rows, cols) = self.geom.grid();
         let n = rows * cols;
@@ -208,17 +249,13 @@ impl Scr {
 
         let t = Instant::now();
         let cam = self.geom.scale_camera(camera);
-        let r = self.ransac.solve(&self.centres, &self.points, &cam)?;
+        let r = self.ransac.solve(&self.centres, &self.points, &cam).map_err(|_| EngineStage::Ransac)?;
         times.ransac_ms = ms(t);
-        let pose = if r.failure.is_none() { r.pose.map(|p| p.to_pose()) } else { None };
-        Ok(ScrOutput {
-            pose,
-            failure: r.failure,
-            inliers: r.inliers,
-            cells: r.cells,
-            soft_inliers: r.soft_inliers,
-            confidence: if pose.is_some() { r.inliers as f64 / r.cells.max(1) as f64 } else { 0.0 },
-            times,
-        })
+        let outcome = match (r.failure, r.pose) {
+            (None, Some(p)) => ScrOutcome::Found(ScrEstimate { pose: p.to_pose(), confidence: r.inliers as f64 / r.cells.max(1) as f64 }),
+            (Some(reason), _) => ScrOutcome::NoPose(reason),
+            (None, None) => ScrOutcome::NoPose(NoPose::NoHypothesis),
+        };
+        Ok(ScrOutput { outcome, inliers: r.inliers, cells: r.cells, soft_inliers: r.soft_inliers, times: *times })
     }
 }

@@ -12,11 +12,11 @@
 //! Every buffer is sized at construction: solving does not touch the heap.
 
 use nalgebra::{Vector2, Vector3};
-use plumb_geometry::{Camera, OptionError};
 use plumb_geometry::p3p::p3p;
 use plumb_geometry::pose::CamFromWorld;
 use plumb_geometry::ransac::SplitMix64;
 use plumb_geometry::refine::{LmOptions, LossKind, PnpData, RobustLoss, refine_absolute_pose};
+use plumb_geometry::{Camera, OptionError};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, ScrError};
@@ -104,6 +104,18 @@ pub enum NoPose {
     NoHypothesis,
     /// The refined pose has too few inliers.
     TooFewInliers,
+    /// ONNX Runtime or a buffer failed inside the frame (never expected; flagged, not fatal).
+    Engine(EngineStage),
+}
+
+/// Where inside a frame the engine failed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EngineStage {
+    Resample,
+    Encoder,
+    Head,
+    Ransac,
 }
 
 impl std::fmt::Display for NoPose {
@@ -112,6 +124,10 @@ impl std::fmt::Display for NoPose {
             Self::TooFewCells => "fewer than 4 cells with a finite scene coordinate",
             Self::NoHypothesis => "no sample gave a consistent pose hypothesis",
             Self::TooFewInliers => "too few inliers",
+            Self::Engine(EngineStage::Resample) => "internal failure resampling the frame",
+            Self::Engine(EngineStage::Encoder) => "internal failure: ONNX Runtime failed in the encoder",
+            Self::Engine(EngineStage::Head) => "internal failure: ONNX Runtime failed in the head",
+            Self::Engine(EngineStage::Ransac) => "internal failure in RANSAC",
         })
     }
 }
