@@ -1,5 +1,6 @@
 //! The build configuration: typed, nested per stage, every field defaulted (configs/builder.toml
-//! mirrors these defaults). A config file only names what differs; unknown keys are errors.
+//! mirrors these defaults). A config file only names what differs; unknown keys and values out
+//! of range are errors naming the file and the dotted key (`retrieval.pca.dimension`).
 
 use std::path::{Path, PathBuf};
 
@@ -84,6 +85,17 @@ pub struct FeatureStage {
     pub nms_radius: usize,
     /// ONNX Runtime intra-op threads.
     pub threads: usize,
+}
+
+/// What ALIKED computes: the bundle's typed feature settings (metadata `features`), which
+/// every view stage's slice holds, so the runtime describes queries as the references were.
+pub type Extraction = plumb_bundle::contract::FeatureSettings;
+
+impl FeatureStage {
+    /// The settings that change the features (not `threads`, which only changes how fast).
+    pub fn extraction(&self) -> Extraction {
+        Extraction { model: self.model.clone(), detection_threshold: self.detection_threshold, max_keypoints: self.max_keypoints, nms_radius: self.nms_radius }
+    }
 }
 
 impl Default for FeatureStage {
@@ -220,38 +232,153 @@ impl Default for ScrStage {
     }
 }
 
+/// The sane caps that bound what a value can mean (and what it costs in memory and bundle size).
+pub mod limits {
+    /// RGB-D initialisation frames.
+    pub const INIT_FRAMES: usize = 100_000;
+    /// Gaussians (about 250 B each in memory).
+    pub const GAUSSIANS: usize = 20_000_000;
+    pub const RENDERS_PER_KEYFRAME: usize = 1_000;
+    pub const RENDER_BATCH: usize = 256;
+    /// Keypoints per view.
+    pub const KEYPOINTS: usize = 32_768;
+    /// Visual words (VLAD is clusters x 128 floats per view).
+    pub const CLUSTERS: usize = 512;
+    /// Global descriptor dimension (bytes per view in the bundle).
+    pub const GLOBAL_DIM: usize = 4_096;
+    /// Views for the PCA fit (its Gram matrix is n x n doubles).
+    pub const PCA_SAMPLES: usize = 8_192;
+    /// Descriptors for the vocabulary.
+    pub const KMEANS_SAMPLES: usize = 5_000_000;
+    /// SCR training cells (192 floats each).
+    pub const SCR_SAMPLES: usize = 5_000_000;
+    /// Distances in metres (depth ranges, sampling ranges).
+    pub const METRES: f64 = 1_000.0;
+}
+
+/// Range checks with the dotted key in every message: `a.b = v: expected ...`.
+mod check {
+    use std::fmt::Display;
+
+    pub type Result = anyhow::Result<()>;
+
+    pub fn int<T: PartialOrd + Display + Copy>(key: &str, v: T, lo: T, hi: T) -> Result {
+        anyhow::ensure!(v >= lo && v <= hi, "{key} = {v}: expected {lo}..={hi}");
+        Ok(())
+    }
+
+    /// A finite value in [lo, hi] (`open_lo`: in (lo, hi]).
+    pub fn float(key: &str, v: f64, lo: f64, hi: f64, open_lo: bool) -> Result {
+        let ok = v.is_finite() && if open_lo { v > lo } else { v >= lo } && v <= hi;
+        let open = if open_lo { "(" } else { "[" };
+        anyhow::ensure!(ok, "{key} = {v}: expected a finite number in {open}{lo}, {hi}]");
+        Ok(())
+    }
+
+    /// `min_key <= max_key`.
+    pub fn pair(min_key: &str, min: f64, max_key: &str, max: f64) -> Result {
+        anyhow::ensure!(min <= max, "{min_key} = {min}: expected at most {max_key} ({max})");
+        Ok(())
+    }
+
+    pub fn one_of(key: &str, v: &str, allowed: &[&str]) -> Result {
+        anyhow::ensure!(allowed.contains(&v), "{key} = {v:?}: expected one of {allowed:?}");
+        Ok(())
+    }
+}
+
+/// `[novel_views]` of builder.toml and configs/novel-views.toml (`prefix` = "novel_views." or "").
+pub fn check_novel_views(o: &NovelViewOptions, prefix: &str) -> anyhow::Result<()> {
+    use check::*;
+    let k = |n: &str| format!("{prefix}{n}");
+    int(&k("per_keyframe"), o.per_keyframe, 0, limits::RENDERS_PER_KEYFRAME)?;
+    for (n, v) in [("along_m", o.along_m), ("lateral_m", o.lateral_m), ("height_m", o.height_m)] {
+        float(&k(n), v, 0.0, 100.0, false)?;
+    }
+    float(&k("yaw_deg"), o.yaw_deg, 0.0, 180.0, false)?;
+    float(&k("pitch_deg"), o.pitch_deg, 0.0, 90.0, false)?;
+    float(&k("roll_deg"), o.roll_deg, 0.0, 180.0, false)?;
+    if let Some(up) = o.up {
+        let norm = up.iter().map(|v| v * v).sum::<f64>().sqrt();
+        anyhow::ensure!(up.iter().all(|v| v.is_finite()) && norm > 1e-6, "{} = {up:?}: expected a finite, non-zero vector", k("up"));
+    }
+    float(&k("min_near_depth_m"), o.min_near_depth_m, 0.0, 100.0, false)?;
+    float(&k("min_alpha_coverage"), o.min_alpha_coverage, 0.0, 1.0, false)?;
+    Ok(())
+}
+
 impl BuildConfig {
-    /// Reads a config file; missing keys keep their defaults, unknown keys are errors.
+    /// Reads a config file; missing keys keep their defaults, unknown keys and values out of
+    /// range are errors naming the file and the dotted key.
     pub fn load(path: &Path) -> anyhow::Result<Self> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
-        let cfg: Self = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.message()))?;
-        cfg.check().with_context(|| format!("{}", path.display()))?;
+        let cfg: Self = parse_file(path)?;
+        cfg.check().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         Ok(cfg)
     }
 
-    /// Range checks that serde cannot express.
+    /// Every value in range (the rules the stages and solvers apply, and caps on sizes).
     pub fn check(&self) -> anyhow::Result<()> {
-        anyhow::ensure!(self.render.batch >= 1, "render.batch must be at least 1");
-        anyhow::ensure!(self.features.max_keypoints >= 1, "features.max_keypoints must be at least 1");
-        anyhow::ensure!(self.features.threads >= 1, "features.threads must be at least 1");
-        anyhow::ensure!(self.gaussians.init_max_frames >= 1, "gaussians.init_max_frames must be at least 1");
-        anyhow::ensure!(self.encoding.gaussians_sh_degree <= 3, "encoding.gaussians_sh_degree must be 0..=3");
+        use check::*;
         anyhow::ensure!(
-            (0.0..=1.0).contains(&self.lift.min_alpha) && self.lift.max_edge_ratio >= 0.0 && self.lift.min_depth_m < self.lift.max_depth_m,
-            "lift: min_alpha in [0, 1], max_edge_ratio >= 0 and min_depth_m < max_depth_m"
+            self.site.len() <= 128 && !self.site.chars().any(char::is_control),
+            "site = {:?}: expected at most 128 printable characters",
+            self.site
         );
-        plumb_scr::InputGeometry::new(self.scr.input_width, self.scr.input_height).map_err(|e| anyhow::anyhow!("scr: {e}"))?;
+        int("gaussians.init_max_frames", self.gaussians.init_max_frames, 1, limits::INIT_FRAMES)?;
+        let i = &self.init;
+        float("init.voxel_size", i.voxel_size as f64, 1e-4, 1.0, false)?;
+        int("init.target_count", i.target_count, 1, limits::GAUSSIANS)?;
+        int("init.pixel_stride", i.pixel_stride, 1, 64)?;
+        float("init.min_depth", i.min_depth as f64, 0.0, limits::METRES, false)?;
+        float("init.max_depth", i.max_depth as f64, 0.0, limits::METRES, true)?;
+        pair("init.min_depth", i.min_depth as f64, "init.max_depth", i.max_depth as f64)?;
+        float("init.opacity", i.opacity as f64, 0.0, 1.0, true)?;
+        float("init.flatness", i.flatness as f64, 0.0, 1.0, true)?;
+        check_novel_views(&self.novel_views, "novel_views.")?;
+
+        let f = &self.features;
+        one_of("features.model", &f.model, &plumb_features::aliked::MODELS)?;
+        float("features.detection_threshold", f.detection_threshold as f64, 0.0, 1.0, false)?;
+        anyhow::ensure!(f.detection_threshold < 1.0, "features.detection_threshold = {}: expected a number in [0, 1)", f.detection_threshold);
+        int("features.max_keypoints", f.max_keypoints, 1, limits::KEYPOINTS)?;
+        int("features.nms_radius", f.nms_radius, 0, 16)?;
+        int("features.threads", f.threads, 1, 256)?;
+        // And what the runtime will check when it reads them from the bundle.
+        f.extraction().validate().map_err(|e| anyhow::anyhow!("features: {e}"))?;
+
+        let r = &self.render;
+        int("render.batch", r.batch, 1, limits::RENDER_BATCH)?;
         anyhow::ensure!(
-            plumb_features::aliked::MODELS.contains(&self.scr.encoder.as_str()),
-            "scr.encoder = {:?}: expected one of {:?}",
-            self.scr.encoder,
-            plumb_features::aliked::MODELS
+            r.min_keypoints <= f.max_keypoints,
+            "render.min_keypoints = {}: expected 0..=features.max_keypoints ({})",
+            r.min_keypoints,
+            f.max_keypoints
         );
-        self.scr.train.check().map_err(|e| anyhow::anyhow!("scr.train: {e}"))?;
-        anyhow::ensure!(
-            self.scr.max_buffer_samples >= 16 && self.scr.buffer.cells_per_image >= 1,
-            "scr: max_buffer_samples >= 16 and buffer.cells_per_image >= 1"
-        );
+        float("render.options.low_pass", r.options.low_pass as f64, 0.0, 100.0, false)?;
+        float("render.options.near", r.options.near as f64, 0.0, 10.0, true)?;
+
+        let l = &self.lift;
+        float("lift.min_alpha", l.min_alpha as f64, 0.0, 1.0, false)?;
+        float("lift.max_edge_ratio", l.max_edge_ratio as f64, 0.0, 10.0, false)?;
+        float("lift.sensor_tolerance_abs_m", l.sensor_tolerance_abs_m as f64, 0.0, 10.0, false)?;
+        float("lift.sensor_tolerance_rel", l.sensor_tolerance_rel as f64, 0.0, 1.0, false)?;
+        float("lift.min_depth_m", l.min_depth_m as f64, 0.0, limits::METRES, false)?;
+        float("lift.max_depth_m", l.max_depth_m as f64, 0.0, limits::METRES, true)?;
+        pair("lift.min_depth_m", l.min_depth_m as f64, "lift.max_depth_m", l.max_depth_m as f64)?;
+
+        let v = &self.retrieval.vocabulary;
+        int("retrieval.vocabulary.clusters", v.clusters, 1, limits::CLUSTERS)?;
+        int("retrieval.vocabulary.iterations", v.iterations, 1, 1_000)?;
+        int("retrieval.vocabulary.max_samples", v.max_samples, v.clusters, limits::KMEANS_SAMPLES)?;
+        let p = &self.retrieval.pca;
+        // PCA keeps at most its input's dimension (clusters x 128, the VLAD length).
+        int("retrieval.pca.dimension", p.dimension, 1, (v.clusters * 128).min(limits::GLOBAL_DIM))?;
+        float("retrieval.pca.regularisation", p.regularisation as f64, 0.0, 100.0, false)?;
+        int("retrieval.pca.max_samples", p.max_samples, 2, limits::PCA_SAMPLES)?;
+
+        int("encoding.gaussians_sh_degree", self.encoding.gaussians_sh_degree, 0, 3)?;
+
+        self.check_scr()?;
         if self.retrieval.method == GlobalMethod::Onnx {
             let p = self.retrieval.onnx_model.as_ref().ok_or_else(|| anyhow::anyhow!("retrieval.method = \"onnx\" needs retrieval.onnx_model"))?;
             anyhow::ensure!(p.is_file(), "{}: global-descriptor model not found (retrieval.onnx_model)", p.display());
@@ -261,6 +388,90 @@ impl BuildConfig {
         }
         Ok(())
     }
+
+    fn check_scr(&self) -> anyhow::Result<()> {
+        use check::*;
+        let s = &self.scr;
+        int("scr.input_width", s.input_width, 32, 4096)?;
+        int("scr.input_height", s.input_height, 32, 4096)?;
+        plumb_scr::InputGeometry::new(s.input_width, s.input_height).map_err(|e| anyhow::anyhow!("scr.input_width, scr.input_height: {e}"))?;
+        one_of("scr.encoder", &s.encoder, &plumb_features::aliked::MODELS)?;
+        int("scr.max_buffer_samples", s.max_buffer_samples, 16, limits::SCR_SAMPLES)?;
+        let b = &s.buffer;
+        int("scr.buffer.cells_per_image", b.cells_per_image, 1, 65_536)?;
+        int("scr.buffer.passes", b.passes, 0, 64)?;
+        float("scr.buffer.min_depth_m", b.min_depth_m as f64, 0.0, limits::METRES, false)?;
+        float("scr.buffer.max_depth_m", b.max_depth_m as f64, 0.0, limits::METRES, true)?;
+        pair("scr.buffer.min_depth_m", b.min_depth_m as f64, "scr.buffer.max_depth_m", b.max_depth_m as f64)?;
+        float("scr.buffer.max_edge_ratio", b.max_edge_ratio as f64, 0.0, 10.0, false)?;
+        float("scr.buffer.pseudo_depth_m", b.pseudo_depth_m as f64, 0.0, limits::METRES, true)?;
+        let a = &b.augmentation;
+        float("scr.buffer.augmentation.brightness", a.brightness as f64, 0.0, 1.0, false)?;
+        float("scr.buffer.augmentation.contrast", a.contrast as f64, 0.0, 0.99, false)?;
+        float("scr.buffer.augmentation.rotation_deg", a.rotation_deg, 0.0, 180.0, false)?;
+        float("scr.buffer.augmentation.scale_min", a.scale_min, 0.1, 10.0, false)?;
+        float("scr.buffer.augmentation.scale_max", a.scale_max, 0.1, 10.0, false)?;
+        pair("scr.buffer.augmentation.scale_min", a.scale_min, "scr.buffer.augmentation.scale_max", a.scale_max)?;
+        let t = &s.train;
+        int("scr.train.iterations", t.iterations, 1, 1_000_000)?;
+        float("scr.train.max_seconds", t.max_seconds, 0.0, 7.0 * 86_400.0, false)?;
+        int("scr.train.batch", t.batch, 1, 1_000_000)?;
+        float("scr.train.learning_rate_min", t.learning_rate_min, 0.0, 1.0, true)?;
+        float("scr.train.learning_rate_max", t.learning_rate_max, 0.0, 1.0, true)?;
+        pair("scr.train.learning_rate_min", t.learning_rate_min, "scr.train.learning_rate_max", t.learning_rate_max)?;
+        float("scr.train.weight_decay", t.weight_decay, 0.0, 1.0, false)?;
+        float("scr.train.depth_weight_px_per_m", t.depth_weight_px_per_m, 0.0, 1e6, false)?;
+        float("scr.train.reproj_max_px", t.reproj_max_px, 0.0, 1e4, true)?;
+        float("scr.train.reproj_min_px", t.reproj_min_px, 0.0, 1e4, true)?;
+        pair("scr.train.reproj_min_px", t.reproj_min_px, "scr.train.reproj_max_px", t.reproj_max_px)?;
+        float("scr.train.reproj_valid_px", t.reproj_valid_px, 0.0, 1e6, true)?;
+        int("scr.train.head.hidden", t.head.hidden, 1, 4096)?;
+        int("scr.train.head.layers", t.head.layers, 1, 16)?;
+        // And whatever else the trainer itself refuses.
+        t.check().map_err(|e| anyhow::anyhow!("scr.train: {e}"))?;
+        Ok(())
+    }
+}
+
+/// Reads configs/novel-views.toml-style files (plumb-gaussians `NovelViewOptions`), as strictly
+/// as builder.toml: unknown keys and values out of range name the file and the key.
+pub fn load_novel_views(path: &Path) -> anyhow::Result<NovelViewOptions> {
+    let o: NovelViewOptions = parse_file(path)?;
+    check_novel_views(&o, "").map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    Ok(o)
+}
+
+/// Deserialises a TOML file; a parse or type error names the file and the dotted key.
+fn parse_file<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<T> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
+    toml::from_str(&text).map_err(|e| {
+        let at = e.span().and_then(|s| key_at(&text, s.start));
+        let msg = e.message().trim().replace('\n', " ");
+        match at {
+            Some(key) if !msg.contains(&key) => anyhow::anyhow!("{}: {key}: {msg}", path.display()),
+            _ => anyhow::anyhow!("{}: {msg}", path.display()),
+        }
+    })
+}
+
+/// The dotted key of the `key = value` line (or `[table]` header) holding byte `offset`.
+fn key_at(text: &str, offset: usize) -> Option<String> {
+    let offset = offset.min(text.len());
+    let start = text[..offset].rfind('\n').map_or(0, |i| i + 1);
+    let line = text[start..].lines().next().unwrap_or("").trim();
+    let header = |l: &str| l.trim().strip_prefix('[').map(|h| h.trim_start_matches('[').split(']').next().unwrap_or("").trim().to_string());
+    if let Some(h) = header(line) {
+        return Some(h);
+    }
+    let key = line.split('=').next()?.trim().trim_matches('"');
+    if key.is_empty() || key.starts_with('#') {
+        return None;
+    }
+    let table = text[..start].lines().rev().find_map(|l| header(l).filter(|_| !l.trim().starts_with('#')));
+    Some(match table {
+        Some(t) if !t.is_empty() => format!("{t}.{key}"),
+        _ => key.to_string(),
+    })
 }
 
 #[cfg(test)]
@@ -304,5 +515,243 @@ mod tests {
         std::fs::write(&p, "[retrieval]\nmethod = \"onnx\"\nonnx_model = \"/nonexistent/eigenplaces.onnx\"\n").unwrap();
         let e = format!("{:#}", BuildConfig::load(&p).unwrap_err());
         assert!(e.contains("/nonexistent/eigenplaces.onnx"), "{e}");
+    }
+
+    /// One key or table header of a shipped config file.
+    struct Item {
+        line: usize,
+        /// Dotted: `retrieval.pca.dimension`, or the table's name.
+        dotted: String,
+        /// The key's own name (empty for a table).
+        key: String,
+        value: String,
+        /// A commented-out optional key (`# up = [...]`).
+        commented: bool,
+    }
+
+    fn walk(text: &str) -> Vec<Item> {
+        let mut table = String::new();
+        let mut items = Vec::new();
+        for (line, raw) in text.lines().enumerate() {
+            let l = raw.trim();
+            if let Some(h) = l.strip_prefix('[') {
+                table = h.split(']').next().unwrap().trim().to_string();
+                items.push(Item { line, dotted: table.clone(), key: String::new(), value: String::new(), commented: false });
+                continue;
+            }
+            let (body, commented) = match l.strip_prefix('#') {
+                Some(b) => (b.trim(), true),
+                None => (l, false),
+            };
+            let Some((k, v)) = body.split_once('=') else { continue };
+            let k = k.trim();
+            if k.is_empty() || !k.chars().all(|c| c.is_ascii_lowercase() || c == '_') {
+                continue;
+            }
+            let value = v.split('#').next().unwrap().trim().to_string();
+            let dotted = if table.is_empty() { k.to_string() } else { format!("{table}.{k}") };
+            items.push(Item { line, dotted, key: k.to_string(), value, commented });
+        }
+        items
+    }
+
+    fn with_line(text: &str, line: usize, new: &str) -> String {
+        text.lines().enumerate().map(|(i, l)| if i == line { new.to_string() } else { l.to_string() }).collect::<Vec<_>>().join("\n") + "\n"
+    }
+
+    const SHIPPED: [&str; 2] = ["builder.toml", "novel-views.toml"];
+
+    fn shipped(name: &str) -> String {
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs").join(name)).unwrap()
+    }
+
+    /// Loads `text` as the shipped file `name` would be loaded.
+    fn load_as(name: &str, text: &str, dir: &Path) -> anyhow::Result<()> {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        match name {
+            "builder.toml" => BuildConfig::load(&p).map(|_| ()),
+            _ => load_novel_views(&p).map(|_| ()),
+        }
+    }
+
+    #[test]
+    fn every_misspelt_key_of_the_shipped_configs_is_refused_naming_file_and_key() {
+        let dir = tempfile::tempdir().unwrap();
+        for name in SHIPPED {
+            let text = shipped(name);
+            load_as(name, &text, dir.path()).unwrap();
+            let items = walk(&text);
+            assert!(items.len() > 10, "{name}: only {} keys found", items.len());
+            for it in &items {
+                if it.commented {
+                    // The optional keys load when uncommented as written.
+                    load_as(name, &with_line(&text, it.line, &format!("{} = {}", it.key, it.value)), dir.path())
+                        .unwrap_or_else(|e| panic!("{name}: uncommented {}: {e:#}", it.dotted));
+                }
+                let bad = if it.key.is_empty() { format!("[{}x]", it.dotted) } else { format!("{}x = {}", it.key, it.value) };
+                let e = format!("{:#}", load_as(name, &with_line(&text, it.line, &bad), dir.path()).unwrap_err());
+                assert!(e.contains(name) && e.contains(&format!("{}x", it.dotted)), "{name}: `{bad}` refused as: {e}");
+                assert_eq!(e.lines().count(), 1, "{e}");
+            }
+        }
+    }
+
+    #[test]
+    fn every_numeric_key_out_of_range_is_refused_naming_the_key() {
+        let dir = tempfile::tempdir().unwrap();
+        for name in SHIPPED {
+            let text = shipped(name);
+            let mut checked = 0;
+            for it in walk(&text).iter().filter(|it| !it.key.is_empty() && !it.commented) {
+                let is_float = it.value.parse::<f64>().is_ok() && it.value.contains('.');
+                let is_int = it.value.parse::<i64>().is_ok();
+                let bad: &[&str] = match (is_float, is_int) {
+                    (true, _) => &["nan", "inf", "-inf", "-1.0", "1e30"],
+                    (_, true) if it.key == "seed" => &["-1"],
+                    (_, true) => &["-1", "9223372036854775807"],
+                    _ => continue,
+                };
+                for v in bad {
+                    let r = load_as(name, &with_line(&text, it.line, &format!("{} = {v}", it.key)), dir.path());
+                    let e = format!("{:#}", r.err().unwrap_or_else(|| panic!("{name}: {} = {v} was accepted", it.dotted)));
+                    assert!(e.contains(name) && e.contains(&it.dotted), "{name}: {} = {v} refused as: {e}", it.dotted);
+                }
+                checked += 1;
+            }
+            assert!(checked > 8, "{name}: only {checked} numeric keys");
+        }
+        // Pairs and the sizes bounded by others.
+        let dir = dir.path();
+        for (bad, key) in [
+            ("[lift]\nmin_depth_m = 60.0\n", "lift.min_depth_m"),
+            ("[init]\nmin_depth = 9.0\n", "init.min_depth"),
+            ("[scr.buffer.augmentation]\nscale_min = 2.0\n", "scr.buffer.augmentation.scale_min"),
+            ("[retrieval.pca]\ndimension = 100000\n", "retrieval.pca.dimension"),
+            ("[retrieval.vocabulary]\nclusters = 2\n[retrieval.pca]\ndimension = 257\n", "retrieval.pca.dimension"),
+            ("[render]\nmin_keypoints = 3000\n", "render.min_keypoints"),
+            ("[novel_views]\nup = [0.0, 0.0, 0.0]\n", "novel_views.up"),
+            ("[novel_views]\nup = [nan, 0.0, 1.0]\n", "novel_views.up"),
+            ("[features]\nmodel = \"aliked-x\"\n", "features.model"),
+        ] {
+            let e = format!("{:#}", load_as("builder.toml", bad, dir).unwrap_err());
+            assert!(e.contains("builder.toml") && e.contains(key), "{bad:?} refused as: {e}");
+        }
+    }
+
+    /// Which stages read a key directly (the downstream ones follow from their upstream keys).
+    fn readers(key: &str) -> Vec<&'static str> {
+        let r: &[&str] = match key {
+            "site" => &["write"],
+            k if k.starts_with("gaussians.") || k.starts_with("init.") => &["gaussians"],
+            k if k.starts_with("novel_views.") => &["renders"],
+            // How the tools run, not what they compute; where the cache is.
+            "render.backend" | "render.batch" | "features.threads" => &[],
+            k if k.starts_with("cache.") => &[],
+            "render.min_keypoints" => &["renders"],
+            k if k.starts_with("render.options.") => &["keyframes", "renders", "scr", "write"],
+            k if k.starts_with("features.") => &["keyframes", "renders", "write"],
+            "lift.min_alpha" => &["keyframes", "renders", "scr"],
+            k if k.starts_with("lift.") => &["keyframes", "renders"],
+            k if k.starts_with("retrieval.") => &["retrieval"],
+            k if k.starts_with("encoding.") => &["write"],
+            k if k.starts_with("scr.") => &["scr"],
+            other => panic!("no readers listed for `{other}`"),
+        };
+        r.to_vec()
+    }
+
+    fn downstream(direct: &[&'static str]) -> std::collections::BTreeSet<&'static str> {
+        let mut s: std::collections::BTreeSet<&str> = direct.iter().copied().collect();
+        if s.contains("gaussians") {
+            s.extend(["keyframes", "renders"]);
+        }
+        if s.contains("keyframes") || s.contains("renders") {
+            s.extend(["retrieval", "scr"]);
+        }
+        if !s.is_empty() {
+            s.insert("write");
+        }
+        s
+    }
+
+    fn changed(a: &crate::build::StageKeys, b: &crate::build::StageKeys) -> std::collections::BTreeSet<&'static str> {
+        let mut s = std::collections::BTreeSet::new();
+        for (name, x, y) in [
+            ("gaussians", Some(a.gaussians), Some(b.gaussians)),
+            ("keyframes", Some(a.keyframes), Some(b.keyframes)),
+            ("renders", Some(a.renders), Some(b.renders)),
+            ("retrieval", Some(a.retrieval), Some(b.retrieval)),
+            ("scr", a.scr, b.scr),
+            ("write", Some(a.write), Some(b.write)),
+        ] {
+            if x != y {
+                s.insert(name);
+            }
+        }
+        s
+    }
+
+    /// Another valid value for a key of builder.toml.
+    fn other_value(it: &Item) -> Vec<String> {
+        match it.value.as_str() {
+            "true" => return vec!["false".into()],
+            "false" => return vec!["true".into()],
+            _ => {}
+        }
+        match it.dotted.as_str() {
+            "site" => return vec!["\"hall\"".into()],
+            "render.backend" => return vec!["\"cpu\"".into()],
+            "features.model" | "scr.encoder" => return vec!["\"aliked-t16\"".into()],
+            "encoding.local_descriptors" | "encoding.global_descriptors" => return vec!["\"i8\"".into()],
+            "retrieval.method" => return vec![],
+            _ => {}
+        }
+        if let Ok(v) = it.value.parse::<i64>() {
+            return vec![(v + 1).to_string(), (v - 1).to_string()];
+        }
+        if let Ok(v) = it.value.parse::<f64>() {
+            return [if v == 0.0 { 0.1 } else { v * 0.5 }, v * 1.1].iter().map(|x| format!("{x:?}")).collect();
+        }
+        // Arrays and paths (the commented optional keys).
+        match it.key.as_str() {
+            "up" => vec!["[0.0, -1.0, 0.0]".into()],
+            _ => vec!["\"/tmp/elsewhere\"".into()],
+        }
+    }
+
+    #[test]
+    fn each_key_changes_exactly_the_keys_of_the_stages_that_read_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let text = shipped("builder.toml");
+        let inputs = crate::build::cache::KeyBuilder::new("test-inputs", 1).finish();
+        let encoder = crate::build::cache::KeyBuilder::new("test-encoder", 1).finish();
+        let keys = |cfg: &BuildConfig, ply: bool| crate::build::stage_keys(cfg, inputs, ply, encoder);
+        let base = BuildConfig::default();
+        let mut tried = 0;
+        for it in walk(&text).iter().filter(|it| !it.key.is_empty()) {
+            let p = dir.path().join("builder.toml");
+            let cfg = other_value(it).into_iter().find_map(|v| {
+                std::fs::write(&p, with_line(&text, it.line, &format!("{} = {v}", it.key))).unwrap();
+                BuildConfig::load(&p).ok().filter(|c| *c != base)
+            });
+            let Some(cfg) = cfg else {
+                assert_eq!(it.dotted, "retrieval.method", "no other valid value found for {}", it.dotted);
+                continue;
+            };
+            let expected = downstream(&readers(&it.dotted));
+            assert_eq!(changed(&keys(&base, false), &keys(&cfg, false)), expected, "changing {}", it.dotted);
+            // With a PLY the initialisation settings are read by nobody.
+            let with_ply = if it.dotted.starts_with("init.") || it.dotted.starts_with("gaussians.") { Default::default() } else { expected };
+            assert_eq!(changed(&keys(&base, true), &keys(&cfg, true)), with_ply, "changing {} (with a PLY)", it.dotted);
+            tried += 1;
+        }
+        assert!(tried > 60, "only {tried} keys tried");
+        // Inputs and the encoder graph reach the stages that read them.
+        let other = crate::build::cache::KeyBuilder::new("other", 1).finish();
+        let (a, b) = (keys(&base, false), crate::build::stage_keys(&base, other, false, encoder));
+        assert_eq!(changed(&a, &b).len(), 6);
+        let c = crate::build::stage_keys(&base, inputs, false, other);
+        assert_eq!(changed(&a, &c), ["scr", "write"].into_iter().collect());
     }
 }

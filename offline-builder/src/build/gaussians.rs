@@ -2,12 +2,26 @@
 //! Cached as a PLY keyed by the inputs and the initialisation settings.
 
 use anyhow::Context;
-use plumb_gaussians::{Gaussians, RgbdFrame, init_from_rgbd, read_ply, write_ply};
+use plumb_gaussians::{Gaussians, InitOptions, RgbdFrame, init_from_rgbd, read_ply_bytes, write_ply_bytes};
+use serde::Serialize;
 
-use super::cache::{Cache, Key, KeyBuilder};
-use super::config::BuildConfig;
+use super::cache::{Key, KeyBuilder, read_usable, write_entry};
 use super::input::Inputs;
-use super::{Log, StageOutcome};
+use super::{Log, StageContext, StageOutcome};
+
+/// What this stage reads from the build configuration: the RGB-D initialisation settings, or
+/// nothing when a PLY is given (its cache key hashes all of it).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Config {
+    pub init: Option<InitConfig>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct InitConfig {
+    /// At most this many keyframes (evenly spread).
+    pub max_frames: usize,
+    pub options: InitOptions,
+}
 
 pub struct GaussianMap {
     pub gaussians: Gaussians,
@@ -17,35 +31,34 @@ pub struct GaussianMap {
     pub outcome: StageOutcome,
 }
 
-pub fn run(inputs: &Inputs, cfg: &BuildConfig, cache: &Cache, log: &Log) -> anyhow::Result<GaussianMap> {
-    let mut kb = KeyBuilder::new("gaussians", 1).key(inputs.key);
-    if inputs.ply.is_none() {
-        kb = kb.config(&cfg.init).config(&cfg.gaussians);
-    }
-    let key = kb.finish();
-    let dir = cache.stage_dir("gaussians", key)?;
+/// The stage's cache key: its slice and the inputs (the PLY, or the RGB-D frames).
+pub fn key(cfg: &Config, inputs: Key) -> Key {
+    KeyBuilder::new("gaussians", 2).config(cfg).key(inputs).finish()
+}
+
+pub fn run(cfg: &Config, inputs: &Inputs, ctx: &StageContext) -> anyhow::Result<GaussianMap> {
+    let key = key(cfg, inputs.key);
+    let dir = ctx.cache.stage_dir("gaussians", key)?;
     let cached = dir.join("gaussians.ply");
     let source = if inputs.ply.is_some() { "ply" } else { "rgbd-init" };
-    if cached.is_file() {
-        let g = read_ply(&cached).with_context(|| format!("{}: damaged build-cache file (delete it)", cached.display()))?;
-        log.line(format!("gaussians: {} from the cache ({})", g.len(), cached.display()));
+    if let Some(g) = read_usable(&cached, ctx.log, |b| Ok(read_ply_bytes(b)?)) {
+        ctx.log.line(format!("gaussians: {} from the cache ({})", g.len(), cached.display()));
         return Ok(GaussianMap { gaussians: g, key, source, outcome: StageOutcome::Cached });
     }
-    let g = match &inputs.ply {
-        Some(p) => read_ply(p).with_context(|| format!("{}", p.display()))?,
-        None => init(inputs, cfg, log)?,
+    let g = match (&inputs.ply, &cfg.init) {
+        (Some(p), _) => plumb_gaussians::read_ply(p)?,
+        (None, Some(init_cfg)) => init(inputs, init_cfg, ctx.log)?,
+        (None, None) => anyhow::bail!("no PLY and no initialisation settings"),
     };
     anyhow::ensure!(!g.is_empty(), "the Gaussian map is empty");
-    let tmp = dir.join(format!("gaussians.ply.tmp-{}", std::process::id()));
-    write_ply(&g, &tmp).context("writing the Gaussians to the build cache")?;
-    std::fs::rename(&tmp, &cached).with_context(|| format!("{}", cached.display()))?;
+    write_entry(&cached, &write_ply_bytes(&g)).context("writing the Gaussians to the build cache")?;
     Ok(GaussianMap { gaussians: g, key, source, outcome: StageOutcome::Computed })
 }
 
-fn init(inputs: &Inputs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Gaussians> {
+fn init(inputs: &Inputs, cfg: &InitConfig, log: &Log) -> anyhow::Result<Gaussians> {
     let ds = &inputs.dataset;
     let frames = ds.frames();
-    let m = cfg.gaussians.init_max_frames.min(frames.len());
+    let m = cfg.max_frames.min(frames.len());
     let pick: Vec<usize> = (0..m).map(|j| j * frames.len() / m).collect();
     let bar = log.bar(pick.len() as u64, "loading RGB-D for initialisation");
     let mut loaded = Vec::with_capacity(pick.len());
@@ -71,7 +84,7 @@ fn init(inputs: &Inputs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Gaussia
             pose: *pose,
         })
         .collect();
-    let (g, stats) = init_from_rgbd(&rgbd, &cfg.init)?;
+    let (g, stats) = init_from_rgbd(&rgbd, &cfg.options)?;
     log.line(format!(
         "gaussians: {} initialised from {} RGB-D frames ({} points, voxel {:.3} m)",
         stats.gaussians, stats.frames, stats.points, stats.voxel_size

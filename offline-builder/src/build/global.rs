@@ -4,13 +4,15 @@
 
 use std::path::PathBuf;
 
-use anyhow::Context;
 use plumb_retrieval::{Pca, VladModel, kmeans, vlad};
 
-use super::cache::{Cache, Key, KeyBuilder, write_atomic};
-use super::config::BuildConfig;
+use super::cache::{Key, KeyBuilder, read_usable, write_entry};
+use super::config::RetrievalStage;
 use super::view_file::ViewData;
-use super::{Log, StageOutcome};
+use super::{StageContext, StageOutcome};
+
+/// What this stage reads from the build configuration: `[retrieval]` (its cache key hashes all of it).
+pub type Config = RetrievalStage;
 
 pub struct GlobalIndex {
     pub model: VladModel,
@@ -19,20 +21,30 @@ pub struct GlobalIndex {
     pub outcome: StageOutcome,
 }
 
-pub fn run(view_files: &[PathBuf], upstream: &[Key], cfg: &BuildConfig, cache: &Cache, log: &Log) -> anyhow::Result<GlobalIndex> {
-    let mut kb = KeyBuilder::new("retrieval", 1).config(&cfg.retrieval);
-    for k in upstream {
+/// The stage's cache key: its slice and the view stages' keys (which fix the views and their order).
+pub fn key(cfg: &Config, views: &[Key]) -> Key {
+    let mut kb = KeyBuilder::new("retrieval", 2).config(cfg);
+    for k in views {
         kb = kb.key(*k);
     }
-    kb = kb.bytes(&(view_files.len() as u64).to_le_bytes());
-    let key = kb.finish();
-    let dir = cache.stage_dir("retrieval", key)?;
+    kb.finish()
+}
+
+pub fn run(cfg: &Config, view_files: &[PathBuf], views: &[Key], ctx: &StageContext) -> anyhow::Result<GlobalIndex> {
+    let log = ctx.log;
+    let dir = ctx.cache.stage_dir("retrieval", key(cfg, views))?;
     let (model_path, desc_path) = (dir.join("model.pvld"), dir.join("global.f32"));
-    if model_path.is_file() && desc_path.is_file() {
-        let model = VladModel::from_bytes(&std::fs::read(&model_path)?).with_context(|| format!("{}", model_path.display()))?;
-        let descriptors = plumb_retrieval::decode_rows(&std::fs::read(&desc_path)?, plumb_retrieval::Encoding::F32)?;
-        anyhow::ensure!(descriptors.len() == view_files.len() * model.output_dim(), "{}: damaged build-cache file", desc_path.display());
-        return Ok(GlobalIndex { model, descriptors, outcome: StageOutcome::Cached });
+    let model = read_usable(&model_path, log, |b| Ok(VladModel::from_bytes(b)?));
+    if let Some(model) = model {
+        let n = view_files.len() * model.output_dim();
+        let rows = read_usable(&desc_path, log, |b| {
+            let d = plumb_retrieval::decode_rows(b, plumb_retrieval::Encoding::F32)?;
+            anyhow::ensure!(d.len() == n, "{} values, expected {n}", d.len());
+            Ok(d)
+        });
+        if let Some(descriptors) = rows {
+            return Ok(GlobalIndex { model, descriptors, outcome: StageOutcome::Cached });
+        }
     }
 
     // Pass 1: count, then take every s-th descriptor for the vocabulary.
@@ -44,7 +56,7 @@ pub fn run(view_files: &[PathBuf], upstream: &[Key], cfg: &BuildConfig, cache: &
         dim = dim.max(v.dim);
     }
     anyhow::ensure!(dim > 0 && total > 0, "no keypoints with 3D points in any view: nothing to build retrieval from");
-    let stride = total.div_ceil(cfg.retrieval.vocabulary.max_samples.max(1)).max(1);
+    let stride = total.div_ceil(cfg.vocabulary.max_samples.max(1)).max(1);
     let mut sample = Vec::with_capacity((total / stride + 1) * dim);
     let mut idx = 0usize;
     for f in view_files {
@@ -56,24 +68,24 @@ pub fn run(view_files: &[PathBuf], upstream: &[Key], cfg: &BuildConfig, cache: &
             idx += 1;
         }
     }
-    log.line(format!("retrieval: vocabulary of {} words from {} of {total} descriptors", cfg.retrieval.vocabulary.clusters, sample.len() / dim));
-    let vocabulary = kmeans::train(&sample, dim, &cfg.retrieval.vocabulary)?;
+    log.line(format!("retrieval: vocabulary of {} words from {} of {total} descriptors", cfg.vocabulary.clusters, sample.len() / dim));
+    let vocabulary = kmeans::train(&sample, dim, &cfg.vocabulary)?;
     drop(sample);
 
     // Pass 2: VLAD of an evenly spread sample of views, PCA fitted on them (memory: the sample,
     // not every view's VLAD, which is clusters x 128 floats each).
     let in_dim = vocabulary.centroids.len();
     let n = view_files.len();
-    let m = cfg.retrieval.pca.max_samples.clamp(2, n.max(2)).min(n);
+    let m = cfg.pca.max_samples.clamp(2, n.max(2)).min(n);
     let mut vlads = Vec::with_capacity(m * in_dim);
     for j in 0..m {
         let v = ViewData::read(&view_files[j * n / m])?;
         vlads.extend(vlad::aggregate(&vocabulary, &v.descriptors)?);
     }
-    let pca = Pca::fit(&vlads, in_dim, &cfg.retrieval.pca)?;
+    let pca = Pca::fit(&vlads, in_dim, &cfg.pca)?;
     drop(vlads);
-    log.line(format!("retrieval: PCA {in_dim} -> {} (rank {}, from {m} views), whitened: {}", pca.output_dim, pca.rank, cfg.retrieval.pca.whiten));
-    let model = VladModel { vocabulary, pca, whitened: cfg.retrieval.pca.whiten };
+    log.line(format!("retrieval: PCA {in_dim} -> {} (rank {}, from {m} views), whitened: {}", pca.output_dim, pca.rank, cfg.pca.whiten));
+    let model = VladModel { vocabulary, pca, whitened: cfg.pca.whiten };
 
     // Pass 3: every view's global descriptor, streamed.
     let bar = log.bar(n as u64, "retrieval: VLAD + PCA per view");
@@ -84,7 +96,7 @@ pub fn run(view_files: &[PathBuf], upstream: &[Key], cfg: &BuildConfig, cache: &
         bar.inc(1);
     }
     bar.finish_and_clear();
-    write_atomic(&desc_path, &plumb_retrieval::encode_rows(&descriptors, plumb_retrieval::Encoding::F32))?;
-    write_atomic(&model_path, &model.to_bytes())?;
+    write_entry(&desc_path, &plumb_retrieval::encode_rows(&descriptors, plumb_retrieval::Encoding::F32))?;
+    write_entry(&model_path, &model.to_bytes())?;
     Ok(GlobalIndex { model, descriptors, outcome: StageOutcome::Computed })
 }

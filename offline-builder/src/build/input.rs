@@ -24,9 +24,19 @@ pub fn check(dataset_dir: &Path, ply: Option<&Path>, log: &Log) -> anyhow::Resul
     dataset.validate()?;
     // Decoding every image costs seconds; finding a truncated one after the renders costs hours.
     let bar = log.bar(dataset.frames().len() as u64, "checking images");
+    let mut depths = Vec::new();
     for f in dataset.frames() {
-        dataset.load_color(f)?;
-        dataset.load_depth_m(f)?;
+        let color = dataset.load_color(f)?;
+        let spread = intensity_spread(&color);
+        if spread < MIN_INTENSITY_SPREAD {
+            bail!(
+                "{}: blank image (intensity spread {spread:.2} grey levels, at least {MIN_INTENSITY_SPREAD} expected): a lens cap or a failed export; remove the frame",
+                f.color_path.display()
+            );
+        }
+        if let Some(d) = dataset.load_depth_m(f)? {
+            depths.extend(d.metres.iter().step_by(97).copied().filter(|v| v.is_finite() && *v > 0.0));
+        }
         bar.inc(1);
     }
     bar.finish_and_clear();
@@ -44,6 +54,11 @@ pub fn check(dataset_dir: &Path, ply: Option<&Path>, log: &Log) -> anyhow::Resul
         };
         poses.push(pose);
     }
+    let median_depth = (!depths.is_empty()).then(|| {
+        depths.sort_by(f32::total_cmp);
+        depths[depths.len() / 2] as f64
+    });
+    check_poses(&dataset, &poses, median_depth)?;
     match ply {
         Some(p) => {
             // Only the header and size here; the full read is the Gaussians stage (cached).
@@ -75,6 +90,85 @@ pub fn check(dataset_dir: &Path, ply: Option<&Path>, log: &Log) -> anyhow::Resul
         kb = kb.file(p)?;
     }
     Ok(Inputs { dataset, poses, ply: ply.map(Path::to_path_buf), key: kb.finish() })
+}
+
+/// Frames whose luma spread (standard deviation, grey levels of 255) is below this are blank.
+const MIN_INTENSITY_SPREAD: f64 = 2.0;
+/// Keyframe positions spanning more than this (metres) are not one site.
+const MAX_EXTENT_M: f64 = 5_000.0;
+/// Keyframes a median of more than this apart (metres) share no view.
+const MAX_SPACING_M: f64 = 10.0;
+/// ... nor do keyframes further apart than this many times the median sensor depth.
+const MAX_SPACING_PER_DEPTH: f64 = 5.0;
+
+/// Standard deviation of the luma over every 7th pixel.
+fn intensity_spread(img: &image::RgbImage) -> f64 {
+    let (mut n, mut sum, mut sq) = (0.0f64, 0.0f64, 0.0f64);
+    for p in img.as_raw().chunks_exact(3).step_by(7) {
+        let y = 0.299 * p[0] as f64 + 0.587 * p[1] as f64 + 0.114 * p[2] as f64;
+        n += 1.0;
+        sum += y;
+        sq += y * y;
+    }
+    if n == 0.0 {
+        return 0.0;
+    }
+    let mean = sum / n;
+    (sq / n - mean * mean).max(0.0).sqrt()
+}
+
+/// Poses that cannot be a metric SLAM trajectory: two frames with the same pose (a copy or an
+/// export bug), or translations in millimetres (implausible spacing or extent for metres).
+fn check_poses(dataset: &Dataset, poses: &[Pose], median_depth: Option<f64>) -> anyhow::Result<()> {
+    let frames = dataset.frames();
+    let pose_file = |i: usize| dataset.root().join(format!("{}.pose.txt", frames[i].name));
+    let centre = |i: usize| poses[i].translation.vector;
+    // Same pose: sorted by x, compare neighbours within the tolerance.
+    let mut order: Vec<usize> = (0..poses.len()).collect();
+    order.sort_by(|&a, &b| centre(a).x.total_cmp(&centre(b).x));
+    for (k, &i) in order.iter().enumerate() {
+        for &j in &order[k + 1..] {
+            if centre(j).x - centre(i).x > 1e-9 {
+                break;
+            }
+            let same = (centre(i) - centre(j)).norm() <= 1e-9 && poses[i].rotation.angle_to(&poses[j].rotation) <= 1e-9;
+            if same {
+                let (a, b) = (i.min(j), i.max(j));
+                bail!(
+                    "{} and {}: the same pose for two different frames (a duplicated or mis-exported pose); every keyframe needs its own",
+                    pose_file(a).display(),
+                    pose_file(b).display()
+                );
+            }
+        }
+    }
+    if poses.len() < 2 {
+        return Ok(());
+    }
+    let (mut lo, mut hi) = (centre(0), centre(0));
+    for i in 0..poses.len() {
+        lo = lo.inf(&centre(i));
+        hi = hi.sup(&centre(i));
+    }
+    let extent = (hi - lo).max();
+    let unit = "pose.txt translations must be metres (millimetres?)";
+    if extent > MAX_EXTENT_M {
+        bail!("{}: keyframe positions span {extent:.0} m; {unit}", dataset.root().display());
+    }
+    // Median distance to the nearest other keyframe.
+    let mut nearest: Vec<f64> =
+        (0..poses.len()).map(|i| (0..poses.len()).filter(|&j| j != i).map(|j| (centre(i) - centre(j)).norm()).fold(f64::INFINITY, f64::min)).collect();
+    nearest.sort_by(f64::total_cmp);
+    let spacing = nearest[nearest.len() / 2];
+    let limit = median_depth.map_or(MAX_SPACING_M, |d| MAX_SPACING_M.min(MAX_SPACING_PER_DEPTH * d.max(1.0)));
+    if spacing > limit {
+        let depth = median_depth.map(|d| format!(" with a median sensor depth of {d:.2} m")).unwrap_or_default();
+        bail!(
+            "{}: keyframes are a median {spacing:.2} m from their nearest neighbour{depth} (at most {limit:.1} m expected); {unit}",
+            dataset.root().display()
+        );
+    }
+    Ok(())
 }
 
 /// A 3DGS PLY must say `ply`, have a vertex element and the Gaussian fields.

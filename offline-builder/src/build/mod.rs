@@ -2,23 +2,28 @@
 //!
 //! 0. [`input`]: dataset, poses, depth, PLY header checked before any work.
 //! 1. [`gaussians`]: PLY or RGB-D initialisation.
-//! 2. [`views`] keyframes: ALIKED on the photos, [`lift`]ed by sensor or rendered depth.
-//! 3. [`views`] renders: N sampled poses per keyframe, rendered, checked, ALIKED + rendered depth.
+//! 2. [`keyframes`]: ALIKED on the photos, [`lift`]ed by sensor or rendered depth.
+//! 3. [`renders`]: N sampled poses per keyframe, rendered, checked, ALIKED + rendered depth.
 //! 4. [`global`]: VLAD vocabulary + PCA from the site, a global descriptor per view.
 //! 5. [`scr`]: the SCR head trained on keyframes and renders (depth + reprojection loss).
 //! 6. [`write`]: the bundle with compact encodings and their measured cost.
 //!
-//! Every stage's result lives in the [`cache`] under a key of everything it depends on.
+//! Each stage receives only its slice of the configuration ([`Slices`]) and a [`StageContext`]
+//! (cache, log) plus the [`tools`]; its result lives in the [`cache`] under a key of exactly
+//! that slice and its upstream keys ([`stage_keys`] computes them all without running anything).
 
 pub mod cache;
 pub mod config;
 pub mod gaussians;
 pub mod global;
 pub mod input;
+pub mod keyframes;
 pub mod lift;
+pub mod outputs;
+pub mod renders;
 pub mod scr;
+pub mod tools;
 pub mod view_file;
-pub mod views;
 pub mod write;
 
 use std::path::{Path, PathBuf};
@@ -29,6 +34,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use plumb_bundle::{Bundle, Metadata, view_kind};
 use serde::Serialize;
 
+use cache::Key;
 pub use config::BuildConfig;
 use lift::LiftStats;
 
@@ -41,16 +47,31 @@ pub enum StageOutcome {
     Resumed,
 }
 
-/// Progress lines and bars on stderr (bars only on a terminal).
+/// Progress lines and bars on stderr (bars only on a terminal); warnings always, and kept
+/// for the report.
+#[derive(Default)]
 pub struct Log {
     pub quiet: bool,
+    warnings: std::cell::RefCell<Vec<String>>,
 }
 
 impl Log {
+    pub fn new(quiet: bool) -> Self {
+        Self { quiet, warnings: Default::default() }
+    }
     pub fn line(&self, s: impl AsRef<str>) {
         if !self.quiet {
             eprintln!("plumb-build: {}", s.as_ref());
         }
+    }
+    /// Something the user should know even with --quiet (a damaged cache entry recomputed).
+    pub fn warn(&self, s: impl Into<String>) {
+        let s = s.into();
+        eprintln!("plumb-build: warning: {s}");
+        self.warnings.borrow_mut().push(s);
+    }
+    pub fn warnings(&self) -> Vec<String> {
+        self.warnings.borrow().clone()
     }
     pub fn bar(&self, len: u64, what: &str) -> ProgressBar {
         if self.quiet {
@@ -63,11 +84,86 @@ impl Log {
     }
 }
 
+/// What every stage gets besides its configuration slice.
+pub struct StageContext<'a> {
+    pub cache: &'a cache::Cache,
+    pub log: &'a Log,
+}
+
+/// The build configuration cut into what each stage reads.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Slices {
+    pub gaussians: gaussians::Config,
+    pub keyframes: keyframes::Config,
+    pub renders: renders::Config,
+    pub retrieval: global::Config,
+    pub scr: scr::Config,
+    pub write: write::Config,
+    /// How renderer and extractor run (no stage result depends on it).
+    pub tools: tools::ToolSettings,
+}
+
+impl Slices {
+    /// `ply_given`: the Gaussians come from a PLY, so the initialisation settings are read by nobody.
+    pub fn of(cfg: &BuildConfig, ply_given: bool) -> Self {
+        let extraction = cfg.features.extraction();
+        let render = cfg.render.options;
+        Self {
+            gaussians: gaussians::Config {
+                init: (!ply_given).then_some(gaussians::InitConfig { max_frames: cfg.gaussians.init_max_frames, options: cfg.init }),
+            },
+            keyframes: keyframes::Config { extraction: extraction.clone(), lift: cfg.lift, render },
+            renders: renders::Config {
+                extraction: extraction.clone(),
+                lift: cfg.lift,
+                render,
+                novel_views: cfg.novel_views,
+                min_keypoints: cfg.render.min_keypoints,
+            },
+            retrieval: cfg.retrieval.clone(),
+            scr: scr::Config { scr: cfg.scr.clone(), min_alpha: cfg.lift.min_alpha, render },
+            write: write::Config { encoding: cfg.encoding.clone(), extraction, render },
+            tools: tools::ToolSettings { backend: cfg.render.backend, batch: cfg.render.batch, threads: cfg.features.threads },
+        }
+    }
+}
+
+/// Every stage's cache key (and the write step's), as [`run`] derives them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StageKeys {
+    pub gaussians: Key,
+    pub keyframes: Key,
+    pub renders: Key,
+    pub retrieval: Key,
+    /// None when `[scr] enabled = false`.
+    pub scr: Option<Key>,
+    pub write: Key,
+}
+
+/// The stage keys of `cfg` for inputs of key `inputs` (and a PLY or not) and an SCR encoder
+/// graph of key `scr_encoder`, computed without running any stage.
+pub fn stage_keys(cfg: &BuildConfig, inputs: Key, ply_given: bool, scr_encoder: Key) -> StageKeys {
+    let s = Slices::of(cfg, ply_given);
+    let g = gaussians::key(&s.gaussians, inputs);
+    let kf = keyframes::key(&s.keyframes, g, inputs);
+    let rs = renders::key(&s.renders, g, inputs);
+    let retrieval = global::key(&s.retrieval, &[kf, rs]);
+    let scr = s.scr.scr.enabled.then(|| scr::key(&s.scr, scr_encoder, [kf, rs]));
+    let mut upstream = vec![g, kf, rs, retrieval];
+    upstream.extend(scr);
+    let write = write::key(&s.write, &cfg.site, &upstream);
+    StageKeys { gaussians: g, keyframes: kf, renders: rs, retrieval, scr, write }
+}
+
 /// What to build from.
 pub struct BuildArgs {
     pub dataset: PathBuf,
     pub gaussians: Option<PathBuf>,
     pub out: PathBuf,
+    /// Where the caller will write the JSON report (checked before any work like `out`).
+    pub report: Option<PathBuf>,
+    /// The config file read (never overwritten by an output).
+    pub config: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -111,6 +207,8 @@ pub struct BuildReport {
     pub view_data_bytes_per_view: f64,
     pub sections: Vec<SectionSize>,
     pub cache_dir: PathBuf,
+    /// Damaged cache entries recomputed, and the like.
+    pub warnings: Vec<String>,
 }
 
 /// Removes temporaries of earlier, killed writes of `out` (their process is gone).
@@ -137,33 +235,31 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
         stages.push(StageTime { stage, seconds, outcome });
     };
     cfg.check()?;
-    let out_dir = match args.out.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    anyhow::ensure!(out_dir.is_dir(), "{}: output folder does not exist", out_dir.display());
-    anyhow::ensure!(!args.out.is_dir(), "{}: is a folder, expected a bundle file path", args.out.display());
+    // Every output path is checked before any work: a bad one costs seconds, not a build.
+    outputs::check(args)?;
     remove_stale_temporaries(&args.out);
 
     let t = Instant::now();
     let inputs = input::check(&args.dataset, args.gaussians.as_deref(), log)?;
+    let slices = Slices::of(cfg, inputs.ply.is_some());
     // Models are needed at the end; a missing one should fail now, not after rendering.
-    write::model_files(cfg)?;
+    write::model_files(&slices.write)?;
     timed("check inputs", t, StageOutcome::Computed);
     let cache = cache::Cache::open(cfg.cache.dir.as_deref(), cfg.cache.enabled)?;
+    let ctx = StageContext { cache: &cache, log };
 
     let t = Instant::now();
-    let map = gaussians::run(&inputs, cfg, &cache, log)?;
+    let map = gaussians::run(&slices.gaussians, &inputs, &ctx)?;
     timed("gaussians", t, map.outcome);
     let g = &map.gaussians;
-    let mut tools = views::Tools::new(g, cfg, log);
+    let mut tools = tools::Tools::new(g, slices.tools, log);
 
     let t = Instant::now();
-    let kf = views::keyframes(&inputs, map.key, &mut tools, cfg, &cache, log)?;
+    let kf = keyframes::run(&slices.keyframes, &inputs, map.key, &mut tools, &ctx)?;
     timed("keyframes", t, kf.outcome);
 
     let t = Instant::now();
-    let (rs, samples, rejection) = views::renders(&inputs, map.key, &mut tools, cfg, &cache, log)?;
+    let (rs, samples, rejection) = renders::run(&slices.renders, &inputs, map.key, &mut tools, &ctx)?;
     timed("renders", t, rs.outcome);
     log.line(format!(
         "renders: {} of {} accepted ({} inside geometry, {} low coverage, {} too few 3D keypoints)",
@@ -172,11 +268,11 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
 
     let t = Instant::now();
     let all_files: Vec<PathBuf> = kf.files.iter().chain(&rs.files).cloned().collect();
-    let global = global::run(&all_files, &[kf.key, rs.key], cfg, &cache, log)?;
+    let global = global::run(&slices.retrieval, &all_files, &[kf.key, rs.key], &ctx)?;
     timed("retrieval", t, global.outcome);
 
     let t = Instant::now();
-    let scr_model = scr::run(&inputs, [kf.key, rs.key], &samples, &mut tools, cfg, &cache, log)?;
+    let scr_model = scr::run(&slices.scr, &inputs, [kf.key, rs.key], &samples, &mut tools, &ctx)?;
     if let Some(m) = &scr_model {
         timed("scr", t, m.outcome);
     }
@@ -196,8 +292,8 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
         });
     }
 
-    let (kf_lift, _) = views::total_stats(&kf.files)?;
-    let (render_lift, _) = views::total_stats(&rs.files)?;
+    let kf_lift = view_file::total_stats(&kf.files)?;
+    let render_lift = view_file::total_stats(&rs.files)?;
     let site =
         if cfg.site.is_empty() { args.out.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "site".into()) } else { cfg.site.clone() };
     let mut meta = Metadata::new(site, env!("CARGO_PKG_VERSION"));
@@ -234,7 +330,7 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
         meta.extra.insert("scr".into(), serde_json::to_value(&m.report)?);
     }
     let camera = *inputs.dataset.color_camera();
-    let cost = write::write_bundle(&args.out, &mut meta, &camera, &entries, &global, g, Some((cost_renderer, first_pose)), scr_model.as_ref(), cfg)
+    let cost = write::write_bundle(&args.out, &mut meta, &camera, &entries, &global, g, Some((cost_renderer, first_pose)), scr_model.as_ref(), &slices.write)
         .with_context(|| format!("writing {}", args.out.display()))?;
     let t_write = t.elapsed().as_secs_f64();
     log.line(format!("write bundle: {t_write:.2} s"));
@@ -274,6 +370,7 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
         view_data_bytes_per_view: view_bytes as f64 / n_views,
         sections,
         cache_dir: cache.root().to_path_buf(),
+        warnings: log.warnings(),
     })
 }
 

@@ -15,11 +15,21 @@ use plumb_scr::{Encoder, InputGeometry};
 use plumb_scr_train::{BufferBuilder, BufferOptions, DepthMap, TrainStats, TrainingImage};
 use serde::{Deserialize, Serialize};
 
-use super::cache::{Cache, Key, KeyBuilder, write_atomic};
-use super::config::BuildConfig;
+use super::cache::{Key, KeyBuilder, read_usable, write_entry};
+use super::config::ScrStage;
 use super::input::Inputs;
-use super::views::Tools;
-use super::{Log, StageOutcome};
+use super::tools::Tools;
+use super::{StageContext, StageOutcome};
+
+/// What this stage reads from the build configuration (its cache key hashes all of it).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Config {
+    pub scr: ScrStage,
+    /// Rendered depth is a target only where alpha is at least this (`lift.min_alpha`).
+    pub min_alpha: f32,
+    /// The accepted renders are rendered again with these.
+    pub render: plumb_render::RenderOptions,
+}
 
 /// What the bundle gets.
 pub struct ScrModel {
@@ -49,10 +59,25 @@ pub struct ScrReport {
 const HEAD_FILE: &str = "head.onnx";
 const REPORT_FILE: &str = "scr.json";
 
-fn load(dir: &Path) -> Option<(Vec<u8>, ScrReport)> {
-    let head = std::fs::read(dir.join(HEAD_FILE)).ok()?;
-    let report = serde_json::from_slice(&std::fs::read(dir.join(REPORT_FILE)).ok()?).ok()?;
+fn load(dir: &Path, log: &super::Log) -> Option<(Vec<u8>, ScrReport)> {
+    let head = read_usable(&dir.join(HEAD_FILE), log, |b| Ok(b.to_vec()))?;
+    let report = read_usable(&dir.join(REPORT_FILE), log, |b| Ok(serde_json::from_slice(b)?))?;
     Some((head, report))
+}
+
+/// The encoder graph the stage uses (its bytes are part of the key).
+pub fn encoder_path(cfg: &Config) -> anyhow::Result<PathBuf> {
+    Ok(plumb_features::locate::model_file(&AlikedBackbone::graph_name(&cfg.scr.encoder))?)
+}
+
+/// The stage's cache key: its slice, the encoder graph's bytes and the view stages' keys.
+pub fn key(cfg: &Config, encoder: Key, views: [Key; 2]) -> Key {
+    KeyBuilder::new("scr", 3).config(cfg).key(encoder).key(views[0]).key(views[1]).finish()
+}
+
+/// The key of a file's bytes (the encoder graph).
+pub fn file_key(path: &Path) -> anyhow::Result<Key> {
+    Ok(KeyBuilder::new("file", 1).file(path)?.finish())
 }
 
 fn normalisation(r: &ScrReport) -> ScrNormalisation {
@@ -67,24 +92,16 @@ fn normalisation(r: &ScrReport) -> ScrNormalisation {
 }
 
 /// Trains (or takes from the cache) the head; `None` when `[scr] enabled = false`.
-#[allow(clippy::too_many_arguments)]
-pub fn run(
-    inputs: &Inputs,
-    views_keys: [Key; 2],
-    renders: &[SampledPose],
-    tools: &mut Tools,
-    cfg: &BuildConfig,
-    cache: &Cache,
-    log: &Log,
-) -> anyhow::Result<Option<ScrModel>> {
+pub fn run(cfg: &Config, inputs: &Inputs, views: [Key; 2], renders: &[SampledPose], tools: &mut Tools, ctx: &StageContext) -> anyhow::Result<Option<ScrModel>> {
     let s = &cfg.scr;
     if !s.enabled {
         return Ok(None);
     }
-    let encoder_path = plumb_features::locate::model_file(&AlikedBackbone::graph_name(&s.encoder))?;
-    let key = KeyBuilder::new("scr", 2).config(s).config(&cfg.lift).key(views_keys[0]).key(views_keys[1]).file(&encoder_path)?.finish();
-    let dir = cache.stage_dir("scr", key)?;
-    if let Some((head_onnx, report)) = load(&dir) {
+    let log = ctx.log;
+    let encoder_path = encoder_path(cfg)?;
+    let key = key(cfg, file_key(&encoder_path)?, views);
+    let dir = ctx.cache.stage_dir("scr", key)?;
+    if let Some((head_onnx, report)) = load(&dir, log) {
         return Ok(Some(ScrModel { encoder_path, head_onnx, normalisation: normalisation(&report), report, outcome: StageOutcome::Cached }));
     }
 
@@ -93,7 +110,7 @@ pub fn run(
     let depth_k = ds.depth_camera().map(|c| c.pinhole).unwrap_or(cam.pinhole);
     let geom = InputGeometry::for_camera(s.input_width, s.input_height, s.keep_aspect, cam.width, cam.height)?;
     let bytes = std::fs::read(&encoder_path).with_context(|| format!("{}", encoder_path.display()))?;
-    let encoder = Encoder::new(&bytes, geom, SessionOptions { intra_threads: cfg.features.threads, ..Default::default() })?;
+    let encoder = Encoder::new(&bytes, geom, SessionOptions { intra_threads: tools.settings().threads, ..Default::default() })?;
     let images = ds.frames().len() + renders.len();
     // passes = 0: as many augmented passes as fill the buffer (at most 16): a site with few
     // keyframes gets more augmented copies of each.
@@ -122,11 +139,11 @@ pub fn run(
         builder.add(&TrainingImage { rgb: color.as_raw(), camera: cam, pose: inputs.poses[i], depth }).with_context(|| f.name.clone())?;
         bar.inc(1);
     }
-    for chunk in renders.chunks(cfg.render.batch.max(1)) {
+    for chunk in renders.chunks(tools.settings().batch.max(1)) {
         let cams: Vec<RenderCamera> = chunk.iter().map(|r| RenderCamera::from_camera(&cam, &r.pose)).collect::<Result<_, _>>()?;
-        for (out, r) in tools.render(&cams)?.iter().zip(chunk) {
+        for (out, r) in tools.render(&cams, &cfg.render)?.iter().zip(chunk) {
             let rgb = out.color_rgb8();
-            let metres: Vec<f32> = out.depth.iter().zip(&out.alpha).map(|(d, a)| if *a >= cfg.lift.min_alpha { *d } else { 0.0 }).collect();
+            let metres: Vec<f32> = out.depth.iter().zip(&out.alpha).map(|(d, a)| if *a >= cfg.min_alpha { *d } else { 0.0 }).collect();
             let depth = Some(DepthMap { metres: &metres, width: out.width as usize, height: out.height as usize, k: cam.pinhole });
             builder.add(&TrainingImage { rgb: &rgb, camera: cam, pose: r.pose, depth })?;
             bar.inc(1);
@@ -178,7 +195,7 @@ pub fn run(
         training,
     };
     let head_onnx = head.to_onnx();
-    write_atomic(&dir.join(HEAD_FILE), &head_onnx)?;
-    write_atomic(&dir.join(REPORT_FILE), &serde_json::to_vec_pretty(&report)?)?;
+    write_entry(&dir.join(HEAD_FILE), &head_onnx)?;
+    write_entry(&dir.join(REPORT_FILE), &serde_json::to_vec_pretty(&report)?)?;
     Ok(Some(ScrModel { encoder_path, head_onnx, normalisation: normalisation(&report), report, outcome: StageOutcome::Computed }))
 }

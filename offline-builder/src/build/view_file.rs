@@ -1,14 +1,60 @@
 //! One reference view's result in the build cache: its pose, its lifted keypoints and their
 //! f32 descriptors, or the reason a render was rejected. Little-endian, bytemuck records.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use bytemuck::{Pod, Zeroable};
 use plumb_bundle::KeypointRecord;
-use plumb_geometry::Pose;
+use plumb_geometry::{Camera, Pose};
+use plumb_render::RenderOutput;
 
-use super::lift::LiftStats;
+use super::cache::{Key, read_usable};
+use super::config::LiftOptions;
+use super::lift::{LiftStats, SensorDepth, lift};
+use super::{Log, StageOutcome};
+
+/// One view stage's views, in order, and where their files are.
+pub struct ViewSet {
+    pub key: Key,
+    pub files: Vec<PathBuf>,
+    pub outcome: StageOutcome,
+}
+
+pub fn view_path(dir: &Path, name: &str) -> PathBuf {
+    dir.join(format!("{name}.view"))
+}
+
+/// Indices of the views without a usable cache file; damaged ones are reported and removed.
+pub fn missing_views(files: &[PathBuf], log: &Log) -> Vec<usize> {
+    (0..files.len()).filter(|&i| read_usable(&files[i], log, |b| ViewData::from_bytes(b).map(|_| ())).is_none()).collect()
+}
+
+/// A view's record from its features and depth: keypoints lifted, descriptors of the kept ones.
+pub fn view_from(
+    features: &plumb_features::Features,
+    cam: &Camera,
+    pose: &Pose,
+    rendered: &RenderOutput,
+    sensor: Option<&SensorDepth>,
+    opts: &LiftOptions,
+) -> ViewData {
+    let (keypoints, kept, stats) = lift(&features.keypoints, &features.scores, &cam.pinhole, pose, rendered, sensor, opts);
+    let mut descriptors = Vec::with_capacity(kept.len() * features.dim);
+    for &i in &kept {
+        descriptors.extend_from_slice(features.descriptor(i));
+    }
+    ViewData { status: ACCEPTED, pose: *pose, keypoints, descriptors, dim: features.dim, stats }
+}
+
+/// Lifting totals over view files.
+pub fn total_stats(files: &[PathBuf]) -> anyhow::Result<LiftStats> {
+    let mut s = LiftStats::default();
+    for f in files {
+        s.add(&ViewData::read(f)?.stats);
+    }
+    Ok(s)
+}
 
 const MAGIC: [u8; 4] = *b"PBV1";
 
@@ -75,8 +121,10 @@ impl ViewData {
         out
     }
 
+    /// Reads a view written in this build (checksum checked; damage is an error here, the
+    /// stages check their files before and recompute damaged ones).
     pub fn read(path: &Path) -> anyhow::Result<Self> {
-        let bytes = std::fs::read(path).with_context(|| format!("{}", path.display()))?;
+        let bytes = super::cache::read_required(path)?;
         Self::from_bytes(&bytes).with_context(|| format!("{}: damaged build-cache file (delete it to rebuild)", path.display()))
     }
 

@@ -5,15 +5,27 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use bytemuck::Zeroable;
+use plumb_bundle::contract::{self, AlikedPart};
 use plumb_bundle::{BundleWriter, CameraRecord, Metadata, NONE_U32, SectionKind, ViewRecord, view_kind};
 use plumb_gaussians::{Gaussians, decode_compact, encode_compact};
 use plumb_retrieval::{Encoding, decode_rows, encode_rows, top_k};
 use serde::Serialize;
 
-use super::config::BuildConfig;
+use super::config::{EncodingStage, Extraction};
 use super::global::GlobalIndex;
+use super::tools::Renderer;
 use super::view_file::ViewData;
-use super::views::Renderer;
+
+/// What writing reads from the build configuration. Writing is not cached; [`key`] exists so a
+/// test can see which settings reach it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Config {
+    pub encoding: EncodingStage,
+    /// The extractor's settings: the model names sections, all of it goes into the metadata.
+    pub extraction: Extraction,
+    /// The compact Gaussians' PSNR check renders with these.
+    pub render: plumb_render::RenderOptions,
+}
 
 /// One reference view to write: its cache file, kind and origin.
 pub struct ViewEntry {
@@ -75,20 +87,23 @@ fn cosine(a: &[f32], b: &[f32]) -> f64 {
     if na == 0.0 || nb == 0.0 { 1.0 } else { dot / (na * nb) }
 }
 
-/// Model files (name in the bundle, path) to embed.
-pub fn model_files(cfg: &BuildConfig) -> anyhow::Result<Vec<(String, PathBuf)>> {
-    let m = &cfg.features.model;
-    let mut out = Vec::new();
-    for (part, short) in [("dense", "dense"), ("sddh_offsets", "offsets"), ("sddh_descriptors", "descriptors")] {
-        out.push((format!("{m}/{short}"), plumb_features::locate::model_file(&format!("{m}.{part}.onnx"))?));
-    }
+/// Model files (section name in the bundle, path) to embed; names from [`contract`].
+pub fn model_files(cfg: &Config) -> anyhow::Result<Vec<(String, PathBuf)>> {
+    let m = &cfg.extraction.model;
+    // (section, graph file as plumb-features names it)
+    let mut graphs: Vec<(String, String)> = AlikedPart::ALL.iter().map(|&p| (contract::aliked_graph(m, p), format!("{m}.{}.onnx", p.file_part()))).collect();
     if cfg.encoding.include_lightglue {
-        out.push(("lightglue/encode".into(), plumb_features::locate::model_file("lightglue-aliked/encode.onnx")?));
-        for l in 0..9 {
-            for part in ["layer", "assign"] {
-                out.push((format!("lightglue/{part}_{l}"), plumb_features::locate::model_file(&format!("lightglue-aliked/{part}_{l}.onnx"))?));
-            }
+        graphs.push((contract::LIGHTGLUE_ENCODE.into(), "lightglue-aliked/encode.onnx".into()));
+        for l in 0..contract::LIGHTGLUE_LAYERS {
+            graphs.push((contract::lightglue_layer(l), format!("lightglue-aliked/layer_{l}.onnx")));
+            graphs.push((contract::lightglue_assign(l), format!("lightglue-aliked/assign_{l}.onnx")));
         }
+    }
+    let mut out = Vec::with_capacity(graphs.len());
+    for (section, graph) in graphs {
+        // The runtime finds a graph's section through this mapping: the two must agree.
+        anyhow::ensure!(contract::section_for_graph(&graph).as_deref() == Some(section.as_str()), "{graph}: no contract section {section}");
+        out.push((section, plumb_features::locate::model_file(&graph)?));
     }
     Ok(out)
 }
@@ -103,7 +118,7 @@ pub fn write_bundle(
     g: &Gaussians,
     renderer_for_cost: Option<(&Renderer, plumb_geometry::Pose)>,
     scr: Option<&super::scr::ScrModel>,
-    cfg: &BuildConfig,
+    cfg: &Config,
 ) -> anyhow::Result<EncodingCost> {
     let enc = &cfg.encoding;
     let mut cost =
@@ -139,15 +154,15 @@ pub fn write_bundle(
         g.positions.iter().zip(&decoded.positions).map(|(a, b)| (0..3).map(|i| (a[i] as f64 - b[i] as f64).abs()).fold(0.0, f64::max)).fold(0.0, f64::max);
     if let Some((r, pose)) = renderer_for_cost {
         let cam = plumb_render::RenderCamera::from_camera(camera, &pose)?;
-        let a = r.render(g, &[cam], &cfg.render.options)?.remove(0);
+        let a = r.render(g, &[cam], &cfg.render)?.remove(0);
         // The GPU path renders only its uploaded scene; the compact map goes through the CPU path there too.
         let b = match r {
-            Renderer::Cpu => r.render(&decoded, &[cam], &cfg.render.options)?.remove(0),
-            Renderer::Gpu { .. } => plumb_render::render_cpu(&decoded, &cam, &cfg.render.options),
+            Renderer::Cpu => r.render(&decoded, &[cam], &cfg.render)?.remove(0),
+            Renderer::Gpu { .. } => plumb_render::render_cpu(&decoded, &cam, &cfg.render),
         };
         let a = match r {
             Renderer::Cpu => a,
-            Renderer::Gpu { .. } => plumb_render::render_cpu(g, &cam, &cfg.render.options),
+            Renderer::Gpu { .. } => plumb_render::render_cpu(g, &cam, &cfg.render),
         };
         cost.gaussians_psnr_db = plumb_render::psnr(&b, &a);
     }
@@ -164,10 +179,10 @@ pub fn write_bundle(
     let mut w = BundleWriter::create(out)?;
     // Local-descriptor cosines are known only after streaming them; they go into the metadata,
     // which is therefore written last among the sections (readers find sections by kind).
-    w.add_records(SectionKind::Cameras, "cameras", &[CameraRecord::from_camera(0, camera)])?;
-    w.add_records(SectionKind::ReferenceViews, "views", &records)?;
+    w.add_records(SectionKind::Cameras, contract::CAMERAS, &[CameraRecord::from_camera(0, camera)])?;
+    w.add_records(SectionKind::ReferenceViews, contract::REFERENCE_VIEWS, &records)?;
     {
-        let mut s = w.begin_section(SectionKind::Keypoints, "keypoints", size_of::<plumb_bundle::KeypointRecord>() as u32)?;
+        let mut s = w.begin_section(SectionKind::Keypoints, contract::KEYPOINTS, size_of::<plumb_bundle::KeypointRecord>() as u32)?;
         for v in views {
             let data = ViewData::read(&v.file)?;
             s.write_all(bytemuck::cast_slice(&data.keypoints)).context("writing keypoints")?;
@@ -176,7 +191,7 @@ pub fn write_bundle(
     }
     {
         let lenc = enc.local_descriptors;
-        let name = format!("{}:{}", cfg.features.model, lenc.label());
+        let name = contract::local_descriptors(&cfg.extraction.model, lenc.label());
         let mut s = w.begin_section(SectionKind::LocalDescriptors, &name, (dim.max(1) * lenc.bytes_per_value()) as u32)?;
         let (mut sum, mut min, mut n) = (0.0f64, 1.0f64, 0u64);
         for v in views {
@@ -197,15 +212,15 @@ pub fn write_bundle(
     }
     w.add_section(
         SectionKind::GlobalDescriptors,
-        &format!("vlad:{}", enc.global_descriptors.label()),
+        &contract::global_descriptors(enc.global_descriptors.label()),
         (gd * enc.global_descriptors.bytes_per_value()) as u32,
         views.len() as u64,
         &encode_rows(&global.descriptors, enc.global_descriptors),
     )?;
     let model = global.model.to_bytes();
-    w.add_section(SectionKind::RetrievalModel, "vlad", 1, model.len() as u64, &model)?;
+    w.add_section(SectionKind::RetrievalModel, contract::RETRIEVAL_MODEL, 1, model.len() as u64, &model)?;
     let gbytes = compact.to_bytes();
-    w.add_section(SectionKind::Gaussians, &format!("pgc1-sh{sh}"), 1, gbytes.len() as u64, &gbytes)?;
+    w.add_section(SectionKind::Gaussians, &contract::gaussians(sh), 1, gbytes.len() as u64, &gbytes)?;
     for (name, path) in model_files(cfg)? {
         let bytes = std::fs::read(&path).with_context(|| format!("{}", path.display()))?;
         w.add_section(SectionKind::NeuralModel, &name, 1, bytes.len() as u64, &bytes)?;
@@ -213,12 +228,23 @@ pub fn write_bundle(
     if let Some(m) = scr {
         // SCR: the frozen encoder, the site head and its normalisation (plumb-scr reads them).
         let enc = std::fs::read(&m.encoder_path).with_context(|| format!("{}", m.encoder_path.display()))?;
-        w.add_section(SectionKind::NeuralModel, plumb_scr::sections::ENCODER, 1, enc.len() as u64, &enc)?;
-        w.add_section(SectionKind::ScrHead, plumb_scr::sections::HEAD, 1, m.head_onnx.len() as u64, &m.head_onnx)?;
-        w.add_records(SectionKind::ScrNormalisation, plumb_scr::sections::NORMALISATION, &[m.normalisation])?;
+        w.add_section(SectionKind::NeuralModel, contract::SCR_ENCODER, 1, enc.len() as u64, &enc)?;
+        w.add_section(SectionKind::ScrHead, contract::SCR_HEAD, 1, m.head_onnx.len() as u64, &m.head_onnx)?;
+        w.add_records(SectionKind::ScrNormalisation, contract::SCR_NORMALISATION, &[m.normalisation])?;
     }
     meta.extra.insert("encoding_cost".into(), serde_json::to_value(&cost)?);
+    // Typed: the runtime detects and describes queries with exactly these.
+    meta.features = Some(cfg.extraction.clone());
     w.add_metadata(meta)?;
     w.finish()?;
     Ok(cost)
+}
+
+/// The write step's key (nothing is cached under it): its slice, the site name and every stage's key.
+pub fn key(cfg: &Config, site: &str, upstream: &[super::cache::Key]) -> super::cache::Key {
+    let mut kb = super::cache::KeyBuilder::new("write", 1).config(cfg).bytes(site.as_bytes());
+    for k in upstream {
+        kb = kb.key(*k);
+    }
+    kb.finish()
 }

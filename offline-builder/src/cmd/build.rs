@@ -39,12 +39,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     if let Some(n) = args.renders_per_keyframe {
         cfg.novel_views.per_keyframe = n;
+        cfg.check().map_err(|e| anyhow::anyhow!("--renders-per-keyframe {n}: {e}"))?;
     }
-    let log = Log { quiet: args.quiet };
-    let report = crate::build::run(&BuildArgs { dataset: args.dataset, gaussians: args.gaussians, out: args.out }, &cfg, &log)?;
+    let log = Log::new(args.quiet);
+    let build_args = BuildArgs { dataset: args.dataset, gaussians: args.gaussians, out: args.out, report: args.report.clone(), config: args.config.clone() };
+    let report = crate::build::run(&build_args, &cfg, &log)?;
     print!("{}", report.table());
     if let Some(p) = &args.report {
-        std::fs::write(p, serde_json::to_string_pretty(&report)?).with_context(|| format!("{}", p.display()))?;
+        std::fs::write(p, serde_json::to_string_pretty(&report)?).with_context(|| format!("{}: writing the report", p.display()))?;
     }
     Ok(())
 }

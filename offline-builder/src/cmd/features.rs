@@ -58,7 +58,29 @@ pub struct MatchArgs {
     pub json: bool,
 }
 
+/// Largest side and area an image may have here (input or resized): past these the image
+/// buffers and ALIKED's full-resolution feature maps do not fit a workstation's memory.
+pub const MAX_SIDE: usize = 8192;
+pub const MAX_PIXELS: usize = 40_000_000;
+
+/// Refuses sizes past [`MAX_SIDE`] / [`MAX_PIXELS`]; `what` names the value (`--width`, the file).
+pub fn check_size(what: &str, width: usize, height: usize) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        (1..=MAX_SIDE).contains(&width) && (1..=MAX_SIDE).contains(&height) && width * height <= MAX_PIXELS,
+        "{what}: {width}x{height} px is out of range (each side 1..={MAX_SIDE}, at most {} Mpx)",
+        MAX_PIXELS / 1_000_000
+    );
+    Ok(())
+}
+
 fn extract(aliked: &mut Aliked, path: &Path, width: Option<usize>) -> anyhow::Result<Features> {
+    // The header's size first: a huge image fails here, not in an allocation.
+    let (w0, h0) = image::image_dimensions(path).with_context(|| format!("{}", path.display()))?;
+    check_size(&path.display().to_string(), w0 as usize, h0 as usize)?;
+    if let Some(w) = width {
+        let h = ((h0 as f64 * w as f64 / w0 as f64).round() as usize).max(1);
+        check_size(&format!("--width {w}"), w, h)?;
+    }
     let img = RgbImage::open(path)?;
     let Some(w) = width.filter(|&w| w != img.width) else {
         return Ok(aliked.extract(&img)?);
@@ -76,6 +98,10 @@ fn extract(aliked: &mut Aliked, path: &Path, width: Option<usize>) -> anyhow::Re
 }
 
 fn extractor(a: &ExtractArgs) -> anyhow::Result<Aliked> {
+    anyhow::ensure!(a.threshold.is_finite() && (0.0..=1.0).contains(&a.threshold), "--threshold {}: expected a number in [0, 1]", a.threshold);
+    if let Some(n) = a.max_keypoints {
+        anyhow::ensure!((1..=1_000_000).contains(&n), "--max-keypoints {n}: expected 1..=1000000");
+    }
     let opts = AlikedOptions { model: a.model.clone(), ..Default::default() }.with_limits(a.threshold, a.max_keypoints);
     Ok(Aliked::new(opts)?)
 }

@@ -82,6 +82,7 @@ fn write_view(dir: &Path, name: &str, out: &RenderOutput) -> anyhow::Result<()> 
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    super::features::check_size("--width, --height", args.width as usize, args.height as usize)?;
     let g = plumb_gaussians::read_ply(&args.gaussians)?;
     let poses = read_named_poses(&args.poses)?;
     let k = plumb_dataset::read_intrinsics_txt(&args.intrinsics)?;

@@ -125,10 +125,11 @@ pub fn generate(cfg: &WorldConfig, seed: u64) -> Layout {
         let k = rng.random_range(0..blocks.len());
         blocks[k].content = BlockContent::Open;
     }
-    if blocks.len() >= 2 && !blocks.iter().any(|b| b.content == BlockContent::Shelving) {
-        if let Some(b) = blocks.iter_mut().find(|b| b.content != BlockContent::Open) {
-            b.content = BlockContent::Shelving;
-        }
+    if blocks.len() >= 2
+        && !blocks.iter().any(|b| b.content == BlockContent::Shelving)
+        && let Some(b) = blocks.iter_mut().find(|b| b.content != BlockContent::Open)
+    {
+        b.content = BlockContent::Shelving;
     }
     let mut filler = Filler { world: &mut world, rng: &mut rng, columns: &columns };
     for (bi, b) in blocks.iter().enumerate() {

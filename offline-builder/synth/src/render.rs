@@ -111,6 +111,7 @@ pub fn render(world: &World, k: &Pinhole, width: usize, height: usize, poses: &[
         let first = radiance.clone();
         let tone = |c: Rgb| luma(c).max(0.0).sqrt();
         radiance.par_chunks_mut(width).enumerate().for_each(|(py, rad)| {
+            #[allow(clippy::needless_range_loop)] // px is also a neighbour coordinate
             for px in 0..width {
                 let i = py * width + px;
                 let (l0, id0) = (tone(first[i]), ids[i]);

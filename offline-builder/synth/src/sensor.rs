@@ -129,6 +129,7 @@ pub fn depth_sensor(r: &Render, cfg: &DepthNoiseConfig, seed: u64) -> Vec<f32> {
     let thr = cfg.low_texture_threshold as f32;
     out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
         let mut rng = row_rng(seed ^ 0xdead_beef, y);
+        #[allow(clippy::needless_range_loop)] // x also indexes the depth image
         for x in 0..w {
             let i = y * w + x;
             let z = r.depth[i];

@@ -305,20 +305,20 @@ pub fn query_run(world: &World, graph: &AisleGraph, blocks: &[Block], cfg: &Quer
         if r < 0.2 {
             let by = rng.random_range(90.0..300.0f64).to_radians() * if rng.random_bool(0.5) { 1.0 } else { -1.0 };
             pb.turn(0.0, cfg.turn_rate_dps, Some(by));
-        } else if r < 0.4 {
-            if let Some((c0, c1)) = open_diagonal(world, blocks, [pb.x, pb.y], clearance, &mut rng) {
-                for c in [c0, c1] {
-                    if segment_free(world, [pb.x, pb.y], c, clearance) {
-                        let dir = (c[1] - pb.y).atan2(c[0] - pb.x);
-                        pb.turn(dir, cfg.turn_rate_dps, None);
-                        pb.drive(c[0], c[1], cfg.speed_mps, Motion::OpenAreaDiagonal, &|_| 0.0, &|_| 0.0);
-                    }
+        } else if r < 0.4
+            && let Some((c0, c1)) = open_diagonal(world, blocks, [pb.x, pb.y], clearance, &mut rng)
+        {
+            for c in [c0, c1] {
+                if segment_free(world, [pb.x, pb.y], c, clearance) {
+                    let dir = (c[1] - pb.y).atan2(c[0] - pb.x);
+                    pb.turn(dir, cfg.turn_rate_dps, None);
+                    pb.drive(c[0], c[1], cfg.speed_mps, Motion::OpenAreaDiagonal, &|_| 0.0, &|_| 0.0);
                 }
-                // Continue from the graph node nearest to where the robot ended up.
-                node = nearest_node(graph, pb.x, pb.y);
-                prev_edge = usize::MAX;
-                continue;
             }
+            // Continue from the graph node nearest to where the robot ended up.
+            node = nearest_node(graph, pb.x, pb.y);
+            prev_edge = usize::MAX;
+            continue;
         }
         prev_edge = ei;
         node = other;
