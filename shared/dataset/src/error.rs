@@ -19,6 +19,9 @@ pub enum DatasetError {
     SizeMismatch { path: PathBuf, found: (u32, u32), expected: (u32, u32) },
     #[error("{path}: not a rigid camera-to-world pose: {source}")]
     BadPose { path: PathBuf, source: plumb_geometry::PoseError },
+    /// The intrinsics (or dataset.toml's distortion) do not describe the frames' camera.
+    #[error("{path}: {source}")]
+    BadCamera { path: PathBuf, source: plumb_geometry::CameraError },
 }
 
 impl DatasetError {

@@ -92,8 +92,10 @@ impl Dataset {
         }
         let meta = DatasetToml::read_or_default(&root.join(DATASET_TOML_FILE))?;
         let frames = list_frames(&root, &meta)?;
-        let first = frames.first().ok_or_else(|| DatasetError::NoFrames(root.clone()))?;
-        let (width, height) = image_size(&first.color_path)?;
+        if frames.is_empty() {
+            return Err(DatasetError::NoFrames(root.clone()));
+        }
+        let (width, height) = common_size(&frames)?;
 
         let k_path = root.join(COLOR_INTRINSICS_FILE);
         if !k_path.is_file() {
@@ -101,6 +103,17 @@ impl Dataset {
         }
         let distortion = meta.camera.distortion.map(|d| OpenCvDistortion { k1: d[0], k2: d[1], p1: d[2], p2: d[3], k3: d[4] });
         let color_camera = Camera { width, height, pinhole: read_intrinsics_txt(&k_path)?, distortion: distortion.filter(|d| !d.is_zero()) };
+        // Intrinsics of another camera or resolution, or a lens model that folds, give
+        // confidently wrong poses: refuse them here, naming the file that says so.
+        color_camera.validate().map_err(|source| {
+            let path = match source {
+                plumb_geometry::CameraError::DistortionOutOfRange { .. }
+                | plumb_geometry::CameraError::DistortionNotInvertible { .. }
+                | plumb_geometry::CameraError::BadDistortion => root.join(DATASET_TOML_FILE),
+                _ => k_path.clone(),
+            };
+            DatasetError::BadCamera { path, source }
+        })?;
 
         let depth_k_path = root.join(DEPTH_INTRINSICS_FILE);
         let depth_camera = if depth_k_path.is_file() {
@@ -206,6 +219,36 @@ impl Dataset {
 /// Pinhole intrinsics of a camera scaled to a new image size (pixel centres at integers).
 pub fn scale_pinhole(p: &Pinhole, sx: f64, sy: f64) -> Pinhole {
     Pinhole { fx: p.fx * sx, fy: p.fy * sy, cx: (p.cx + 0.5) * sx - 0.5, cy: (p.cy + 0.5) * sy - 0.5 }
+}
+
+/// Frames sampled across the run to find the camera's size.
+const SIZE_SAMPLES: usize = 15;
+
+/// The image size most of up to [`SIZE_SAMPLES`] frames spread over the run have: one odd
+/// frame (the first included) is then the one flagged, not every correct frame. Sampled
+/// frames that cannot be read are skipped; when none can be, the first one's error is returned.
+fn common_size(frames: &[Frame]) -> Result<(u32, u32), DatasetError> {
+    let step = frames.len().div_ceil(SIZE_SAMPLES).max(1);
+    let mut counts: Vec<((u32, u32), usize)> = Vec::new();
+    let mut first_error = None;
+    for f in frames.iter().step_by(step) {
+        match image_size(&f.color_path) {
+            Ok(size) => match counts.iter_mut().find(|(s, _)| *s == size) {
+                Some((_, n)) => *n += 1,
+                None => counts.push((size, 1)),
+            },
+            Err(e) => {
+                first_error.get_or_insert(e);
+            }
+        }
+    }
+    // Ties keep the earliest size seen.
+    let best = counts.iter().enumerate().max_by_key(|(i, (_, n))| (*n, std::cmp::Reverse(*i))).map(|(_, (s, _))| *s);
+    match (best, first_error) {
+        (Some(size), _) => Ok(size),
+        (None, Some(e)) => Err(e),
+        (None, None) => Err(DatasetError::NoFrames(frames[0].color_path.parent().map(Path::to_path_buf).unwrap_or_default())),
+    }
 }
 
 fn image_size(path: &Path) -> Result<(u32, u32), DatasetError> {

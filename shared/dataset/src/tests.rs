@@ -146,3 +146,37 @@ fn scaled_intrinsics_keep_pixel_centres() {
     let s = scale_pinhole(&p, 0.25, 0.25);
     assert_eq!((s.fx, s.cx, s.cy), (250.0, 239.5, 134.5));
 }
+
+#[test]
+fn an_odd_first_frame_is_the_one_flagged() {
+    let dir = tempfile::tempdir().unwrap();
+    tiny(dir.path(), 4);
+    write_color_png(&dir.path().join("frame-000000.color.png"), &image::RgbImage::new(12, 6)).unwrap();
+    let ds = Dataset::open(dir.path()).unwrap();
+    assert_eq!((ds.color_camera().width, ds.color_camera().height), (8, 6), "the size most frames have");
+    let e = ds.validate().unwrap_err().to_string();
+    assert!(e.contains("frame-000000.color.png") && e.contains("12x6"), "{e}");
+}
+
+#[test]
+fn intrinsics_of_another_camera_and_absurd_distortion_are_refused() {
+    // The kitchen's K (640x480) over 480x270 frames: principal point far off the centre.
+    let dir = tempfile::tempdir().unwrap();
+    write_intrinsics_txt(&dir.path().join(COLOR_INTRINSICS_FILE), &Pinhole { fx: 525.0, fy: 525.0, cx: 319.5, cy: 239.5 }).unwrap();
+    write_color_png(&dir.path().join("frame-000000.color.png"), &image::RgbImage::new(480, 270)).unwrap();
+    let e = Dataset::open(dir.path()).unwrap_err().to_string();
+    assert!(e.contains("camera-intrinsics.txt") && e.contains("480x270"), "{e}");
+
+    for distortion in [[1e6, -1e6, 0.0, 0.0, 1e9], [100.0, 0.0, 0.0, 0.0, 0.0], [-4.0, 0.0, 0.0, 0.0, 0.0]] {
+        let dir = tempfile::tempdir().unwrap();
+        tiny(dir.path(), 1);
+        DatasetToml { camera: CameraSection { distortion: Some(distortion) }, ..Default::default() }.write(dir.path()).unwrap();
+        let e = Dataset::open(dir.path()).unwrap_err().to_string();
+        assert!(e.contains("dataset.toml") && e.contains("distortion"), "{distortion:?}: {e}");
+    }
+    // A real wide-angle lens is fine.
+    let dir = tempfile::tempdir().unwrap();
+    tiny(dir.path(), 1);
+    DatasetToml { camera: CameraSection { distortion: Some([-0.28, 0.07, 1e-4, -2e-4, 0.0]) }, ..Default::default() }.write(dir.path()).unwrap();
+    Dataset::open(dir.path()).unwrap();
+}
