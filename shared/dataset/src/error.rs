@@ -9,6 +9,10 @@ pub enum DatasetError {
     NoFrames(PathBuf),
     #[error("{0}: missing")]
     Missing(PathBuf),
+    /// The path exists but is a directory, FIFO, socket or device, which is never read (a FIFO
+    /// would block the reader forever).
+    #[error("{path}: is {kind}, not a regular file")]
+    NotAFile { path: PathBuf, kind: &'static str },
     #[error("{path}: {source}")]
     Io { path: PathBuf, source: std::io::Error },
     #[error("{path}: cannot decode image: {source}")]
@@ -22,6 +26,43 @@ pub enum DatasetError {
     /// The intrinsics (or dataset.toml's distortion) do not describe the frames' camera.
     #[error("{path}: {source}")]
     BadCamera { path: PathBuf, source: plumb_geometry::CameraError },
+}
+
+/// What a non-regular file is, for messages.
+pub(crate) fn kind_of(ft: &std::fs::FileType) -> &'static str {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt;
+        if ft.is_fifo() {
+            return "a FIFO";
+        }
+        if ft.is_socket() {
+            return "a socket";
+        }
+        if ft.is_block_device() || ft.is_char_device() {
+            return "a device";
+        }
+    }
+    if ft.is_dir() {
+        "a directory"
+    } else if ft.is_symlink() {
+        "a symbolic link"
+    } else if ft.is_file() {
+        "a regular file"
+    } else {
+        "not a file"
+    }
+}
+
+/// `Ok(true)` for a regular file (symbolic links followed), `Ok(false)` when nothing is there,
+/// an error naming what is there otherwise. Never opens the path.
+pub(crate) fn regular_file(path: &Path) -> Result<bool, DatasetError> {
+    match std::fs::metadata(path) {
+        Ok(md) if md.is_file() => Ok(true),
+        Ok(md) => Err(DatasetError::NotAFile { path: path.to_path_buf(), kind: kind_of(&md.file_type()) }),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(false),
+        Err(e) => Err(DatasetError::Io { path: path.to_path_buf(), source: e }),
+    }
 }
 
 impl DatasetError {

@@ -79,6 +79,22 @@ pub struct Dataset {
     /// correspond to colour pixels.
     depth_camera: Option<Camera>,
     meta: DatasetToml,
+    skipped: Vec<SkippedFile>,
+}
+
+/// A file of the layout's names that is not a regular file (a FIFO, folder, socket or device),
+/// left out of the listing without being opened.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SkippedFile {
+    pub path: PathBuf,
+    /// "a FIFO", "a directory", ...
+    pub kind: &'static str,
+}
+
+impl std::fmt::Display for SkippedFile {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}: is {}, not a regular file; skipped", self.path.display(), self.kind)
+    }
 }
 
 impl Dataset {
@@ -91,14 +107,14 @@ impl Dataset {
             return Err(DatasetError::NotADirectory(root));
         }
         let meta = DatasetToml::read_or_default(&root.join(DATASET_TOML_FILE))?;
-        let frames = list_frames(&root, &meta)?;
+        let (frames, skipped) = list_frames(&root, &meta)?;
         if frames.is_empty() {
             return Err(DatasetError::NoFrames(root.clone()));
         }
         let (width, height) = common_size(&frames)?;
 
         let k_path = root.join(COLOR_INTRINSICS_FILE);
-        if !k_path.is_file() {
+        if !error::regular_file(&k_path)? {
             return Err(DatasetError::Missing(k_path));
         }
         let distortion = meta.camera.distortion.map(|d| OpenCvDistortion { k1: d[0], k2: d[1], p1: d[2], p2: d[3], k3: d[4] });
@@ -116,7 +132,7 @@ impl Dataset {
         })?;
 
         let depth_k_path = root.join(DEPTH_INTRINSICS_FILE);
-        let depth_camera = if depth_k_path.is_file() {
+        let depth_camera = if error::regular_file(&depth_k_path)? {
             let (dw, dh) = match frames.iter().find_map(|f| f.depth_path.as_ref()) {
                 Some(p) => image_size(p)?,
                 None => (width, height),
@@ -125,7 +141,7 @@ impl Dataset {
         } else {
             None
         };
-        Ok(Self { root, frames, color_camera, depth_camera, meta })
+        Ok(Self { root, frames, color_camera, depth_camera, meta, skipped })
     }
 
     pub fn root(&self) -> &Path {
@@ -144,6 +160,11 @@ impl Dataset {
     }
     pub fn meta(&self) -> &DatasetToml {
         &self.meta
+    }
+    /// Files named like frames (colour, depth, pose) that are not regular files: left out, never
+    /// opened. A caller should say so (a warning); they are not errors.
+    pub fn skipped(&self) -> &[SkippedFile] {
+        &self.skipped
     }
     /// True when every frame has a pose file (a mapping run or a scored query run).
     pub fn has_poses(&self) -> bool {
@@ -261,8 +282,20 @@ fn image_size(path: &Path) -> Result<(u32, u32), DatasetError> {
 }
 
 /// Lists `frame-<digits>.color.{png,jpg,jpeg}` in ascending number and attaches the other files.
-fn list_frames(root: &Path, meta: &DatasetToml) -> Result<Vec<Frame>, DatasetError> {
+/// Files that are not regular (FIFOs, folders, sockets, devices) are never opened: they are
+/// left out and returned in the second list.
+fn list_frames(root: &Path, meta: &DatasetToml) -> Result<(Vec<Frame>, Vec<SkippedFile>), DatasetError> {
     let mut frames = Vec::new();
+    let mut skipped = Vec::new();
+    // Some(path) for a regular file, None when absent or not regular (then flagged).
+    let regular = |path: PathBuf, skipped: &mut Vec<SkippedFile>| match std::fs::metadata(&path) {
+        Ok(md) if md.is_file() => Some(path),
+        Ok(md) => {
+            skipped.push(SkippedFile { path, kind: error::kind_of(&md.file_type()) });
+            None
+        }
+        Err(_) => None,
+    };
     let entries = std::fs::read_dir(root).map_err(|e| DatasetError::io(root, e))?;
     for entry in entries {
         let entry = entry.map_err(|e| DatasetError::io(root, e))?;
@@ -276,23 +309,23 @@ fn list_frames(root: &Path, meta: &DatasetToml) -> Result<Vec<Frame>, DatasetErr
         let number: u64 = digits
             .parse()
             .map_err(|_| DatasetError::Malformed { path: entry.path(), reason: "frame number after `frame-` is not a decimal integer".into() })?;
-        let depth = root.join(format!("{stem}.depth.png"));
-        let pose = root.join(format!("{stem}.pose.txt"));
+        let Some(color_path) = regular(entry.path(), &mut skipped) else { continue };
         frames.push(Frame {
             name: stem.to_string(),
             number,
-            color_path: entry.path(),
-            depth_path: depth.is_file().then_some(depth),
-            pose_path: pose.is_file().then_some(pose),
+            color_path,
+            depth_path: regular(root.join(format!("{stem}.depth.png")), &mut skipped),
+            pose_path: regular(root.join(format!("{stem}.pose.txt")), &mut skipped),
             timestamp_s: None,
         });
     }
+    skipped.sort_by(|a, b| a.path.cmp(&b.path));
     frames.sort_by(|a, b| a.number.cmp(&b.number).then_with(|| a.name.cmp(&b.name)));
     if let Some(w) = frames.windows(2).find(|w| w[0].number == w[1].number) {
         return Err(DatasetError::Malformed { path: w[1].color_path.clone(), reason: format!("frame number {} appears twice (png and jpg?)", w[1].number) });
     }
     meta.assign_timestamps(root, &mut frames)?;
-    Ok(frames)
+    Ok((frames, skipped))
 }
 
 #[cfg(test)]

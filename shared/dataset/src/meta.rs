@@ -49,6 +49,10 @@ impl Default for DepthSection {
 
 impl DatasetToml {
     pub(crate) fn read_or_default(path: &Path) -> Result<Self, DatasetError> {
+        // A FIFO or folder of that name is refused before it is opened (a FIFO blocks the read).
+        if !crate::error::regular_file(path)? {
+            return Ok(Self::default());
+        }
         let text = match std::fs::read_to_string(path) {
             Ok(t) => t,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Self::default()),

@@ -180,3 +180,53 @@ fn intrinsics_of_another_camera_and_absurd_distortion_are_refused() {
     DatasetToml { camera: CameraSection { distortion: Some([-0.28, 0.07, 1e-4, -2e-4, 0.0]) }, ..Default::default() }.write(dir.path()).unwrap();
     Dataset::open(dir.path()).unwrap();
 }
+
+fn mkfifo(path: &Path) {
+    let ok = std::process::Command::new("mkfifo").arg(path).status().map(|s| s.success()).unwrap_or(false);
+    assert!(ok, "mkfifo {}", path.display());
+}
+
+/// Nothing may open a FIFO: an open for reading blocks until a writer comes, forever in a
+/// replay. Runs the listing on a thread so a regression fails instead of hanging the suite.
+fn open_within(dir: &Path) -> Result<Dataset, DatasetError> {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let d = dir.to_path_buf();
+    std::thread::spawn(move || {
+        let _ = tx.send(Dataset::open(&d));
+    });
+    rx.recv_timeout(std::time::Duration::from_secs(30)).expect("Dataset::open blocked (opened a FIFO?)")
+}
+
+#[test]
+fn fifos_named_like_frames_are_skipped_and_flagged_never_opened() {
+    let dir = tempfile::tempdir().unwrap();
+    tiny(dir.path(), 2); // frame-000000 and frame-000003
+    mkfifo(&dir.path().join("frame-000001.color.png"));
+    std::fs::remove_file(dir.path().join("frame-000003.pose.txt")).unwrap();
+    mkfifo(&dir.path().join("frame-000003.pose.txt"));
+    std::fs::create_dir(dir.path().join("frame-000009.color.jpg")).unwrap();
+    let ds = open_within(dir.path()).unwrap();
+    assert_eq!(ds.frames().iter().map(|f| f.name.as_str()).collect::<Vec<_>>(), ["frame-000000", "frame-000003"]);
+    assert!(ds.frames()[1].pose_path.is_none(), "a FIFO pose is no pose");
+    let flagged: Vec<(String, &str)> = ds.skipped().iter().map(|s| (s.path.file_name().unwrap().to_string_lossy().into_owned(), s.kind)).collect();
+    assert_eq!(
+        flagged,
+        [("frame-000001.color.png".into(), "a FIFO"), ("frame-000003.pose.txt".into(), "a FIFO"), ("frame-000009.color.jpg".into(), "a directory")]
+    );
+    assert!(ds.skipped()[0].to_string().ends_with("frame-000001.color.png: is a FIFO, not a regular file; skipped"), "{}", ds.skipped()[0]);
+    ds.validate().unwrap();
+}
+
+#[test]
+fn a_fifo_or_folder_in_place_of_a_folder_level_file_is_named_for_what_it_is() {
+    let dir = tempfile::tempdir().unwrap();
+    tiny(dir.path(), 1);
+    mkfifo(&dir.path().join(DATASET_TOML_FILE));
+    let e = open_within(dir.path()).unwrap_err().to_string();
+    assert!(e.ends_with("dataset.toml: is a FIFO, not a regular file"), "{e}");
+    std::fs::remove_file(dir.path().join(DATASET_TOML_FILE)).unwrap();
+    std::fs::remove_file(dir.path().join(COLOR_INTRINSICS_FILE)).unwrap();
+    std::fs::create_dir(dir.path().join(COLOR_INTRINSICS_FILE)).unwrap();
+    let e = open_within(dir.path()).unwrap_err().to_string();
+    assert!(e.ends_with("camera-intrinsics.txt: is a directory, not a regular file"), "not `missing`: {e}");
+}

@@ -14,13 +14,41 @@ use crate::locate;
 /// The process's one ONNX Runtime environment (ort allows one), or why it failed.
 static ENV: OnceLock<std::result::Result<Environment, String>> = OnceLock::new();
 
+/// Environment variable that lets ONNX Runtime's own log lines through to stderr, at and above
+/// the level it names (`verbose`, `info`, `warning`, `error`, `fatal`). Unset (the default),
+/// ONNX Runtime logs nothing: its errors reach the user once, inside plumb's one-line error.
+pub const LOG_ENV: &str = "PLUMB_ORT_LOG";
+
+/// The ONNX Runtime log level [`LOG_ENV`] asks for; `None` = silent.
+fn ort_log_level() -> Option<ort::logging::LogLevel> {
+    use ort::logging::LogLevel;
+    match std::env::var(LOG_ENV).ok()?.to_ascii_lowercase().as_str() {
+        "verbose" | "trace" | "debug" => Some(LogLevel::Verbose),
+        "info" => Some(LogLevel::Info),
+        "warning" | "warn" => Some(LogLevel::Warning),
+        "error" => Some(LogLevel::Error),
+        "fatal" => Some(LogLevel::Fatal),
+        _ => None,
+    }
+}
+
 /// Loads ONNX Runtime from the plumb cache and creates the environment (idempotent; later
-/// calls return the first outcome).
+/// calls return the first outcome). ONNX Runtime's log goes through plumb's logger: nothing by
+/// default, plain `onnxruntime: <level>: <message>` lines on stderr with [`LOG_ENV`] set.
 pub fn init() -> Result<&'static Environment> {
     let lib = locate::ort_library()?;
     let outcome = ENV.get_or_init(|| {
         let builder = ort::init_from(&lib).map_err(|e| e.to_string())?;
-        builder.with_name("plumb").build().map_err(|e| e.to_string())
+        let threshold = ort_log_level();
+        let logger: ort::logging::LoggerFunction = std::sync::Arc::new(move |level, _category, _id, _location, message| {
+            if threshold.is_some_and(|t| level >= t) {
+                eprintln!("onnxruntime: {level:?}: {message}");
+            }
+        });
+        let env = builder.with_name("plumb").with_logger(logger).build().map_err(|e| e.to_string())?;
+        // The logger filters too, but ONNX Runtime should not even format what nobody reads.
+        env.set_log_level(threshold.unwrap_or(ort::logging::LogLevel::Fatal));
+        Ok(env)
     });
     outcome.as_ref().map_err(|reason| FeaturesError::LibraryLoad { path: lib, reason: reason.clone() })
 }
