@@ -32,3 +32,33 @@ pub fn kitchen_frames(ds: &std::path::Path, numbers: &[u32]) -> std::io::Result<
     }
     Ok(())
 }
+
+/// Maps kitchen50 frames `numbers` with `plumb-build build` into `dir/kitchen.plumb`
+/// (keyframes only, small vocabulary, no SCR: quick, for HGVL tests); the build cache lives
+/// in `dir/cache`. Panics with plumb-build's stderr when the build fails.
+pub fn build_kitchen_bundle(dir: &std::path::Path, numbers: &[u32]) -> PathBuf {
+    let ds = dir.join("map");
+    kitchen_frames(&ds, numbers).expect("copying kitchen50 frames");
+    let cfg = dir.join("fast.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[init]\nvoxel_size = 0.02\n[features]\nmax_keypoints = 1024\n[retrieval.vocabulary]\nclusters = 8\n\
+             [retrieval.pca]\ndimension = 32\n[scr]\nenabled = false\n[cache]\ndir = \"{}\"\n",
+            dir.join("cache").display()
+        ),
+    )
+    .expect("writing the build config");
+    let out = dir.join("kitchen.plumb");
+    let o = std::process::Command::new(workspace_binary("plumb-build"))
+        .args(["build", "--renders-per-keyframe", "0", "--quiet", "--dataset"])
+        .arg(&ds)
+        .arg("--config")
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("running plumb-build");
+    assert!(o.status.success(), "plumb-build failed: {}", String::from_utf8_lossy(&o.stderr));
+    out
+}

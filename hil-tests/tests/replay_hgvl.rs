@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use plumb_hil_tests::{KITCHEN50 as KITCHEN, kitchen_frames, workspace_binary};
+use plumb_hil_tests::{KITCHEN50 as KITCHEN, build_kitchen_bundle, kitchen_frames, workspace_binary};
 
 const MAP: [u32; 12] = [150, 152, 154, 156, 158, 160, 162, 164, 166, 168, 170, 172];
 const QUERIES: [u32; 6] = [151, 155, 159, 163, 167, 171];
@@ -23,39 +23,9 @@ fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
 }
 
-/// Maps the even frames with `plumb-build build` (keyframes only, small vocabulary, no SCR:
-/// this test is about HGVL).
+/// Maps the even frames (keyframes only, no SCR: this test is about HGVL).
 fn bundle(dir: &Path) -> PathBuf {
-    let ds = dir.join("map");
-    copy_frames(&ds, &MAP);
-    let cfg = dir.join("fast.toml");
-    std::fs::write(
-        &cfg,
-        format!(
-            "[init]\nvoxel_size = 0.02\n[features]\nmax_keypoints = 1024\n[retrieval.vocabulary]\nclusters = 8\n\
-             [retrieval.pca]\ndimension = 32\n[scr]\nenabled = false\n[cache]\ndir = \"{}\"\n",
-            dir.join("cache").display()
-        ),
-    )
-    .unwrap();
-    let out = dir.join("kitchen.plumb");
-    let o = run(
-        "plumb-build",
-        &[
-            "build",
-            "--dataset",
-            ds.to_str().unwrap(),
-            "--renders-per-keyframe",
-            "0",
-            "--config",
-            cfg.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--quiet",
-        ],
-    );
-    assert!(o.status.success(), "plumb-build failed: {}", text(&o.stderr));
-    out
+    build_kitchen_bundle(dir, &MAP)
 }
 
 #[test]
