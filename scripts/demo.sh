@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# `make demo`: the main job on the embedded default. Until the whole pipeline exists it runs
-# every stage that does and says which are still missing.
+# `make demo`: the main job on the embedded default: a synthetic hall, its map bundle, the
+# deploy-time check, replays of the localisation run with SCR and HGVL, a precision fix.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 : "${PLUMB_CACHE:=$HOME/.cache/plumb}"
@@ -13,62 +13,38 @@ cargo build -q --release --locked -p plumb-offline-builder -p plumb-robot-runtim
 bin="${CARGO_TARGET_DIR:-target}/release"
 build="$bin/plumb-build"
 run="$bin/plumb-run"
-has() { "$1" help "$2" >/dev/null 2>&1; }
 step() { printf '\n== %s\n' "$*"; }
-missing=()
 
-renders="${PLUMB_DEMO_RENDERS:-1}"   # novel views per keyframe; the seed's full setting is 25
+renders="${PLUMB_DEMO_RENDERS:-1}"   # novel views per keyframe; Ress et al.'s full setting is 25
 
-if has "$build" synth; then
-  if [ -f "$out/hall/scene.toml" ]; then
-    step "synthetic construction hall already in $out/hall (deterministic; delete it to regenerate)"
-  else
-    step "synthetic construction hall (preset ci, seed 1) -> $out/hall"
-    time "$build" synth --preset ci --seed 1 --out "$out/hall" --force
-  fi
+if [ -f "$out/hall/scene.toml" ]; then
+  step "synthetic construction hall already in $out/hall (deterministic; delete it to regenerate)"
 else
-  missing+=("plumb-build synth (synthetic hall, issue 6)")
+  step "synthetic construction hall (preset ci, seed 1) -> $out/hall"
+  time "$build" synth --preset ci --seed 1 --out "$out/hall" --force
 fi
 
-if has "$build" build && [ -d "$out/hall/mapping" ]; then
-  step "build the map bundle from the mapping run ($renders renders per keyframe; PLUMB_DEMO_RENDERS changes it)"
-  time "$build" build --dataset "$out/hall/mapping" --renders-per-keyframe "$renders" --out "$out/hall.plumb" --report "$out/build-report.json"
-  bundle="$out/hall.plumb"
-else
-  missing+=("plumb-build build (offline builder, issue 7)")
-  step "example bundle (stand-in until the builder exists)"
-  "$build" example-bundle --out "$out/example.plumb"
-  bundle="$out/example.plumb"
-fi
+step "build the map bundle from the mapping run ($renders renders per keyframe; PLUMB_DEMO_RENDERS changes it)"
+time "$build" build --dataset "$out/hall/mapping" --renders-per-keyframe "$renders" --out "$out/hall.plumb" --report "$out/build-report.json"
+bundle="$out/hall.plumb"
 
 step "plumb-build inspect $bundle"
 "$build" inspect "$bundle"
 step "plumb-run verify $bundle (deploy-time check)"
 "$run" verify "$bundle"
 
-if has "$run" replay && [ -d "$out/hall/query" ] && [ "$bundle" = "$out/hall.plumb" ]; then
-  methods=(hgvl)
-  if "$build" inspect "$bundle" | grep -q scr_head; then
-    methods=(scr hgvl)
-  else
-    missing+=("SCR in the bundle and plumb-run replay --method scr (issue 9)")
-  fi
-  # HGVL is the precision fix (about a third of a second per frame here): every 5th frame.
-  for method in "${methods[@]}"; do
-    every=1; [ "$method" = hgvl ] && every="${PLUMB_DEMO_HGVL_EVERY:-5}"
-    step "replay the localisation run with $method (every $every. frame)"
-    "$run" replay --bundle "$bundle" --sequence "$out/hall/query" --method "$method" --every "$every" \
-      --report "$out/replay-$method.json" --poses-out "$out/poses-$method.txt"
-  done
-  # The query run keeps moving (~4 cm between frames), so the agreement bounds are widened
-  # here; a standing robot uses the defaults (1 deg, 3 cm).
-  step "precision fix: the first 3 query frames fused"
-  "$run" fix --bundle "$bundle" --sequence "$out/hall/query" --count 3 --max-trans-m 0.1 --max-rot-deg 3 || true
-else
-  missing+=("plumb-run replay --method hgvl|scr (issues 8 and 9)")
+methods=(hgvl)
+if "$build" inspect "$bundle" | grep -q scr_head; then
+  methods=(scr hgvl)
 fi
-
-if [ ${#missing[@]} -gt 0 ]; then
-  step "not built yet"
-  printf '  - %s\n' "${missing[@]}"
-fi
+# HGVL is the precision fix (about a third of a second per frame here): every 5th frame.
+for method in "${methods[@]}"; do
+  every=1; [ "$method" = hgvl ] && every="${PLUMB_DEMO_HGVL_EVERY:-5}"
+  step "replay the localisation run with $method (every $every. frame)"
+  "$run" replay --bundle "$bundle" --sequence "$out/hall/query" --method "$method" --every "$every" \
+    --report "$out/replay-$method.json" --poses-out "$out/poses-$method.txt"
+done
+# The query run keeps moving (~4 cm between frames), so the agreement bounds are widened
+# here; a standing robot uses the defaults (1 deg, 3 cm).
+step "precision fix: the first 3 query frames fused"
+"$run" fix --bundle "$bundle" --sequence "$out/hall/query" --count 3 --max-trans-m 0.1 --max-rot-deg 3 || true
