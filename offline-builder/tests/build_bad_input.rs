@@ -23,7 +23,7 @@ fn fails(ds: &Path, extra: &[&str], tmp: &Path) -> String {
     let o = plumb_build(&args);
     let err = stderr(&o);
     assert_eq!(o.status.code(), Some(2), "{err}");
-    let lines: Vec<&str> = err.lines().filter(|l| !l.contains("XDG_RUNTIME_DIR")).collect();
+    let lines: Vec<&str> = err.lines().collect();
     assert_eq!(lines.len(), 1, "{err}");
     assert!(!out.exists());
     assert!(t.elapsed().as_secs() < 60, "bad input took {:?} to report", t.elapsed());
@@ -88,4 +88,17 @@ fn bad_datasets_name_the_file() {
     std::fs::write(&cfg, "[novel_views]\nper_keyframes = 3\n").unwrap();
     let e = fails(&ds, &["--config", cfg.to_str().unwrap()], tmp.path());
     assert!(e.contains("typo.toml") && e.contains("per_keyframes"), "{e}");
+
+    // Values out of range (D14): a 3.3 GB global index, NaN, an absurd render count.
+    for (text, key) in [
+        ("[retrieval.pca]\ndimension = 100000\n", "retrieval.pca.dimension"),
+        ("[lift]\nmin_alpha = nan\n", "lift.min_alpha"),
+        ("[render.options]\nnear = -1.0\n", "render.options.near"),
+    ] {
+        std::fs::write(&cfg, text).unwrap();
+        let e = fails(&ds, &["--config", cfg.to_str().unwrap()], tmp.path());
+        assert!(e.contains("typo.toml") && e.contains(key), "{e}");
+    }
+    let e = fails(&ds, &["--renders-per-keyframe", "100000"], tmp.path());
+    assert!(e.contains("--renders-per-keyframe") && e.contains("novel_views.per_keyframe"), "{e}");
 }

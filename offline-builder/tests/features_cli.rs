@@ -54,3 +54,33 @@ fn features_and_match_print_consistent_json() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("/nonexistent.png") && err.lines().count() == 1, "{err}");
 }
+
+/// D6: sizes past 8192 px a side or 40 Mpx are one-line errors, not an allocation abort.
+#[test]
+fn oversized_widths_are_one_line_errors() {
+    let a = frame("000150");
+    let a = a.to_str().unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let k = tmp.path().join("k.txt");
+    std::fs::write(&k, "525 0 319.5\n0 525 239.5\n0 0 1\n").unwrap();
+    let poses = tmp.path().join("poses.txt");
+    std::fs::write(&poses, "a 0 0 0 0 0 0 1\n").unwrap();
+    let ply = tmp.path().join("none.ply");
+    let out = tmp.path().join("out");
+    let (k, poses, ply, out) = (k.to_str().unwrap(), poses.to_str().unwrap(), ply.to_str().unwrap(), out.to_str().unwrap());
+    for args in [
+        vec!["features", a, "--width", "100000"],
+        vec!["features", a, "--width", "8000"],
+        vec!["features", a, "--width", "0"],
+        vec!["match", a, a, "--width", "100000"],
+        vec!["features", a, "--threshold", "NaN"],
+        vec!["render", "--gaussians", ply, "--poses", poses, "--intrinsics", k, "--width", "100000", "--height", "100000", "--out", out],
+        vec!["render", "--gaussians", ply, "--poses", poses, "--intrinsics", k, "--width", "8192", "--height", "8192", "--out", out],
+    ] {
+        let o = Command::new(env!("CARGO_BIN_EXE_plumb-build")).args(&args).output().expect("runs");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert_eq!(err.lines().count(), 1, "{args:?}: {err}");
+        assert!(err.contains("--width") || err.contains("--threshold"), "{args:?}: {err}");
+    }
+}

@@ -77,3 +77,32 @@ fn bad_pose_file_is_one_line_exit_2() {
     assert_eq!(stderr.lines().count(), 1, "{stderr}");
     assert!(stderr.contains("poses.txt:2") && stderr.contains("not a number"), "{stderr}");
 }
+
+/// D17: the wgpu probe (Vulkan loader) prints no "XDG_RUNTIME_DIR is invalid", with or
+/// without a runtime dir set; the render itself still works.
+#[test]
+fn no_runtime_dir_complaints_on_stderr() {
+    let dir = tempfile::tempdir().unwrap();
+    setup(dir.path(), "front 0 0 0 0 0 0 1\n");
+    for xdg in [None, Some("/nonexistent-runtime-dir")] {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_plumb-build"));
+        c.arg("render").args(["--gaussians", dir.path().join("wall.ply").to_str().unwrap(), "--poses", dir.path().join("poses.txt").to_str().unwrap()]).args([
+            "--intrinsics",
+            dir.path().join("k.txt").to_str().unwrap(),
+            "--width",
+            "80",
+            "--height",
+            "60",
+            "--out",
+            dir.path().join("o").to_str().unwrap(),
+        ]);
+        match xdg {
+            Some(v) => c.env("XDG_RUNTIME_DIR", v),
+            None => c.env_remove("XDG_RUNTIME_DIR"),
+        };
+        let o = c.output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(o.status.success(), "{err}");
+        assert!(!err.contains("XDG_RUNTIME_DIR"), "{err}");
+    }
+}

@@ -34,17 +34,14 @@ pub fn run(cfg: &Config, view_files: &[PathBuf], views: &[Key], ctx: &StageConte
     let log = ctx.log;
     let dir = ctx.cache.stage_dir("retrieval", key(cfg, views))?;
     let (model_path, desc_path) = (dir.join("model.pvld"), dir.join("global.f32"));
+    // Both files are checked (each damaged one is reported), then their sizes against each other.
     let model = read_usable(&model_path, log, |b| Ok(VladModel::from_bytes(b)?));
-    if let Some(model) = model {
-        let n = view_files.len() * model.output_dim();
-        let rows = read_usable(&desc_path, log, |b| {
-            let d = plumb_retrieval::decode_rows(b, plumb_retrieval::Encoding::F32)?;
-            anyhow::ensure!(d.len() == n, "{} values, expected {n}", d.len());
-            Ok(d)
-        });
-        if let Some(descriptors) = rows {
+    let rows = read_usable(&desc_path, log, |b| Ok(plumb_retrieval::decode_rows(b, plumb_retrieval::Encoding::F32)?));
+    if let (Some(model), Some(descriptors)) = (model, rows) {
+        if descriptors.len() == view_files.len() * model.output_dim() {
             return Ok(GlobalIndex { model, descriptors, outcome: StageOutcome::Cached });
         }
+        log.warn(format!("{}: damaged build-cache entry (does not fit the views); recomputing it", desc_path.display()));
     }
 
     // Pass 1: count, then take every s-th descriptor for the vocabulary.

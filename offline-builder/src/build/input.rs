@@ -168,7 +168,64 @@ fn check_poses(dataset: &Dataset, poses: &[Pose], median_depth: Option<f64>) -> 
             dataset.root().display()
         );
     }
+    // With depth: the sensor's metres must carry over between neighbouring keyframes with the
+    // poses as given; if they agree far better with the translations divided by 1000, the poses
+    // are in millimetres (dense video, where spacing alone cannot tell).
+    let mut pairs: Vec<(usize, usize)> = (0..poses.len())
+        .filter_map(|i| {
+            (0..poses.len()).filter(|&j| j != i).min_by(|&a, &b| (centre(i) - centre(a)).norm().total_cmp(&(centre(i) - centre(b)).norm())).map(|j| (i, j))
+        })
+        .collect();
+    let step = pairs.len().div_ceil(MAX_DEPTH_PAIRS).max(1);
+    pairs = pairs.into_iter().step_by(step).collect();
+    let k = dataset.depth_camera().map(|c| c.pinhole).unwrap_or(dataset.color_camera().pinhole);
+    let (mut metres, mut millimetres, mut n) = (0.0, 0.0, 0usize);
+    for (i, j) in pairs {
+        let (Some(a), Some(b)) = (dataset.load_depth_m(&frames[i])?, dataset.load_depth_m(&frames[j])?) else { continue };
+        metres += depth_agreement(&a, &b, &k, &poses[i], &poses[j], 1.0);
+        millimetres += depth_agreement(&a, &b, &k, &poses[i], &poses[j], 1e-3);
+        n += 1;
+    }
+    let (metres, millimetres) = (metres / n.max(1) as f64, millimetres / n.max(1) as f64);
+    if millimetres > 0.3 && millimetres > 2.0 * metres {
+        bail!(
+            "{}: neighbouring keyframes' sensor depth agrees for {:.0} % of points with the translations divided by 1000, {:.0} % as given; {unit}",
+            dataset.root().display(),
+            100.0 * millimetres,
+            100.0 * metres,
+        );
+    }
     Ok(())
+}
+
+/// Keyframe pairs whose depth is compared at most.
+const MAX_DEPTH_PAIRS: usize = 8;
+
+/// Fraction of A's depth pixels (a sparse grid) that land in B's image at B's depth (within
+/// 10 %), with the poses' translations scaled by `scale`.
+fn depth_agreement(a: &plumb_dataset::DepthImage, b: &plumb_dataset::DepthImage, k: &plumb_geometry::Pinhole, pa: &Pose, pb: &Pose, scale: f64) -> f64 {
+    let scaled = |p: &Pose| Pose::from_parts(nalgebra::Translation3::from(p.translation.vector * scale), p.rotation);
+    let b_from_a = scaled(pb).inverse() * scaled(pa);
+    let (mut tried, mut agree) = (0usize, 0usize);
+    for v in (0..a.height).step_by(8) {
+        for u in (0..a.width).step_by(8) {
+            let Some(d) = a.at(u, v) else { continue };
+            let d = d as f64;
+            let x = b_from_a * nalgebra::Point3::new((u as f64 - k.cx) / k.fx * d, (v as f64 - k.cy) / k.fy * d, d);
+            tried += 1;
+            if x.z <= 0.0 {
+                continue;
+            }
+            let (ub, vb) = ((k.fx * x.x / x.z + k.cx).round(), (k.fy * x.y / x.z + k.cy).round());
+            if ub < 0.0 || vb < 0.0 || ub >= b.width as f64 || vb >= b.height as f64 {
+                continue;
+            }
+            if let Some(db) = b.at(ub as u32, vb as u32) {
+                agree += ((db as f64 - x.z).abs() <= 0.1 * x.z) as usize;
+            }
+        }
+    }
+    if tried == 0 { 0.0 } else { agree as f64 / tried as f64 }
 }
 
 /// A 3DGS PLY must say `ply`, have a vertex element and the Gaussian fields.
