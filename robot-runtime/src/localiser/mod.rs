@@ -60,6 +60,8 @@ pub enum NoPose {
 }
 
 /// Found (the fix) or no pose (the reason): one shape from the solvers to the runtime.
+// Returned by value once per frame; boxing the fix would put a heap allocation on the SCR path.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum Outcome {
     Found(Fix),
@@ -128,7 +130,7 @@ pub enum OpenError {
     #[error(transparent)]
     Hgvl(#[from] plumb_hgvl::HgvlError),
     #[error("{path}: {source}")]
-    Scr { path: std::path::PathBuf, source: plumb_scr::ScrError },
+    Scr { path: std::path::PathBuf, source: Box<plumb_scr::ScrError> },
 }
 
 /// Why one frame cannot be localised at all (the caller flags it and goes on).
