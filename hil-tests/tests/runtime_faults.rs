@@ -2,6 +2,8 @@
 //! - the map file is rewritten in place (`cp other.plumb site.plumb`) while `replay` localises
 //!   against it: the runtime holds a private verified copy, so it never crashes (SIGBUS) and
 //!   its poses do not change;
+//! - a payload byte of the map is damaged: refused at open (every checksum is checked), never
+//!   a fix from damaged data;
 //! - the camera delivers frames at a higher resolution than the map was built at: HGVL shrinks
 //!   them to the map's working resolution and still localises.
 
@@ -69,6 +71,26 @@ fn a_map_rewritten_in_place_and_oversized_frames_do_not_hurt_the_runtime() {
         assert_eq!(during["localized"], clean["localized"]);
         for (a, b) in during["frames"].as_array().unwrap().iter().zip(clean["frames"].as_array().unwrap()) {
             assert_eq!(a["trans_err_m"], b["trans_err_m"], "the rewritten file never reached the localiser");
+        }
+    }
+
+    // One flipped bit inside a payload (a reference view's pose, a LightGlue layer): replay
+    // and fix refuse the map at open, naming the file and the damaged section, exit 2.
+    let damaged = dir.path().join("damaged.plumb");
+    let b = plumb_bundle::Bundle::open(&bundle).unwrap();
+    for section in ["views", "lightglue/layer_0"] {
+        let s = b.sections().find(|s| s.name() == section).unwrap();
+        let mut bytes = original.clone();
+        bytes[s.entry.offset as usize + 40] ^= 0x10;
+        std::fs::write(&damaged, &bytes).unwrap();
+        for cmd in [replay(&damaged, &seq, &dir.path().join("x.json")).output().unwrap(), {
+            let mut c = Command::new(workspace_binary("plumb-run"));
+            c.args(["fix", "--bundle"]).arg(&damaged).arg("--sequence").arg(&seq).output().unwrap()
+        }] {
+            let stderr = String::from_utf8_lossy(&cmd.stderr);
+            assert_eq!(cmd.status.code(), Some(2), "{section}: {stderr}");
+            assert!(stderr.contains("damaged.plumb") && stderr.contains(section) && stderr.contains("checksum"), "{stderr}");
+            assert_eq!(stderr.lines().count(), 1, "{stderr}");
         }
     }
 
