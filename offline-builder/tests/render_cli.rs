@@ -106,3 +106,20 @@ fn no_runtime_dir_complaints_on_stderr() {
         assert!(!err.contains("XDG_RUNTIME_DIR"), "{err}");
     }
 }
+
+/// D17: a cause is said once ("dir: Is a directory (os error 21)", not twice).
+#[test]
+fn errors_say_each_cause_once() {
+    let dir = tempfile::tempdir().unwrap();
+    setup(dir.path(), "front 0 0 0 0 0 0 1\n");
+    let o = Command::new(env!("CARGO_BIN_EXE_plumb-build"))
+        .arg("render")
+        .args(["--gaussians", dir.path().to_str().unwrap(), "--poses", dir.path().join("poses.txt").to_str().unwrap()])
+        .args(["--intrinsics", dir.path().join("k.txt").to_str().unwrap(), "--width", "80", "--height", "60", "--out", dir.path().join("o").to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert_eq!(err.matches("os error 21").count(), 1, "{err}");
+    assert_eq!(err.matches(dir.path().to_str().unwrap()).count(), 1, "{err}");
+}
