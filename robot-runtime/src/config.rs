@@ -49,6 +49,15 @@ impl RuntimeConfig {
     /// Defaults, or the file's settings over them, validated.
     pub fn load(path: Option<&Path>) -> Result<Self, ConfigLoadError> {
         let Some(path) = path else { return Ok(Self::default()) };
+        // Never open a FIFO (it would block) or read a folder: say what is there instead.
+        match std::fs::metadata(path) {
+            Ok(md) if !md.is_file() => {
+                let kind = if md.is_dir() { "a directory" } else { "not a regular file" };
+                let source = std::io::Error::new(std::io::ErrorKind::InvalidInput, format!("is {kind}"));
+                return Err(ConfigLoadError::Read { path: path.to_path_buf(), source });
+            }
+            _ => {}
+        }
         let text = std::fs::read_to_string(path).map_err(|source| ConfigLoadError::Read { path: path.to_path_buf(), source })?;
         Self::from_toml(&text).map_err(|e| e.at(path))
     }

@@ -51,8 +51,59 @@ fn main() -> ExitCode {
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("plumb-run: error: {e:#}");
+            eprintln!("plumb-run: error: {}", one_line(&e));
             ExitCode::from(2)
         }
+    }
+}
+
+/// The cause chain on one line, each fact once: a cause whose text its parent already shows
+/// (thiserror messages that print their `source`) is left out, and a parent that only names
+/// what its cause names again ("hall.plumb" over "hall.plumb: bad magic") gives way to it.
+fn one_line(e: &anyhow::Error) -> String {
+    let mut parts: Vec<String> = Vec::new();
+    for cause in e.chain() {
+        let text = cause.to_string().replace('\n', " ");
+        let text = text.trim();
+        if text.is_empty() || parts.iter().any(|p| p.contains(text)) {
+            continue;
+        }
+        if parts.last().is_some_and(|last| text.starts_with(last.as_str())) {
+            parts.pop();
+        }
+        parts.push(text.to_string());
+    }
+    parts.join(": ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::one_line;
+
+    #[test]
+    fn each_cause_is_said_once() {
+        let io = || std::io::Error::new(std::io::ErrorKind::IsADirectory, "Is a directory (os error 21)");
+        // A thiserror-style message that prints its source, and the source in the chain again.
+        #[derive(Debug)]
+        struct Shows(std::io::Error);
+        impl std::fmt::Display for Shows {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                write!(f, "/tmp/r.json: {}", self.0)
+            }
+        }
+        impl std::error::Error for Shows {
+            fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+                Some(&self.0)
+            }
+        }
+        let e = anyhow::Error::new(Shows(io()));
+        assert_eq!(one_line(&e), "/tmp/r.json: Is a directory (os error 21)");
+        let e = anyhow::Error::new(Shows(io())).context("writing the report");
+        assert_eq!(one_line(&e), "writing the report: /tmp/r.json: Is a directory (os error 21)");
+        // A context that only names the path its cause names again.
+        let e = anyhow::anyhow!("hall.plumb: bad magic").context("hall.plumb");
+        assert_eq!(one_line(&e), "hall.plumb: bad magic");
+        let e = anyhow::anyhow!("line one\nline two");
+        assert_eq!(one_line(&e), "line one line two");
     }
 }

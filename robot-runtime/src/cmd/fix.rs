@@ -29,10 +29,10 @@ pub struct Args {
     #[arg(long, default_value_t = 3)]
     pub count: usize,
     /// A frame agrees with the fix within this rotation (degrees)...
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
     pub max_rot_deg: f64,
     /// ... and this translation (metres).
-    #[arg(long, default_value_t = 0.03)]
+    #[arg(long, default_value_t = 0.03, allow_negative_numbers = true)]
     pub max_trans_m: f64,
     /// Runtime settings (configs/runtime.toml).
     #[arg(long)]
@@ -44,12 +44,46 @@ pub struct Args {
 
 /// Exit 0 with the fix, 1 when the frames give no fix (too few localised or they disagree),
 /// 2 (from main) for bad input.
+/// Fewest frames a fix fuses: one frame agrees with itself, so its "spread" would say nothing.
+pub const MIN_FRAMES: usize = 2;
+/// Most frames a fix fuses.
+pub const MAX_FRAMES: usize = 1000;
+
+/// Every command-line number, before any work.
+fn check_args(args: &Args) -> anyhow::Result<()> {
+    crate::cmd::checks::positive("--max-rot-deg", args.max_rot_deg, 180.0)?;
+    crate::cmd::checks::positive("--max-trans-m", args.max_trans_m, 100.0)?;
+    if args.frames.is_empty() {
+        anyhow::ensure!((MIN_FRAMES..=MAX_FRAMES).contains(&args.count), "--count {}: must be {MIN_FRAMES}..={MAX_FRAMES} frames", args.count);
+    } else {
+        if let Some((i, n)) = args.frames.iter().enumerate().find(|(i, n)| args.frames[..*i].contains(n)) {
+            anyhow::bail!("--frames: {n} is given twice (frame {} of the list); a fix needs distinct frames", i + 1);
+        }
+        anyhow::ensure!(
+            (MIN_FRAMES..=MAX_FRAMES).contains(&args.frames.len()),
+            "--frames: {} frame(s) given, a fix needs {MIN_FRAMES}..={MAX_FRAMES} distinct frames",
+            args.frames.len()
+        );
+    }
+    Ok(())
+}
+
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    check_args(&args)?;
     let cfg = RuntimeConfig::load(args.config.as_deref())?;
     let ds = Dataset::open(&args.sequence)?;
+    for s in ds.skipped() {
+        eprintln!("plumb-run: warning: {s}");
+    }
     let camera = *ds.color_camera();
     let frames: Vec<_> = if args.frames.is_empty() {
-        anyhow::ensure!(args.count >= 1, "--count must be at least 1");
+        anyhow::ensure!(
+            ds.frames().len() >= args.count,
+            "{}: --count {} but the sequence has {} frame(s)",
+            args.sequence.display(),
+            args.count,
+            ds.frames().len()
+        );
         ds.frames().iter().take(args.count).collect()
     } else {
         args.frames

@@ -1,5 +1,6 @@
 //! One module per subcommand: `Args` (clap) and `run(args)`.
 
+pub mod checks;
 pub mod fix;
 pub mod replay;
 pub mod verify;

@@ -16,9 +16,11 @@ use plumb_dataset::Dataset;
 use plumb_geometry::Pose;
 use plumb_geometry::metrics::{PoseErrors, accuracy_report, pose_errors};
 use plumb_geometry::pose::pose_to_tum;
+use plumb_geometry::stats::LatencySummary;
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
 
+use crate::cmd::checks;
 use crate::config::RuntimeConfig;
 use crate::localiser::{FrameInput, Localised, Localiser};
 
@@ -56,10 +58,10 @@ pub struct Args {
     #[arg(long, value_enum, default_value = "none")]
     pub prior: PriorKind,
     /// Standard deviation of the prior's position noise per axis, metres (gt-noise).
-    #[arg(long, default_value_t = 0.3)]
+    #[arg(long, default_value_t = 0.3, allow_negative_numbers = true)]
     pub prior_noise_m: f64,
     /// Standard deviation of the prior's rotation noise per axis, degrees (gt-noise).
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(long, default_value_t = 5.0, allow_negative_numbers = true)]
     pub prior_noise_deg: f64,
     /// Seed of the prior noise.
     #[arg(long, default_value_t = 0)]
@@ -96,32 +98,16 @@ pub struct FrameReport {
     pub failure: Option<String>,
     pub rot_err_deg: Option<f64>,
     pub trans_err_m: Option<f64>,
+    /// Why the frame is not scored (no pose.txt, or an unreadable one); absent when scored.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub unscored: Option<String>,
     /// Per-stage wall time, in the order the stages ran.
     pub stages_ms: Vec<(String, f64)>,
     pub details: serde_json::Value,
 }
 
-#[derive(Debug, Clone, Serialize)]
-pub struct Latency {
-    pub p50: f64,
-    pub p95: f64,
-    pub p99: f64,
-    pub max: f64,
-    pub mean: f64,
-}
-
-impl Latency {
-    fn of(values: &[f64]) -> Self {
-        let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
-        v.sort_by(f64::total_cmp);
-        // Nearest-rank percentiles: a reported p99 is a latency that really occurred.
-        let q = |p: f64| if v.is_empty() { 0.0 } else { v[((p * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1] };
-        let mean = if v.is_empty() { 0.0 } else { v.iter().sum::<f64>() / v.len() as f64 };
-        Self { p50: q(0.50), p95: q(0.95), p99: q(0.99), max: v.last().copied().unwrap_or(0.0), mean }
-    }
-}
-
-/// The replay report; the accuracy keys exist when the sequence has ground truth.
+/// The replay report; the accuracy keys exist when at least one frame has ground truth, and
+/// are over the frames that have it (`scored`); the others are counted as `unscored`.
 #[derive(Debug, Clone, Serialize)]
 pub struct Report {
     pub method: Method,
@@ -130,15 +116,22 @@ pub struct Report {
     pub prior: PriorKind,
     pub queries: usize,
     pub localized: usize,
+    /// Frames with a readable pose.txt: the ones recall and medians are over.
+    pub scored: usize,
+    /// Frames without one (missing or unreadable pose.txt; see each frame's `unscored`).
+    pub unscored: usize,
+    /// Files named like frames that are not regular files (FIFOs, folders): skipped, never opened.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub skipped: Vec<String>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub recall: Option<std::collections::BTreeMap<String, f64>>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub median_rot_deg: Option<Option<f64>>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub median_trans_m: Option<Option<f64>>,
-    pub latency_ms: Latency,
-    /// Per-stage latency (p50, p95, max), in the order the stages run.
-    pub stages_ms: Vec<(String, Latency)>,
+    pub latency_ms: LatencySummary,
+    /// Per-stage latency, in the order the stages run.
+    pub stages_ms: Vec<(String, LatencySummary)>,
     /// Bundle open + localiser set-up (sessions from the bundle's graphs).
     pub setup_ms: f64,
     /// The effective runtime settings (defaults with --config applied).
@@ -168,14 +161,28 @@ fn noisy(gt: &Pose, sigma_m: f64, sigma_deg: f64, rng: &mut impl Rng) -> Pose {
     p
 }
 
-pub fn run(args: Args) -> anyhow::Result<()> {
+/// Every command-line value and output path, before any work.
+fn check_args(args: &Args) -> anyhow::Result<()> {
     anyhow::ensure!(args.every >= 1, "--every must be at least 1");
+    anyhow::ensure!(args.limit != Some(0), "--limit must be at least 1");
+    checks::number_in("--prior-noise-m", args.prior_noise_m, 0.0, 100.0)?;
+    checks::number_in("--prior-noise-deg", args.prior_noise_deg, 0.0, 180.0)?;
+    let outputs: Vec<(&str, &std::path::Path)> =
+        [("--poses-out", args.poses_out.as_deref()), ("--report", args.report.as_deref())].into_iter().filter_map(|(f, p)| Some((f, p?))).collect();
+    checks::outputs(&outputs, &checks::Inputs { bundle: &args.bundle, config: args.config.as_deref(), sequence: &args.sequence })
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    check_args(&args)?;
     let cfg = RuntimeConfig::load(args.config.as_deref())?;
     let ds = Dataset::open(&args.sequence)?;
+    for s in ds.skipped() {
+        eprintln!("plumb-run: warning: {s}");
+    }
     let camera = *ds.color_camera();
     let frames: Vec<_> = ds.frames().iter().step_by(args.every).take(args.limit.unwrap_or(usize::MAX)).collect();
     anyhow::ensure!(!frames.is_empty(), "{}: no frames to replay", args.sequence.display());
-    if args.prior == PriorKind::GtNoise && !ds.has_poses() {
+    if args.prior == PriorKind::GtNoise && !frames.iter().any(|f| f.pose_path.is_some()) {
         anyhow::bail!("{}: --prior gt-noise needs frame-XXXXXX.pose.txt files", args.sequence.display());
     }
 
@@ -191,7 +198,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut errors: Vec<Option<PoseErrors>> = Vec::with_capacity(frames.len());
     let mut poses_out = Vec::new();
     for f in &frames {
-        let gt = if ds.has_poses() { ds.load_pose(f)? } else { None };
+        // Ground truth is only for scoring (and the gt-noise prior): a frame without a readable
+        // pose.txt is localised as any other and counted as unscored, never the end of the replay.
+        let (gt, unscored) = match ds.load_pose(f) {
+            Ok(Some(g)) => (Some(g), None),
+            Ok(None) => (None, Some("no pose.txt".to_string())),
+            Err(e) => (None, Some(format!("ground truth unreadable: {e}"))),
+        };
         let prior = match args.prior {
             PriorKind::None => None,
             PriorKind::GtNoise => gt.map(|g| noisy(&g, args.prior_noise_m, args.prior_noise_deg, &mut rng)),
@@ -214,7 +227,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             (Some(p), Some(g)) => Some(pose_errors(p, g)),
             _ => None,
         };
-        if ds.has_poses() {
+        if gt.is_some() {
             errors.push(err);
         }
         if let Some(p) = &pose {
@@ -233,6 +246,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             },
             rot_err_deg: err.map(|e| e.rot_deg),
             trans_err_m: err.map(|e| e.trans_m),
+            unscored,
             stages_ms: out.as_ref().map(|o| o.stages.named().map(|(k, v)| (k.to_string(), v)).collect()).unwrap_or_default(),
             details: if out.is_ok() { localiser.details() } else { serde_json::Value::Null },
         });
@@ -253,10 +267,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .iter()
         .map(|s| {
             let v: Vec<f64> = reports.iter().flat_map(|r| r.stages_ms.iter().filter(|(k, _)| k == s).map(|(_, v)| *v)).collect();
-            (s.clone(), Latency::of(&v))
+            (s.clone(), LatencySummary::from_samples(&v))
         })
         .collect();
-    let acc = ds.has_poses().then(|| accuracy_report(&errors));
+    let acc = (!errors.is_empty()).then(|| accuracy_report(&errors));
+    let scored = errors.len();
     let report = Report {
         method: args.method,
         bundle: args.bundle.clone(),
@@ -264,10 +279,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         prior: args.prior,
         queries: reports.len(),
         localized: reports.iter().filter(|r| r.localized).count(),
+        scored,
+        unscored: reports.len() - scored,
+        skipped: ds.skipped().iter().map(|s| s.path.display().to_string()).collect(),
         recall: acc.as_ref().map(|a| a.recall.clone()),
         median_rot_deg: acc.as_ref().map(|a| a.median_rot_deg),
         median_trans_m: acc.as_ref().map(|a| a.median_trans_m),
-        latency_ms: Latency::of(&latencies),
+        latency_ms: LatencySummary::from_samples(&latencies),
         stages_ms,
         setup_ms,
         config: cfg.clone(),
@@ -292,7 +310,11 @@ fn table(r: &Report) -> String {
     let _ = writeln!(s, "replay {:?} on {} ({} frames, prior {:?})", r.method, r.sequence.display(), r.queries, r.prior);
     let _ = writeln!(s, "localized   {} of {} ({:.1} %)", r.localized, r.queries, 100.0 * r.localized as f64 / r.queries.max(1) as f64);
     if let Some(recall) = &r.recall {
-        let _ = writeln!(s, "recall (% of all queries, failures count as misses)");
+        if r.unscored == 0 {
+            let _ = writeln!(s, "recall (% of all queries, failures count as misses)");
+        } else {
+            let _ = writeln!(s, "recall (% of the {} scored queries, failures count as misses; {} unscored: no readable pose.txt)", r.scored, r.unscored);
+        }
         for t in plumb_geometry::metrics::RECALL_THRESHOLDS {
             let _ = writeln!(s, "  {:14} {:6.1}", t.key, recall.get(t.key).copied().unwrap_or(0.0));
         }
@@ -302,7 +324,7 @@ fn table(r: &Report) -> String {
         };
         let _ = writeln!(s, "median      {} / {}", f(r.median_rot_deg, "deg", 1.0), f(r.median_trans_m, "cm", 100.0));
     } else {
-        let _ = writeln!(s, "accuracy    - (the sequence has no pose.txt files)");
+        let _ = writeln!(s, "accuracy    - (no frame has a readable pose.txt; {} unscored)", r.unscored);
     }
     let l = &r.latency_ms;
     let _ = writeln!(s, "latency ms  p50 {:.1}  p95 {:.1}  p99 {:.1}  max {:.1}  (set-up {:.0} ms)", l.p50, l.p95, l.p99, l.max, r.setup_ms);
