@@ -29,7 +29,7 @@ enum Command {
     Verify(cmd::verify::Args),
     /// Localise every frame of a recorded sequence in order and score it against its poses.
     ///
-    /// Reports recall at the seed's thresholds (percent of all frames; failures count as
+    /// Reports recall at Ress et al.'s thresholds (percent of all frames; failures count as
     /// misses), median errors and latency percentiles, as a table and with --report as JSON.
     /// --poses-out writes `name tx ty tz qx qy qz qw` (camera-to-world) per localised frame.
     Replay(cmd::replay::Args),

@@ -8,7 +8,7 @@
 //!   only those already close. A prediction behind the camera (z < 0.1 m) or more than
 //!   `reproj_valid_px` off instead pulls towards the pseudo target (the ray at 10 m);
 //! - depth: where the sample has a metric target, `depth_weight_px_per_m` times the
-//!   Euclidean distance to it (metres) — the 3DGS-rendered or sensor depth the seed lacked.
+//!   Euclidean distance to it (metres) — the 3DGS-rendered or sensor depth Ress et al.'s SCR lacked.
 //!
 //! AdamW with a one-cycle learning rate (linear warm-up over the first 10 %, cosine decay).
 

@@ -12,7 +12,7 @@ use crate::SynthError;
 pub enum Preset {
     /// About 12 x 8 m, small enough for the whole pipeline to run in CI.
     Ci,
-    /// 50 x 50 m floor, 8 m walls, as the seed's evaluation hall.
+    /// 50 x 50 m floor, 8 m walls, as Ress et al.'s evaluation hall.
     Hall,
 }
 

@@ -1,5 +1,5 @@
 //! Pose accuracy metrics of the evaluation protocol: rotation / translation error, recall at
-//! the seed's thresholds (plus the 7-Scenes 5°/5 cm), median errors, and ATE RMSE after a
+//! Ress et al.'s thresholds (plus the 7-Scenes 5°/5 cm), median errors, and ATE RMSE after a
 //! Sim(3) alignment. Recall counts over ALL queries: a failed query is a miss.
 
 use std::collections::BTreeMap;

@@ -124,7 +124,7 @@ pub enum ModelKind {
     /// The candidates' keypoint 3D points (lifted by rendered or sensor depth at build time).
     Points,
     /// Points triangulated from the candidates' 2D keypoints that match the same query
-    /// keypoint, with the candidates' known poses (the seed's local model; no depth used).
+    /// keypoint, with the candidates' known poses (the local model of Ress et al.; no depth used).
     Triangulate,
     /// Triangulated where a query keypoint matched two or more views and the point
     /// triangulates, the lifted 3D points otherwise: the precision of multi-view geometry

@@ -3,7 +3,7 @@
 //! Opens a bundle's SCR sections, decodes the frames of a dataset-layout folder once, then
 //! localises `--frames` frames (cycling through the sequence; the first `--warmup` frames are
 //! not timed) and writes JSON: p50 / p99 / max of resample, encoder, head, RANSAC and total,
-//! and the recall at the seed's thresholds over the first pass through the sequence.
+//! and the recall at Ress et al.'s thresholds over the first pass through the sequence.
 //!
 //!     plumb-scr-bench --bundle site.plumb --sequence query/ --frames 300 --out scr-bench.json
 
