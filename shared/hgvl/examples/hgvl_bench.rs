@@ -29,13 +29,12 @@ use rand::{Rng, SeedableRng};
 
 type Res<T> = Result<T, Box<dyn std::error::Error>>;
 
+/// Nearest-rank percentile (`p` in 0..=1), as every plumb report computes it
+/// ([`plumb_geometry::stats::percentile`]).
 fn percentile(v: &[f64], p: f64) -> f64 {
     let mut s = v.to_vec();
     s.sort_by(f64::total_cmp);
-    if s.is_empty() {
-        return 0.0;
-    }
-    s[((p * s.len() as f64).ceil() as usize).clamp(1, s.len()) - 1]
+    plumb_geometry::stats::percentile(&s, p * 100.0)
 }
 
 fn random_unit_rows(n: usize, dim: usize, rng: &mut impl Rng) -> Vec<f32> {

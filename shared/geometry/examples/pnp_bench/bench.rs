@@ -192,14 +192,15 @@ pub struct BenchReport {
     pub settings: Vec<SettingResult>,
 }
 
+/// Nearest-rank quantile (`q` in 0..=1) of `v`, as every plumb report computes it
+/// ([`plumb_geometry::stats::percentile`]); NaN for no samples.
 fn quantile(v: &[f64], q: f64) -> f64 {
     let mut s = v.to_vec();
     s.sort_by(f64::total_cmp);
     if s.is_empty() {
         return f64::NAN;
     }
-    let idx = ((s.len() - 1) as f64 * q).round() as usize;
-    s[idx]
+    plumb_geometry::stats::percentile(&s, q * 100.0)
 }
 
 /// Solves every problem `repeats` times with one reused solver; the time of a problem is its

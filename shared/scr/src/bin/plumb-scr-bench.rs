@@ -45,21 +45,11 @@ struct Args {
     out: Option<PathBuf>,
 }
 
-#[derive(Serialize, Default)]
-struct Percentiles {
-    p50: f64,
-    p99: f64,
-    max: f64,
-    mean: f64,
-}
+/// p50 / p95 / p99 / max / mean / count, nearest-rank as every plumb report computes them.
+type Percentiles = plumb_geometry::stats::LatencySummary;
 
-fn percentiles(mut v: Vec<f64>) -> Percentiles {
-    if v.is_empty() {
-        return Percentiles::default();
-    }
-    v.sort_by(f64::total_cmp);
-    let at = |q: f64| v[((q * (v.len() - 1) as f64).round() as usize).min(v.len() - 1)];
-    Percentiles { p50: at(0.5), p99: at(0.99), max: v[v.len() - 1], mean: v.iter().sum::<f64>() / v.len() as f64 }
+fn percentiles(v: Vec<f64>) -> Percentiles {
+    Percentiles::from_samples(&v)
 }
 
 #[derive(Serialize)]
