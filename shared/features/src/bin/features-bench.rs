@@ -58,7 +58,9 @@ fn time<T>(iters: usize, mut f: impl FnMut() -> Res<T>) -> Res<(serde_json::Valu
     }
     let cpu_ms = (process_cpu_ms() - cpu0) / iters as f64;
     ms.sort_by(f64::total_cmp);
-    let pct = |p: f64| ms[((ms.len() - 1) as f64 * p).round() as usize];
+    // Nearest rank, the definition of plumb_geometry::stats::percentile (this crate may not
+    // depend on plumb-geometry): the smallest sample with at least p of the samples <= it.
+    let pct = |p: f64| ms[(((p * 100.0).round() * ms.len() as f64 / 100.0).ceil() as usize).clamp(1, ms.len()) - 1];
     let stats = json!({
         "runs": ms.len(), "min_ms": ms[0], "p50_ms": pct(0.5), "p90_ms": pct(0.9), "max_ms": ms[ms.len() - 1],
         "mean_ms": ms.iter().sum::<f64>() / ms.len() as f64, "cpu_ms_per_run": cpu_ms,
