@@ -73,7 +73,15 @@ fn one_line(e: &anyhow::Error) -> String {
         }
         parts.push(text.to_string());
     }
-    parts.join(": ")
+    // A message that names its path twice ("hall.plumb: hall.plumb: ...") says it once.
+    let joined = parts.join(": ");
+    let mut segments: Vec<&str> = Vec::new();
+    for seg in joined.split(": ") {
+        if segments.last() != Some(&seg) {
+            segments.push(seg);
+        }
+    }
+    segments.join(": ")
 }
 
 #[cfg(test)]
@@ -103,6 +111,8 @@ mod tests {
         // A context that only names the path its cause names again.
         let e = anyhow::anyhow!("hall.plumb: bad magic").context("hall.plumb");
         assert_eq!(one_line(&e), "hall.plumb: bad magic");
+        let e = anyhow::anyhow!("site.plumb: site.plumb: no neural_model `scr/encoder` section");
+        assert_eq!(one_line(&e), "site.plumb: no neural_model `scr/encoder` section");
         let e = anyhow::anyhow!("line one\nline two");
         assert_eq!(one_line(&e), "line one line two");
     }
