@@ -8,7 +8,8 @@
 //! its source pixel, so targets and rays come from the unaugmented camera.
 
 use nalgebra::{Point3, Vector3};
-use plumb_geometry::{Camera, Pinhole, Pose};
+use plumb_geometry::options::{Validated, count, in_range, positive};
+use plumb_geometry::{Camera, OptionError, Pinhole, Pose};
 use plumb_scr::{Affine, Encoder, InputGeometry, Photometric, resample};
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
@@ -33,6 +34,21 @@ pub struct Augmentation {
 impl Default for Augmentation {
     fn default() -> Self {
         Self { brightness: 0.1, contrast: 0.2, rotation_deg: 10.0, scale_min: 0.8, scale_max: 1.25 }
+    }
+}
+
+impl Augmentation {
+    /// Every value in range; keys relative to `[scr.buffer.augmentation]`.
+    pub fn validate(&self) -> Validated {
+        in_range("brightness", self.brightness, 0.0, 1.0)?;
+        in_range("contrast", self.contrast, 0.0, 0.99)?;
+        in_range("rotation_deg", self.rotation_deg, 0.0, 180.0)?;
+        in_range("scale_min", self.scale_min, 0.1, 10.0)?;
+        in_range("scale_max", self.scale_max, 0.1, 10.0)?;
+        if self.scale_min > self.scale_max {
+            return Err(OptionError::new("scale_min", self.scale_min, format!("must be at most scale_max ({})", self.scale_max)));
+        }
+        Ok(())
     }
 }
 
@@ -68,6 +84,22 @@ impl Default for BufferOptions {
             pseudo_depth_m: 10.0,
             seed: 0,
         }
+    }
+}
+
+impl BufferOptions {
+    /// Every value in range; keys relative to `[scr.buffer]`.
+    pub fn validate(&self) -> Validated {
+        count("cells_per_image", self.cells_per_image, 1, 65_536)?;
+        count("passes", self.passes, 0, 64)?;
+        self.augmentation.validate().map_err(|e| e.under("augmentation"))?;
+        in_range("min_depth_m", self.min_depth_m, 0.0, 1000.0)?;
+        positive("max_depth_m", self.max_depth_m, 1000.0)?;
+        if self.min_depth_m >= self.max_depth_m {
+            return Err(OptionError::new("min_depth_m", self.min_depth_m, format!("must be below max_depth_m ({})", self.max_depth_m)));
+        }
+        in_range("max_edge_ratio", self.max_edge_ratio, 0.0, 10.0)?;
+        positive("pseudo_depth_m", self.pseudo_depth_m, 1000.0)
     }
 }
 

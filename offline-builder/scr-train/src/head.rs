@@ -25,6 +25,14 @@ impl Default for HeadShape {
     }
 }
 
+impl HeadShape {
+    /// Every value in range; keys relative to `[scr.train.head]`.
+    pub fn validate(&self) -> plumb_geometry::options::Validated {
+        plumb_geometry::options::count("hidden", self.hidden, 1, 4096)?;
+        plumb_geometry::options::count("layers", self.layers, 1, 16)
+    }
+}
+
 /// One dense layer's parameters as plain row-major arrays (`weight` is out x in).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Layer {

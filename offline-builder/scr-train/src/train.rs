@@ -16,6 +16,8 @@ use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use plumb_geometry::OptionError;
+use plumb_geometry::options::{Validated, count, in_range, positive};
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
@@ -68,18 +70,34 @@ impl Default for TrainOptions {
 }
 
 impl TrainOptions {
+    /// Every value in range; keys relative to `[scr.train]`.
+    pub fn validate(&self) -> Validated {
+        self.head.validate().map_err(|e| e.under("head"))?;
+        count("iterations", self.iterations, 1, 1_000_000)?;
+        in_range("max_seconds", self.max_seconds, 0.0, 7.0 * 86_400.0)?;
+        count("batch", self.batch, 1, 1_000_000)?;
+        positive("learning_rate_min", self.learning_rate_min, 1.0)?;
+        positive("learning_rate_max", self.learning_rate_max, 1.0)?;
+        if self.learning_rate_min > self.learning_rate_max {
+            return Err(OptionError::new(
+                "learning_rate_min",
+                self.learning_rate_min,
+                format!("must be at most learning_rate_max ({})", self.learning_rate_max),
+            ));
+        }
+        in_range("weight_decay", self.weight_decay, 0.0, 1.0)?;
+        in_range("depth_weight_px_per_m", self.depth_weight_px_per_m, 0.0, 1e6)?;
+        positive("reproj_max_px", self.reproj_max_px, 1e4)?;
+        positive("reproj_min_px", self.reproj_min_px, 1e4)?;
+        if self.reproj_min_px > self.reproj_max_px {
+            return Err(OptionError::new("reproj_min_px", self.reproj_min_px, format!("must be at most reproj_max_px ({})", self.reproj_max_px)));
+        }
+        positive("reproj_valid_px", self.reproj_valid_px, 1e6)
+    }
+
+    /// [`Self::validate`] as a training error.
     pub fn check(&self) -> Result<(), TrainError> {
-        let ok = self.head.hidden >= 1
-            && self.iterations >= 1
-            && self.max_seconds >= 0.0
-            && self.batch >= 1
-            && self.learning_rate_min > 0.0
-            && self.learning_rate_max >= self.learning_rate_min
-            && self.reproj_min_px > 0.0
-            && self.reproj_max_px >= self.reproj_min_px
-            && self.reproj_valid_px > 0.0
-            && self.depth_weight_px_per_m >= 0.0;
-        if ok { Ok(()) } else { Err(TrainError::BadOptions(format!("training options out of range: {self:?}"))) }
+        self.validate().map_err(|e| TrainError::BadOptions(format!("training options out of range: {e}")))
     }
 }
 

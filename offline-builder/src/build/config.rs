@@ -6,6 +6,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use plumb_gaussians::{InitOptions, NovelViewOptions};
+use plumb_geometry::OptionError;
+use plumb_geometry::options::{Validated, count, in_range, positive};
 use plumb_render::RenderOptions;
 use plumb_retrieval::{Encoding, KmeansOptions, PcaOptions};
 use serde::{Deserialize, Serialize};
@@ -232,79 +234,34 @@ impl Default for ScrStage {
     }
 }
 
-/// The sane caps that bound what a value can mean (and what it costs in memory and bundle size).
+/// Sane caps on the builder's own sizes (the shared option structs state theirs in `validate()`).
 pub mod limits {
     /// RGB-D initialisation frames.
     pub const INIT_FRAMES: usize = 100_000;
-    /// Gaussians (about 250 B each in memory).
-    pub const GAUSSIANS: usize = 20_000_000;
-    pub const RENDERS_PER_KEYFRAME: usize = 1_000;
     pub const RENDER_BATCH: usize = 256;
     /// Keypoints per view.
     pub const KEYPOINTS: usize = 32_768;
-    /// Visual words (VLAD is clusters x 128 floats per view).
-    pub const CLUSTERS: usize = 512;
-    /// Global descriptor dimension (bytes per view in the bundle).
-    pub const GLOBAL_DIM: usize = 4_096;
-    /// Views for the PCA fit (its Gram matrix is n x n doubles).
-    pub const PCA_SAMPLES: usize = 8_192;
-    /// Descriptors for the vocabulary.
-    pub const KMEANS_SAMPLES: usize = 5_000_000;
+    /// Global descriptor dimension: PCA keeps at most its input's (clusters x 128).
+    pub const VLAD_PER_CLUSTER: usize = 128;
     /// SCR training cells (192 floats each).
     pub const SCR_SAMPLES: usize = 5_000_000;
-    /// Distances in metres (depth ranges, sampling ranges).
+    /// Distances in metres (depth ranges).
     pub const METRES: f64 = 1_000.0;
 }
 
-/// Range checks with the dotted key in every message: `a.b = v: expected ...`.
-mod check {
-    use std::fmt::Display;
-
-    pub type Result = anyhow::Result<()>;
-
-    pub fn int<T: PartialOrd + Display + Copy>(key: &str, v: T, lo: T, hi: T) -> Result {
-        anyhow::ensure!(v >= lo && v <= hi, "{key} = {v}: expected {lo}..={hi}");
-        Ok(())
-    }
-
-    /// A finite value in [lo, hi] (`open_lo`: in (lo, hi]).
-    pub fn float(key: &str, v: f64, lo: f64, hi: f64, open_lo: bool) -> Result {
-        let ok = v.is_finite() && if open_lo { v > lo } else { v >= lo } && v <= hi;
-        let open = if open_lo { "(" } else { "[" };
-        anyhow::ensure!(ok, "{key} = {v}: expected a finite number in {open}{lo}, {hi}]");
-        Ok(())
-    }
-
-    /// `min_key <= max_key`.
-    pub fn pair(min_key: &str, min: f64, max_key: &str, max: f64) -> Result {
-        anyhow::ensure!(min <= max, "{min_key} = {min}: expected at most {max_key} ({max})");
-        Ok(())
-    }
-
-    pub fn one_of(key: &str, v: &str, allowed: &[&str]) -> Result {
-        anyhow::ensure!(allowed.contains(&v), "{key} = {v:?}: expected one of {allowed:?}");
-        Ok(())
-    }
+/// `[novel_views]` of builder.toml and configs/novel-views.toml (`prefix` = "novel_views" or "").
+pub fn check_novel_views(o: &NovelViewOptions, prefix: &str) -> Validated {
+    o.validate().map_err(|e| if prefix.is_empty() { e } else { e.under(prefix) })
 }
 
-/// `[novel_views]` of builder.toml and configs/novel-views.toml (`prefix` = "novel_views." or "").
-pub fn check_novel_views(o: &NovelViewOptions, prefix: &str) -> anyhow::Result<()> {
-    use check::*;
-    let k = |n: &str| format!("{prefix}{n}");
-    int(&k("per_keyframe"), o.per_keyframe, 0, limits::RENDERS_PER_KEYFRAME)?;
-    for (n, v) in [("along_m", o.along_m), ("lateral_m", o.lateral_m), ("height_m", o.height_m)] {
-        float(&k(n), v, 0.0, 100.0, false)?;
-    }
-    float(&k("yaw_deg"), o.yaw_deg, 0.0, 180.0, false)?;
-    float(&k("pitch_deg"), o.pitch_deg, 0.0, 90.0, false)?;
-    float(&k("roll_deg"), o.roll_deg, 0.0, 180.0, false)?;
-    if let Some(up) = o.up {
-        let norm = up.iter().map(|v| v * v).sum::<f64>().sqrt();
-        anyhow::ensure!(up.iter().all(|v| v.is_finite()) && norm > 1e-6, "{} = {up:?}: expected a finite, non-zero vector", k("up"));
-    }
-    float(&k("min_near_depth_m"), o.min_near_depth_m, 0.0, 100.0, false)?;
-    float(&k("min_alpha_coverage"), o.min_alpha_coverage, 0.0, 1.0, false)?;
-    Ok(())
+/// `min < max` for a range given as two keys.
+fn below(min_key: &str, min: f64, max_key: &str, max: f64) -> Validated {
+    if min < max { Ok(()) } else { Err(OptionError::new(min_key, min, format!("must be below {max_key} ({max})"))) }
+}
+
+/// A retrieval option error (same shape, no geometry dependency there) under `prefix`.
+fn retrieval(prefix: &str, r: Result<(), plumb_retrieval::OptionError>) -> Validated {
+    r.map_err(|e| OptionError { key: e.key, value: e.value, allowed: e.allowed }.under(prefix))
 }
 
 impl BuildConfig {
@@ -316,69 +273,10 @@ impl BuildConfig {
         Ok(cfg)
     }
 
-    /// Every value in range (the rules the stages and solvers apply, and caps on sizes).
+    /// Every value in range: each shared option struct's own `validate()` (what its stage or
+    /// solver refuses), the builder's own settings, and the bounds one key puts on another.
     pub fn check(&self) -> anyhow::Result<()> {
-        use check::*;
-        anyhow::ensure!(
-            self.site.len() <= 128 && !self.site.chars().any(char::is_control),
-            "site = {:?}: expected at most 128 printable characters",
-            self.site
-        );
-        int("gaussians.init_max_frames", self.gaussians.init_max_frames, 1, limits::INIT_FRAMES)?;
-        let i = &self.init;
-        float("init.voxel_size", i.voxel_size as f64, 1e-4, 1.0, false)?;
-        int("init.target_count", i.target_count, 1, limits::GAUSSIANS)?;
-        int("init.pixel_stride", i.pixel_stride, 1, 64)?;
-        float("init.min_depth", i.min_depth as f64, 0.0, limits::METRES, false)?;
-        float("init.max_depth", i.max_depth as f64, 0.0, limits::METRES, true)?;
-        pair("init.min_depth", i.min_depth as f64, "init.max_depth", i.max_depth as f64)?;
-        float("init.opacity", i.opacity as f64, 0.0, 1.0, true)?;
-        float("init.flatness", i.flatness as f64, 0.0, 1.0, true)?;
-        check_novel_views(&self.novel_views, "novel_views.")?;
-
-        let f = &self.features;
-        one_of("features.model", &f.model, &plumb_features::aliked::MODELS)?;
-        float("features.detection_threshold", f.detection_threshold as f64, 0.0, 1.0, false)?;
-        anyhow::ensure!(f.detection_threshold < 1.0, "features.detection_threshold = {}: expected a number in [0, 1)", f.detection_threshold);
-        int("features.max_keypoints", f.max_keypoints, 1, limits::KEYPOINTS)?;
-        int("features.nms_radius", f.nms_radius, 0, 16)?;
-        int("features.threads", f.threads, 1, 256)?;
-        // And what the runtime will check when it reads them from the bundle.
-        f.extraction().validate().map_err(|e| anyhow::anyhow!("features: {e}"))?;
-
-        let r = &self.render;
-        int("render.batch", r.batch, 1, limits::RENDER_BATCH)?;
-        anyhow::ensure!(
-            r.min_keypoints <= f.max_keypoints,
-            "render.min_keypoints = {}: expected 0..=features.max_keypoints ({})",
-            r.min_keypoints,
-            f.max_keypoints
-        );
-        float("render.options.low_pass", r.options.low_pass as f64, 0.0, 100.0, false)?;
-        float("render.options.near", r.options.near as f64, 0.0, 10.0, true)?;
-
-        let l = &self.lift;
-        float("lift.min_alpha", l.min_alpha as f64, 0.0, 1.0, false)?;
-        float("lift.max_edge_ratio", l.max_edge_ratio as f64, 0.0, 10.0, false)?;
-        float("lift.sensor_tolerance_abs_m", l.sensor_tolerance_abs_m as f64, 0.0, 10.0, false)?;
-        float("lift.sensor_tolerance_rel", l.sensor_tolerance_rel as f64, 0.0, 1.0, false)?;
-        float("lift.min_depth_m", l.min_depth_m as f64, 0.0, limits::METRES, false)?;
-        float("lift.max_depth_m", l.max_depth_m as f64, 0.0, limits::METRES, true)?;
-        pair("lift.min_depth_m", l.min_depth_m as f64, "lift.max_depth_m", l.max_depth_m as f64)?;
-
-        let v = &self.retrieval.vocabulary;
-        int("retrieval.vocabulary.clusters", v.clusters, 1, limits::CLUSTERS)?;
-        int("retrieval.vocabulary.iterations", v.iterations, 1, 1_000)?;
-        int("retrieval.vocabulary.max_samples", v.max_samples, v.clusters, limits::KMEANS_SAMPLES)?;
-        let p = &self.retrieval.pca;
-        // PCA keeps at most its input's dimension (clusters x 128, the VLAD length).
-        int("retrieval.pca.dimension", p.dimension, 1, (v.clusters * 128).min(limits::GLOBAL_DIM))?;
-        float("retrieval.pca.regularisation", p.regularisation as f64, 0.0, 100.0, false)?;
-        int("retrieval.pca.max_samples", p.max_samples, 2, limits::PCA_SAMPLES)?;
-
-        int("encoding.gaussians_sh_degree", self.encoding.gaussians_sh_degree, 0, 3)?;
-
-        self.check_scr()?;
+        self.validate()?;
         if self.retrieval.method == GlobalMethod::Onnx {
             let p = self.retrieval.onnx_model.as_ref().ok_or_else(|| anyhow::anyhow!("retrieval.method = \"onnx\" needs retrieval.onnx_model"))?;
             anyhow::ensure!(p.is_file(), "{}: global-descriptor model not found (retrieval.onnx_model)", p.display());
@@ -389,47 +287,69 @@ impl BuildConfig {
         Ok(())
     }
 
-    fn check_scr(&self) -> anyhow::Result<()> {
-        use check::*;
+    /// The range checks, with dotted keys (`retrieval.pca.dimension = 100000 is out of range: ...`).
+    pub fn validate(&self) -> Validated {
+        if self.site.len() > 128 || self.site.chars().any(char::is_control) {
+            return Err(OptionError::new("site", format!("{:?}", self.site), "must be at most 128 printable characters"));
+        }
+        count("gaussians.init_max_frames", self.gaussians.init_max_frames, 1, limits::INIT_FRAMES)?;
+        self.init.validate().map_err(|e| e.under("init"))?;
+        check_novel_views(&self.novel_views, "novel_views")?;
+
+        let f = &self.features;
+        if !plumb_features::aliked::MODELS.contains(&f.model.as_str()) {
+            return Err(OptionError::new("features.model", format!("{:?}", f.model), format!("must be one of {:?}", plumb_features::aliked::MODELS)));
+        }
+        in_range("features.detection_threshold", f.detection_threshold, 0.0, 0.999)?;
+        count("features.max_keypoints", f.max_keypoints, 1, limits::KEYPOINTS)?;
+        count("features.nms_radius", f.nms_radius, 0, 16)?;
+        count("features.threads", f.threads, 1, 256)?;
+        // And what the runtime checks when it reads them from the bundle.
+        f.extraction().validate().map_err(|e| OptionError::new("features", format!("{:?}", f.model), e))?;
+
+        let r = &self.render;
+        count("render.batch", r.batch, 1, limits::RENDER_BATCH)?;
+        count("render.min_keypoints", r.min_keypoints, 0, f.max_keypoints)
+            .map_err(|e| OptionError { allowed: format!("{} (features.max_keypoints)", e.allowed), ..e })?;
+        r.options.validate().map_err(|e| e.under("render.options"))?;
+
+        let l = &self.lift;
+        in_range("lift.min_alpha", l.min_alpha, 0.0, 1.0)?;
+        in_range("lift.max_edge_ratio", l.max_edge_ratio, 0.0, 10.0)?;
+        in_range("lift.sensor_tolerance_abs_m", l.sensor_tolerance_abs_m, 0.0, 10.0)?;
+        in_range("lift.sensor_tolerance_rel", l.sensor_tolerance_rel, 0.0, 1.0)?;
+        in_range("lift.min_depth_m", l.min_depth_m, 0.0, limits::METRES)?;
+        positive("lift.max_depth_m", l.max_depth_m, limits::METRES)?;
+        below("lift.min_depth_m", l.min_depth_m as f64, "lift.max_depth_m", l.max_depth_m as f64)?;
+
+        let v = &self.retrieval.vocabulary;
+        retrieval("retrieval.vocabulary", v.validate())?;
+        count("retrieval.vocabulary.max_samples", v.max_samples, v.clusters, usize::MAX)
+            .map_err(|e| OptionError { allowed: format!("must be at least retrieval.vocabulary.clusters ({})", v.clusters), ..e })?;
+        let p = &self.retrieval.pca;
+        retrieval("retrieval.pca", p.validate())?;
+        // PCA keeps at most its input's dimension (clusters x 128, the VLAD length).
+        let vlad = v.clusters * limits::VLAD_PER_CLUSTER;
+        count("retrieval.pca.dimension", p.dimension, 1, vlad)
+            .map_err(|e| OptionError { allowed: format!("{} (retrieval.vocabulary.clusters x 128)", e.allowed), ..e })?;
+
+        count("encoding.gaussians_sh_degree", self.encoding.gaussians_sh_degree as usize, 0, 3)?;
+        self.validate_scr()
+    }
+
+    fn validate_scr(&self) -> Validated {
         let s = &self.scr;
-        int("scr.input_width", s.input_width, 32, 4096)?;
-        int("scr.input_height", s.input_height, 32, 4096)?;
-        plumb_scr::InputGeometry::new(s.input_width, s.input_height).map_err(|e| anyhow::anyhow!("scr.input_width, scr.input_height: {e}"))?;
-        one_of("scr.encoder", &s.encoder, &plumb_features::aliked::MODELS)?;
-        int("scr.max_buffer_samples", s.max_buffer_samples, 16, limits::SCR_SAMPLES)?;
-        let b = &s.buffer;
-        int("scr.buffer.cells_per_image", b.cells_per_image, 1, 65_536)?;
-        int("scr.buffer.passes", b.passes, 0, 64)?;
-        float("scr.buffer.min_depth_m", b.min_depth_m as f64, 0.0, limits::METRES, false)?;
-        float("scr.buffer.max_depth_m", b.max_depth_m as f64, 0.0, limits::METRES, true)?;
-        pair("scr.buffer.min_depth_m", b.min_depth_m as f64, "scr.buffer.max_depth_m", b.max_depth_m as f64)?;
-        float("scr.buffer.max_edge_ratio", b.max_edge_ratio as f64, 0.0, 10.0, false)?;
-        float("scr.buffer.pseudo_depth_m", b.pseudo_depth_m as f64, 0.0, limits::METRES, true)?;
-        let a = &b.augmentation;
-        float("scr.buffer.augmentation.brightness", a.brightness as f64, 0.0, 1.0, false)?;
-        float("scr.buffer.augmentation.contrast", a.contrast as f64, 0.0, 0.99, false)?;
-        float("scr.buffer.augmentation.rotation_deg", a.rotation_deg, 0.0, 180.0, false)?;
-        float("scr.buffer.augmentation.scale_min", a.scale_min, 0.1, 10.0, false)?;
-        float("scr.buffer.augmentation.scale_max", a.scale_max, 0.1, 10.0, false)?;
-        pair("scr.buffer.augmentation.scale_min", a.scale_min, "scr.buffer.augmentation.scale_max", a.scale_max)?;
-        let t = &s.train;
-        int("scr.train.iterations", t.iterations, 1, 1_000_000)?;
-        float("scr.train.max_seconds", t.max_seconds, 0.0, 7.0 * 86_400.0, false)?;
-        int("scr.train.batch", t.batch, 1, 1_000_000)?;
-        float("scr.train.learning_rate_min", t.learning_rate_min, 0.0, 1.0, true)?;
-        float("scr.train.learning_rate_max", t.learning_rate_max, 0.0, 1.0, true)?;
-        pair("scr.train.learning_rate_min", t.learning_rate_min, "scr.train.learning_rate_max", t.learning_rate_max)?;
-        float("scr.train.weight_decay", t.weight_decay, 0.0, 1.0, false)?;
-        float("scr.train.depth_weight_px_per_m", t.depth_weight_px_per_m, 0.0, 1e6, false)?;
-        float("scr.train.reproj_max_px", t.reproj_max_px, 0.0, 1e4, true)?;
-        float("scr.train.reproj_min_px", t.reproj_min_px, 0.0, 1e4, true)?;
-        pair("scr.train.reproj_min_px", t.reproj_min_px, "scr.train.reproj_max_px", t.reproj_max_px)?;
-        float("scr.train.reproj_valid_px", t.reproj_valid_px, 0.0, 1e6, true)?;
-        int("scr.train.head.hidden", t.head.hidden, 1, 4096)?;
-        int("scr.train.head.layers", t.head.layers, 1, 16)?;
-        // And whatever else the trainer itself refuses.
-        t.check().map_err(|e| anyhow::anyhow!("scr.train: {e}"))?;
-        Ok(())
+        count("scr.input_width", s.input_width, 32, 4096)?;
+        count("scr.input_height", s.input_height, 32, 4096)?;
+        if let Err(e) = plumb_scr::InputGeometry::new(s.input_width, s.input_height) {
+            return Err(OptionError::new("scr.input_width", s.input_width, e.to_string()));
+        }
+        if !plumb_features::aliked::MODELS.contains(&s.encoder.as_str()) {
+            return Err(OptionError::new("scr.encoder", format!("{:?}", s.encoder), format!("must be one of {:?}", plumb_features::aliked::MODELS)));
+        }
+        count("scr.max_buffer_samples", s.max_buffer_samples, 16, limits::SCR_SAMPLES)?;
+        s.buffer.validate().map_err(|e| e.under("scr.buffer"))?;
+        s.train.validate().map_err(|e| e.under("scr.train"))
     }
 }
 

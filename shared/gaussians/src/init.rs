@@ -12,7 +12,8 @@
 use std::collections::HashMap;
 
 use nalgebra::{Point3, UnitQuaternion, Vector3};
-use plumb_geometry::{Pinhole, Pose};
+use plumb_geometry::options::{Validated, count, in_range, positive};
+use plumb_geometry::{OptionError, Pinhole, Pose};
 use serde::{Deserialize, Serialize};
 
 use crate::{Gaussian, Gaussians, logit, sh::rgb_to_dc};
@@ -57,6 +58,23 @@ impl Default for InitOptions {
     }
 }
 
+impl InitOptions {
+    /// Every value in range ([`init_from_rgbd`] refuses what this refuses); keys relative to `[init]`.
+    pub fn validate(&self) -> Validated {
+        in_range("voxel_size", self.voxel_size, 1e-4, 1.0)?;
+        // About 250 bytes per Gaussian in memory.
+        count("target_count", self.target_count, 1, 20_000_000)?;
+        count("pixel_stride", self.pixel_stride as usize, 1, 64)?;
+        in_range("min_depth", self.min_depth, 0.0, 1000.0)?;
+        positive("max_depth", self.max_depth, 1000.0)?;
+        if self.min_depth >= self.max_depth {
+            return Err(OptionError::new("min_depth", self.min_depth, format!("must be below max_depth ({})", self.max_depth)));
+        }
+        positive("opacity", self.opacity, 1.0)?;
+        positive("flatness", self.flatness, 1.0)
+    }
+}
+
 /// What the initialisation did.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
 pub struct InitStats {
@@ -76,7 +94,7 @@ pub enum InitError {
     BadBuffer { frame: usize, what: &'static str, got: usize, expected: usize },
     /// An option is out of range.
     #[error("invalid init option: {0}")]
-    BadOption(&'static str),
+    BadOption(#[from] OptionError),
     /// No valid depth in any frame.
     #[error("no valid depth pixels in {0} frames")]
     NoPoints(usize),
@@ -107,10 +125,7 @@ fn key(p: &Vector3<f64>, voxel: f64) -> [i64; 3] {
 
 /// Builds flat-disc Gaussians (SH degree 0) from RGB-D frames.
 pub fn init_from_rgbd(frames: &[RgbdFrame], opts: &InitOptions) -> Result<(Gaussians, InitStats), InitError> {
-    let positive = |v: f32| v.is_finite() && v > 0.0;
-    if !positive(opts.voxel_size) || opts.target_count == 0 || opts.pixel_stride == 0 || !positive(opts.flatness) {
-        return Err(InitError::BadOption("voxel_size, target_count, pixel_stride and flatness must be positive"));
-    }
+    opts.validate()?;
     let mut stats = InitStats { frames: frames.len(), ..Default::default() };
     let voxel = opts.voxel_size as f64;
     let mut grid: HashMap<[i64; 3], Cell> = HashMap::new();

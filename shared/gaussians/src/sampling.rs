@@ -1,4 +1,4 @@
-//! Novel-view pose sampling around keyframes (the seed's render enrichment).
+//! Novel-view pose sampling around keyframes (the render enrichment of Ress et al.).
 //!
 //! For each keyframe, `per_keyframe` poses: translation uniform within `±along_m` along the
 //! driving direction and `±lateral_m` across it (both horizontal), optional `±height_m` along
@@ -11,7 +11,8 @@
 //! function: the caller renders depth + alpha at the pose (plumb-render does).
 
 use nalgebra::{Unit, UnitQuaternion, Vector3};
-use plumb_geometry::Pose;
+use plumb_geometry::options::{Validated, count, in_range};
+use plumb_geometry::{OptionError, Pose};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -52,6 +53,27 @@ impl Default for NovelViewOptions {
             min_near_depth_m: 0.3,
             min_alpha_coverage: 0.6,
         }
+    }
+}
+
+impl NovelViewOptions {
+    /// Every value in range; keys relative to the table (`[novel_views]`, or novel-views.toml).
+    pub fn validate(&self) -> Validated {
+        count("per_keyframe", self.per_keyframe, 0, 1000)?;
+        in_range("along_m", self.along_m, 0.0, 100.0)?;
+        in_range("lateral_m", self.lateral_m, 0.0, 100.0)?;
+        in_range("height_m", self.height_m, 0.0, 100.0)?;
+        in_range("yaw_deg", self.yaw_deg, 0.0, 180.0)?;
+        in_range("pitch_deg", self.pitch_deg, 0.0, 90.0)?;
+        in_range("roll_deg", self.roll_deg, 0.0, 180.0)?;
+        if let Some(up) = self.up {
+            let norm = up.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if !(up.iter().all(|v| v.is_finite()) && norm > 1e-6) {
+                return Err(OptionError::new("up", format!("{up:?}"), "must be a finite, non-zero vector"));
+            }
+        }
+        in_range("min_near_depth_m", self.min_near_depth_m, 0.0, 100.0)?;
+        in_range("min_alpha_coverage", self.min_alpha_coverage, 0.0, 1.0)
     }
 }
 

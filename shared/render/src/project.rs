@@ -37,6 +37,14 @@ impl Default for RenderOptions {
     }
 }
 
+impl RenderOptions {
+    /// Every value in range; keys relative to the options' table (`[render.options]`).
+    pub fn validate(&self) -> plumb_geometry::options::Validated {
+        plumb_geometry::options::in_range("low_pass", self.low_pass, 0.0, 100.0)?;
+        plumb_geometry::options::positive("near", self.near, 10.0)
+    }
+}
+
 /// One projected Gaussian.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Splat {

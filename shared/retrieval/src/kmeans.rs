@@ -27,6 +27,17 @@ impl Default for KmeansOptions {
     }
 }
 
+impl KmeansOptions {
+    /// Every value in range ([`train`] refuses what this refuses); keys relative to `[retrieval.vocabulary]`.
+    pub fn validate(&self) -> std::result::Result<(), crate::OptionError> {
+        // VLAD is clusters x 128 floats per view, and PCA works on it.
+        crate::count("clusters", self.clusters, 1, 512)?;
+        crate::count("iterations", self.iterations, 1, 1000)?;
+        // 128 floats each.
+        crate::count("max_samples", self.max_samples, 1, 5_000_000)
+    }
+}
+
 /// `k` unit centroids of dimension `dim`, row-major.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Vocabulary {
@@ -73,9 +84,7 @@ pub fn subsample(data: &[f32], dim: usize, m: usize) -> Vec<f32> {
 
 /// Trains a vocabulary on `data` (rows of `dim`, ideally unit length).
 pub fn train(data: &[f32], dim: usize, opts: &KmeansOptions) -> Result<Vocabulary> {
-    if opts.clusters == 0 || opts.max_samples == 0 {
-        return Err(RetrievalError::BadOption("kmeans clusters and max_samples must be positive".into()));
-    }
+    opts.validate()?;
     check_rows("k-means samples", data, dim)?;
     let sample = subsample(data, dim, opts.max_samples);
     let n = sample.len() / dim;

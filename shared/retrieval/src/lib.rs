@@ -18,6 +18,22 @@ pub use model::VladModel;
 pub use pca::{Pca, PcaOptions};
 
 /// Why a retrieval step cannot run.
+/// A setting whose value is outside what it can mean: the dotted key (relative to the struct
+/// whose `validate()` refused it), the value and the range. The same shape as
+/// `plumb_geometry::OptionError` (this crate depends on no other plumb crate).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{key} = {value} is out of range: {allowed}")]
+pub struct OptionError {
+    pub key: String,
+    pub value: String,
+    pub allowed: String,
+}
+
+/// `lo..=hi` for a count.
+pub(crate) fn count(key: &str, value: usize, lo: usize, hi: usize) -> std::result::Result<(), OptionError> {
+    if (lo..=hi).contains(&value) { Ok(()) } else { Err(OptionError { key: key.into(), value: value.to_string(), allowed: format!("must be {lo}..={hi}") }) }
+}
+
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RetrievalError {
     /// A buffer's length is not a whole number of rows of the expected dimension.
@@ -28,7 +44,7 @@ pub enum RetrievalError {
     TooFew { what: &'static str, need: usize, got: usize },
     /// An option is out of range.
     #[error("invalid option: {0}")]
-    BadOption(String),
+    BadOption(#[from] OptionError),
     /// A serialised model is damaged or of another version.
     #[error("retrieval model bytes: {0}")]
     BadModel(String),

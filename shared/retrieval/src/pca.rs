@@ -32,6 +32,20 @@ impl Default for PcaOptions {
     }
 }
 
+impl PcaOptions {
+    /// Every value in range ([`Pca::fit`] refuses what this refuses); keys relative to `[retrieval.pca]`.
+    pub fn validate(&self) -> std::result::Result<(), crate::OptionError> {
+        // The projection is dimension x input floats; the global descriptor is stored per view.
+        crate::count("dimension", self.dimension, 1, 4096)?;
+        let r = self.regularisation;
+        if !(r.is_finite() && (0.0..=100.0).contains(&r)) {
+            return Err(crate::OptionError { key: "regularisation".into(), value: r.to_string(), allowed: "must be finite, in [0, 100]".into() });
+        }
+        // The fit's Gram matrix is max_samples² doubles.
+        crate::count("max_samples", self.max_samples, 2, 8192)
+    }
+}
+
 /// A fitted projection `y = normalise(P (x - mean))`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Pca {
@@ -49,9 +63,7 @@ pub struct Pca {
 impl Pca {
     /// Fits on `data` (rows of `dim`).
     pub fn fit(data: &[f32], dim: usize, opts: &PcaOptions) -> Result<Self> {
-        if opts.dimension == 0 || opts.max_samples < 2 || opts.regularisation.is_nan() || opts.regularisation < 0.0 {
-            return Err(RetrievalError::BadOption("pca dimension must be positive, max_samples >= 2, regularisation >= 0".into()));
-        }
+        opts.validate()?;
         let n_all = check_rows("PCA samples", data, dim)?;
         if n_all < 2 {
             return Err(RetrievalError::TooFew { what: "views for PCA", need: 2, got: n_all });
@@ -109,6 +121,19 @@ impl Pca {
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn options_out_of_range_are_refused_by_key_before_any_work() {
+        let data = vec![0.5f32; 3 * 4];
+        for (opts, key) in [
+            (PcaOptions { dimension: 100_000, ..Default::default() }, "dimension"),
+            (PcaOptions { regularisation: f32::NAN, ..Default::default() }, "regularisation"),
+            (PcaOptions { max_samples: 1_000_000, ..Default::default() }, "max_samples"),
+        ] {
+            assert!(matches!(Pca::fit(&data, 3, &opts), Err(RetrievalError::BadOption(e)) if e.key == key), "{key}");
+        }
+        assert!(crate::KmeansOptions { clusters: 0, ..Default::default() }.validate().is_err());
+    }
 
     #[test]
     fn finds_the_dominant_directions_and_whitens() {
