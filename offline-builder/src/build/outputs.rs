@@ -24,8 +24,11 @@ fn canonical(path: &Path) -> Option<PathBuf> {
 /// One output file path: `what` is `--out` or `--report`.
 fn check_file(what: &str, path: &Path) -> anyhow::Result<PathBuf> {
     let text = path.as_os_str().to_string_lossy();
-    if text.ends_with('/') || path.file_name().is_none() || path.is_dir() {
-        bail!("{}: {what} names a folder; give a file path (e.g. {}/site.plumb)", path.display(), text.trim_end_matches('/'));
+    if path.is_dir() || path.file_name().is_none() {
+        bail!("{}: {what} is a folder; give a file path in it (e.g. {}/site.plumb)", path.display(), text.trim_end_matches('/'));
+    }
+    if text.ends_with('/') {
+        bail!("{}: {what} ends in '/', which names a folder; to write the file, drop the '/' ({})", path.display(), text.trim_end_matches('/'));
     }
     let dir = match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
