@@ -185,6 +185,17 @@ fn flipped_bytes_in_the_build_cache_are_recomputed_not_bundled() {
     let first = tmp.path().join("first.plumb");
     let r1 = build::run(&args(&ds, &first), &cfg, &Log::new(true)).unwrap();
     assert!(r1.warnings.is_empty(), "{:?}", r1.warnings);
+    // The stages ran under exactly the keys `stage_keys` derives from the config and the inputs.
+    let inputs = build::input::check(&ds, None, &Log::new(true)).unwrap();
+    let keys = build::stage_keys(&cfg, inputs.key, false, inputs.key);
+    let mut dirs: Vec<String> = std::fs::read_dir(tmp.path().join("cache")).unwrap().flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+    dirs.sort();
+    let mut want: Vec<String> = [("gaussians", keys.gaussians), ("keyframes", keys.keyframes), ("renders", keys.renders), ("retrieval", keys.retrieval)]
+        .iter()
+        .map(|(s, k)| format!("{s}-{}", &k.hex()[..20]))
+        .collect();
+    want.sort();
+    assert_eq!(dirs, want);
     let files = cache_files(&tmp.path().join("cache"));
     // Gaussians, three keyframe views, the retrieval model and descriptors.
     assert_eq!(files.len(), 6, "{files:?}");
