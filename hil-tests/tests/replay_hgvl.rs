@@ -125,11 +125,17 @@ fn replay_hgvl_localises_real_frames_and_flags_garbage() {
     let f = &r["frames"][0]["details"]["candidates"][0];
     assert!(f["overlap"].as_f64().unwrap() >= 0.25, "{f}");
 
-    // Multi-frame fix: the same frame twice agrees with itself; a frame taken 9 cm and 12 deg away
-    // is rejected as not stationary; two disagreeing frames give no fix (exit 1).
+    // Multi-frame fix: two captures of the same view (frame-000951 is a copy of frame-000151; one
+    // frame named twice is refused) agree; a frame taken 9 cm and 12 deg away is rejected as not
+    // stationary; two disagreeing frames give no fix (exit 1).
+    for part in ["color.png", "pose.txt"] {
+        std::fs::copy(seq.join(format!("frame-000151.{part}")), seq.join(format!("frame-000951.{part}"))).unwrap();
+    }
     let fix =
         |frames: &str| run("plumb-run", &["fix", "--bundle", bundle.to_str().unwrap(), "--sequence", seq.to_str().unwrap(), "--frames", frames, "--json"]);
     let o = fix("frame-000151,frame-000151,frame-000171");
+    assert_eq!(o.status.code(), Some(2), "one frame named twice is not a fix: {}", text(&o.stdout));
+    let o = fix("frame-000151,frame-000951,frame-000171");
     assert!(o.status.success(), "{}", text(&o.stderr));
     let f: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(f["fix"], true);
