@@ -129,8 +129,9 @@ pub enum OpenError {
     Bundle(#[from] plumb_bundle::BundleError),
     #[error(transparent)]
     Hgvl(#[from] plumb_hgvl::HgvlError),
-    #[error("{path}: {source}")]
-    Scr { path: std::path::PathBuf, source: Box<plumb_scr::ScrError> },
+    /// SCR's open errors name the bundle themselves.
+    #[error(transparent)]
+    Scr(Box<plumb_scr::ScrError>),
 }
 
 /// Why one frame cannot be localised at all (the caller flags it and goes on).

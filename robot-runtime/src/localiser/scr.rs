@@ -14,7 +14,7 @@ impl ScrLocaliser {
     /// Opens the map's SCR sections (`scr/encoder`, `scr/head`, `scr`) and allocates every
     /// per-frame buffer; fails with the bundle named when it was built without SCR.
     pub fn open(map: &SharedMap, opts: &ScrOptions) -> Result<Self, OpenError> {
-        let scr = Scr::open(map, opts).map_err(|source| OpenError::Scr { path: map.path().to_path_buf(), source: Box::new(source) })?;
+        let scr = Scr::open(map, opts).map_err(|e| OpenError::Scr(Box::new(e)))?;
         Ok(Self { scr, last: None })
     }
 }

@@ -140,9 +140,11 @@ impl Hgvl {
     /// Opens HGVL on the shared `bundle`: checks its contents and starts the ONNX sessions
     /// from the bundle's own graphs (nothing is read from elsewhere).
     pub fn open(bundle: &Arc<Bundle>, opts: &HgvlOptions) -> Result<Self, HgvlError> {
-        let opts = opts.clone();
+        let mut opts = opts.clone();
         opts.check().map_err(HgvlError::Options)?;
         let map = ReferenceMap::new(bundle)?;
+        // More candidates than views cannot mean anything: the effective k is the map's.
+        opts.retrieval.k = opts.retrieval.k.min(map.len());
         let f = map.features().clone();
         let mut aopts = AlikedOptions { model: f.model.clone(), session: opts.session, ..AlikedOptions::default() }
             .with_limits(opts.query.detection_threshold.unwrap_or(f.detection_threshold), Some(opts.query.max_keypoints));

@@ -141,9 +141,11 @@ impl Scr {
         let [norm] = norm else {
             return Err(ScrError::BadSection { path, what: format!("scr_normalisation holds {} records, expected 1", norm.len()) });
         };
+        // Every error of a bundle's SCR names the bundle.
         Self::from_parts(encoder.bytes(), head.bytes(), *norm, opts).map_err(|e| match e {
             ScrError::BadOptions(what) | ScrError::BadInput(what) => ScrError::BadSection { path: bundle.path().to_path_buf(), what },
-            other => other,
+            e @ (ScrError::MissingSection { .. } | ScrError::BadSection { .. } | ScrError::Bundle(_)) => e,
+            other => ScrError::BadSection { path: bundle.path().to_path_buf(), what: other.to_string() },
         })
     }
 
