@@ -124,6 +124,15 @@ fn blank_frames_duplicate_poses_and_millimetres_are_refused_naming_the_frames() 
     check_inputs(&ds).unwrap();
     check_inputs(Path::new(KITCHEN)).unwrap();
 
+    // A FIFO named like a frame is no keyframe: said, and skipped.
+    let fifo = ds.join("frame-000180.color.png");
+    assert!(std::process::Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+    let log = Log::new(true);
+    let inputs = build::input::check(&ds, None, &log).unwrap();
+    assert_eq!(inputs.dataset.frames().len(), 3);
+    assert!(log.warnings().iter().any(|w| w.contains("frame-000180.color.png")), "{:?}", log.warnings());
+    std::fs::remove_file(&fifo).unwrap();
+
     // An all-black keyframe.
     let color = ds.join("frame-000160.color.png");
     let good = std::fs::read(&color).unwrap();

@@ -22,6 +22,10 @@ pub struct Inputs {
 pub fn check(dataset_dir: &Path, ply: Option<&Path>, log: &Log) -> anyhow::Result<Inputs> {
     let dataset = Dataset::open(dataset_dir)?;
     dataset.validate()?;
+    // Files named like frames that are not regular files (a FIFO, a folder) are not keyframes.
+    for skipped in dataset.skipped() {
+        log.warn(format!("{skipped}"));
+    }
     // Decoding every image costs seconds; finding a truncated one after the renders costs hours.
     let bar = log.bar(dataset.frames().len() as u64, "checking images");
     let mut depths = Vec::new();
