@@ -1,6 +1,6 @@
 # plumb: the two commands of the README.
 #   make demo   runs the main job on the embedded default data
-#   make test   installs what the tests need (idempotent) and runs every test
+#   make test   installs what the tests need (idempotent), checks fmt and clippy, runs every test
 #
 # Build output goes outside the checkout unless CARGO_TARGET_DIR says otherwise, so CI reruns
 # on one machine reuse it.
@@ -25,7 +25,10 @@ setup:
 build: setup
 	$(CARGO) build --workspace --locked --release
 
+# Gates first: formatting (rustfmt.toml) and clippy with warnings as errors, then every test.
 test: setup
+	$(CARGO) fmt --all -- --check
+	$(CARGO) clippy --workspace --all-targets --locked -- -D warnings
 	$(CARGO) test --workspace --locked --no-fail-fast
 
 demo: setup

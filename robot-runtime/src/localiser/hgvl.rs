@@ -22,8 +22,8 @@ impl Localiser for HgvlLocaliser {
 
     fn localise(&mut self, frame: &FrameInput) -> Result<Localised, FrameError> {
         let img = frame.image;
-        let rgb = plumb_features::RgbImage::from_rgb8(img.width() as usize, img.height() as usize, img.as_raw())
-            .map_err(|e| FrameError::BadInput(e.to_string()))?;
+        let rgb =
+            plumb_features::RgbImage::from_rgb8(img.width() as usize, img.height() as usize, img.as_raw()).map_err(|e| FrameError::BadInput(e.to_string()))?;
         let r = self.hgvl.localise(&rgb, frame.camera, frame.prior.as_ref()).map_err(|e| FrameError::BadInput(e.to_string()))?;
         let outcome = match &r.outcome {
             HgvlOutcome::Found(e) => Outcome::Found(super::Fix { pose: e.pose, covariance: Some(e.covariance), confidence: r.confidence() }),

@@ -28,13 +28,7 @@ impl Localiser for ScrLocaliser {
     fn localise(&mut self, frame: &FrameInput) -> Result<Localised, FrameError> {
         let img = frame.image;
         if img.width() != frame.camera.width || img.height() != frame.camera.height {
-            return Err(FrameError::BadInput(format!(
-                "frame is {}x{}, the camera {}x{}",
-                img.width(),
-                img.height(),
-                frame.camera.width,
-                frame.camera.height
-            )));
+            return Err(FrameError::BadInput(format!("frame is {}x{}, the camera {}x{}", img.width(), img.height(), frame.camera.width, frame.camera.height)));
         }
         let r = self.scr.localise(img.as_raw(), frame.camera).map_err(|e| FrameError::BadInput(e.to_string()))?;
         self.last = Some(r);

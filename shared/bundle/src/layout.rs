@@ -78,9 +78,7 @@ pub fn parse(bytes: &[u8]) -> Result<Layout, Result<(u16, u16), Damage>> {
     // One section per (kind, name), and one metadata section: a reader looking a section up
     // must not depend on which of two copies it finds first.
     for (index, e) in entries.iter().enumerate() {
-        let duplicate = entries[..index]
-            .iter()
-            .position(|f| f.kind == e.kind && (f.name == e.name || SectionKind::from_code(e.kind) == SectionKind::Metadata));
+        let duplicate = entries[..index].iter().position(|f| f.kind == e.kind && (f.name == e.name || SectionKind::from_code(e.kind) == SectionKind::Metadata));
         if let Some(first) = duplicate {
             return Err(Err(Damage::DuplicateSection { first, second: index, kind: SectionKind::from_code(e.kind).label() }));
         }

@@ -87,7 +87,8 @@ impl Bundle {
             return Err(BundleError::Damaged { path, problem: Damage::Empty });
         }
         let mut file = std::fs::File::open(&path).map_err(|e| BundleError::io(&path, e))?;
-        let len = usize::try_from(before.len).map_err(|_| BundleError::Invalid { path: path.clone(), reason: "larger than this machine's address space".into() })?;
+        let len =
+            usize::try_from(before.len).map_err(|_| BundleError::Invalid { path: path.clone(), reason: "larger than this machine's address space".into() })?;
         let mut blocks = vec![AlignedBlock([0; 64]); len.div_ceil(64)];
         let buf = &mut bytemuck::cast_slice_mut::<AlignedBlock, u8>(&mut blocks)[..len];
         file.read_exact(buf).map_err(|e| match e.kind() {

@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 
 use bytemuck::Pod;
 
-use crate::format::*;
 use crate::contract::ManifestEntry;
+use crate::format::*;
 use crate::{BundleError, Metadata};
 
 /// Writes one bundle. Dropping it without [`finish`](Self::finish) removes the temporary file.

@@ -105,7 +105,7 @@ fn newer_versions_are_refused_and_unknown_kinds_of_this_version_open() {
     let e = open_err(&b);
     let msg = e.to_string();
     assert!(matches!(e, BundleError::UnsupportedVersion { found_major: 2, .. }), "{msg}");
-    assert!(msg.contains("newer plumb-build"), "{msg}");    // A section kind this reader does not know, in this format version, opens and verifies
+    assert!(msg.contains("newer plumb-build"), "{msg}"); // A section kind this reader does not know, in this format version, opens and verifies
     // (readers skip it) ...
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("newer.plumb");
@@ -198,8 +198,6 @@ fn a_loaded_bundle_is_immune_to_the_file_being_overwritten_in_place() {
     let e = Bundle::load(&path).err().unwrap().to_string();
     assert!(e.contains("site.plumb"), "{e}");
 }
-
-
 
 /// Edits table entry `i` with `edit`, then reseals checksums so the semantic check must catch it.
 fn edit_entry(b: &[u8], i: usize, edit: impl Fn(&mut format::SectionEntry)) -> Vec<u8> {

@@ -13,6 +13,6 @@ pub use error::{FrameError, HgvlError};
 pub use fuse::{FuseError, FuseOptions, FusedPose, fuse_stationary};
 pub use localise::{CandidateReport, Hgvl, HgvlResult, StageTimes};
 pub use map::{BundleModels, ReferenceMap};
-pub use outcome::{HgvlOutcome, NoPose, PnpFailure};
 pub use options::{HgvlOptions, MatcherKind, ModelKind, PriorMode};
+pub use outcome::{HgvlOutcome, NoPose, PnpFailure};
 pub use retrieve::{Candidate, Retrieved, frustum_overlap, probe_points, retrieve};

@@ -12,8 +12,8 @@ use serde::Serialize;
 
 use crate::error::{FrameError, HgvlError};
 use crate::map::ReferenceMap;
-use crate::outcome::{HgvlOutcome, NoPose, PnpFailure};
 use crate::options::{HgvlOptions, MatcherKind, ModelKind};
+use crate::outcome::{HgvlOutcome, NoPose, PnpFailure};
 use crate::retrieve::{Candidate, retrieve};
 
 /// Wall time of each stage, milliseconds.
@@ -109,7 +109,6 @@ pub struct Hgvl {
     lightglue: Option<LightGlue>,
     solver: AbsolutePoseSolver,
 }
-
 
 /// The solver's answer, or why the correspondences could not be solved at all.
 type PoseOutcomeOrInput = Result<PoseOutcome, plumb_geometry::PnpInputError>;

@@ -91,20 +91,7 @@ impl ReferenceMap {
             return Err(bad("a reference view has a non-finite pose".into()));
         }
         let world_to_cam = poses.iter().map(CamFromWorld::from_pose).collect();
-        Ok(Self {
-            bundle,
-            camera,
-            poses,
-            world_to_cam,
-            local_section,
-            local_encoding,
-            local_dim,
-            global_section,
-            global_encoding,
-            global_dim,
-            vlad,
-            features,
-        })
+        Ok(Self { bundle, camera, poses, world_to_cam, local_section, local_encoding, local_dim, global_section, global_encoding, global_dim, vlad, features })
     }
 
     pub fn bundle(&self) -> &Bundle {
@@ -159,8 +146,7 @@ impl ReferenceMap {
         let row = section.element_size() as usize;
         let start = v.first_keypoint as usize * row;
         let bytes = section.bytes().get(start..start + v.keypoint_count as usize * row).ok_or_else(|| self.missing_view(view))?;
-        decode_rows(bytes, self.local_encoding)
-            .map_err(|e| HgvlError::Map { path: self.bundle.path().to_path_buf(), what: format!("local descriptors: {e}") })
+        decode_rows(bytes, self.local_encoding).map_err(|e| HgvlError::Map { path: self.bundle.path().to_path_buf(), what: format!("local descriptors: {e}") })
     }
 
     /// The global index: encoded rows, one per view.

@@ -74,7 +74,8 @@ pub fn retrieve(map: &ReferenceMap, query: &[f32], prior: Option<(&Pose, &Camera
     if query.len() != dim {
         return Err(HgvlError::Internal(format!("query descriptor has {} values, the index {dim}", query.len())));
     }
-    let search = |keep: &(dyn Fn(usize) -> bool + Sync)| top_k_where(db, enc, query, opts.k, keep).map_err(|e| HgvlError::Internal(format!("global index: {e}")));
+    let search =
+        |keep: &(dyn Fn(usize) -> bool + Sync)| top_k_where(db, enc, query, opts.k, keep).map_err(|e| HgvlError::Internal(format!("global index: {e}")));
     if let (Some((pose, camera)), PriorMode::Restrict) = (prior, opts.prior_mode) {
         let probes = probe_points(pose, camera);
         let overlap: Vec<f32> = (0..map.len()).map(|v| frustum_overlap(map, v, &probes)).collect();

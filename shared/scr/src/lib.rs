@@ -45,9 +45,7 @@ pub struct ScrOptions {
 impl ScrOptions {
     /// Every value within what it can mean (keys relative to `[scr]`, e.g. `ransac.hypotheses`).
     pub fn validate(&self) -> std::result::Result<(), plumb_geometry::OptionError> {
-        self.session
-            .validate()
-            .map_err(|e| plumb_geometry::OptionError { key: e.key, value: e.value, allowed: e.allowed }.under("session"))?;
+        self.session.validate().map_err(|e| plumb_geometry::OptionError { key: e.key, value: e.value, allowed: e.allowed }.under("session"))?;
         self.ransac.validate().map_err(|e| e.under("ransac"))
     }
 }
