@@ -33,6 +33,9 @@ proptest! {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("r.plumb");
         let mut w = BundleWriter::create(&path).unwrap();
+        // One section per kind and name: an index prefix keeps random names apart.
+        let sections: Vec<RandomSection> =
+            sections.into_iter().enumerate().map(|(i, s)| RandomSection { name: format!("{i:02}{}", &s.name[..s.name.len().min(22)]), ..s }).collect();
         for s in &sections {
             let count = s.bytes.len() as u64 / s.element_size as u64;
             w.add_section(SectionKind::from_code(s.kind), &s.name, s.element_size, count, &s.bytes).unwrap();
