@@ -55,41 +55,42 @@ probe() {
 small_query() {
   local d="$work/$1"
   mkdir -p "$d"
-  for f in "$query"/frame-00000[0-4].* "$query"/camera-intrinsics.txt "$query"/dataset.toml; do
-    [ -e "$f" ] && ln -sf "$f" "$d/"
+  for f in "$query"/frame-00000[0-4].* "$query"/*; do
+    case "$(basename "$f")" in frame-00000[0-4].* | [!f]*) ln -sf "$f" "$d/" ;; esac
   done
   echo "$d"
 }
 cfg() { printf '%b' "$2" >"$work/$1.toml"; echo "$work/$1.toml"; }
-replay() { "$run" replay --quiet --method hgvl --bundle "$@"; }
+# `timeout` runs programs, not shell functions: the replay command as an array.
+replay=("$run" replay --quiet --bundle)
 
 # D1: the map rewritten in place while a replay localises against it.
 cp "$bundle" "$work/live.plumb"
 "$build" example-bundle --out "$work/other.plumb" >/dev/null
 q=$(small_query d1)
 ( sleep 2; for _ in $(seq 1 100); do cp "$work/other.plumb" "$work/live.plumb"; cp "$bundle" "$work/live.plumb"; done ) &
-probe "D1 map rewritten in place during replay" 0 "" -- replay "$work/live.plumb" --sequence "$q"
+probe "D1 map rewritten in place during replay" 0 "" -- "${replay[@]}" "$work/live.plumb" --sequence "$q" --method hgvl
 wait
 
 # D2 / D12: config typos and out-of-range values refused at load, naming the key.
 probe "D2 misspelt key" 2 "min_inlier" -- "$run" fix --bundle "$bundle" --sequence "$query" --config "$(cfg d2 '[hgvl.pnp]\nmin_inlier = 200\n')"
 probe "D2 misspelt table" 2 "pnpp" -- "$run" fix --bundle "$bundle" --sequence "$query" --config "$(cfg d2t '[hgvl.pnpp]\nmin_inliers = 200\n')"
-probe "D12 max_reproj_px = 0" 2 "max_reproj_px" -- replay "$bundle" --sequence "$query" --config "$(cfg d12a '[hgvl.pnp]\nmax_reproj_px = 0\n')"
-probe "D12 success_prob = 1" 2 "success_prob" -- replay "$bundle" --sequence "$query" --config "$(cfg d12b '[hgvl.pnp.ransac]\nsuccess_prob = 1.0\n')"
-probe "D12 min > max iterations" 2 "iterations" -- replay "$bundle" --sequence "$query" --config "$(cfg d12c '[hgvl.pnp.ransac]\nmin_iterations = 500\nmax_iterations = 100\n')"
+probe "D12 max_reproj_px = 0" 2 "max_reproj_px" -- "${replay[@]}" "$bundle" --sequence "$query" --config "$(cfg d12a '[hgvl.pnp]\nmax_reproj_px = 0\n')" --method hgvl
+probe "D12 success_prob = 1" 2 "success_prob" -- "${replay[@]}" "$bundle" --sequence "$query" --config "$(cfg d12b '[hgvl.pnp.ransac]\nsuccess_prob = 1.0\n')" --method hgvl
+probe "D12 min > max iterations" 2 "iterations" -- "${replay[@]}" "$bundle" --sequence "$query" --config "$(cfg d12c '[hgvl.pnp.ransac]\nmin_iterations = 500\nmax_iterations = 100\n')" --method hgvl
 probe "D12 fix --max-rot-deg -1" 2 "max-rot-deg" -- "$run" fix --bundle "$bundle" --sequence "$query" --max-rot-deg -1
-probe "D12 replay --prior-noise-m NaN" 2 "prior-noise-m" -- replay "$bundle" --sequence "$query" --prior gt-noise --prior-noise-m NaN
+probe "D12 replay --prior-noise-m NaN" 2 "prior-noise-m" -- "${replay[@]}" "$bundle" --sequence "$query" --prior gt-noise --prior-noise-m NaN --method hgvl
 
 # D3 / D11: camera descriptions that cannot be right.
 q=$(small_query d3); rm -f "$q/dataset.toml"; printf '[camera]\ndistortion = [1e6, -1e6, 0, 0, 1e9]\n' >"$q/dataset.toml"
-probe "D3 absurd distortion" 2 "dataset.toml.*distortion" -- replay "$bundle" --sequence "$q" --method scr
+probe "D3 absurd distortion" 2 "dataset.toml.*distortion" -- "${replay[@]}" "$bundle" --sequence "$q" --method scr
 q=$(small_query d3b); rm -f "$q/dataset.toml"; printf '[camera]\ndistortion = [100, 0, 0, 0, 0]\n' >"$q/dataset.toml"
-probe "D3 k1 = 100" 2 "distortion" -- replay "$bundle" --sequence "$q"
+probe "D3 k1 = 100" 2 "distortion" -- "${replay[@]}" "$bundle" --sequence "$q" --method hgvl
 q=$(small_query d11); rm -f "$q/camera-intrinsics.txt"; printf '585 0 320\n0 585 240\n0 0 1\n' >"$q/camera-intrinsics.txt"
-probe "D11 the kitchen's K on hall frames" 2 "camera-intrinsics.txt" -- replay "$bundle" --sequence "$q"
+probe "D11 the kitchen's K on hall frames" 2 "camera-intrinsics.txt" -- "${replay[@]}" "$bundle" --sequence "$q" --method hgvl
 q=$(small_query d11b); rm -f "$q/frame-000000.color.png"
 "$py" -c "import sys; from PIL import Image; Image.new('RGB', (64, 48), (128, 128, 128)).save(sys.argv[1])" "$q/frame-000000.color.png"
-probe "D11 odd first frame: replay goes on" 0 "" -- replay "$bundle" --sequence "$q" --report "$work/d11b.json"
+probe "D11 odd first frame: replay goes on" 0 "" -- "${replay[@]}" "$bundle" --sequence "$q" --report "$work/d11b.json" --method hgvl
 python3 -c "import json,sys;r=json.load(open(sys.argv[1]));f=r['frames'];assert not f[0]['localized'] and all(x['localized'] for x in f[1:]),[x['failure'] for x in f];print('PASS D11 only the odd frame is flagged')" "$work/d11b.json" || fails=$((fails + 1))
 
 # D4: damaged payloads are refused at open.
@@ -105,7 +106,7 @@ for i in range(count):
         b[off + 1024:off + 1024 + 65536] = bytes(min(65536, length - 1024))
 open(sys.argv[2], 'wb').write(b)
 PY
-probe "D4 64 KiB zeroed in lightglue/layer_0" 2 "lightglue/layer_0.*checksum" -- replay "$work/d4.plumb" --sequence "$query"
+probe "D4 64 KiB zeroed in lightglue/layer_0" 2 "lightglue/layer_0.*checksum" -- "${replay[@]}" "$work/d4.plumb" --sequence "$query" --method hgvl
 probe "D4 same for fix" 2 "checksum" -- "$run" fix --bundle "$work/d4.plumb" --sequence "$query"
 
 # D5: fake fixes.
@@ -113,18 +114,18 @@ probe "D5 --frames a,a,a" 2 "frame-000000" -- "$run" fix --bundle "$bundle" --se
 probe "D5 --count 1" 2 "count" -- "$run" fix --bundle "$bundle" --sequence "$query" --count 1
 
 # D6 / D7: sizes and budgets bounded.
-probe "D6 retrieval.k = 1e12" 2 "retrieval.k" -- replay "$bundle" --sequence "$query" --config "$(cfg d6 '[hgvl.retrieval]\nk = 1000000000000\n')"
+probe "D6 retrieval.k = 1e12" 2 "retrieval.k" -- "${replay[@]}" "$bundle" --sequence "$query" --config "$(cfg d6 '[hgvl.retrieval]\nk = 1000000000000\n')" --method hgvl
 probe "D6 features --width 100000" 2 "width" -- "$build" features "$query/frame-000000.color.png" --width 100000
-probe "D7 fixed_iterations = 1e11" 2 "fixed_iterations" -- replay "$bundle" --sequence "$query" --config "$(cfg d7a '[hgvl.pnp.ransac]\nmode = "fixed"\nfixed_iterations = 100000000000\n')"
-probe "D7 scr hypotheses = 1e11" 2 "hypotheses" -- replay "$bundle" --sequence "$query" --method scr --config "$(cfg d7b '[scr.ransac]\nhypotheses = 100000000000\n')"
-probe "D7 intra_threads = 512" 2 "intra_threads" -- replay "$bundle" --sequence "$query" --method scr --config "$(cfg d7c '[scr.session]\nintra_threads = 512\n')"
+probe "D7 fixed_iterations = 1e11" 2 "fixed_iterations" -- "${replay[@]}" "$bundle" --sequence "$query" --config "$(cfg d7a '[hgvl.pnp.ransac]\nmode = "fixed"\nfixed_iterations = 100000000000\n')" --method hgvl
+probe "D7 scr hypotheses = 1e11" 2 "hypotheses" -- "${replay[@]}" "$bundle" --sequence "$query" --method scr --config "$(cfg d7b '[scr.ransac]\nhypotheses = 100000000000\n')"
+probe "D7 intra_threads = 512" 2 "intra_threads" -- "${replay[@]}" "$bundle" --sequence "$query" --method scr --config "$(cfg d7c '[scr.session]\nintra_threads = 512\n')"
 
 # D8: a FIFO named like a frame.
 q=$(small_query d8); mkfifo "$q/frame-000009.color.png"
-probe "D8 FIFO in the sequence" 0 "" -- replay "$bundle" --sequence "$q"
+probe "D8 FIFO in the sequence" 0 "" -- "${replay[@]}" "$bundle" --sequence "$q" --method hgvl
 
 # D9: frames at 4x the map's resolution (1920x1080 with the camera scaled).
-"$py" - "$query" "$work/d9" <<'PY' && probe "D9 1920x1080 query frames" 0 "" -- replay "$bundle" --sequence "$work/d9" --report "$work/d9.json"
+"$py" - "$query" "$work/d9" <<'PY' && probe "D9 1920x1080 query frames" 0 "" -- "${replay[@]}" "$bundle" --sequence "$work/d9" --report "$work/d9.json" --method hgvl
 import os, sys
 from PIL import Image
 src, dst = sys.argv[1:]
@@ -142,22 +143,22 @@ PY
 
 # D10: outputs that are inputs.
 sum_before=$(sha256sum "$bundle" | cut -d' ' -f1)
-probe "D10 --poses-out = the bundle" 2 "hall.plumb" -- replay "$bundle" --sequence "$query" --poses-out "$bundle"
-probe "D10 --report = the bundle" 2 "hall.plumb" -- replay "$bundle" --sequence "$query" --report "$bundle"
-probe "D10 --poses-out inside the query folder" 2 "query" -- replay "$bundle" --sequence "$query" --poses-out "$query/frame-000000.pose.txt"
+probe "D10 --poses-out = the bundle" 2 "hall.plumb" -- "${replay[@]}" "$bundle" --sequence "$query" --poses-out "$bundle" --method hgvl
+probe "D10 --report = the bundle" 2 "hall.plumb" -- "${replay[@]}" "$bundle" --sequence "$query" --report "$bundle" --method hgvl
+probe "D10 --poses-out inside the query folder" 2 "query" -- "${replay[@]}" "$bundle" --sequence "$query" --poses-out "$query/frame-000000.pose.txt" --method hgvl
 probe "D10 build --out = an input image" 2 "input|dataset" -- "$build" build --dataset "$demo/hall/mapping" --out "$demo/hall/mapping/frame-000000.color.png"
 [ "$(sha256sum "$bundle" | cut -d' ' -f1)" = "$sum_before" ] && echo "PASS D10 the bundle is unchanged" || { echo "FAIL D10 the bundle changed"; fails=$((fails + 1)); }
 
 # D13: ground truth partly missing or malformed: scored where present, never the end.
 q=$(small_query d13); rm "$q/frame-000001.pose.txt"; rm "$q/frame-000002.pose.txt"; echo "not a matrix" >"$q/frame-000002.pose.txt"
-probe "D13 one pose.txt missing, one malformed" 0 "" -- replay "$bundle" --sequence "$q" --report "$work/d13.json"
+probe "D13 one pose.txt missing, one malformed" 0 "" -- "${replay[@]}" "$bundle" --sequence "$q" --report "$work/d13.json" --method hgvl
 
 # D14 / D15: builder input and output checks before work.
 probe "D14 pca dimension 100000" 2 "retrieval.pca.dimension" -- "$build" build --dataset "$demo/hall/mapping" --out "$work/x.plumb" --config "$(cfg d14 '[retrieval.pca]\ndimension = 100000\n')"
 probe "D14 NaN option" 2 "min_alpha" -- "$build" build --dataset "$demo/hall/mapping" --out "$work/x.plumb" --config "$(cfg d14b '[lift]\nmin_alpha = nan\n')"
 probe "D15 --out a folder path" 2 "new.plumb" -- "$build" build --dataset "$demo/hall/mapping" --out "$work/new.plumb/"
 probe "D15 unwritable --report" 2 "report|nonexistent" -- "$build" build --dataset "$demo/hall/mapping" --out "$work/x.plumb" --report /nonexistent/dir/r.json
-probe "D15 unwritable replay --report" 2 "nonexistent" -- replay "$bundle" --sequence "$query" --report /nonexistent/dir/r.json
+probe "D15 unwritable replay --report" 2 "nonexistent" -- "${replay[@]}" "$bundle" --sequence "$query" --report /nonexistent/dir/r.json --method hgvl
 
 # D16: what verify accepts opens on the robot.
 probe "D16 example bundle is not a map" 2 "feature settings" -- "$run" verify "$work/other.plumb"
@@ -165,9 +166,9 @@ probe "D16 example bundle is not a map" 2 "feature settings" -- "$run" verify "$
 # shared/bundle/tests/damage.rs.
 
 # D17: messages once, no doubled causes or paths.
-probe "D17 a folder as bundle" 2 "is a directory" -- replay "$work" --sequence "$query"
+probe "D17 a folder as bundle" 2 "is a directory" -- "${replay[@]}" "$work" --sequence "$query" --method hgvl
 grep -qE "os error 21\).*os error 21" "$work/stderr" && { echo "FAIL D17 doubled cause"; fails=$((fails + 1)); }
-probe "D17 missing bundle" 2 "none.plumb" -- replay "$work/none.plumb" --sequence "$query"
+probe "D17 missing bundle" 2 "none.plumb" -- "${replay[@]}" "$work/none.plumb" --sequence "$query" --method hgvl
 grep -qE "none.plumb.*none.plumb" "$work/stderr" && { echo "FAIL D17 doubled path"; fails=$((fails + 1)); }
 
 echo "bad_input_probe: $fails failed"
