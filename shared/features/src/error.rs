@@ -32,16 +32,8 @@ pub enum FeaturesError {
     BadOption(#[from] OptionError),
 }
 
-/// A setting whose value is outside what it can mean: the dotted key (relative to the struct
-/// whose `validate()` refused it), the value and the range. The same shape as
-/// `plumb_geometry::OptionError` (this crate depends on no other plumb crate).
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("{key} = {value} is out of range: {allowed}")]
-pub struct OptionError {
-    pub key: String,
-    pub value: String,
-    pub allowed: String,
-}
+/// A setting whose value is outside what it can mean (plumb-options' one definition).
+pub use plumb_options::OptionError;
 
 pub type Result<T> = std::result::Result<T, FeaturesError>;
 

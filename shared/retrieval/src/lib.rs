@@ -17,23 +17,11 @@ pub use kmeans::{KmeansOptions, Vocabulary};
 pub use model::VladModel;
 pub use pca::{Pca, PcaOptions};
 
+/// A setting whose value is outside what it can mean (plumb-options' one definition).
+pub use plumb_options::OptionError;
+pub(crate) use plumb_options::count;
+
 /// Why a retrieval step cannot run.
-/// A setting whose value is outside what it can mean: the dotted key (relative to the struct
-/// whose `validate()` refused it), the value and the range. The same shape as
-/// `plumb_geometry::OptionError` (this crate depends on no other plumb crate).
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("{key} = {value} is out of range: {allowed}")]
-pub struct OptionError {
-    pub key: String,
-    pub value: String,
-    pub allowed: String,
-}
-
-/// `lo..=hi` for a count.
-pub(crate) fn count(key: &str, value: usize, lo: usize, hi: usize) -> std::result::Result<(), OptionError> {
-    if (lo..=hi).contains(&value) { Ok(()) } else { Err(OptionError { key: key.into(), value: value.to_string(), allowed: format!("must be {lo}..={hi}") }) }
-}
-
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RetrievalError {
     /// A buffer's length is not a whole number of rows of the expected dimension.
