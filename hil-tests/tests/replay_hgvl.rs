@@ -43,23 +43,12 @@ fn replay_hgvl_localises_real_frames_and_flags_garbage() {
     }
     let report = dir.path().join("r.json");
     let poses = dir.path().join("poses.txt");
-    let o = run(
-        "plumb-run",
-        &[
-            "replay",
-            "--bundle",
-            bundle.to_str().unwrap(),
-            "--sequence",
-            seq.to_str().unwrap(),
-            "--method",
-            "hgvl",
-            "--report",
-            report.to_str().unwrap(),
-            "--poses-out",
-            poses.to_str().unwrap(),
-            "--quiet",
-        ],
-    );
+    let replay = |extra: &[&str]| {
+        let mut args = vec!["replay", "--bundle", bundle.to_str().unwrap(), "--sequence", seq.to_str().unwrap(), "--method", "hgvl", "--quiet"];
+        args.extend_from_slice(extra);
+        run("plumb-run", &args)
+    };
+    let o = replay(&["--report", report.to_str().unwrap(), "--poses-out", poses.to_str().unwrap()]);
     assert!(o.status.success(), "replay failed: {}", text(&o.stderr));
     let table = text(&o.stdout);
     assert!(table.contains("recall") && table.contains("0.5deg_0.02m") && table.contains("p95"), "{table}");
@@ -102,23 +91,7 @@ fn replay_hgvl_localises_real_frames_and_flags_garbage() {
     }
 
     // A noisy prior restricts retrieval to overlapping views and still localises.
-    let o = run(
-        "plumb-run",
-        &[
-            "replay",
-            "--bundle",
-            bundle.to_str().unwrap(),
-            "--sequence",
-            seq.to_str().unwrap(),
-            "--method",
-            "hgvl",
-            "--prior",
-            "gt-noise",
-            "--report",
-            report.to_str().unwrap(),
-            "--quiet",
-        ],
-    );
+    let o = replay(&["--prior", "gt-noise", "--report", report.to_str().unwrap()]);
     assert!(o.status.success(), "{}", text(&o.stderr));
     let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
     assert_eq!(r["localized"], 6);
