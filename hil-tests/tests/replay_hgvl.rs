@@ -55,6 +55,7 @@ fn replay_hgvl_localises_real_frames_and_flags_garbage() {
 
     let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
     assert_eq!(r["queries"], 8);
+    assert_eq!(r["wrong_poses"], 0, "no published pose more than 10 deg or 1 m off");
     for key in ["0.5deg_0.02m", "1.5deg_0.05m", "3deg_0.1m", "5deg_0.5m", "10deg_1m", "5deg_0.05m"] {
         assert!(r["recall"][key].is_f64(), "recall lacks {key}: {}", r["recall"]);
     }

@@ -39,6 +39,7 @@ fn a_map_rewritten_in_place_and_oversized_frames_do_not_hurt_the_runtime() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let clean = report(&clean);
     assert_eq!(clean["localized"], QUERIES.len(), "{}", clean["frames"]);
+    assert_eq!(clean["wrong_poses"], 0, "no pose more than 10 deg or 1 m off");
 
     // The same replay while the map file is rewritten in place, over and over, with another
     // bundle's bytes and back (same inode: what cp, scp and rsync --inplace do).

@@ -8,19 +8,6 @@ use anyhow::bail;
 
 use super::BuildArgs;
 
-/// The canonical form of a path that may not exist yet: its folder canonicalised, plus its name.
-fn canonical(path: &Path) -> Option<PathBuf> {
-    if let Ok(p) = path.canonicalize() {
-        return Some(p);
-    }
-    let name = path.file_name()?;
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    Some(dir.canonicalize().ok()?.join(name))
-}
-
 /// One output file path: `what` is `--out` or `--report`.
 fn check_file(what: &str, path: &Path) -> anyhow::Result<PathBuf> {
     let text = path.as_os_str().to_string_lossy();
@@ -47,7 +34,7 @@ fn check_file(what: &str, path: &Path) -> anyhow::Result<PathBuf> {
     if path.is_file() && std::fs::OpenOptions::new().append(true).open(path).is_err() {
         bail!("{}: {what} exists and is not writable", path.display());
     }
-    canonical(path).ok_or_else(|| anyhow::anyhow!("{}: cannot resolve the {what} path", path.display()))
+    plumb_dataset::resolve_path(path).ok_or_else(|| anyhow::anyhow!("{}: cannot resolve the {what} path", path.display()))
 }
 
 /// Refuses outputs that would overwrite an input or each other.

@@ -4,6 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
+use plumb_dataset::resolve_path as resolved;
 
 /// A finite number within `[lo, hi]` (`--flag` named in the refusal).
 pub fn number_in(flag: &str, value: f64, lo: f64, hi: f64) -> anyhow::Result<()> {
@@ -13,20 +14,6 @@ pub fn number_in(flag: &str, value: f64, lo: f64, hi: f64) -> anyhow::Result<()>
 /// A finite number within `(0, hi]`.
 pub fn positive(flag: &str, value: f64, hi: f64) -> anyhow::Result<()> {
     if value.is_finite() && value > 0.0 && value <= hi { Ok(()) } else { bail!("{flag} {value}: must be a finite number in (0, {hi}]") }
-}
-
-/// The path as the file system resolves it: canonical when it exists, else its canonical folder
-/// joined with its name (the file does not exist yet). `None` when the folder does not exist.
-fn resolved(path: &Path) -> Option<PathBuf> {
-    if let Ok(p) = path.canonicalize() {
-        return Some(p);
-    }
-    let name = path.file_name()?;
-    let parent = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    parent.canonicalize().ok().map(|p| p.join(name))
 }
 
 /// The inputs a run reads, which no output may replace.

@@ -116,6 +116,8 @@ pub struct Report {
     pub prior: PriorKind,
     pub queries: usize,
     pub localized: usize,
+    /// Scored poses more than 10 deg or 1 m off ground truth: published and wrong.
+    pub wrong_poses: usize,
     /// Frames with a readable pose.txt: the ones recall and medians are over.
     pub scored: usize,
     /// Frames without one (missing or unreadable pose.txt; see each frame's `unscored`).
@@ -279,6 +281,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         prior: args.prior,
         queries: reports.len(),
         localized: reports.iter().filter(|r| r.localized).count(),
+        wrong_poses: errors.iter().flatten().filter(|e| e.is_wrong()).count(),
         scored,
         unscored: reports.len() - scored,
         skipped: ds.skipped().iter().map(|s| s.path.display().to_string()).collect(),
@@ -323,6 +326,7 @@ fn table(r: &Report) -> String {
             None => "- (half or more failed)".into(),
         };
         let _ = writeln!(s, "median      {} / {}", f(r.median_rot_deg, "deg", 1.0), f(r.median_trans_m, "cm", 100.0));
+        let _ = writeln!(s, "wrong poses {} (published, > 10 deg or > 1 m off)", r.wrong_poses);
     } else {
         let _ = writeln!(s, "accuracy    - (no frame has a readable pose.txt; {} unscored)", r.unscored);
     }

@@ -242,6 +242,21 @@ pub fn scale_pinhole(p: &Pinhole, sx: f64, sy: f64) -> Pinhole {
     Pinhole { fx: p.fx * sx, fy: p.fy * sy, cx: (p.cx + 0.5) * sx - 0.5, cy: (p.cy + 0.5) * sy - 0.5 }
 }
 
+/// A path as the file system resolves it (`..` and links followed), also for a file that does
+/// not exist yet: its canonical folder joined with its name. `None` when the folder does not
+/// exist. Both binaries compare outputs with inputs through it (an output never replaces an input).
+pub fn resolve_path(path: &Path) -> Option<PathBuf> {
+    if let Ok(p) = path.canonicalize() {
+        return Some(p);
+    }
+    let name = path.file_name()?;
+    let parent = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    parent.canonicalize().ok().map(|p| p.join(name))
+}
+
 /// Frames sampled across the run to find the camera's size.
 const SIZE_SAMPLES: usize = 15;
 

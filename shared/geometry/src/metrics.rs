@@ -19,6 +19,18 @@ pub struct RecallThreshold {
     pub trans_m: f64,
 }
 
+/// A published pose this far off (more than 10 deg or 1 m) is a wrong pose: the failure a
+/// robot pays for. Reports count them next to recall.
+pub const WRONG_POSE_ROT_DEG: f64 = 10.0;
+pub const WRONG_POSE_TRANS_M: f64 = 1.0;
+
+impl PoseErrors {
+    /// Beyond 10 deg or 1 m (NaN errors count as wrong).
+    pub fn is_wrong(&self) -> bool {
+        !(self.rot_deg <= WRONG_POSE_ROT_DEG && self.trans_m <= WRONG_POSE_TRANS_M)
+    }
+}
+
 /// The thresholds of every accuracy report, with their exact report keys.
 pub const RECALL_THRESHOLDS: [RecallThreshold; 6] = [
     RecallThreshold { key: "0.5deg_0.02m", rot_deg: 0.5, trans_m: 0.02 },
@@ -120,6 +132,14 @@ pub fn ate_rmse_sim3(est: &[Vector3<f64>], gt: &[Vector3<f64>]) -> Result<f64, A
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn wrong_poses_are_beyond_10_deg_or_1_m() {
+        assert!(!PoseErrors { rot_deg: 10.0, trans_m: 1.0 }.is_wrong());
+        assert!(PoseErrors { rot_deg: 10.5, trans_m: 0.0 }.is_wrong());
+        assert!(PoseErrors { rot_deg: 0.0, trans_m: 1.01 }.is_wrong());
+        assert!(PoseErrors { rot_deg: f64::NAN, trans_m: 0.0 }.is_wrong());
+    }
     use nalgebra::{Isometry3, Similarity3, Translation3};
 
     #[test]
