@@ -16,6 +16,8 @@ pub struct RuntimeConfig {
     pub hgvl: HgvlOptions,
     /// The continuous pose (scene coordinate regression).
     pub scr: plumb_scr::ScrOptions,
+    /// The live service (`plumb-run serve` and its companions).
+    pub serve: crate::live::options::ServeOptions,
 }
 
 /// Why a runtime config file was refused; one line naming the file (and the key).
@@ -104,7 +106,8 @@ impl RuntimeConfig {
     /// Every value within its range (dotted keys from the file's root: `hgvl.pnp.max_reproj_px`).
     pub fn validate(&self) -> Result<(), plumb_geometry::OptionError> {
         self.hgvl.validate().map_err(|e| e.under("hgvl"))?;
-        self.scr.validate().map_err(|e| e.under("scr"))
+        self.scr.validate().map_err(|e| e.under("scr"))?;
+        self.serve.validate().map_err(|e| e.under("serve"))
     }
 }
 

@@ -2,6 +2,7 @@
 
 mod cmd;
 mod config;
+mod live;
 mod localiser;
 
 use std::process::ExitCode;
@@ -39,6 +40,13 @@ enum Command {
     /// Exit code 0 with a fix, 1 when the frames give none (too few localised, or they disagree
     /// beyond --max-rot-deg / --max-trans-m), 2 for bad input.
     Fix(cmd::fix::Args),
+    /// The on-robot service: camera frames in over iceoryx2, a pose for every frame out (SCR),
+    /// precision fixes on request (HGVL), status heartbeat. Runs until SIGINT/SIGTERM.
+    ///
+    /// The bundle is loaded and checked before any service is offered (exit 2 with one line
+    /// when it is not sound). Service names, the iceoryx2 prefix and the loop's budgets are in
+    /// `[serve]` of configs/runtime.toml.
+    Serve(cmd::serve::Args),
 }
 
 fn main() -> ExitCode {
@@ -47,6 +55,7 @@ fn main() -> ExitCode {
         Command::Verify(args) => cmd::verify::run(args).map(|()| ExitCode::SUCCESS),
         Command::Replay(args) => cmd::replay::run(args).map(|()| ExitCode::SUCCESS),
         Command::Fix(args) => cmd::fix::run(args),
+        Command::Serve(args) => cmd::serve::run(args),
     };
     match result {
         Ok(code) => code,

@@ -3,4 +3,5 @@
 pub mod checks;
 pub mod fix;
 pub mod replay;
+pub mod serve;
 pub mod verify;

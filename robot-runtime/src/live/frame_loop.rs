@@ -1,0 +1,322 @@
+//! The frame loop: take the newest camera frame, check it, localise it with SCR and publish one
+//! pose for it, always (a pose, or the status and reason why there is none). Frames that a
+//! newer one superseded before plumb got to them are counted, never silently lost. After the
+//! first frame of a size, one pass allocates nothing (tested with a counting allocator).
+
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use plumb_geometry::{Camera, Pose};
+use plumb_messages::services::{Ipc, monotonic_ns};
+use plumb_messages::*;
+
+use super::frame::{check_header, frame_camera, to_rgb};
+use super::options::ServeOptions;
+use super::status::LatencyWindow;
+use super::{Shared, WorkerPose, pose_distance, pose_parts};
+use crate::localiser::scr::ScrLocaliser;
+use crate::localiser::{FrameInput, Localiser, NoPose, Outcome};
+
+/// Why the loop cannot go on (iceoryx2 failed under it); a bad frame is never one.
+#[derive(Debug, thiserror::Error)]
+pub enum LoopError {
+    #[error("receiving a camera frame: {0}")]
+    Receive(String),
+    #[error("publishing a pose: {0}")]
+    Publish(String),
+}
+
+/// The loop's ports. Created by `serve` on the loop's own node.
+pub struct LoopPorts {
+    pub frames: Subscriber<Ipc, [u8], FrameHeader>,
+    pub poses: Publisher<Ipc, PoseMsg, ()>,
+    pub pose_events: Notifier<Ipc>,
+}
+
+/// Where the source's seq stood: (publisher, last seq). A new publisher (a restarted camera)
+/// starts a new sequence.
+type SeqMark = Option<(iceoryx2::identifiers::UniquePublisherId, u64)>;
+
+pub struct FrameLoop {
+    scr: ScrLocaliser,
+    ports: LoopPorts,
+    shared: Arc<Shared>,
+    bundle_camera: Camera,
+    image: image::RgbImage,
+    opts: ServeOptions,
+    map_id: u64,
+    /// Last seq received (any frame) and last seq processed, per publisher.
+    received_mark: SeqMark,
+    processed_mark: SeqMark,
+    pose_seq: u64,
+    reset_counter: u64,
+    /// Frames in a row without an SCR pose.
+    lost_in_row: u64,
+    last_pose: Option<Pose>,
+    /// The next pose flags a jump (process start, a fix, a re-localisation).
+    jump_pending: bool,
+    pub counters: Counters,
+    pub latency: LatencyWindow,
+    pub last_reason: Reason,
+    pub last_status: PoseStatus,
+    pub last_frame_mono_ns: Option<u64>,
+}
+
+impl FrameLoop {
+    pub fn new(scr: ScrLocaliser, ports: LoopPorts, shared: Arc<Shared>, bundle_camera: Camera, opts: &ServeOptions, map_id: u64) -> Self {
+        Self {
+            scr,
+            ports,
+            shared,
+            image: image::RgbImage::new(bundle_camera.width, bundle_camera.height),
+            bundle_camera,
+            opts: opts.clone(),
+            map_id,
+            received_mark: None,
+            processed_mark: None,
+            pose_seq: 0,
+            // A new process is a reset: its first pose may jump from whatever came before.
+            reset_counter: 1,
+            lost_in_row: 0,
+            last_pose: None,
+            jump_pending: true,
+            counters: Counters { reset_counter: 1, ..Counters::default() },
+            latency: LatencyWindow::default(),
+            last_reason: Reason::None,
+            last_status: PoseStatus::NotReady,
+            last_frame_mono_ns: None,
+        }
+    }
+
+    /// Drains the camera subscriber to its newest frame, localises that one and publishes its
+    /// pose; the frames it superseded are counted as overwritten. Returns whether a frame was
+    /// processed.
+    pub fn on_frames(&mut self) -> Result<bool, LoopError> {
+        let mut newest = None;
+        loop {
+            let sample = match self.ports.frames.receive() {
+                Ok(Some(s)) => s,
+                Ok(None) => break,
+                Err(e) => return Err(LoopError::Receive(format!("{e:?}"))),
+            };
+            self.counters.frames_in += 1;
+            let (origin, seq) = (sample.origin(), sample.user_header().seq);
+            if let Some((o, last)) = self.received_mark
+                && o == origin
+                && seq > last + 1
+            {
+                self.counters.upstream_gaps += seq - last - 1;
+            }
+            self.received_mark = Some((origin, seq));
+            if newest.replace(sample).is_some() {
+                self.counters.overwritten += 1;
+            }
+        }
+        let Some(sample) = newest else { return Ok(false) };
+        let received = monotonic_ns();
+        let header = *sample.user_header();
+        self.last_frame_mono_ns = Some(received);
+        let mut msg = PoseMsg {
+            frame_seq: header.seq,
+            stamp_ns: header.stamp_ns,
+            capture_mono_ns: header.mono_ns,
+            received_mono_ns: received,
+            method: Method::Scr as u32,
+            ..PoseMsg::default()
+        };
+        match self.check(&header, sample.payload().len(), sample.origin(), received) {
+            Err(reason) => {
+                self.counters.invalid += 1;
+                msg.status = PoseStatus::InvalidInput as u32;
+                msg.reason = reason as u32;
+            }
+            Ok(format) if received.saturating_sub(header.mono_ns) as f64 > self.opts.budget_ms * 1e6 => {
+                let _ = format;
+                self.counters.deadline_misses += 1;
+                msg.status = PoseStatus::SkippedDeadline as u32;
+                msg.reason = Reason::FrameTooOld as u32;
+                msg.flags |= POSE_FLAG_DEADLINE_MISSED;
+            }
+            Ok(format) => {
+                let camera = frame_camera(&header, &self.bundle_camera);
+                match camera {
+                    Err(reason) => {
+                        self.counters.invalid += 1;
+                        msg.status = PoseStatus::InvalidInput as u32;
+                        msg.reason = reason as u32;
+                    }
+                    Ok(camera) => {
+                        to_rgb(&header, format, sample.payload(), &mut self.image);
+                        drop(sample);
+                        self.localise(&camera, &mut msg);
+                    }
+                }
+            }
+        }
+        self.publish(msg)?;
+        Ok(true)
+    }
+
+    /// Header checks that need the loop's state: seq must increase within one source.
+    fn check(&mut self, h: &FrameHeader, len: usize, origin: iceoryx2::identifiers::UniquePublisherId, now: u64) -> Result<PixelFormat, Reason> {
+        let format = check_header(h, len, self.opts.camera_id, now)?;
+        if let Some((o, last)) = self.processed_mark
+            && o == origin
+            && h.seq <= last
+        {
+            return Err(Reason::SeqNotIncreasing);
+        }
+        self.processed_mark = Some((origin, h.seq));
+        Ok(format)
+    }
+
+    fn localise(&mut self, camera: &Camera, msg: &mut PoseMsg) {
+        let t0 = monotonic_ns();
+        let input = FrameInput { image: &self.image, camera, prior: self.last_pose };
+        let result = self.scr.localise(&input);
+        msg.compute_ms = (monotonic_ns() - t0) as f64 / 1e6;
+        match result {
+            Err(_) => {
+                self.counters.invalid += 1;
+                msg.status = PoseStatus::InvalidInput as u32;
+                msg.reason = Reason::BadFrame as u32;
+            }
+            Ok(l) => {
+                msg.inliers = l.inliers.min(u32::MAX as usize) as u32;
+                match l.outcome {
+                    Outcome::Found(fix) => {
+                        self.lost_in_row = 0;
+                        self.shared.escalate.store(false, Ordering::Release);
+                        msg.status = PoseStatus::Ok as u32;
+                        msg.flags |= POSE_FLAG_VALID | if self.last_pose.is_some() { POSE_FLAG_PRIOR_USED } else { 0 };
+                        msg.confidence = fix.confidence;
+                        (msg.position, msg.orientation_xyzw) = pose_parts(&fix.pose);
+                        self.accept_pose(fix.pose, msg);
+                    }
+                    Outcome::NoPose(reason) => {
+                        msg.status = PoseStatus::Lost as u32;
+                        msg.reason = reason_code(&reason) as u32;
+                        self.lost_in_row += 1;
+                        // Lost for long enough: ask the worker to re-localise with HGVL (again
+                        // after each attempt, for as long as SCR stays lost).
+                        let n = self.opts.lost_frames_to_escalate;
+                        if n > 0 && self.lost_in_row >= n {
+                            self.shared.escalate.store(true, Ordering::Release);
+                        }
+                    }
+                }
+            }
+        }
+        if self.lost_in_row > 0 && self.shared.escalate.load(Ordering::Acquire) {
+            msg.flags |= POSE_FLAG_ESCALATING;
+        }
+    }
+
+    /// A valid pose becomes the loop's prior; a large move from the previous one is a jump.
+    fn accept_pose(&mut self, pose: Pose, msg: &mut PoseMsg) {
+        let jumped = self.last_pose.is_some_and(|last| {
+            let (deg, m) = pose_distance(&last, &pose);
+            deg > self.opts.jump_deg || m > self.opts.jump_m
+        });
+        if jumped || self.jump_pending {
+            msg.flags |= POSE_FLAG_JUMP;
+            self.jump_pending = false;
+        }
+        self.last_pose = Some(pose);
+        self.shared.set_last_pose(pose);
+    }
+
+    /// Publishes the poses the fix worker found (a fix or a re-localisation): each resets the
+    /// loop (new prior, jump flag, reset counter + 1).
+    pub fn publish_worker_poses(&mut self) -> Result<(), LoopError> {
+        while let Some(w) = self.shared.poses.pop() {
+            let msg = self.worker_msg(&w);
+            self.publish(msg)?;
+        }
+        Ok(())
+    }
+
+    fn worker_msg(&mut self, w: &WorkerPose) -> PoseMsg {
+        self.reset_counter += 1;
+        self.counters.reset_counter = self.reset_counter;
+        self.lost_in_row = 0;
+        self.jump_pending = false;
+        self.last_pose = Some(w.pose);
+        self.shared.set_last_pose(w.pose);
+        let (position, orientation_xyzw) = pose_parts(&w.pose);
+        let mut flags = POSE_FLAG_VALID | POSE_FLAG_JUMP;
+        if w.covariance.is_some() {
+            flags |= POSE_FLAG_COVARIANCE;
+        }
+        PoseMsg {
+            method: w.method as u32,
+            status: PoseStatus::Ok as u32,
+            flags,
+            inliers: w.inliers,
+            frame_seq: w.frame_seq,
+            stamp_ns: w.stamp_ns,
+            capture_mono_ns: w.capture_mono_ns,
+            received_mono_ns: w.capture_mono_ns,
+            position,
+            orientation_xyzw,
+            covariance: w.covariance.unwrap_or([0.0; 36]),
+            confidence: w.confidence,
+            compute_ms: w.compute_ms,
+            ..PoseMsg::default()
+        }
+    }
+
+    fn publish(&mut self, mut msg: PoseMsg) -> Result<(), LoopError> {
+        self.pose_seq += 1;
+        msg.seq = self.pose_seq;
+        msg.map_id = self.map_id;
+        msg.reset_counter = self.reset_counter;
+        msg.published_mono_ns = monotonic_ns();
+        msg.latency_ms = msg.published_mono_ns.saturating_sub(msg.capture_mono_ns) as f64 / 1e6;
+        let status = PoseStatus::try_from(msg.status).unwrap_or(PoseStatus::InvalidInput);
+        if matches!(status, PoseStatus::Ok) && msg.method == Method::Scr as u32 && msg.latency_ms > self.opts.budget_ms {
+            msg.status = PoseStatus::Degraded as u32;
+            msg.flags |= POSE_FLAG_DEADLINE_MISSED;
+            self.counters.deadline_misses += 1;
+        }
+        let sample = self.ports.poses.loan_uninit().map_err(|e| LoopError::Publish(format!("{e:?}")))?;
+        sample.write_payload(msg).send().map_err(|e| LoopError::Publish(format!("{e:?}")))?;
+        // A listener that is gone is not the loop's problem.
+        let _ = self.ports.pose_events.notify();
+        self.counters.poses_out += 1;
+        if status == PoseStatus::Lost {
+            self.counters.lost += 1;
+        }
+        if msg.reason != Reason::None as u32 {
+            self.last_reason = Reason::try_from(msg.reason).unwrap_or(Reason::None);
+        }
+        if msg.method == Method::Scr as u32 || msg.flags & POSE_FLAG_VALID != 0 {
+            self.last_status = PoseStatus::try_from(msg.status).unwrap_or(PoseStatus::InvalidInput);
+        }
+        if matches!(status, PoseStatus::Ok | PoseStatus::Lost | PoseStatus::Degraded) && msg.method == Method::Scr as u32 {
+            self.latency.push(msg.latency_ms);
+        }
+        Ok(())
+    }
+}
+
+/// The wire reason of a localiser's "no pose".
+pub fn reason_code(reason: &NoPose) -> Reason {
+    match reason {
+        NoPose::Scr(r) => match r {
+            plumb_scr::NoPose::TooFewCells => Reason::ScrTooFewCells,
+            plumb_scr::NoPose::NoHypothesis => Reason::ScrNoHypothesis,
+            plumb_scr::NoPose::TooFewInliers => Reason::ScrTooFewInliers,
+            plumb_scr::NoPose::Engine(_) => Reason::ScrEngine,
+        },
+        NoPose::Hgvl(r) => match r {
+            plumb_hgvl::NoPose::FewKeypoints { .. } => Reason::HgvlFewKeypoints,
+            plumb_hgvl::NoPose::NoCandidates => Reason::HgvlNoCandidates,
+            plumb_hgvl::NoPose::Pnp { .. } => Reason::HgvlPnp,
+            plumb_hgvl::NoPose::Engine(_) => Reason::HgvlEngine,
+        },
+    }
+}
