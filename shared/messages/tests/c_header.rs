@@ -1,4 +1,5 @@
-//! Keeps `include/plumb_messages.h` identical to the Rust messages.
+//! Keeps `include/plumb_messages.h` (and the ctypes structs of tools/plumb_pose_client.py)
+//! identical to the Rust messages.
 //!
 //! The test lists every message layout (size, alignment, and per field its offset, size and
 //! type) and every constant (codes, flags, limits, type names, service names, prefix) from the
@@ -13,6 +14,9 @@
 //!   same size (float for uint32_t) is caught by the `type` line (C11 `_Generic`);
 //! - every `enum` code is taken from `ALL`, every `pub const` of `src/*.rs` must be listed here,
 //!   and every `#define PLUMB_*` of the header must be one of the facts.
+//!
+//! The Python client's `--layout` prints the same facts from its ctypes structs (and its type
+//! names, defaults and limits); the last test compares them too.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -482,4 +486,43 @@ fn header_compiles_as_cpp() {
     std::fs::write(&source, "#include \"plumb_messages.h\"\nint main() { PlumbPoseMsg m{}; return static_cast<int>(m.version); }\n")
         .expect("writing the C++ program");
     compile(&cxx, "-std=c++11", &source, &dir.path().join("header"));
+}
+
+#[test]
+fn python_client_structs_match_the_rust_layouts() {
+    // tools/plumb_pose_client.py mirrors the messages as ctypes structs; `--layout` prints the
+    // same facts as the C program (it needs no iceoryx2 wheel, only python3).
+    let client = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tools/plumb_pose_client.py");
+    let python = std::env::var("PYTHON").ok().filter(|s| !s.trim().is_empty()).unwrap_or_else(|| "python3".into());
+    let out = Command::new(&python)
+        .arg(&client)
+        .arg("--layout")
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run `{python}` ({e}): this test checks the ctypes structs of {} against Rust (set PYTHON)", client.display()));
+    assert!(out.status.success(), "{} --layout failed: {}", client.display(), String::from_utf8_lossy(&out.stderr));
+    let python_facts: BTreeMap<String, String> = String::from_utf8(out.stdout)
+        .expect("utf-8 output")
+        .lines()
+        .map(|line| {
+            let (k, v) = line.split_once('=').expect("key=value line");
+            (k.to_string(), v.to_string())
+        })
+        .collect();
+
+    let layouts = layouts();
+    let rust = rust_facts(&layouts, &constants());
+    let mut diffs = Vec::new();
+    for (key, got) in &python_facts {
+        match rust.get(key) {
+            Some(want) if want == got => {}
+            Some(want) => diffs.push(format!("{key}: Rust {want}, Python {got}")),
+            None => diffs.push(format!("{key}: printed by the Python client, unknown to Rust")),
+        }
+    }
+    // Every struct and field of Rust is in the Python mirror.
+    let struct_keys = rust.keys().filter(|k| layouts.iter().any(|l| k.starts_with(&format!("{} ", l.c_name)) || k.starts_with(&format!("{}.", l.c_name))));
+    for key in struct_keys.filter(|k| !python_facts.contains_key(*k)) {
+        diffs.push(format!("{key}: Rust {}, missing in the Python client", rust[key]));
+    }
+    assert!(diffs.is_empty(), "tools/plumb_pose_client.py differs from the Rust messages:\n  {}", diffs.join("\n  "));
 }
