@@ -47,6 +47,17 @@ enum Command {
     /// when it is not sound). Service names, the iceoryx2 prefix and the loop's budgets are in
     /// `[serve]` of configs/runtime.toml.
     Serve(cmd::serve::Args),
+    /// Publish a dataset folder as the camera service (tests, demos, latency benchmarks), at
+    /// its recorded rate or --rate, with capture stamps on CLOCK_MONOTONIC.
+    Camera(cmd::camera::Args),
+    /// Print the poses and status of a running `serve` (--json: one object per line) and a
+    /// summary (with --sequence: recall and wrong poses against ground truth).
+    Listen(cmd::listen::Args),
+    /// Ask a running `serve` for a precision fix and print the response stream.
+    ///
+    /// Exit code 0 with a fix, 1 without one (the result code says why, or the deadline
+    /// passed), 2 for bad input or when no `serve` runs under the prefix.
+    RequestFix(cmd::request_fix::Args),
 }
 
 fn main() -> ExitCode {
@@ -56,6 +67,9 @@ fn main() -> ExitCode {
         Command::Replay(args) => cmd::replay::run(args).map(|()| ExitCode::SUCCESS),
         Command::Fix(args) => cmd::fix::run(args),
         Command::Serve(args) => cmd::serve::run(args),
+        Command::Camera(args) => cmd::camera::run(args).map(|()| ExitCode::SUCCESS),
+        Command::Listen(args) => cmd::listen::run(args).map(|()| ExitCode::SUCCESS),
+        Command::RequestFix(args) => cmd::request_fix::run(args),
     };
     match result {
         Ok(code) => code,

@@ -48,11 +48,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
     let opts = &cfg.serve;
     // The map first: a bad bundle never offers a service.
-    let map = if opts.verify_on_start {
-        crate::localiser::load_map(&args.bundle)?
-    } else {
-        Arc::new(plumb_bundle::Bundle::open(&args.bundle)?)
-    };
+    let map = if opts.verify_on_start { crate::localiser::load_map(&args.bundle)? } else { Arc::new(plumb_bundle::Bundle::open(&args.bundle)?) };
     let map_id = u64::from_str_radix(&map.map_id()?, 16).with_context(|| format!("{}: map id is not hex", args.bundle.display()))?;
     let bundle_camera = map.cameras()?.first().map(|c| c.to_camera()).with_context(|| format!("{}: the bundle has no camera", args.bundle.display()))?;
     bundle_camera.validate().with_context(|| format!("{}: bundle camera", args.bundle.display()))?;
@@ -61,19 +57,17 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
 
     let shared = Arc::new(Shared::new());
     let stop = Arc::new(AtomicBool::new(false));
-    let setup = worker::WorkerSetup {
-        prefix: prefix.clone(),
-        names: opts.services.clone(),
-        camera_id: opts.camera_id,
-        bundle_camera,
-        map_id,
-        fix: opts.fix.clone(),
-    };
+    let setup =
+        worker::WorkerSetup { prefix: prefix.clone(), names: opts.services.clone(), camera_id: opts.camera_id, bundle_camera, map_id, fix: opts.fix.clone() };
     let worker = worker::spawn(setup, hgvl, shared.clone(), stop.clone()).map_err(anyhow::Error::msg)?;
 
     let names = &opts.services;
     let node = services::node(&prefix, "plumb-serve")?;
-    let frames = services::frames(&node, &names.frames)?.subscriber_builder().buffer_size(limits::FRAME_BUFFER).create().map_err(|e| anyhow::anyhow!("frame subscriber: {e:?}"))?;
+    let frames = services::frames(&node, &names.frames)?
+        .subscriber_builder()
+        .buffer_size(limits::FRAME_BUFFER)
+        .create()
+        .map_err(|e| anyhow::anyhow!("frame subscriber: {e:?}"))?;
     let frame_events = services::events(&node, &names.frames, None)?;
     let frame_listener = services::listener(&frame_events, &names.frames)?;
     let poses = services::pose(&node, &names.pose)?.publisher_builder().create().map_err(|e| anyhow::anyhow!("pose publisher: {e:?}"))?;
@@ -83,14 +77,24 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let status_events = services::notifier(&services::events(&node, &names.status, Some(status_deadline))?, &names.status)?;
 
     let config_hash = xxhash_rust::xxh3::xxh3_64(toml::to_string(&cfg).unwrap_or_default().as_bytes());
-    let base = StatusMsg { version: VERSION, pid: std::process::id(), map_id, config_hash, budget_ms: opts.budget_ms, last_frame_age_ms: -1.0, ..StatusMsg::default() };
+    let base = StatusMsg {
+        version: VERSION,
+        pid: std::process::id(),
+        map_id,
+        config_hash,
+        budget_ms: opts.budget_ms,
+        last_frame_age_ms: -1.0,
+        ..StatusMsg::default()
+    };
     let mut board = StatusBoard::new(status_pub, status_events, opts.status_rate_hz, base);
     let mut frame_loop = FrameLoop::new(scr, LoopPorts { frames, poses, pose_events }, shared.clone(), bundle_camera, opts, map_id);
 
-    let waitset = WaitSetBuilder::new().signal_handling_mode(SignalHandlingMode::HandleTerminationRequests).create::<Ipc>().map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
-    let frame_guard = waitset
-        .attach_deadline(&frame_listener, Duration::from_secs_f64(opts.frame_timeout_ms / 1e3))
+    let waitset = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+        .create::<Ipc>()
         .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
+    let frame_guard =
+        waitset.attach_deadline(&frame_listener, Duration::from_secs_f64(opts.frame_timeout_ms / 1e3)).map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
     let tick = waitset.attach_interval(Duration::from_secs_f64(1.0 / opts.status_rate_hz)).map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
     let end = args.duration.map(|d| monotonic_ns() + (d * 1e9) as u64);
     eprintln!(

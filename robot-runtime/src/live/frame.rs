@@ -109,7 +109,7 @@ mod tests {
         assert_eq!(frame_camera(&header(320, 240), &bundle).unwrap().width, 320);
         assert_eq!(frame_camera(&header(640, 360), &bundle), Err(Reason::FrameSize));
         let own = FrameHeader { flags: FRAME_FLAG_INTRINSICS, intrinsics: [400.0, 400.0, 320.0, 180.0], ..header(640, 360) };
-        assert_eq!(frame_camera(&own, &bundle).unwrap().fx, 400.0);
+        assert_eq!(frame_camera(&own, &bundle).unwrap().pinhole.fx, 400.0);
         let nan = FrameHeader { intrinsics: [f64::NAN, 400.0, 320.0, 180.0], ..own };
         assert_eq!(frame_camera(&nan, &bundle), Err(Reason::BadIntrinsics));
         let absurd = FrameHeader { intrinsics: [1.0, 1.0, 320.0, 180.0], ..own };

@@ -9,6 +9,7 @@
 
 pub mod frame;
 pub mod frame_loop;
+pub mod json;
 pub mod options;
 pub mod status;
 pub mod worker;
@@ -127,7 +128,15 @@ mod tests {
     fn ros_covariance_matches_sampled_perturbations_in_the_map_frame() {
         let pose = Isometry3::from_parts(Translation3::new(1.0, -2.0, 0.5), UnitQuaternion::from_euler_angles(0.3, -0.7, 1.9));
         // A solver covariance with distinct variances and a rotation-translation correlation.
-        let l = nalgebra::Matrix6::from_fn(|i, j| if i == j { 0.01 * (i + 1) as f64 } else if i > j { 0.002 * ((i * 3 + j) % 5) as f64 } else { 0.0 });
+        let l = nalgebra::Matrix6::from_fn(|i, j| {
+            if i == j {
+                0.01 * (i + 1) as f64
+            } else if i > j {
+                0.002 * ((i * 3 + j) % 5) as f64
+            } else {
+                0.0
+            }
+        });
         let solver = l * l.transpose();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let n = 40_000;

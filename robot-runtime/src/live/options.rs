@@ -113,7 +113,11 @@ impl ServeOptions {
         positive("status_deadline_ms", self.status_deadline_ms, 60_000.0)?;
         let period_ms = 1e3 / self.status_rate_hz;
         if self.status_deadline_ms < 2.0 * period_ms {
-            return Err(OptionError::new("status_deadline_ms", self.status_deadline_ms, format!("must be at least two status periods ({:.0} ms)", 2.0 * period_ms)));
+            return Err(OptionError::new(
+                "status_deadline_ms",
+                self.status_deadline_ms,
+                format!("must be at least two status periods ({:.0} ms)", 2.0 * period_ms),
+            ));
         }
         positive("jump_m", self.jump_m, 1000.0)?;
         positive("jump_deg", self.jump_deg, 180.0)?;

@@ -218,7 +218,14 @@ impl Worker {
                 }
             };
             let req = *active.payload();
-            let reply = |code: FixCode| FixResponse { kind: FixResponseKind::Result as u32, request_id: req.request_id, code: code as u32, map_id: s.map_id, frames_wanted: req.frames, ..FixResponse::default() };
+            let reply = |code: FixCode| FixResponse {
+                kind: FixResponseKind::Result as u32,
+                request_id: req.request_id,
+                code: code as u32,
+                map_id: s.map_id,
+                frames_wanted: req.frames,
+                ..FixResponse::default()
+            };
             if self.current.is_some() {
                 let _ = active.send_copy(reply(FixCode::Busy));
                 continue;
@@ -430,7 +437,12 @@ pub fn check_request(r: &FixRequest) -> Result<(), String> {
             return Err("the given prior is not a finite pose with a unit quaternion".into());
         }
     }
-    for (name, v, hi) in [("search_radius_m", r.search_radius_m, 1e4), ("search_angle_deg", r.search_angle_deg, 180.0), ("max_rot_deg", r.max_rot_deg, 180.0), ("max_trans_m", r.max_trans_m, 100.0)] {
+    for (name, v, hi) in [
+        ("search_radius_m", r.search_radius_m, 1e4),
+        ("search_angle_deg", r.search_angle_deg, 180.0),
+        ("max_rot_deg", r.max_rot_deg, 180.0),
+        ("max_trans_m", r.max_trans_m, 100.0),
+    ] {
         if !(v.is_finite() && (0.0..=hi).contains(&v)) {
             return Err(format!("{name} {v} not in [0, {hi}]"));
         }

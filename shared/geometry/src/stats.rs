@@ -30,12 +30,15 @@ pub fn percentile(sorted: &[f64], q: f64) -> f64 {
     sorted[rank.clamp(1, n) - 1]
 }
 
-/// p50 / p95 / p99 / max / mean of a set of latencies (milliseconds by convention), nearest-rank
-/// percentiles as [`percentile`]. The report key set `latency_ms {p50, p95, p99, max, mean}`
+/// p50 / p90 / p95 / p99 / max / mean of a set of latencies (milliseconds by convention), nearest-rank
+/// percentiles as [`percentile`]. The report key set `latency_ms {p50, p90, p95, p99, max, mean}`
 /// (plus `count`) of replay, fix and the benches.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct LatencySummary {
     pub p50: f64,
+    /// Added for the live-service benchmark (capture-to-publish p50/p90/p99/max).
+    #[serde(default)]
+    pub p90: f64,
     pub p95: f64,
     pub p99: f64,
     pub max: f64,
@@ -60,6 +63,7 @@ impl LatencySummary {
         }
         Self {
             p50: percentile(sorted, 50.0),
+            p90: percentile(sorted, 90.0),
             p95: percentile(sorted, 95.0),
             p99: percentile(sorted, 99.0),
             max: sorted[sorted.len() - 1],
