@@ -78,4 +78,18 @@ if [ "$(cat "$models_dir/.export-hash" 2>/dev/null)" != "$export_hash" ]; then
 fi
 # --- end features ------------------------------------------------------------------------
 
+# --- live service: the iceoryx2 Python wheel for tools/plumb_pose_client.py ---------------
+# Into the tools venv (tools/bad_input_probe.sh uses it too). Optional: the wheel is x86_64
+# only, so a failure is a warning and hil-tests/tests/python_client.rs skips, saying why.
+IOX2_PY_VERSION=0.10.0
+tools_venv="$PLUMB_CACHE/tools-venv"
+if ! "$tools_venv/bin/python" -c "import importlib.metadata as m, sys, iceoryx2; sys.exit(m.version('iceoryx2') != '$IOX2_PY_VERSION')" 2>/dev/null; then
+  log "installing the iceoryx2 $IOX2_PY_VERSION Python wheel into $tools_venv"
+  if ! { [ -x "$tools_venv/bin/python" ] || python3 -m venv "$tools_venv"; } ||
+     ! "$tools_venv/bin/python" -m pip install -q --disable-pip-version-check --only-binary=:all: "iceoryx2==$IOX2_PY_VERSION"; then
+    log "warning: the iceoryx2 $IOX2_PY_VERSION wheel did not install; the Python client test will skip"
+  fi
+fi
+# --- end live service --------------------------------------------------------------------
+
 log "ready (cache: $PLUMB_CACHE)"
