@@ -281,7 +281,17 @@ impl Client {
     }
 }
 
-/// Waits until `count()` reaches `want` subscribers, the client still running.
+impl Drop for Client {
+    /// A failed assertion must not leave the client running (it holds the prefix's resources).
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// Waits until `count()` (subscribers of a service) is at least one, the client still running.
 fn wait_for_subscriber(client: &mut Client, what: &str, count: impl Fn() -> usize) {
     let deadline = Instant::now() + STEP_TIMEOUT;
     while count() < 1 {
