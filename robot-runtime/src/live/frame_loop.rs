@@ -320,3 +320,109 @@ pub fn reason_code(reason: &NoPose) -> Reason {
         },
     }
 }
+
+#[cfg(test)]
+mod tests {
+    //! One pass of the loop (receive -> check -> convert -> SCR -> publish) on real iceoryx2
+    //! ports in this process allocates nothing of its own: only what plumb-scr's call does
+    //! (ONNX Runtime's few per-run allocations) and the one allocation iceoryx2 0.10 makes per
+    //! loaned sample (an `Arc` of the chunk's shared state, iceoryx2
+    //! src/port/details/chunk_mut_shared_state.rs, `ChunkMutSharedState::new`; `send_copy`
+    //! loans too), both measured here beside it. The counting allocator is the test binary's
+    //! global one (localiser/scr.rs).
+    use iceoryx2::prelude::AllocationStrategy;
+    use plumb_alloc_count::allocations;
+    use plumb_messages::services;
+
+    use super::*;
+    use crate::localiser::test_support::scr_map;
+
+    #[test]
+    fn a_pass_of_the_frame_loop_allocates_nothing_beyond_scr() {
+        let dir = tempfile::tempdir().unwrap();
+        let map = scr_map(dir.path());
+        let prefix = format!("plumb_u{}_", std::process::id());
+        let names = plumb_messages::services::ServiceNames::default();
+        let node = services::node(&prefix, "loop-test").unwrap();
+        let camera = Camera::pinhole(640, 360, 500.0, 500.0, 319.5, 179.5);
+        let frames_svc = services::frames(&node, &names.frames).unwrap();
+        let publisher = frames_svc.publisher_builder().initial_max_slice_len(640 * 360 * 3).allocation_strategy(AllocationStrategy::Static).create().unwrap();
+        let frames = frames_svc.subscriber_builder().buffer_size(4).create().unwrap();
+        let pose_svc = services::pose(&node, &names.pose).unwrap();
+        let poses = pose_svc.publisher_builder().create().unwrap();
+        let reader = pose_svc.subscriber_builder().create().unwrap();
+        let pose_events = services::notifier(&services::events(&node, &names.pose, None).unwrap(), &names.pose).unwrap();
+        let scr = ScrLocaliser::open(&map, &Default::default()).unwrap();
+        // Frames made here are "captured" now; a generous budget keeps them all on the SCR path.
+        let opts = ServeOptions { budget_ms: 10_000.0, lost_frames_to_escalate: 0, ..ServeOptions::default() };
+        let mut fl = FrameLoop::new(scr, LoopPorts { frames, poses, pose_events }, Arc::new(Shared::new()), camera, &opts, 7);
+        let images: Vec<image::RgbImage> = (0..5u32)
+            .map(|s| image::RgbImage::from_fn(640, 360, |x, y| image::Rgb([(x * 3 + y * 5 + s * 11) as u8, (x + 2 * y) as u8, (x * y + s) as u8])))
+            .collect();
+        let send = |seq: u64, img: &image::RgbImage| {
+            let mut s = publisher.loan_slice_uninit(img.as_raw().len()).unwrap();
+            let now = monotonic_ns();
+            *s.user_header_mut() = FrameHeader {
+                version: VERSION,
+                format: PixelFormat::Rgb8 as u32,
+                seq,
+                stamp_ns: 1000 + seq,
+                mono_ns: now,
+                width: 640,
+                height: 360,
+                stride: 640 * 3,
+                ..FrameHeader::default()
+            };
+            s.write_from_slice(img.as_raw()).send().unwrap();
+        };
+        let mut direct = plumb_scr::Scr::open(&map, &Default::default()).unwrap();
+        let loan_allocations = {
+            let probe_svc = services::pose(&node, "plumb/test/probe").unwrap();
+            let probe = probe_svc.publisher_builder().create().unwrap();
+            probe.loan_uninit().unwrap().write_payload(PoseMsg::default()).send().unwrap();
+            let before = allocations();
+            probe.loan_uninit().unwrap().write_payload(PoseMsg::default()).send().unwrap();
+            allocations() - before
+        };
+        assert!(loan_allocations <= 1, "iceoryx2 loan + send: {loan_allocations} allocations");
+        // Warm-up: the first pass of a frame size sizes the buffers.
+        send(0, &images[0]);
+        assert!(fl.on_frames().unwrap());
+        direct.localise(images[0].as_raw(), &camera).unwrap();
+        let (mut by_loop, mut by_scr) = (Vec::new(), Vec::new());
+        for (i, img) in images.iter().enumerate().skip(1) {
+            let before = allocations();
+            direct.localise(img.as_raw(), &camera).unwrap();
+            by_scr.push(allocations() - before);
+            send(i as u64, img);
+            let before = allocations();
+            assert!(fl.on_frames().unwrap());
+            by_loop.push(allocations() - before);
+        }
+        let allowed = by_scr.iter().max().unwrap() + loan_allocations;
+        assert!(by_loop.iter().all(|&n| n <= allowed), "loop {by_loop:?} vs plumb-scr {by_scr:?} + iceoryx2 loan {loan_allocations} allocations per frame");
+        // Every frame got its pose, stamps echoed.
+        let mut got = Vec::new();
+        while let Some(p) = reader.receive().unwrap() {
+            got.push((p.frame_seq, p.stamp_ns, p.map_id, p.status));
+        }
+        assert_eq!(got.len(), images.len());
+        for (i, (seq, stamp, map_id, status)) in got.iter().enumerate() {
+            assert_eq!((*seq, *stamp, *map_id), (i as u64, 1000 + i as u64, 7));
+            assert_ne!(*status, PoseStatus::InvalidInput as u32);
+        }
+        assert_eq!(fl.counters.frames_in, images.len() as u64);
+        // Two frames before one pass: the older is counted as overwritten, the newer answered.
+        send(10, &images[1]);
+        send(11, &images[2]);
+        assert!(fl.on_frames().unwrap());
+        assert_eq!((fl.counters.overwritten, fl.counters.upstream_gaps), (1, 10 - 4 - 1));
+        let p = reader.receive().unwrap().unwrap();
+        assert_eq!(p.frame_seq, 11);
+        // A repeated seq is refused with its reason.
+        send(11, &images[3]);
+        assert!(fl.on_frames().unwrap());
+        let p = reader.receive().unwrap().unwrap();
+        assert_eq!((p.status, p.reason), (PoseStatus::InvalidInput as u32, Reason::SeqNotIncreasing as u32));
+    }
+}

@@ -19,6 +19,8 @@ use plumb_geometry::{Camera, Pose};
 
 pub mod hgvl;
 pub mod scr;
+#[cfg(test)]
+pub mod test_support;
 
 /// The site map, read once per process (private verified copy, see `Bundle::load`) and
 /// shared by every localiser.
