@@ -39,6 +39,9 @@ pub struct Args {
     /// Print only the summary (and heartbeat misses).
     #[arg(long)]
     pub quiet: bool,
+    /// Leave the first N SCR poses out of the latency summary (warm-up).
+    #[arg(long, default_value_t = 0)]
+    pub warmup: u64,
     /// iceoryx2 prefix (default: `[serve] prefix`).
     #[arg(long)]
     pub prefix: Option<String>,
@@ -59,6 +62,9 @@ struct Tally {
     wrong: u64,
     heartbeats_missed: u64,
     last_state: Option<String>,
+    last_status: Option<serde_json::Value>,
+    warmup: u64,
+    scr_seen: u64,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -94,7 +100,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let _tick = waitset.attach_interval(Duration::from_millis(100)).map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
     let end = args.duration.map(|d| monotonic_ns() + (d * 1e9) as u64);
     let started = monotonic_ns();
-    let mut tally = Tally::default();
+    let mut tally = Tally { warmup: args.warmup, ..Tally::default() };
     let print = |v: serde_json::Value, human: String| {
         if args.json {
             println!("{v}");
@@ -132,7 +138,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let st = *s.payload();
             let v = json::status(&st);
             let state = v["state"].as_str().unwrap_or("?").to_string();
-            if !args.quiet && tally.last_state.as_deref() != Some(&state) || (!args.quiet && args.json) {
+            if !args.quiet && (args.json || tally.last_state.as_deref() != Some(&state)) {
                 let c = &st.counters;
                 print(
                     v.clone(),
@@ -143,6 +149,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 );
             }
             tally.last_state = Some(state);
+            tally.last_status = Some(v);
         }
         if end.is_some_and(|e| monotonic_ns() >= e) { CallbackProgression::Stop } else { CallbackProgression::Continue }
     };
@@ -181,6 +188,9 @@ impl Tally {
         let status = PoseStatus::try_from(p.status).map_or("?".into(), |s| s.to_string());
         *self.by_kind.entry(format!("{method}/{status}")).or_default() += 1;
         if p.method == Method::Scr as u32 {
+            self.scr_seen += 1;
+        }
+        if p.method == Method::Scr as u32 && self.scr_seen > self.warmup {
             self.publish_ms.push(p.latency_ms);
             self.consumer_ms.push(now.saturating_sub(p.capture_mono_ns) as f64 / 1e6);
         }
@@ -226,6 +236,7 @@ impl Tally {
             "wrong_poses": frames.map(|_| self.wrong),
             "heartbeats_missed": self.heartbeats_missed,
             "last_state": self.last_state,
+            "last_status": self.last_status,
         })
     }
 }
