@@ -48,3 +48,29 @@ done
 # here; a standing robot uses the defaults (1 deg, 3 cm).
 step "precision fix: the first 3 query frames fused"
 "$run" fix --bundle "$bundle" --sequence "$out/hall/query" --count 3 --max-trans-m 0.1 --max-rot-deg 3 || true
+
+# The live path, as on the robot: serve on the bundle, the query run as the camera service,
+# a consumer scoring every published pose, one precision fix requested while frames flow.
+step "live service: serve + camera (query run at 10 fps) + listen, and one request-fix"
+prefix="plumb_demo_$$_"
+"$run" serve --bundle "$bundle" --prefix "$prefix" 2> "$out/serve.log" &
+serve_pid=$!
+trap 'kill "$serve_pid" 2>/dev/null || true' EXIT
+for _ in $(seq 1 150); do grep -q "ready:" "$out/serve.log" && break; sleep 0.2; done
+grep "ready:" "$out/serve.log" || { cat "$out/serve.log"; exit 1; }
+"$run" listen --prefix "$prefix" --quiet --warmup 5 --sequence "$out/hall/query" 2> "$out/live-summary.json" &
+listen_pid=$!
+sleep 0.5
+"$run" camera --prefix "$prefix" --sequence "$out/hall/query" --rate 10 &
+camera_pid=$!
+sleep 5
+# Frames of a moving camera: the agreement bounds are widened as for `fix` above.
+"$run" request-fix --prefix "$prefix" --frames 3 --deadline-ms 5000 --max-trans-m 0.1 --max-rot-deg 3 || true
+wait "$camera_pid"
+sleep 1.5
+kill -TERM "$listen_pid"; wait "$listen_pid" || true
+kill -TERM "$serve_pid"; wait "$serve_pid" || true
+trap - EXIT
+grep "stopped:" "$out/serve.log" || true
+step "live poses as the consumer saw them ($out/live-summary.json)"
+cat "$out/live-summary.json"
