@@ -105,7 +105,16 @@ fn run_once(args: &Args, run: &Path, rate: f64, with_fix: bool, n: usize) -> any
         while camera.0.try_wait()?.is_none() {
             let t = Instant::now();
             let o = Command::new(run)
-                .args(["request-fix", "--json", "--prefix", &prefix, "--frames", &args.fix_frames.to_string(), "--deadline-ms", &args.fix_deadline_ms.to_string()])
+                .args([
+                    "request-fix",
+                    "--json",
+                    "--prefix",
+                    &prefix,
+                    "--frames",
+                    &args.fix_frames.to_string(),
+                    "--deadline-ms",
+                    &args.fix_deadline_ms.to_string(),
+                ])
                 .output()?;
             let text = String::from_utf8_lossy(&o.stdout);
             let result: Value = text.lines().rev().find_map(|l| serde_json::from_str::<Value>(l).ok()).unwrap_or(Value::Null);
@@ -131,6 +140,8 @@ fn run_once(args: &Args, run: &Path, rate: f64, with_fix: bool, n: usize) -> any
         "frames_in": counters["frames_in"],
         "poses_out": counters["poses_out"],
         "overwritten": counters["overwritten"],
+        "upstream_gaps": counters["upstream_gaps"],
+        "invalid": counters["invalid"],
         "deadline_misses": counters["deadline_misses"],
         "escalations": counters["escalations"],
         "capture_to_publish_ms": summary["publish_latency_ms"],

@@ -96,24 +96,39 @@ impl FrameLoop {
     /// processed.
     pub fn on_frames(&mut self) -> Result<bool, LoopError> {
         let mut newest = None;
+        // The gap before the first frame of this batch: when the subscriber's buffer was full,
+        // its safe overflow dropped the oldest frames, which are plumb's loss (overwritten);
+        // any other seq jump is a gap at the source.
+        let (mut batch, mut first_gap) = (0usize, 0u64);
         loop {
             let sample = match self.ports.frames.receive() {
                 Ok(Some(s)) => s,
                 Ok(None) => break,
                 Err(e) => return Err(LoopError::Receive(format!("{e:?}"))),
             };
+            batch += 1;
             self.counters.frames_in += 1;
             let (origin, seq) = (sample.origin(), sample.user_header().seq);
             if let Some((o, last)) = self.received_mark
                 && o == origin
                 && seq > last + 1
             {
-                self.counters.upstream_gaps += seq - last - 1;
+                if batch == 1 {
+                    first_gap = seq - last - 1;
+                } else {
+                    self.counters.upstream_gaps += seq - last - 1;
+                }
             }
             self.received_mark = Some((origin, seq));
             if newest.replace(sample).is_some() {
                 self.counters.overwritten += 1;
             }
+        }
+        if batch >= self.ports.frames.buffer_size() {
+            self.counters.frames_in += first_gap;
+            self.counters.overwritten += first_gap;
+        } else {
+            self.counters.upstream_gaps += first_gap;
         }
         let Some(sample) = newest else { return Ok(false) };
         let received = monotonic_ns();

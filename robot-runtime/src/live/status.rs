@@ -37,25 +37,6 @@ impl LatencyWindow {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn percentiles_are_nearest_rank_over_the_last_window() {
-        let mut w = LatencyWindow::default();
-        assert_eq!(w.summary(), (0.0, 0.0, 0.0));
-        for i in 1..=100 {
-            w.push(i as f64);
-        }
-        assert_eq!(w.summary(), (50.0, 99.0, 100.0));
-        for _ in 0..WINDOW {
-            w.push(5.0);
-        }
-        assert_eq!(w.summary(), (5.0, 5.0, 100.0));
-    }
-}
-
 /// The status publisher: a message at the status rate and on every state change, history 1 so
 /// a late joiner sees the state at once; its event service carries the heartbeat deadline.
 pub struct StatusBoard {
@@ -94,5 +75,24 @@ impl StatusBoard {
         self.last_state = Some(state);
         self.last_sent_ns = now;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentiles_are_nearest_rank_over_the_last_window() {
+        let mut w = LatencyWindow::default();
+        assert_eq!(w.summary(), (0.0, 0.0, 0.0));
+        for i in 1..=100 {
+            w.push(i as f64);
+        }
+        assert_eq!(w.summary(), (50.0, 99.0, 100.0));
+        for _ in 0..WINDOW {
+            w.push(5.0);
+        }
+        assert_eq!(w.summary(), (5.0, 5.0, 100.0));
     }
 }

@@ -51,8 +51,6 @@ impl Localiser for ScrLocaliser {
 mod tests {
     //! The runtime's SCR call adds no heap allocation to plumb-scr's own (a counting allocator
     //! in this test binary; ort's few per-run allocations are the same in both).
-    use std::sync::Arc;
-
     use plumb_alloc_count::allocations;
     use plumb_geometry::Camera;
 

@@ -119,7 +119,7 @@ mod tests {
     #[test]
     fn summary_leaves_out_non_finite_samples_and_counts() {
         let s = LatencySummary::from_samples(&[4.0, f64::NAN, 1.0, 3.0, f64::INFINITY, 2.0]);
-        assert_eq!(s, LatencySummary { p50: 2.0, p95: 4.0, p99: 4.0, max: 4.0, mean: 2.5, count: 4 });
+        assert_eq!(s, LatencySummary { p50: 2.0, p90: 4.0, p95: 4.0, p99: 4.0, max: 4.0, mean: 2.5, count: 4 });
         assert_eq!(LatencySummary::from_samples(&[]), LatencySummary::default());
         assert_eq!(LatencySummary::from_samples(&[f64::NAN]).count, 0);
         let keys: Vec<String> = match serde_json::to_value(s).unwrap() {

@@ -261,9 +261,9 @@ typedef struct PlumbFixResponse {
 
 /* Everything the service counts since it started (inside PlumbStatusMsg). */
 typedef struct PlumbCounters {
-    uint64_t frames_in;     /* frames taken from the camera service */
+    uint64_t frames_in;     /* frames that reached plumb (answered or overwritten) */
     uint64_t upstream_gaps; /* frames the source skipped (seq jumps) */
-    uint64_t overwritten;   /* superseded by a newer frame before they were processed */
+    uint64_t overwritten;   /* superseded by a newer frame (taken and dropped, or by the full buffer) */
     uint64_t invalid;       /* refused as bad input */
     uint64_t poses_out;
     uint64_t lost;            /* poses without a pose (LOST) */

@@ -283,11 +283,13 @@ pub struct StatusMsg {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
 #[type_name("plumb.Counters.v1")]
 pub struct Counters {
-    /// Frames taken from the camera service (including the ones superseded by a newer frame).
+    /// Frames that reached plumb's camera subscriber (answered or overwritten).
     pub frames_in: u64,
-    /// Frames the source skipped (seq jumps), not counting the ones plumb saw and superseded.
+    /// Frames the source skipped (seq jumps that plumb's buffer did not cause).
     pub upstream_gaps: u64,
-    /// Frames received but superseded by a newer one before they were processed.
+    /// Frames superseded by a newer one before plumb processed them: taken and dropped, or
+    /// dropped by the full subscriber buffer (newest frame wins). `frames_in = answered +
+    /// overwritten`.
     pub overwritten: u64,
     /// Frames refused as bad input (a pose with INVALID_INPUT was published).
     pub invalid: u64,
