@@ -128,7 +128,8 @@ struct FixRun {
 }
 
 struct Worker {
-    node: iceoryx2::node::Node<Ipc>,
+    /// Owns the worker's ports; never waited on (see `run`).
+    _node: iceoryx2::node::Node<Ipc>,
     server: iceoryx2::port::server::Server<Ipc, FixRequest, (), FixResponse, ()>,
     frames: Subscriber<Ipc, [u8], FrameHeader>,
     jobs: Sender<Job>,
@@ -153,11 +154,15 @@ impl Worker {
             .create()
             .map_err(|e| format!("frame subscriber of `{}`: {e:?}", s.names.frames))?;
         let (jobs, results) = spawn_hgvl(hgvl);
-        Ok(Self { node, server, frames, jobs, results, shared, stop, in_flight: None, escalation: None, next_id: 1, current: None })
+        Ok(Self { _node: node, server, frames, jobs, results, shared, stop, in_flight: None, escalation: None, next_id: 1, current: None })
     }
 
     fn run(mut self, s: &WorkerSetup) {
-        while self.node.wait(POLL).is_ok() && !self.stop.load(Ordering::Acquire) {
+        // Not `node.wait(POLL)`: iceoryx2's termination flag is process-wide and read-and-clear
+        // (SignalHandler::last_signal swaps it), so this thread would take SIGTERM away from the
+        // frame loop's WaitSet, which then never returns. The loop sets `stop` when it ends.
+        while !self.stop.load(Ordering::Acquire) {
+            std::thread::sleep(POLL);
             while let Ok(r) = self.results.try_recv() {
                 self.on_result(r, s);
             }
