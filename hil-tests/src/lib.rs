@@ -37,19 +37,32 @@ pub fn kitchen_frames(ds: &std::path::Path, numbers: &[u32]) -> std::io::Result<
 /// (keyframes only, small vocabulary, no SCR: quick, for HGVL tests); the build cache lives
 /// in `dir/cache`. Panics with plumb-build's stderr when the build fails.
 pub fn build_kitchen_bundle(dir: &std::path::Path, numbers: &[u32]) -> PathBuf {
+    build_bundle(dir, numbers, "fast.toml", "[scr]\nenabled = false\n", "kitchen.plumb")
+}
+
+/// Like [`build_kitchen_bundle`], but with SCR sections (a tiny head trained for `iterations`
+/// steps: the live service can start, its poses are mostly LOST) into
+/// `dir/kitchen-scr-<iterations>.plumb`. Bundles of different `iterations` share the cache in
+/// `dir/cache` (only the SCR stage is computed again) and have different map ids.
+pub fn build_kitchen_bundle_with_scr(dir: &std::path::Path, numbers: &[u32], iterations: u32) -> PathBuf {
+    let scr = format!("[scr]\nmax_buffer_samples = 20000\n[scr.train]\niterations = {iterations}\nbatch = 512\n[scr.train.head]\nhidden = 32\nlayers = 2\n");
+    build_bundle(dir, numbers, &format!("fast-scr-{iterations}.toml"), &scr, &format!("kitchen-scr-{iterations}.plumb"))
+}
+
+fn build_bundle(dir: &std::path::Path, numbers: &[u32], config_name: &str, scr: &str, out_name: &str) -> PathBuf {
     let ds = dir.join("map");
     kitchen_frames(&ds, numbers).expect("copying kitchen50 frames");
-    let cfg = dir.join("fast.toml");
+    let cfg = dir.join(config_name);
     std::fs::write(
         &cfg,
         format!(
             "[init]\nvoxel_size = 0.02\n[features]\nmax_keypoints = 1024\n[retrieval.vocabulary]\nclusters = 8\n\
-             [retrieval.pca]\ndimension = 32\n[scr]\nenabled = false\n[cache]\ndir = \"{}\"\n",
+             [retrieval.pca]\ndimension = 32\n{scr}[cache]\ndir = \"{}\"\n",
             dir.join("cache").display()
         ),
     )
     .expect("writing the build config");
-    let out = dir.join("kitchen.plumb");
+    let out = dir.join(out_name);
     let o = std::process::Command::new(workspace_binary("plumb-build"))
         .args(["build", "--renders-per-keyframe", "0", "--quiet", "--dataset"])
         .arg(&ds)
