@@ -329,6 +329,7 @@ fn every_frame_is_answered_or_counted_and_stamps_are_echoed() {
     assert_eq!(counter(s, "frames_in"), n, "{s}");
     assert_eq!(scr.len() as u64 + counter(s, "overwritten"), n, "SCR poses + overwritten = frames sent: {s}");
     assert_eq!(counter(s, "poses_out"), seen.len() as u64);
+    eprintln!("happy path: {} SCR poses, {} escalation poses, counters {}", scr.len(), seen.len() - scr.len(), s["counters"]);
     // Stamps echoed exactly, in frame order; one pose per frame; map id everywhere.
     let mut last_seq = None;
     let mono_minus_stamp = scr[0]["capture_mono_ns"].as_u64().unwrap() as i128 - scr[0]["stamp_ns"].as_u64().unwrap() as i128;
@@ -561,6 +562,7 @@ fn fix_stream_busy_and_invalid_requests() {
     assert!(progress.clone().zip(progress.clone().skip(1)).all(|(a, b)| b == a + 1), "{stream:?}");
     assert!(progress.all(|n| n <= 2));
     assert_eq!(code == 0, result["code"] == "SUCCEEDED", "exit {code} for {result}");
+    eprintln!("fix: {} after {} ms", result["code"], result["elapsed_ms"]);
     if result["code"] != "SUCCEEDED" {
         assert!(result["position"].is_null(), "no pose without a fix: {result}");
     }
@@ -812,6 +814,7 @@ fn a_burst_at_five_times_the_rate_and_a_subscriber_that_never_reads() {
     let scr = poses(&lines).iter().filter(|v| v["seq"].as_u64().unwrap() <= published && v["method"] == "SCR").count() as u64;
     let all = poses(&lines).iter().filter(|v| v["seq"].as_u64().unwrap() <= published).count() as u64;
     assert_eq!(all, published, "the reading listener got every pose beside the unread subscriber: {s}");
+    eprintln!("burst: {scr} SCR poses, counters {}, camera lateness {late}", s["counters"]);
     assert!(counter(&s, "overwritten") > 0, "a 5x burst overwrites frames: {s}");
     assert_eq!(counter(&s, "frames_in"), scr + counter(&s, "overwritten"), "frames taken = answered + overwritten: {s}");
     assert_eq!(counter(&s, "frames_in") + counter(&s, "upstream_gaps"), n, "every frame sent is taken or counted: {s}");
