@@ -1,7 +1,8 @@
 //! Helpers for plumb's hardware-in-the-loop style tests: they run the real `plumb-build` and
 //! `plumb-run` binaries as separate processes, the way a robot and a deployment script do.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::process::Command;
 
 /// Path of a workspace binary built alongside the tests (`cargo test --workspace` builds them
 /// into the target directory one level above the test executable's `deps/`).
@@ -74,4 +75,28 @@ fn build_bundle(dir: &std::path::Path, numbers: &[u32], config_name: &str, scr: 
         .expect("running plumb-build");
     assert!(o.status.success(), "plumb-build failed: {}", String::from_utf8_lossy(&o.stderr));
     out
+}
+
+/// The tools venv's python (`$PLUMB_CACHE/tools-venv`, made by scripts/setup.sh), when it can
+/// import the iceoryx2 wheel; `Err` says why not (the Python tests then skip with it). Another
+/// wheel version than `wheel_version` is a broken set-up and panics.
+pub fn tools_python(wheel_version: &str) -> Result<PathBuf, String> {
+    let cache = std::env::var_os("PLUMB_CACHE").map(PathBuf::from).or_else(|| std::env::var_os("HOME").map(|h| Path::new(&h).join(".cache/plumb")));
+    let cache = cache.ok_or("neither PLUMB_CACHE nor HOME is set")?;
+    let python = cache.join("tools-venv/bin/python");
+    if !python.is_file() {
+        return Err(format!("{} does not exist (scripts/setup.sh makes it)", python.display()));
+    }
+    let out = Command::new(&python)
+        .args(["-c", "import importlib.metadata as m, iceoryx2; print(m.version('iceoryx2'))"])
+        .output()
+        .map_err(|e| format!("cannot run {}: {e}", python.display()))?;
+    if !out.status.success() {
+        let err = String::from_utf8_lossy(&out.stderr);
+        return Err(format!("the iceoryx2 wheel is not importable in {}: {}", python.display(), err.lines().last().unwrap_or("")));
+    }
+    let version = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    // setup.sh pins the wheel: another version is a broken set-up, not a reason to skip.
+    assert_eq!(version, wheel_version, "{} has iceoryx2 {version}, the client is written for {wheel_version}", python.display());
+    Ok(python)
 }

@@ -28,6 +28,9 @@ use serde_json::Value;
 const MAP: [u32; 8] = [150, 154, 158, 162, 166, 170, 174, 178];
 /// The camera's frames: kitchen50 frames not in the map, played at 10 fps (dataset.toml).
 const QUERY_FRAMES: usize = 20;
+/// tools/plumb_pose_client.py and the wheel it is written for (scripts/setup.sh installs it).
+const PYTHON_CLIENT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../tools/plumb_pose_client.py");
+const WHEEL_VERSION: &str = "0.10.0";
 const FPS: f64 = 10.0;
 
 struct Data {
@@ -827,5 +830,50 @@ fn a_burst_at_five_times_the_rate_and_a_subscriber_that_never_reads() {
     assert!(serve.running());
     drop((unread, pose_service, node));
     assert_eq!(stop(&mut serve, Duration::from_secs(5)), 0, "{}", serve.stderr());
+    prefix.assert_clean();
+}
+
+/// Fault 15 on the real service: the Python client (tools/plumb_pose_client.py on the iceoryx2
+/// 0.10.0 wheel, ctypes structs) reads the poses `serve` publishes with the same field values
+/// the Rust consumer sees. Skips with the reason when the wheel is not installed.
+#[test]
+fn the_python_client_reads_the_poses_serve_publishes() {
+    let python = match plumb_hil_tests::tools_python(WHEEL_VERSION) {
+        Ok(p) => p,
+        Err(why) => {
+            eprintln!("skipped: {why}");
+            return;
+        }
+    };
+    let prefix = Prefix::new();
+    let (mut s, map_id) = serve(&prefix.0, &data().bundle);
+    let mut l = listen(&prefix.0);
+    let mut c = Command::new(python);
+    c.arg(PYTHON_CLIENT).args(["--prefix", &prefix.0, "--count", "5"]);
+    let mut py = Proc::spawn("python client", c);
+    // The client subscribes first (it prints nothing before a pose).
+    std::thread::sleep(Duration::from_secs(3));
+    let mut cam = camera(&prefix.0, &["--rate", "10", "--limit", "20"]);
+    assert_eq!(py.exit_code(Duration::from_secs(60)), 0, "python client: {}", py.stderr());
+    assert_eq!(cam.exit_code(Duration::from_secs(30)), 0, "camera: {}", cam.stderr());
+    std::thread::sleep(Duration::from_millis(1500));
+    let rust: Vec<Value> = poses(&l.json()).into_iter().cloned().collect();
+    let from_python: Vec<Value> = py.json().into_iter().map(|(_, v)| v).filter(|v| v["type"] == "pose").collect();
+    assert_eq!(from_python.len(), 5, "{}", py.stderr());
+    for p in &from_python {
+        let r = rust.iter().find(|r| r["seq"] == p["seq"]).unwrap_or_else(|| panic!("listen has no pose seq {}", p["seq"]));
+        for key in ["frame_seq", "stamp_ns", "reset_counter", "capture_mono_ns", "published_mono_ns", "inliers", "latency_ms", "confidence"] {
+            assert_eq!(p[key], r[key], "{key}: python {p} vs listen {r}");
+        }
+        assert_eq!(format!("{:016x}", p["map_id"].as_u64().unwrap()), map_id);
+        let status = plumb_messages::PoseStatus::try_from(p["status"].as_u64().unwrap() as u32).unwrap();
+        assert_eq!(r["status"], status.name());
+        if r["valid"] == true {
+            assert_eq!(p["position"], r["position"]);
+            assert_eq!(p["orientation_xyzw"], r["orientation_xyzw"]);
+        }
+    }
+    assert_eq!(stop(&mut l, Duration::from_secs(5)), 0);
+    assert_eq!(stop(&mut s, Duration::from_secs(5)), 0);
     prefix.assert_clean();
 }

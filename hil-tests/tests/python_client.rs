@@ -23,28 +23,6 @@ const POSES: u64 = 3;
 /// Python start-up and the client's service open; generous for a loaded 2-core machine.
 const STEP_TIMEOUT: Duration = Duration::from_secs(30);
 
-/// The tools venv's python, when it can import the pinned wheel.
-fn venv_python() -> Result<PathBuf, String> {
-    let cache = std::env::var_os("PLUMB_CACHE").map(PathBuf::from).or_else(|| std::env::var_os("HOME").map(|h| Path::new(&h).join(".cache/plumb")));
-    let cache = cache.ok_or("neither PLUMB_CACHE nor HOME is set")?;
-    let python = cache.join("tools-venv/bin/python");
-    if !python.is_file() {
-        return Err(format!("{} does not exist (scripts/setup.sh makes it)", python.display()));
-    }
-    let out = Command::new(&python)
-        .args(["-c", "import importlib.metadata as m, iceoryx2; print(m.version('iceoryx2'))"])
-        .output()
-        .map_err(|e| format!("cannot run {}: {e}", python.display()))?;
-    if !out.status.success() {
-        let err = String::from_utf8_lossy(&out.stderr);
-        return Err(format!("the iceoryx2 wheel is not importable in {}: {}", python.display(), err.lines().last().unwrap_or("")));
-    }
-    let version = String::from_utf8_lossy(&out.stdout).trim().to_string();
-    // setup.sh pins the wheel: another version is a broken set-up, not a reason to skip.
-    assert_eq!(version, WHEEL_VERSION, "{} has iceoryx2 {version}, the client is written for {WHEEL_VERSION}", python.display());
-    Ok(python)
-}
-
 fn unique_prefix() -> String {
     let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).expect("clock").subsec_nanos();
     format!("plumb_t{}_{nanos}_", std::process::id())
@@ -339,7 +317,7 @@ fn is_global_mgmt(p: &Path) -> bool {
 
 #[test]
 fn python_client_reads_every_field_across_processes() {
-    let python = match venv_python() {
+    let python = match plumb_hil_tests::tools_python(WHEEL_VERSION) {
         Ok(p) => p,
         Err(why) => {
             println!("skipped: {why}");

@@ -131,6 +131,7 @@ fn run_once(args: &Args, run: &Path, rate: f64, with_fix: bool, n: usize) -> any
     terminate(&serve.0);
     let _ = serve.0.wait();
     let serve_log = drain.join().unwrap_or_default();
+    plumb_messages::services::forget_prefix(&prefix);
     let counters = &summary["last_status"]["counters"];
     Ok(json!({
         "rate_hz": rate,

@@ -439,5 +439,7 @@ mod tests {
         assert!(fl.on_frames().unwrap());
         let p = reader.receive().unwrap().unwrap();
         assert_eq!((p.status, p.reason), (PoseStatus::InvalidInput as u32, Reason::SeqNotIncreasing as u32));
+        drop((fl, publisher, reader, frames_svc, pose_svc, node));
+        services::forget_prefix(&prefix);
     }
 }

@@ -183,3 +183,19 @@ pub fn monotonic_ns() -> u64 {
     let t = rustix::time::clock_gettime(rustix::time::ClockId::Monotonic);
     t.tv_sec as u64 * 1_000_000_000 + t.tv_nsec as u64
 }
+
+/// Removes what iceoryx2 keeps of `prefix` after its last node is gone: its 16-byte node
+/// counter (`<prefix>…global_mgmt` in /dev/shm), which iceoryx2 never removes by itself. For
+/// tests and benchmarks that use a fresh prefix per run; call it only when no process of the
+/// prefix runs any more. Returns the files removed.
+pub fn forget_prefix(prefix: &str) -> usize {
+    let Ok(dir) = std::fs::read_dir("/dev/shm") else { return 0 };
+    dir.flatten()
+        .filter(|e| {
+            let name = e.file_name();
+            let name = name.to_string_lossy();
+            name.starts_with(prefix) && name.ends_with(".global_mgmt")
+        })
+        .filter(|e| std::fs::remove_file(e.path()).is_ok())
+        .count()
+}
