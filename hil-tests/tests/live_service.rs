@@ -630,7 +630,9 @@ fn fix_deadline_and_a_client_killed_mid_fix() {
     assert_eq!(results.len(), 1, "{stream:?}");
     assert!(results[0]["code"] == "TIMEOUT" || results[0]["code"] == "NO_FRAMES", "{stream:?}");
     let elapsed = results[0]["elapsed_ms"].as_f64().unwrap();
-    assert!((50.0..300.0).contains(&elapsed), "server answered {elapsed} ms after a 50 ms deadline");
+    // The worker answers a little before the deadline (two polls, at most a tenth of it) so
+    // the result is there by it; polling and a loaded machine add a few milliseconds.
+    assert!((40.0..100.0).contains(&elapsed), "server answered {elapsed} ms into a 50 ms deadline");
     // The process start counts too (a debug binary): the client returns within deadline + 0.5 s
     // of its own clock, and well within a second of ours.
     assert!(took < Duration::from_millis(1500), "request-fix took {took:?} with --deadline-ms 50");

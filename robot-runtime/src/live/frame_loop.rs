@@ -292,8 +292,11 @@ impl FrameLoop {
         msg.published_mono_ns = monotonic_ns();
         msg.latency_ms = msg.published_mono_ns.saturating_sub(msg.capture_mono_ns) as f64 / 1e6;
         let status = PoseStatus::try_from(msg.status).unwrap_or(PoseStatus::InvalidInput);
-        if matches!(status, PoseStatus::Ok) && msg.method == Method::Scr as u32 && msg.latency_ms > self.opts.budget_ms {
-            msg.status = PoseStatus::Degraded as u32;
+        // A frame localised (with or without a pose) later than the budget after capture.
+        if matches!(status, PoseStatus::Ok | PoseStatus::Lost) && msg.method == Method::Scr as u32 && msg.latency_ms > self.opts.budget_ms {
+            if status == PoseStatus::Ok {
+                msg.status = PoseStatus::Degraded as u32;
+            }
             msg.flags |= POSE_FLAG_DEADLINE_MISSED;
             self.counters.deadline_misses += 1;
         }

@@ -246,7 +246,8 @@ impl Worker {
                 active,
                 req,
                 accepted_mono: now,
-                deadline_mono: now + req.deadline_ms as u64 * 1_000_000,
+                // Answer a little before the client's deadline, so the result is there by it.
+                deadline_mono: now + req.deadline_ms as u64 * 1_000_000 - answer_margin_ns(req.deadline_ms),
                 job: None,
                 used_seqs: heapless::Vec::new(),
                 poses: Vec::with_capacity(req.frames as usize),
@@ -269,6 +270,12 @@ impl Worker {
             return;
         }
         if monotonic_ns() >= run.deadline_mono {
+            // A strict majority of the K frames already localised can be fused now: the
+            // frames still missing could only be rejected by it, never overturn it.
+            if run.poses.len() * 2 > run.req.frames as usize {
+                self.finish(s);
+                return;
+            }
             let code = if run.done == 0 && run.job.is_none() { FixCode::NoFrames } else { FixCode::Timeout };
             self.fail(code, s);
             return;
@@ -400,6 +407,11 @@ impl Worker {
         self.current = None;
         self.shared.fixing.store(false, Ordering::Release);
     }
+}
+
+/// How much before the deadline the worker answers: two polls, at most a tenth of the deadline.
+fn answer_margin_ns(deadline_ms: u32) -> u64 {
+    (2 * POLL.as_nanos() as u64).min(deadline_ms as u64 * 100_000)
 }
 
 fn response(run: &FixRun, kind: FixResponseKind, code: FixCode, map_id: u64) -> FixResponse {
