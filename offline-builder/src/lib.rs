@@ -3,6 +3,7 @@
 
 pub mod build;
 pub mod cmd;
+pub mod import;
 
 use std::process::ExitCode;
 
@@ -36,6 +37,8 @@ pub enum Command {
     Features(cmd::features::FeaturesArgs),
     /// Match two images' ALIKED features with LightGlue (default) or mutual nearest neighbours.
     Match(cmd::features::MatchArgs),
+    /// Import a COLMAP model, TUM RGB-D sequence, nerfstudio capture or 7-Scenes folder into the dataset layout.
+    Import(cmd::import::Args),
 }
 
 /// Runs one parsed command line.
@@ -48,6 +51,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Render(args) => cmd::render::run(args),
         Command::Features(args) => cmd::features::run_features(args),
         Command::Match(args) => cmd::features::run_match(args),
+        Command::Import(args) => cmd::import::run(args),
     }
 }
 

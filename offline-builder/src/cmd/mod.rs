@@ -3,6 +3,7 @@
 pub mod build;
 pub mod example_bundle;
 pub mod features;
+pub mod import;
 pub mod inspect;
 pub mod render;
 pub mod synth;
