@@ -9,8 +9,15 @@ use crate::import::{self, Source};
 /// Source formats.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Format {
+    /// COLMAP: images/ and sparse/0/{cameras,images}.{bin,txt}.
+    Colmap,
     /// TUM RGB-D: rgb.txt, depth.txt, groundtruth.txt, rgb/, depth/.
     Tum,
+    /// nerfstudio: transforms.json and the images it names.
+    Nerfstudio,
+    /// 7-Scenes layout (plumb's own): validated and copied with its frame names.
+    #[value(name = "7scenes")]
+    SevenScenes,
 }
 
 /// Arguments of `plumb-build import`.
@@ -25,7 +32,7 @@ pub struct Args {
     #[arg(long)]
     pub out: PathBuf,
     /// Colour intrinsics `fx,fy,cx,cy[,k1,k2,p1,p2,k3]` (OpenCV, pixel centres at integers);
-    /// TUM needs them (or SRC/camera.txt).
+    /// TUM needs them (or SRC/camera.txt), and 7-Scenes without camera-intrinsics.txt (585,585,320,240).
     #[arg(long, value_parser = parse_intrinsics)]
     pub intrinsics: Option<Intrinsics>,
     /// TUM: largest colour-to-depth and colour-to-ground-truth time difference, seconds.
@@ -55,12 +62,28 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let intrinsics = args.intrinsics.map(|Intrinsics(k, d)| (k, d));
     let source: Source = match args.from {
         Format::Tum => import::tum::read(&args.src, args.max_dt, intrinsics)?,
+        Format::Colmap | Format::Nerfstudio if intrinsics.is_some() => {
+            anyhow::bail!("--intrinsics: {} models hold their own camera", if args.from == Format::Colmap { "COLMAP" } else { "nerfstudio" })
+        }
+        Format::Colmap => import::colmap::read(&args.src)?,
+        Format::Nerfstudio => import::nerfstudio::read(&args.src)?,
+        Format::SevenScenes => {
+            let bar = log.bar(0, "copying files");
+            let s = import::seven_scenes::import(&args.src, &args.out, intrinsics, args.force, &bar)?;
+            report(&s, &args);
+            return Ok(());
+        }
     };
     for note in &source.notes {
         log.line(note);
     }
     let bar = log.bar(source.frames.len() as u64, "copying frames");
     let s = import::write_dataset(&source, &args.out, args.force, &bar)?;
+    report(&s, &args);
+    Ok(())
+}
+
+fn report(s: &import::Summary, args: &Args) {
     println!(
         "imported {} frames ({}x{}, {} with depth, {} with poses) from {} into {}",
         s.frames,
@@ -71,5 +94,4 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.src.display(),
         args.out.display()
     );
-    Ok(())
 }

@@ -5,6 +5,9 @@
 //!
 //! Malformed input is an [`ImportError`] naming the file and, for text formats, the line.
 
+pub mod colmap;
+pub mod nerfstudio;
+pub mod seven_scenes;
 pub mod tum;
 
 use std::path::{Path, PathBuf};
