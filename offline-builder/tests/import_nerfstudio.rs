@@ -104,3 +104,33 @@ fn nerfstudio_malformed_names_file_and_line() {
     assert!(stderr.contains(&format!("transforms.json:{}: ", i + 1)), "{stderr}");
     assert!(!out.exists());
 }
+
+#[test]
+fn nerfstudio_blender_style_camera_angle_and_paths_without_extension() {
+    let dir = tempfile::tempdir().unwrap();
+    let (src, out) = (dir.path().join("lego"), dir.path().join("out"));
+    std::fs::create_dir_all(src.join("train")).unwrap();
+    image::RgbaImage::from_pixel(20, 10, image::Rgba([9, 8, 7, 255])).save(src.join("train/r_0.png")).unwrap();
+    let gl = opencv_pose(1) * Matrix4::from_diagonal(&Vector4::new(1.0, -1.0, -1.0, 1.0));
+    let rows: Vec<Vec<f64>> = (0..4).map(|r| (0..4).map(|c| gl[(r, c)]).collect()).collect();
+    let angle = 2.0 * (0.5f64).atan(); // f = 0.5 * 20 / tan(angle / 2) = 20
+    let t = serde_json::json!({"camera_angle_x": angle, "frames": [{"file_path": "./train/r_0", "rotation": 0.0, "transform_matrix": rows}]});
+    std::fs::write(src.join("transforms_train.json"), serde_json::to_string_pretty(&t).unwrap()).unwrap();
+    let o = import(&src.join("transforms_train.json"), &out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let ds = Dataset::open(&out).unwrap();
+    let k = ds.color_camera().pinhole;
+    assert!((k.fx - 20.0).abs() < 1e-9 && (k.fy - 20.0).abs() < 1e-9, "{k:?}");
+    assert_eq!((k.cx, k.cy), (9.5, 4.5));
+    let got = ds.load_pose(&ds.frames()[0]).unwrap().unwrap().to_homogeneous();
+    assert!((got - opencv_pose(1)).abs().max() < 1e-9);
+
+    // A frame naming a missing image: the error names its line.
+    let text = std::fs::read_to_string(src.join("transforms_train.json")).unwrap().replace("r_0", "r_1");
+    std::fs::write(src.join("transforms_train.json"), &text).unwrap();
+    let line = text.lines().position(|l| l.contains("r_1")).unwrap() + 1;
+    let o = import(&src.join("transforms_train.json"), &dir.path().join("out2"));
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains(&format!("transforms_train.json:{line}: frames[0]: image ")) && stderr.contains("is missing"), "{stderr}");
+}

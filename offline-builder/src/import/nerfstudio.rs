@@ -5,7 +5,8 @@
 //! `transform_matrix` is camera-to-world with OpenGL/Blender camera axes (x right, y up, z
 //! backwards): the y and z camera axes are flipped for OpenCV. nerfstudio (like COLMAP) puts
 //! pixel centres at half-integers, so `cx` and `cy` move by -0.5. Depth PNGs are taken as
-//! millimetres (nerfstudio's default `depth_unit_scale_factor` 1e-3).
+//! millimetres (nerfstudio's default `depth_unit_scale_factor` 1e-3). Blender-style files
+//! (`camera_angle_x`, image paths without `.png`) are read too.
 
 use std::path::Path;
 
@@ -55,6 +56,8 @@ impl Intrinsics {
 #[derive(Debug, Deserialize)]
 struct Transforms {
     camera_model: Option<String>,
+    /// NeRF/Blender synthetic captures give the horizontal field of view instead of `fl_x`.
+    camera_angle_x: Option<f64>,
     #[serde(flatten)]
     intrinsics: Intrinsics,
     frames: Vec<FrameJson>,
@@ -114,14 +117,35 @@ pub fn read(src: &Path) -> Result<Source, ImportError> {
         let m = Matrix4::from_fn(|r, c| rows.get(r).map_or(if c == 3 { 1.0 } else { 0.0 }, |row| row[c]))
             * Matrix4::from_diagonal(&nalgebra::Vector4::new(1.0, -1.0, -1.0, 1.0));
         let pose = pose_from_matrix(&m).map_err(|e| ImportError::at(&path, line, format!("frames[{i}] ({}): transform_matrix: {e}", f.file_path)))?;
+        let file = |rel: &str, what: &str| {
+            let p = root.join(rel);
+            // Blender-style captures name images without the extension.
+            let png = root.join(format!("{rel}.png"));
+            if p.is_file() {
+                Ok(p)
+            } else if p.extension().is_none() && png.is_file() {
+                Ok(png)
+            } else {
+                Err(ImportError::at(&path, line, format!("frames[{i}]: {what} {} is missing", p.display())))
+            }
+        };
         frames.push(SourceFrame {
-            color: root.join(&f.file_path),
-            depth: f.depth_file_path.as_ref().map(|d| root.join(d)),
+            color: file(&f.file_path, "image")?,
+            depth: f.depth_file_path.as_deref().map(|d| file(d, "depth image")).transpose()?,
             pose: Some(pose),
             timestamp_s: None,
         });
     }
-    let k = first.expect("at least one frame");
+    let mut k = first.expect("at least one frame");
+    if let (None, Some(angle)) = (k.fl_x, t.camera_angle_x) {
+        // NeRF/Blender synthetic: horizontal field of view, principal point at the centre.
+        let (w, h) = super::image_size(&frames[0].color).map_err(|e| ImportError::file(&frames[0].color, e.to_string()))?;
+        let f = 0.5 * w as f64 / (0.5 * angle).tan();
+        if !(f.is_finite() && f > 0.0) {
+            return Err(ImportError::at(&path, line_of(&text, "camera_angle_x", 0), format!("camera_angle_x {angle} is not a field of view")));
+        }
+        (k.fl_x, k.fl_y, k.cx, k.cy) = (Some(f), k.fl_y.or(Some(f)), k.cx.or(Some(w as f64 / 2.0)), k.cy.or(Some(h as f64 / 2.0)));
+    }
     let need = |v: Option<f64>, name: &str| v.ok_or_else(|| ImportError::file(&path, format!("no `{name}` (top level or per frame)")));
     let pinhole = Pinhole { fx: need(k.fl_x, "fl_x")?, fy: need(k.fl_y, "fl_y")?, cx: need(k.cx, "cx")? - 0.5, cy: need(k.cy, "cy")? - 0.5 };
     if k.k4.is_some_and(|v| v != 0.0) {
