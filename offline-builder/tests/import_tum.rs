@@ -97,6 +97,24 @@ fn tum_malformed_ground_truth_names_file_and_line() {
     assert!(stderr.contains("groundtruth.txt:5: pose value `zero`"), "{stderr}");
     assert!(!out.exists());
 
+    // A listed image that is not there: the list's line.
+    write_sequence(&src);
+    std::fs::remove_file(src.join(format!("rgb/{:.6}.png", STAMPS[1]))).unwrap();
+    let o = import(&["--from", "tum", "--intrinsics", "51.73,51.65,31.86,25.53"], &src, &out);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("rgb.txt:5: ") && stderr.contains("is missing"), "{stderr}");
+
+    // 8-bit depth is not plumb's depth.
+    write_sequence(&src);
+    let d = src.join(format!("depth/{:.6}.png", STAMPS[0] + 0.007));
+    image::GrayImage::from_pixel(64, 48, image::Luma([9])).save(&d).unwrap();
+    let o = import(&["--from", "tum", "--intrinsics", "51.73,51.65,31.86,25.53"], &src, &out);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("depth must be a 16-bit single-channel PNG"), "{stderr}");
+    assert!(!out.exists());
+
     // No intrinsics at all: the error says how to give them.
     let o = import(&["--from", "tum"], &src, &out);
     assert!(String::from_utf8_lossy(&o.stderr).contains("--intrinsics"), "{}", String::from_utf8_lossy(&o.stderr));

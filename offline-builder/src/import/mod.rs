@@ -149,6 +149,21 @@ fn copy(src: &Path, dst: &Path) -> anyhow::Result<()> {
     std::fs::copy(src, dst).map(drop).map_err(|e| anyhow::Error::new(ImportError::io(src, e))).with_context(|| format!("copying to {}", dst.display()))
 }
 
+/// Refuses a depth PNG that is not 16-bit single-channel (plumb's depth), reading only its header.
+fn check_depth_png(path: &Path) -> anyhow::Result<()> {
+    use image::ImageDecoder;
+    let decoder = image::ImageReader::open(path)
+        .map_err(|e| ImportError::io(path, e))?
+        .with_guessed_format()
+        .map_err(|e| ImportError::io(path, e))?
+        .into_decoder()
+        .map_err(|e| ImportError::file(path, format!("cannot read image: {e}")))?;
+    match decoder.color_type() {
+        image::ColorType::L16 => Ok(()),
+        c => Err(ImportError::file(path, format!("depth must be a 16-bit single-channel PNG, found {c:?}")).into()),
+    }
+}
+
 fn image_size(path: &Path) -> anyhow::Result<(u32, u32)> {
     image::ImageReader::open(path)
         .map_err(|e| ImportError::io(path, e))?
@@ -171,6 +186,13 @@ pub fn write_dataset(src: &Source, out: &Path, force: bool, bar: &ProgressBar) -
     Camera { width, height, pinhole: src.pinhole, distortion }
         .validate()
         .with_context(|| format!("{}: the camera ({}) does not fit its {width}x{height} images", src.root.display(), src.camera_from))?;
+    // Depth that plumb cannot read is refused before anything is written (headers only).
+    for d in src.frames.iter().filter_map(|f| f.depth.as_deref()) {
+        if extension(d) != "png" {
+            anyhow::bail!("{}: depth must be a 16-bit single-channel PNG", d.display());
+        }
+        check_depth_png(d)?;
+    }
     prepare_out(out, &src.root, force)?;
     bar.set_length(src.frames.len() as u64);
     let mut stamps = String::new();
@@ -178,9 +200,6 @@ pub fn write_dataset(src: &Source, out: &Path, force: bool, bar: &ProgressBar) -
         let stem = format!("frame-{i:06}");
         copy_color(&f.color, out, &stem)?;
         if let Some(d) = &f.depth {
-            if extension(d) != "png" {
-                anyhow::bail!("{}: depth must be a 16-bit PNG", d.display());
-            }
             copy(d, &out.join(format!("{stem}.depth.png")))?;
         }
         if let Some(p) = &f.pose {

@@ -32,10 +32,15 @@ pub fn read(src: &Path, max_dt: f64, intrinsics: Option<(Pinhole, Option<[f64; 5
     let gt_t: Option<Vec<f64>> = gt.as_ref().map(|g| g.iter().map(|e| e.0).collect());
     let (mut no_depth, mut no_gt) = (0usize, 0usize);
     let mut frames = Vec::new();
-    for (t, file, _) in &rgb {
+    // A listed file that is not there is named with its list's line.
+    let existing = |list: &Path, file: &str, line: usize| {
+        let p = src.join(file);
+        if p.is_file() { Ok(p) } else { Err(ImportError::at(list, line, format!("{} is missing", p.display()))) }
+    };
+    for (t, file, line) in &rgb {
         let d = match (&depth, &depth_t) {
             (Some(list), Some(ts)) => match nearest(ts, *t, max_dt) {
-                Some(i) => Some(src.join(&list[i].1)),
+                Some(i) => Some(existing(&depth_path, &list[i].1, list[i].2)?),
                 None => {
                     no_depth += 1;
                     continue;
@@ -53,7 +58,7 @@ pub fn read(src: &Path, max_dt: f64, intrinsics: Option<(Pinhole, Option<[f64; 5
             },
             _ => None,
         };
-        frames.push(SourceFrame { color: src.join(file), depth: d, pose, timestamp_s: Some(*t) });
+        frames.push(SourceFrame { color: existing(&rgb_path, file, *line)?, depth: d, pose, timestamp_s: Some(*t) });
     }
     let mut notes = Vec::new();
     if no_depth > 0 {
