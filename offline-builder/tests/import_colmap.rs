@@ -163,4 +163,13 @@ fn colmap_malformed_and_unsupported_name_file_and_line() {
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{stderr}");
     assert!(stderr.contains("cameras.txt:4: camera model OPENCV_FISHEYE is not supported"), "{stderr}");
+
+    // A camera of another size than the images.
+    let dir = tempfile::tempdir().unwrap();
+    let src = dir.path().join("colmap");
+    write_text_model(&src, "1 PINHOLE 24 16 12.5 13 12 8");
+    let o = import(&src, &out);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("cameras.txt:4: camera is 24x16 but ") && stderr.contains("img_0.jpg is 12x8"), "{stderr}");
 }

@@ -98,6 +98,11 @@ pub fn read(src: &Path) -> Result<Source, ImportError> {
             timestamp_s: None,
         });
     }
+    let size = super::image_size(&frames[0].color).map_err(|e| ImportError::file(&frames[0].color, e.to_string()))?;
+    if (size.0 as u64, size.1 as u64) != (cam.width, cam.height) {
+        let what = format!("camera is {}x{} but {} is {}x{}", cam.width, cam.height, frames[0].color.display(), size.0, size.1);
+        return Err(ImportError { what, ..at(&cam_path, cam.line) });
+    }
     Ok(Source {
         root: src.to_path_buf(),
         pinhole,
