@@ -91,6 +91,28 @@ fn replay_hgvl_localises_real_frames_and_flags_garbage() {
         assert!((qn - 1.0).abs() < 1e-6, "{line}");
     }
 
+    // The same trajectory for TUM's tools (header, frame index as timestamp: the folder has
+    // no timestamps) and as COLMAP images.txt (world-to-camera, name, empty points line).
+    let tum = dir.path().join("poses.tum");
+    let colmap = dir.path().join("images.txt");
+    for (file, format) in [(&tum, "tum"), (&colmap, "colmap")] {
+        let o = replay(&["--poses-out", file.to_str().unwrap(), "--poses-format", format]);
+        assert!(o.status.success(), "{}", text(&o.stderr));
+    }
+    let tum = std::fs::read_to_string(&tum).unwrap();
+    let tum: Vec<&str> = tum.lines().filter(|l| !l.starts_with('#')).collect();
+    assert_eq!(tum.len(), 6);
+    for (t, plumb) in tum.iter().zip(&lines) {
+        assert_eq!(t.split_whitespace().skip(1).collect::<Vec<_>>(), plumb.split_whitespace().skip(1).collect::<Vec<_>>(), "same pose: {t} / {plumb}");
+    }
+    let colmap = std::fs::read_to_string(&colmap).unwrap();
+    let records: Vec<&str> = colmap.lines().filter(|l| !l.starts_with('#') && !l.is_empty()).collect();
+    assert_eq!(records.len(), 6);
+    for (rec, n) in records.iter().zip(QUERIES) {
+        let parts: Vec<&str> = rec.split_whitespace().collect();
+        assert_eq!((parts.len(), parts[8], parts[9].to_string()), (10, "1", format!("frame-{n:06}.color.png")), "{rec}");
+    }
+
     // A noisy prior restricts retrieval to overlapping views and still localises.
     let o = replay(&["--prior", "gt-noise", "--report", report.to_str().unwrap()]);
     assert!(o.status.success(), "{}", text(&o.stderr));

@@ -4,6 +4,7 @@ pub mod camera;
 pub mod checks;
 pub mod fix;
 pub mod listen;
+pub mod poses_format;
 pub mod replay;
 pub mod request_fix;
 pub mod serve;

@@ -15,7 +15,6 @@ use nalgebra::{UnitQuaternion, Vector3};
 use plumb_dataset::Dataset;
 use plumb_geometry::Pose;
 use plumb_geometry::metrics::{PoseErrors, accuracy_report, pose_errors};
-use plumb_geometry::pose::pose_to_tum;
 use plumb_geometry::stats::LatencySummary;
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
@@ -66,10 +65,15 @@ pub struct Args {
     /// Seed of the prior noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Write `name tx ty tz qx qy qz qw` (camera-to-world) per localised frame; failed frames
-    /// are left out.
+    /// Write the estimated pose of every localised frame (failed frames are left out), in
+    /// --poses-format.
     #[arg(long)]
     pub poses_out: Option<PathBuf>,
+    /// plumb: `name tx ty tz qx qy qz qw` (camera-to-world); tum: `timestamp tx ty tz qx qy qz
+    /// qw` (the dataset's timestamps, else the frame index); colmap: images.txt lines
+    /// (world-to-camera, camera 1, the colour file's name).
+    #[arg(long, value_enum, default_value = "plumb")]
+    pub poses_format: super::poses_format::PosesFormat,
     /// Write the report (accuracy, latency, per frame) as JSON.
     #[arg(long)]
     pub report: Option<PathBuf>,
@@ -198,8 +202,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(args.seed);
     let mut reports = Vec::with_capacity(frames.len());
     let mut errors: Vec<Option<PoseErrors>> = Vec::with_capacity(frames.len());
-    let mut poses_out = Vec::new();
-    for f in &frames {
+    let mut poses_out = String::from(args.poses_format.header());
+    for (index, f) in frames.iter().enumerate() {
         // Ground truth is only for scoring (and the gt-noise prior): a frame without a readable
         // pose.txt is localised as any other and counted as unscored, never the end of the replay.
         let (gt, unscored) = match ds.load_pose(f) {
@@ -233,8 +237,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             errors.push(err);
         }
         if let Some(p) = &pose {
-            let [tx, ty, tz, qx, qy, qz, qw] = pose_to_tum(p);
-            poses_out.push(format!("{} {tx:.6} {ty:.6} {tz:.6} {qx:.9} {qy:.9} {qz:.9} {qw:.9}", f.name));
+            poses_out.push_str(&args.poses_format.record(index, f, p));
         }
         reports.push(FrameReport {
             name: f.name.clone(),
@@ -295,9 +298,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         frames: reports,
     };
     if let Some(path) = &args.poses_out {
-        let mut text = poses_out.join("\n");
-        text.push('\n');
-        std::fs::write(path, if poses_out.is_empty() { String::new() } else { text }).with_context(|| format!("{}", path.display()))?;
+        std::fs::write(path, &poses_out).with_context(|| format!("{}", path.display()))?;
     }
     if let Some(path) = &args.report {
         let mut f = std::fs::File::create(path).with_context(|| format!("{}", path.display()))?;
