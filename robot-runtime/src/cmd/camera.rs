@@ -14,7 +14,7 @@ use plumb_messages::services::{self, monotonic_ns};
 use plumb_messages::{FRAME_FLAG_INTRINSICS, FrameHeader, PixelFormat, VERSION};
 
 use crate::config::RuntimeConfig;
-use crate::live::options::check_prefix;
+use crate::live::options::prefix_of;
 
 /// Arguments of `plumb-run camera`.
 #[derive(clap::Args)]
@@ -52,8 +52,7 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let cfg = RuntimeConfig::load(args.config.as_deref())?;
-    let prefix = args.prefix.clone().unwrap_or_else(|| cfg.serve.prefix.clone());
-    check_prefix("--prefix", &prefix)?;
+    let prefix = prefix_of(args.prefix.as_deref(), &cfg.serve)?;
     if let Some(r) = args.rate {
         crate::cmd::checks::positive("--rate", r, 1000.0)?;
     }

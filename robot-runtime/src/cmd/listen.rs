@@ -17,7 +17,7 @@ use serde_json::json;
 
 use crate::config::RuntimeConfig;
 use crate::live::json;
-use crate::live::options::check_prefix;
+use crate::live::options::prefix_of;
 
 /// Arguments of `plumb-run listen`.
 #[derive(clap::Args)]
@@ -69,8 +69,7 @@ struct Tally {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let cfg = RuntimeConfig::load(args.config.as_deref())?;
-    let prefix = args.prefix.clone().unwrap_or_else(|| cfg.serve.prefix.clone());
-    check_prefix("--prefix", &prefix)?;
+    let prefix = prefix_of(args.prefix.as_deref(), &cfg.serve)?;
     if let Some(d) = args.duration {
         crate::cmd::checks::positive("--duration", d, 1e7)?;
     }

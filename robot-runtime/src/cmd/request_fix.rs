@@ -12,7 +12,7 @@ use plumb_messages::{FixCode, FixRequest, FixResponseKind, MAX_FIX_DEADLINE_MS, 
 
 use crate::config::RuntimeConfig;
 use crate::live::json;
-use crate::live::options::check_prefix;
+use crate::live::options::prefix_of;
 use crate::live::worker::check_request;
 
 /// How long past its deadline the client waits for the server's own TIMEOUT result.
@@ -88,8 +88,7 @@ fn request(args: &Args) -> anyhow::Result<FixRequest> {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let cfg = RuntimeConfig::load(args.config.as_deref())?;
-    let prefix = args.prefix.clone().unwrap_or_else(|| cfg.serve.prefix.clone());
-    check_prefix("--prefix", &prefix)?;
+    let prefix = prefix_of(args.prefix.as_deref(), &cfg.serve)?;
     let req = request(&args)?;
     let name = &cfg.serve.services.fix;
     let node = services::node(&prefix, "plumb-request-fix")?;

@@ -15,7 +15,7 @@ use plumb_messages::{Reason, ServiceState, StatusMsg, VERSION};
 
 use crate::config::RuntimeConfig;
 use crate::live::frame_loop::{FrameLoop, LoopPorts};
-use crate::live::options::check_prefix;
+use crate::live::options::prefix_of;
 use crate::live::status::StatusBoard;
 use crate::live::{Shared, worker};
 use crate::localiser::hgvl::HgvlLocaliser;
@@ -41,8 +41,7 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let cfg = RuntimeConfig::load(args.config.as_deref())?;
-    let prefix = args.prefix.clone().unwrap_or_else(|| cfg.serve.prefix.clone());
-    check_prefix("--prefix", &prefix)?;
+    let prefix = prefix_of(args.prefix.as_deref(), &cfg.serve)?;
     if let Some(d) = args.duration {
         crate::cmd::checks::positive("--duration", d, 1e7)?;
     }
@@ -86,7 +85,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         last_frame_age_ms: -1.0,
         ..StatusMsg::default()
     };
-    let mut board = StatusBoard::new(status_pub, status_events, opts.status_rate_hz, base);
+    let mut board = StatusBoard::new(status_pub, status_events, opts.status_rate_hz);
     let mut frame_loop = FrameLoop::new(scr, LoopPorts { frames, poses, pose_events }, shared.clone(), bundle_camera, opts, map_id);
 
     let waitset = WaitSetBuilder::new()
@@ -95,7 +94,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
     let frame_guard =
         waitset.attach_deadline(&frame_listener, Duration::from_secs_f64(opts.frame_timeout_ms / 1e3)).map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
-    let tick = waitset.attach_interval(Duration::from_secs_f64(1.0 / opts.status_rate_hz)).map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
+    let _tick = waitset.attach_interval(Duration::from_secs_f64(1.0 / opts.status_rate_hz)).map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
     let end = args.duration.map(|d| monotonic_ns() + (d * 1e9) as u64);
     eprintln!(
         "plumb-run serve: ready: map {map_id:016x} ({}), prefix `{prefix}`, frames `{}`, poses `{}`, fix `{}`, status `{}`",
@@ -105,7 +104,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         names.fix,
         names.status
     );
-    board.offer(status(&frame_loop, &shared, &board.base, opts.frame_timeout_ms), ServiceState::Ready, true).map_err(anyhow::Error::msg)?;
+    board.offer(ServiceState::Ready, true, || status(&frame_loop, &shared, &base, opts.frame_timeout_ms)).map_err(anyhow::Error::msg)?;
 
     let mut failure: Option<anyhow::Error> = None;
     let on_event = |id: WaitSetAttachmentId<Ipc>| {
@@ -121,18 +120,16 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             failure = Some(e.into());
             return CallbackProgression::Stop;
         }
-        let msg = status(&frame_loop, &shared, &board.base, opts.frame_timeout_ms);
         let state = state_of(&frame_loop, &shared, opts.frame_timeout_ms);
         let force = id.has_missed_deadline(&frame_guard);
-        if let Err(e) = board.offer(msg, state, force) {
+        if let Err(e) = board.offer(state, force, || status(&frame_loop, &shared, &base, opts.frame_timeout_ms)) {
             eprintln!("plumb-run: warning: {e}");
         }
-        let _ = &tick;
         if end.is_some_and(|end| monotonic_ns() >= end) { CallbackProgression::Stop } else { CallbackProgression::Continue }
     };
     let run = waitset.wait_and_process(on_event);
     stop.store(true, Ordering::Release);
-    let _ = board.offer(status(&frame_loop, &shared, &board.base, opts.frame_timeout_ms), ServiceState::Stopping, true);
+    let _ = board.offer(ServiceState::Stopping, true, || status(&frame_loop, &shared, &base, opts.frame_timeout_ms));
     let _ = worker.join();
     if let Some(e) = failure {
         return Err(e);

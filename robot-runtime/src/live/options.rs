@@ -91,6 +91,13 @@ impl Default for FixDefaults {
     }
 }
 
+/// The iceoryx2 prefix a command uses: its `--prefix`, else `[serve] prefix`, checked.
+pub fn prefix_of(arg: Option<&str>, opts: &ServeOptions) -> Result<String, OptionError> {
+    let prefix = arg.unwrap_or(&opts.prefix).to_string();
+    check_prefix("--prefix", &prefix)?;
+    Ok(prefix)
+}
+
 /// An iceoryx2 prefix: a file-name prefix of shared-memory files.
 pub fn check_prefix(key: &str, prefix: &str) -> Validated {
     let ok = (1..=32).contains(&prefix.len()) && prefix.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-' || b == b'.');

@@ -46,7 +46,6 @@ pub struct StatusBoard {
     last_state: Option<plumb_messages::ServiceState>,
     last_sent_ns: u64,
     period_ns: u64,
-    pub base: plumb_messages::StatusMsg,
 }
 
 impl StatusBoard {
@@ -54,17 +53,18 @@ impl StatusBoard {
         publisher: iceoryx2::port::publisher::Publisher<plumb_messages::services::Ipc, plumb_messages::StatusMsg, ()>,
         notifier: iceoryx2::port::notifier::Notifier<plumb_messages::services::Ipc>,
         rate_hz: f64,
-        base: plumb_messages::StatusMsg,
     ) -> Self {
-        Self { publisher, notifier, seq: 0, last_state: None, last_sent_ns: 0, period_ns: (1e9 / rate_hz) as u64, base }
+        Self { publisher, notifier, seq: 0, last_state: None, last_sent_ns: 0, period_ns: (1e9 / rate_hz) as u64 }
     }
 
-    /// Publishes `msg` when its state changed or a period has passed since the last one.
-    pub fn offer(&mut self, mut msg: plumb_messages::StatusMsg, state: plumb_messages::ServiceState, force: bool) -> Result<(), String> {
+    /// Publishes the status `make` builds when the state changed, a period has passed since the
+    /// last one, or `force`; otherwise builds nothing (it is called on every wake of the loop).
+    pub fn offer(&mut self, state: plumb_messages::ServiceState, force: bool, make: impl FnOnce() -> plumb_messages::StatusMsg) -> Result<(), String> {
         let now = plumb_messages::services::monotonic_ns();
         if !force && self.last_state == Some(state) && now.saturating_sub(self.last_sent_ns) < self.period_ns {
             return Ok(());
         }
+        let mut msg = make();
         self.seq += 1;
         msg.state = state as u32;
         msg.seq = self.seq;

@@ -286,11 +286,7 @@ impl Worker {
         let earliest = run.req.earliest_stamp_ns;
         let used = run.used_seqs.clone();
         let Some((image, camera, frame)) = self.newest_frame(s, |h| h.stamp_ns >= earliest && !used.contains(&h.seq)) else { return };
-        let prior = match PriorMode::try_from(run.req.prior_mode) {
-            Ok(PriorMode::LastPublished) => self.shared.last_pose(),
-            Ok(PriorMode::Given) => Some(given_prior(&run.req)),
-            _ => None,
-        };
+        let prior = self.prior(&run.req);
         let id = self.dispatch(image, camera, prior, frame);
         if let Some(run) = &mut self.current {
             run.job = id;
@@ -354,11 +350,7 @@ impl Worker {
             Ok(f) => f,
             Err(_) => return self.fail(FixCode::Disagree, s),
         };
-        let prior = match PriorMode::try_from(run.req.prior_mode) {
-            Ok(PriorMode::LastPublished) => self.shared.last_pose(),
-            Ok(PriorMode::Given) => Some(given_prior(&run.req)),
-            _ => None,
-        };
+        let prior = self.prior(&run.req);
         if let Some(prior) = prior {
             let (deg, m) = pose_distance(&prior, &fused.pose);
             let (r, a) = (run.req.search_radius_m, run.req.search_angle_deg);
@@ -392,6 +384,15 @@ impl Worker {
         self.shared.poses.force_push(w);
         self.shared.fixes_ok.fetch_add(1, Ordering::Relaxed);
         self.end_run();
+    }
+
+    /// The prior a request asks for (none when the service has published no pose yet).
+    fn prior(&self, req: &FixRequest) -> Option<Pose> {
+        match PriorMode::try_from(req.prior_mode) {
+            Ok(PriorMode::LastPublished) => self.shared.last_pose(),
+            Ok(PriorMode::Given) => Some(given_prior(req)),
+            _ => None,
+        }
     }
 
     fn fail(&mut self, code: FixCode, s: &WorkerSetup) {
