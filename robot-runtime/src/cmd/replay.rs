@@ -9,7 +9,6 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::Context;
-use clap::ValueEnum;
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::{UnitQuaternion, Vector3};
 use plumb_dataset::Dataset;
@@ -17,30 +16,15 @@ use plumb_geometry::Pose;
 use plumb_geometry::metrics::{PoseErrors, accuracy_report, pose_errors};
 use plumb_geometry::stats::LatencySummary;
 use rand::{Rng, SeedableRng};
-use serde::Serialize;
 
 use crate::cmd::checks;
 use crate::config::RuntimeConfig;
 use crate::localiser::{FrameInput, Localised, Localiser};
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Method {
-    /// Hierarchical geometry-based localisation: the precision fix.
-    Hgvl,
-    /// Scene coordinate regression: the continuous pose.
-    Scr,
-}
+pub use plumb_report::{FrameReport, Method, PriorKind};
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum PriorKind {
-    /// No pose prior.
-    None,
-    /// Ground truth perturbed by Gaussian noise (--prior-noise-m, --prior-noise-deg): a stand-in
-    /// for the prediction of a motion model or the last published pose.
-    GtNoise,
-}
+/// The report `--report` writes (the typed contract in plumb-report).
+pub type Report = plumb_report::ReplayReport<RuntimeConfig>;
 
 /// Arguments of `plumb-run replay`.
 #[derive(clap::Args)]
@@ -89,60 +73,6 @@ pub struct Args {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
-}
-
-/// One frame's line of the report.
-#[derive(Debug, Clone, Serialize)]
-pub struct FrameReport {
-    pub name: String,
-    pub localized: bool,
-    pub latency_ms: f64,
-    pub inliers: usize,
-    pub confidence: f64,
-    pub failure: Option<String>,
-    pub rot_err_deg: Option<f64>,
-    pub trans_err_m: Option<f64>,
-    /// Why the frame is not scored (no pose.txt, or an unreadable one); absent when scored.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub unscored: Option<String>,
-    /// Per-stage wall time, in the order the stages ran.
-    pub stages_ms: Vec<(String, f64)>,
-    pub details: serde_json::Value,
-}
-
-/// The replay report; the accuracy keys exist when at least one frame has ground truth, and
-/// are over the frames that have it (`scored`); the others are counted as `unscored`.
-#[derive(Debug, Clone, Serialize)]
-pub struct Report {
-    pub method: Method,
-    pub bundle: PathBuf,
-    pub sequence: PathBuf,
-    pub prior: PriorKind,
-    pub queries: usize,
-    pub localized: usize,
-    /// Scored poses more than 10 deg or 1 m off ground truth: published and wrong.
-    pub wrong_poses: usize,
-    /// Frames with a readable pose.txt: the ones recall and medians are over.
-    pub scored: usize,
-    /// Frames without one (missing or unreadable pose.txt; see each frame's `unscored`).
-    pub unscored: usize,
-    /// Files named like frames that are not regular files (FIFOs, folders): skipped, never opened.
-    #[serde(skip_serializing_if = "Vec::is_empty")]
-    pub skipped: Vec<String>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub recall: Option<std::collections::BTreeMap<String, f64>>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub median_rot_deg: Option<Option<f64>>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub median_trans_m: Option<Option<f64>>,
-    pub latency_ms: LatencySummary,
-    /// Per-stage latency, in the order the stages run.
-    pub stages_ms: Vec<(String, LatencySummary)>,
-    /// Bundle open + localiser set-up (sessions from the bundle's graphs).
-    pub setup_ms: f64,
-    /// The effective runtime settings (defaults with --config applied).
-    pub config: RuntimeConfig,
-    pub frames: Vec<FrameReport>,
 }
 
 fn open_localiser(args: &Args, cfg: &RuntimeConfig) -> anyhow::Result<Box<dyn Localiser>> {
