@@ -1,6 +1,7 @@
 //! plumb-hgvl: hierarchical geometry-based visual localisation against a plumb map bundle,
 //! the precision fix the robot requests before a critical operation. See README.md.
 
+pub mod acceptance;
 pub mod error;
 pub mod fuse;
 pub mod localise;
@@ -9,6 +10,7 @@ pub mod options;
 pub mod outcome;
 pub mod retrieve;
 
+pub use acceptance::{AcceptanceOptions, FixQuality, Rejection, Rival, RivalOptions, Solved};
 pub use error::{FrameError, HgvlError};
 pub use fuse::{FuseError, FuseOptions, FusedPose, fuse_stationary};
 pub use localise::{CandidateReport, Hgvl, HgvlResult, StageTimes};

@@ -7,9 +7,10 @@ use nalgebra::{Vector2, Vector3};
 use plumb_bundle::Bundle;
 use plumb_features::{Aliked, AlikedOptions, Features, LightGlue, LightGlueOptions, MatchInput, Matches, RgbImage, match_nn};
 use plumb_geometry::triangulation::{Observation, triangulate};
-use plumb_geometry::{AbsolutePoseSolver, Camera, Pose, PoseOutcome};
+use plumb_geometry::{AbsolutePoseSolver, Camera, Pose, PoseEstimate, PoseOutcome};
 use serde::Serialize;
 
+use crate::acceptance::{FixQuality, Solved, assess, judge};
 use crate::error::{FrameError, HgvlError};
 use crate::map::ReferenceMap;
 use crate::options::{HgvlOptions, MatcherKind, ModelKind};
@@ -54,6 +55,9 @@ pub struct HgvlResult {
     pub outcome: HgvlOutcome,
     pub inliers: usize,
     pub correspondences: usize,
+    /// What the solved pose shows about itself, whether or not it passed the acceptance rule
+    /// (None when nothing was solved).
+    pub quality: Option<FixQuality>,
     pub query_keypoints: usize,
     /// The query was resized by this factor to the map's working resolution (1 = as taken).
     pub query_scale: f64,
@@ -90,6 +94,7 @@ impl HgvlResult {
             outcome: HgvlOutcome::NoPose(reason),
             inliers: 0,
             correspondences: 0,
+            quality: None,
             query_keypoints,
             query_scale,
             candidates: Vec::new(),
@@ -108,6 +113,8 @@ pub struct Hgvl {
     aliked: Aliked,
     lightglue: Option<LightGlue>,
     solver: AbsolutePoseSolver,
+    /// Scratch of the rival search (keeps `solver`'s inlier flags of the winner intact).
+    rival_solver: AbsolutePoseSolver,
 }
 
 /// The solver's answer, or why the correspondences could not be solved at all.
@@ -169,7 +176,7 @@ impl Hgvl {
             }
             MatcherKind::Nn => None,
         };
-        Ok(Self { map, opts, aliked, lightglue, solver: AbsolutePoseSolver::with_capacity(4096) })
+        Ok(Self { map, opts, aliked, lightglue, solver: AbsolutePoseSolver::with_capacity(4096), rival_solver: AbsolutePoseSolver::with_capacity(4096) })
     }
 
     pub fn map(&self) -> &ReferenceMap {
@@ -339,17 +346,23 @@ impl Hgvl {
         }
         let correspondences = corr.points2d.len();
         let no_pose = |reason| HgvlOutcome::NoPose(NoPose::Pnp { reason, correspondences, candidates: matched });
-        let (outcome, inliers) = match outcome {
-            Some(Ok(PoseOutcome::Found(e))) => (HgvlOutcome::Found(Box::new(e)), e.num_inliers),
-            Some(Ok(PoseOutcome::NoPose { reason, .. })) => (no_pose(PnpFailure::Solver(reason)), 0),
+        let (outcome, inliers, quality) = match outcome {
+            Some(Ok(PoseOutcome::Found(e))) => {
+                let t = Instant::now();
+                let (outcome, quality) = self.accept(e, &corr, camera);
+                times.pnp_ms += ms(t);
+                (outcome, e.num_inliers, Some(quality))
+            }
+            Some(Ok(PoseOutcome::NoPose { reason, .. })) => (no_pose(PnpFailure::Solver(reason)), 0, None),
             // Too few or degenerate correspondences: a property of this frame, not an error.
-            Some(Err(e)) => (no_pose(PnpFailure::Input(e)), 0),
-            None => (HgvlOutcome::NoPose(NoPose::NoCandidates), 0),
+            Some(Err(e)) => (no_pose(PnpFailure::Input(e)), 0, None),
+            None => (HgvlOutcome::NoPose(NoPose::NoCandidates), 0, None),
         };
         Ok(HgvlResult {
             outcome,
             inliers,
             correspondences,
+            quality,
             query_keypoints: nq,
             query_scale: scale,
             candidates: reports,
@@ -358,6 +371,19 @@ impl Hgvl {
             prior_ignored: retrieved.prior_ignored,
             timings: times,
         })
+    }
+
+    /// The quality of the winner `e` (solved last, from `corr`), and whether it is published:
+    /// below the acceptance line the outcome is no pose with the failed test as the reason.
+    fn accept(&mut self, e: PoseEstimate, corr: &Correspondences, camera: &Camera) -> (HgvlOutcome, FixQuality) {
+        let acceptance = &self.opts.acceptance;
+        let solved = Solved { estimate: &e, points2d: &corr.points2d, points3d: &corr.points3d, inliers: self.solver.inlier_mask(), camera };
+        let q = assess(&solved, &self.opts.pnp, acceptance, &mut self.rival_solver);
+        let outcome = match judge(&q, acceptance) {
+            Err(r) if acceptance.enabled => HgvlOutcome::NoPose(NoPose::Rejected(r)),
+            _ => HgvlOutcome::Found(Box::new(e)),
+        };
+        (outcome, q)
     }
 
     fn report(&self, c: &Candidate) -> Result<CandidateReport, HgvlError> {

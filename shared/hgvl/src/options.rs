@@ -5,6 +5,8 @@ use plumb_geometry::triangulation::TriangulationOptions;
 use plumb_geometry::{AbsolutePoseOptions, OptionError};
 use serde::{Deserialize, Serialize};
 
+use crate::acceptance::AcceptanceOptions;
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct HgvlOptions {
@@ -19,6 +21,8 @@ pub struct HgvlOptions {
     pub triangulation: TriangulationOptions,
     pub early_stop: EarlyStopOptions,
     pub pnp: AbsolutePoseOptions,
+    /// Whether a solved pose is published (below the line: no pose with the reason).
+    pub acceptance: AcceptanceOptions,
     pub session: SessionOptions,
 }
 
@@ -39,6 +43,7 @@ impl Default for HgvlOptions {
             triangulation: TriangulationOptions::default(),
             early_stop: EarlyStopOptions::default(),
             pnp,
+            acceptance: AcceptanceOptions::default(),
             session: SessionOptions::default(),
         }
     }
@@ -199,6 +204,7 @@ impl HgvlOptions {
         count("early_stop.min_inliers", self.early_stop.min_inliers, 0, MAX_COUNT)?;
         count("early_stop.min_candidates", self.early_stop.min_candidates, 0, MAX_CANDIDATES)?;
         self.pnp.validate().map_err(|e| e.under("pnp"))?;
+        self.acceptance.validate().map_err(|e| e.under("acceptance"))?;
         self.session.validate().map_err(|e| features(e, "session"))
     }
 

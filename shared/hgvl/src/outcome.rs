@@ -22,6 +22,9 @@ pub enum NoPose {
     /// The 2D-3D set gave no trustworthy pose.
     #[error("{reason} ({correspondences} 2D-3D correspondences from {candidates} candidates)")]
     Pnp { reason: PnpFailure, correspondences: usize, candidates: usize },
+    /// A pose was solved but fails the acceptance rule (`[hgvl.acceptance]`): not published.
+    #[error("pose not trusted: {0}")]
+    Rejected(crate::acceptance::Rejection),
     /// ONNX Runtime or the map failed inside the query (never expected; flagged, not fatal).
     #[error("internal failure: {0}")]
     Engine(String),

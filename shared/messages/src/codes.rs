@@ -128,6 +128,10 @@ codes! {
         HgvlNoCandidates = 31 => "HGVL_NO_CANDIDATES",
         HgvlPnp = 32 => "HGVL_PNP",
         HgvlEngine = 33 => "HGVL_ENGINE",
+        /// A pose was solved but fails HGVL's acceptance rule (`[hgvl.acceptance]`).
+        HgvlUntrusted = 34 => "HGVL_UNTRUSTED",
+        /// Two look-alike places explain the frame: no pose rather than one of them.
+        HgvlAmbiguous = 35 => "HGVL_AMBIGUOUS",
         /// The frame was older than the budget.
         FrameTooOld = 40 => "FRAME_TOO_OLD",
         /// No camera frame within the frame deadline.

@@ -1,0 +1,388 @@
+//! Whether an HGVL pose may be published: what the estimate itself shows about it
+//! ([`FixQuality`]), and the acceptance rule ([`AcceptanceOptions`], [`judge`]) that turns a
+//! pose below the line into "no pose" with the reason ([`Rejection`]).
+//!
+//! A wrong HGVL pose is the most expensive failure plumb can make (the robot drills where it
+//! says), so the rule errs towards "no pose". What it looks at, and why:
+//! - inliers and inlier ratio: a wrong pose is a chance consensus of a few wrong matches;
+//! - how the inliers cover the image (cells of a 4x4 grid): inliers bunched in one corner
+//!   constrain the pose badly and are typical of one repeated object matched to its look-alike;
+//! - the covariance: the worst-constrained direction of position and rotation;
+//! - a rival: the best pose the *outliers* of the winner support. A look-alike place (repeated
+//!   columns, shelving, signs) shows as a second consensus far from the first; when it is
+//!   nearly as strong, the frame is ambiguous and no pose is given rather than one of the two.
+//!
+//! The default thresholds were calibrated on synthetic halls of seeds 2 and 3 (tools/
+//! hgvl_acceptance_curve.py, README "Acceptance"), and reported on other seeds and kitchen50.
+
+use nalgebra::{Matrix3, SymmetricEigen, Vector2, Vector3};
+use plumb_geometry::metrics::rotation_error_deg;
+use plumb_geometry::options::{OptionError, count, in_range};
+use plumb_geometry::ransac::RansacMode;
+use plumb_geometry::{AbsolutePoseOptions, AbsolutePoseSolver, Camera, PoseEstimate, PoseOutcome};
+use serde::{Deserialize, Serialize};
+
+/// Cells per image side of the inlier coverage grid.
+pub const GRID: usize = 4;
+
+/// The acceptance rule: a pose is published only if every test passes.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AcceptanceOptions {
+    /// false: every pose the solver finds is published (calibration runs record the quality).
+    pub enabled: bool,
+    pub min_inliers: usize,
+    /// Inliers over all 2D-3D correspondences.
+    pub min_inlier_ratio: f64,
+    /// Cells of a 4x4 image grid holding at least one inlier (0..=16).
+    pub min_covered_cells: usize,
+    /// Standard deviation of the position along its worst-constrained direction, metres.
+    pub max_position_std_m: f64,
+    /// Standard deviation of the rotation about its worst-constrained axis, degrees.
+    pub max_rotation_std_deg: f64,
+    pub rival: RivalOptions,
+}
+
+impl Default for AcceptanceOptions {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            min_inliers: 30,
+            min_inlier_ratio: 0.0,
+            min_covered_cells: 0,
+            max_position_std_m: 1.0,
+            max_rotation_std_deg: 10.0,
+            rival: RivalOptions::default(),
+        }
+    }
+}
+
+/// The search for a second pose among the winner's outliers.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RivalOptions {
+    pub enabled: bool,
+    /// RANSAC samples per search (fixed: a known, small cost).
+    pub iterations: usize,
+    /// A rival needs at least this many inliers.
+    pub min_inliers: usize,
+    /// A rival this far from the winner is another place (a closer one is searched past).
+    pub apart_m: f64,
+    pub apart_deg: f64,
+    /// The frame is ambiguous when a rival has at least this fraction of the winner's inliers.
+    pub max_ratio: f64,
+}
+
+impl Default for RivalOptions {
+    fn default() -> Self {
+        Self { enabled: true, iterations: 1000, min_inliers: 10, apart_m: 1.0, apart_deg: 10.0, max_ratio: 0.5 }
+    }
+}
+
+impl AcceptanceOptions {
+    /// Keys relative to `[hgvl.acceptance]`.
+    pub fn validate(&self) -> Result<(), OptionError> {
+        count("min_inliers", self.min_inliers, 0, crate::options::MAX_COUNT)?;
+        in_range("min_inlier_ratio", self.min_inlier_ratio, 0.0, 1.0)?;
+        count("min_covered_cells", self.min_covered_cells, 0, GRID * GRID)?;
+        in_range("max_position_std_m", self.max_position_std_m, 0.0, 1000.0)?;
+        in_range("max_rotation_std_deg", self.max_rotation_std_deg, 0.0, 180.0)?;
+        let r = &self.rival;
+        let rival = |e: OptionError| e.under("rival");
+        count("iterations", r.iterations, 1, 100_000).map_err(rival)?;
+        count("min_inliers", r.min_inliers, 4, crate::options::MAX_COUNT).map_err(rival)?;
+        in_range("apart_m", r.apart_m, 0.0, 1000.0).map_err(rival)?;
+        in_range("apart_deg", r.apart_deg, 0.0, 180.0).map_err(rival)?;
+        in_range("max_ratio", r.max_ratio, 0.0, 1.0).map_err(rival)
+    }
+}
+
+/// The best pose among the winner's outliers that is another place.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Rival {
+    pub inliers: usize,
+    /// Distance and rotation between the two camera poses.
+    pub apart_m: f64,
+    pub apart_deg: f64,
+}
+
+/// What the estimate shows about itself (computed for every pose, published or not).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FixQuality {
+    pub inliers: usize,
+    pub correspondences: usize,
+    pub inlier_ratio: f64,
+    /// Cells of the 4x4 image grid holding an inlier.
+    pub covered_cells: usize,
+    pub rms_reproj_px: f64,
+    pub position_std_m: f64,
+    pub rotation_std_deg: f64,
+    /// None: no rival searched, or none found.
+    pub rival: Option<Rival>,
+}
+
+/// Why a pose was not published.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum Rejection {
+    #[error("{found} inliers, {required} required")]
+    FewInliers { found: usize, required: usize },
+    #[error("inlier ratio {found:.2}, {required:.2} required")]
+    LowInlierRatio { found: f64, required: f64 },
+    #[error("inliers cover {found} of 16 image cells, {required} required")]
+    Bunched { found: usize, required: usize },
+    #[error("position std {found_m:.3} m along its weakest direction, {max_m} m allowed")]
+    LoosePosition { found_m: f64, max_m: f64 },
+    #[error("rotation std {found_deg:.2} deg about its weakest axis, {max_deg} deg allowed")]
+    LooseRotation { found_deg: f64, max_deg: f64 },
+    /// Two places explain the frame: the winner and a rival nearly as strong.
+    #[error("ambiguous: a second pose {apart_m:.1} m / {apart_deg:.0} deg away has {rival} inliers against {inliers}")]
+    Ambiguous { inliers: usize, rival: usize, apart_m: f64, apart_deg: f64 },
+}
+
+/// The acceptance rule: `Ok` publishes the pose, `Err` says which test failed first.
+pub fn judge(q: &FixQuality, o: &AcceptanceOptions) -> Result<(), Rejection> {
+    if q.inliers < o.min_inliers {
+        return Err(Rejection::FewInliers { found: q.inliers, required: o.min_inliers });
+    }
+    if q.inlier_ratio < o.min_inlier_ratio {
+        return Err(Rejection::LowInlierRatio { found: q.inlier_ratio, required: o.min_inlier_ratio });
+    }
+    if q.covered_cells < o.min_covered_cells {
+        return Err(Rejection::Bunched { found: q.covered_cells, required: o.min_covered_cells });
+    }
+    // NaN (a degenerate covariance) fails these tests.
+    if q.position_std_m.is_nan() || q.position_std_m > o.max_position_std_m {
+        return Err(Rejection::LoosePosition { found_m: q.position_std_m, max_m: o.max_position_std_m });
+    }
+    if q.rotation_std_deg.is_nan() || q.rotation_std_deg > o.max_rotation_std_deg {
+        return Err(Rejection::LooseRotation { found_deg: q.rotation_std_deg, max_deg: o.max_rotation_std_deg });
+    }
+    if let Some(r) = q.rival
+        && o.rival.enabled
+        && r.inliers >= o.rival.min_inliers
+        && r.inliers as f64 >= o.rival.max_ratio * q.inliers as f64
+    {
+        return Err(Rejection::Ambiguous { inliers: q.inliers, rival: r.inliers, apart_m: r.apart_m, apart_deg: r.apart_deg });
+    }
+    Ok(())
+}
+
+/// A solved pose with the problem it was solved from.
+#[derive(Debug, Clone, Copy)]
+pub struct Solved<'a> {
+    pub estimate: &'a PoseEstimate,
+    pub points2d: &'a [Vector2<f64>],
+    pub points3d: &'a [Vector3<f64>],
+    /// The solver's inlier flags, one per correspondence.
+    pub inliers: &'a [bool],
+    pub camera: &'a Camera,
+}
+
+/// The quality of a solved pose; `pnp` are the options it was solved with, `solver` is
+/// scratch for the rival search (its state is overwritten).
+pub fn assess(s: &Solved, pnp: &AbsolutePoseOptions, o: &AcceptanceOptions, solver: &mut AbsolutePoseSolver) -> FixQuality {
+    let e = s.estimate;
+    let (position_std_m, rotation_std_deg) = weakest_std(e);
+    FixQuality {
+        inliers: e.num_inliers,
+        correspondences: e.num_points,
+        inlier_ratio: e.inlier_ratio(),
+        covered_cells: covered_cells(s.points2d, s.inliers, s.camera),
+        rms_reproj_px: e.rms_reproj_px,
+        position_std_m,
+        rotation_std_deg,
+        rival: if o.rival.enabled { find_rival(s, pnp, &o.rival, solver) } else { None },
+    }
+}
+
+/// Square roots of the largest eigenvalues of the rotation and translation blocks of the
+/// covariance (rotation first in plumb-geometry's convention), in metres and degrees.
+fn weakest_std(e: &PoseEstimate) -> (f64, f64) {
+    let largest = |m: Matrix3<f64>| SymmetricEigen::new(m).eigenvalues.max().max(0.0).sqrt();
+    let rot: Matrix3<f64> = e.covariance.fixed_view::<3, 3>(0, 0).into_owned();
+    let pos: Matrix3<f64> = e.covariance.fixed_view::<3, 3>(3, 3).into_owned();
+    if !e.covariance.iter().all(|v| v.is_finite()) {
+        return (f64::NAN, f64::NAN);
+    }
+    (largest(pos), largest(rot).to_degrees())
+}
+
+/// Cells of a GRID x GRID split of the image that hold at least one inlier pixel.
+fn covered_cells(p2: &[Vector2<f64>], inliers: &[bool], camera: &Camera) -> usize {
+    let (w, h) = (camera.width.max(1) as f64, camera.height.max(1) as f64);
+    let mut cells = [false; GRID * GRID];
+    for (p, _) in p2.iter().zip(inliers).filter(|(_, i)| **i) {
+        let cx = ((p.x / w * GRID as f64).floor() as isize).clamp(0, GRID as isize - 1) as usize;
+        let cy = ((p.y / h * GRID as f64).floor() as isize).clamp(0, GRID as isize - 1) as usize;
+        cells[cy * GRID + cx] = true;
+    }
+    cells.iter().filter(|c| **c).count()
+}
+
+/// Rounds of the rival search: a consensus close to the winner (the same place seen through
+/// noisier points) is removed and the search goes on once more.
+const RIVAL_ROUNDS: usize = 2;
+
+/// The strongest pose the winner's outliers support that is `apart` from the winner.
+fn find_rival(s: &Solved, pnp: &AbsolutePoseOptions, o: &RivalOptions, solver: &mut AbsolutePoseSolver) -> Option<Rival> {
+    let Solved { estimate: e, points2d: p2, points3d: p3, inliers, camera } = *s;
+    let mut opts = *pnp;
+    opts.min_inliers = o.min_inliers;
+    opts.ransac.mode = RansacMode::Fixed;
+    opts.ransac.fixed_iterations = o.iterations;
+    let mut rest: Vec<usize> = (0..p2.len()).filter(|&i| !inliers.get(i).copied().unwrap_or(false)).collect();
+    for _ in 0..RIVAL_ROUNDS {
+        if rest.len() < o.min_inliers.max(4) {
+            return None;
+        }
+        let q2: Vec<Vector2<f64>> = rest.iter().map(|&i| p2[i]).collect();
+        let q3: Vec<Vector3<f64>> = rest.iter().map(|&i| p3[i]).collect();
+        // Degenerate leftovers (collinear, too few) have no rival.
+        let Ok(PoseOutcome::Found(r)) = solver.solve(&q2, &q3, camera, &opts) else {
+            return None;
+        };
+        let apart_m = (r.pose.translation.vector - e.pose.translation.vector).norm();
+        let apart_deg = rotation_error_deg(&r.pose.rotation, &e.pose.rotation);
+        if apart_m > o.apart_m || apart_deg > o.apart_deg {
+            return Some(Rival { inliers: r.num_inliers, apart_m, apart_deg });
+        }
+        let mask = solver.inlier_mask();
+        rest = rest.iter().zip(mask).filter(|(_, m)| !**m).map(|(i, _)| *i).collect();
+    }
+    None
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use plumb_geometry::Pose;
+
+    fn quality() -> FixQuality {
+        FixQuality {
+            inliers: 120,
+            correspondences: 300,
+            inlier_ratio: 0.4,
+            covered_cells: 10,
+            rms_reproj_px: 0.8,
+            position_std_m: 0.01,
+            rotation_std_deg: 0.1,
+            rival: None,
+        }
+    }
+
+    fn strict() -> AcceptanceOptions {
+        AcceptanceOptions {
+            min_inliers: 40,
+            min_inlier_ratio: 0.2,
+            min_covered_cells: 5,
+            max_position_std_m: 0.05,
+            max_rotation_std_deg: 0.5,
+            ..AcceptanceOptions::default()
+        }
+    }
+
+    #[test]
+    fn each_test_rejects_with_its_own_reason() {
+        let o = strict();
+        assert_eq!(judge(&quality(), &o), Ok(()));
+        let q = quality;
+        assert!(matches!(judge(&FixQuality { inliers: 39, ..q() }, &o), Err(Rejection::FewInliers { found: 39, required: 40 })));
+        assert!(matches!(judge(&FixQuality { inlier_ratio: 0.1, ..q() }, &o), Err(Rejection::LowInlierRatio { .. })));
+        assert!(matches!(judge(&FixQuality { covered_cells: 4, ..q() }, &o), Err(Rejection::Bunched { found: 4, required: 5 })));
+        assert!(matches!(judge(&FixQuality { position_std_m: 0.2, ..q() }, &o), Err(Rejection::LoosePosition { .. })));
+        assert!(matches!(judge(&FixQuality { position_std_m: f64::NAN, ..q() }, &o), Err(Rejection::LoosePosition { .. })));
+        assert!(matches!(judge(&FixQuality { rotation_std_deg: 2.0, ..q() }, &o), Err(Rejection::LooseRotation { .. })));
+    }
+
+    #[test]
+    fn a_rival_nearly_as_strong_makes_the_frame_ambiguous() {
+        let o = strict();
+        let rival = |inliers| FixQuality { rival: Some(Rival { inliers, apart_m: 4.0, apart_deg: 20.0 }), ..quality() };
+        // 0.5 of the winner's 120 inliers.
+        assert!(matches!(judge(&rival(60), &o), Err(Rejection::Ambiguous { inliers: 120, rival: 60, .. })));
+        assert_eq!(judge(&rival(59), &o), Ok(()), "a clearly weaker rival leaves the winner");
+        let off = AcceptanceOptions { rival: RivalOptions { enabled: false, ..o.rival }, ..o };
+        assert_eq!(judge(&rival(100), &off), Ok(()));
+    }
+
+    #[test]
+    fn disabled_acceptance_still_validates_and_bounds_hold() {
+        assert!(AcceptanceOptions::default().validate().is_ok());
+        let bad = AcceptanceOptions { min_covered_cells: 17, ..AcceptanceOptions::default() };
+        assert_eq!(bad.validate().unwrap_err().key, "min_covered_cells");
+        let bad = AcceptanceOptions { rival: RivalOptions { max_ratio: 1.5, ..RivalOptions::default() }, ..AcceptanceOptions::default() };
+        assert_eq!(bad.validate().unwrap_err().key, "rival.max_ratio");
+    }
+
+    /// Pixels seen from `pose` with their world points at 2-8 m, then the same place again
+    /// `offset` away (its first `look_alike` points: a repeated structure), then random outliers.
+    fn two_places(look_alike: usize, offset: Vector3<f64>) -> (Camera, Pose, Vec<Vector2<f64>>, Vec<Vector3<f64>>) {
+        use rand::{Rng, SeedableRng};
+        let mut g = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let cam = Camera::pinhole(640, 480, 500.0, 500.0, 319.5, 239.5);
+        let pose = Pose::from_parts(nalgebra::Translation3::new(1.0, 0.5, -2.0), nalgebra::UnitQuaternion::from_scaled_axis(Vector3::new(0.1, 0.8, -0.05)));
+        let (mut p2, mut p3) = (Vec::new(), Vec::new());
+        for _ in 0..120 {
+            let u = Vector2::new(g.random_range(0.0..639.0), g.random_range(0.0..479.0));
+            let xc = cam.unproject(&u).unwrap() * g.random_range(2.0..8.0);
+            p2.push(u);
+            p3.push((pose * nalgebra::Point3::from(xc)).coords);
+        }
+        for i in 0..look_alike {
+            p2.push(p2[i]);
+            p3.push(p3[i] + offset);
+        }
+        for _ in 0..60 {
+            p2.push(Vector2::new(g.random_range(0.0..639.0), g.random_range(0.0..479.0)));
+            p3.push(Vector3::new(g.random_range(-5.0..5.0), g.random_range(-5.0..5.0), g.random_range(-5.0..5.0)));
+        }
+        (cam, pose, p2, p3)
+    }
+
+    fn solve_and_assess(look_alike: usize, offset: Vector3<f64>) -> (Pose, PoseEstimate, FixQuality) {
+        let (cam, pose, p2, p3) = two_places(look_alike, offset);
+        let pnp = crate::HgvlOptions::default().pnp;
+        let mut solver = AbsolutePoseSolver::default();
+        let Ok(PoseOutcome::Found(e)) = solver.solve(&p2, &p3, &cam, &pnp) else { panic!("the 120-point place solves") };
+        let solved = Solved { estimate: &e, points2d: &p2, points3d: &p3, inliers: solver.inlier_mask(), camera: &cam };
+        let q = assess(&solved, &pnp, &AcceptanceOptions::default(), &mut AbsolutePoseSolver::default());
+        (pose, e, q)
+    }
+
+    #[test]
+    fn a_look_alike_place_among_the_outliers_is_found_as_the_rival() {
+        let offset = Vector3::new(4.0, 0.0, 0.0);
+        let (truth, e, q) = solve_and_assess(90, offset);
+        assert!((e.pose.translation.vector - truth.translation.vector).norm() < 0.01, "the stronger place wins");
+        let r = q.rival.expect("the 90 shifted points support a second pose");
+        assert!(r.inliers >= 85 && r.inliers <= 90, "{r:?}");
+        assert!((r.apart_m - 4.0).abs() < 0.05 && r.apart_deg < 0.5, "{r:?}");
+        assert!(matches!(judge(&q, &AcceptanceOptions::default()), Err(Rejection::Ambiguous { rival: 85..=90, .. })));
+        // A weak look-alike is reported but leaves the pose.
+        let (_, _, q) = solve_and_assess(25, offset);
+        assert!(q.rival.is_some_and(|r| r.inliers <= 25));
+        assert_eq!(judge(&q, &AcceptanceOptions::default()), Ok(()));
+    }
+
+    #[test]
+    fn one_place_has_no_rival_and_full_coverage() {
+        let (_, e, q) = solve_and_assess(0, Vector3::zeros());
+        assert_eq!(q.rival, None, "random outliers support no second pose");
+        assert_eq!(q.inliers, e.num_inliers);
+        assert!(q.covered_cells >= 14, "{q:?}");
+        assert!(q.position_std_m < 0.01 && q.rotation_std_deg < 0.1, "{q:?}");
+        // The same structure 30 cm away is the same place, not a rival.
+        let (_, _, q) = solve_and_assess(90, Vector3::new(0.3, 0.0, 0.0));
+        assert_eq!(q.rival, None, "{q:?}");
+    }
+
+    #[test]
+    fn coverage_counts_cells_of_inliers_only() {
+        let cam = Camera::pinhole(400, 200, 300.0, 300.0, 200.0, 100.0);
+        let p2 = [Vector2::new(10.0, 10.0), Vector2::new(390.0, 190.0), Vector2::new(395.0, 195.0), Vector2::new(200.0, 100.0)];
+        assert_eq!(covered_cells(&p2, &[true, true, true, false], &cam), 2);
+        assert_eq!(covered_cells(&p2, &[true, true, true, true], &cam), 3);
+        // Pixels just outside the image (lens models allow them) count in the border cells.
+        assert_eq!(covered_cells(&[Vector2::new(-1.0, 500.0)], &[true], &cam), 1);
+    }
+}

@@ -1,0 +1,192 @@
+#!/usr/bin/env python3
+"""HGVL's acceptance rule: calibrate it, and the trade-off of wrong poses against localised share.
+
+Input: `plumb-run replay --method hgvl` reports (JSON) recorded with the rule switched off, so
+every solved pose is published with its ground-truth error and the quality the rule looks at
+(`frames[].details.quality`, see shared/hgvl/src/acceptance.rs):
+
+    printf '[hgvl.acceptance]\\nenabled = false\\n' > off.toml
+    plumb-run replay --bundle SITE.plumb --sequence QUERY --method hgvl --config off.toml --report R.json
+
+Then:
+
+    tools/hgvl_acceptance_curve.py rule  NAME=R.json ...   # the shipped rule (configs/runtime.toml) per data set
+    tools/hgvl_acceptance_curve.py curve NAME=R.json ...   # wrong poses vs localised share, sweeping min_inliers
+    tools/hgvl_acceptance_curve.py calibrate NAME=R.json ...  # grid search on calibration reports only
+
+`rule` applies exactly `judge()` of shared/hgvl/src/acceptance.rs (same tests, same order) to
+the recorded quality, so its numbers are what a replay with the rule on reports; a replay with
+the rule on is the check (the README's "Acceptance" section has both commands). The rival
+search's own settings (iterations, min_inliers, apart_m, apart_deg) act when the quality is
+recorded (with the lowest `rival.min_inliers` that will be tried); `rival.min_inliers` and
+`rival.max_ratio` can be swept here.
+
+`calibrate` searches a grid of thresholds for the rule that localises the most frames (within
+10 deg / 1 m) while publishing no pose beyond a safety margin (default 5 deg / 0.5 m, half the
+wrong-pose bounds) on the calibration reports. Never pass the reports you report on.
+"""
+import argparse
+import itertools
+import json
+import math
+import os
+import sys
+import tomllib
+
+RECALL = [("0.5deg_0.02m", 0.5, 0.02), ("1.5deg_0.05m", 1.5, 0.05), ("3deg_0.1m", 3.0, 0.1), ("5deg_0.5m", 5.0, 0.5), ("10deg_1m", 10.0, 1.0)]
+WRONG = (10.0, 1.0)
+RUNTIME_TOML = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "configs", "runtime.toml")
+
+
+def shipped_rule():
+    with open(RUNTIME_TOML, "rb") as f:
+        return tomllib.load(f)["hgvl"]["acceptance"]
+
+
+def judge(q, r):
+    """None when accepted, else the failed test's name (acceptance.rs `judge`, same order)."""
+    if q["inliers"] < r["min_inliers"]:
+        return "few_inliers"
+    if q["inlier_ratio"] < r["min_inlier_ratio"]:
+        return "low_inlier_ratio"
+    if q["covered_cells"] < r["min_covered_cells"]:
+        return "bunched"
+    # serde writes a NaN as null: such a covariance fails, as in Rust.
+    if q["position_std_m"] is None or not q["position_std_m"] <= r["max_position_std_m"]:
+        return "loose_position"
+    if q["rotation_std_deg"] is None or not q["rotation_std_deg"] <= r["max_rotation_std_deg"]:
+        return "loose_rotation"
+    rival = q.get("rival")
+    if rival and r["rival"]["enabled"] and rival["inliers"] >= r["rival"]["min_inliers"] and rival["inliers"] >= r["rival"]["max_ratio"] * q["inliers"]:
+        return "ambiguous"
+    return None
+
+
+def load(arg):
+    name, _, path = arg.partition("=")
+    if not path:
+        name, path = os.path.basename(arg), arg
+    with open(path) as f:
+        rep = json.load(f)
+    frames = []
+    for fr in rep["frames"]:
+        d = fr.get("details") or {}
+        q = d.get("quality") if isinstance(d, dict) else None
+        err = (fr["rot_err_deg"], fr["trans_err_m"]) if fr.get("rot_err_deg") is not None else None
+        if fr.get("localized") and q is None:
+            sys.exit(f"{path}: frame {fr['name']} was localised without a recorded quality (replay of an older plumb-run?)")
+        frames.append({"name": fr["name"], "q": q if fr.get("localized") else None, "err": err})
+    return name, frames
+
+
+def score(frames, r):
+    """Localised share, wrong and near-wrong poses, recall and rejection reasons under rule r."""
+    n = len(frames)
+    out = {"queries": n, "published": 0, "wrong": 0, "near_wrong": 0, "reasons": {}, "recall": {k: 0 for k, _, _ in RECALL}}
+    for f in frames:
+        if f["q"] is None:
+            continue
+        why = judge(f["q"], r) if r["enabled"] else None
+        if why:
+            out["reasons"][why] = out["reasons"].get(why, 0) + 1
+            continue
+        out["published"] += 1
+        rot, trans = f["err"] if f["err"] else (math.inf, math.inf)
+        if not (rot <= WRONG[0] and trans <= WRONG[1]):
+            out["wrong"] += 1
+        if not (rot <= r.get("_margin", WRONG)[0] and trans <= r.get("_margin", WRONG)[1]):
+            out["near_wrong"] += 1
+        for k, dr, dt in RECALL:
+            out["recall"][k] += rot <= dr and trans <= dt
+    out["recall"] = {k: 100.0 * v / max(n, 1) for k, v in out["recall"].items()}
+    out["localised"] = out["recall"]["10deg_1m"]
+    return out
+
+
+def line(name, s):
+    rec = " ".join(f"{s['recall'][k]:5.1f}" for k, _, _ in RECALL)
+    reasons = ", ".join(f"{k} {v}" for k, v in sorted(s["reasons"].items())) or "-"
+    return f"{name:<14} {s['queries']:>4} {s['published']:>5} {s['wrong']:>5}  {rec}   {reasons}"
+
+
+HEADER = f"{'data set':<14} {'qs':>4} {'publ':>5} {'wrong':>5}  {'0.5/2':>5} {'1.5/5':>5} {'3/10':>5} {'5/50':>5} {'10/1m':>5}   not published (reason count)"
+
+
+def cmd_rule(sets, r, _a):
+    print("rule:", json.dumps({k: v for k, v in r.items() if not k.startswith("_")}))
+    print(HEADER)
+    for name, frames in sets:
+        print(line(name, score(frames, r)))
+        off = dict(r, enabled=False)
+        print(line("  (rule off)", score(frames, off)))
+
+
+def cmd_curve(sets, r, a):
+    print("min_inliers sweep, the other tests as in the rule:", json.dumps({k: v for k, v in r.items() if not k.startswith("_")}))
+    print(f"{'data set':<14} " + " ".join(f"{m:>10}" for m in a.sweep) + "   (wrong poses / localised % within 10 deg, 1 m)")
+    for name, frames in sets:
+        cells = []
+        for m in a.sweep:
+            s = score(frames, dict(r, min_inliers=m))
+            cells.append(f"{s['wrong']:>3}/{s['localised']:5.1f}%")
+        print(f"{name:<14} " + " ".join(f"{c:>10}" for c in cells))
+    off = [score(frames, dict(r, enabled=False)) for _, frames in sets]
+    print("rule off:", ", ".join(f"{n} {s['wrong']}/{s['localised']:.1f}%" for (n, _), s in zip(sets, off)))
+
+
+def cmd_calibrate(sets, r, a):
+    grid = {
+        "min_inliers": [15, 20, 25, 30, 35, 40, 50, 60],
+        "min_inlier_ratio": [0.0, 0.1, 0.15, 0.2],
+        "min_covered_cells": [0, 3, 5],
+        "max_position_std_m": [1000.0, 0.05, 0.03, 0.02],
+        "max_rotation_std_deg": [180.0, 0.5, 0.4, 0.3],
+        "rival_min_inliers": [10, 15, 20],
+        "rival_max_ratio": [1.0, 0.5, 0.35, 0.25],
+    }
+    margin = (a.margin_deg, a.margin_m)
+    best = None
+    for vals in itertools.product(*grid.values()):
+        p = dict(zip(grid.keys(), vals))
+        rule = dict(r, _margin=margin, min_inliers=p["min_inliers"], min_inlier_ratio=p["min_inlier_ratio"], min_covered_cells=p["min_covered_cells"],
+                    max_position_std_m=p["max_position_std_m"], max_rotation_std_deg=p["max_rotation_std_deg"], rival=dict(r["rival"], min_inliers=p["rival_min_inliers"], max_ratio=p["rival_max_ratio"]))
+        ss = [score(frames, rule) for _, frames in sets]
+        if any(s["near_wrong"] for s in ss):
+            continue
+        loc = sum(s["localised"] for s in ss) / len(ss)
+        # Ties: the stricter rule (more inliers, then a tighter ratio) keeps more margin.
+        key = (round(loc, 6), p["min_inliers"], p["min_inlier_ratio"], p["min_covered_cells"], -p["max_position_std_m"], -p["max_rotation_std_deg"], -p["rival_min_inliers"], -p["rival_max_ratio"])
+        if best is None or key > best[0]:
+            best = (key, p, ss)
+    if best is None:
+        sys.exit("no rule on the grid publishes no pose beyond the margin")
+    _, p, ss = best
+    print(f"best on the calibration reports (no pose beyond {margin[0]} deg / {margin[1]} m published):", json.dumps(p))
+    print(HEADER)
+    for (name, _), s in zip(sets, ss):
+        print(line(name, s))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("command", choices=["rule", "curve", "calibrate"])
+    ap.add_argument("reports", nargs="+", help="NAME=report.json (a replay with [hgvl.acceptance] enabled = false)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a rule value (rival.max_ratio=0.4); default: configs/runtime.toml")
+    ap.add_argument("--sweep", type=lambda s: [int(v) for v in s.split(",")], default=[15, 20, 25, 30, 40, 50, 60, 80, 100])
+    ap.add_argument("--margin-deg", type=float, default=5.0)
+    ap.add_argument("--margin-m", type=float, default=0.5)
+    a = ap.parse_args()
+    r = shipped_rule()
+    r["enabled"] = True
+    for kv in a.set:
+        k, _, v = kv.partition("=")
+        if k.startswith("rival."):
+            r["rival"][k[6:]] = float(v) if "." in v else int(v)
+        else:
+            r[k] = float(v) if "." in v else int(v)
+    sets = [load(x) for x in a.reports]
+    {"rule": cmd_rule, "curve": cmd_curve, "calibrate": cmd_calibrate}[a.command](sets, r, a)
+
+
+if __name__ == "__main__":
+    main()
