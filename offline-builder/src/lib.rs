@@ -3,6 +3,7 @@
 
 pub mod build;
 pub mod cmd;
+pub mod eval;
 pub mod import;
 
 use std::process::ExitCode;
@@ -39,6 +40,8 @@ pub enum Command {
     Match(cmd::features::MatchArgs),
     /// Import a COLMAP model, TUM RGB-D sequence, nerfstudio capture or 7-Scenes folder into the dataset layout.
     Import(cmd::import::Args),
+    /// Ress et al.'s protocol: build bundles (a) keyframes only and (b) with renders, replay the query run with HGVL and SCR, write report.md, report.json and plots.
+    Eval(cmd::eval::Args),
 }
 
 /// Runs one parsed command line.
@@ -52,6 +55,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Features(args) => cmd::features::run_features(args),
         Command::Match(args) => cmd::features::run_match(args),
         Command::Import(args) => cmd::import::run(args),
+        Command::Eval(args) => cmd::eval::run(args),
     }
 }
 

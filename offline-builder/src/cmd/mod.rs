@@ -1,6 +1,7 @@
 //! One module per subcommand: `Args` (clap) and `run(args)`.
 
 pub mod build;
+pub mod eval;
 pub mod example_bundle;
 pub mod features;
 pub mod import;

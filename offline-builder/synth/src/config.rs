@@ -167,6 +167,9 @@ pub struct QueryConfig {
     pub heading_offset_deg: [f64; 2],
     /// Frames to generate (the run is cut there).
     pub max_frames: usize,
+    /// The run's last frames (of `max_frames`) stand still: a robot stopped for a precision fix.
+    #[serde(default)]
+    pub stop_frames: usize,
     /// Free space the camera keeps to any obstacle.
     pub clearance_m: f64,
 }
@@ -199,6 +202,7 @@ impl SynthConfig {
             offset_m: [0.3, 2.0],
             heading_offset_deg: [15.0, 40.0],
             max_frames: 200,
+            stop_frames: 20,
             clearance_m: 0.35,
         };
         match preset {
@@ -325,6 +329,9 @@ impl SynthConfig {
         }
         if q.max_frames == 0 || q.max_frames > 1_000_000 {
             return bad("query.max_frames must be between 1 and 1000000");
+        }
+        if q.stop_frames > q.max_frames {
+            return bad("query.stop_frames must be at most query.max_frames");
         }
         if !(q.clearance_m >= 0.0 && q.clearance_m < 1.0) {
             return bad("query.clearance_m must be in [0, 1) m");

@@ -33,6 +33,8 @@ pub enum Motion {
     OpenAreaDiagonal,
     /// Rotating in place.
     TurnOnSpot,
+    /// Standing still, the camera settled (no wobble): where the robot asks for a precision fix.
+    Standing,
 }
 
 /// Planar robot state at one frame.
@@ -112,13 +114,14 @@ impl PathBuilder {
     }
 }
 
-/// Camera pose of a planar state: height `h`, a slow deterministic pitch/roll wobble.
+/// Camera pose of a planar state: height `h`, a slow deterministic pitch/roll wobble while the
+/// robot moves (none while it stands: every standing frame has the same pose).
 pub fn camera_pose(s: &State, h: f64, wobble_deg: f64, phase: u64) -> Pose {
     let ph = (phase % 1000) as f64 * 0.731;
-    let w = wobble_deg.to_radians();
+    let w = if s.motion == Motion::Standing { 0.0 } else { wobble_deg.to_radians() };
     let pitch = w * (0.7 * (0.9 * s.t + ph).sin() + 0.3 * (2.3 * s.t + 2.0 * ph).sin());
     let roll = w * (0.6 * (1.3 * s.t + 1.7 * ph).sin() + 0.4 * (3.1 * s.t + ph).sin());
-    let bob = 0.004 * (5.0 * s.t + ph).sin();
+    let bob = if s.motion == Motion::Standing { 0.0 } else { 0.004 * (5.0 * s.t + ph).sin() };
     let (c, sn) = (s.yaw.cos(), s.yaw.sin());
     // Level camera: z forward along the heading, x to the right, y down.
     let fwd = nalgebra::Vector3::new(c, sn, 0.0);
@@ -204,7 +207,8 @@ fn segment_free(world: &World, a: [f64; 2], b: [f64; 2], clearance: f64) -> bool
     })
 }
 
-/// The localisation run at `cfg.fps`, cut at `cfg.max_frames`.
+/// The localisation run at `cfg.fps`, cut at `cfg.max_frames`; its last `cfg.stop_frames`
+/// frames stand still where the drive ended.
 pub fn query_run(world: &World, graph: &AisleGraph, blocks: &[Block], cfg: &QueryConfig, seed: u64) -> Vec<State> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     rng.set_stream(3);
@@ -222,7 +226,8 @@ pub fn query_run(world: &World, graph: &AisleGraph, blocks: &[Block], cfg: &Quer
     let clearance = cfg.clearance_m;
     let mut prev_edge = usize::MAX;
     let mut guard = 0;
-    while pb.states.len() < cfg.max_frames && guard < 10_000 {
+    let driving = cfg.max_frames - cfg.stop_frames.min(cfg.max_frames);
+    while pb.states.len() < driving && guard < 10_000 {
         guard += 1;
         // Next edge: avoid going straight back unless at a dead end.
         let choices: Vec<usize> = adj[node].iter().copied().filter(|&e| e != prev_edge || adj[node].len() == 1).collect();
@@ -323,7 +328,13 @@ pub fn query_run(world: &World, graph: &AisleGraph, blocks: &[Block], cfg: &Quer
         prev_edge = ei;
         node = other;
     }
-    pb.states.truncate(cfg.max_frames);
+    pb.states.truncate(driving);
+    if let Some(last) = pb.states.last() {
+        (pb.x, pb.y, pb.yaw) = (last.x, last.y, last.yaw);
+    }
+    while pb.states.len() < cfg.max_frames {
+        pb.push(Motion::Standing);
+    }
     pb.states
 }
 
@@ -422,6 +433,25 @@ mod tests {
         kinds.sort_by_key(|m| *m as u8);
         kinds.dedup();
         assert!(kinds.len() >= 4, "only {kinds:?} in the ci query run");
+    }
+
+    #[test]
+    fn query_run_ends_standing_still_with_one_camera_pose() {
+        let cfg = SynthConfig::preset(Preset::Ci);
+        let layout = crate::layout::generate(&cfg.world, 4);
+        let q = query_run(&layout.world, &layout.graph, &layout.blocks, &cfg.query, 4);
+        let stop = cfg.query.stop_frames;
+        assert!(stop >= 3, "the ci run needs a stop for the demo's precision fix");
+        let (driving, standing) = q.split_at(q.len() - stop);
+        assert!(standing.iter().all(|s| s.motion == Motion::Standing));
+        assert!(driving.iter().all(|s| s.motion != Motion::Standing));
+        let first = camera_pose(&standing[0], 1.2, 0.4, 7);
+        for s in standing {
+            let p = camera_pose(s, 1.2, 0.4, 7);
+            assert!((p.translation.vector - first.translation.vector).norm() < 1e-12 && p.rotation.angle_to(&first.rotation) < 1e-12);
+        }
+        let last = driving.last().unwrap();
+        assert!((standing[0].x, standing[0].y) == (last.x, last.y), "the robot stops where it drove to");
     }
 
     #[test]

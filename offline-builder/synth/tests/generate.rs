@@ -13,6 +13,7 @@ fn small_ci() -> SynthConfig {
     let mut cfg = SynthConfig::preset(Preset::Ci);
     cfg.camera.downscale = 12; // 160 x 90
     cfg.query.max_frames = 24;
+    cfg.query.stop_frames = 4;
     cfg.mapping.keyframe_distance_m = 2.0;
     cfg.mapping.keyframe_angle_deg = 60.0;
     cfg

@@ -35,6 +35,10 @@ pub struct Args {
     /// Start again at the first frame after the last (seq keeps counting).
     #[arg(long = "loop")]
     pub repeat: bool,
+    /// Begin at the dataset's N-th frame (0-based). `seq` starts at N, so `listen --sequence`
+    /// scores these frames against their own ground truth (seq = frame index).
+    #[arg(long, default_value_t = 0)]
+    pub start: usize,
     /// Put the dataset camera's pinhole intrinsics in every frame header (else plumb uses the
     /// bundle's camera).
     #[arg(long)]
@@ -61,22 +65,24 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let ds = Dataset::open(&args.sequence)?;
     anyhow::ensure!(!ds.frames().is_empty(), "{}: no frames", args.sequence.display());
+    anyhow::ensure!(args.start < ds.frames().len(), "--start {}: {} has {} frames", args.start, args.sequence.display(), ds.frames().len());
+    let frames = &ds.frames()[args.start..];
     let camera = *ds.color_camera();
     if args.send_intrinsics && camera.distortion.is_some() {
         anyhow::bail!("{}: --send-intrinsics: the camera has distortion, which a frame header cannot carry", args.sequence.display());
     }
-    let stamps: Option<Vec<f64>> = ds.frames().iter().map(|f| f.timestamp_s).collect();
+    let stamps: Option<Vec<f64>> = frames.iter().map(|f| f.timestamp_s).collect();
     anyhow::ensure!(!args.recorded_rate || stamps.is_some(), "{}: --recorded-rate: the dataset has no timestamps or frame_rate", args.sequence.display());
     // Offsets from the first frame, seconds.
     let offsets: Vec<f64> = match (&stamps, args.rate) {
         (Some(s), None) => s.iter().map(|t| t - s[0]).collect(),
-        (_, rate) => (0..ds.frames().len()).map(|i| i as f64 / rate.unwrap_or(10.0)).collect(),
+        (_, rate) => (0..frames.len()).map(|i| i as f64 / rate.unwrap_or(10.0)).collect(),
     };
     let period = if offsets.len() > 1 { offsets[offsets.len() - 1] / (offsets.len() - 1) as f64 } else { 0.1 };
-    let pass = args.limit.unwrap_or(usize::MAX).min(ds.frames().len());
+    let pass = args.limit.unwrap_or(usize::MAX).min(frames.len());
     // Decode first: a camera sends at its rate, it does not decode PNGs in between.
     let mut images = Vec::with_capacity(pass);
-    for f in &ds.frames()[..pass] {
+    for f in &frames[..pass] {
         images.push(ds.load_color(f).with_context(|| f.color_path.display().to_string())?);
     }
     let total = if args.repeat { args.limit.unwrap_or(usize::MAX) } else { pass };
@@ -115,7 +121,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 format: PixelFormat::Rgb8 as u32,
                 camera_id: cfg.serve.camera_id as u32,
                 flags: if args.send_intrinsics { FRAME_FLAG_INTRINSICS } else { 0 },
-                seq: sent as u64,
+                seq: (args.start + sent) as u64,
                 stamp_ns,
                 mono_ns: scheduled,
                 width: img.width(),

@@ -9,16 +9,18 @@ use plumb_dataset::Frame;
 use plumb_geometry::Pose;
 use plumb_geometry::pose::pose_to_tum;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum PosesFormat {
-    Plumb,
-    Tum,
-    Colmap,
+pub use plumb_report::PosesFormat;
+
+/// Writing each format (the names are plumb-report's, shared with `plumb-build eval`).
+pub trait PosesWriter {
+    /// Lines written before the first pose.
+    fn header(self) -> &'static str;
+    /// The line(s) of the `index`-th frame of the replay (0-based) with its estimated pose.
+    fn record(self, index: usize, frame: &Frame, pose: &Pose) -> String;
 }
 
-impl PosesFormat {
-    /// Lines written before the first pose.
-    pub fn header(self) -> &'static str {
+impl PosesWriter for PosesFormat {
+    fn header(self) -> &'static str {
         match self {
             Self::Plumb => "",
             Self::Tum => "# plumb-run replay: timestamp tx ty tz qx qy qz qw (camera-to-world, metres)\n",
@@ -26,8 +28,7 @@ impl PosesFormat {
         }
     }
 
-    /// The line(s) of the `index`-th frame of the replay (0-based) with its estimated pose.
-    pub fn record(self, index: usize, frame: &Frame, pose: &Pose) -> String {
+    fn record(self, index: usize, frame: &Frame, pose: &Pose) -> String {
         match self {
             Self::Plumb => {
                 let [tx, ty, tz, qx, qy, qz, qw] = pose_to_tum(pose);

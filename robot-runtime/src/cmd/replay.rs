@@ -18,6 +18,7 @@ use plumb_geometry::stats::LatencySummary;
 use rand::{Rng, SeedableRng};
 
 use crate::cmd::checks;
+use crate::cmd::poses_format::PosesWriter;
 use crate::config::RuntimeConfig;
 use crate::localiser::{FrameInput, Localised, Localiser};
 

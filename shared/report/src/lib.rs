@@ -62,6 +62,31 @@ pub enum PriorKind {
     GtNoise,
 }
 
+/// The trajectory file format of `replay --poses-out` (and of `plumb-build eval`):
+/// `plumb` (`name tx ty tz qx qy qz qw`, camera-to-world), `tum` (`timestamp tx ty tz qx qy qz
+/// qw`, camera-to-world, the dataset's timestamps else the frame index) or `colmap` (an
+/// `images.txt`, world-to-camera).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "lowercase")]
+pub enum PosesFormat {
+    #[default]
+    Plumb,
+    Tum,
+    Colmap,
+}
+
+impl PosesFormat {
+    /// The command-line name.
+    pub fn key(self) -> &'static str {
+        match self {
+            PosesFormat::Plumb => "plumb",
+            PosesFormat::Tum => "tum",
+            PosesFormat::Colmap => "colmap",
+        }
+    }
+}
+
 /// One frame's line of the report.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FrameReport {
