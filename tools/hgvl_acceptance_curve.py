@@ -16,10 +16,9 @@ Then:
 
 `rule` applies exactly `judge()` of shared/hgvl/src/acceptance.rs (same tests, same order) to
 the recorded quality, so its numbers are what a replay with the rule on reports; a replay with
-the rule on is the check (the README's "Acceptance" section has both commands). The rival
-search's own settings (iterations, min_inliers, apart_m, apart_deg) act when the quality is
-recorded (with the lowest `rival.min_inliers` that will be tried); `rival.min_inliers` and
-`rival.max_ratio` can be swept here.
+the rule on is the check (shared/hgvl/README.md, "Acceptance"). The rival search's own
+settings (iterations, apart_m, apart_deg) act when the quality is recorded (rivals are recorded
+from 10 inliers up); `rival.min_inliers` and `rival.max_ratio` can be swept here.
 
 `calibrate` searches a grid of thresholds for the rule that localises the most frames (within
 10 deg / 1 m) while publishing no pose beyond a safety margin (default 5 deg / 0.5 m, half the

@@ -12,14 +12,14 @@
 //!   columns, shelving, signs) shows as a second consensus far from the first; when it is
 //!   nearly as strong, the frame is ambiguous and no pose is given rather than one of the two.
 //!
-//! The default thresholds were calibrated on synthetic halls of seeds 2 and 3 (tools/
+//! The default thresholds were calibrated on synthetic halls of seeds 2 and 4 (tools/
 //! hgvl_acceptance_curve.py, README "Acceptance"), and reported on other seeds and kitchen50.
 
 use nalgebra::{Matrix3, SymmetricEigen, Vector2, Vector3};
 use plumb_geometry::metrics::rotation_error_deg;
 use plumb_geometry::options::{OptionError, count, in_range};
 use plumb_geometry::ransac::RansacMode;
-use plumb_geometry::{AbsolutePoseOptions, AbsolutePoseSolver, Camera, PoseEstimate, PoseOutcome};
+use plumb_geometry::{AbsolutePoseOptions, AbsolutePoseSolver, Camera, Pose, PoseEstimate, PoseOutcome};
 use serde::{Deserialize, Serialize};
 
 /// Cells per image side of the inlier coverage grid.
@@ -44,14 +44,19 @@ pub struct AcceptanceOptions {
 }
 
 impl Default for AcceptanceOptions {
+    /// Calibrated on synthetic halls of seeds 2 and 4, keyframes only and with renders
+    /// (tools/hgvl_acceptance_curve.py calibrate, margin 7.5 deg / 0.75 m): the best rule there
+    /// had 20 inliers, 0.15 ratio, 0.05 m position std and a rival at 20 inliers / 0.35; 15
+    /// inliers already let a wrong pose through, so the shipped minimum is one step above, 25.
+    /// Coverage (3 cells) and rotation std (1 deg) are sanity bounds that cost ~1 % there.
     fn default() -> Self {
         Self {
             enabled: true,
-            min_inliers: 30,
-            min_inlier_ratio: 0.0,
-            min_covered_cells: 0,
-            max_position_std_m: 1.0,
-            max_rotation_std_deg: 10.0,
+            min_inliers: 25,
+            min_inlier_ratio: 0.15,
+            min_covered_cells: 3,
+            max_position_std_m: 0.05,
+            max_rotation_std_deg: 1.0,
             rival: RivalOptions::default(),
         }
     }
@@ -64,7 +69,8 @@ pub struct RivalOptions {
     pub enabled: bool,
     /// RANSAC samples per search (fixed: a known, small cost).
     pub iterations: usize,
-    /// A rival needs at least this many inliers.
+    /// A rival needs at least this many inliers to make the frame ambiguous (the search itself
+    /// reports rivals from [`RIVAL_SEARCH_MIN_INLIERS`] up, so recorded qualities can be re-judged).
     pub min_inliers: usize,
     /// A rival this far from the winner is another place (a closer one is searched past).
     pub apart_m: f64,
@@ -75,7 +81,7 @@ pub struct RivalOptions {
 
 impl Default for RivalOptions {
     fn default() -> Self {
-        Self { enabled: true, iterations: 1000, min_inliers: 10, apart_m: 1.0, apart_deg: 10.0, max_ratio: 0.5 }
+        Self { enabled: true, iterations: 1000, min_inliers: 20, apart_m: 1.0, apart_deg: 10.0, max_ratio: 0.35 }
     }
 }
 
@@ -104,6 +110,21 @@ pub struct Rival {
     /// Distance and rotation between the two camera poses.
     pub apart_m: f64,
     pub apart_deg: f64,
+    /// Camera-to-world.
+    #[serde(skip)]
+    pub pose: Pose,
+}
+
+/// How the winner and its rival sit against the pose prior the query was given.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PriorCheck {
+    /// The winner's distance and rotation from the prior.
+    pub apart_m: f64,
+    pub apart_deg: f64,
+    /// Within the rival search's `apart_m` / `apart_deg` of the prior.
+    pub winner_agrees: bool,
+    /// None without a rival.
+    pub rival_agrees: Option<bool>,
 }
 
 /// What the estimate shows about itself (computed for every pose, published or not).
@@ -119,6 +140,8 @@ pub struct FixQuality {
     pub rotation_std_deg: f64,
     /// None: no rival searched, or none found.
     pub rival: Option<Rival>,
+    /// None: no prior given.
+    pub prior: Option<PriorCheck>,
 }
 
 /// Why a pose was not published.
@@ -161,6 +184,8 @@ pub fn judge(q: &FixQuality, o: &AcceptanceOptions) -> Result<(), Rejection> {
         && o.rival.enabled
         && r.inliers >= o.rival.min_inliers
         && r.inliers as f64 >= o.rival.max_ratio * q.inliers as f64
+        // A prior that agrees with the winner and not with the rival settles it.
+        && !q.prior.is_some_and(|p| p.winner_agrees && p.rival_agrees == Some(false))
     {
         return Err(Rejection::Ambiguous { inliers: q.inliers, rival: r.inliers, apart_m: r.apart_m, apart_deg: r.apart_deg });
     }
@@ -178,11 +203,12 @@ pub struct Solved<'a> {
     pub camera: &'a Camera,
 }
 
-/// The quality of a solved pose; `pnp` are the options it was solved with, `solver` is
-/// scratch for the rival search (its state is overwritten).
-pub fn assess(s: &Solved, pnp: &AbsolutePoseOptions, o: &AcceptanceOptions, solver: &mut AbsolutePoseSolver) -> FixQuality {
+/// The quality of a solved pose, given the query's pose `prior` if any; `pnp` are the options
+/// it was solved with, `solver` is scratch for the rival search (its state is overwritten).
+pub fn assess(s: &Solved, prior: Option<&Pose>, pnp: &AbsolutePoseOptions, o: &AcceptanceOptions, solver: &mut AbsolutePoseSolver) -> FixQuality {
     let e = s.estimate;
     let (position_std_m, rotation_std_deg) = weakest_std(e);
+    let rival = if o.rival.enabled { find_rival(s, pnp, &o.rival, solver) } else { None };
     FixQuality {
         inliers: e.num_inliers,
         correspondences: e.num_points,
@@ -191,8 +217,23 @@ pub fn assess(s: &Solved, pnp: &AbsolutePoseOptions, o: &AcceptanceOptions, solv
         rms_reproj_px: e.rms_reproj_px,
         position_std_m,
         rotation_std_deg,
-        rival: if o.rival.enabled { find_rival(s, pnp, &o.rival, solver) } else { None },
+        rival,
+        prior: prior.map(|p| check_prior(p, &e.pose, rival.as_ref(), &o.rival)),
     }
+}
+
+/// Distance and rotation between two camera poses.
+fn apart(a: &Pose, b: &Pose) -> (f64, f64) {
+    ((a.translation.vector - b.translation.vector).norm(), rotation_error_deg(&a.rotation, &b.rotation))
+}
+
+fn check_prior(prior: &Pose, winner: &Pose, rival: Option<&Rival>, o: &RivalOptions) -> PriorCheck {
+    let agrees = |p: &Pose| {
+        let (m, deg) = apart(prior, p);
+        m <= o.apart_m && deg <= o.apart_deg
+    };
+    let (apart_m, apart_deg) = apart(prior, winner);
+    PriorCheck { apart_m, apart_deg, winner_agrees: agrees(winner), rival_agrees: rival.map(|r| agrees(&r.pose)) }
 }
 
 /// Square roots of the largest eigenvalues of the rotation and translation blocks of the
@@ -219,6 +260,9 @@ fn covered_cells(p2: &[Vector2<f64>], inliers: &[bool], camera: &Camera) -> usiz
     cells.iter().filter(|c| **c).count()
 }
 
+/// The weakest rival the search reports (below it, consensus is chance).
+pub const RIVAL_SEARCH_MIN_INLIERS: usize = 10;
+
 /// Rounds of the rival search: a consensus close to the winner (the same place seen through
 /// noisier points) is removed and the search goes on once more.
 const RIVAL_ROUNDS: usize = 2;
@@ -227,12 +271,12 @@ const RIVAL_ROUNDS: usize = 2;
 fn find_rival(s: &Solved, pnp: &AbsolutePoseOptions, o: &RivalOptions, solver: &mut AbsolutePoseSolver) -> Option<Rival> {
     let Solved { estimate: e, points2d: p2, points3d: p3, inliers, camera } = *s;
     let mut opts = *pnp;
-    opts.min_inliers = o.min_inliers;
+    opts.min_inliers = RIVAL_SEARCH_MIN_INLIERS;
     opts.ransac.mode = RansacMode::Fixed;
     opts.ransac.fixed_iterations = o.iterations;
     let mut rest: Vec<usize> = (0..p2.len()).filter(|&i| !inliers.get(i).copied().unwrap_or(false)).collect();
     for _ in 0..RIVAL_ROUNDS {
-        if rest.len() < o.min_inliers.max(4) {
+        if rest.len() < RIVAL_SEARCH_MIN_INLIERS {
             return None;
         }
         let q2: Vec<Vector2<f64>> = rest.iter().map(|&i| p2[i]).collect();
@@ -241,10 +285,9 @@ fn find_rival(s: &Solved, pnp: &AbsolutePoseOptions, o: &RivalOptions, solver: &
         let Ok(PoseOutcome::Found(r)) = solver.solve(&q2, &q3, camera, &opts) else {
             return None;
         };
-        let apart_m = (r.pose.translation.vector - e.pose.translation.vector).norm();
-        let apart_deg = rotation_error_deg(&r.pose.rotation, &e.pose.rotation);
+        let (apart_m, apart_deg) = apart(&r.pose, &e.pose);
         if apart_m > o.apart_m || apart_deg > o.apart_deg {
-            return Some(Rival { inliers: r.num_inliers, apart_m, apart_deg });
+            return Some(Rival { inliers: r.num_inliers, apart_m, apart_deg, pose: r.pose });
         }
         let mask = solver.inlier_mask();
         rest = rest.iter().zip(mask).filter(|(_, m)| !**m).map(|(i, _)| *i).collect();
@@ -255,7 +298,6 @@ fn find_rival(s: &Solved, pnp: &AbsolutePoseOptions, o: &RivalOptions, solver: &
 #[cfg(test)]
 mod tests {
     use super::*;
-    use plumb_geometry::Pose;
 
     fn quality() -> FixQuality {
         FixQuality {
@@ -267,6 +309,7 @@ mod tests {
             position_std_m: 0.01,
             rotation_std_deg: 0.1,
             rival: None,
+            prior: None,
         }
     }
 
@@ -277,6 +320,7 @@ mod tests {
             min_covered_cells: 5,
             max_position_std_m: 0.05,
             max_rotation_std_deg: 0.5,
+            rival: RivalOptions { max_ratio: 0.5, ..RivalOptions::default() },
             ..AcceptanceOptions::default()
         }
     }
@@ -297,7 +341,7 @@ mod tests {
     #[test]
     fn a_rival_nearly_as_strong_makes_the_frame_ambiguous() {
         let o = strict();
-        let rival = |inliers| FixQuality { rival: Some(Rival { inliers, apart_m: 4.0, apart_deg: 20.0 }), ..quality() };
+        let rival = |inliers| FixQuality { rival: Some(Rival { inliers, apart_m: 4.0, apart_deg: 20.0, pose: Pose::identity() }), ..quality() };
         // 0.5 of the winner's 120 inliers.
         assert!(matches!(judge(&rival(60), &o), Err(Rejection::Ambiguous { inliers: 120, rival: 60, .. })));
         assert_eq!(judge(&rival(59), &o), Ok(()), "a clearly weaker rival leaves the winner");
@@ -340,12 +384,16 @@ mod tests {
     }
 
     fn solve_and_assess(look_alike: usize, offset: Vector3<f64>) -> (Pose, PoseEstimate, FixQuality) {
+        solve_and_assess_with(look_alike, offset, None)
+    }
+
+    fn solve_and_assess_with(look_alike: usize, offset: Vector3<f64>, prior: Option<Pose>) -> (Pose, PoseEstimate, FixQuality) {
         let (cam, pose, p2, p3) = two_places(look_alike, offset);
         let pnp = crate::HgvlOptions::default().pnp;
         let mut solver = AbsolutePoseSolver::default();
         let Ok(PoseOutcome::Found(e)) = solver.solve(&p2, &p3, &cam, &pnp) else { panic!("the 120-point place solves") };
         let solved = Solved { estimate: &e, points2d: &p2, points3d: &p3, inliers: solver.inlier_mask(), camera: &cam };
-        let q = assess(&solved, &pnp, &AcceptanceOptions::default(), &mut AbsolutePoseSolver::default());
+        let q = assess(&solved, prior.as_ref(), &pnp, &AcceptanceOptions::default(), &mut AbsolutePoseSolver::default());
         (pose, e, q)
     }
 
@@ -362,6 +410,25 @@ mod tests {
         let (_, _, q) = solve_and_assess(25, offset);
         assert!(q.rival.is_some_and(|r| r.inliers <= 25));
         assert_eq!(judge(&q, &AcceptanceOptions::default()), Ok(()));
+    }
+
+    #[test]
+    fn a_prior_settles_an_ambiguity_only_when_it_agrees_with_the_winner() {
+        let offset = Vector3::new(4.0, 0.0, 0.0);
+        let o = AcceptanceOptions::default();
+        let (truth, _, _) = solve_and_assess(90, offset);
+        // Near the winner (0.3 m off, as the last published pose would be): the winner stands.
+        let near = Pose::from_parts((truth.translation.vector + Vector3::new(0.3, 0.0, 0.0)).into(), truth.rotation);
+        let (_, _, q) = solve_and_assess_with(90, offset, Some(near));
+        let p = q.prior.unwrap();
+        assert!(p.winner_agrees && p.rival_agrees == Some(false), "{p:?}");
+        assert_eq!(judge(&q, &o), Ok(()));
+        // Near the rival: the evidence and the prior disagree, the frame stays ambiguous.
+        let at_rival = Pose::from_parts((truth.translation.vector + offset).into(), truth.rotation);
+        let (_, _, q) = solve_and_assess_with(90, offset, Some(at_rival));
+        let p = q.prior.unwrap();
+        assert!(!p.winner_agrees && p.rival_agrees == Some(true) && (p.apart_m - 4.0).abs() < 0.05, "{p:?}");
+        assert!(matches!(judge(&q, &o), Err(Rejection::Ambiguous { .. })));
     }
 
     #[test]

@@ -10,7 +10,7 @@ pub mod options;
 pub mod outcome;
 pub mod retrieve;
 
-pub use acceptance::{AcceptanceOptions, FixQuality, Rejection, Rival, RivalOptions, Solved};
+pub use acceptance::{AcceptanceOptions, FixQuality, PriorCheck, Rejection, Rival, RivalOptions, Solved};
 pub use error::{FrameError, HgvlError};
 pub use fuse::{FuseError, FuseOptions, FusedPose, fuse_stationary};
 pub use localise::{CandidateReport, Hgvl, HgvlResult, StageTimes};

@@ -13,7 +13,7 @@ use serde::Serialize;
 use crate::acceptance::{FixQuality, Solved, assess, judge};
 use crate::error::{FrameError, HgvlError};
 use crate::map::ReferenceMap;
-use crate::options::{HgvlOptions, MatcherKind, ModelKind};
+use crate::options::{HgvlOptions, MatcherKind, ModelKind, PriorMode};
 use crate::outcome::{HgvlOutcome, NoPose, PnpFailure};
 use crate::retrieve::{Candidate, retrieve};
 
@@ -349,7 +349,7 @@ impl Hgvl {
         let (outcome, inliers, quality) = match outcome {
             Some(Ok(PoseOutcome::Found(e))) => {
                 let t = Instant::now();
-                let (outcome, quality) = self.accept(e, &corr, camera);
+                let (outcome, quality) = self.accept(e, &corr, camera, prior);
                 times.pnp_ms += ms(t);
                 (outcome, e.num_inliers, Some(quality))
             }
@@ -375,10 +375,12 @@ impl Hgvl {
 
     /// The quality of the winner `e` (solved last, from `corr`), and whether it is published:
     /// below the acceptance line the outcome is no pose with the failed test as the reason.
-    fn accept(&mut self, e: PoseEstimate, corr: &Correspondences, camera: &Camera) -> (HgvlOutcome, FixQuality) {
+    fn accept(&mut self, e: PoseEstimate, corr: &Correspondences, camera: &Camera, prior: Option<&Pose>) -> (HgvlOutcome, FixQuality) {
         let acceptance = &self.opts.acceptance;
         let solved = Solved { estimate: &e, points2d: &corr.points2d, points3d: &corr.points3d, inliers: self.solver.inlier_mask(), camera };
-        let q = assess(&solved, &self.opts.pnp, acceptance, &mut self.rival_solver);
+        // A prior the retrieval ignores is no evidence for the pose either.
+        let prior = prior.filter(|_| self.opts.retrieval.prior_mode != PriorMode::Ignore);
+        let q = assess(&solved, prior, &self.opts.pnp, acceptance, &mut self.rival_solver);
         let outcome = match judge(&q, acceptance) {
             Err(r) if acceptance.enabled => HgvlOutcome::NoPose(NoPose::Rejected(r)),
             _ => HgvlOutcome::Found(Box::new(e)),
