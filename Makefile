@@ -11,12 +11,13 @@ CARGO_TARGET_DIR ?= $(PLUMB_CACHE)/target
 export CARGO_TARGET_DIR
 CARGO ?= cargo
 
-.PHONY: setup build test demo fuzz bench clean-cache help
+.PHONY: setup build test demo eval-kitchen50 eval-hall fuzz bench clean-cache help
 
 help:
 	@echo "make demo   - run the main job on the embedded default"
 	@echo "make test   - set up everything the tests need, then run all tests"
 	@echo "make setup  - only the set-up (apt packages, models, onnxruntime), idempotent"
+	@echo "make eval-kitchen50, make eval-hall - the evaluations the READMEs quote (plumb-build eval)"
 	@echo "make fuzz   - run the bundle reader fuzz target for FUZZ_SECONDS (default 60)"
 
 setup:
@@ -33,6 +34,12 @@ test: setup
 
 demo: setup
 	@scripts/demo.sh
+
+# The evaluations the READMEs quote (report folders in $(PLUMB_CACHE)/eval/).
+eval-kitchen50: setup
+	@scripts/eval.sh kitchen50
+eval-hall: setup
+	@scripts/eval.sh hall
 
 FUZZ_SECONDS ?= 60
 fuzz:

@@ -31,7 +31,7 @@ fi
 report="$out/report"
 step "evaluate the site: bundles (a) keyframes only and (b) + $renders renders per keyframe, replays, report -> $report"
 "$build" eval --mapping "$hall/mapping" --query "$hall/query" --out "$report" --renders-per-keyframe "$renders" \
-  --config configs/demo.toml --hgvl-every "${PLUMB_DEMO_HGVL_EVERY:-5}"
+  --config configs/demo.toml --every "${PLUMB_DEMO_EVERY:-2}" --hgvl-every "${PLUMB_DEMO_HGVL_EVERY:-10}"
 bundle="$report/bundles/b-renders.plumb"
 
 step "plumb-build inspect $bundle (the bundle to deploy)"
@@ -55,12 +55,12 @@ grep "ready:" "$out/serve.log" || { cat "$out/serve.log"; exit 1; }
 listen_pid=$!
 sleep 0.5
 "$run" camera --prefix "$prefix" --sequence "$hall/query" --rate 10 --limit "$stop"
-step "the robot stands (frames $stop-$((frames - 1)), 5 fps): request-fix --frames 3"
-"$run" camera --prefix "$prefix" --sequence "$hall/query" --rate 5 --start "$stop" &
+step "the robot stands (frames $stop-$((frames - 1)), 4 fps): request-fix --frames 3"
+"$run" camera --prefix "$prefix" --sequence "$hall/query" --rate 4 --start "$stop" &
 camera_pid=$!
 sleep 0.3
 fix_status=0
-"$run" request-fix --prefix "$prefix" --frames 3 --deadline-ms 3500 > "$out/fix.txt" || fix_status=$?
+"$run" request-fix --prefix "$prefix" --frames 3 --deadline-ms 4500 > "$out/fix.txt" || fix_status=$?
 cat "$out/fix.txt"
 wait "$camera_pid"
 sleep 1
@@ -75,5 +75,5 @@ echo "figures:       $(cd "$report" && ls *.png | tr '\n' ' ')"
 echo "bundles:       $report/bundles/a-keyframes.plumb, $bundle (deployed above)"
 echo "replays:       $report/replays/ (per-frame reports and estimated trajectories)"
 echo "live poses:    $out/live-summary.json (what the pose consumer saw)"
-echo "precision fix: $(head -n 1 "$out/fix.txt") (exit $fix_status: 0 fix, 1 no fix)"
+echo "precision fix: $(tail -n 1 "$out/fix.txt") (exit $fix_status: 0 fix, 1 no fix)"
 sed -n '/^| | 0.5/,/^$/p' "$report/report.md"

@@ -76,3 +76,27 @@ fn seven_scenes_malformed_pose_is_refused_naming_the_file() {
     assert!(stderr.contains("frame-000010.pose.txt") && stderr.contains("`zero` is not a number"), "{stderr}");
     assert!(!out.exists());
 }
+
+#[test]
+fn frames_select_a_split_of_one_recording_and_refuse_an_empty_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let (src, map, query) = (dir.path().join("seq-01"), dir.path().join("map"), dir.path().join("query"));
+    write_sequence(&src);
+    let k = ["--intrinsics", "5.85,5.85,3.5,2.5"];
+    let o = import(&[&k[..], &["--frames", "0-5,20"]].concat(), &src, &map);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let names: Vec<String> = Dataset::open(&map).unwrap().frames().iter().map(|f| f.name.clone()).collect();
+    assert_eq!(names, ["frame-000000", "frame-000020"]);
+    let o = import(&[&k[..], &["--frames", "10"]].concat(), &src, &query);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(Dataset::open(&query).unwrap().frames().len(), 1);
+
+    let empty = dir.path().join("empty");
+    let o = import(&[&k[..], &["--frames", "30-40"]].concat(), &src, &empty);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no frame"), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!empty.exists(), "nothing written for an empty selection");
+    let o = import(&[&k[..], &["--frames", "9-3"]].concat(), &src, &empty);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("a <= b"), "{}", String::from_utf8_lossy(&o.stderr));
+}

@@ -35,6 +35,10 @@ pub struct Args {
     /// TUM needs them (or SRC/camera.txt), and 7-Scenes without camera-intrinsics.txt (585,585,320,240).
     #[arg(long, value_parser = parse_intrinsics)]
     pub intrinsics: Option<Intrinsics>,
+    /// 7scenes: only the frames whose numbers are in these inclusive ranges, e.g.
+    /// `150-164,185-199` (a map / query split of one recording).
+    #[arg(long, value_parser = parse_frame_ranges)]
+    pub frames: Option<import::FrameRanges>,
     /// TUM: largest colour-to-depth and colour-to-ground-truth time difference, seconds.
     #[arg(long, default_value_t = 0.02)]
     pub max_dt: f64,
@@ -49,6 +53,10 @@ pub struct Args {
 /// Parsed `--intrinsics`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Intrinsics(pub plumb_geometry::Pinhole, pub Option<[f64; 5]>);
+
+fn parse_frame_ranges(s: &str) -> Result<import::FrameRanges, String> {
+    s.parse()
+}
 
 fn parse_intrinsics(s: &str) -> Result<Intrinsics, String> {
     import::parse_intrinsics(s).map(|(k, d)| Intrinsics(k, d))
@@ -69,7 +77,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Format::Nerfstudio => import::nerfstudio::read(&args.src)?,
         Format::SevenScenes => {
             let bar = log.bar(0, "copying files");
-            let s = import::seven_scenes::import(&args.src, &args.out, intrinsics, args.force, &bar)?;
+            let s = import::seven_scenes::import(&args.src, &args.out, intrinsics, args.frames.as_ref(), args.force, &bar)?;
             report(&s, &args);
             return Ok(());
         }

@@ -252,3 +252,45 @@ pub(crate) fn number(path: &Path, line: usize, token: &str, what: &str) -> Resul
 pub(crate) fn read_text(path: &Path) -> Result<String, ImportError> {
     std::fs::read_to_string(path).map_err(|e| ImportError::io(path, e))
 }
+
+/// Inclusive frame-number ranges, `150-164,185-199` or single numbers (`7`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FrameRanges(pub Vec<(u64, u64)>);
+
+impl FrameRanges {
+    pub fn contains(&self, n: u64) -> bool {
+        self.0.iter().any(|&(a, b)| (a..=b).contains(&n))
+    }
+}
+
+impl std::str::FromStr for FrameRanges {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = |part: &str| format!("`{part}` is not a frame number or range a-b (a <= b), e.g. 150-164,185-199");
+        let mut ranges = Vec::new();
+        for part in s.split(',').map(str::trim) {
+            let (a, b) = part.split_once('-').unwrap_or((part, part));
+            let (a, b) = (a.trim().parse::<u64>().map_err(|_| bad(part))?, b.trim().parse::<u64>().map_err(|_| bad(part))?);
+            if a > b {
+                return Err(bad(part));
+            }
+            ranges.push((a, b));
+        }
+        Ok(FrameRanges(ranges))
+    }
+}
+
+#[cfg(test)]
+mod frame_range_tests {
+    use super::FrameRanges;
+
+    #[test]
+    fn ranges_parse_inclusive_and_refuse_nonsense() {
+        let r: FrameRanges = "150-164, 185-199,7".parse().unwrap();
+        assert!(r.contains(150) && r.contains(164) && r.contains(7) && r.contains(199));
+        assert!(!r.contains(165) && !r.contains(184) && !r.contains(200));
+        for bad in ["", "a-b", "5-3", "1-2-3", "-4"] {
+            assert!(bad.parse::<FrameRanges>().is_err(), "{bad}");
+        }
+    }
+}

@@ -13,9 +13,17 @@ use plumb_geometry::{Camera, OpenCvDistortion, Pinhole};
 
 use super::Summary;
 
-/// Copies the dataset at `src` to `out`; `intrinsics` replace (or supply) camera-intrinsics.txt
-/// and, with distortion, dataset.toml's `camera.distortion`.
-pub fn import(src: &Path, out: &Path, intrinsics: Option<(Pinhole, Option<[f64; 5]>)>, force: bool, bar: &ProgressBar) -> anyhow::Result<Summary> {
+/// Copies the dataset at `src` to `out` (only the frames in `frames`, when given);
+/// `intrinsics` replace (or supply) camera-intrinsics.txt and, with distortion, dataset.toml's
+/// `camera.distortion`.
+pub fn import(
+    src: &Path,
+    out: &Path,
+    intrinsics: Option<(Pinhole, Option<[f64; 5]>)>,
+    frames: Option<&super::FrameRanges>,
+    force: bool,
+    bar: &ProgressBar,
+) -> anyhow::Result<Summary> {
     let has_k = src.join(COLOR_INTRINSICS_FILE).is_file();
     if has_k {
         let ds = Dataset::open(src)?;
@@ -31,6 +39,8 @@ pub fn import(src: &Path, out: &Path, intrinsics: Option<(Pinhole, Option<[f64; 
         let entry = entry.with_context(|| format!("{}", src.display()))?;
         let Some(name) = entry.file_name().to_str().map(str::to_string) else { continue };
         let frame_file = name.starts_with("frame-") && [".color.png", ".color.jpg", ".color.jpeg", ".depth.png", ".pose.txt"].iter().any(|s| name.ends_with(s));
+        let selected = || frames.is_none_or(|r| name.get(6..12).and_then(|d| d.parse::<u64>().ok()).is_some_and(|n| r.contains(n)));
+        let frame_file = frame_file && selected();
         // Regular files only (links followed): a FIFO of a frame's name would block the copy.
         let wanted = frame_file || [COLOR_INTRINSICS_FILE, DEPTH_INTRINSICS_FILE, DATASET_TOML_FILE].contains(&name.as_str());
         if wanted && std::fs::metadata(entry.path()).is_ok_and(|m| m.is_file()) {
@@ -46,7 +56,12 @@ pub fn import(src: &Path, out: &Path, intrinsics: Option<(Pinhole, Option<[f64; 
         DatasetToml::default()
     };
     if let Some(t) = &meta.timestamps {
+        // A timestamps file lists every frame: a subset would misalign it.
+        anyhow::ensure!(frames.is_none(), "--frames: {} has a timestamps file ({t}), which a frame subset would misalign", meta_path.display());
         names.push(t.clone());
+    }
+    if frames.is_some() && !names.iter().any(|n| n.contains(".color.")) {
+        anyhow::bail!("--frames: no frame of {} is in the given ranges", src.display());
     }
     if let Some((k, d)) = intrinsics {
         // Intrinsics that do not fit the frames are refused before anything is written.
