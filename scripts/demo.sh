@@ -55,14 +55,16 @@ grep "ready:" "$out/serve.log" || { cat "$out/serve.log"; exit 1; }
 listen_pid=$!
 sleep 0.5
 "$run" camera --prefix "$prefix" --sequence "$hall/query" --rate 10 --limit "$stop"
-step "the robot stands (frames $stop-$((frames - 1)), 4 fps): request-fix --frames 3"
-"$run" camera --prefix "$prefix" --sequence "$hall/query" --rate 4 --start "$stop" &
+# The HGVL worker is busy with escalations while SCR is lost (the hall, issue 15); the fix gets
+# the frames it can take within its deadline (the client returns as soon as it is answered).
+step "the robot stands (frames $stop-$((frames - 1)), 2 fps): request-fix --frames 3"
+"$run" camera --prefix "$prefix" --sequence "$hall/query" --rate 2 --start "$stop" &
 camera_pid=$!
 sleep 0.3
 fix_status=0
-"$run" request-fix --prefix "$prefix" --frames 3 --deadline-ms 4500 > "$out/fix.txt" || fix_status=$?
+"$run" request-fix --prefix "$prefix" --frames 3 --deadline-ms 9000 > "$out/fix.txt" || fix_status=$?
 cat "$out/fix.txt"
-wait "$camera_pid"
+kill -TERM "$camera_pid" 2>/dev/null || true; wait "$camera_pid" || true
 sleep 1
 kill -TERM "$listen_pid"; wait "$listen_pid" || true
 kill -TERM "$serve_pid"; wait "$serve_pid" || true
