@@ -180,3 +180,13 @@ fn a_fifo_named_like_a_frame_is_skipped_and_flagged_never_opened() {
     let o = plumb_run(&["fix", "--bundle", s(&missing), "--sequence", s(&seq)]);
     assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
 }
+
+#[test]
+fn camera_refuses_a_start_past_the_last_frame_before_opening_any_service() {
+    let tmp = tempfile::tempdir().unwrap();
+    let seq = small_sequence(tmp.path());
+    let frames = plumb_dataset::Dataset::open(&seq).unwrap().frames().len();
+    let o = plumb_run(&["camera", "--sequence", s(&seq), "--prefix", "plumb_cli_test_", "--start", &frames.to_string()]);
+    let err = refused(&o);
+    assert!(err.contains(&format!("--start {frames}")) && err.contains(&format!("has {frames} frames")), "{err}");
+}
