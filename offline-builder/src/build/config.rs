@@ -273,6 +273,20 @@ impl BuildConfig {
         Ok(cfg)
     }
 
+    /// What `build` and `eval` run with: the file's settings (else the defaults) and a
+    /// `--renders-per-keyframe` override, checked.
+    pub fn from_command_line(path: Option<&Path>, renders_per_keyframe: Option<usize>) -> anyhow::Result<Self> {
+        let mut cfg = match path {
+            Some(p) => Self::load(p)?,
+            None => Self::default(),
+        };
+        if let Some(n) = renders_per_keyframe {
+            cfg.novel_views.per_keyframe = n;
+            cfg.check().map_err(|e| anyhow::anyhow!("--renders-per-keyframe {n}: {e}"))?;
+        }
+        Ok(cfg)
+    }
+
     /// Every value in range: each shared option struct's own `validate()` (what its stage or
     /// solver refuses), the builder's own settings, and the bounds one key puts on another.
     pub fn check(&self) -> anyhow::Result<()> {

@@ -33,14 +33,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let mut cfg = match &args.config {
-        Some(p) => BuildConfig::load(p)?,
-        None => BuildConfig::default(),
-    };
-    if let Some(n) = args.renders_per_keyframe {
-        cfg.novel_views.per_keyframe = n;
-        cfg.check().map_err(|e| anyhow::anyhow!("--renders-per-keyframe {n}: {e}"))?;
-    }
+    let cfg = BuildConfig::from_command_line(args.config.as_deref(), args.renders_per_keyframe)?;
     let log = Log::new(args.quiet);
     let build_args = BuildArgs { dataset: args.dataset, gaussians: args.gaussians, out: args.out, report: args.report.clone(), config: args.config.clone() };
     let report = crate::build::run(&build_args, &cfg, &log)?;

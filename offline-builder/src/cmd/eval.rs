@@ -62,14 +62,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     methods.sort();
     methods.dedup();
     anyhow::ensure!(!methods.is_empty(), "--methods: name at least one of hgvl, scr");
-    let mut cfg = match &args.config {
-        Some(p) => BuildConfig::load(p)?,
-        None => BuildConfig::default(),
-    };
-    if let Some(n) = args.renders_per_keyframe {
-        cfg.novel_views.per_keyframe = n;
-        cfg.check().map_err(|e| anyhow::anyhow!("--renders-per-keyframe {n}: {e}"))?;
-    }
+    let cfg = BuildConfig::from_command_line(args.config.as_deref(), args.renders_per_keyframe)?;
     anyhow::ensure!(cfg.novel_views.per_keyframe >= 1, "bundle (b) needs renders: --renders-per-keyframe must be at least 1");
     anyhow::ensure!(
         !methods.contains(&Method::Scr) || cfg.scr.enabled,

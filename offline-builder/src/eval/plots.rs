@@ -100,6 +100,22 @@ fn png(path: &Path, (w, h): (u32, u32), draw: &dyn Fn(&DrawingArea<BitMapBackend
     img.save(path).with_context(|| format!("{}", path.display()))
 }
 
+/// The series labels in a framed, slightly transparent box.
+fn legend<'a, DB: DrawingBackend + 'a, CT: plotters::coord::CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    position: SeriesLabelPosition,
+    font_size: u32,
+) -> anyhow::Result<()> {
+    chart
+        .configure_series_labels()
+        .position(position)
+        .label_font(("sans-serif", font_size))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(plot_error)
+}
+
 fn plot_error<E: std::fmt::Display>(e: E) -> anyhow::Error {
     anyhow::anyhow!("plotting: {e}")
 }
@@ -186,15 +202,7 @@ fn cumulative(area: &DrawingArea<BitMapBackend, Shift>, evidence: &Evidence, axi
             .label(format!("{} ({} queries)", row_label(*method, *variant), scored.len()))
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(3)));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .label_font(("sans-serif", 18))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()
-        .map_err(plot_error)?;
-    Ok(())
+    legend(&mut chart, SeriesLabelPosition::UpperLeft, 18)
 }
 
 /// How a query frame ended, for the map's colours.
@@ -299,15 +307,7 @@ fn map(area: &DrawingArea<BitMapBackend, Shift>, site: &Site, replay: &ReplayRep
         };
         anno.label(format!("query {} ({count})", outcome.label())).legend(move |(x, y)| Circle::new((x + 10, y), 4, c.filled()));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .label_font(("sans-serif", 15))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()
-        .map_err(plot_error)?;
-    Ok(())
+    legend(&mut chart, SeriesLabelPosition::UpperRight, 15)
 }
 
 /// Histogram of per-query latency, (a) and (b) overlaid.
@@ -353,15 +353,7 @@ fn latency(area: &DrawingArea<BitMapBackend, Shift>, evidence: &Evidence, method
             .label(row_label(method, *variant))
             .legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 20, y + 6)], colour.mix(0.55).filled()));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .label_font(("sans-serif", 18))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()
-        .map_err(plot_error)?;
-    Ok(())
+    legend(&mut chart, SeriesLabelPosition::UpperRight, 18)
 }
 
 #[cfg(test)]
