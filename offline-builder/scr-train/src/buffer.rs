@@ -163,6 +163,11 @@ impl FeatureBuffer {
     pub fn with_target(&self) -> usize {
         self.target.iter().filter(|t| t[0].is_finite()).count()
     }
+    /// Position of sample `i`'s camera (world): `-R^T t`.
+    pub fn camera_centre(&self, i: usize) -> Vector3<f64> {
+        let (r, t) = (&self.rotation[i], &self.translation[i]);
+        Vector3::from_fn(|k, _| -(r[k] as f64 * t[0] as f64 + r[3 + k] as f64 * t[1] as f64 + r[6 + k] as f64 * t[2] as f64))
+    }
 }
 
 /// Fills a [`FeatureBuffer`] image by image.

@@ -3,17 +3,20 @@
 //! - [`buffer`]: frozen-encoder features of sampled cells of augmented training images
 //!   (keyframes and 3DGS renders), with metric targets from sensor or rendered depth;
 //! - [`train`]: the head on that buffer, depth + annealed reprojection loss (ACE-style);
-//! - [`head`]: the head's layers and their ONNX export (1x1 convolutions).
+//! - [`head`]: the head's layers and their ONNX export (1x1 convolutions);
+//! - [`regions`]: the site's regions, whose one-hot code the head can take as extra input.
 //!
 //! The build stage that calls this is `plumb-build build` (offline-builder/src/build/scr.rs).
 
 pub mod buffer;
 pub mod head;
+pub mod regions;
 pub mod train;
 
 pub use buffer::{Augmentation, BufferBuilder, BufferOptions, DepthMap, FeatureBuffer, TrainingImage, normalisation};
 pub use head::{HeadShape, Layer, TrainedHead};
-pub use train::{TrainOptions, TrainStats, train};
+pub use regions::Regions;
+pub use train::{SampleRegions, TrainOptions, TrainStats, train};
 
 /// Why training could not run.
 #[derive(Debug, thiserror::Error)]

@@ -152,13 +152,40 @@ fn moments(buf: &FeatureBuffer) -> (Vec<f32>, Vec<f32>) {
     (mean, std)
 }
 
-/// Trains a head on `buf`; the head predicts `(world - centre) / scale`. `progress` gets
-/// (step, loss) every 25 steps.
+/// The region code of every buffer sample (see [`crate::regions`]): the head then takes
+/// `count` one-hot channels after the encoder features.
+#[derive(Debug, Clone, Copy)]
+pub struct SampleRegions<'a> {
+    pub of_sample: &'a [u16],
+    pub count: usize,
+}
+
+impl SampleRegions<'_> {
+    fn check(&self, n: usize) -> Result<(), TrainError> {
+        if self.of_sample.len() != n || self.count == 0 || self.of_sample.iter().any(|r| *r as usize >= self.count) {
+            return Err(TrainError::BadInput(format!("region codes: {} for {n} samples, each below {} expected", self.of_sample.len(), self.count)));
+        }
+        Ok(())
+    }
+}
+
+/// Head input of sample `i`: standardised features, then the one-hot region code.
+fn input_row(buf: &FeatureBuffer, i: usize, mean: &[f32], std: &[f32], regions: Option<SampleRegions>, out: &mut Vec<f32>) {
+    let d = buf.dim;
+    out.extend(buf.features[i * d..(i + 1) * d].iter().enumerate().map(|(c, v)| (v - mean[c]) / std[c]));
+    if let Some(r) = regions {
+        out.extend((0..r.count).map(|k| if k == r.of_sample[i] as usize { 1.0 } else { 0.0 }));
+    }
+}
+
+/// Trains a head on `buf`; the head predicts `(world - centre) / scale`. With `regions` it
+/// also takes each sample's region code. `progress` gets (step, loss) every 25 steps.
 pub fn train(
     buf: &FeatureBuffer,
     centre: [f32; 3],
     scale: f32,
     opts: &TrainOptions,
+    regions: Option<SampleRegions>,
     progress: &mut dyn FnMut(usize, f64),
 ) -> Result<(TrainedHead, TrainStats), TrainError> {
     opts.check()?;
@@ -169,11 +196,21 @@ pub fn train(
     if buf.features.iter().any(|v| !v.is_finite()) {
         return Err(TrainError::BadInput("the feature buffer holds non-finite values".into()));
     }
+    if let Some(r) = regions {
+        r.check(n)?;
+    }
     let t0 = Instant::now();
     let dev = Device::Cpu;
-    let d = buf.dim;
-    let (mean, std) = moments(buf);
-    let xs: Vec<f32> = buf.features.chunks_exact(d).flat_map(|row| row.iter().enumerate().map(|(c, v)| (v - mean[c]) / std[c]).collect::<Vec<_>>()).collect();
+    let (mut mean, mut std) = moments(buf);
+    let mut xs = Vec::with_capacity(n * (buf.dim + regions.map_or(0, |r| r.count)));
+    for i in 0..n {
+        input_row(buf, i, &mean, &std, regions, &mut xs);
+    }
+    // The code channels are not standardised: zero shift, unit scale when folded on export.
+    let codes = regions.map_or(0, |r| r.count);
+    mean.extend(std::iter::repeat_n(0.0, codes));
+    std.extend(std::iter::repeat_n(1.0, codes));
+    let d = buf.dim + codes;
     let has: Vec<f32> = buf.target.iter().map(|t| if t[0].is_finite() { 1.0 } else { 0.0 }).collect();
     let targets: Vec<f32> = buf.target.iter().flat_map(|t| if t[0].is_finite() { *t } else { [0.0; 3] }).collect();
     let cols = Columns {
@@ -229,7 +266,7 @@ pub fn train(
         loss_end: losses[losses.len() - k..].iter().sum::<f64>() / k as f64,
         ..Default::default()
     };
-    evaluate(&trained, buf, centre, scale, &mut stats);
+    evaluate(&trained, buf, regions, centre, scale, &mut stats);
     Ok((trained, stats))
 }
 
@@ -256,13 +293,19 @@ fn batch_loss(head: &CandleHead, c: &Columns, idx: &Tensor, centre: &Tensor, sca
     Ok(per.mean_all()?)
 }
 
-/// Fit of the exported head on buffer samples (its own f64 forward pass).
-fn evaluate(head: &TrainedHead, buf: &FeatureBuffer, centre: [f32; 3], scale: f32, stats: &mut TrainStats) {
+/// Fit of the exported head on (up to 20 000) samples of `buf` (its own f64 forward pass):
+/// the training buffer, or a held-out one.
+pub fn evaluate(head: &TrainedHead, buf: &FeatureBuffer, regions: Option<SampleRegions>, centre: [f32; 3], scale: f32, stats: &mut TrainStats) {
     let n = buf.len();
     let step = (n / 20_000).max(1);
     let (mut errs, mut reproj_ok, mut count) = (Vec::new(), 0usize, 0usize);
+    let raw = vec![0.0f32; buf.dim];
+    let unit = vec![1.0f32; buf.dim];
+    let mut row = Vec::with_capacity(head.input_dim());
     for i in (0..n).step_by(step) {
-        let o = head.forward(&buf.features[i * buf.dim..(i + 1) * buf.dim]);
+        row.clear();
+        input_row(buf, i, &raw, &unit, regions, &mut row);
+        let o = head.forward(&row);
         let w: [f32; 3] = std::array::from_fn(|k| centre[k] + scale * o[k]);
         let t = buf.target[i];
         if t[0].is_finite() {

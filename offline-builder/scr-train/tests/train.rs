@@ -3,18 +3,24 @@
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use plumb_scr::Head;
-use plumb_scr_train::{FeatureBuffer, HeadShape, TrainOptions, normalisation, train};
+use plumb_scr_train::{FeatureBuffer, HeadShape, Regions, SampleRegions, TrainOptions, normalisation, train};
 
 /// A synthetic buffer: 6 cameras looking at a 4 m wall; each sample's "features" are random
 /// Fourier features of its true world point (a learnable, ambiguity-free encoder stand-in).
 fn synthetic(n_per_cam: usize, dim: usize) -> FeatureBuffer {
+    synthetic_at(n_per_cam, dim, &[0.0])
+}
+
+/// As [`synthetic`], with the scene repeated at each x offset in `places`: the features are
+/// of the point relative to its place, so the places look exactly alike (a hall's repeated bays).
+fn synthetic_at(n_per_cam: usize, dim: usize, places: &[f64]) -> FeatureBuffer {
     let mut b = FeatureBuffer { dim, ..Default::default() };
     let freq: Vec<[f32; 3]> =
         (0..dim / 2).map(|i| [((i * 37 % 17) as f32 - 8.0) * 0.25, ((i * 11 % 13) as f32 - 6.0) * 0.3, ((i * 5 % 7) as f32 - 3.0) * 0.4]).collect();
     let f = 275.0f64;
-    for cam in 0..6 {
+    for (cam, offset) in (0..6).flat_map(|c| places.iter().map(move |o| (c, *o))) {
         let pose = Isometry3::from_parts(
-            Translation3::new(cam as f64 * 0.4 - 1.0, 0.0, 0.0),
+            Translation3::new(cam as f64 * 0.4 - 1.0 + offset, 0.0, 0.0),
             UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.05 * cam as f64, 0.0)),
         );
         let inv = pose.inverse();
@@ -25,7 +31,7 @@ fn synthetic(n_per_cam: usize, dim: usize) -> FeatureBuffer {
             let depth = 4.0 + 0.3 * (u / 480.0);
             let p = pose * Point3::new(xn * depth, yn * depth, depth);
             for fr in &freq {
-                let a = fr[0] * p.x as f32 + fr[1] * p.y as f32 + fr[2] * p.z as f32;
+                let a = fr[0] * (p.x - offset) as f32 + fr[1] * p.y as f32 + fr[2] * p.z as f32;
                 b.features.push(a.sin());
                 b.features.push(a.cos());
             }
@@ -50,7 +56,7 @@ fn training_fits_a_synthetic_scene_and_the_onnx_head_matches() {
     let (centre, scale) = normalisation(&buf);
     let opts = TrainOptions { head: HeadShape { hidden: 64, layers: 2 }, iterations: 600, batch: 1024, ..Default::default() };
     let mut seen = 0;
-    let (head, stats) = train(&buf, centre, scale, &opts, &mut |_, _| seen += 1).unwrap();
+    let (head, stats) = train(&buf, centre, scale, &opts, None, &mut |_, _| seen += 1).unwrap();
     assert!(seen >= 600 / 25);
     assert!(stats.loss_end < 0.2 * stats.loss_start, "{stats:?}");
     assert!(stats.median_error_m < 0.05 && stats.within_10cm > 0.8, "{stats:?}");
@@ -81,11 +87,38 @@ fn training_fits_a_synthetic_scene_and_the_onnx_head_matches() {
 fn bad_buffers_and_options_are_errors() {
     let mut buf = synthetic(10, 8);
     let (c, s) = normalisation(&buf);
-    let e = train(&buf, c, s, &TrainOptions { iterations: 0, ..Default::default() }, &mut |_, _| {}).unwrap_err();
+    let e = train(&buf, c, s, &TrainOptions { iterations: 0, ..Default::default() }, None, &mut |_, _| {}).unwrap_err();
     assert!(e.to_string().contains("options"), "{e}");
     buf.features[3] = f32::NAN;
-    let e = train(&buf, c, s, &TrainOptions { iterations: 5, ..Default::default() }, &mut |_, _| {}).unwrap_err();
+    let e = train(&buf, c, s, &TrainOptions { iterations: 5, ..Default::default() }, None, &mut |_, _| {}).unwrap_err();
     assert!(e.to_string().contains("non-finite"), "{e}");
     let empty = FeatureBuffer { dim: 8, ..Default::default() };
-    assert!(train(&empty, c, s, &TrainOptions::default(), &mut |_, _| {}).is_err());
+    assert!(train(&empty, c, s, &TrainOptions::default(), None, &mut |_, _| {}).is_err());
+}
+
+#[test]
+fn a_region_code_tells_look_alike_places_apart() {
+    // Two identical bays 10 m apart: from features alone the head can only predict their
+    // average; with the one-hot code of the camera's region it fits both.
+    let buf = synthetic_at(800, 64, &[0.0, 10.0]);
+    let (centre, scale) = normalisation(&buf);
+    let opts = TrainOptions { head: HeadShape { hidden: 64, layers: 2 }, iterations: 600, batch: 1024, ..Default::default() };
+    let (_, plain) = train(&buf, centre, scale, &opts, None, &mut |_, _| {}).unwrap();
+    let cameras: Vec<_> = (0..buf.len()).map(|i| buf.camera_centre(i)).collect();
+    let regions = Regions::fit(&cameras, 2, 0);
+    assert_eq!(regions.len(), 2);
+    let of_sample = regions.of_samples(&buf);
+    let codes = SampleRegions { of_sample: &of_sample, count: regions.len() };
+    let (head, coded) = train(&buf, centre, scale, &opts, Some(codes), &mut |_, _| {}).unwrap();
+    assert!(plain.median_error_m > 2.0, "without a code the bays are confused: {plain:?}");
+    assert!(coded.median_error_m < 0.15 && coded.within_10cm > 0.4, "with the code each bay fits: {coded:?}");
+
+    // The exported graph takes the code channels after the features.
+    assert_eq!(head.input_dim(), 66);
+    let ort_head = Head::new(&head.to_onnx(), 2, 3, Default::default()).unwrap();
+    assert_eq!(ort_head.dim(), 66);
+    // A code out of range is refused, not trained on.
+    let bad = vec![2u16; buf.len()];
+    let e = train(&buf, centre, scale, &opts, Some(SampleRegions { of_sample: &bad, count: 2 }), &mut |_, _| {}).unwrap_err();
+    assert!(e.to_string().contains("region codes"), "{e}");
 }

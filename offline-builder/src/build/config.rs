@@ -214,6 +214,10 @@ pub struct ScrStage {
     pub use_s32: bool,
     /// Cells in the training buffer at most (cells per image shrink to fit).
     pub max_buffer_samples: usize,
+    /// Site regions of a region-coded head (k-means of the keyframe positions; the head takes
+    /// the one-hot code of its camera's region, so look-alike places in different regions are
+    /// told apart); 0 = no code.
+    pub regions: usize,
     pub buffer: plumb_scr_train::BufferOptions,
     pub train: plumb_scr_train::TrainOptions,
 }
@@ -228,6 +232,7 @@ impl Default for ScrStage {
             encoder: "aliked-n16".into(),
             use_s32: true,
             max_buffer_samples: 400_000,
+            regions: 0,
             buffer: plumb_scr_train::BufferOptions::default(),
             train: plumb_scr_train::TrainOptions::default(),
         }
@@ -362,6 +367,7 @@ impl BuildConfig {
             return Err(OptionError::new("scr.encoder", format!("{:?}", s.encoder), format!("must be one of {:?}", plumb_features::aliked::MODELS)));
         }
         count("scr.max_buffer_samples", s.max_buffer_samples, 16, limits::SCR_SAMPLES)?;
+        count("scr.regions", s.regions, 0, plumb_scr::regions::MAX_REGIONS)?;
         s.buffer.validate().map_err(|e| e.under("scr.buffer"))?;
         s.train.validate().map_err(|e| e.under("scr.train"))
     }

@@ -7,12 +7,12 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use plumb_bundle::ScrNormalisation;
+use plumb_bundle::{ScrNormalisation, ScrRegion};
 use plumb_features::{AlikedBackbone, SessionOptions};
 use plumb_gaussians::SampledPose;
 use plumb_render::RenderCamera;
 use plumb_scr::{Encoder, InputGeometry};
-use plumb_scr_train::{BufferBuilder, BufferOptions, DepthMap, TrainStats, TrainingImage};
+use plumb_scr_train::{BufferBuilder, BufferOptions, DepthMap, Regions, SampleRegions, TrainStats, TrainingImage};
 use serde::{Deserialize, Serialize};
 
 use super::cache::{Key, KeyBuilder, read_usable, write_entry};
@@ -36,6 +36,8 @@ pub struct ScrModel {
     pub encoder_path: PathBuf,
     pub head_onnx: Vec<u8>,
     pub normalisation: ScrNormalisation,
+    /// The head's region codes, in code order (empty: no code).
+    pub regions: Vec<ScrRegion>,
     pub report: ScrReport,
     pub outcome: StageOutcome,
 }
@@ -53,6 +55,9 @@ pub struct ScrReport {
     pub render_images: usize,
     pub cells_per_image: usize,
     pub buffer_seconds: f64,
+    /// Region centres of a region-coded head (camera positions, world metres), in code order.
+    #[serde(default)]
+    pub regions: Vec<[f32; 3]>,
     pub training: TrainStats,
 }
 
@@ -72,12 +77,16 @@ pub fn encoder_path(cfg: &Config) -> anyhow::Result<PathBuf> {
 
 /// The stage's cache key: its slice, the encoder graph's bytes and the view stages' keys.
 pub fn key(cfg: &Config, encoder: Key, views: [Key; 2]) -> Key {
-    KeyBuilder::new("scr", 3).config(cfg).key(encoder).key(views[0]).key(views[1]).finish()
+    KeyBuilder::new("scr", 4).config(cfg).key(encoder).key(views[0]).key(views[1]).finish()
 }
 
 /// The key of a file's bytes (the encoder graph).
 pub fn file_key(path: &Path) -> anyhow::Result<Key> {
     Ok(KeyBuilder::new("file", 1).file(path)?.finish())
+}
+
+fn regions(r: &ScrReport) -> Vec<ScrRegion> {
+    r.regions.iter().map(|&centre| ScrRegion { centre, reserved: 0 }).collect()
 }
 
 fn normalisation(r: &ScrReport) -> ScrNormalisation {
@@ -102,7 +111,14 @@ pub fn run(cfg: &Config, inputs: &Inputs, views: [Key; 2], renders: &[SampledPos
     let key = key(cfg, file_key(&encoder_path)?, views);
     let dir = ctx.cache.stage_dir("scr", key)?;
     if let Some((head_onnx, report)) = load(&dir, log) {
-        return Ok(Some(ScrModel { encoder_path, head_onnx, normalisation: normalisation(&report), report, outcome: StageOutcome::Cached }));
+        return Ok(Some(ScrModel {
+            encoder_path,
+            head_onnx,
+            normalisation: normalisation(&report),
+            regions: regions(&report),
+            report,
+            outcome: StageOutcome::Cached,
+        }));
     }
 
     let ds = &inputs.dataset;
@@ -161,9 +177,18 @@ pub fn run(cfg: &Config, inputs: &Inputs, views: [Key; 2], renders: &[SampledPos
         s.train.batch
     ));
 
+    let site_regions = (s.regions > 0).then(|| {
+        let positions: Vec<_> = inputs.poses.iter().map(|p| p.translation.vector).collect();
+        Regions::fit(&positions, s.regions, s.buffer.seed)
+    });
+    let of_sample = site_regions.as_ref().map(|r| r.of_samples(&buf));
+    let codes = of_sample.as_deref().zip(site_regions.as_ref()).map(|(of_sample, r)| SampleRegions { of_sample, count: r.len() });
+    if let Some(r) = &site_regions {
+        log.line(format!("scr: {} site regions (k-means of the keyframe positions), one-hot code as head input", r.len()));
+    }
     let bar = log.bar(s.train.iterations as u64, "scr: training the head");
     let every = (s.train.iterations / 5).max(1);
-    let (head, training) = plumb_scr_train::train(&buf, centre, scale, &s.train, &mut |step, loss| {
+    let (head, training) = plumb_scr_train::train(&buf, centre, scale, &s.train, codes, &mut |step, loss| {
         bar.set_position(step as u64 + 1);
         bar.set_message(format!("scr: training the head, loss {loss:.2}"));
         if step % every == 0 && bar.is_hidden() {
@@ -192,10 +217,11 @@ pub fn run(cfg: &Config, inputs: &Inputs, views: [Key; 2], renders: &[SampledPos
         render_images: renders.len(),
         cells_per_image: per_image,
         buffer_seconds,
+        regions: site_regions.map_or(Vec::new(), |r| r.centres.iter().map(|c| [c.x as f32, c.y as f32, c.z as f32]).collect()),
         training,
     };
     let head_onnx = head.to_onnx();
     write_entry(&dir.join(HEAD_FILE), &head_onnx)?;
     write_entry(&dir.join(REPORT_FILE), &serde_json::to_vec_pretty(&report)?)?;
-    Ok(Some(ScrModel { encoder_path, head_onnx, normalisation: normalisation(&report), report, outcome: StageOutcome::Computed }))
+    Ok(Some(ScrModel { encoder_path, head_onnx, normalisation: normalisation(&report), regions: regions(&report), report, outcome: StageOutcome::Computed }))
 }

@@ -231,6 +231,9 @@ pub fn write_bundle(
         w.add_section(SectionKind::NeuralModel, contract::SCR_ENCODER, 1, enc.len() as u64, &enc)?;
         w.add_section(SectionKind::ScrHead, contract::SCR_HEAD, 1, m.head_onnx.len() as u64, &m.head_onnx)?;
         w.add_records(SectionKind::ScrNormalisation, contract::SCR_NORMALISATION, &[m.normalisation])?;
+        if !m.regions.is_empty() {
+            w.add_records(SectionKind::ScrRegions, contract::SCR_REGIONS, &m.regions)?;
+        }
     }
     meta.extra.insert("encoding_cost".into(), serde_json::to_value(&cost)?);
     // Typed: the runtime detects and describes queries with exactly these.

@@ -134,6 +134,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut reports = Vec::with_capacity(frames.len());
     let mut errors: Vec<Option<PoseErrors>> = Vec::with_capacity(frames.len());
     let mut poses_out = String::from(args.poses_format.header());
+    let mut previous_pose = None;
     for (index, f) in frames.iter().enumerate() {
         // Ground truth is only for scoring (and the gt-noise prior): a frame without a readable
         // pose.txt is localised as any other and counted as unscored, never the end of the replay.
@@ -145,6 +146,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let prior = match args.prior {
             PriorKind::None => None,
             PriorKind::GtNoise => gt.map(|g| noisy(&g, args.prior_noise_m, args.prior_noise_deg, &mut rng)),
+            PriorKind::Track => previous_pose,
         };
         // A frame that cannot be read or has the wrong size is a failed frame, not the end of
         // the replay: the robot's camera can deliver garbage too.
@@ -160,6 +162,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
         };
         let pose = out.as_ref().ok().and_then(Localised::pose);
+        previous_pose = pose;
         let err = match (&pose, &gt) {
             (Some(p), Some(g)) => Some(pose_errors(p, g)),
             _ => None,

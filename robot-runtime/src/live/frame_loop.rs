@@ -328,6 +328,7 @@ pub fn reason_code(reason: &NoPose) -> Reason {
             plumb_scr::NoPose::TooFewCells => Reason::ScrTooFewCells,
             plumb_scr::NoPose::NoHypothesis => Reason::ScrNoHypothesis,
             plumb_scr::NoPose::TooFewInliers => Reason::ScrTooFewInliers,
+            plumb_scr::NoPose::Ambiguous => Reason::ScrAmbiguous,
             plumb_scr::NoPose::Engine(_) => Reason::ScrEngine,
         },
         NoPose::Hgvl(r) => match r {

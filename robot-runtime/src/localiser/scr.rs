@@ -30,7 +30,7 @@ impl Localiser for ScrLocaliser {
         if img.width() != frame.camera.width || img.height() != frame.camera.height {
             return Err(FrameError::BadInput(format!("frame is {}x{}, the camera {}x{}", img.width(), img.height(), frame.camera.width, frame.camera.height)));
         }
-        let r = self.scr.localise(img.as_raw(), frame.camera).map_err(|e| FrameError::BadInput(e.to_string()))?;
+        let r = self.scr.localise_near(img.as_raw(), frame.camera, frame.prior.as_ref()).map_err(|e| FrameError::BadInput(e.to_string()))?;
         self.last = Some(r);
         let outcome = match r.outcome {
             ScrOutcome::Found(e) => Outcome::Found(Fix { pose: e.pose, covariance: None, confidence: e.confidence }),
@@ -41,7 +41,7 @@ impl Localiser for ScrLocaliser {
 
     fn details(&self) -> serde_json::Value {
         match &self.last {
-            Some(r) => serde_json::json!({ "cells": r.cells, "soft_inliers": r.soft_inliers }),
+            Some(r) => serde_json::json!({ "cells": r.cells, "soft_inliers": r.soft_inliers, "region": r.region, "codes_tried": r.codes_tried }),
             None => serde_json::Value::Null,
         }
     }

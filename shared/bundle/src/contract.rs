@@ -25,6 +25,8 @@ pub const SCR_ENCODER: &str = "scr/encoder";
 pub const SCR_HEAD: &str = "scr/head";
 /// `scr_normalisation`: one [`crate::ScrNormalisation`].
 pub const SCR_NORMALISATION: &str = "scr";
+/// `scr_regions`: the [`crate::ScrRegion`]s of a region-coded head, in code order.
+pub const SCR_REGIONS: &str = "scr/regions";
 /// `metadata`: the one JSON metadata section.
 pub const METADATA: &str = "metadata";
 

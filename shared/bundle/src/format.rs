@@ -117,6 +117,9 @@ pub enum SectionKind {
     /// Byte blob of the global-descriptor model (plumb-retrieval `VladModel`: vocabulary + PCA);
     /// the section name says which (`vlad`).
     RetrievalModel,
+    /// [`ScrRegion`](crate::ScrRegion) array: the site regions of a region-coded SCR head
+    /// (minor 1; a head without regions has none).
+    ScrRegions,
     /// A kind this reader does not know (written by a newer minor version); skipped.
     Unknown(u32),
 }
@@ -135,6 +138,7 @@ impl SectionKind {
             Self::ScrHead => 9,
             Self::ScrNormalisation => 10,
             Self::RetrievalModel => 11,
+            Self::ScrRegions => 12,
             Self::Unknown(c) => c,
         }
     }
@@ -152,6 +156,7 @@ impl SectionKind {
             9 => Self::ScrHead,
             10 => Self::ScrNormalisation,
             11 => Self::RetrievalModel,
+            12 => Self::ScrRegions,
             c => Self::Unknown(c),
         }
     }
@@ -170,6 +175,7 @@ impl SectionKind {
             Self::ScrHead => "scr_head".into(),
             Self::ScrNormalisation => "scr_normalisation".into(),
             Self::RetrievalModel => "retrieval_model".into(),
+            Self::ScrRegions => "scr_regions".into(),
             Self::Unknown(c) => format!("unknown_{c}"),
         }
     }
@@ -183,6 +189,7 @@ impl SectionKind {
             Self::ReferenceViews => size_of::<ViewRecord>() as u32,
             Self::Keypoints => size_of::<KeypointRecord>() as u32,
             Self::ScrNormalisation => size_of::<ScrNormalisation>() as u32,
+            Self::ScrRegions => size_of::<ScrRegion>() as u32,
             Self::Gaussians | Self::GlobalDescriptors | Self::LocalDescriptors | Self::RetrievalModel | Self::Unknown(_) => {
                 return None;
             }

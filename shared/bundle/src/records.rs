@@ -149,3 +149,12 @@ pub struct ScrNormalisation {
     pub stride: u32,
     pub reserved: u32,
 }
+
+/// One site region of a region-coded SCR head: the mean position of the training cameras in
+/// it (world, metres). Region k's code is the head's k-th input channel after the encoder's.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable)]
+pub struct ScrRegion {
+    pub centre: [f32; 3],
+    pub reserved: u32,
+}

@@ -124,6 +124,8 @@ codes! {
         ScrNoHypothesis = 21 => "SCR_NO_HYPOTHESIS",
         ScrTooFewInliers = 22 => "SCR_TOO_FEW_INLIERS",
         ScrEngine = 23 => "SCR_ENGINE",
+        /// Two look-alike places (region codes) explain the frame: no pose rather than one.
+        ScrAmbiguous = 24 => "SCR_AMBIGUOUS",
         HgvlFewKeypoints = 30 => "HGVL_FEW_KEYPOINTS",
         HgvlNoCandidates = 31 => "HGVL_NO_CANDIDATES",
         HgvlPnp = 32 => "HGVL_PNP",

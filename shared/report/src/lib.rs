@@ -60,6 +60,9 @@ pub enum PriorKind {
     /// Ground truth perturbed by Gaussian noise (--prior-noise-m, --prior-noise-deg): a stand-in
     /// for the prediction of a motion model or the last published pose.
     GtNoise,
+    /// The previous frame's own result (none after a frame without a pose): what the live
+    /// loop gives SCR, never ground truth.
+    Track,
 }
 
 /// The trajectory file format of `replay --poses-out` (and of `plumb-build eval`):

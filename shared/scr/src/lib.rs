@@ -15,11 +15,12 @@ pub mod error;
 pub mod input;
 pub mod network;
 pub mod ransac;
+pub mod regions;
 
 use std::time::Instant;
 
 use nalgebra::{Vector2, Vector3};
-use plumb_bundle::{Bundle, ScrNormalisation, SectionKind};
+use plumb_bundle::{Bundle, ScrNormalisation, ScrRegion, SectionKind};
 use plumb_features::SessionOptions;
 use plumb_geometry::{Camera, Pose};
 use serde::{Deserialize, Serialize};
@@ -28,10 +29,11 @@ pub use error::{FrameError, Result, ScrError};
 pub use input::{Affine, InputGeometry, Photometric, resample};
 pub use network::{Encoder, Head};
 pub use ransac::{EngineStage, NoPose, RansacOptions, RansacResult, ScrRansac};
+pub use regions::{RegionCodes, RegionOptions};
 
 /// Section names in the bundle (the builder-to-runtime contract of plumb-bundle).
 pub mod sections {
-    pub use plumb_bundle::contract::{SCR_ENCODER as ENCODER, SCR_HEAD as HEAD, SCR_NORMALISATION as NORMALISATION};
+    pub use plumb_bundle::contract::{SCR_ENCODER as ENCODER, SCR_HEAD as HEAD, SCR_NORMALISATION as NORMALISATION, SCR_REGIONS as REGIONS};
 }
 
 /// Run-time settings.
@@ -40,13 +42,16 @@ pub mod sections {
 pub struct ScrOptions {
     pub session: SessionOptions,
     pub ransac: RansacOptions,
+    /// Which region codes a frame tries (region-coded heads only).
+    pub regions: RegionOptions,
 }
 
 impl ScrOptions {
     /// Every value within what it can mean (keys relative to `[scr]`, e.g. `ransac.hypotheses`).
     pub fn validate(&self) -> std::result::Result<(), plumb_geometry::OptionError> {
         self.session.validate().map_err(|e| plumb_geometry::OptionError { key: e.key, value: e.value, allowed: e.allowed }.under("session"))?;
-        self.ransac.validate().map_err(|e| e.under("ransac"))
+        self.ransac.validate().map_err(|e| e.under("ransac"))?;
+        self.regions.validate().map_err(|e| e.under("regions"))
     }
 }
 
@@ -104,6 +109,9 @@ pub struct ScrOutput {
     pub cells: usize,
     /// Soft inlier count of the winning hypothesis.
     pub soft_inliers: f64,
+    /// The region code of the pose (region-coded heads), and how many codes the frame tried.
+    pub region: Option<u16>,
+    pub codes_tried: usize,
     pub times: StageTimes,
 }
 
@@ -114,12 +122,25 @@ pub struct Scr {
     encoder: Encoder,
     head: Head,
     with_s32: bool,
+    /// Encoder channels of the head input; the region code's channels follow.
+    feature_dim: usize,
+    regions: RegionCodes,
+    /// This frame's codes and each one's RANSAC result.
+    candidates: Vec<u16>,
+    results: Vec<RansacResult>,
     ransac: ScrRansac,
     /// Grid cells on the image (row-major grid indices) and their centres.
     cells: Vec<usize>,
     centres: Vec<Vector2<f64>>,
     points: Vec<Vector3<f64>>,
+    /// Scene coordinates of the best code so far.
+    best_points: Vec<Vector3<f64>>,
 }
+
+/// A rival pose this far from the winner is another place, not the same one (the wrong-pose
+/// thresholds).
+const RIVAL_DISTANCE_M: f64 = 1.0;
+const RIVAL_ANGLE_DEG: f64 = 10.0;
 
 fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
@@ -139,16 +160,26 @@ impl Scr {
         let [norm] = norm else {
             return Err(ScrError::BadSection { path, what: format!("scr_normalisation holds {} records, expected 1", norm.len()) });
         };
+        let regions: &[ScrRegion] = match bundle.section_named(SectionKind::ScrRegions, sections::REGIONS) {
+            Some(s) => s.as_slice()?,
+            None => &[],
+        };
+        if let Some(r) = regions.iter().find(|r| !r.centre.iter().all(|v| v.is_finite())) {
+            return Err(ScrError::BadSection { path, what: format!("scr_regions holds a non-finite centre {:?}", r.centre) });
+        }
+        let regions = regions.iter().map(|r| Vector3::new(r.centre[0] as f64, r.centre[1] as f64, r.centre[2] as f64)).collect();
         // Every error of a bundle's SCR names the bundle.
-        Self::from_parts(encoder.bytes(), head.bytes(), *norm, opts).map_err(|e| match e {
+        Self::from_parts(encoder.bytes(), head.bytes(), *norm, regions, opts).map_err(|e| match e {
             ScrError::BadOptions(what) | ScrError::BadInput(what) => ScrError::BadSection { path: bundle.path().to_path_buf(), what },
             e @ (ScrError::MissingSection { .. } | ScrError::BadSection { .. } | ScrError::Bundle(_)) => e,
             other => ScrError::BadSection { path: bundle.path().to_path_buf(), what: other.to_string() },
         })
     }
 
-    /// From the graphs' bytes and the normalisation.
-    pub fn from_parts(encoder: &[u8], head: &[u8], norm: ScrNormalisation, opts: ScrOptions) -> Result<Self> {
+    /// From the graphs' bytes, the normalisation and the region centres (empty: the head takes
+    /// no region code).
+    pub fn from_parts(encoder: &[u8], head: &[u8], norm: ScrNormalisation, regions: Vec<Vector3<f64>>, opts: ScrOptions) -> Result<Self> {
+        opts.regions.validate().map_err(|e| ScrError::BadOptions(format!("regions.{e}")))?;
         if !(norm.scale > 0.0 && norm.scale.is_finite() && norm.centre.iter().all(|v| v.is_finite())) {
             return Err(ScrError::BadOptions(format!("SCR normalisation has scale {} and centre {:?}", norm.scale, norm.centre)));
         }
@@ -159,21 +190,23 @@ impl Scr {
         let encoder = Encoder::new(encoder, geom, opts.session)?;
         let (rows, cols) = encoder.grid();
         let head = Head::new(head, rows, cols, opts.session)?;
-        let with_s32 = if head.dim() == encoder.feature_dim(true) {
+        let codes = regions.len();
+        let with_s32 = if head.dim() == encoder.feature_dim(true) + codes {
             true
-        } else if head.dim() == encoder.feature_dim(false) {
+        } else if head.dim() == encoder.feature_dim(false) + codes {
             false
         } else {
             return Err(ScrError::Graph {
                 graph: "head",
                 what: format!(
-                    "takes {} channels; the encoder gives {} (s8) or {} (s8 + s32)",
+                    "takes {} channels; the encoder gives {} (s8) or {} (s8 + s32), and the bundle has {codes} region codes",
                     head.dim(),
                     encoder.feature_dim(false),
                     encoder.feature_dim(true)
                 ),
             });
         };
+        let feature_dim = encoder.feature_dim(with_s32);
         let cells = geom.image_cells();
         let centres = cells
             .iter()
@@ -183,11 +216,31 @@ impl Scr {
             })
             .collect();
         let ransac = ScrRansac::new(opts.ransac, cells.len())?;
-        Ok(Self { geom, norm, encoder, head, with_s32, ransac, points: Vec::with_capacity(cells.len()), cells, centres })
+        Ok(Self {
+            geom,
+            norm,
+            encoder,
+            head,
+            with_s32,
+            feature_dim,
+            regions: RegionCodes::new(regions, opts.regions),
+            candidates: Vec::with_capacity(regions::MAX_CANDIDATES),
+            results: Vec::with_capacity(regions::MAX_CANDIDATES),
+            ransac,
+            points: Vec::with_capacity(cells.len()),
+            best_points: Vec::with_capacity(cells.len()),
+            cells,
+            centres,
+        })
     }
 
     pub fn geometry(&self) -> &InputGeometry {
         &self.geom
+    }
+
+    /// Region codes of the head (0: none).
+    pub fn region_count(&self) -> usize {
+        self.regions.len()
     }
 
     /// Whether the head takes the s32 features too.
@@ -205,9 +258,20 @@ impl Scr {
         &self.centres
     }
 
-    /// Localises one frame: interleaved 8-bit RGB `rgb` of `camera`'s size. Errors are for
-    /// bad input only; an engine failure inside the frame is a flagged outcome.
+    /// Localises one frame without a prior (see [`Self::localise_near`]).
     pub fn localise(&mut self, rgb: &[u8], camera: &Camera) -> std::result::Result<ScrOutput, FrameError> {
+        self.localise_near(rgb, camera, None)
+    }
+
+    /// Localises one frame: interleaved 8-bit RGB `rgb` of `camera`'s size; `prior` (the last
+    /// published pose, camera-to-world) chooses the region codes a region-coded head tries.
+    /// Errors are for bad input only; an engine failure inside the frame is a flagged outcome.
+    pub fn localise_near(&mut self, rgb: &[u8], camera: &Camera, prior: Option<&Pose>) -> std::result::Result<ScrOutput, FrameError> {
+        if let Some(p) = prior {
+            if !(p.translation.vector.iter().all(|v| v.is_finite()) && p.rotation.coords.iter().all(|v| v.is_finite())) {
+                return Err(FrameError::Input("prior pose is not finite".into()));
+            }
+        }
         camera.validate().map_err(|e| FrameError::Input(format!("camera: {e}")))?;
         let (w, h) = (camera.width as usize, camera.height as usize);
         if rgb.len() != 3 * w * h {
@@ -217,13 +281,22 @@ impl Scr {
             return Err(FrameError::Input(format!("image of {w}x{h} pixels: each side must be at most {}", input::MAX_SOURCE_SIDE)));
         }
         let mut times = StageTimes::default();
-        match self.run_frame(rgb, camera, &mut times) {
+        let prior = prior.map(|p| p.translation.vector);
+        match self.run_frame(rgb, camera, prior, &mut times) {
             Ok(out) => Ok(out),
-            Err(stage) => Ok(ScrOutput { outcome: ScrOutcome::NoPose(NoPose::Engine(stage)), inliers: 0, cells: 0, soft_inliers: 0.0, times }),
+            Err(stage) => Ok(ScrOutput {
+                outcome: ScrOutcome::NoPose(NoPose::Engine(stage)),
+                inliers: 0,
+                cells: 0,
+                soft_inliers: 0.0,
+                region: None,
+                codes_tried: 0,
+                times,
+            }),
         }
     }
 
-    fn run_frame(&mut self, rgb: &[u8], camera: &Camera, times: &mut StageTimes) -> std::result::Result<ScrOutput, EngineStage> {
+    fn run_frame(&mut self, rgb: &[u8], camera: &Camera, prior: Option<Vector3<f64>>, times: &mut StageTimes) -> std::result::Result<ScrOutput, EngineStage> {
         let (w, h) = (camera.width as usize, camera.height as usize);
         let t = Instant::now();
         let map = Affine::resize(w, h, &self.geom);
@@ -234,28 +307,79 @@ impl Scr {
         self.encoder.run().map_err(|_| EngineStage::Encoder)?;
         times.encoder_ms = ms(t);
 
-        let t = Instant::now();
-        self.encoder.assemble(self.with_s32, self.head.input_mut()).map_err(|_| EngineStage::Head)?;
-        self.head.run().map_err(|_| EngineStage::Head)?;
-        let out = self.head.output();
         let (rows, cols) = self.geom.grid();
         let n = rows * cols;
-        let (c, s) = (self.norm.centre, self.norm.scale as f64);
-        self.points.clear();
-        for &i in &self.cells {
-            self.points.push(Vector3::new(c[0] as f64 + s * out[i] as f64, c[1] as f64 + s * out[n + i] as f64, c[2] as f64 + s * out[2 * n + i] as f64));
-        }
-        times.head_ms = ms(t);
-
-        let t = Instant::now();
+        self.encoder.assemble(self.with_s32, &mut self.head.input_mut()[..self.feature_dim * n]).map_err(|_| EngineStage::Head)?;
+        self.regions.candidates(prior, &mut self.candidates);
         let cam = self.geom.scale_camera(camera);
-        let r = self.ransac.solve(&self.centres, &self.points, &cam).map_err(|_| EngineStage::Ransac)?;
-        times.ransac_ms = ms(t);
+        self.results.clear();
+        let mut best: Option<usize> = None;
+        // A head without regions runs once, with no code.
+        for j in 0..self.candidates.len().max(1) {
+            let code = self.candidates.get(j).copied();
+            let t = Instant::now();
+            if let Some(code) = code {
+                let input = self.head.input_mut();
+                for k in 0..self.regions.len() {
+                    input[(self.feature_dim + k) * n..(self.feature_dim + k + 1) * n].fill(if k == code as usize { 1.0 } else { 0.0 });
+                }
+            }
+            self.head.run().map_err(|_| EngineStage::Head)?;
+            let out = self.head.output();
+            let (c, s) = (self.norm.centre, self.norm.scale as f64);
+            self.points.clear();
+            for &i in &self.cells {
+                self.points.push(Vector3::new(c[0] as f64 + s * out[i] as f64, c[1] as f64 + s * out[n + i] as f64, c[2] as f64 + s * out[2 * n + i] as f64));
+            }
+            times.head_ms += ms(t);
+
+            let t = Instant::now();
+            let r = self.ransac.solve(&self.centres, &self.points, &cam).map_err(|_| EngineStage::Ransac)?;
+            times.ransac_ms += ms(t);
+            self.results.push(r);
+            if best.is_none_or(|b| r.inliers > self.results[b].inliers) {
+                best = Some(j);
+                std::mem::swap(&mut self.points, &mut self.best_points);
+            }
+        }
+        std::mem::swap(&mut self.points, &mut self.best_points);
+        let b = best.unwrap_or(0);
+        let r = self.results[b];
+        self.regions.record(prior.is_some(), r.failure.is_none() && r.pose.is_some());
+        let ambiguous = r.pose.is_some_and(|p| self.has_rival(b, &p.to_pose()));
         let outcome = match (r.failure, r.pose) {
+            (None, Some(_)) if ambiguous => ScrOutcome::NoPose(NoPose::Ambiguous),
             (None, Some(p)) => ScrOutcome::Found(ScrEstimate { pose: p.to_pose(), confidence: r.inliers as f64 / r.cells.max(1) as f64 }),
             (Some(reason), _) => ScrOutcome::NoPose(reason),
             (None, None) => ScrOutcome::NoPose(NoPose::NoHypothesis),
         };
-        Ok(ScrOutput { outcome, inliers: r.inliers, cells: r.cells, soft_inliers: r.soft_inliers, times: *times })
+        Ok(ScrOutput {
+            outcome,
+            inliers: r.inliers,
+            cells: r.cells,
+            soft_inliers: r.soft_inliers,
+            region: self.candidates.get(b).copied(),
+            codes_tried: self.candidates.len(),
+            times: *times,
+        })
+    }
+
+    /// Whether another code of this frame supports a pose far from `pose` (more than 1 m or
+    /// 10° away) with nearly as many inliers: two look-alike places.
+    fn has_rival(&self, best: usize, pose: &Pose) -> bool {
+        let need = self.regions_ambiguity_ratio() * self.results[best].inliers as f64;
+        self.results.iter().enumerate().any(|(j, r)| {
+            j != best
+                && r.inliers as f64 >= need
+                && r.pose.is_some_and(|p| {
+                    let p = p.to_pose();
+                    (p.translation.vector - pose.translation.vector).norm() > RIVAL_DISTANCE_M
+                        || p.rotation.angle_to(&pose.rotation).to_degrees() > RIVAL_ANGLE_DEG
+                })
+        })
+    }
+
+    fn regions_ambiguity_ratio(&self) -> f64 {
+        self.regions.options().ambiguity_ratio
     }
 }

@@ -104,6 +104,9 @@ pub enum NoPose {
     NoHypothesis,
     /// The refined pose has too few inliers.
     TooFewInliers,
+    /// Region codes of two look-alike places both explain the frame (poses more than 1 m or
+    /// 10° apart, inlier counts within `[scr.regions] ambiguity_ratio`): no pose rather than one.
+    Ambiguous,
     /// ONNX Runtime or a buffer failed inside the frame (never expected; flagged, not fatal).
     Engine(EngineStage),
 }
@@ -124,6 +127,7 @@ impl std::fmt::Display for NoPose {
             Self::TooFewCells => "fewer than 4 cells with a finite scene coordinate",
             Self::NoHypothesis => "no sample gave a consistent pose hypothesis",
             Self::TooFewInliers => "too few inliers",
+            Self::Ambiguous => "two look-alike places explain the frame",
             Self::Engine(EngineStage::Resample) => "internal failure resampling the frame",
             Self::Engine(EngineStage::Encoder) => "internal failure: ONNX Runtime failed in the encoder",
             Self::Engine(EngineStage::Head) => "internal failure: ONNX Runtime failed in the head",

@@ -46,14 +46,14 @@ fn frame(w: usize, h: usize, seed: usize) -> Vec<u8> {
 #[test]
 fn bad_input_and_bad_parts_are_clear_errors() {
     let enc = encoder_bytes();
-    let e = Scr::from_parts(&enc, &head_bytes(100), norm(), ScrOptions::default()).err().expect("a 100-channel head does not fit");
+    let e = Scr::from_parts(&enc, &head_bytes(100), norm(), Vec::new(), ScrOptions::default()).err().expect("a 100-channel head does not fit");
     assert!(e.to_string().contains("100 channels"), "{e}");
-    let e = Scr::from_parts(&enc, b"not onnx", norm(), ScrOptions::default()).err().unwrap();
+    let e = Scr::from_parts(&enc, b"not onnx", norm(), Vec::new(), ScrOptions::default()).err().unwrap();
     assert!(e.to_string().contains("scr/head"), "{e}");
-    let e = Scr::from_parts(&enc, &head_bytes(192), ScrNormalisation { scale: f32::NAN, ..norm() }, ScrOptions::default()).err().unwrap();
+    let e = Scr::from_parts(&enc, &head_bytes(192), ScrNormalisation { scale: f32::NAN, ..norm() }, Vec::new(), ScrOptions::default()).err().unwrap();
     assert!(matches!(e, ScrError::BadOptions(_)), "{e}");
 
-    let mut scr = Scr::from_parts(&enc, &head_bytes(192), norm(), ScrOptions::default()).unwrap();
+    let mut scr = Scr::from_parts(&enc, &head_bytes(192), norm(), Vec::new(), ScrOptions::default()).unwrap();
     assert!(scr.uses_s32());
     let cam = Camera::pinhole(640, 360, 500.0, 500.0, 319.5, 179.5);
     let e = scr.localise(&frame(640, 359, 0), &cam).unwrap_err();
@@ -79,7 +79,7 @@ fn a_bundle_without_scr_sections_says_so() {
 
 #[test]
 fn steady_state_frames_do_not_allocate() {
-    let mut scr = Scr::from_parts(&encoder_bytes(), &head_bytes(192), norm(), ScrOptions::default()).unwrap();
+    let mut scr = Scr::from_parts(&encoder_bytes(), &head_bytes(192), norm(), Vec::new(), ScrOptions::default()).unwrap();
     let cam = Camera::pinhole(960, 540, 700.0, 700.0, 479.5, 269.5);
     let frames: Vec<Vec<u8>> = (0..4).map(|s| frame(960, 540, s)).collect();
     scr.localise(&frames[0], &cam).unwrap();
@@ -117,7 +117,7 @@ fn resampling_and_ransac_alone_do_not_allocate_and_the_bound_encoder_matches_a_p
     assert!(max < 1e-5, "bound output differs from a plain run by {max}");
 
     // Resampling and RANSAC on the grid: no heap allocation after construction.
-    let mut scr = Scr::from_parts(&encoder_bytes(), &head_bytes(192), norm(), ScrOptions::default()).unwrap();
+    let mut scr = Scr::from_parts(&encoder_bytes(), &head_bytes(192), norm(), Vec::new(), ScrOptions::default()).unwrap();
     let cam = Camera::pinhole(640, 360, 500.0, 500.0, 319.5, 179.5);
     scr.localise(&src, &cam).unwrap();
     let (px, xw) = (scr.cell_centres().to_vec(), scr.coordinates().to_vec());
@@ -131,4 +131,35 @@ fn resampling_and_ransac_alone_do_not_allocate_and_the_bound_encoder_matches_a_p
         ransac.solve(&px, &xw, &small).unwrap();
     }
     assert_eq!(allocations() - before, 0);
+}
+
+#[test]
+fn a_region_coded_head_tries_the_codes_near_the_prior_or_all_in_turns_without_allocating() {
+    use nalgebra::Vector3;
+    use plumb_geometry::Pose;
+    use plumb_scr::RegionOptions;
+    let enc = encoder_bytes();
+    let centres: Vec<Vector3<f64>> = (0..6).map(|i| Vector3::new(2.0 * i as f64, 0.0, 0.0)).collect();
+    // A head without the code channels does not fit a bundle with regions, and says why.
+    let e = Scr::from_parts(&enc, &head_bytes(192), norm(), centres.clone(), ScrOptions::default()).err().unwrap();
+    assert!(e.to_string().contains("6 region codes"), "{e}");
+    let opts = ScrOptions { regions: RegionOptions { with_prior: 2, without_prior: 4, ..Default::default() }, ..Default::default() };
+    let mut scr = Scr::from_parts(&enc, &head_bytes(192 + 6), norm(), centres, opts).unwrap();
+    assert_eq!(scr.region_count(), 6);
+    let cam = Camera::pinhole(640, 360, 500.0, 500.0, 319.5, 179.5);
+    let f = frame(640, 360, 1);
+    let out = scr.localise(&f, &cam).unwrap();
+    assert_eq!(out.codes_tried, 4);
+    assert!(out.region.is_some_and(|r| r < 4), "{:?}", out.region);
+    let prior = Pose::translation(6.1, 0.0, 0.0);
+    let before = allocations();
+    let out = scr.localise_near(&f, &cam, Some(&prior)).unwrap();
+    let allocated = allocations() - before;
+    assert_eq!(out.codes_tried, 2);
+    assert!(out.region.is_some_and(|r| r == 3 || r == 4), "the regions nearest x = 6.1 m are 3 (6 m) and 4 (8 m): {:?}", out.region);
+    // ort's outputs map per head run (2 codes) and the encoder run; nothing of plumb-scr's own.
+    assert!(allocated <= 24, "allocations: {allocated}");
+    let bad = Pose::translation(f64::NAN, 0.0, 0.0);
+    let e = scr.localise_near(&f, &cam, Some(&bad)).unwrap_err();
+    assert!(e.to_string().contains("prior"), "{e}");
 }

@@ -41,6 +41,10 @@ struct Args {
     /// Let ONNX Runtime's idle threads spin (lower latency on cores reserved for SCR).
     #[arg(long)]
     spin: bool,
+    /// Feed each frame the previous frame's own pose as the prior (what the live loop does);
+    /// region-coded heads then try the codes near it.
+    #[arg(long)]
+    track: bool,
     #[arg(long)]
     out: Option<PathBuf>,
 }
@@ -87,6 +91,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let opts = ScrOptions {
         session: plumb_features::SessionOptions { intra_threads: args.threads, spin_wait: args.spin },
         ransac: RansacOptions { hypotheses: args.hypotheses, ..Default::default() },
+        ..Default::default()
     };
     let mut scr = Scr::open(&bundle, &opts)?;
     let setup_ms = t0.elapsed().as_secs_f64() * 1e3;
@@ -104,10 +109,14 @@ fn run(args: Args) -> anyhow::Result<()> {
     let (mut resample, mut encoder, mut head, mut ransac, mut total) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut errors = Vec::new();
     let (mut localised, mut inliers) = (0usize, 0usize);
+    let mut prior = None;
     for k in 0..(args.warmup + args.frames).max(frames.len()) {
         let (name, img, gt) = &frames[k % frames.len()];
         let t = Instant::now();
-        let out = scr.localise(img.as_raw(), &cam).with_context(|| name.clone())?;
+        let out = scr.localise_near(img.as_raw(), &cam, prior.as_ref()).with_context(|| name.clone())?;
+        if args.track {
+            prior = out.outcome.pose();
+        }
         let ms = t.elapsed().as_secs_f64() * 1e3;
         if k < frames.len() {
             errors.push(match (out.outcome.pose(), gt) {
