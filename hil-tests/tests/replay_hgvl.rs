@@ -121,6 +121,15 @@ fn replay_hgvl_localises_real_frames_and_flags_garbage() {
     let f = &r["frames"][0]["details"]["candidates"][0];
     assert!(f["overlap"].as_f64().unwrap() >= 0.25, "{f}");
 
+    // The tracking prior is the previous frame's own result, never ground truth: the first frame
+    // has none (no overlap score), the next ones the pose just published.
+    let o = replay(&["--prior", "track", "--report", report.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    assert_eq!((r["prior"].as_str(), r["localized"].as_u64()), (Some("track"), Some(6)), "{}", r["frames"]);
+    assert!(r["frames"][0]["details"]["candidates"][0]["overlap"].is_null(), "{}", r["frames"][0]);
+    assert!(r["frames"][1]["details"]["candidates"][0]["overlap"].as_f64().is_some(), "{}", r["frames"][1]);
+
     // Multi-frame fix: two captures of the same view (frame-000951 is a copy of frame-000151; one
     // frame named twice is refused) agree; a frame taken 9 cm and 12 deg away is rejected as not
     // stationary; two disagreeing frames give no fix (exit 1).

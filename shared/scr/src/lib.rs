@@ -267,10 +267,8 @@ impl Scr {
     /// published pose, camera-to-world) chooses the region codes a region-coded head tries.
     /// Errors are for bad input only; an engine failure inside the frame is a flagged outcome.
     pub fn localise_near(&mut self, rgb: &[u8], camera: &Camera, prior: Option<&Pose>) -> std::result::Result<ScrOutput, FrameError> {
-        if let Some(p) = prior {
-            if !(p.translation.vector.iter().all(|v| v.is_finite()) && p.rotation.coords.iter().all(|v| v.is_finite())) {
-                return Err(FrameError::Input("prior pose is not finite".into()));
-            }
+        if prior.is_some_and(|p| !(p.translation.vector.iter().all(|v| v.is_finite()) && p.rotation.coords.iter().all(|v| v.is_finite()))) {
+            return Err(FrameError::Input("prior pose is not finite".into()));
         }
         camera.validate().map_err(|e| FrameError::Input(format!("camera: {e}")))?;
         let (w, h) = (camera.width as usize, camera.height as usize);

@@ -39,9 +39,10 @@ pub struct RansacOptions {
     pub refine_iterations: usize,
     /// Fewer inliers than this is "no pose".
     pub min_inliers: usize,
-    /// Nor is a pose whose inliers are fewer than this fraction of the cells: on the kitchen
-    /// every correct pose had > 70 % inliers, on the synthetic hall every wrong one < 10 %
-    /// (a wrong pose costs more than none).
+    /// Nor is a pose whose inliers are fewer than this fraction of the cells (a wrong pose
+    /// costs more than none): on kitchen50 (gap split) every pose had >= 52 % inliers; on the
+    /// synthetic hall every wrong pose of a plain head < 10 %, and the 1-2 m near misses of a
+    /// region-coded head 10-12 %.
     pub min_inlier_ratio: f64,
     /// Sampled world points closer than this (metres) are a degenerate sample.
     pub min_sample_spread_m: f64,
@@ -58,7 +59,7 @@ impl Default for RansacOptions {
             refine_rounds: 8,
             refine_iterations: 10,
             min_inliers: 30,
-            min_inlier_ratio: 0.1,
+            min_inlier_ratio: 0.25,
             min_sample_spread_m: 0.05,
             seed: 0x5c4_0001,
         }

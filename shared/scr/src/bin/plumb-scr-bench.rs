@@ -64,6 +64,9 @@ struct Report {
     input: [usize; 2],
     padded_input: [usize; 2],
     with_s32: bool,
+    /// Region codes of the head (0: none) and whether frames got the previous pose as prior.
+    regions: usize,
+    track: bool,
     intra_threads: usize,
     spin_wait: bool,
     hypotheses: usize,
@@ -143,6 +146,8 @@ fn run(args: Args) -> anyhow::Result<()> {
         input: [g.width, g.height],
         padded_input: [g.padded_width, g.padded_height],
         with_s32: scr.uses_s32(),
+        regions: scr.region_count(),
+        track: args.track,
         intra_threads: args.threads,
         spin_wait: args.spin,
         hypotheses: args.hypotheses,
