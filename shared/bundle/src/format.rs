@@ -138,7 +138,7 @@ impl SectionKind {
             Self::ScrHead => 9,
             Self::ScrNormalisation => 10,
             Self::RetrievalModel => 11,
-            Self::ScrRegions => 12,
+            Self::ScrRegions => 14,
             Self::Unknown(c) => c,
         }
     }
@@ -156,7 +156,7 @@ impl SectionKind {
             9 => Self::ScrHead,
             10 => Self::ScrNormalisation,
             11 => Self::RetrievalModel,
-            12 => Self::ScrRegions,
+            14 => Self::ScrRegions,
             c => Self::Unknown(c),
         }
     }
