@@ -28,6 +28,8 @@ pub enum Command {
     Build(cmd::build::Args),
     /// List a bundle's sections, sizes, counts and metadata.
     Inspect(cmd::inspect::Args),
+    /// Rewrite a bundle's keypoints and local descriptors in other encodings (size / accuracy measurements).
+    Recode(cmd::recode::Args),
     /// Write a small example bundle (one keyframe, two renders) to try inspect and verify on.
     ExampleBundle(cmd::example_bundle::Args),
     /// Generate the synthetic construction hall: DIR/mapping, DIR/query (dataset layout) and DIR/scene.toml.
@@ -49,6 +51,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Build(args) => cmd::build::run(args),
         Command::Inspect(args) => cmd::inspect::run(args),
+        Command::Recode(args) => cmd::recode::run(args),
         Command::ExampleBundle(args) => cmd::example_bundle::run(args),
         Command::Synth(args) => cmd::synth::run(args),
         Command::Render(args) => cmd::render::run(args),

@@ -9,7 +9,7 @@ use plumb_gaussians::{InitOptions, NovelViewOptions};
 use plumb_geometry::OptionError;
 use plumb_geometry::options::{Validated, count, in_range, positive};
 use plumb_render::RenderOptions;
-use plumb_retrieval::{Encoding, KmeansOptions, PcaOptions};
+use plumb_retrieval::{Encoding, KmeansOptions, LocalEncoding, PcaOptions};
 use serde::{Deserialize, Serialize};
 
 /// Everything `plumb-build build` does, by stage.
@@ -169,7 +169,12 @@ impl Default for RetrievalStage {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EncodingStage {
-    pub local_descriptors: Encoding,
+    /// How keypoints are stored: `compact` (format 1.1, 8 bytes: 16-bit fixed-point pixel, f16
+    /// depth, the world point rebuilt from the view) or `f32` (format 1.0 records, 32 bytes).
+    pub keypoints: KeypointEncoding,
+    /// `f32`, `f16`, `i8` (scalar rows) or `pq<m>` (product-quantised, m bytes per keypoint, with
+    /// a codebook section; format 1.1).
+    pub local_descriptors: LocalEncoding,
     pub global_descriptors: Encoding,
     /// SH degree kept in the compact Gaussians (at most the map's).
     pub gaussians_sh_degree: u8,
@@ -179,7 +184,32 @@ pub struct EncodingStage {
 
 impl Default for EncodingStage {
     fn default() -> Self {
-        Self { local_descriptors: Encoding::F16, global_descriptors: Encoding::F16, gaussians_sh_degree: 3, include_lightglue: true }
+        Self {
+            keypoints: KeypointEncoding::Compact,
+            local_descriptors: LocalEncoding::Rows(Encoding::F16),
+            global_descriptors: Encoding::F16,
+            gaussians_sh_degree: 3,
+            include_lightglue: true,
+        }
+    }
+}
+
+/// The bundle's keypoint encoding ([`EncodingStage::keypoints`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum KeypointEncoding {
+    /// `plumb_bundle::KeypointRecord` (32 bytes: f32 pixel, score, flags, f32 world point).
+    F32,
+    /// `plumb_bundle::CompactKeypoint` (8 bytes).
+    Compact,
+}
+
+impl KeypointEncoding {
+    pub fn label(self) -> &'static str {
+        match self {
+            Self::F32 => "f32",
+            Self::Compact => "compact",
+        }
     }
 }
 
@@ -638,6 +668,7 @@ mod tests {
             "render.backend" => return vec!["\"cpu\"".into()],
             "features.model" | "scr.encoder" => return vec!["\"aliked-t16\"".into()],
             "encoding.local_descriptors" | "encoding.global_descriptors" => return vec!["\"i8\"".into()],
+            "encoding.keypoints" => return vec!["\"f32\"".into()],
             "retrieval.method" => return vec![],
             _ => {}
         }

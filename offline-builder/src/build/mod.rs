@@ -343,7 +343,7 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
     let view_bytes: u64 = summary
         .sections
         .iter()
-        .filter(|s| ["reference_views", "keypoints", "local_descriptors", "global_descriptors"].contains(&s.kind.as_str()))
+        .filter(|s| ["reference_views", "keypoints", "compact_keypoints", "local_descriptors", "descriptor_codebook", "global_descriptors"].contains(&s.kind.as_str()))
         .map(|s| s.bytes)
         .sum();
     let n_views = entries.len().max(1) as f64;

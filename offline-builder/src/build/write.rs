@@ -6,12 +6,12 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use bytemuck::Zeroable;
 use plumb_bundle::contract::{self, AlikedPart};
-use plumb_bundle::{BundleWriter, CameraRecord, Metadata, NONE_U32, SectionKind, ViewRecord, view_kind};
+use plumb_bundle::{BundleWriter, CameraRecord, CompactKeypoint, KeypointRecord, Metadata, NONE_U32, SectionKind, ViewRecord, view_kind};
 use plumb_gaussians::{Gaussians, decode_compact, encode_compact};
-use plumb_retrieval::{Encoding, decode_rows, encode_rows, top_k};
+use plumb_retrieval::{Encoding, LocalEncoding, PqOptions, ProductQuantiser, decode_rows, encode_rows, top_k};
 use serde::Serialize;
 
-use super::config::{EncodingStage, Extraction};
+use super::config::{EncodingStage, Extraction, KeypointEncoding};
 use super::global::GlobalIndex;
 use super::tools::Renderer;
 use super::view_file::ViewData;
@@ -39,6 +39,11 @@ pub struct ViewEntry {
 /// Accuracy cost of the compact encodings.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct EncodingCost {
+    /// `f32` or `compact`.
+    pub keypoint_encoding: String,
+    /// Largest distance between a keypoint's lifted world point and the one rebuilt from its
+    /// compact record (0 for `f32`).
+    pub keypoint_max_point_error_m: f64,
     pub local_encoding: String,
     pub local_mean_cosine: f64,
     pub local_min_cosine: f64,
@@ -87,6 +92,66 @@ fn cosine(a: &[f32], b: &[f32]) -> f64 {
     if na == 0.0 || nb == 0.0 { 1.0 } else { dot / (na * nb) }
 }
 
+/// How close decoded local descriptors are to the extractor's.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct LocalDescriptorStats {
+    pub mean_cosine: f64,
+    pub min_cosine: f64,
+}
+
+#[derive(Default)]
+struct CosineStats {
+    sum: f64,
+    min: Option<f64>,
+    n: u64,
+}
+
+impl CosineStats {
+    fn add(&mut self, a: &[f32], b: &[f32], dim: usize) {
+        for (x, y) in a.chunks_exact(dim).zip(b.chunks_exact(dim)) {
+            let c = cosine(x, y);
+            self.sum += c;
+            self.min = Some(self.min.map_or(c, |m: f64| m.min(c)));
+            self.n += 1;
+        }
+    }
+    fn finish(&self) -> LocalDescriptorStats {
+        LocalDescriptorStats { mean_cosine: if self.n > 0 { self.sum / self.n as f64 } else { 1.0 }, min_cosine: self.min.unwrap_or(1.0) }
+    }
+}
+
+/// Every row of `rows` (of `dim`) in `enc`: the section bytes, the codebook for `pq<m>`, and
+/// how close the decoded rows come to the input.
+pub fn encode_local_descriptors(rows: &[f32], dim: usize, enc: LocalEncoding) -> anyhow::Result<(Vec<u8>, Option<Vec<f32>>, LocalDescriptorStats)> {
+    let mut stats = CosineStats::default();
+    let (bytes, book) = match enc {
+        LocalEncoding::Rows(e) => {
+            let b = encode_rows(rows, e);
+            stats.add(rows, &decode_rows(&b, e)?, dim);
+            (b, None)
+        }
+        LocalEncoding::Pq(m) => {
+            let pq = ProductQuantiser::train(rows, dim, m, &PqOptions::default())?;
+            let b = pq.encode(rows)?;
+            stats.add(rows, &pq.decode(&b)?, dim);
+            (b, Some(pq.codebook().to_vec()))
+        }
+    };
+    Ok((bytes, book, stats.finish()))
+}
+
+/// A view's keypoints as compact records, with the largest world-point error the encoding makes.
+pub fn compact_keypoints(keypoints: &[KeypointRecord], pose: &plumb_geometry::Pose, pinhole: &plumb_geometry::Pinhole) -> anyhow::Result<(Vec<CompactKeypoint>, f64)> {
+    let mut max_err = 0.0f64;
+    let mut out = Vec::with_capacity(keypoints.len());
+    for (i, k) in keypoints.iter().enumerate() {
+        let (c, err) = CompactKeypoint::encode(k, pose, pinhole).map_err(|e| anyhow::anyhow!("keypoint {i}: {e}"))?;
+        max_err = max_err.max(err);
+        out.push(c);
+    }
+    Ok((out, max_err))
+}
+
 /// Model files (section name in the bundle, path) to embed; names from [`contract`].
 pub fn model_files(cfg: &Config) -> anyhow::Result<Vec<(String, PathBuf)>> {
     let m = &cfg.extraction.model;
@@ -121,8 +186,12 @@ pub fn write_bundle(
     cfg: &Config,
 ) -> anyhow::Result<EncodingCost> {
     let enc = &cfg.encoding;
-    let mut cost =
-        EncodingCost { local_encoding: enc.local_descriptors.label().into(), global_encoding: enc.global_descriptors.label().into(), ..Default::default() };
+    let mut cost = EncodingCost {
+        keypoint_encoding: enc.keypoints.label().into(),
+        local_encoding: enc.local_descriptors.label(),
+        global_encoding: enc.global_descriptors.label().into(),
+        ..Default::default()
+    };
 
     // Views and keypoint ranges (headers only need counts; read each file once here).
     let mut records = Vec::with_capacity(views.len());
@@ -181,34 +250,77 @@ pub fn write_bundle(
     // which is therefore written last among the sections (readers find sections by kind).
     w.add_records(SectionKind::Cameras, contract::CAMERAS, &[CameraRecord::from_camera(0, camera)])?;
     w.add_records(SectionKind::ReferenceViews, contract::REFERENCE_VIEWS, &records)?;
-    {
-        let mut s = w.begin_section(SectionKind::Keypoints, contract::KEYPOINTS, size_of::<plumb_bundle::KeypointRecord>() as u32)?;
-        for v in views {
-            let data = ViewData::read(&v.file)?;
-            s.write_all(bytemuck::cast_slice(&data.keypoints)).context("writing keypoints")?;
+    match enc.keypoints {
+        KeypointEncoding::F32 => {
+            let mut s = w.begin_section(SectionKind::Keypoints, contract::KEYPOINTS, size_of::<plumb_bundle::KeypointRecord>() as u32)?;
+            for v in views {
+                let data = ViewData::read(&v.file)?;
+                s.write_all(bytemuck::cast_slice(&data.keypoints)).context("writing keypoints")?;
+            }
+            s.finish()?;
         }
-        s.finish()?;
+        KeypointEncoding::Compact => {
+            let mut s = w.begin_section(SectionKind::CompactKeypoints, contract::COMPACT_KEYPOINTS, size_of::<CompactKeypoint>() as u32)?;
+            for (v, r) in views.iter().zip(&records) {
+                let data = ViewData::read(&v.file)?;
+                let (compact, err) = compact_keypoints(&data.keypoints, &r.pose(), &camera.pinhole).with_context(|| format!("{}", v.file.display()))?;
+                cost.keypoint_max_point_error_m = cost.keypoint_max_point_error_m.max(err);
+                s.write_all(bytemuck::cast_slice(&compact)).context("writing keypoints")?;
+            }
+            s.finish()?;
+        }
     }
     {
         let lenc = enc.local_descriptors;
-        let name = contract::local_descriptors(&cfg.extraction.model, lenc.label());
-        let mut s = w.begin_section(SectionKind::LocalDescriptors, &name, (dim.max(1) * lenc.bytes_per_value()) as u32)?;
-        let (mut sum, mut min, mut n) = (0.0f64, 1.0f64, 0u64);
+        let d = dim.max(1);
+        let name = contract::local_descriptors(&cfg.extraction.model, &lenc.label());
+        // Product quantisation learns its codebooks on an even sample of every view's rows first.
+        let pq = match lenc {
+            LocalEncoding::Rows(_) => None,
+            LocalEncoding::Pq(m) => {
+                let opts = PqOptions::default();
+                let total = records.iter().map(|r| r.keypoint_count as usize).sum::<usize>().max(1);
+                let stride = total.div_ceil(opts.max_samples).max(1);
+                let (mut sample, mut seen) = (Vec::new(), 0usize);
+                for v in views {
+                    let data = ViewData::read(&v.file)?;
+                    for row in data.descriptors.chunks_exact(d) {
+                        if seen.is_multiple_of(stride) {
+                            sample.extend_from_slice(row);
+                        }
+                        seen += 1;
+                    }
+                }
+                Some(ProductQuantiser::train(&sample, d, m, &opts).with_context(|| format!("training the {} descriptor codebooks", lenc.label()))?)
+            }
+        };
+        let mut s = w.begin_section(SectionKind::LocalDescriptors, &name, lenc.row_bytes(d) as u32)?;
+        let mut stats = CosineStats::default();
         for v in views {
             let data = ViewData::read(&v.file)?;
-            let bytes = encode_rows(&data.descriptors, lenc);
-            let back = decode_rows(&bytes, lenc)?;
-            for (a, b) in data.descriptors.chunks_exact(dim.max(1)).zip(back.chunks_exact(dim.max(1))) {
-                let c = cosine(a, b);
-                sum += c;
-                min = min.min(c);
-                n += 1;
-            }
+            let (bytes, back) = match (&pq, lenc) {
+                (Some(pq), _) => {
+                    let b = pq.encode(&data.descriptors)?;
+                    let back = pq.decode(&b)?;
+                    (b, back)
+                }
+                (None, LocalEncoding::Rows(e)) => {
+                    let b = encode_rows(&data.descriptors, e);
+                    let back = decode_rows(&b, e)?;
+                    (b, back)
+                }
+                (None, LocalEncoding::Pq(_)) => unreachable!("a pq encoding has its quantiser"),
+            };
+            stats.add(&data.descriptors, &back, d);
             s.write_all(&bytes).context("writing local descriptors")?;
         }
         s.finish()?;
-        cost.local_mean_cosine = if n > 0 { sum / n as f64 } else { 1.0 };
-        cost.local_min_cosine = min;
+        if let Some(pq) = &pq {
+            w.add_section(SectionKind::DescriptorCodebook, &contract::descriptor_codebook(&name), 4, pq.codebook().len() as u64, bytemuck::cast_slice(pq.codebook()))?;
+        }
+        let st = stats.finish();
+        cost.local_mean_cosine = st.mean_cosine;
+        cost.local_min_cosine = st.min_cosine;
     }
     w.add_section(
         SectionKind::GlobalDescriptors,

@@ -6,5 +6,6 @@ pub mod example_bundle;
 pub mod features;
 pub mod import;
 pub mod inspect;
+pub mod recode;
 pub mod render;
 pub mod synth;

@@ -11,6 +11,9 @@ pub const CAMERAS: &str = "cameras";
 pub const REFERENCE_VIEWS: &str = "views";
 /// `keypoints`: [`crate::KeypointRecord`]s of every view, in view order.
 pub const KEYPOINTS: &str = "keypoints";
+/// (format 1.1) `compact_keypoints`: [`crate::CompactKeypoint`]s of every view, in view order
+/// (16-bit fixed-point pixels, f16 depth).
+pub const COMPACT_KEYPOINTS: &str = "keypoints:q16d16";
 /// `retrieval_model`: plumb-retrieval's `VladModel` bytes (vocabulary + PCA).
 pub const RETRIEVAL_MODEL: &str = "vlad";
 /// The global descriptor the index holds.
@@ -36,6 +39,12 @@ pub fn global_descriptors(encoding: &str) -> String {
 /// `local_descriptors`: `<feature model>:<encoding>`, e.g. `aliked-n16:f16`.
 pub fn local_descriptors(model: &str, encoding: &str) -> String {
     format!("{model}:{encoding}")
+}
+
+/// (format 1.1) `descriptor_codebook` of a product-quantised descriptor section: named like
+/// the section it decodes (`aliked-n16:pq32`).
+pub fn descriptor_codebook(descriptor_section: &str) -> String {
+    descriptor_section.to_string()
 }
 
 /// The encoding label of a `<what>:<encoding>` descriptor section name.

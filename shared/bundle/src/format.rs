@@ -15,8 +15,16 @@ use bytemuck::{Pod, Zeroable};
 pub const MAGIC: [u8; 8] = *b"PLUMBMAP";
 /// Readers refuse a bundle whose major version differs from this.
 pub const FORMAT_MAJOR: u16 = 1;
-/// Newer minors only add section kinds or fields in reserved space; older readers skip them.
-pub const FORMAT_MINOR: u16 = 0;
+/// The newest minor this reader understands and the writer writes. Minors add section kinds
+/// and encodings; a reader opens every minor up to its own (older bundles still open) and
+/// refuses newer ones, which may hold encodings it would misread.
+///
+/// - 1.0: keypoints as 32-byte [`KeypointRecord`](crate::KeypointRecord)s (world point in f32).
+/// - 1.1: adds `compact_keypoints` (kind 12, 8-byte [`CompactKeypoint`](crate::CompactKeypoint):
+///   16-bit fixed-point pixel, f16 depth along the view's optical axis, the world point rebuilt
+///   from the view's pose and camera) and `i8` / `pq<m>` local descriptors with
+///   `descriptor_codebook` (kind 13) for product quantisation.
+pub const FORMAT_MINOR: u16 = 1;
 /// Section payloads and the table start at multiples of this.
 pub const ALIGN: u64 = 64;
 pub const HEADER_SIZE: usize = 64;
@@ -117,6 +125,12 @@ pub enum SectionKind {
     /// Byte blob of the global-descriptor model (plumb-retrieval `VladModel`: vocabulary + PCA);
     /// the section name says which (`vlad`).
     RetrievalModel,
+    /// (1.1) [`CompactKeypoint`](crate::CompactKeypoint) array, grouped by view: replaces
+    /// `keypoints` (a bundle holds one of the two).
+    CompactKeypoints,
+    /// (1.1) f32 codebook of a product-quantised descriptor section (`<model>:pq<m>`): `m`
+    /// sub-spaces x 256 centroids x `dim / m` values, sub-space major.
+    DescriptorCodebook,
     /// A kind this reader does not know (written by a newer minor version); skipped.
     Unknown(u32),
 }
@@ -135,6 +149,8 @@ impl SectionKind {
             Self::ScrHead => 9,
             Self::ScrNormalisation => 10,
             Self::RetrievalModel => 11,
+            Self::CompactKeypoints => 12,
+            Self::DescriptorCodebook => 13,
             Self::Unknown(c) => c,
         }
     }
@@ -152,6 +168,8 @@ impl SectionKind {
             9 => Self::ScrHead,
             10 => Self::ScrNormalisation,
             11 => Self::RetrievalModel,
+            12 => Self::CompactKeypoints,
+            13 => Self::DescriptorCodebook,
             c => Self::Unknown(c),
         }
     }
@@ -170,6 +188,8 @@ impl SectionKind {
             Self::ScrHead => "scr_head".into(),
             Self::ScrNormalisation => "scr_normalisation".into(),
             Self::RetrievalModel => "retrieval_model".into(),
+            Self::CompactKeypoints => "compact_keypoints".into(),
+            Self::DescriptorCodebook => "descriptor_codebook".into(),
             Self::Unknown(c) => format!("unknown_{c}"),
         }
     }
@@ -182,6 +202,8 @@ impl SectionKind {
             Self::Cameras => size_of::<CameraRecord>() as u32,
             Self::ReferenceViews => size_of::<ViewRecord>() as u32,
             Self::Keypoints => size_of::<KeypointRecord>() as u32,
+            Self::CompactKeypoints => size_of::<CompactKeypoint>() as u32,
+            Self::DescriptorCodebook => 4,
             Self::ScrNormalisation => size_of::<ScrNormalisation>() as u32,
             Self::Gaussians | Self::GlobalDescriptors | Self::LocalDescriptors | Self::RetrievalModel | Self::Unknown(_) => {
                 return None;

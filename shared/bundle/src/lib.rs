@@ -22,7 +22,7 @@ mod writer;
 pub use error::{BundleError, Damage};
 pub use format::{FORMAT_MAJOR, FORMAT_MINOR, SectionEntry, SectionKind};
 pub use metadata::Metadata;
-pub use reader::{Bundle, Section};
+pub use reader::{Bundle, KeypointStore, Section};
 pub use records::*;
 pub use summary::{BundleSummary, SectionSummary};
 pub use writer::{BundleWriter, SectionStream};

@@ -187,8 +187,54 @@ impl Bundle {
     pub fn views(&self) -> Result<&[ViewRecord], BundleError> {
         self.records(SectionKind::ReferenceViews)
     }
+    /// The format-1.0 keypoint records; empty when the bundle stores compact keypoints (use
+    /// [`view_keypoints`](Self::view_keypoints), which reads either).
     pub fn keypoints(&self) -> Result<&[KeypointRecord], BundleError> {
         self.records(SectionKind::Keypoints)
+    }
+
+    /// The keypoints in whichever encoding the bundle holds (`keypoints` or, from 1.1,
+    /// `compact_keypoints`); holding both is refused.
+    pub fn keypoint_store(&self) -> Result<KeypointStore<'_>, BundleError> {
+        match (self.section(SectionKind::Keypoints), self.section(SectionKind::CompactKeypoints)) {
+            (Some(_), Some(_)) => Err(self.invalid("holds both keypoints and compact_keypoints sections".into())),
+            (None, Some(s)) => Ok(KeypointStore::Compact(s.as_slice()?)),
+            (Some(s), None) => Ok(KeypointStore::Full(s.as_slice()?)),
+            (None, None) => Ok(KeypointStore::Full(&[])),
+        }
+    }
+
+    /// The keypoints of `view` as full records (pixel, score, flags, world point), decoded
+    /// from either encoding; an error naming the view when its range exceeds the section.
+    pub fn view_keypoints(&self, view: &ViewRecord) -> Result<Vec<KeypointRecord>, BundleError> {
+        let store = self.keypoint_store()?;
+        let range = || {
+            let start = usize::try_from(view.first_keypoint).ok()?;
+            let end = start.checked_add(view.keypoint_count as usize)?;
+            (end <= store.len()).then_some(start..end)
+        };
+        let Some(range) = range() else {
+            return Err(self.invalid(format!(
+                "view {} keypoints {}..+{} exceed the {} keypoints stored",
+                view.id,
+                view.first_keypoint,
+                view.keypoint_count,
+                store.len()
+            )));
+        };
+        match store {
+            KeypointStore::Full(k) => Ok(k[range].to_vec()),
+            KeypointStore::Compact(k) => {
+                let camera = self
+                    .cameras()?
+                    .iter()
+                    .find(|c| c.id == view.camera_id)
+                    .ok_or_else(|| self.invalid(format!("view {} names camera {} which does not exist", view.id, view.camera_id)))?;
+                let pinhole = camera.to_camera().pinhole;
+                let pose = view.pose();
+                Ok(k[range].iter().map(|c| c.decode(&pose, &pinhole)).collect())
+            }
+        }
     }
 
     /// The builder's feature settings (typed metadata), checked. A bundle without them was
@@ -222,32 +268,39 @@ impl Bundle {
         self.check_manifest(&meta)?;
         let cameras = self.cameras()?;
         let views = self.views()?;
-        let keypoints = self.keypoints()?;
+        let store = self.keypoint_store()?;
+        let n_keypoints = store.len();
         for v in views {
             if !cameras.iter().any(|c| c.id == v.camera_id) {
                 return Err(self.invalid(format!("view {} names camera {} which does not exist", v.id, v.camera_id)));
             }
             let end = v.first_keypoint.checked_add(v.keypoint_count as u64);
-            if end.is_none_or(|e| e > keypoints.len() as u64) {
+            if end.is_none_or(|e| e > n_keypoints as u64) {
                 return Err(self.invalid(format!(
                     "view {} keypoints {}..+{} exceed the {} keypoints stored",
-                    v.id,
-                    v.first_keypoint,
-                    v.keypoint_count,
-                    keypoints.len()
+                    v.id, v.first_keypoint, v.keypoint_count, n_keypoints
                 )));
             }
             if v.rotation_xyzw.iter().chain(&v.translation).any(|x| !x.is_finite()) {
                 return Err(self.invalid(format!("view {} has a non-finite pose", v.id)));
             }
         }
-        if let Some(k) = keypoints.iter().position(|k| !(k.x.is_finite() && k.y.is_finite() && k.point.iter().all(|p| p.is_finite()))) {
-            return Err(self.invalid(format!("keypoint {k} has a non-finite value")));
+        match store {
+            KeypointStore::Full(keypoints) => {
+                if let Some(k) = keypoints.iter().position(|k| !(k.x.is_finite() && k.y.is_finite() && k.point.iter().all(|p| p.is_finite()))) {
+                    return Err(self.invalid(format!("keypoint {k} has a non-finite value")));
+                }
+            }
+            KeypointStore::Compact(keypoints) => {
+                if let Some(k) = keypoints.iter().position(|k| !(k.depth().is_finite() && k.depth() > 0.0)) {
+                    return Err(self.invalid(format!("compact keypoint {k} has depth {} (positive and finite expected)", keypoints[k].depth())));
+                }
+            }
         }
         if let Some(d) = self.section(SectionKind::LocalDescriptors)
-            && d.element_count() != keypoints.len() as u64
+            && d.element_count() != n_keypoints as u64
         {
-            return Err(self.invalid(format!("{} local descriptors for {} keypoints", d.element_count(), keypoints.len())));
+            return Err(self.invalid(format!("{} local descriptors for {} keypoints", d.element_count(), n_keypoints)));
         }
         if let Some(d) = self.section(SectionKind::GlobalDescriptors)
             && d.element_count() != views.len() as u64
@@ -293,6 +346,32 @@ impl Bundle {
         match &self.identity {
             Some(id) => FileIdentity::of(&self.path).map_or(true, |now| now != *id),
             None => false,
+        }
+    }
+}
+
+/// A bundle's keypoint section in its encoding: format 1.0 records or 1.1 compact ones.
+#[derive(Debug, Clone, Copy)]
+pub enum KeypointStore<'a> {
+    Full(&'a [KeypointRecord]),
+    Compact(&'a [CompactKeypoint]),
+}
+
+impl KeypointStore<'_> {
+    pub fn len(&self) -> usize {
+        match self {
+            Self::Full(k) => k.len(),
+            Self::Compact(k) => k.len(),
+        }
+    }
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Stored bytes per keypoint.
+    pub fn record_size(&self) -> usize {
+        match self {
+            Self::Full(_) => size_of::<KeypointRecord>(),
+            Self::Compact(_) => size_of::<CompactKeypoint>(),
         }
     }
 }

@@ -149,3 +149,73 @@ pub struct ScrNormalisation {
     pub stride: u32,
     pub reserved: u32,
 }
+
+/// (format 1.1) One keypoint of a reference view in 8 bytes: pixel in 1/16 px fixed point,
+/// depth along the view's optical axis as f16, score in 1/255 steps, flags. The world point is
+/// rebuilt from the view's pose and its camera's pinhole: `T_wc * d * ((x - cx) / fx, (y - cy) / fy, 1)`,
+/// which is how the builder lifted it, so only the quantisation is lost (pixel <= 1/32 px,
+/// depth <= 2^-11 relative: 2.4 mm at 5 m, well under what one pixel spans at that depth).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Pod, Zeroable)]
+pub struct CompactKeypoint {
+    /// `round((x + 0.5) * 16)`: pixels from the image's left edge in 1/16 px.
+    pub x: u16,
+    pub y: u16,
+    /// IEEE half-precision bits of the depth (metres, > 0).
+    pub depth_f16: u16,
+    /// `round(score * 255)`, clamped.
+    pub score: u8,
+    /// [`KeypointRecord::flags`] (bit 0: sensor depth).
+    pub flags: u8,
+}
+
+impl CompactKeypoint {
+    /// Fixed-point steps per pixel.
+    pub const PIXEL_STEPS: f32 = 16.0;
+    /// The widest image whose pixels fit the 16-bit fixed point.
+    pub const MAX_IMAGE_SIDE: u32 = 4095;
+
+    /// Encodes a lifted keypoint of a view at `pose` (camera-to-world) with pinhole `k`. Returns
+    /// the record and how far (metres) its rebuilt world point lies from the original, or a
+    /// one-line reason when it cannot be encoded (pixel outside the fixed-point range, point
+    /// behind the camera or too far for f16, flags above 8 bits).
+    pub fn encode(k: &KeypointRecord, pose: &Pose, pinhole: &Pinhole) -> Result<(Self, f64), String> {
+        let q = |v: f32| -> Option<u16> {
+            let s = ((v + 0.5) * Self::PIXEL_STEPS).round();
+            (s.is_finite() && (0.0..=u16::MAX as f32).contains(&s)).then_some(s as u16)
+        };
+        let (Some(x), Some(y)) = (q(k.x), q(k.y)) else {
+            return Err(format!("keypoint pixel ({}, {}) is outside 0..{} px", k.x, k.y, Self::MAX_IMAGE_SIDE));
+        };
+        let world = nalgebra::Point3::new(k.point[0] as f64, k.point[1] as f64, k.point[2] as f64);
+        let depth = (pose.inverse() * world).z;
+        let d16 = half::f16::from_f64(depth);
+        if !(depth > 0.0 && d16.is_finite() && d16.to_f64() > 0.0) {
+            return Err(format!("keypoint depth {depth} m is not a positive f16"));
+        }
+        let flags = u8::try_from(k.flags).map_err(|_| format!("keypoint flags {:#x} do not fit 8 bits", k.flags))?;
+        let score = (k.score * 255.0).round().clamp(0.0, 255.0) as u8;
+        let c = Self { x, y, depth_f16: d16.to_bits(), score, flags };
+        let back = c.decode(pose, pinhole).point;
+        let err = ((back[0] as f64 - world.x).powi(2) + (back[1] as f64 - world.y).powi(2) + (back[2] as f64 - world.z).powi(2)).sqrt();
+        Ok((c, err))
+    }
+
+    /// Pixel x, y (centre of the top-left pixel = 0, 0).
+    pub fn pixel(&self) -> [f32; 2] {
+        [self.x as f32 / Self::PIXEL_STEPS - 0.5, self.y as f32 / Self::PIXEL_STEPS - 0.5]
+    }
+
+    pub fn depth(&self) -> f32 {
+        half::f16::from_bits(self.depth_f16).to_f32()
+    }
+
+    /// The full record of this keypoint of a view at `pose` (camera-to-world) with pinhole `k`.
+    pub fn decode(&self, pose: &Pose, k: &Pinhole) -> KeypointRecord {
+        let [x, y] = self.pixel();
+        let d = self.depth() as f64;
+        let pc = nalgebra::Point3::new((x as f64 - k.cx) / k.fx * d, (y as f64 - k.cy) / k.fy * d, d);
+        let pw = pose * pc;
+        KeypointRecord { x, y, score: self.score as f32 / 255.0, flags: self.flags as u32, point: [pw.x as f32, pw.y as f32, pw.z as f32], reserved: 0 }
+    }
+}

@@ -8,9 +8,15 @@ use plumb_bundle::contract::{self, FeatureSettings};
 use plumb_bundle::{Bundle, KeypointRecord, SectionKind, ViewRecord};
 use plumb_features::{FeaturesError, ModelStore, SessionOptions};
 use plumb_geometry::{CamFromWorld, Camera, Pose};
-use plumb_retrieval::{Encoding, VladModel, decode_rows};
+use plumb_retrieval::{Encoding, LocalEncoding, ProductQuantiser, VladModel, decode_rows};
 
 use crate::error::HgvlError;
+
+/// How the local descriptors decode: scalar rows, or product-quantised with the bundle's codebook.
+enum LocalCodec {
+    Rows(Encoding),
+    Pq(ProductQuantiser),
+}
 
 pub struct ReferenceMap {
     bundle: Arc<Bundle>,
@@ -19,7 +25,7 @@ pub struct ReferenceMap {
     /// World-to-camera of each view (for frustum tests without recomputing inverses).
     world_to_cam: Vec<CamFromWorld>,
     local_section: String,
-    local_encoding: Encoding,
+    local_encoding: LocalCodec,
     local_dim: usize,
     global_section: String,
     global_encoding: Encoding,
@@ -45,10 +51,10 @@ impl ReferenceMap {
         if views.iter().any(|v| v.camera_id != 0) {
             return Err(bad("reference views with several cameras are not supported yet".into()));
         }
-        let keypoints = bundle.keypoints()?;
+        let n_keypoints = bundle.keypoint_store()?.len();
         for v in views {
             let end = v.first_keypoint.checked_add(v.keypoint_count as u64);
-            if end.is_none_or(|e| e > keypoints.len() as u64) {
+            if end.is_none_or(|e| e > n_keypoints as u64) {
                 return Err(bad(format!("view {} keypoint range exceeds the keypoint section", v.name_str())));
             }
         }
@@ -61,12 +67,39 @@ impl ReferenceMap {
             }
             Ok((s.name().to_string(), encoding, s.element_size() as usize / encoding.bytes_per_value(), s.element_count()))
         };
-        let (local_section, local_encoding, local_dim, local_rows) =
-            encoded(SectionKind::LocalDescriptors, contract::local_descriptors(&features.model, "{}"), "local descriptor")?;
-        if local_rows != keypoints.len() as u64 || local_dim != 128 {
+        let (local_section, local_encoding, local_dim, local_rows) = {
+            let s = bundle.require(SectionKind::LocalDescriptors)?;
+            let label = contract::encoding_label(s.name()).unwrap_or("");
+            let expected = contract::local_descriptors(&features.model, label);
+            if s.name() != expected {
+                return Err(bad(format!("local descriptor section is '{}', expected '{expected}'", s.name())));
+            }
+            let encoding = match LocalEncoding::from_label(label) {
+                Some(LocalEncoding::Rows(e)) => LocalCodec::Rows(e),
+                Some(LocalEncoding::Pq(m)) => {
+                    let name = contract::descriptor_codebook(s.name());
+                    let book = bundle
+                        .section_named(SectionKind::DescriptorCodebook, &name)
+                        .ok_or_else(|| bad(format!("local descriptors '{}' are product-quantised but no descriptor_codebook '{name}' is stored", s.name())))?;
+                    let (_, values) = book.as_rows::<f32>()?;
+                    if s.element_size() as usize != m {
+                        return Err(bad(format!("local descriptors '{}': rows of {} bytes, {m} expected", s.name(), s.element_size())));
+                    }
+                    let pq = ProductQuantiser::from_codebook(values, values.len() / plumb_retrieval::pq::CENTROIDS, m)
+                        .map_err(|e| bad(format!("descriptor codebook '{name}': {e}")))?;
+                    LocalCodec::Pq(pq)
+                }
+                None => return Err(bad(format!("local descriptor section '{}' names no known encoding (f32, f16, i8, pq<m>)", s.name()))),
+            };
+            let dim = match &encoding {
+                LocalCodec::Rows(e) => s.element_size() as usize / e.bytes_per_value(),
+                LocalCodec::Pq(pq) => pq.dim(),
+            };
+            (s.name().to_string(), encoding, dim, s.element_count())
+        };
+        if local_rows != n_keypoints as u64 || local_dim != 128 {
             return Err(bad(format!(
-                "local descriptors: {local_rows} rows of {local_dim} values for {} keypoints; 128-d ALIKED rows, one per keypoint, expected",
-                keypoints.len()
+                "local descriptors: {local_rows} rows of {local_dim} values for {n_keypoints} keypoints; 128-d ALIKED rows, one per keypoint, expected"
             )));
         }
         let (global_section, global_encoding, global_dim, global_rows) =
@@ -131,12 +164,12 @@ impl ReferenceMap {
         self.bundle.views()?.get(view).ok_or_else(|| self.missing_view(view))
     }
 
-    /// The view's keypoints (pixels in the bundle camera, world points). Ranges were checked
-    /// against the section when the map was opened.
-    pub fn keypoints(&self, view: usize) -> Result<&[KeypointRecord], HgvlError> {
+    /// The view's keypoints (pixels in the bundle camera, world points), decoded from the
+    /// bundle's encoding (format 1.0 records or 1.1 compact ones). Ranges were checked against
+    /// the section when the map was opened.
+    pub fn keypoints(&self, view: usize) -> Result<Vec<KeypointRecord>, HgvlError> {
         let v = self.view(view)?;
-        let start = v.first_keypoint as usize;
-        self.bundle.keypoints()?.get(start..start + v.keypoint_count as usize).ok_or_else(|| self.missing_view(view))
+        Ok(self.bundle.view_keypoints(v)?)
     }
 
     /// The view's local descriptors decoded to f32 (keypoints x 128).
@@ -146,7 +179,11 @@ impl ReferenceMap {
         let row = section.element_size() as usize;
         let start = v.first_keypoint as usize * row;
         let bytes = section.bytes().get(start..start + v.keypoint_count as usize * row).ok_or_else(|| self.missing_view(view))?;
-        decode_rows(bytes, self.local_encoding).map_err(|e| HgvlError::Map { path: self.bundle.path().to_path_buf(), what: format!("local descriptors: {e}") })
+        let decoded = match &self.local_encoding {
+            LocalCodec::Rows(e) => decode_rows(bytes, *e),
+            LocalCodec::Pq(pq) => pq.decode(bytes),
+        };
+        decoded.map_err(|e| HgvlError::Map { path: self.bundle.path().to_path_buf(), what: format!("local descriptors: {e}") })
     }
 
     /// The global index: encoded rows, one per view.

@@ -10,12 +10,14 @@ pub mod encoding;
 pub mod kmeans;
 pub mod model;
 pub mod pca;
+pub mod pq;
 pub mod vlad;
 
 pub use encoding::{Encoding, Hit, decode_rows, encode_rows, top_k, top_k_where};
 pub use kmeans::{KmeansOptions, Vocabulary};
 pub use model::VladModel;
 pub use pca::{Pca, PcaOptions};
+pub use pq::{LocalEncoding, PqOptions, ProductQuantiser};
 
 /// A setting whose value is outside what it can mean (plumb-options' one definition).
 pub use plumb_options::OptionError;
