@@ -227,7 +227,7 @@ fn flipped_bytes_in_the_build_cache_are_recomputed_not_bundled() {
     b.verify().unwrap();
     // The typed contract: the extractor's settings as the features stage ran them.
     assert_eq!(b.metadata().unwrap().features, Some(cfg.features.extraction()));
-    for kind in [plumb_bundle::SectionKind::Keypoints, plumb_bundle::SectionKind::LocalDescriptors, plumb_bundle::SectionKind::GlobalDescriptors] {
+    for kind in [plumb_bundle::SectionKind::CompactKeypoints, plumb_bundle::SectionKind::LocalDescriptors, plumb_bundle::SectionKind::GlobalDescriptors] {
         assert_eq!(a.section(kind).unwrap().bytes(), b.section(kind).unwrap().bytes(), "{kind:?}");
     }
     // And a third build finds everything intact.

@@ -29,7 +29,10 @@ fn check_bundle(path: &Path, keyframes: usize) -> (usize, usize) {
     let cam = cams[0].to_camera();
     assert_eq!((cam.width, cam.height), (640, 480));
     let views = b.views().unwrap();
-    let kps = b.keypoints().unwrap();
+    // Compact keypoints by default (format 1.1), decoded per view like HGVL reads them.
+    assert!(matches!(b.keypoint_store().unwrap(), plumb_bundle::KeypointStore::Compact(_)));
+    assert_eq!(b.header().format_minor, 1);
+    let kps: Vec<KeypointRecord> = views.iter().flat_map(|v| b.view_keypoints(v).unwrap()).collect();
     let kf = views.iter().filter(|v| v.kind == view_kind::KEYFRAME).count();
     let renders = views.iter().filter(|v| v.kind == view_kind::RENDER).count();
     assert_eq!(kf, keyframes);
@@ -138,6 +141,23 @@ fn builds_resumes_and_reuses_early_stages() {
     let b = Bundle::open(&out).unwrap();
     let local = b.section(SectionKind::LocalDescriptors).unwrap();
     assert_eq!((local.name(), local.element_size()), ("aliked-n16:i8", 128));
+    drop(b);
+
+    // Product-quantised descriptors with 1.0 keypoint records: only the write step runs again;
+    // the codebook is stored beside the codes and the bundle verifies.
+    let cfg_pq = fast_config(tmp.path(), "pq", "local_descriptors = \"pq32\"\nkeypoints = \"f32\"");
+    let o = plumb_build(&["build", "--dataset", ds_s, "--renders-per-keyframe", "2", "--config", cfg_pq.to_str().unwrap(), "--out", out_s, "--report", rep_s]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r = report(&rep);
+    let cos = r["encoding_cost"]["local_mean_cosine"].as_f64().unwrap();
+    assert!(cos > 0.9 && cos < 0.999, "pq32 local descriptors: mean cosine {cos}");
+    let b = Bundle::open(&out).unwrap();
+    b.verify().unwrap();
+    let local = b.section(SectionKind::LocalDescriptors).unwrap();
+    assert_eq!((local.name(), local.element_size()), ("aliked-n16:pq32", 32));
+    let book = b.section_named(SectionKind::DescriptorCodebook, "aliked-n16:pq32").unwrap();
+    assert_eq!(book.element_count(), 256 * 128);
+    assert!(matches!(b.keypoint_store().unwrap(), plumb_bundle::KeypointStore::Full(k) if k.len() as u64 == local.element_count()));
     drop(b);
 
     // An interrupted build leaves no bundle at the target, and the next run resumes.

@@ -351,6 +351,13 @@ impl BuildConfig {
         // And what the runtime checks when it reads them from the bundle.
         f.extraction().validate().map_err(|e| OptionError::new("features", format!("{:?}", f.model), e))?;
 
+        if let LocalEncoding::Pq(m) = self.encoding.local_descriptors
+            && !(m.is_power_of_two() && m <= 64)
+        {
+            // Every ALIKED variant's descriptor length (64 or 128) must split into m sub-vectors.
+            return Err(OptionError::new("encoding.local_descriptors", format!("\"pq{m}\""), "pq<m> with m one of 1, 2, 4, 8, 16, 32, 64".to_string()));
+        }
+
         let r = &self.render;
         count("render.batch", r.batch, 1, limits::RENDER_BATCH)?;
         count("render.min_keypoints", r.min_keypoints, 0, f.max_keypoints)

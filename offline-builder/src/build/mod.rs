@@ -203,7 +203,8 @@ pub struct BuildReport {
     pub total_seconds: f64,
     pub bundle_bytes: u64,
     pub bytes_per_view: f64,
-    /// Views, keypoints, local and global descriptors per view (no models, no Gaussians).
+    /// Every section but the neural models, SCR head, retrieval model and Gaussians (views,
+    /// keypoints, descriptors, codebook, cameras, metadata), per reference view.
     pub view_data_bytes_per_view: f64,
     pub sections: Vec<SectionSize>,
     pub cache_dir: PathBuf,
@@ -343,7 +344,8 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
     let view_bytes: u64 = summary
         .sections
         .iter()
-        .filter(|s| ["reference_views", "keypoints", "compact_keypoints", "local_descriptors", "descriptor_codebook", "global_descriptors"].contains(&s.kind.as_str()))
+        // Issue 18's measure: everything but the neural models, SCR head, retrieval model and Gaussians.
+        .filter(|s| !["neural_model", "scr_head", "retrieval_model", "gaussians"].contains(&s.kind.as_str()))
         .map(|s| s.bytes)
         .sum();
     let n_views = entries.len().max(1) as f64;

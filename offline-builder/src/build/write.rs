@@ -141,7 +141,11 @@ pub fn encode_local_descriptors(rows: &[f32], dim: usize, enc: LocalEncoding) ->
 }
 
 /// A view's keypoints as compact records, with the largest world-point error the encoding makes.
-pub fn compact_keypoints(keypoints: &[KeypointRecord], pose: &plumb_geometry::Pose, pinhole: &plumb_geometry::Pinhole) -> anyhow::Result<(Vec<CompactKeypoint>, f64)> {
+pub fn compact_keypoints(
+    keypoints: &[KeypointRecord],
+    pose: &plumb_geometry::Pose,
+    pinhole: &plumb_geometry::Pinhole,
+) -> anyhow::Result<(Vec<CompactKeypoint>, f64)> {
     let mut max_err = 0.0f64;
     let mut out = Vec::with_capacity(keypoints.len());
     for (i, k) in keypoints.iter().enumerate() {
@@ -316,7 +320,13 @@ pub fn write_bundle(
         }
         s.finish()?;
         if let Some(pq) = &pq {
-            w.add_section(SectionKind::DescriptorCodebook, &contract::descriptor_codebook(&name), 4, pq.codebook().len() as u64, bytemuck::cast_slice(pq.codebook()))?;
+            w.add_section(
+                SectionKind::DescriptorCodebook,
+                &contract::descriptor_codebook(&name),
+                4,
+                pq.codebook().len() as u64,
+                bytemuck::cast_slice(pq.codebook()),
+            )?;
         }
         let st = stats.finish();
         cost.local_mean_cosine = st.mean_cosine;

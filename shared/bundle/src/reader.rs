@@ -276,10 +276,9 @@ impl Bundle {
             }
             let end = v.first_keypoint.checked_add(v.keypoint_count as u64);
             if end.is_none_or(|e| e > n_keypoints as u64) {
-                return Err(self.invalid(format!(
-                    "view {} keypoints {}..+{} exceed the {} keypoints stored",
-                    v.id, v.first_keypoint, v.keypoint_count, n_keypoints
-                )));
+                return Err(
+                    self.invalid(format!("view {} keypoints {}..+{} exceed the {} keypoints stored", v.id, v.first_keypoint, v.keypoint_count, n_keypoints))
+                );
             }
             if v.rotation_xyzw.iter().chain(&v.translation).any(|x| !x.is_finite()) {
                 return Err(self.invalid(format!("view {} has a non-finite pose", v.id)));

@@ -122,7 +122,7 @@ fn newer_versions_are_refused_and_unknown_kinds_of_this_version_open() {
     reseal_header(&mut b);
     let e = Bundle::from_bytes("newer", &b).err().expect("a newer minor is refused");
     let msg = e.to_string();
-    assert!(matches!(e, BundleError::UnsupportedVersion { found_minor: 99, .. }), "{msg}");
+    assert!(matches!(e, BundleError::UnsupportedVersion { found_minor, .. } if found_minor == FORMAT_MINOR + 99), "{msg}");
     assert!(msg.contains("update plumb"), "{msg}");
 }
 

@@ -50,10 +50,11 @@ fn random_unit_rows(n: usize, dim: usize, rng: &mut impl Rng) -> Vec<f32> {
 fn scaled_bundle(real: &Bundle, total: usize, out: &Path, rng: &mut impl Rng) -> Res<()> {
     const KP: usize = 64;
     let views = real.views()?;
-    let kps = real.keypoints()?;
+    // Decoded from either keypoint encoding; the scaled bundle stores 1.0 records.
+    let kps: Vec<KeypointRecord> = views.iter().map(|v| real.view_keypoints(v)).collect::<Result<Vec<_>, _>>()?.concat();
     let local = real.require(SectionKind::LocalDescriptors)?;
     let global = real.require(SectionKind::GlobalDescriptors)?;
-    let lenc = Encoding::from_label(local.name().rsplit(':').next().unwrap_or("")).ok_or("local encoding")?;
+    let lenc = Encoding::from_label(local.name().rsplit(':').next().unwrap_or("")).ok_or("local encoding (the bench scales scalar rows: f32, f16, i8)")?;
     let genc = Encoding::from_label(global.name().rsplit(':').next().unwrap_or("")).ok_or("global encoding")?;
     let gdim = global.element_size() as usize / genc.bytes_per_value();
     let extra = total.saturating_sub(views.len());
@@ -61,7 +62,12 @@ fn scaled_bundle(real: &Bundle, total: usize, out: &Path, rng: &mut impl Rng) ->
     let mut w = BundleWriter::create(out)?;
     for s in real.sections() {
         match s.kind() {
-            SectionKind::ReferenceViews | SectionKind::Keypoints | SectionKind::LocalDescriptors | SectionKind::GlobalDescriptors | SectionKind::Metadata => {}
+            SectionKind::ReferenceViews
+            | SectionKind::Keypoints
+            | SectionKind::CompactKeypoints
+            | SectionKind::LocalDescriptors
+            | SectionKind::GlobalDescriptors
+            | SectionKind::Metadata => {}
             k => w.add_section(k, s.name(), s.element_size(), s.element_count(), s.bytes())?,
         }
     }
@@ -84,7 +90,7 @@ fn scaled_bundle(real: &Bundle, total: usize, out: &Path, rng: &mut impl Rng) ->
     w.add_records(SectionKind::ReferenceViews, "views", &all_views)?;
     {
         let mut s = w.begin_section(SectionKind::Keypoints, "keypoints", size_of::<KeypointRecord>() as u32)?;
-        s.write_all(bytemuck::cast_slice(kps))?;
+        s.write_all(bytemuck::cast_slice(&kps))?;
         for v in &all_views[views.len()..] {
             let recs: Vec<KeypointRecord> = (0..KP)
                 .map(|_| KeypointRecord {
