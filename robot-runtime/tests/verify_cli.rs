@@ -73,5 +73,6 @@ fn newer_major_says_so() {
     let p = dir.path().join("newer.plumb");
     std::fs::write(&p, bytes).unwrap();
     let stderr = String::from_utf8_lossy(&verify(&p).stderr).to_string();
-    assert!(stderr.contains("format 2.0") && stderr.contains("update plumb"), "{stderr}");
+    let found = format!("format 2.{}", plumb_bundle::FORMAT_MINOR);
+    assert!(stderr.contains(&found) && stderr.contains("update plumb"), "{stderr}");
 }

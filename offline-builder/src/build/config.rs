@@ -186,7 +186,9 @@ impl Default for EncodingStage {
     fn default() -> Self {
         Self {
             keypoints: KeypointEncoding::Compact,
-            local_descriptors: LocalEncoding::Rows(Encoding::F16),
+            // Issue 18: 64 bytes per keypoint kept HGVL recall on the hall (300 queries) and
+            // kitchen50; pq32 lost 3-5 points at 3 deg / 10 cm (ARCHITECTURE.md, bundle format).
+            local_descriptors: LocalEncoding::Pq(64),
             global_descriptors: Encoding::F16,
             gaussians_sh_degree: 3,
             include_lightglue: true,

@@ -57,8 +57,8 @@ impl ProductQuantiser {
         if m == 0 || !dim.is_multiple_of(m) {
             return Err(RetrievalError::BadLength { what: "pq sub-spaces", len: dim, dim: m.max(1) });
         }
-        if n < CENTROIDS {
-            return Err(RetrievalError::TooFew { what: "pq training rows", need: CENTROIDS, got: n });
+        if n == 0 {
+            return Err(RetrievalError::TooFew { what: "pq training rows", need: 1, got: 0 });
         }
         let sample = crate::kmeans::subsample(data, dim, opts.max_samples.max(CENTROIDS));
         let ns = sample.len() / dim;
@@ -148,7 +148,8 @@ fn lloyd(x: &[f32], sub: usize, iterations: usize, seed: u64) -> Vec<f32> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let mut idx: Vec<usize> = (0..n).collect();
     idx.shuffle(&mut rng);
-    let mut c: Vec<f32> = idx[..CENTROIDS].iter().flat_map(|&i| x[i * sub..(i + 1) * sub].iter().copied()).collect();
+    // Fewer rows than centres (a tiny map): some centres start (and stay) equal.
+    let mut c: Vec<f32> = (0..CENTROIDS).map(|k| idx[k % n]).flat_map(|i| x[i * sub..(i + 1) * sub].iter().copied()).collect();
     let mut assign = vec![(0usize, 0f32); n];
     for _ in 0..iterations {
         for (i, a) in assign.iter_mut().enumerate() {
@@ -214,7 +215,13 @@ mod tests {
     fn bad_shapes_are_refused() {
         let rows = unit_rows(300, 16, 2);
         assert!(ProductQuantiser::train(&rows, 16, 5, &PqOptions::default()).is_err());
-        assert!(ProductQuantiser::train(&rows[..16 * 100], 16, 8, &PqOptions::default()).is_err());
+        assert!(ProductQuantiser::train(&[], 16, 8, &PqOptions::default()).is_err());
+        // Fewer rows than centroids (a tiny map) still trains, and codes decode exactly.
+        let few = ProductQuantiser::train(&rows[..16 * 100], 16, 8, &PqOptions::default()).unwrap();
+        let back = few.decode(&few.encode(&rows[..16 * 100]).unwrap()).unwrap();
+        for (a, b) in rows[..1600].iter().zip(&back) {
+            assert!((a - b).abs() < 1e-5);
+        }
         assert!(ProductQuantiser::from_codebook(&[0.0; 10], 16, 8).is_err());
         assert!(ProductQuantiser::from_codebook(&vec![f32::NAN; 256 * 16], 16, 8).is_err());
         let pq = ProductQuantiser::train(&rows, 16, 8, &PqOptions::default()).unwrap();
