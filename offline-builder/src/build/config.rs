@@ -187,7 +187,7 @@ impl Default for EncodingStage {
         Self {
             keypoints: KeypointEncoding::Compact,
             // Issue 18: 64 bytes per keypoint kept HGVL recall on the hall (300 queries) and
-            // kitchen50; pq32 lost 3-5 points at 3 deg / 10 cm (ARCHITECTURE.md, bundle format).
+            // kitchen50; pq32 was 1 point lower at two thresholds (ARCHITECTURE.md, bundle format).
             local_descriptors: LocalEncoding::Pq(64),
             global_descriptors: Encoding::F16,
             gaussians_sh_degree: 3,
