@@ -10,6 +10,8 @@ use plumb_geometry::OptionError;
 use plumb_geometry::options::{Validated, count, in_range, positive};
 use plumb_render::RenderOptions;
 use plumb_retrieval::{Encoding, KmeansOptions, LocalEncoding, PcaOptions};
+
+pub use super::depth_fusion::DepthFusionOptions;
 use serde::{Deserialize, Serialize};
 
 /// Everything `plumb-build build` does, by stage.
@@ -25,6 +27,8 @@ pub struct BuildConfig {
     pub render: RenderStage,
     pub features: FeatureStage,
     pub lift: LiftOptions,
+    /// Keyframe keypoints' depth re-estimated from the neighbouring keyframes' depth.
+    pub depth_fusion: DepthFusionOptions,
     pub retrieval: RetrievalStage,
     pub encoding: EncodingStage,
     pub cache: CacheStage,
@@ -120,9 +124,19 @@ pub struct LiftOptions {
     /// Sensor and rendered depth agree within max(abs, rel * depth).
     pub sensor_tolerance_abs_m: f32,
     pub sensor_tolerance_rel: f32,
+    /// Where the sensor's depth is valid but disagrees with the rendered depth (or there is
+    /// none), keep the sensor's (false: the rendered depth, or drop). Depth rendered from
+    /// Gaussians initialised from RGB-D is the worse of the two on the synthetic hall (median
+    /// error 15-20 cm against 0.6-3 cm); the neighbouring keyframes check the sensor instead
+    /// ([`crate::build::depth_fusion`]).
+    pub sensor_over_render: bool,
     /// Depth outside (min, max) is dropped.
     pub min_depth_m: f32,
     pub max_depth_m: f32,
+    /// Depth at the keypoint's sub-pixel position, interpolated (in inverse depth, exact on a
+    /// plane) between the four pixels around it; false: the nearest pixel's depth. On a floor
+    /// seen at a grazing angle the nearest pixel is centimetres off along the ray.
+    pub interpolate: bool,
 }
 
 impl Default for LiftOptions {
@@ -133,8 +147,10 @@ impl Default for LiftOptions {
             use_sensor_depth: true,
             sensor_tolerance_abs_m: 0.03,
             sensor_tolerance_rel: 0.03,
+            sensor_over_render: true,
             min_depth_m: 0.1,
             max_depth_m: 50.0,
+            interpolate: true,
         }
     }
 }
@@ -379,6 +395,15 @@ impl BuildConfig {
         in_range("lift.min_depth_m", l.min_depth_m, 0.0, limits::METRES)?;
         positive("lift.max_depth_m", l.max_depth_m, limits::METRES)?;
         below("lift.min_depth_m", l.min_depth_m as f64, "lift.max_depth_m", l.max_depth_m as f64)?;
+        let f = &self.depth_fusion;
+        count("depth_fusion.max_neighbours", f.max_neighbours, 1, 1000)?;
+        positive("depth_fusion.max_distance_m", f.max_distance_m, limits::METRES)?;
+        in_range("depth_fusion.max_angle_deg", f.max_angle_deg, 0.0, 180.0)?;
+        in_range("depth_fusion.depth_sigma_at_1m", f.depth_sigma_at_1m, 0.0, 1.0)?;
+        in_range("depth_fusion.depth_sigma_min_m", f.depth_sigma_min_m, 1e-4, 10.0)?;
+        in_range("depth_fusion.rendered_depth_scale", f.rendered_depth_scale, 1.0, 100.0)?;
+        in_range("depth_fusion.gate_sigmas", f.gate_sigmas, 0.5, 100.0)?;
+        count("depth_fusion.iterations", f.iterations, 1, 100)?;
 
         let v = &self.retrieval.vocabulary;
         retrieval("retrieval.vocabulary", v.validate())?;
@@ -632,6 +657,7 @@ mod tests {
             k if k.starts_with("features.") => &["keyframes", "renders", "write"],
             "lift.min_alpha" => &["keyframes", "renders", "scr"],
             k if k.starts_with("lift.") => &["keyframes", "renders"],
+            k if k.starts_with("depth_fusion.") => &["keyframes"],
             k if k.starts_with("retrieval.") => &["retrieval"],
             k if k.starts_with("encoding.") => &["write"],
             k if k.starts_with("scr.") => &["scr"],

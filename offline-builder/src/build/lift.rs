@@ -46,14 +46,14 @@ impl LiftStats {
     }
 }
 
-enum Depth {
+pub(super) enum Depth {
     Ok(f32),
     Edge,
     Missing,
 }
 
 /// Depth at the pixel nearest (x, y) of a `w` x `h` grid; `at` gives a pixel's depth or None.
-fn depth_at(x: f32, y: f32, w: u32, h: u32, opts: &LiftOptions, at: impl Fn(u32, u32) -> Option<f32>) -> Depth {
+pub(super) fn depth_at(x: f32, y: f32, w: u32, h: u32, opts: &LiftOptions, at: impl Fn(u32, u32) -> Option<f32>) -> Depth {
     let (px, py) = (x.round(), y.round());
     if !(px >= 0.0 && py >= 0.0 && px < w as f32 && py < h as f32) {
         return Depth::Missing;
@@ -76,7 +76,24 @@ fn depth_at(x: f32, y: f32, w: u32, h: u32, opts: &LiftOptions, at: impl Fn(u32,
             }
         }
     }
-    if hi - lo > opts.max_edge_ratio * d { Depth::Edge } else { Depth::Ok(d) }
+    if hi - lo > opts.max_edge_ratio * d {
+        return Depth::Edge;
+    }
+    if !opts.interpolate {
+        return Depth::Ok(d);
+    }
+    // The 2x2 cell around (x, y) lies inside the 3x3 block just checked (all valid, no edge);
+    // inverse depth is affine in the pixel coordinates on a plane, so it is what interpolates.
+    let (x0, y0) = (x.floor(), y.floor());
+    let (tx, ty) = (x - x0, y - y0);
+    let (x0, y0) = (x0 as i64, y0 as i64);
+    if x0 < 0 || y0 < 0 || x0 + 1 >= w as i64 || y0 + 1 >= h as i64 {
+        return Depth::Ok(d);
+    }
+    let inv = |u: i64, v: i64| at(u as u32, v as u32).map_or(1.0 / d, |z| 1.0 / z);
+    let top = inv(x0, y0) * (1.0 - tx) + inv(x0 + 1, y0) * tx;
+    let bottom = inv(x0, y0 + 1) * (1.0 - tx) + inv(x0 + 1, y0 + 1) * tx;
+    Depth::Ok(1.0 / (top * (1.0 - ty) + bottom * ty))
 }
 
 /// Lifts keypoints `(x, y)` with `scores` of a view with pinhole `k` at `pose` (camera-to-world).
@@ -105,12 +122,18 @@ pub fn lift(
             let dx = (x as f64 - k.cx) / k.fx * s.k.fx + s.k.cx;
             let dy = (y as f64 - k.cy) / k.fy * s.k.fy + s.k.cy;
             let ds = depth_at(dx as f32, dy as f32, s.depth.width, s.depth.height, opts, |u, v| s.depth.at(u, v));
-            if let (Depth::Ok(ds), Depth::Ok(dr)) = (ds, &r) {
-                if (ds - dr).abs() <= opts.sensor_tolerance_abs_m.max(opts.sensor_tolerance_rel * dr) {
-                    chosen = Some((ds, KeypointRecord::FROM_SENSOR_DEPTH));
-                } else {
-                    stats.sensor_disagrees += 1;
+            match (ds, &r) {
+                (Depth::Ok(ds), Depth::Ok(dr)) => {
+                    let agrees = (ds - dr).abs() <= opts.sensor_tolerance_abs_m.max(opts.sensor_tolerance_rel * dr);
+                    if !agrees {
+                        stats.sensor_disagrees += 1;
+                    }
+                    if agrees || opts.sensor_over_render {
+                        chosen = Some((ds, KeypointRecord::FROM_SENSOR_DEPTH));
+                    }
                 }
+                (Depth::Ok(ds), _) if opts.sensor_over_render => chosen = Some((ds, KeypointRecord::FROM_SENSOR_DEPTH)),
+                _ => {}
             }
         }
         if chosen.is_none() {
@@ -148,7 +171,28 @@ mod tests {
     const K: Pinhole = Pinhole { fx: 100.0, fy: 100.0, cx: 31.5, cy: 23.5 };
 
     #[test]
-    fn sensor_depth_is_used_only_where_it_agrees_with_the_render() {
+    fn depth_is_interpolated_at_the_sub_pixel_keypoint() {
+        // A slanted plane: inverse depth affine in the pixel coordinates (1/z = 0.4 + 0.01 x).
+        let mut r = flat(64, 48, 1.0);
+        for y in 0..48 {
+            for x in 0..64 {
+                r.depth[y * 64 + x] = 1.0 / (0.4 + 0.01 * x as f32);
+            }
+        }
+        let kps = [[20.4f32, 10.3f32]];
+        let want = 1.0 / (0.4 + 0.01 * 20.4);
+        let lifted_z = |interpolate: bool| {
+            let opts = LiftOptions { interpolate, max_edge_ratio: 0.2, ..LiftOptions::default() };
+            let (rec, _, _) = lift(&kps, &[0.9], &K, &Pose::identity(), &r, None, &opts);
+            rec[0].point[2]
+        };
+        assert!((lifted_z(true) - want).abs() < 1e-5, "{} vs {want}", lifted_z(true));
+        // The nearest pixel (x = 20) is 6 mm off along the ray here.
+        assert!((lifted_z(false) - want).abs() > 5e-3);
+    }
+
+    #[test]
+    fn sensor_depth_is_used_only_where_it_agrees_with_the_render_when_so_configured() {
         let mut r = flat(64, 48, 2.0);
         // An occlusion edge at x = 40..: a nearer surface.
         for y in 0..48 {
@@ -173,7 +217,8 @@ mod tests {
         let sensor = SensorDepth { depth: &depth, k: K };
         let pose = Pose::translation(1.0, 0.0, 0.0);
         let kps = [[30.0, 30.0], [11.0, 20.0], [40.0, 10.0], [2.0, 2.0], [50.0, 10.0]];
-        let (rec, kept, stats) = lift(&kps, &[0.9; 5], &K, &pose, &r, Some(&sensor), &LiftOptions::default());
+        let render_checked = LiftOptions { sensor_over_render: false, ..LiftOptions::default() };
+        let (rec, kept, stats) = lift(&kps, &[0.9; 5], &K, &pose, &r, Some(&sensor), &render_checked);
         assert_eq!(kept, vec![0, 1, 4]);
         assert_eq!(rec[0].flags, KeypointRecord::FROM_SENSOR_DEPTH);
         assert_eq!(rec[1].flags, 0, "sensor 2.5 m vs rendered 2.0 m: rendered depth wins");
@@ -182,5 +227,31 @@ mod tests {
         let p = pose.inverse() * nalgebra::Point3::from(rec[1].point.map(|v| v as f64));
         assert!((p.z - 2.0).abs() < 1e-6);
         assert!((K.fx * p.x / p.z + K.cx - 11.0).abs() < 1e-4 && (K.fy * p.y / p.z + K.cy - 20.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn by_default_valid_sensor_depth_wins_over_the_render() {
+        let mut r = flat(64, 48, 2.0);
+        for y in 0..5 {
+            for x in 0..5 {
+                r.alpha[(y * 64 + x) as usize] = 0.2;
+            }
+        }
+        let mut metres = vec![2.01f32; 64 * 48];
+        for y in 19..=21 {
+            for x in 10..=12 {
+                metres[(y * 64 + x) as usize] = 2.5;
+            }
+        }
+        metres[30 * 64 + 50] = 0.0; // a hole in the sensor depth
+        let depth = DepthImage { width: 64, height: 48, metres };
+        let sensor = SensorDepth { depth: &depth, k: K };
+        let kps = [[30.0, 30.0], [11.0, 20.0], [2.0, 2.0], [50.0, 30.0]];
+        let (rec, kept, stats) = lift(&kps, &[0.9; 4], &K, &Pose::identity(), &r, Some(&sensor), &LiftOptions::default());
+        assert_eq!(kept, vec![0, 1, 2, 3]);
+        assert!(rec[..3].iter().all(|k| k.flags == KeypointRecord::FROM_SENSOR_DEPTH), "also where the render has no depth (2, 2)");
+        assert!((rec[1].point[2] - 2.5).abs() < 1e-6, "the sensor's 2.5 m, not the render's 2.0 m");
+        assert_eq!(rec[3].flags, 0, "next to a hole in the sensor depth the render fills in");
+        assert_eq!((stats.from_sensor, stats.from_render, stats.sensor_disagrees), (3, 1, 1));
     }
 }

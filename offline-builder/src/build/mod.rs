@@ -2,7 +2,8 @@
 //!
 //! 0. [`input`]: dataset, poses, depth, PLY header checked before any work.
 //! 1. [`gaussians`]: PLY or RGB-D initialisation.
-//! 2. [`keyframes`]: ALIKED on the photos, [`lift`]ed by sensor or rendered depth.
+//! 2. [`keyframes`]: ALIKED on the photos, [`lift`]ed by sensor or rendered depth, then
+//!    [`depth_fusion`]: each keypoint's depth re-estimated from the neighbouring keyframes' depth.
 //! 3. [`renders`]: N sampled poses per keyframe, rendered, checked, ALIKED + rendered depth.
 //! 4. [`global`]: VLAD vocabulary + PCA from the site, a global descriptor per view.
 //! 5. [`scr`]: the SCR head trained on keyframes and renders (depth + reprojection loss).
@@ -14,6 +15,7 @@
 
 pub mod cache;
 pub mod config;
+pub mod depth_fusion;
 pub mod gaussians;
 pub mod global;
 pub mod input;
@@ -95,6 +97,7 @@ pub struct StageContext<'a> {
 pub struct Slices {
     pub gaussians: gaussians::Config,
     pub keyframes: keyframes::Config,
+    pub depth_fusion: depth_fusion::Config,
     pub renders: renders::Config,
     pub retrieval: global::Config,
     pub scr: scr::Config,
@@ -113,6 +116,7 @@ impl Slices {
                 init: (!ply_given).then_some(gaussians::InitConfig { max_frames: cfg.gaussians.init_max_frames, options: cfg.init }),
             },
             keyframes: keyframes::Config { extraction: extraction.clone(), lift: cfg.lift, render },
+            depth_fusion: depth_fusion::Config { fusion: cfg.depth_fusion, lift: cfg.lift },
             renders: renders::Config {
                 extraction: extraction.clone(),
                 lift: cfg.lift,
@@ -132,6 +136,7 @@ impl Slices {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct StageKeys {
     pub gaussians: Key,
+    /// The keyframe views as later stages read them (after depth fusion when it is on).
     pub keyframes: Key,
     pub renders: Key,
     pub retrieval: Key,
@@ -145,7 +150,8 @@ pub struct StageKeys {
 pub fn stage_keys(cfg: &BuildConfig, inputs: Key, ply_given: bool, scr_encoder: Key) -> StageKeys {
     let s = Slices::of(cfg, ply_given);
     let g = gaussians::key(&s.gaussians, inputs);
-    let kf = keyframes::key(&s.keyframes, g, inputs);
+    let lifted = keyframes::key(&s.keyframes, g, inputs);
+    let kf = if s.depth_fusion.fusion.enabled { depth_fusion::key(&s.depth_fusion, lifted, inputs) } else { lifted };
     let rs = renders::key(&s.renders, g, inputs);
     let retrieval = global::key(&s.retrieval, &[kf, rs]);
     let scr = s.scr.scr.enabled.then(|| scr::key(&s.scr, scr_encoder, [kf, rs]));
@@ -195,6 +201,8 @@ pub struct BuildReport {
     pub renders_rejected_low_coverage: usize,
     pub renders_rejected_few_keypoints: usize,
     pub keyframe_lifting: LiftStats,
+    /// None when `[depth_fusion]` is off or the dataset has no depth.
+    pub depth_fusion: Option<depth_fusion::FusionStats>,
     pub render_lifting: LiftStats,
     pub keypoints: u64,
     pub global_dim: usize,
@@ -260,6 +268,19 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
     timed("keyframes", t, kf.outcome);
 
     let t = Instant::now();
+    let (kf, fusion) = depth_fusion::run(&slices.depth_fusion, &inputs, kf, &ctx)?;
+    if let Some(f) = &fusion {
+        timed("depth fusion", t, kf.outcome);
+        log.line(format!(
+            "depth fusion: {} of {} keyframe keypoints re-estimated, {:.1} agreeing neighbours each, median depth change {:.1} mm",
+            f.fused,
+            f.keypoints,
+            f.mean_measurements,
+            f.median_shift_m * 1e3
+        ));
+    }
+
+    let t = Instant::now();
     let (rs, samples, rejection) = renders::run(&slices.renders, &inputs, map.key, &mut tools, &ctx)?;
     timed("renders", t, rs.outcome);
     log.line(format!(
@@ -321,6 +342,7 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
         "renders_rejected_low_coverage": rejection.low_coverage,
         "renders_rejected_few_keypoints": rejection.few_keypoints,
         "keyframe_lifting": kf_lift,
+        "depth_fusion": fusion,
         "render_lifting": render_lift,
         "gaussians": g.len(),
         "gaussians_source": map.source,
@@ -361,6 +383,7 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
         renders_rejected_low_coverage: rejection.low_coverage,
         renders_rejected_few_keypoints: rejection.few_keypoints,
         keyframe_lifting: kf_lift,
+        depth_fusion: fusion,
         render_lifting: render_lift,
         keypoints: kf_lift.kept() + render_lift.kept(),
         global_dim: global.model.output_dim(),

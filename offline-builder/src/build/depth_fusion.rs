@@ -1,0 +1,366 @@
+//! Stage 2b: multi-view depth fusion of the keyframes' keypoints.
+//!
+//! A keypoint lifted by one depth image carries that image's error, which for stereo-like
+//! depth grows with the square of the distance (decimetres at 8 m) and is partly correlated
+//! across the image, so every pose solved from those points inherits it. The same surface
+//! point is measured again by every nearby keyframe that sees it, each with its own error.
+//! Here each keypoint's depth along its ray is re-estimated from those measurements:
+//!
+//! 1. neighbours: keyframes within `max_distance_m` looking within `max_angle_deg` of the
+//!    view's direction, the nearest `max_neighbours`;
+//! 2. per neighbour, the depth at which the keypoint's ray meets the surface the neighbour
+//!    measured (a ray cast into its depth image: secant iterations on
+//!    `f(z) = D_n(π_n(X(z))) - z_n(X(z))`, exact on slanted surfaces), and its standard
+//!    deviation (`σ_n / |f'(z)|`, so grazing views count little);
+//! 3. the measurements that agree with the keypoint's own depth within `gate_sigmas`
+//!    (occlusions and holes do not) are averaged with it by inverse variance.
+//!
+//! Views keep their keypoints, descriptors and order; only the 3D points move along their rays.
+
+use std::path::PathBuf;
+
+use nalgebra::{Point3, Vector3};
+use plumb_bundle::KeypointRecord;
+use plumb_dataset::DepthImage;
+use plumb_geometry::{Pinhole, Pose};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::cache::{Key, KeyBuilder, write_entry};
+use super::config::LiftOptions;
+use super::input::Inputs;
+use super::lift::{Depth, depth_at};
+use super::view_file::{ViewData, ViewSet, missing_views, view_path};
+use super::{StageContext, StageOutcome};
+
+/// `[depth_fusion]` in builder.toml.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DepthFusionOptions {
+    pub enabled: bool,
+    pub max_neighbours: usize,
+    pub max_distance_m: f64,
+    pub max_angle_deg: f64,
+    /// Sensor depth noise at view depth z: `max(depth_sigma_at_1m * z², depth_sigma_min_m)`.
+    pub depth_sigma_at_1m: f64,
+    pub depth_sigma_min_m: f64,
+    /// A keypoint lifted by rendered depth counts this many times noisier.
+    pub rendered_depth_scale: f64,
+    /// A neighbour's measurement further than this many standard deviations from the
+    /// keypoint's own depth is another surface (occlusion) or a bad measurement.
+    pub gate_sigmas: f64,
+    /// Secant iterations of the ray cast.
+    pub iterations: usize,
+}
+
+impl Default for DepthFusionOptions {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            max_neighbours: 8,
+            max_distance_m: 6.0,
+            max_angle_deg: 60.0,
+            depth_sigma_at_1m: 0.0015,
+            depth_sigma_min_m: 0.005,
+            rendered_depth_scale: 2.0,
+            gate_sigmas: 3.0,
+            iterations: 4,
+        }
+    }
+}
+
+impl DepthFusionOptions {
+    fn sigma(&self, z: f64) -> f64 {
+        (self.depth_sigma_at_1m * z * z).max(self.depth_sigma_min_m)
+    }
+}
+
+/// What the fusion did over all keyframes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct FusionStats {
+    pub keypoints: u64,
+    /// Keypoints whose depth at least one neighbour measured (and agreed with).
+    pub fused: u64,
+    /// Mean agreeing neighbours per fused keypoint.
+    pub mean_measurements: f64,
+    /// Median |change of depth| of the fused keypoints, metres.
+    pub median_shift_m: f64,
+}
+
+/// Everything this stage reads from the build configuration.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Config {
+    pub fusion: DepthFusionOptions,
+    /// Depth validity and edge rules (shared with lifting).
+    pub lift: LiftOptions,
+}
+
+pub fn key(cfg: &Config, keyframes: Key, inputs: Key) -> Key {
+    KeyBuilder::new("depth-fusion", 1).config(cfg).key(keyframes).key(inputs).finish()
+}
+
+/// One keyframe's camera and depth as the ray cast sees them.
+struct DepthView<'a> {
+    world_to_cam: Pose,
+    depth: &'a DepthImage,
+}
+
+/// Fuses the keyframes in `kf` (one file per dataset frame); returns them unchanged (same key)
+/// when the stage is off or the dataset has no depth.
+pub fn run(cfg: &Config, inputs: &Inputs, kf: ViewSet, ctx: &StageContext) -> anyhow::Result<(ViewSet, Option<FusionStats>)> {
+    if !cfg.fusion.enabled {
+        return Ok((kf, None));
+    }
+    let ds = &inputs.dataset;
+    let key = key(cfg, kf.key, inputs.key);
+    let dir = ctx.cache.stage_dir("depth-fusion", key)?;
+    let files: Vec<PathBuf> = ds.frames().iter().map(|f| view_path(&dir, &f.name)).collect();
+    let stats_file = dir.join("stats.json");
+    let todo = missing_views(&files, ctx.log);
+    if todo.is_empty()
+        && let Ok(bytes) = std::fs::read(&stats_file)
+        && let Ok(stats) = serde_json::from_slice::<FusionStats>(&bytes)
+    {
+        return Ok((ViewSet { key, files, outcome: StageOutcome::Cached }, Some(stats)));
+    }
+    let bar = ctx.log.bar(ds.frames().len() as u64, "depth fusion: keypoints across keyframes");
+    let depths: Vec<Option<DepthImage>> = ds.frames().iter().map(|f| ds.load_depth_m(f)).collect::<Result<_, _>>()?;
+    if depths.iter().all(Option::is_none) {
+        bar.finish_and_clear();
+        ctx.log.line("depth fusion: the dataset has no depth, keypoints kept as lifted");
+        // Under this stage's key all the same, as `stage_keys` predicts it.
+        return Ok((ViewSet { key, files: kf.files, outcome: kf.outcome }, None));
+    }
+    let depth_k = ds.depth_camera().map(|c| c.pinhole).unwrap_or(ds.color_camera().pinhole);
+    let color_k = ds.color_camera().pinhole;
+    let views: Vec<Option<DepthView>> =
+        depths.iter().zip(&inputs.poses).map(|(d, p)| d.as_ref().map(|depth| DepthView { world_to_cam: p.inverse(), depth })).collect();
+    // All views, also those already fused, for the totals (a view is cheap to redo).
+    let results: Vec<anyhow::Result<ViewFusion>> = (0..files.len())
+        .into_par_iter()
+        .map(|i| {
+            let mut view = ViewData::read(&kf.files[i])?;
+            let neighbours = neighbours_of(i, &inputs.poses, &views, &cfg.fusion);
+            let mut shifts = Vec::new();
+            let mut measurements = 0;
+            for k in &mut view.keypoints {
+                if let Some((shift, n)) = fuse_keypoint(k, &view.pose, &color_k, &depth_k, &neighbours, &views, cfg) {
+                    shifts.push(shift);
+                    measurements += n;
+                }
+            }
+            write_entry(&files[i], &view.to_bytes())?;
+            bar.inc(1);
+            Ok(ViewFusion { keypoints: view.keypoints.len(), shifts, measurements })
+        })
+        .collect();
+    bar.finish_and_clear();
+    let mut stats = FusionStats::default();
+    let mut all_shifts = Vec::new();
+    let mut total_measurements = 0.0;
+    for r in results {
+        let v = r?;
+        stats.keypoints += v.keypoints as u64;
+        total_measurements += v.measurements as f64;
+        all_shifts.extend(v.shifts);
+    }
+    stats.fused = all_shifts.len() as u64;
+    stats.mean_measurements = if stats.fused > 0 { total_measurements / stats.fused as f64 } else { 0.0 };
+    if !all_shifts.is_empty() {
+        let mid = all_shifts.len() / 2;
+        stats.median_shift_m = *all_shifts.select_nth_unstable_by(mid, f64::total_cmp).1;
+    }
+    std::fs::write(&stats_file, serde_json::to_vec(&stats)?)?;
+    let outcome = if todo.len() == files.len() { StageOutcome::Computed } else { StageOutcome::Resumed };
+    Ok((ViewSet { key, files, outcome }, Some(stats)))
+}
+
+/// One view's part of the totals.
+struct ViewFusion {
+    keypoints: usize,
+    /// |depth change| of each fused keypoint.
+    shifts: Vec<f64>,
+    measurements: usize,
+}
+
+/// The nearest keyframes (with depth) within range that look roughly the same way.
+fn neighbours_of(i: usize, poses: &[Pose], views: &[Option<DepthView>], opts: &DepthFusionOptions) -> Vec<usize> {
+    let c = poses[i].translation.vector;
+    let dir = poses[i].rotation * Vector3::z();
+    let cos_max = opts.max_angle_deg.to_radians().cos();
+    let mut near: Vec<(f64, usize)> = (0..poses.len())
+        .filter(|&j| j != i && views[j].is_some())
+        .filter_map(|j| {
+            let d = (poses[j].translation.vector - c).norm();
+            let cos = (poses[j].rotation * Vector3::z()).dot(&dir);
+            (d <= opts.max_distance_m && cos >= cos_max).then_some((d, j))
+        })
+        .collect();
+    near.sort_by(|a, b| a.0.total_cmp(&b.0));
+    near.into_iter().take(opts.max_neighbours).map(|(_, j)| j).collect()
+}
+
+/// Moves keypoint `k` (of a view at `pose`) along its ray to the fused depth; returns the
+/// |depth change| and the number of agreeing measurements, or None when none agreed.
+fn fuse_keypoint(
+    k: &mut KeypointRecord,
+    pose: &Pose,
+    color_k: &Pinhole,
+    depth_k: &Pinhole,
+    neighbours: &[usize],
+    views: &[Option<DepthView>],
+    cfg: &Config,
+) -> Option<(f64, usize)> {
+    let opts = &cfg.fusion;
+    let point = Point3::new(k.point[0] as f64, k.point[1] as f64, k.point[2] as f64);
+    let z0 = (pose.inverse() * point).z;
+    if !(z0 > 0.0) {
+        return None;
+    }
+    // The keypoint's ray in the view: X(z) = pose * (ray * z).
+    let ray = Vector3::new((k.x as f64 - color_k.cx) / color_k.fx, (k.y as f64 - color_k.cy) / color_k.fy, 1.0);
+    let at = |z: f64| pose * Point3::from(ray * z);
+    let own_scale = if k.flags & KeypointRecord::FROM_SENSOR_DEPTH != 0 { 1.0 } else { opts.rendered_depth_scale };
+    let own_sigma = opts.sigma(z0) * own_scale;
+    let (mut wsum, mut zsum) = (1.0 / (own_sigma * own_sigma), z0 / (own_sigma * own_sigma));
+    let mut agreeing = 0;
+    for &j in neighbours {
+        let Some(v) = views[j].as_ref() else { continue };
+        let Some((z, sigma)) = ray_cast(&at, z0, own_sigma, v, depth_k, cfg) else { continue };
+        if (z - z0).abs() > opts.gate_sigmas * (sigma * sigma + own_sigma * own_sigma).sqrt() {
+            continue;
+        }
+        wsum += 1.0 / (sigma * sigma);
+        zsum += z / (sigma * sigma);
+        agreeing += 1;
+    }
+    if agreeing == 0 {
+        return None;
+    }
+    let z = zsum / wsum;
+    let p = at(z);
+    k.point = [p.x as f32, p.y as f32, p.z as f32];
+    Some(((z - z0).abs(), agreeing))
+}
+
+/// Where the ray `at(z)` meets the surface neighbour `v` measured, as the view depth z of the
+/// keypoint's own view, with its standard deviation; None when the neighbour has no valid
+/// depth there or the ray runs along its surface.
+fn ray_cast(at: &impl Fn(f64) -> Point3<f64>, z0: f64, own_sigma: f64, v: &DepthView, k: &Pinhole, cfg: &Config) -> Option<(f64, f64)> {
+    let opts = &cfg.fusion;
+    // f(z) = measured - predicted depth in the neighbour at the ray's point.
+    let f = |z: f64| -> Option<(f64, f64)> {
+        let pc = v.world_to_cam * at(z);
+        if !(pc.z > 1e-3) {
+            return None;
+        }
+        let (u, w) = (k.fx * pc.x / pc.z + k.cx, k.fy * pc.y / pc.z + k.cy);
+        match depth_at(u as f32, w as f32, v.depth.width, v.depth.height, &cfg.lift, |x, y| v.depth.at(x, y)) {
+            Depth::Ok(d) => Some((d as f64 - pc.z, d as f64)),
+            _ => None,
+        }
+    };
+    let (mut za, mut zb) = (z0, z0 + own_sigma.max(1e-3));
+    let (mut fa, measured) = f(za)?;
+    let (mut fb, _) = f(zb)?;
+    let mut slope = (fb - fa) / (zb - za);
+    for _ in 0..opts.iterations {
+        if !(slope.abs() > 1e-6) {
+            return None;
+        }
+        let zn = zb - fb / slope;
+        // Never further than the gate would accept anyway: a step that far is another surface.
+        if !((zn - z0).abs() <= 4.0 * opts.gate_sigmas * own_sigma) {
+            return None;
+        }
+        (za, fa) = (zb, fb);
+        zb = zn;
+        fb = f(zb)?.0;
+        if (zb - za).abs() < 1e-5 {
+            break;
+        }
+        slope = (fb - fa) / (zb - za);
+    }
+    let sigma = opts.sigma(measured) / slope.abs().max(1e-6);
+    Some((zb, sigma))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// A wall at world z = 5 seen by cameras along x, each depth image with its own noise.
+    fn wall_depth(pose: &Pose, k: &Pinhole, w: u32, h: u32, sigma: f64, rng: &mut rand_chacha::ChaCha8Rng) -> DepthImage {
+        let mut metres = vec![0f32; (w * h) as usize];
+        let inv = pose.inverse();
+        let c = pose.translation.vector;
+        for y in 0..h {
+            for x in 0..w {
+                let dir = pose.rotation * Vector3::new((x as f64 - k.cx) / k.fx, (y as f64 - k.cy) / k.fy, 1.0);
+                let t = (5.0 - c.z) / dir.z;
+                let z = (inv * Point3::from(c + dir * t)).z;
+                let n: f64 = rng.random_range(-1.0..1.0) * sigma * 3f64.sqrt();
+                metres[(y * w + x) as usize] = (z + n) as f32;
+            }
+        }
+        DepthImage { width: w, height: h, metres }
+    }
+
+    #[test]
+    fn neighbours_average_the_depth_noise_of_one_view() {
+        let k = Pinhole { fx: 100.0, fy: 100.0, cx: 31.5, cy: 23.5 };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let sigma = 0.05;
+        let poses: Vec<Pose> = (0..9).map(|i| Pose::translation(-1.0 + 0.25 * i as f64, 0.0, 0.0)).collect();
+        let depths: Vec<DepthImage> = poses.iter().map(|p| wall_depth(p, &k, 64, 48, sigma, &mut rng)).collect();
+        let views: Vec<Option<DepthView>> = depths.iter().zip(&poses).map(|(d, p)| Some(DepthView { world_to_cam: p.inverse(), depth: d })).collect();
+        let opts = DepthFusionOptions { depth_sigma_at_1m: sigma / 25.0, depth_sigma_min_m: 0.001, ..Default::default() };
+        let cfg = Config { fusion: opts, lift: LiftOptions { max_edge_ratio: 1.0, ..LiftOptions::default() } };
+        let neighbours = neighbours_of(4, &poses, &views, &opts);
+        assert_eq!(neighbours.len(), 8);
+        let (mut err_before, mut err_after, mut n) = (0.0, 0.0, 0.0);
+        for y in (6..42).step_by(3) {
+            for x in (6..58).step_by(3) {
+                let (xf, yf) = (x as f32 + 0.3, y as f32 + 0.6);
+                let d = depths[4].at(x, y).unwrap() as f64;
+                let ray = Vector3::new((xf as f64 - k.cx) / k.fx, (yf as f64 - k.cy) / k.fy, 1.0);
+                let p = poses[4] * Point3::from(ray * d);
+                let mut kp = KeypointRecord {
+                    x: xf,
+                    y: yf,
+                    score: 1.0,
+                    flags: KeypointRecord::FROM_SENSOR_DEPTH,
+                    point: [p.x as f32, p.y as f32, p.z as f32],
+                    reserved: 0,
+                };
+                err_before += (p.z - 5.0).powi(2);
+                let fused = fuse_keypoint(&mut kp, &poses[4], &k, &k, &neighbours, &views, &cfg);
+                assert!(fused.is_some_and(|(_, m)| m >= 4), "{fused:?}");
+                err_after += (kp.point[2] as f64 - 5.0).powi(2);
+                n += 1.0;
+            }
+        }
+        let (rms_before, rms_after) = ((err_before / n).sqrt(), (err_after / n).sqrt());
+        assert!(rms_before > 0.8 * sigma, "{rms_before}");
+        // Nine independent measurements: about a third of the noise.
+        assert!(rms_after < 0.5 * rms_before, "{rms_before} -> {rms_after}");
+    }
+
+    #[test]
+    fn an_occluding_neighbour_does_not_pull_the_depth() {
+        let k = Pinhole { fx: 100.0, fy: 100.0, cx: 31.5, cy: 23.5 };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let poses = [Pose::identity(), Pose::translation(0.3, 0.0, 0.0)];
+        let own = wall_depth(&poses[0], &k, 64, 48, 0.0, &mut rng);
+        // The neighbour sees an obstacle at 2 m everywhere.
+        let occluded = DepthImage { width: 64, height: 48, metres: vec![2.0; 64 * 48] };
+        let views = [Some(DepthView { world_to_cam: poses[0].inverse(), depth: &own }), Some(DepthView { world_to_cam: poses[1].inverse(), depth: &occluded })];
+        let cfg = Config { fusion: DepthFusionOptions::default(), lift: LiftOptions::default() };
+        let mut kp = KeypointRecord { x: 30.0, y: 20.0, score: 1.0, flags: KeypointRecord::FROM_SENSOR_DEPTH, point: [0.0, 0.0, 0.0], reserved: 0 };
+        let p = Point3::new((30.0 - k.cx) / k.fx * 5.0, (20.0 - k.cy) / k.fy * 5.0, 5.0);
+        kp.point = [p.x as f32, p.y as f32, p.z as f32];
+        assert_eq!(fuse_keypoint(&mut kp, &poses[0], &k, &k, &[1], &views, &cfg), None);
+        assert_eq!(kp.point[2], 5.0);
+    }
+}
