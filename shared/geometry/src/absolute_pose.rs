@@ -296,7 +296,7 @@ impl AbsolutePoseSolver {
             self.bearings.push(Vector3::new(xn.x, xn.y, 1.0).normalize());
         }
         let k = &camera.pinhole;
-        let data = PnpData { xn: &self.xn, xw: &self.xw, fx: k.fx, fy: k.fy, whiten: None };
+        let data = PnpData { xn: &self.xn, xw: &self.xw, fx: k.fx, fy: k.fy };
         let th2 = opts.max_reproj_px * opts.max_reproj_px;
 
         let mut est = PnpEstimator {

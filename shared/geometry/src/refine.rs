@@ -12,7 +12,7 @@
 //! Robust losses act on the squared residual norm s = |r|² through IRLS weights ρ'(s).
 //! Nothing here allocates.
 
-use nalgebra::{Matrix2, Matrix2x6, Matrix6, Rotation3, Vector2, Vector3, Vector6};
+use nalgebra::{Matrix2x6, Matrix6, Rotation3, Vector2, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
 use crate::pose::CamFromWorld;
@@ -93,9 +93,6 @@ pub struct PnpData<'a> {
     pub xw: &'a [Vector3<f64>],
     pub fx: f64,
     pub fy: f64,
-    /// Per point, a 2x2 `W` with `WᵀW` = the inverse covariance of its pixel residual: the
-    /// residual becomes `W r` (unitless, in standard deviations). `None`: plain pixels.
-    pub whiten: Option<&'a [Matrix2<f64>]>,
 }
 
 impl PnpData<'_> {
@@ -107,11 +104,7 @@ impl PnpData<'_> {
             return None;
         }
         let iz = 1.0 / p.z;
-        let r = Vector2::new(self.fx * (p.x * iz - self.xn[i].x), self.fy * (p.y * iz - self.xn[i].y));
-        Some(match self.whiten {
-            Some(w) => w[i] * r,
-            None => r,
-        })
+        Some(Vector2::new(self.fx * (p.x * iz - self.xn[i].x), self.fy * (p.y * iz - self.xn[i].y)))
     }
 
     /// Residual and its Jacobian with respect to the left perturbation ξ = (ω, v).
@@ -130,10 +123,7 @@ impl PnpData<'_> {
             -fx * u * v, fx * (1.0 + u * u), -fx * v, fx * iz, 0.0, -fx * u * iz,
             -fy * (1.0 + v * v), fy * u * v, fy * u, 0.0, fy * iz, -fy * v * iz,
         );
-        Some(match self.whiten {
-            Some(w) => (w[i] * r, w[i] * j),
-            None => (r, j),
-        })
+        Some((r, j))
     }
 }
 
@@ -275,7 +265,7 @@ mod tests {
     #[test]
     fn jacobian_matches_finite_differences() {
         let (gt, xn, xw) = scene();
-        let data = PnpData { xn: &xn, xw: &xw, fx: 500.0, fy: 480.0, whiten: None };
+        let data = PnpData { xn: &xn, xw: &xw, fx: 500.0, fy: 480.0 };
         let h = 1e-7;
         for i in [0, 7, 23] {
             let (_, j) = data.residual_jacobian(&gt, i).unwrap();
@@ -306,7 +296,7 @@ mod tests {
     #[test]
     fn converges_from_a_perturbed_pose() {
         let (gt, xn, xw) = scene();
-        let data = PnpData { xn: &xn, xw: &xw, fx: 500.0, fy: 500.0, whiten: None };
+        let data = PnpData { xn: &xn, xw: &xw, fx: 500.0, fy: 500.0 };
         let idx: Vec<u32> = (0..xn.len() as u32).collect();
         let mut pose = apply_update(&gt, &Vector6::new(0.05, -0.03, 0.02, 0.1, -0.05, 0.2));
         let opts = LmOptions { loss: RobustLoss { kind: LossKind::Huber, scale_px: 1.0 }, ..Default::default() };

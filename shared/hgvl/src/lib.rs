@@ -8,7 +8,6 @@ pub mod localise;
 pub mod map;
 pub mod options;
 pub mod outcome;
-pub mod refine;
 pub mod retrieve;
 
 pub use acceptance::{AcceptanceOptions, FixQuality, PriorCheck, Rejection, Rival, RivalOptions, Solved};
@@ -18,5 +17,4 @@ pub use localise::{CandidateReport, Hgvl, HgvlResult, StageTimes};
 pub use map::{BundleModels, ReferenceMap};
 pub use options::{HgvlOptions, MatcherKind, ModelKind, PriorMode};
 pub use outcome::{HgvlOutcome, NoPose, PnpFailure};
-pub use refine::{MapPoint, RefineOptions, RefineReport, Refiner, fuse_track};
 pub use retrieve::{Candidate, Retrieved, frustum_overlap, probe_points, retrieve};

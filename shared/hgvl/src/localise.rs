@@ -4,7 +4,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use nalgebra::{Vector2, Vector3};
-use plumb_bundle::{Bundle, KeypointRecord};
+use plumb_bundle::Bundle;
 use plumb_features::{Aliked, AlikedOptions, Features, LightGlue, LightGlueOptions, MatchInput, Matches, RgbImage, match_nn};
 use plumb_geometry::triangulation::{Observation, triangulate};
 use plumb_geometry::{AbsolutePoseSolver, Camera, Pose, PoseEstimate, PoseOutcome};
@@ -15,7 +15,6 @@ use crate::error::{FrameError, HgvlError};
 use crate::map::ReferenceMap;
 use crate::options::{HgvlOptions, MatcherKind, ModelKind, PriorMode};
 use crate::outcome::{HgvlOutcome, NoPose, PnpFailure};
-use crate::refine::{RefineReport, Refiner};
 use crate::retrieve::{Candidate, retrieve};
 
 /// Wall time of each stage, milliseconds.
@@ -28,8 +27,6 @@ pub struct StageTimes {
     /// Building the 2D-3D set (triangulation in that mode).
     pub model_ms: f64,
     pub pnp_ms: f64,
-    /// Refinement of the accepted pose against the map ([`crate::refine`]).
-    pub refine_ms: f64,
     pub total_ms: f64,
 }
 
@@ -59,10 +56,8 @@ pub struct HgvlResult {
     pub inliers: usize,
     pub correspondences: usize,
     /// What the solved pose shows about itself, whether or not it passed the acceptance rule
-    /// (None when nothing was solved). Judged on the solver's pose, before refinement.
+    /// (None when nothing was solved).
     pub quality: Option<FixQuality>,
-    /// What the refinement against the map did (None when it did not run: off, or no pose).
-    pub refinement: Option<RefineReport>,
     pub query_keypoints: usize,
     /// The query was resized by this factor to the map's working resolution (1 = as taken).
     pub query_scale: f64,
@@ -100,7 +95,6 @@ impl HgvlResult {
             inliers: 0,
             correspondences: 0,
             quality: None,
-            refinement: None,
             query_keypoints,
             query_scale,
             candidates: Vec::new(),
@@ -121,7 +115,6 @@ pub struct Hgvl {
     solver: AbsolutePoseSolver,
     /// Scratch of the rival search (keeps `solver`'s inlier flags of the winner intact).
     rival_solver: AbsolutePoseSolver,
-    refiner: Refiner,
 }
 
 /// The solver's answer, or why the correspondences could not be solved at all.
@@ -138,8 +131,6 @@ pub struct TrackObservation {
     pub pixel: Vector2<f64>,
     /// The keypoint's lifted 3D point (None when not finite).
     pub point: Option<Vector3<f64>>,
-    /// The point was lifted from sensor depth (else from depth rendered from the Gaussians).
-    pub sensor_depth: bool,
 }
 
 /// The 2D-3D set and what it is built from.
@@ -185,15 +176,7 @@ impl Hgvl {
             }
             MatcherKind::Nn => None,
         };
-        Ok(Self {
-            map,
-            opts,
-            aliked,
-            lightglue,
-            solver: AbsolutePoseSolver::with_capacity(4096),
-            rival_solver: AbsolutePoseSolver::with_capacity(4096),
-            refiner: Refiner::default(),
-        })
+        Ok(Self { map, opts, aliked, lightglue, solver: AbsolutePoseSolver::with_capacity(4096), rival_solver: AbsolutePoseSolver::with_capacity(4096) })
     }
 
     pub fn map(&self) -> &ReferenceMap {
@@ -363,19 +346,11 @@ impl Hgvl {
         }
         let correspondences = corr.points2d.len();
         let no_pose = |reason| HgvlOutcome::NoPose(NoPose::Pnp { reason, correspondences, candidates: matched });
-        let mut refinement = None;
         let (outcome, inliers, quality) = match outcome {
             Some(Ok(PoseOutcome::Found(e))) => {
                 let t = Instant::now();
-                let (mut outcome, quality) = self.accept(e, &corr, camera, prior);
+                let (outcome, quality) = self.accept(e, &corr, camera, prior);
                 times.pnp_ms += ms(t);
-                if let (HgvlOutcome::Found(accepted), true) = (&mut outcome, self.opts.refine.enabled) {
-                    let t = Instant::now();
-                    let (refined, report) = self.refiner.refine(&self.map, &query.keypoints, &corr.tracks, accepted, camera, &self.opts.refine);
-                    **accepted = refined;
-                    refinement = Some(report);
-                    times.refine_ms = ms(t);
-                }
                 (outcome, e.num_inliers, Some(quality))
             }
             Some(Ok(PoseOutcome::NoPose { reason, .. })) => (no_pose(PnpFailure::Solver(reason)), 0, None),
@@ -388,7 +363,6 @@ impl Hgvl {
             inliers,
             correspondences,
             quality,
-            refinement,
             query_keypoints: nq,
             query_scale: scale,
             candidates: reports,
@@ -435,8 +409,7 @@ impl Hgvl {
             };
             let p = Vector3::new(k.point[0] as f64, k.point[1] as f64, k.point[2] as f64);
             let point = p.iter().all(|v| v.is_finite()).then_some(p);
-            let sensor_depth = k.flags & KeypointRecord::FROM_SENSOR_DEPTH != 0;
-            corr.tracks[qi].push(TrackObservation { view, pixel: Vector2::new(k.x as f64, k.y as f64), point, sensor_depth });
+            corr.tracks[qi].push(TrackObservation { view, pixel: Vector2::new(k.x as f64, k.y as f64), point });
         }
         Ok(())
     }

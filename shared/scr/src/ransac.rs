@@ -205,7 +205,7 @@ impl ScrRansac {
             result.failure = Some(NoPose::TooFewCells);
             return Ok(result);
         }
-        let data = PnpData { xn: &self.xn, xw: &self.xw, fx: camera.pinhole.fx, fy: camera.pinhole.fy, whiten: None };
+        let data = PnpData { xn: &self.xn, xw: &self.xw, fx: camera.pinhole.fx, fy: camera.pinhole.fy };
         let tau2 = o.inlier_threshold_px * o.inlier_threshold_px;
         let spread2 = o.min_sample_spread_m * o.min_sample_spread_m;
         let mut rng = SplitMix64::new(o.seed);
