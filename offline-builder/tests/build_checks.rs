@@ -199,15 +199,16 @@ fn flipped_bytes_in_the_build_cache_are_recomputed_not_bundled() {
     let keys = build::stage_keys(&cfg, inputs.key, false, inputs.key);
     let mut dirs: Vec<String> = std::fs::read_dir(tmp.path().join("cache")).unwrap().flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect();
     dirs.sort();
-    let mut want: Vec<String> = [("gaussians", keys.gaussians), ("keyframes", keys.keyframes), ("renders", keys.renders), ("retrieval", keys.retrieval)]
-        .iter()
-        .map(|(s, k)| format!("{s}-{}", &k.hex()[..20]))
-        .collect();
+    let fused = keys.depth_fusion.expect("depth fusion is on by default");
+    let stages =
+        [("gaussians", keys.gaussians), ("keyframes", keys.keyframes), ("depth-fusion", fused), ("renders", keys.renders), ("retrieval", keys.retrieval)];
+    let mut want: Vec<String> = stages.iter().map(|(s, k)| format!("{s}-{}", &k.hex()[..20])).collect();
     want.sort();
     assert_eq!(dirs, want);
     let files = cache_files(&tmp.path().join("cache"));
-    // Gaussians, three keyframe views, the retrieval model and descriptors.
-    assert_eq!(files.len(), 6, "{files:?}");
+    // Gaussians, three keyframe views, their three fused views and the fusion totals, the
+    // retrieval model and descriptors.
+    assert_eq!(files.len(), 10, "{files:?}");
     for f in &files {
         flip(f);
     }
@@ -221,6 +222,7 @@ fn flipped_bytes_in_the_build_cache_are_recomputed_not_bundled() {
     let outcome = |r: &build::BuildReport, s: &str| r.stages.iter().find(|t| t.stage == s).unwrap().outcome;
     assert_eq!(outcome(&r2, "gaussians"), build::StageOutcome::Computed);
     assert_eq!(outcome(&r2, "keyframes"), build::StageOutcome::Computed);
+    assert_eq!(outcome(&r2, "depth fusion"), build::StageOutcome::Computed);
     assert_eq!(outcome(&r2, "retrieval"), build::StageOutcome::Computed);
     // The rebuilt bundle verifies and holds what the undamaged cache gave.
     let (a, b) = (plumb_bundle::Bundle::open(&first).unwrap(), plumb_bundle::Bundle::open(&second).unwrap());

@@ -657,7 +657,7 @@ mod tests {
             k if k.starts_with("features.") => &["keyframes", "renders", "write"],
             "lift.min_alpha" => &["keyframes", "renders", "scr"],
             k if k.starts_with("lift.") => &["keyframes", "renders"],
-            k if k.starts_with("depth_fusion.") => &["keyframes"],
+            k if k.starts_with("depth_fusion.") => &["depth_fusion"],
             k if k.starts_with("retrieval.") => &["retrieval"],
             k if k.starts_with("encoding.") => &["write"],
             k if k.starts_with("scr.") => &["scr"],
@@ -671,7 +671,10 @@ mod tests {
         if s.contains("gaussians") {
             s.extend(["keyframes", "renders"]);
         }
-        if s.contains("keyframes") || s.contains("renders") {
+        if s.contains("keyframes") {
+            s.insert("depth_fusion");
+        }
+        if s.contains("keyframes") || s.contains("depth_fusion") || s.contains("renders") {
             s.extend(["retrieval", "scr"]);
         }
         if !s.is_empty() {
@@ -685,6 +688,7 @@ mod tests {
         for (name, x, y) in [
             ("gaussians", Some(a.gaussians), Some(b.gaussians)),
             ("keyframes", Some(a.keyframes), Some(b.keyframes)),
+            ("depth_fusion", a.depth_fusion, b.depth_fusion),
             ("renders", Some(a.renders), Some(b.renders)),
             ("retrieval", Some(a.retrieval), Some(b.retrieval)),
             ("scr", a.scr, b.scr),
@@ -756,7 +760,7 @@ mod tests {
         // Inputs and the encoder graph reach the stages that read them.
         let other = crate::build::cache::KeyBuilder::new("other", 1).finish();
         let (a, b) = (keys(&base, false), crate::build::stage_keys(&base, other, false, encoder));
-        assert_eq!(changed(&a, &b).len(), 6);
+        assert_eq!(changed(&a, &b).len(), 7);
         let c = crate::build::stage_keys(&base, inputs, false, other);
         assert_eq!(changed(&a, &c), ["scr", "write"].into_iter().collect());
     }

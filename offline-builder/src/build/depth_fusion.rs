@@ -26,7 +26,7 @@ use plumb_geometry::{Pinhole, Pose};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::cache::{Key, KeyBuilder, write_entry};
+use super::cache::{Key, KeyBuilder, read_usable, write_entry};
 use super::config::LiftOptions;
 use super::input::Inputs;
 use super::lift::{Depth, depth_at};
@@ -115,12 +115,10 @@ pub fn run(cfg: &Config, inputs: &Inputs, kf: ViewSet, ctx: &StageContext) -> an
     let key = key(cfg, kf.key, inputs.key);
     let dir = ctx.cache.stage_dir("depth-fusion", key)?;
     let files: Vec<PathBuf> = ds.frames().iter().map(|f| view_path(&dir, &f.name)).collect();
-    let stats_file = dir.join("stats.json");
+    let stats_file = dir.join("fusion-stats");
     let todo = missing_views(&files, ctx.log);
-    if todo.is_empty()
-        && let Ok(bytes) = std::fs::read(&stats_file)
-        && let Ok(stats) = serde_json::from_slice::<FusionStats>(&bytes)
-    {
+    let cached_stats = read_usable(&stats_file, ctx.log, |b| Ok(serde_json::from_slice::<FusionStats>(b)?));
+    if let (true, Some(stats)) = (todo.is_empty(), cached_stats) {
         return Ok((ViewSet { key, files, outcome: StageOutcome::Cached }, Some(stats)));
     }
     let bar = ctx.log.bar(ds.frames().len() as u64, "depth fusion: keypoints across keyframes");
@@ -170,7 +168,7 @@ pub fn run(cfg: &Config, inputs: &Inputs, kf: ViewSet, ctx: &StageContext) -> an
         let mid = all_shifts.len() / 2;
         stats.median_shift_m = *all_shifts.select_nth_unstable_by(mid, f64::total_cmp).1;
     }
-    std::fs::write(&stats_file, serde_json::to_vec(&stats)?)?;
+    write_entry(&stats_file, &serde_json::to_vec(&stats)?)?;
     let outcome = if todo.len() == files.len() { StageOutcome::Computed } else { StageOutcome::Resumed };
     Ok((ViewSet { key, files, outcome }, Some(stats)))
 }

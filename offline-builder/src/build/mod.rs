@@ -136,8 +136,9 @@ impl Slices {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct StageKeys {
     pub gaussians: Key,
-    /// The keyframe views as later stages read them (after depth fusion when it is on).
     pub keyframes: Key,
+    /// None when `[depth_fusion] enabled = false`; later stages read the fused views then.
+    pub depth_fusion: Option<Key>,
     pub renders: Key,
     pub retrieval: Key,
     /// None when `[scr] enabled = false`.
@@ -151,14 +152,15 @@ pub fn stage_keys(cfg: &BuildConfig, inputs: Key, ply_given: bool, scr_encoder: 
     let s = Slices::of(cfg, ply_given);
     let g = gaussians::key(&s.gaussians, inputs);
     let lifted = keyframes::key(&s.keyframes, g, inputs);
-    let kf = if s.depth_fusion.fusion.enabled { depth_fusion::key(&s.depth_fusion, lifted, inputs) } else { lifted };
+    let fused = s.depth_fusion.fusion.enabled.then(|| depth_fusion::key(&s.depth_fusion, lifted, inputs));
+    let kf = fused.unwrap_or(lifted);
     let rs = renders::key(&s.renders, g, inputs);
     let retrieval = global::key(&s.retrieval, &[kf, rs]);
     let scr = s.scr.scr.enabled.then(|| scr::key(&s.scr, scr_encoder, [kf, rs]));
     let mut upstream = vec![g, kf, rs, retrieval];
     upstream.extend(scr);
     let write = write::key(&s.write, &cfg.site, &upstream);
-    StageKeys { gaussians: g, keyframes: kf, renders: rs, retrieval, scr, write }
+    StageKeys { gaussians: g, keyframes: lifted, depth_fusion: fused, renders: rs, retrieval, scr, write }
 }
 
 /// What to build from.
