@@ -10,29 +10,9 @@ use crate::{RenderCamera, RenderOptions, RenderOutput, Splat, TILE};
 /// Renders one view.
 pub fn render_cpu(g: &Gaussians, cam: &RenderCamera, opts: &RenderOptions) -> RenderOutput {
     let splats: Vec<Option<Splat>> = (0..g.len()).into_par_iter().map(|i| project_gaussian(g, i, cam, opts)).collect();
-    let (tw, th) = cam.tiles();
-    // Intersections keyed like the GPU sort: tile in the high word, depth bits in the low word,
-    // Gaussian index as the tie-break.
-    let mut keys: Vec<(u64, u32)> = splats
-        .par_iter()
-        .enumerate()
-        .flat_map_iter(|(i, s)| {
-            let rect = s.map(|s| tile_rect(s.mean, s.radius, cam)).unwrap_or((0, 0, 0, 0));
-            let depth_bits = s.map(|s| s.depth.to_bits()).unwrap_or(0) as u64;
-            let (x0, y0, x1, y1) = rect;
-            (y0..y1).flat_map(move |ty| (x0..x1).map(move |tx| ((((ty * tw + tx) as u64) << 32) | depth_bits, i as u32)))
-        })
-        .collect();
-    keys.par_sort_unstable();
-
-    let n_tiles = (tw * th) as usize;
-    let mut starts = vec![0usize; n_tiles + 1];
-    for (k, _) in &keys {
-        starts[(k >> 32) as usize + 1] += 1;
-    }
-    for t in 0..n_tiles {
-        starts[t + 1] += starts[t];
-    }
+    let (tw, _) = cam.tiles();
+    let (keys, starts) = tile_lists(&splats, cam);
+    let n_tiles = starts.len() - 1;
 
     let tiles: Vec<TileOut> = (0..n_tiles)
         .into_par_iter()
@@ -59,6 +39,35 @@ pub fn render_cpu(g: &Gaussians, cam: &RenderCamera, opts: &RenderOptions) -> Re
         }
     }
     out
+}
+
+/// The per-tile splat lists in compositing order: `keys[starts[t]..starts[t + 1]]` are tile `t`'s
+/// (key, Gaussian index) pairs sorted by (tile, view depth bits, index), tiles row-major.
+pub fn tile_lists(splats: &[Option<Splat>], cam: &RenderCamera) -> (Vec<(u64, u32)>, Vec<usize>) {
+    let (tw, th) = cam.tiles();
+    // Intersections keyed like the GPU sort: tile in the high word, depth bits in the low word,
+    // Gaussian index as the tie-break.
+    let mut keys: Vec<(u64, u32)> = splats
+        .par_iter()
+        .enumerate()
+        .flat_map_iter(|(i, s)| {
+            let rect = s.map(|s| tile_rect(s.mean, s.radius, cam)).unwrap_or((0, 0, 0, 0));
+            let depth_bits = s.map(|s| s.depth.to_bits()).unwrap_or(0) as u64;
+            let (x0, y0, x1, y1) = rect;
+            (y0..y1).flat_map(move |ty| (x0..x1).map(move |tx| ((((ty * tw + tx) as u64) << 32) | depth_bits, i as u32)))
+        })
+        .collect();
+    keys.par_sort_unstable();
+
+    let n_tiles = (tw * th) as usize;
+    let mut starts = vec![0usize; n_tiles + 1];
+    for (k, _) in &keys {
+        starts[(k >> 32) as usize + 1] += 1;
+    }
+    for t in 0..n_tiles {
+        starts[t + 1] += starts[t];
+    }
+    (keys, starts)
 }
 
 struct TileOut {
