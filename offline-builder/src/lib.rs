@@ -34,6 +34,8 @@ pub enum Command {
     ExampleBundle(cmd::example_bundle::Args),
     /// Generate the synthetic construction hall: DIR/mapping, DIR/query (dataset layout) and DIR/scene.toml.
     Synth(cmd::synth::Args),
+    /// Train 3D Gaussians on a dataset folder (RGB-D init, L1 + D-SSIM + depth, exposure compensation), INRIA PLY out.
+    TrainGaussians(cmd::train_gaussians::Args),
     /// Render colour (name.color.png) and depth (name.depth.png, uint16 mm) from a 3DGS PLY at named poses.
     Render(cmd::render::Args),
     /// ALIKED keypoints, scores and descriptors of one image (--json for all values).
@@ -54,6 +56,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Recode(args) => cmd::recode::run(args),
         Command::ExampleBundle(args) => cmd::example_bundle::run(args),
         Command::Synth(args) => cmd::synth::run(args),
+        Command::TrainGaussians(args) => cmd::train_gaussians::run(args),
         Command::Render(args) => cmd::render::run(args),
         Command::Features(args) => cmd::features::run_features(args),
         Command::Match(args) => cmd::features::run_match(args),

@@ -240,7 +240,9 @@ pub fn train(ds: &Dataset, opts: &TrainOptions, mut progress: impl FnMut(&Progre
             d_color = exposure[vi].backward(&f.out.color, &d_color, opts.exposure_lr);
         }
         let d_depth = if opts.loss.depth_weight > 0.0 {
-            let (v, mut gd) = depth_l1(&f.out.depth, &view.depth, &view.depth_valid);
+            // Only where the render is mostly opaque: D = Dr / A amplifies gradients by 1 / A.
+            let mask: Vec<bool> = view.depth_valid.iter().zip(&f.out.alpha).map(|(v, a)| *v && *a > 0.5).collect();
+            let (v, mut gd) = depth_l1(&f.out.depth, &view.depth, &mask);
             loss += opts.loss.depth_weight as f64 * v;
             gd.iter_mut().for_each(|x| *x *= opts.loss.depth_weight);
             gd

@@ -9,3 +9,4 @@ pub mod inspect;
 pub mod recode;
 pub mod render;
 pub mod synth;
+pub mod train_gaussians;
