@@ -4,7 +4,8 @@
 //!   `render_cpu` bit for bit).
 //! - [`project_grad`], [`composite`], [`sh_grad`]: the stages in f64 with their analytic
 //!   backward; [`backward`]: the per-view backward (rayon over tiles, then over Gaussians).
-//! - [`loss`]: L1, D-SSIM, masked depth L1; [`exposure`]: per-view affine colour transform.
+//! - [`loss`]: L1, D-SSIM, masked depth L1; [`exposure`]: per-view affine colour transform;
+//!   [`filter3d`]: the Mip-Splatting 3D filter as a change of parameters.
 //! - [`adam`], [`densify`]: the optimiser and adaptive density control with a hard cap.
 //! - [`data`], [`train`]: views from a dataset folder, RGB-D initialisation, the loop.
 //!
@@ -19,6 +20,7 @@ pub mod composite;
 pub mod data;
 pub mod densify;
 pub mod exposure;
+pub mod filter3d;
 pub mod forward;
 pub mod loss;
 pub mod project_grad;

@@ -19,6 +19,7 @@ use crate::backward::{Grads, backward};
 use crate::data::{View, init_gaussians, load_views};
 use crate::densify::{DensifyOptions, DensifyReport, DensifyStats, densify_and_prune, reset_opacity};
 use crate::exposure::Exposure;
+use crate::filter3d;
 use crate::forward::forward;
 use crate::loss::{colour_loss, depth_l1};
 
@@ -58,6 +59,10 @@ pub struct TrainOptions {
     /// Per-view 3x4 affine colour transform optimised with the map, not used on held-out views.
     pub exposure: bool,
     pub exposure_lr: f32,
+    /// Mip-Splatting 3D filter: variance `filter3d_scale` x (z / f)² at the nearest training
+    /// camera, baked into the written Gaussians.
+    pub filter3d: bool,
+    pub filter3d_scale: f32,
     pub init: InitOptions,
     pub render: RenderOptions,
     pub seed: u64,
@@ -78,6 +83,8 @@ impl Default for TrainOptions {
             loss: LossOptions::default(),
             exposure: true,
             exposure_lr: 1e-3,
+            filter3d: true,
+            filter3d_scale: 0.2,
             init: InitOptions { voxel_size: 0.01, target_count: 100_000, ..Default::default() },
             render: RenderOptions::default(),
             seed: 1,
@@ -109,7 +116,7 @@ impl TrainOptions {
             return bad("densify", "max_gaussians and interval must be >= 1");
         }
         let lr = &self.lr;
-        if ![lr.position, lr.position_final, lr.sh_dc, lr.sh_rest_divisor, lr.opacity, lr.scale, lr.rotation, self.exposure_lr]
+        if ![lr.position, lr.position_final, lr.sh_dc, lr.sh_rest_divisor, lr.opacity, lr.scale, lr.rotation, self.exposure_lr, self.filter3d_scale]
             .iter()
             .all(|v| v.is_finite() && *v > 0.0)
         {
@@ -217,6 +224,10 @@ pub fn train(ds: &Dataset, opts: &TrainOptions, mut progress: impl FnMut(&Progre
     let mut adam = Adam::new(&g);
     let mut exposure: Vec<Exposure> = views.iter().map(|_| Exposure::identity()).collect();
     let mut stats = DensifyStats::new(g.len());
+    let cams: Vec<_> = views.iter().map(|v| v.cam).collect();
+    let filter_var = |g: &Gaussians| if opts.filter3d { filter3d::filter_variance(g, &cams, opts.filter3d_scale, opts.render.near) } else { Vec::new() };
+    let mut var = filter_var(&g);
+    let effective = |g: &Gaussians, var: &[f32]| if opts.filter3d { filter3d::apply(g, var) } else { g.clone() };
     let mut order: Vec<usize> = Vec::new();
     let mut densify_log = Vec::new();
     let (mut loss_acc, mut psnr_acc, mut n_acc) = (0.0, 0.0, 0usize);
@@ -231,7 +242,8 @@ pub fn train(ds: &Dataset, opts: &TrainOptions, mut progress: impl FnMut(&Progre
         }
         let vi = order.pop().expect("refilled above");
         let view = &views[vi];
-        let f = forward(&g, &view.cam, &opts.render);
+        let drawn = effective(&g, &var);
+        let f = forward(&drawn, &view.cam, &opts.render);
         let shown = if opts.exposure { exposure[vi].apply(&f.out.color) } else { f.out.color.clone() };
         let colour = colour_loss(&shown, &view.color, w, h, opts.loss.ssim_lambda as f64);
         let mut loss = colour.value;
@@ -250,7 +262,10 @@ pub fn train(ds: &Dataset, opts: &TrainOptions, mut progress: impl FnMut(&Progre
             vec![0.0; w * h]
         };
         let mut grads = Grads::zeros(g.len(), g.coeffs());
-        backward(&g, &f, &opts.render, &d_color, &d_depth, &mut grads);
+        backward(&drawn, &f, &opts.render, &d_color, &d_depth, &mut grads);
+        if opts.filter3d {
+            filter3d::backward(&g, &var, &mut grads);
+        }
         adam.step(&mut g, &grads, &opts.lr, opts.lr.position_at(it, opts.iterations, extent));
         stats.add(&grads);
 
@@ -259,6 +274,7 @@ pub fn train(ds: &Dataset, opts: &TrainOptions, mut progress: impl FnMut(&Progre
             let r = densify_and_prune(&mut g, &mut adam, &stats, extent, dn, &mut rng);
             densify_log.push((it, r));
             stats = DensifyStats::new(g.len());
+            var = filter_var(&g);
         }
         if dn.enabled && dn.opacity_reset_interval > 0 && it.is_multiple_of(dn.opacity_reset_interval) && it < dn.stop {
             reset_opacity(&mut g, &mut adam);
@@ -282,6 +298,8 @@ pub fn train(ds: &Dataset, opts: &TrainOptions, mut progress: impl FnMut(&Progre
         }
     }
     let train_seconds = t1.elapsed().as_secs_f64();
+    // What was trained is what is written and evaluated: the filter baked in.
+    let g = effective(&g, &var);
     let (heldout_psnr, heldout_depth_l1) = evaluate(&g, &heldout, &opts.render);
     let report = TrainReport {
         train_views: views.len(),
