@@ -212,7 +212,7 @@ fn fuse_keypoint(
     let opts = &cfg.fusion;
     let point = Point3::new(k.point[0] as f64, k.point[1] as f64, k.point[2] as f64);
     let z0 = (pose.inverse() * point).z;
-    if !(z0 > 0.0) {
+    if z0.is_nan() || z0 <= 0.0 {
         return None;
     }
     // The keypoint's ray in the view: X(z) = pose * (ray * z).
@@ -249,7 +249,7 @@ fn ray_cast(at: &impl Fn(f64) -> Point3<f64>, z0: f64, own_sigma: f64, v: &Depth
     // f(z) = measured - predicted depth in the neighbour at the ray's point.
     let f = |z: f64| -> Option<(f64, f64)> {
         let pc = v.world_to_cam * at(z);
-        if !(pc.z > 1e-3) {
+        if pc.z.is_nan() || pc.z <= 1e-3 {
             return None;
         }
         let (u, w) = (k.fx * pc.x / pc.z + k.cx, k.fy * pc.y / pc.z + k.cy);
@@ -263,12 +263,12 @@ fn ray_cast(at: &impl Fn(f64) -> Point3<f64>, z0: f64, own_sigma: f64, v: &Depth
     let (mut fb, _) = f(zb)?;
     let mut slope = (fb - fa) / (zb - za);
     for _ in 0..opts.iterations {
-        if !(slope.abs() > 1e-6) {
+        if slope.is_nan() || slope.abs() <= 1e-6 {
             return None;
         }
         let zn = zb - fb / slope;
         // Never further than the gate would accept anyway: a step that far is another surface.
-        if !((zn - z0).abs() <= 4.0 * opts.gate_sigmas * own_sigma) {
+        if zn.is_nan() || (zn - z0).abs() > 4.0 * opts.gate_sigmas * own_sigma {
             return None;
         }
         (za, fa) = (zb, fb);
