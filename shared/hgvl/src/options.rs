@@ -39,7 +39,7 @@ impl Default for HgvlOptions {
             matcher: MatcherKind::LightGlue,
             lightglue: LightGlueSettings::default(),
             nn: NnOptions { ratio: 0.9, min_similarity: 0.0, mutual: true },
-            model: ModelKind::Hybrid,
+            model: ModelKind::Points,
             triangulation: TriangulationOptions::default(),
             early_stop: EarlyStopOptions::default(),
             pnp,
