@@ -8,8 +8,9 @@ use plumb_render::TILE;
 use rayon::prelude::*;
 
 use crate::composite::PixelBack;
-use crate::forward::{Forward, splat_box, tile_span};
+use crate::forward::{Forward, tile_span};
 use crate::project_grad::{self, Params, Splat64, SplatGrad};
+use plumb_render::project::splat_box;
 
 /// dL/dparameters in the layout of [`Gaussians`], plus what densification reads.
 #[derive(Debug, Clone, PartialEq, Default)]

@@ -5,6 +5,7 @@
 
 use plumb_gaussians::Gaussians;
 use plumb_render::cpu::tile_lists;
+use plumb_render::project::splat_box;
 use plumb_render::project::{MIN_TRANSMITTANCE, project_gaussian, splat_alpha};
 use plumb_render::{RenderCamera, RenderOptions, RenderOutput, Splat, TILE};
 use rayon::prelude::*;
@@ -71,18 +72,6 @@ pub fn tile_pixels(tx: u32, ty: u32, cam: &RenderCamera) -> impl Iterator<Item =
             (x < cam.width && y < cam.height).then(|| ((ly * TILE + lx) as usize, (y * cam.width + x) as usize))
         })
     })
-}
-
-/// Pixel box `[x0, x1) x [y0, y1)` of a splat inside the tile whose pixels span `tile`
-/// (the same box `render_cpu` visits).
-pub fn splat_box(s: &Splat, tile: (u32, u32, u32, u32)) -> (u32, u32, u32, u32) {
-    let (x0, y0, x1, y1) = tile;
-    let r = s.radius;
-    let bx0 = ((s.mean[0] - r).floor().max(x0 as f32) as u32).max(x0);
-    let by0 = ((s.mean[1] - r).floor().max(y0 as f32) as u32).max(y0);
-    let bx1 = ((s.mean[0] + r).ceil() + 1.0).clamp(x0 as f32, x1 as f32) as u32;
-    let by1 = ((s.mean[1] + r).ceil() + 1.0).clamp(y0 as f32, y1 as f32) as u32;
-    (bx0, by0, bx1, by1)
 }
 
 /// Image pixels `[x0, x1) x [y0, y1)` of tile (tx, ty).

@@ -4,7 +4,7 @@
 use plumb_gaussians::Gaussians;
 use rayon::prelude::*;
 
-use crate::project::{MIN_TRANSMITTANCE, project_gaussian, splat_alpha, tile_rect};
+use crate::project::{MIN_TRANSMITTANCE, project_gaussian, splat_alpha, splat_box, tile_rect};
 use crate::{RenderCamera, RenderOptions, RenderOutput, Splat, TILE};
 
 /// Renders one view.
@@ -91,11 +91,7 @@ fn render_tile(tx: u32, ty: u32, list: &[(u64, u32)], splats: &[Option<Splat>], 
             break;
         }
         let s = splats[gi as usize].as_ref().expect("listed splats are projected");
-        let r = s.radius;
-        let bx0 = ((s.mean[0] - r).floor().max(x0 as f32) as u32).max(x0);
-        let by0 = ((s.mean[1] - r).floor().max(y0 as f32) as u32).max(y0);
-        let bx1 = ((s.mean[0] + r).ceil() + 1.0).clamp(x0 as f32, x1 as f32) as u32;
-        let by1 = ((s.mean[1] + r).ceil() + 1.0).clamp(y0 as f32, y1 as f32) as u32;
+        let (bx0, by0, bx1, by1) = splat_box(s, (x0, y0, x1, y1));
         for y in by0..by1 {
             for x in bx0..bx1 {
                 let l = ((y - y0) * TILE + (x - x0)) as usize;

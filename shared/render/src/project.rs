@@ -122,6 +122,19 @@ pub fn project_gaussian(g: &Gaussians, i: usize, cam: &RenderCamera, opts: &Rend
     Some(Splat { mean, conic: [cc / det, -cb / det, ca / det], opacity, color, depth: z, radius })
 }
 
+/// Pixel box `[x0, x1) x [y0, y1)` a splat visits inside the tile whose pixels span `tile`
+/// (`(x0, y0, x1, y1)`): its radius box, clipped. The CPU rasteriser and the trainer's
+/// differentiable forward both composite exactly these pixels.
+pub fn splat_box(s: &Splat, tile: (u32, u32, u32, u32)) -> (u32, u32, u32, u32) {
+    let (x0, y0, x1, y1) = tile;
+    let r = s.radius;
+    let bx0 = ((s.mean[0] - r).floor().max(x0 as f32) as u32).max(x0);
+    let by0 = ((s.mean[1] - r).floor().max(y0 as f32) as u32).max(y0);
+    let bx1 = ((s.mean[0] + r).ceil() + 1.0).clamp(x0 as f32, x1 as f32) as u32;
+    let by1 = ((s.mean[1] + r).ceil() + 1.0).clamp(y0 as f32, y1 as f32) as u32;
+    (bx0, by0, bx1, by1)
+}
+
 /// Tiles `[x0, x1) x [y0, y1)` holding a pixel centre within `radius` of `mean` (box test).
 pub fn tile_rect(mean: [f32; 2], radius: f32, cam: &RenderCamera) -> (u32, u32, u32, u32) {
     let (tw, th) = cam.tiles();
