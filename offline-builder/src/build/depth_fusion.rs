@@ -211,7 +211,8 @@ fn fuse_keypoint(
 ) -> Option<(f64, usize)> {
     let opts = &cfg.fusion;
     let point = Point3::new(k.point[0] as f64, k.point[1] as f64, k.point[2] as f64);
-    let z0 = (pose.inverse() * point).z;
+    // View depth: the point's offset from the camera along the optical axis (no inverse per keypoint).
+    let z0 = (pose.rotation * Vector3::z()).dot(&(point.coords - pose.translation.vector));
     if z0.is_nan() || z0 <= 0.0 {
         return None;
     }
