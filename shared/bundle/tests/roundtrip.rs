@@ -13,8 +13,9 @@ struct RandomSection {
 }
 
 fn random_section() -> impl Strategy<Value = RandomSection> {
-    // Kinds whose element size is free (so any size is legal) plus unknown kinds.
-    let kind = prop_oneof![Just(4u32), Just(5), Just(7), 11u32..2000];
+    // Kinds whose element size is free (so any size is legal): known variable-record kinds and
+    // unknown ones. Asked of the format itself, so a new fixed-record kind never slips in.
+    let kind = (1u32..2000).prop_filter("kind with a free element size", |&k| SectionKind::from_code(k).fixed_element_size().is_none());
     (kind, "[a-z0-9-]{0,24}", 1u32..40, 0usize..50).prop_flat_map(|(kind, name, size, count)| {
         proptest::collection::vec(any::<u8>(), size as usize * count).prop_map(move |bytes| RandomSection {
             kind,
