@@ -404,6 +404,8 @@ impl BuildConfig {
         in_range("depth_fusion.rendered_depth_scale", f.rendered_depth_scale, 1.0, 100.0)?;
         in_range("depth_fusion.gate_sigmas", f.gate_sigmas, 0.5, 100.0)?;
         count("depth_fusion.iterations", f.iterations, 1, 100)?;
+        in_range("depth_fusion.render_depth_sigma_m", f.render_depth_sigma_m, 1e-3, 10.0)?;
+        count("depth_fusion.render_min_agreeing", f.render_min_agreeing, 1, 1000)?;
 
         let v = &self.retrieval.vocabulary;
         retrieval("retrieval.vocabulary", v.validate())?;
@@ -657,7 +659,9 @@ mod tests {
             k if k.starts_with("features.") => &["keyframes", "renders", "write"],
             "lift.min_alpha" => &["keyframes", "renders", "scr"],
             k if k.starts_with("lift.") => &["keyframes", "renders"],
-            k if k.starts_with("depth_fusion.") => &["depth_fusion"],
+            // Renders fuse their keypoints with the same options (the render-only ones are
+            // hashed by both: a keyframe fusion of 1-2 s redone is cheaper than two sections).
+            k if k.starts_with("depth_fusion.") => &["depth_fusion", "renders"],
             k if k.starts_with("retrieval.") => &["retrieval"],
             k if k.starts_with("encoding.") => &["write"],
             k if k.starts_with("scr.") => &["scr"],

@@ -123,6 +123,7 @@ impl Slices {
                 render,
                 novel_views: cfg.novel_views,
                 min_keypoints: cfg.render.min_keypoints,
+                fusion: (cfg.depth_fusion.enabled && cfg.depth_fusion.renders).then_some(cfg.depth_fusion),
             },
             retrieval: cfg.retrieval.clone(),
             scr: scr::Config { scr: cfg.scr.clone(), min_alpha: cfg.lift.min_alpha, render },

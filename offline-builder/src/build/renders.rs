@@ -1,6 +1,7 @@
 //! Stage 3: renders. N sampled poses per keyframe, rendered in batches, rejected by the view
 //! check (inside geometry, low coverage) or given ALIKED features with 3D points from the
-//! rendered depth, and rejected when fewer than `min_keypoints` of them keep a point. Each
+//! rendered depth, that depth then re-estimated from the keyframes' sensor depth (depth
+//! fusion, when on), and rejected when fewer than `min_keypoints` of them keep a point. Each
 //! view's result (or its rejection) goes to its own cache file as soon as it exists.
 
 use std::path::PathBuf;
@@ -11,6 +12,7 @@ use serde::Serialize;
 
 use super::cache::{Key, KeyBuilder, write_entry};
 use super::config::{Extraction, LiftOptions};
+use super::depth_fusion::{self, DepthFusionOptions, KeyframeDepths, fuse_render_view};
 use super::input::Inputs;
 use super::tools::Tools;
 use super::view_file::{ACCEPTED, FEW_KEYPOINTS, INSIDE_GEOMETRY, LOW_COVERAGE, ViewData, ViewSet, missing_views, view_from, view_path};
@@ -25,11 +27,13 @@ pub struct Config {
     pub novel_views: NovelViewOptions,
     /// Reject a render keeping fewer keypoints with trustworthy 3D points than this.
     pub min_keypoints: usize,
+    /// Render keypoints' depth from the keyframes' sensor depth; None: the rendered depth.
+    pub fusion: Option<DepthFusionOptions>,
 }
 
 /// The stage's cache key: its slice, the Gaussians and the inputs (the keyframe poses).
 pub fn key(cfg: &Config, gaussians: Key, inputs: Key) -> Key {
-    KeyBuilder::new("renders", 2).config(cfg).key(gaussians).key(inputs).finish()
+    KeyBuilder::new("renders", 3).config(cfg).key(gaussians).key(inputs).finish()
 }
 
 /// What happened to the sampled poses.
@@ -59,6 +63,10 @@ pub fn run(cfg: &Config, inputs: &Inputs, gaussians: Key, tools: &mut Tools, ctx
         StageOutcome::Resumed
     };
     if !todo.is_empty() {
+        let fusion = match cfg.fusion {
+            Some(fusion) => KeyframeDepths::load(inputs)?.map(|kd| (kd, depth_fusion::Config { fusion, lift: cfg.lift })),
+            None => None,
+        };
         let bar = ctx.log.bar(samples.len() as u64, "renders: render + check + ALIKED");
         bar.inc((samples.len() - todo.len()) as u64);
         for chunk in todo.chunks(tools.settings().batch.max(1)) {
@@ -71,7 +79,10 @@ pub fn run(cfg: &Config, inputs: &Inputs, gaussians: Key, tools: &mut Tools, ctx
                     Some(Rejection::LowCoverage) => ViewData::rejected(LOW_COVERAGE, pose),
                     None => {
                         let features = tools.extract(&cfg.extraction, &out.color_rgb8(), out.width, out.height)?;
-                        let view = view_from(&features, cam, &pose, &out, None, &cfg.lift);
+                        let mut view = view_from(&features, cam, &pose, &out, None, &cfg.lift);
+                        if let Some((kd, fusion_cfg)) = &fusion {
+                            fuse_render_view(&mut view, kd, fusion_cfg);
+                        }
                         if view.keypoints.len() < cfg.min_keypoints {
                             ViewData { status: FEW_KEYPOINTS, keypoints: Vec::new(), descriptors: Vec::new(), ..view }
                         } else {
