@@ -178,7 +178,7 @@ pub fn run(cfg: &Config, inputs: &Inputs, kf: ViewSet, ctx: &StageContext) -> an
         .into_par_iter()
         .map(|i| {
             let mut view = ViewData::read(&kf.files[i])?;
-            let neighbours = neighbours_near(&inputs.poses[i], Some(i), &kd, &cfg.fusion);
+            let neighbours = neighbours_near(&inputs.poses[i], Some(i), cfg.fusion.max_angle_deg, cfg.fusion.max_neighbours, &kd, &cfg.fusion);
             let mut shifts = Vec::new();
             let mut measurements = 0;
             for k in &mut view.keypoints {
@@ -221,12 +221,12 @@ struct ViewFusion {
     measurements: usize,
 }
 
-/// The nearest keyframes (with depth, other than `exclude`) within range of a view at `pose`
-/// that look roughly the same way.
-fn neighbours_near(pose: &Pose, exclude: Option<usize>, kd: &KeyframeDepths, opts: &DepthFusionOptions) -> Vec<usize> {
+/// The `count` nearest keyframes (with depth, other than `exclude`) within range of a view at
+/// `pose` that look within `max_angle_deg` of its direction.
+fn neighbours_near(pose: &Pose, exclude: Option<usize>, max_angle_deg: f64, count: usize, kd: &KeyframeDepths, opts: &DepthFusionOptions) -> Vec<usize> {
     let c = pose.translation.vector;
     let dir = pose.rotation * Vector3::z();
-    let cos_max = opts.max_angle_deg.to_radians().cos();
+    let cos_max = max_angle_deg.to_radians().cos();
     let poses = &kd.poses;
     let mut near: Vec<(f64, usize)> = (0..poses.len())
         .filter(|&j| Some(j) != exclude && kd.views[j].is_some())
@@ -237,7 +237,7 @@ fn neighbours_near(pose: &Pose, exclude: Option<usize>, kd: &KeyframeDepths, opt
         })
         .collect();
     near.sort_by(|a, b| a.0.total_cmp(&b.0));
-    near.into_iter().take(opts.max_neighbours).map(|(_, j)| j).collect()
+    near.into_iter().take(count).map(|(_, j)| j).collect()
 }
 
 /// Moves keypoint `k` (of a view at `pose`) along its ray to the fused depth; returns the
@@ -290,11 +290,18 @@ fn fuse_render_keypoint(k: &mut KeypointRecord, pose: &Pose, neighbours: &[usize
     let (z0, at) = keypoint_ray(k, pose, &kd.color_k)?;
     let own_sigma = opts.render_depth_sigma_m;
     let reach = opts.gate_sigmas * own_sigma;
+    // Keyframes that look at the point from within `max_angle_deg` of the render's own ray
+    // (from further round they could see the back of a thin object).
+    let seed = at(z0);
+    let own_ray = (seed - pose.translation.vector).coords.normalize();
+    let cos_max = opts.max_angle_deg.to_radians().cos();
     let mut found: Vec<(f64, f64)> = neighbours
         .iter()
+        .filter(|&&j| (seed - kd.poses[j].translation.vector).coords.normalize().dot(&own_ray) >= cos_max)
         .filter_map(|&j| kd.views[j].as_ref())
         .filter_map(|v| ray_cast(&at, z0, own_sigma, reach, v, &kd.depth_k, cfg))
         .filter(|(z, _)| (z - z0).abs() <= reach)
+        .take(opts.max_neighbours)
         .collect();
     if found.len() < opts.render_min_agreeing.max(1) {
         return None;
@@ -320,6 +327,9 @@ fn fuse_render_keypoint(k: &mut KeypointRecord, pose: &Pose, neighbours: &[usize
     Some(agreeing.len())
 }
 
+/// Keyframes tried per render keypoint, in multiples of `max_neighbours` (many do not see it).
+const RENDER_CANDIDATES: usize = 4;
+
 /// What [`fuse_render_view`] did to one render.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct RenderFusion {
@@ -333,7 +343,10 @@ pub struct RenderFusion {
 /// doc). Confirmed keypoints count as sensor-lifted in the view's lifting totals; dropped ones
 /// as having no trustworthy depth.
 pub fn fuse_render_view(view: &mut ViewData, kd: &KeyframeDepths, cfg: &Config) -> RenderFusion {
-    let neighbours = neighbours_near(&view.pose, None, kd, &cfg.fusion);
+    // A render looks where no keyframe looked (novel yaw): any nearby keyframe counts,
+    // whatever its direction; per keypoint, those that see the point from a similar side.
+    let o = &cfg.fusion;
+    let neighbours = neighbours_near(&view.pose, None, 180.0, RENDER_CANDIDATES * o.max_neighbours, kd, o);
     let pose = view.pose;
     let mut keep = Vec::with_capacity(view.keypoints.len());
     let mut out = RenderFusion::default();
@@ -442,7 +455,7 @@ mod tests {
         let kd = keyframe_depths(&poses, depths.clone(), k);
         let opts = DepthFusionOptions { depth_sigma_at_1m: sigma / 25.0, depth_sigma_min_m: 0.001, ..Default::default() };
         let cfg = Config { fusion: opts, lift: LiftOptions { max_edge_ratio: 1.0, ..LiftOptions::default() } };
-        let neighbours = neighbours_near(&poses[4], Some(4), &kd, &opts);
+        let neighbours = neighbours_near(&poses[4], Some(4), opts.max_angle_deg, opts.max_neighbours, &kd, &opts);
         assert_eq!(neighbours.len(), 8);
         let (mut err_before, mut err_after, mut n) = (0.0, 0.0, 0.0);
         for y in (6..42).step_by(3) {

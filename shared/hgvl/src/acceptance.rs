@@ -15,6 +15,8 @@
 //! The default thresholds were calibrated on synthetic halls of seeds 2 and 4 (tools/
 //! hgvl_acceptance_curve.py, README "Acceptance"), and reported on other seeds and kitchen50.
 
+use std::collections::HashSet;
+
 use nalgebra::{Matrix3, SymmetricEigen, Vector2, Vector3};
 use plumb_geometry::metrics::rotation_error_deg;
 use plumb_geometry::options::{OptionError, count, in_range};
@@ -107,6 +109,10 @@ impl AcceptanceOptions {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Rival {
     pub inliers: usize,
+    /// Distinct query keypoints among the rival's inliers that no inlier of the winner
+    /// explains (a keypoint matched in several candidates counts once): what the rival sees
+    /// that the winner does not.
+    pub exclusive_inliers: usize,
     /// Distance and rotation between the two camera poses.
     pub apart_m: f64,
     pub apart_deg: f64,
@@ -286,10 +292,14 @@ fn find_rival(s: &Solved, pnp: &AbsolutePoseOptions, o: &RivalOptions, solver: &
             return None;
         };
         let (apart_m, apart_deg) = apart(&r.pose, &e.pose);
-        if apart_m > o.apart_m || apart_deg > o.apart_deg {
-            return Some(Rival { inliers: r.num_inliers, apart_m, apart_deg, pose: r.pose });
-        }
         let mask = solver.inlier_mask();
+        if apart_m > o.apart_m || apart_deg > o.apart_deg {
+            let pixel = |p: &Vector2<f64>| (p.x.to_bits(), p.y.to_bits());
+            let explained: HashSet<(u64, u64)> = p2.iter().zip(inliers).filter(|(_, i)| **i).map(|(p, _)| pixel(p)).collect();
+            let seen: HashSet<(u64, u64)> = rest.iter().zip(mask).filter(|(_, m)| **m).map(|(&i, _)| pixel(&p2[i])).collect();
+            let exclusive_inliers = seen.difference(&explained).count();
+            return Some(Rival { inliers: r.num_inliers, exclusive_inliers, apart_m, apart_deg, pose: r.pose });
+        }
         rest = rest.iter().zip(mask).filter(|(_, m)| !**m).map(|(i, _)| *i).collect();
     }
     None
@@ -341,7 +351,10 @@ mod tests {
     #[test]
     fn a_rival_nearly_as_strong_makes_the_frame_ambiguous() {
         let o = strict();
-        let rival = |inliers| FixQuality { rival: Some(Rival { inliers, apart_m: 4.0, apart_deg: 20.0, pose: Pose::identity() }), ..quality() };
+        let rival = |inliers| FixQuality {
+            rival: Some(Rival { inliers, exclusive_inliers: inliers, apart_m: 4.0, apart_deg: 20.0, pose: Pose::identity() }),
+            ..quality()
+        };
         // 0.5 of the winner's 120 inliers.
         assert!(matches!(judge(&rival(60), &o), Err(Rejection::Ambiguous { inliers: 120, rival: 60, .. })));
         assert_eq!(judge(&rival(59), &o), Ok(()), "a clearly weaker rival leaves the winner");
