@@ -113,6 +113,10 @@ pub struct Rival {
     /// explains (a keypoint matched in several candidates counts once): what the rival sees
     /// that the winner does not.
     pub exclusive_inliers: usize,
+    /// Distinct query keypoints both explain (through different map points: the look-alike).
+    pub shared_keypoints: usize,
+    /// Distinct query keypoints among the winner's inliers.
+    pub winner_keypoints: usize,
     /// Distance and rotation between the two camera poses.
     pub apart_m: f64,
     pub apart_deg: f64,
@@ -298,7 +302,8 @@ fn find_rival(s: &Solved, pnp: &AbsolutePoseOptions, o: &RivalOptions, solver: &
             let explained: HashSet<(u64, u64)> = p2.iter().zip(inliers).filter(|(_, i)| **i).map(|(p, _)| pixel(p)).collect();
             let seen: HashSet<(u64, u64)> = rest.iter().zip(mask).filter(|(_, m)| **m).map(|(&i, _)| pixel(&p2[i])).collect();
             let exclusive_inliers = seen.difference(&explained).count();
-            return Some(Rival { inliers: r.num_inliers, exclusive_inliers, apart_m, apart_deg, pose: r.pose });
+            let shared_keypoints = seen.len() - exclusive_inliers;
+            return Some(Rival { inliers: r.num_inliers, exclusive_inliers, shared_keypoints, winner_keypoints: explained.len(), apart_m, apart_deg, pose: r.pose });
         }
         rest = rest.iter().zip(mask).filter(|(_, m)| !**m).map(|(i, _)| *i).collect();
     }
@@ -352,7 +357,7 @@ mod tests {
     fn a_rival_nearly_as_strong_makes_the_frame_ambiguous() {
         let o = strict();
         let rival = |inliers| FixQuality {
-            rival: Some(Rival { inliers, exclusive_inliers: inliers, apart_m: 4.0, apart_deg: 20.0, pose: Pose::identity() }),
+            rival: Some(Rival { inliers, exclusive_inliers: inliers, shared_keypoints: 0, winner_keypoints: 200, apart_m: 4.0, apart_deg: 20.0, pose: Pose::identity() }),
             ..quality()
         };
         // 0.5 of the winner's 120 inliers.
