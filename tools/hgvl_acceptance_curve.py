@@ -56,9 +56,20 @@ def judge(q, r):
     if q["rotation_std_deg"] is None or not q["rotation_std_deg"] <= r["max_rotation_std_deg"]:
         return "loose_rotation"
     rival = q.get("rival")
-    if rival and r["rival"]["enabled"] and rival["inliers"] >= r["rival"]["min_inliers"] and rival["inliers"] >= r["rival"]["max_ratio"] * q["inliers"]:
+    rr = r["rival"]
+    if rival and rr["enabled"] and rival["inliers"] >= rr["min_inliers"] and rival["inliers"] >= rr["max_ratio"] * q["inliers"] and not winner_leads(rival, rr):
         return "ambiguous"
     return None
+
+
+def winner_leads(rival, rr):
+    """acceptance.rs `Rival::winner_leads` (False for reports recorded before the keypoint counts)."""
+    if "winner_keypoints" not in rival:
+        return False
+    w = rival["winner_keypoints"]
+    winner_only = max(w - rival["shared_keypoints"], 0)
+    lead = rr.get("min_lead", 1.0)
+    return rival["shared_keypoints"] >= rival["exclusive_inliers"] and rival["exclusive_inliers"] < rr["max_ratio"] * w and winner_only >= lead * w and lead < 1.0
 
 
 def load(arg):
@@ -142,19 +153,20 @@ def cmd_calibrate(sets, r, a):
         "max_rotation_std_deg": [180.0, 0.5, 0.4, 0.3],
         "rival_min_inliers": [10, 15, 20],
         "rival_max_ratio": [1.0, 0.5, 0.35, 0.25],
+        "rival_min_lead": [1.0, 0.5, 0.4, 0.3, 0.2],
     }
     margin = (a.margin_deg, a.margin_m)
     best = None
     for vals in itertools.product(*grid.values()):
         p = dict(zip(grid.keys(), vals))
         rule = dict(r, _margin=margin, min_inliers=p["min_inliers"], min_inlier_ratio=p["min_inlier_ratio"], min_covered_cells=p["min_covered_cells"],
-                    max_position_std_m=p["max_position_std_m"], max_rotation_std_deg=p["max_rotation_std_deg"], rival=dict(r["rival"], min_inliers=p["rival_min_inliers"], max_ratio=p["rival_max_ratio"]))
+                    max_position_std_m=p["max_position_std_m"], max_rotation_std_deg=p["max_rotation_std_deg"], rival=dict(r["rival"], min_inliers=p["rival_min_inliers"], max_ratio=p["rival_max_ratio"], min_lead=p["rival_min_lead"]))
         ss = [score(frames, rule) for _, frames in sets]
         if any(s["near_wrong"] for s in ss):
             continue
         loc = sum(s["localised"] for s in ss) / len(ss)
         # Ties: the stricter rule (more inliers, then a tighter ratio) keeps more margin.
-        key = (round(loc, 6), p["min_inliers"], p["min_inlier_ratio"], p["min_covered_cells"], -p["max_position_std_m"], -p["max_rotation_std_deg"], -p["rival_min_inliers"], -p["rival_max_ratio"])
+        key = (round(loc, 6), p["min_inliers"], p["min_inlier_ratio"], p["min_covered_cells"], -p["max_position_std_m"], -p["max_rotation_std_deg"], -p["rival_min_inliers"], -p["rival_max_ratio"], p["rival_min_lead"])
         if best is None or key > best[0]:
             best = (key, p, ss)
     if best is None:

@@ -79,11 +79,16 @@ pub struct RivalOptions {
     pub apart_deg: f64,
     /// The frame is ambiguous when a rival has at least this fraction of the winner's inliers.
     pub max_ratio: f64,
+    /// A rival that mostly re-explains the winner's own keypoints through other map points (a
+    /// look-alike seen through the same pixels) is settled for the winner when the winner
+    /// explains at least this fraction of its keypoints that the rival does not, and the rival
+    /// explains fewer than `max_ratio` of them on its own. 1.0: never settled this way.
+    pub min_lead: f64,
 }
 
 impl Default for RivalOptions {
     fn default() -> Self {
-        Self { enabled: true, iterations: 1000, min_inliers: 20, apart_m: 1.0, apart_deg: 10.0, max_ratio: 0.35 }
+        Self { enabled: true, iterations: 1000, min_inliers: 20, apart_m: 1.0, apart_deg: 10.0, max_ratio: 0.35, min_lead: 1.0 }
     }
 }
 
@@ -101,7 +106,8 @@ impl AcceptanceOptions {
         count("min_inliers", r.min_inliers, 4, crate::options::MAX_COUNT).map_err(rival)?;
         in_range("apart_m", r.apart_m, 0.0, 1000.0).map_err(rival)?;
         in_range("apart_deg", r.apart_deg, 0.0, 180.0).map_err(rival)?;
-        in_range("max_ratio", r.max_ratio, 0.0, 1.0).map_err(rival)
+        in_range("max_ratio", r.max_ratio, 0.0, 1.0).map_err(rival)?;
+        in_range("min_lead", r.min_lead, 0.0, 1.0).map_err(rival)
     }
 }
 
@@ -123,6 +129,22 @@ pub struct Rival {
     /// Camera-to-world.
     #[serde(skip)]
     pub pose: Pose,
+}
+
+impl Rival {
+    /// The rival re-explains the winner's keypoints (it shares more of them than it explains on
+    /// its own, fewer than `max_ratio` of the winner's) and the winner explains at least
+    /// `min_lead` of its keypoints without the rival: the winner sees everything the rival
+    /// does and more. When the two share all their keypoints, the winner has no lead and the
+    /// frame stays ambiguous.
+    pub fn winner_leads(&self, o: &RivalOptions) -> bool {
+        let w = self.winner_keypoints as f64;
+        let winner_only = self.winner_keypoints.saturating_sub(self.shared_keypoints) as f64;
+        self.shared_keypoints >= self.exclusive_inliers
+            && (self.exclusive_inliers as f64) < o.max_ratio * w
+            && winner_only >= o.min_lead * w
+            && o.min_lead < 1.0
+    }
 }
 
 /// How the winner and its rival sit against the pose prior the query was given.
@@ -194,6 +216,7 @@ pub fn judge(q: &FixQuality, o: &AcceptanceOptions) -> Result<(), Rejection> {
         && o.rival.enabled
         && r.inliers >= o.rival.min_inliers
         && r.inliers as f64 >= o.rival.max_ratio * q.inliers as f64
+        && !r.winner_leads(&o.rival)
         // A prior that agrees with the winner and not with the rival settles it.
         && !q.prior.is_some_and(|p| p.winner_agrees && p.rival_agrees == Some(false))
     {
@@ -303,7 +326,15 @@ fn find_rival(s: &Solved, pnp: &AbsolutePoseOptions, o: &RivalOptions, solver: &
             let seen: HashSet<(u64, u64)> = rest.iter().zip(mask).filter(|(_, m)| **m).map(|(&i, _)| pixel(&p2[i])).collect();
             let exclusive_inliers = seen.difference(&explained).count();
             let shared_keypoints = seen.len() - exclusive_inliers;
-            return Some(Rival { inliers: r.num_inliers, exclusive_inliers, shared_keypoints, winner_keypoints: explained.len(), apart_m, apart_deg, pose: r.pose });
+            return Some(Rival {
+                inliers: r.num_inliers,
+                exclusive_inliers,
+                shared_keypoints,
+                winner_keypoints: explained.len(),
+                apart_m,
+                apart_deg,
+                pose: r.pose,
+            });
         }
         rest = rest.iter().zip(mask).filter(|(_, m)| !**m).map(|(i, _)| *i).collect();
     }
@@ -357,7 +388,15 @@ mod tests {
     fn a_rival_nearly_as_strong_makes_the_frame_ambiguous() {
         let o = strict();
         let rival = |inliers| FixQuality {
-            rival: Some(Rival { inliers, exclusive_inliers: inliers, shared_keypoints: 0, winner_keypoints: 200, apart_m: 4.0, apart_deg: 20.0, pose: Pose::identity() }),
+            rival: Some(Rival {
+                inliers,
+                exclusive_inliers: inliers,
+                shared_keypoints: 0,
+                winner_keypoints: 200,
+                apart_m: 4.0,
+                apart_deg: 20.0,
+                pose: Pose::identity(),
+            }),
             ..quality()
         };
         // 0.5 of the winner's 120 inliers.
@@ -428,6 +467,36 @@ mod tests {
         let (_, _, q) = solve_and_assess(25, offset);
         assert!(q.rival.is_some_and(|r| r.inliers <= 25));
         assert_eq!(judge(&q, &AcceptanceOptions::default()), Ok(()));
+    }
+
+    #[test]
+    fn a_rival_seen_through_the_winners_own_pixels_is_settled_only_by_a_lead() {
+        let offset = Vector3::new(4.0, 0.0, 0.0);
+        let lead = |min_lead| AcceptanceOptions { rival: RivalOptions { min_lead, ..RivalOptions::default() }, ..AcceptanceOptions::default() };
+        // 90 of the winner's 120 pixels also fit the place 4 m away: a lead of 30 / 120.
+        let (_, _, q) = solve_and_assess(90, offset);
+        let r = q.rival.unwrap();
+        assert!(r.exclusive_inliers == 0 && r.shared_keypoints >= 85 && r.winner_keypoints >= 115, "{r:?}");
+        assert_eq!(judge(&q, &lead(0.2)), Ok(()));
+        assert!(matches!(judge(&q, &lead(0.3)), Err(Rejection::Ambiguous { .. })));
+        assert!(matches!(judge(&q, &lead(1.0)), Err(Rejection::Ambiguous { .. })), "1.0: the plain ratio test");
+        // Every pixel fits both places: no lead, ambiguous.
+        let (_, _, q) = solve_and_assess(120, offset);
+        assert!(matches!(judge(&q, &lead(0.05)), Err(Rejection::Ambiguous { .. })), "{:?}", q.rival);
+        // A rival on pixels of its own is never settled by a lead.
+        let own = FixQuality {
+            rival: Some(Rival {
+                inliers: 60,
+                exclusive_inliers: 60,
+                shared_keypoints: 0,
+                winner_keypoints: 120,
+                apart_m: 4.0,
+                apart_deg: 20.0,
+                pose: Pose::identity(),
+            }),
+            ..quality()
+        };
+        assert!(matches!(judge(&own, &lead(0.0)), Err(Rejection::Ambiguous { .. })));
     }
 
     #[test]
