@@ -290,18 +290,11 @@ fn fuse_render_keypoint(k: &mut KeypointRecord, pose: &Pose, neighbours: &[usize
     let (z0, at) = keypoint_ray(k, pose, &kd.color_k)?;
     let own_sigma = opts.render_depth_sigma_m;
     let reach = opts.gate_sigmas * own_sigma;
-    // Keyframes that look at the point from within `max_angle_deg` of the render's own ray
-    // (from further round they could see the back of a thin object).
-    let seed = at(z0);
-    let own_ray = (seed - pose.translation.vector).coords.normalize();
-    let cos_max = opts.max_angle_deg.to_radians().cos();
     let mut found: Vec<(f64, f64)> = neighbours
         .iter()
-        .filter(|&&j| (seed - kd.poses[j].translation.vector).coords.normalize().dot(&own_ray) >= cos_max)
         .filter_map(|&j| kd.views[j].as_ref())
         .filter_map(|v| ray_cast(&at, z0, own_sigma, reach, v, &kd.depth_k, cfg))
         .filter(|(z, _)| (z - z0).abs() <= reach)
-        .take(opts.max_neighbours)
         .collect();
     if found.len() < opts.render_min_agreeing.max(1) {
         return None;
@@ -327,9 +320,6 @@ fn fuse_render_keypoint(k: &mut KeypointRecord, pose: &Pose, neighbours: &[usize
     Some(agreeing.len())
 }
 
-/// Keyframes tried per render keypoint, in multiples of `max_neighbours` (many do not see it).
-const RENDER_CANDIDATES: usize = 4;
-
 /// What [`fuse_render_view`] did to one render.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct RenderFusion {
@@ -343,10 +333,11 @@ pub struct RenderFusion {
 /// doc). Confirmed keypoints count as sensor-lifted in the view's lifting totals; dropped ones
 /// as having no trustworthy depth.
 pub fn fuse_render_view(view: &mut ViewData, kd: &KeyframeDepths, cfg: &Config) -> RenderFusion {
-    // A render looks where no keyframe looked (novel yaw): any nearby keyframe counts,
-    // whatever its direction; per keypoint, those that see the point from a similar side.
+    // The same neighbours as a keyframe's. (Keyframes of any direction that see the point
+    // from within 60 deg of the render's ray confirmed 24 % more keypoints, and renders, but
+    // their points were worse: 75 against 81 % of held-out hall queries within 0.5 deg / 2 cm.)
     let o = &cfg.fusion;
-    let neighbours = neighbours_near(&view.pose, None, 180.0, RENDER_CANDIDATES * o.max_neighbours, kd, o);
+    let neighbours = neighbours_near(&view.pose, None, o.max_angle_deg, o.max_neighbours, kd, o);
     let pose = view.pose;
     let mut keep = Vec::with_capacity(view.keypoints.len());
     let mut out = RenderFusion::default();

@@ -33,7 +33,7 @@ pub struct Config {
 
 /// The stage's cache key: its slice, the Gaussians and the inputs (the keyframe poses).
 pub fn key(cfg: &Config, gaussians: Key, inputs: Key) -> Key {
-    KeyBuilder::new("renders", 4).config(cfg).key(gaussians).key(inputs).finish()
+    KeyBuilder::new("renders", 3).config(cfg).key(gaussians).key(inputs).finish()
 }
 
 /// What happened to the sampled poses.
