@@ -196,7 +196,7 @@ fn flipped_bytes_in_the_build_cache_are_recomputed_not_bundled() {
     assert!(r1.warnings.is_empty(), "{:?}", r1.warnings);
     // The stages ran under exactly the keys `stage_keys` derives from the config and the inputs.
     let inputs = build::input::check(&ds, None, &Log::new(true)).unwrap();
-    let keys = build::stage_keys(&cfg, inputs.key, false, inputs.key);
+    let keys = build::stage_keys(&cfg, inputs.key, build::GaussianSource::Rgbd, inputs.key);
     let mut dirs: Vec<String> = std::fs::read_dir(tmp.path().join("cache")).unwrap().flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect();
     dirs.sort();
     let fused = keys.depth_fusion.expect("depth fusion is on by default");

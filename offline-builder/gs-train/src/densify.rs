@@ -71,7 +71,7 @@ impl DensifyStats {
 }
 
 /// What one densification step did.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct DensifyReport {
     pub cloned: usize,
     pub split: usize,

@@ -22,6 +22,16 @@ impl Exposure {
         Self { affine, m: [0.0; 12], v: [0.0; 12], step: 0 }
     }
 
+    /// The Adam state (first, second moments, steps), for checkpoints.
+    pub fn state(&self) -> (&[f32; 12], &[f32; 12], i32) {
+        (&self.m, &self.v, self.step)
+    }
+
+    /// A transform with its Adam state, as [`Exposure::state`] gave it.
+    pub fn from_state(affine: [f32; 12], m: [f32; 12], v: [f32; 12], step: i32) -> Self {
+        Self { affine, m, v, step }
+    }
+
     pub fn apply(&self, color: &[[f32; 3]]) -> Vec<[f32; 3]> {
         let a = &self.affine;
         color.iter().map(|c| std::array::from_fn(|r| a[r * 4] * c[0] + a[r * 4 + 1] * c[1] + a[r * 4 + 2] * c[2] + a[r * 4 + 3])).collect()

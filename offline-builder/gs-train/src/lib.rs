@@ -7,7 +7,8 @@
 //! - [`loss`]: L1, D-SSIM, masked depth L1; [`exposure`]: per-view affine colour transform;
 //!   [`filter3d`]: the Mip-Splatting 3D filter as a change of parameters.
 //! - [`adam`], [`densify`]: the optimiser and adaptive density control with a hard cap.
-//! - [`data`], [`train`]: views from a dataset folder, RGB-D initialisation, the loop.
+//! - [`data`], [`train`]: views from a dataset folder, RGB-D initialisation, the loop
+//!   ([`Trainer`]: a run between steps); [`checkpoint`]: its state as bytes, to resume from.
 //!
 //! Depends on plumb-gaussians, plumb-render, plumb-geometry, plumb-dataset.
 
@@ -16,6 +17,7 @@
 
 pub mod adam;
 pub mod backward;
+pub mod checkpoint;
 pub mod composite;
 pub mod data;
 pub mod densify;
@@ -28,8 +30,9 @@ pub mod sh_grad;
 pub mod train;
 
 pub use backward::{Grads, backward};
+pub use checkpoint::{Checkpoint, CheckpointError};
 pub use forward::{Forward, forward};
-pub use train::{LossOptions, Progress, TrainOptions, TrainReport, train};
+pub use train::{LossOptions, Progress, Setup, TrainOptions, TrainReport, Trainer, train};
 
 /// Why training cannot start or go on.
 #[derive(Debug, thiserror::Error)]
@@ -48,6 +51,10 @@ pub enum TrainError {
     NoFrames,
     #[error("downscale {0} leaves no pixels of a {1}x{2} image")]
     BadDownscale(u32, u32, u32),
-    #[error("invalid training option {0}")]
-    BadOption(String),
+    #[error(transparent)]
+    Option(#[from] plumb_geometry::OptionError),
+    #[error("Gaussians: {0}")]
+    BadInit(String),
+    #[error(transparent)]
+    Checkpoint(#[from] crate::checkpoint::CheckpointError),
 }

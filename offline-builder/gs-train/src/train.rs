@@ -2,11 +2,15 @@
 //! over the views, as 3DGS): forward, colour (+ depth) loss, backward, Adam, densification;
 //! SH degree raised every `sh_interval` steps; held-out views (every K-th frame) are never
 //! trained on and are what PSNR is reported on.
+//!
+//! [`Trainer`] holds a run between steps, so a caller can save a [`Checkpoint`] and continue
+//! from it later bit for bit; [`train`] is the loop from start to end.
 
 use std::time::Instant;
 
 use plumb_dataset::{Dataset, Frame};
 use plumb_gaussians::{Gaussians, InitOptions};
+use plumb_geometry::options::{Validated, count, in_range, positive};
 use plumb_render::{RenderOptions, RenderOutput, psnr};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
@@ -16,6 +20,7 @@ use serde::{Deserialize, Serialize};
 use crate::TrainError;
 use crate::adam::{Adam, LearningRates};
 use crate::backward::{Grads, backward};
+use crate::checkpoint::{Checkpoint, CheckpointError, InitMeasures};
 use crate::data::{View, init_gaussians, load_views};
 use crate::densify::{DensifyOptions, DensifyReport, DensifyStats, densify_and_prune, reset_opacity};
 use crate::exposure::Exposure;
@@ -41,7 +46,9 @@ impl Default for LossOptions {
     }
 }
 
-/// Everything training reads (`[gaussians.train]`-style table; the CLI reads it from a TOML file).
+/// Everything the loop reads: the builder's `[gaussians.train]` and the top level of
+/// `train-gaussians --config FILE`. How the map starts and how the rasteriser draws are the
+/// caller's ([`Setup`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrainOptions {
@@ -63,11 +70,12 @@ pub struct TrainOptions {
     /// camera, baked into the written Gaussians.
     pub filter3d: bool,
     pub filter3d_scale: f32,
-    pub init: InitOptions,
-    pub render: RenderOptions,
     pub seed: u64,
     /// A progress line every this many steps.
     pub log_every: usize,
+    /// The caller saves a [`Checkpoint`] every this many steps (0: never). Neither this nor
+    /// `log_every` changes what is trained.
+    pub checkpoint_every: usize,
 }
 
 impl Default for TrainOptions {
@@ -85,45 +93,92 @@ impl Default for TrainOptions {
             exposure_lr: 1e-3,
             filter3d: true,
             filter3d_scale: 0.2,
-            init: InitOptions { voxel_size: 0.01, target_count: 100_000, ..Default::default() },
-            render: RenderOptions::default(),
             seed: 1,
             log_every: 50,
+            checkpoint_every: 200,
         }
     }
 }
 
+/// Steps, intervals and counts at most this (a million steps is weeks on the CPU).
+const MAX_STEPS: usize = 1_000_000;
+
 impl TrainOptions {
-    /// Values training cannot use are refused before any work.
-    pub fn validate(&self) -> Result<(), TrainError> {
-        let bad = |key: &str, why: &str| Err(TrainError::BadOption(format!("{key}: {why}")));
-        if self.iterations == 0 || self.iterations > 1_000_000 {
-            return bad("iterations", "must be in 1..=1000000");
-        }
-        if self.downscale == 0 || self.downscale > 16 {
-            return bad("downscale", "must be in 1..=16");
-        }
-        if self.sh_degree > 3 || self.sh_interval == 0 {
-            return bad("sh_degree / sh_interval", "degree 0..=3, interval >= 1");
-        }
-        if self.render.mip_compensation {
-            return bad("render.mip_compensation", "the trainer does not differentiate it; use false");
-        }
-        if !(0.0..=1.0).contains(&self.loss.ssim_lambda) || !(self.loss.depth_weight >= 0.0) {
-            return bad("loss", "ssim_lambda in [0, 1], depth_weight >= 0");
-        }
-        if self.densify.max_gaussians == 0 || self.densify.interval == 0 {
-            return bad("densify", "max_gaussians and interval must be >= 1");
-        }
+    /// Values training cannot use are refused before any work (dotted keys, as a config file names them).
+    pub fn validate(&self) -> Validated {
+        count("iterations", self.iterations, 1, MAX_STEPS)?;
+        count("holdout", self.holdout, 0, MAX_STEPS)?;
+        count("downscale", self.downscale as usize, 1, 16)?;
+        count("sh_degree", self.sh_degree as usize, 0, 3)?;
+        count("sh_interval", self.sh_interval, 1, MAX_STEPS)?;
         let lr = &self.lr;
-        if ![lr.position, lr.position_final, lr.sh_dc, lr.sh_rest_divisor, lr.opacity, lr.scale, lr.rotation, self.exposure_lr, self.filter3d_scale]
-            .iter()
-            .all(|v| v.is_finite() && *v > 0.0)
-        {
-            return bad("lr", "every learning rate must be positive and finite");
+        for (key, v, hi) in [
+            ("position", lr.position, 1.0),
+            ("position_final", lr.position_final, 1.0),
+            ("sh_dc", lr.sh_dc, 1.0),
+            ("sh_rest_divisor", lr.sh_rest_divisor, 1e4),
+            ("opacity", lr.opacity, 1.0),
+            ("scale", lr.scale, 1.0),
+            ("rotation", lr.rotation, 1.0),
+        ] {
+            positive(key, v, hi).map_err(|e| e.under("lr"))?;
         }
-        self.render.validate().map_err(|e| TrainError::BadOption(format!("render.{e}")))?;
-        self.init.validate().map_err(|e| TrainError::BadOption(format!("init.{e}")))
+        let d = &self.densify;
+        let under = |e: plumb_geometry::OptionError| e.under("densify");
+        count("start", d.start, 0, MAX_STEPS).map_err(under)?;
+        count("stop", d.stop, 0, MAX_STEPS).map_err(under)?;
+        count("interval", d.interval, 1, MAX_STEPS).map_err(under)?;
+        positive("grad_threshold", d.grad_threshold, 1.0).map_err(under)?;
+        positive("percent_dense", d.percent_dense, 1.0).map_err(under)?;
+        // About 250 bytes per Gaussian, and as many again for the Adam moments.
+        count("max_gaussians", d.max_gaussians, 1, 20_000_000).map_err(under)?;
+        in_range("min_opacity", d.min_opacity, 0.0, 1.0).map_err(under)?;
+        count("opacity_reset_interval", d.opacity_reset_interval, 0, MAX_STEPS).map_err(under)?;
+        let l = &self.loss;
+        in_range("ssim_lambda", l.ssim_lambda, 0.0, 1.0).map_err(|e| e.under("loss"))?;
+        in_range("depth_weight", l.depth_weight, 0.0, 1000.0).map_err(|e| e.under("loss"))?;
+        in_range("depth_edge", l.depth_edge, 0.0, 10.0).map_err(|e| e.under("loss"))?;
+        positive("exposure_lr", self.exposure_lr, 1.0)?;
+        positive("filter3d_scale", self.filter3d_scale, 100.0)?;
+        count("log_every", self.log_every, 1, MAX_STEPS)?;
+        count("checkpoint_every", self.checkpoint_every, 0, MAX_STEPS)
+    }
+}
+
+/// What a run takes besides [`TrainOptions`]: how the map starts and how the rasteriser draws
+/// (the builder passes its `[init]`, `gaussians.init_max_frames` and `[render.options]`, so
+/// the map is trained through the rasteriser the bundle is rendered with).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Setup {
+    pub init: InitOptions,
+    /// The initialisation reads at most this many training frames (evenly spread).
+    pub init_max_frames: usize,
+    pub render: RenderOptions,
+}
+
+impl Default for Setup {
+    /// `train-gaussians`' starting point: 1 cm voxels, at most 100k Gaussians, every frame.
+    fn default() -> Self {
+        Self {
+            init: InitOptions { voxel_size: 0.01, target_count: 100_000, ..Default::default() },
+            init_max_frames: usize::MAX,
+            render: RenderOptions::default(),
+        }
+    }
+}
+
+impl Setup {
+    pub fn validate(&self) -> Validated {
+        if self.render.mip_compensation {
+            return Err(plumb_geometry::OptionError::new(
+                "render.mip_compensation",
+                true,
+                "must be false for training (the trainer does not differentiate it)",
+            ));
+        }
+        self.render.validate().map_err(|e| e.under("render"))?;
+        self.init.validate().map_err(|e| e.under("init"))?;
+        count("init_max_frames", self.init_max_frames, 1, usize::MAX)
     }
 }
 
@@ -141,24 +196,52 @@ pub struct Progress {
 }
 
 /// What a run measured.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct TrainReport {
     pub train_views: usize,
     pub heldout_views: usize,
     pub width: u32,
     pub height: u32,
     pub iterations: usize,
+    /// The step of the checkpoint the run last continued from (None: ran from the start).
+    pub resumed_from_step: Option<usize>,
     pub initial_gaussians: usize,
     pub final_gaussians: usize,
-    /// Mean PSNR over held-out views, before (RGB-D init) and after training, dB.
-    pub heldout_psnr_init: f64,
-    pub heldout_psnr: f64,
+    /// Mean PSNR over held-out views, before (RGB-D init) and after training, dB (None when
+    /// nothing is held out).
+    pub heldout_psnr_init: Option<f64>,
+    pub heldout_psnr: Option<f64>,
     /// Mean |D - D_sensor| over held-out masked pixels (alpha > 0.5), metres.
-    pub heldout_depth_l1_init: f64,
-    pub heldout_depth_l1: f64,
+    pub heldout_depth_l1_init: Option<f64>,
+    pub heldout_depth_l1: Option<f64>,
     pub init_seconds: f64,
+    /// Seconds of optimisation, summed over a resumed run's parts.
     pub train_seconds: f64,
     pub densify: Vec<(usize, DensifyReport)>,
+}
+
+impl TrainReport {
+    /// One line of the run's numbers.
+    pub fn summary(&self) -> String {
+        let r = self;
+        let f = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |v| format!("{v:.p$}"));
+        format!(
+            "{} train / {} held-out views at {}x{}; held-out PSNR {} -> {} dB, depth L1 {} -> {} m; {} -> {} Gaussians; init {:.0} s, training {:.0} s{}",
+            r.train_views,
+            r.heldout_views,
+            r.width,
+            r.height,
+            f(r.heldout_psnr_init, 2),
+            f(r.heldout_psnr, 2),
+            f(r.heldout_depth_l1_init, 3),
+            f(r.heldout_depth_l1, 3),
+            r.initial_gaussians,
+            r.final_gaussians,
+            r.init_seconds,
+            r.train_seconds,
+            r.resumed_from_step.map(|s| format!(" (resumed from step {s})")).unwrap_or_default()
+        )
+    }
 }
 
 /// Held-out PSNR and depth error of `g` (no exposure transform).
@@ -202,54 +285,197 @@ pub fn scene_extent(views: &[View]) -> f32 {
     1.1 * r.max(0.1)
 }
 
-/// Trains Gaussians on `ds`; `progress` receives a line every `log_every` steps.
-pub fn train(ds: &Dataset, opts: &TrainOptions, mut progress: impl FnMut(&Progress)) -> Result<(Gaussians, TrainReport), TrainError> {
-    opts.validate()?;
-    let t0 = Instant::now();
-    let (train_frames, test_frames) = split_frames(ds.frames(), opts.holdout);
-    if train_frames.is_empty() {
-        return Err(TrainError::NoFrames);
-    }
-    let (mut g, _) = init_gaussians(ds, &train_frames, &opts.init)?;
-    g.validate().map_err(|e| TrainError::BadOption(format!("initial Gaussians: {e}")))?;
-    let views = load_views(ds, &train_frames, opts.downscale, opts.loss.depth_edge)?;
-    let heldout = load_views(ds, &test_frames, opts.downscale, opts.loss.depth_edge)?;
-    let extent = scene_extent(&views);
-    let (heldout_psnr_init, heldout_depth_l1_init) = evaluate(&g, &heldout, &opts.render);
-    let init_seconds = t0.elapsed().as_secs_f64();
-    let initial_gaussians = g.len();
+/// A run between two steps.
+pub struct Trainer {
+    opts: TrainOptions,
+    render: RenderOptions,
+    fingerprint: u64,
+    views: Vec<View>,
+    heldout: Vec<View>,
+    extent: f32,
+    step: usize,
+    g: Gaussians,
+    adam: Adam,
+    exposure: Vec<Exposure>,
+    stats: DensifyStats,
+    filter_var: Vec<f32>,
+    order: Vec<usize>,
+    rng: ChaCha8Rng,
+    densify_log: Vec<(usize, DensifyReport)>,
+    acc: (f64, f64, usize),
+    init: InitMeasures,
+    /// Optimisation seconds of earlier parts of a resumed run.
+    seconds_before: f64,
+    started: Instant,
+    resumed_from_step: Option<usize>,
+}
 
-    let t1 = Instant::now();
-    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
-    let mut adam = Adam::new(&g);
-    let mut exposure: Vec<Exposure> = views.iter().map(|_| Exposure::identity()).collect();
-    let mut stats = DensifyStats::new(g.len());
-    let cams: Vec<_> = views.iter().map(|v| v.cam).collect();
-    let filter_var = |g: &Gaussians| if opts.filter3d { filter3d::filter_variance(g, &cams, opts.filter3d_scale, opts.render.near) } else { Vec::new() };
-    let mut var = filter_var(&g);
-    let effective = |g: &Gaussians, var: &[f32]| if opts.filter3d { filter3d::apply(g, var) } else { g.clone() };
-    let mut order: Vec<usize> = Vec::new();
-    let mut densify_log = Vec::new();
-    let (mut loss_acc, mut psnr_acc, mut n_acc) = (0.0, 0.0, 0usize);
-    let (w, h) = (views[0].cam.width as usize, views[0].cam.height as usize);
-    for it in 1..=opts.iterations {
-        if it.is_multiple_of(opts.sh_interval) && g.sh_degree < opts.sh_degree {
-            raise_sh_degree(&mut g, &mut adam)?;
+/// FNV-1a of the settings that change what is trained and of the views' names.
+fn fingerprint(opts: &TrainOptions, setup: &Setup, views: &[View], heldout: &[View]) -> u64 {
+    let mut o = *opts;
+    (o.log_every, o.checkpoint_every) = (0, 0);
+    let names: Vec<&str> = views.iter().chain(heldout).map(|v| v.name.as_str()).collect();
+    let text = format!("{o:?}|{setup:?}|{}|{names:?}", views.len());
+    text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
+}
+
+impl Trainer {
+    /// Validates, loads the views, initialises from the training frames' RGB-D and measures
+    /// the held-out views before any step.
+    pub fn start(ds: &Dataset, setup: &Setup, opts: &TrainOptions) -> Result<Self, TrainError> {
+        let t0 = Instant::now();
+        let (views, heldout, train_frames) = Self::load(ds, setup, opts)?;
+        let m = setup.init_max_frames.min(train_frames.len());
+        let picked: Vec<&Frame> = (0..m).map(|j| train_frames[j * train_frames.len() / m]).collect();
+        let (g, _) = init_gaussians(ds, &picked, &setup.init)?;
+        let mut g = g;
+        g.validate().map_err(|e| TrainError::BadInit(e.to_string()))?;
+        let (heldout_psnr, heldout_depth_l1) = evaluate(&g, &heldout, &setup.render);
+        let init = InitMeasures { heldout_psnr, heldout_depth_l1, gaussians: g.len(), seconds: t0.elapsed().as_secs_f64() };
+        let fingerprint = fingerprint(opts, setup, &views, &heldout);
+        let mut t = Self {
+            opts: *opts,
+            render: setup.render,
+            fingerprint,
+            extent: scene_extent(&views),
+            exposure: views.iter().map(|_| Exposure::identity()).collect(),
+            views,
+            heldout,
+            step: 0,
+            adam: Adam::new(&g),
+            stats: DensifyStats::new(g.len()),
+            filter_var: Vec::new(),
+            g,
+            order: Vec::new(),
+            rng: ChaCha8Rng::seed_from_u64(opts.seed),
+            densify_log: Vec::new(),
+            acc: (0.0, 0.0, 0),
+            init,
+            seconds_before: 0.0,
+            started: Instant::now(),
+            resumed_from_step: None,
+        };
+        t.filter_var = t.compute_filter_var();
+        Ok(t)
+    }
+
+    /// Continues the run `ck` was saved from: the same dataset, setup and options (checked by
+    /// the checkpoint's fingerprint; a mismatch is [`TrainError::Checkpoint`]).
+    pub fn resume(ds: &Dataset, setup: &Setup, opts: &TrainOptions, ck: Checkpoint) -> Result<Self, TrainError> {
+        let (views, heldout, _) = Self::load(ds, setup, opts)?;
+        if ck.fingerprint != fingerprint(opts, setup, &views, &heldout) {
+            return Err(CheckpointError::OtherRun.into());
         }
-        if order.is_empty() {
-            order = (0..views.len()).collect();
-            order.shuffle(&mut rng);
+        let bad = |why: &str| Err(TrainError::Checkpoint(CheckpointError::Inconsistent(why.to_string())));
+        if ck.exposure.len() != views.len() {
+            return bad("exposure transforms and training views differ in count");
         }
-        let vi = order.pop().expect("refilled above");
-        let view = &views[vi];
-        let drawn = effective(&g, &var);
-        let f = forward(&drawn, &view.cam, &opts.render);
-        let shown = if opts.exposure { exposure[vi].apply(&f.out.color) } else { f.out.color.clone() };
+        if ck.step > opts.iterations || ck.gaussians.sh_degree > opts.sh_degree {
+            return bad("step or SH degree beyond the run's");
+        }
+        if opts.filter3d == ck.filter_var.is_empty() {
+            return bad("3D filter variances present without the filter or missing with it");
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+        rng.set_word_pos(ck.rng_word_pos);
+        Ok(Self {
+            opts: *opts,
+            render: setup.render,
+            fingerprint: ck.fingerprint,
+            extent: scene_extent(&views),
+            views,
+            heldout,
+            step: ck.step,
+            g: ck.gaussians,
+            adam: ck.adam,
+            exposure: ck.exposure,
+            stats: ck.stats,
+            filter_var: ck.filter_var,
+            order: ck.order,
+            rng,
+            densify_log: ck.densify_log,
+            acc: ck.acc,
+            init: ck.init,
+            seconds_before: ck.train_seconds,
+            started: Instant::now(),
+            resumed_from_step: Some(ck.step),
+        })
+    }
+
+    /// (training views, held-out views, training frames), after validating the options.
+    fn load<'d>(ds: &'d Dataset, setup: &Setup, opts: &TrainOptions) -> Result<(Vec<View>, Vec<View>, Vec<&'d Frame>), TrainError> {
+        opts.validate()?;
+        setup.validate()?;
+        let (train_frames, test_frames) = split_frames(ds.frames(), opts.holdout);
+        if train_frames.is_empty() {
+            return Err(TrainError::NoFrames);
+        }
+        let views = load_views(ds, &train_frames, opts.downscale, opts.loss.depth_edge)?;
+        let heldout = load_views(ds, &test_frames, opts.downscale, opts.loss.depth_edge)?;
+        Ok((views, heldout, train_frames))
+    }
+
+    /// Steps done so far.
+    pub fn step_count(&self) -> usize {
+        self.step
+    }
+
+    pub fn is_done(&self) -> bool {
+        self.step >= self.opts.iterations
+    }
+
+    /// The step of the checkpoint this run continued from.
+    pub fn resumed_from_step(&self) -> Option<usize> {
+        self.resumed_from_step
+    }
+
+    pub fn gaussian_count(&self) -> usize {
+        self.g.len()
+    }
+
+    fn seconds(&self) -> f64 {
+        self.seconds_before + self.started.elapsed().as_secs_f64()
+    }
+
+    fn compute_filter_var(&self) -> Vec<f32> {
+        if !self.opts.filter3d {
+            return Vec::new();
+        }
+        let cams: Vec<_> = self.views.iter().map(|v| v.cam).collect();
+        filter3d::filter_variance(&self.g, &cams, self.opts.filter3d_scale, self.render.near)
+    }
+
+    /// The Gaussians the rasteriser draws: the 3D filter applied.
+    fn effective(&self) -> Gaussians {
+        if self.opts.filter3d { filter3d::apply(&self.g, &self.filter_var) } else { self.g.clone() }
+    }
+
+    /// One optimisation step; a progress line's numbers every `log_every` steps and at the last.
+    pub fn step(&mut self) -> Result<Option<Progress>, TrainError> {
+        if self.is_done() {
+            return Ok(None);
+        }
+        self.step += 1;
+        let it = self.step;
+        let opts = self.opts;
+        if it.is_multiple_of(opts.sh_interval) && self.g.sh_degree < opts.sh_degree {
+            raise_sh_degree(&mut self.g, &mut self.adam)?;
+        }
+        if self.order.is_empty() {
+            self.order = (0..self.views.len()).collect();
+            self.order.shuffle(&mut self.rng);
+        }
+        let vi = self.order.pop().ok_or(TrainError::NoFrames)?;
+        let drawn = self.effective();
+        let view = &self.views[vi];
+        let (w, h) = (view.cam.width as usize, view.cam.height as usize);
+        let f = forward(&drawn, &view.cam, &self.render);
+        let shown = if opts.exposure { self.exposure[vi].apply(&f.out.color) } else { f.out.color.clone() };
         let colour = colour_loss(&shown, &view.color, w, h, opts.loss.ssim_lambda as f64);
         let mut loss = colour.value;
         let mut d_color = colour.grad;
         if opts.exposure {
-            d_color = exposure[vi].backward(&f.out.color, &d_color, opts.exposure_lr);
+            d_color = self.exposure[vi].backward(&f.out.color, &d_color, opts.exposure_lr);
         }
         let d_depth = if opts.loss.depth_weight > 0.0 {
             // Only where the render is mostly opaque: D = Dr / A amplifies gradients by 1 / A.
@@ -261,69 +487,106 @@ pub fn train(ds: &Dataset, opts: &TrainOptions, mut progress: impl FnMut(&Progre
         } else {
             vec![0.0; w * h]
         };
-        let mut grads = Grads::zeros(g.len(), g.coeffs());
-        backward(&drawn, &f, &opts.render, &d_color, &d_depth, &mut grads);
+        let mut grads = Grads::zeros(self.g.len(), self.g.coeffs());
+        backward(&drawn, &f, &self.render, &d_color, &d_depth, &mut grads);
         if opts.filter3d {
-            filter3d::backward(&g, &var, &mut grads);
+            filter3d::backward(&self.g, &self.filter_var, &mut grads);
         }
-        adam.step(&mut g, &grads, &opts.lr, opts.lr.position_at(it, opts.iterations, extent));
-        stats.add(&grads);
+        self.adam.step(&mut self.g, &grads, &opts.lr, opts.lr.position_at(it, opts.iterations, self.extent));
+        self.stats.add(&grads);
 
         let dn = &opts.densify;
         if dn.enabled && it >= dn.start && it < dn.stop && it.is_multiple_of(dn.interval) {
-            let r = densify_and_prune(&mut g, &mut adam, &stats, extent, dn, &mut rng);
-            densify_log.push((it, r));
-            stats = DensifyStats::new(g.len());
-            var = filter_var(&g);
+            let r = densify_and_prune(&mut self.g, &mut self.adam, &self.stats, self.extent, dn, &mut self.rng);
+            self.densify_log.push((it, r));
+            self.stats = DensifyStats::new(self.g.len());
+            self.filter_var = self.compute_filter_var();
         }
         if dn.enabled && dn.opacity_reset_interval > 0 && it.is_multiple_of(dn.opacity_reset_interval) && it < dn.stop {
-            reset_opacity(&mut g, &mut adam);
+            reset_opacity(&mut self.g, &mut self.adam);
         }
 
         let mut shown_out = f.out;
         shown_out.color = shown;
-        loss_acc += loss;
-        psnr_acc += psnr(&shown_out, &target_output(view));
-        n_acc += 1;
-        if it.is_multiple_of(opts.log_every.max(1)) || it == opts.iterations {
-            progress(&Progress {
-                iteration: it,
-                loss: loss_acc / n_acc as f64,
-                train_psnr: psnr_acc / n_acc as f64,
-                gaussians: g.len(),
-                sh_degree: g.sh_degree,
-                seconds: t1.elapsed().as_secs_f64(),
-            });
-            (loss_acc, psnr_acc, n_acc) = (0.0, 0.0, 0);
+        self.acc.0 += loss;
+        self.acc.1 += psnr(&shown_out, &target_output(&self.views[vi]));
+        self.acc.2 += 1;
+        if !(it.is_multiple_of(opts.log_every.max(1)) || it == opts.iterations) {
+            return Ok(None);
+        }
+        let (l, p, n) = std::mem::replace(&mut self.acc, (0.0, 0.0, 0));
+        Ok(Some(Progress {
+            iteration: it,
+            loss: l / n.max(1) as f64,
+            train_psnr: p / n.max(1) as f64,
+            gaussians: self.g.len(),
+            sh_degree: self.g.sh_degree,
+            seconds: self.seconds(),
+        }))
+    }
+
+    /// The state after the steps done, to continue from with [`Trainer::resume`].
+    pub fn checkpoint(&self) -> Checkpoint {
+        Checkpoint {
+            fingerprint: self.fingerprint,
+            step: self.step,
+            gaussians: self.g.clone(),
+            adam: self.adam.clone(),
+            exposure: self.exposure.clone(),
+            stats: self.stats.clone(),
+            filter_var: self.filter_var.clone(),
+            order: self.order.clone(),
+            rng_word_pos: self.rng.get_word_pos(),
+            densify_log: self.densify_log.clone(),
+            acc: self.acc,
+            init: self.init,
+            train_seconds: self.seconds(),
         }
     }
-    let train_seconds = t1.elapsed().as_secs_f64();
-    // What was trained is what is written and evaluated: the filter baked in.
-    let g = effective(&g, &var);
-    let (heldout_psnr, heldout_depth_l1) = evaluate(&g, &heldout, &opts.render);
-    let report = TrainReport {
-        train_views: views.len(),
-        heldout_views: heldout.len(),
-        width: w as u32,
-        height: h as u32,
-        iterations: opts.iterations,
-        initial_gaussians,
-        final_gaussians: g.len(),
-        heldout_psnr_init,
-        heldout_psnr,
-        heldout_depth_l1_init,
-        heldout_depth_l1,
-        init_seconds,
-        train_seconds,
-        densify: densify_log,
-    };
-    Ok((g, report))
+
+    /// The trained Gaussians (the 3D filter baked in: what was trained is what is written and
+    /// evaluated) and the run's report.
+    pub fn finish(self) -> (Gaussians, TrainReport) {
+        let train_seconds = self.seconds();
+        let g = self.effective();
+        let (heldout_psnr, heldout_depth_l1) = evaluate(&g, &self.heldout, &self.render);
+        let held = !self.heldout.is_empty();
+        let report = TrainReport {
+            train_views: self.views.len(),
+            heldout_views: self.heldout.len(),
+            width: self.views[0].cam.width,
+            height: self.views[0].cam.height,
+            iterations: self.step,
+            resumed_from_step: self.resumed_from_step,
+            initial_gaussians: self.init.gaussians,
+            final_gaussians: g.len(),
+            heldout_psnr_init: held.then_some(self.init.heldout_psnr),
+            heldout_psnr: held.then_some(heldout_psnr),
+            heldout_depth_l1_init: held.then_some(self.init.heldout_depth_l1),
+            heldout_depth_l1: held.then_some(heldout_depth_l1),
+            init_seconds: self.init.seconds,
+            train_seconds,
+            densify: self.densify_log,
+        };
+        (g, report)
+    }
+}
+
+/// Trains Gaussians on `ds` from start to end; `progress` receives a line every `log_every` steps.
+pub fn train(ds: &Dataset, setup: &Setup, opts: &TrainOptions, mut progress: impl FnMut(&Progress)) -> Result<(Gaussians, TrainReport), TrainError> {
+    let mut t = Trainer::start(ds, setup, opts)?;
+    while !t.is_done() {
+        if let Some(p) = t.step()? {
+            progress(&p);
+        }
+    }
+    Ok(t.finish())
 }
 
 /// One SH degree up: the new bands start at zero, as do their moments.
 fn raise_sh_degree(g: &mut Gaussians, adam: &mut Adam) -> Result<(), TrainError> {
     let d = g.sh_degree + 1;
-    let up = |x: &Gaussians| x.with_sh_degree(d).map_err(|e| TrainError::BadOption(e.to_string()));
+    let up = |x: &Gaussians| x.with_sh_degree(d).map_err(|e| TrainError::BadInit(e.to_string()));
     *g = up(g)?;
     adam.m = up(&adam.m)?;
     adam.v = up(&adam.v)?;

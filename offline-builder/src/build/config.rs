@@ -35,18 +35,34 @@ pub struct BuildConfig {
     pub scr: ScrStage,
 }
 
-/// Where the Gaussians come from when they are initialised from the dataset.
+/// Stage 1: where the Gaussians come from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct GaussiansStage {
+    /// `rgbd`: initialised from the dataset's RGB-D; `train`: initialised, then trained with
+    /// plumb-gs-train (`train`); `ply`: read from `--gaussians` (also what `--gaussians` means
+    /// with `rgbd`, so `--gaussians PLY` alone works as it always has).
+    pub source: GaussianSource,
     /// RGB-D initialisation uses at most this many keyframes (evenly spread), bounding memory.
     pub init_max_frames: usize,
+    /// plumb-gs-train's options (`source = "train"`), as `train-gaussians --config` reads them;
+    /// the initialisation is `[init]`, the rasteriser `[render.options]`.
+    pub train: plumb_gs_train::TrainOptions,
 }
 
 impl Default for GaussiansStage {
     fn default() -> Self {
-        Self { init_max_frames: 300 }
+        Self { source: GaussianSource::Rgbd, init_max_frames: 300, train: plumb_gs_train::TrainOptions::default() }
     }
+}
+
+/// `[gaussians] source`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GaussianSource {
+    Rgbd,
+    Train,
+    Ply,
 }
 
 /// Which rasteriser renders.
@@ -360,6 +376,14 @@ impl BuildConfig {
             return Err(OptionError::new("site", format!("{:?}", self.site), "must be at most 128 printable characters"));
         }
         count("gaussians.init_max_frames", self.gaussians.init_max_frames, 1, limits::INIT_FRAMES)?;
+        self.gaussians.train.validate().map_err(|e| e.under("gaussians.train"))?;
+        if self.gaussians.source == GaussianSource::Train && self.render.options.mip_compensation {
+            return Err(OptionError::new(
+                "render.options.mip_compensation",
+                true,
+                "must be false with gaussians.source = \"train\" (the trainer does not differentiate it)",
+            ));
+        }
         self.init.validate().map_err(|e| e.under("init"))?;
         check_novel_views(&self.novel_views, "novel_views")?;
 
@@ -549,7 +573,7 @@ mod tests {
             };
             let Some((k, v)) = body.split_once('=') else { continue };
             let k = k.trim();
-            if k.is_empty() || !k.chars().all(|c| c.is_ascii_lowercase() || c == '_') {
+            if k.is_empty() || !k.chars().all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_') {
                 continue;
             }
             let value = v.split('#').next().unwrap().trim().to_string();
@@ -643,11 +667,17 @@ mod tests {
         }
     }
 
-    /// Which stages read a key directly (the downstream ones follow from their upstream keys).
-    fn readers(key: &str) -> Vec<&'static str> {
+    /// Which stages read a key directly (the downstream ones follow from their upstream keys),
+    /// with `gaussians.source = "train"` or not.
+    fn readers(key: &str, training: bool) -> Vec<&'static str> {
         let r: &[&str] = match key {
             "site" => &["write"],
+            // How often progress lines and checkpoints are written, not what is trained.
+            "gaussians.train.log_every" | "gaussians.train.checkpoint_every" => &[],
+            k if k.starts_with("gaussians.train.") && !training => &[],
             k if k.starts_with("gaussians.") || k.starts_with("init.") => &["gaussians"],
+            // The map is trained through the rasteriser that renders it.
+            k if k.starts_with("render.options.") && training => &["gaussians", "keyframes", "renders", "scr", "write"],
             k if k.starts_with("novel_views.") => &["renders"],
             // How the tools run, not what they compute; where the cache is.
             "render.backend" | "render.batch" | "features.threads" => &[],
@@ -710,6 +740,8 @@ mod tests {
         }
         match it.dotted.as_str() {
             "site" => return vec!["\"hall\"".into()],
+            // Not "ply": that needs a --gaussians file (each pass resolves the source without one).
+            "gaussians.source" => return vec!["\"train\"".into(), "\"rgbd\"".into()],
             "render.backend" => return vec!["\"cpu\"".into()],
             "features.model" | "scr.encoder" => return vec!["\"aliked-t16\"".into()],
             "encoding.local_descriptors" | "encoding.global_descriptors" => return vec!["\"i8\"".into()],
@@ -730,38 +762,83 @@ mod tests {
         }
     }
 
+    /// `text` with `dotted` set to `value`.
+    fn set_key(text: &str, dotted: &str, value: &str) -> String {
+        let it = walk(text).into_iter().find(|it| it.dotted == dotted).unwrap_or_else(|| panic!("no key {dotted}"));
+        with_line(text, it.line, &format!("{} = {value}", it.key))
+    }
+
     #[test]
     fn each_key_changes_exactly_the_keys_of_the_stages_that_read_it() {
         let dir = tempfile::tempdir().unwrap();
-        let text = shipped("builder.toml");
         let inputs = crate::build::cache::KeyBuilder::new("test-inputs", 1).finish();
         let encoder = crate::build::cache::KeyBuilder::new("test-encoder", 1).finish();
-        let keys = |cfg: &BuildConfig, ply: bool| crate::build::stage_keys(cfg, inputs, ply, encoder);
-        let base = BuildConfig::default();
+        let keys = |cfg: &BuildConfig, ply: bool| {
+            let source = crate::build::gaussians::resolve_source(cfg.gaussians.source, ply).unwrap();
+            crate::build::stage_keys(cfg, inputs, source, encoder)
+        };
         let mut tried = 0;
-        for it in walk(&text).iter().filter(|it| !it.key.is_empty()) {
+        // As shipped (source = "rgbd"), then training: the training settings count only then.
+        for training in [false, true] {
+            let text = if training { set_key(&shipped("builder.toml"), "gaussians.source", "\"train\"") } else { shipped("builder.toml") };
             let p = dir.path().join("builder.toml");
-            let cfg = other_value(it).into_iter().find_map(|v| {
-                std::fs::write(&p, with_line(&text, it.line, &format!("{} = {v}", it.key))).unwrap();
-                BuildConfig::load(&p).ok().filter(|c| *c != base)
-            });
-            let Some(cfg) = cfg else {
-                assert_eq!(it.dotted, "retrieval.method", "no other valid value found for {}", it.dotted);
-                continue;
-            };
-            let expected = downstream(&readers(&it.dotted));
-            assert_eq!(changed(&keys(&base, false), &keys(&cfg, false)), expected, "changing {}", it.dotted);
-            // With a PLY the initialisation settings are read by nobody.
-            let with_ply = if it.dotted.starts_with("init.") || it.dotted.starts_with("gaussians.") { Default::default() } else { expected };
-            assert_eq!(changed(&keys(&base, true), &keys(&cfg, true)), with_ply, "changing {} (with a PLY)", it.dotted);
-            tried += 1;
+            std::fs::write(&p, &text).unwrap();
+            let base = BuildConfig::load(&p).unwrap();
+            for it in walk(&text).iter().filter(|it| !it.key.is_empty()) {
+                let cfg = other_value(it).into_iter().find_map(|v| {
+                    std::fs::write(&p, with_line(&text, it.line, &format!("{} = {v}", it.key))).unwrap();
+                    BuildConfig::load(&p).ok().filter(|c| *c != base)
+                });
+                let Some(cfg) = cfg else {
+                    // The trainer does not differentiate mip compensation: refused when training.
+                    let refused = it.dotted == "retrieval.method" || (training && it.dotted == "render.options.mip_compensation");
+                    assert!(refused, "no other valid value found for {} (training {training})", it.dotted);
+                    continue;
+                };
+                let expected = downstream(&readers(&it.dotted, training));
+                assert_eq!(changed(&keys(&base, false), &keys(&cfg, false)), expected, "changing {} (training {training})", it.dotted);
+                // With a PLY the initialisation and training settings are read by nobody (and
+                // training refuses a PLY).
+                if !training && cfg.gaussians.source != GaussianSource::Train {
+                    let with_ply = if it.dotted.starts_with("init.") || it.dotted.starts_with("gaussians.") { Default::default() } else { expected };
+                    assert_eq!(changed(&keys(&base, true), &keys(&cfg, true)), with_ply, "changing {} (with a PLY)", it.dotted);
+                }
+                tried += 1;
+            }
         }
-        assert!(tried > 60, "only {tried} keys tried");
+        assert!(tried > 150, "only {tried} keys tried");
         // Inputs and the encoder graph reach the stages that read them.
+        let base = BuildConfig::default();
         let other = crate::build::cache::KeyBuilder::new("other", 1).finish();
-        let (a, b) = (keys(&base, false), crate::build::stage_keys(&base, other, false, encoder));
+        let (a, b) = (keys(&base, false), crate::build::stage_keys(&base, other, GaussianSource::Rgbd, encoder));
         assert_eq!(changed(&a, &b).len(), 7);
-        let c = crate::build::stage_keys(&base, inputs, false, other);
+        let c = crate::build::stage_keys(&base, inputs, GaussianSource::Rgbd, other);
         assert_eq!(changed(&a, &c), ["scr", "write"].into_iter().collect());
+    }
+
+    #[test]
+    fn a_bad_gaussian_source_is_one_line_naming_file_key_and_choices() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("b.toml");
+        std::fs::write(&p, "[gaussians]\nsource = \"trained\"\n").unwrap();
+        let e = format!("{:#}", BuildConfig::load(&p).unwrap_err());
+        assert!(e.contains("b.toml") && e.contains("gaussians.source") && e.contains("trained"), "{e}");
+        assert!(["rgbd", "train", "ply"].iter().all(|c| e.contains(c)), "{e}");
+        assert_eq!(e.lines().count(), 1, "{e}");
+        // Training options are checked at load, whatever the source.
+        std::fs::write(&p, "[gaussians.train]\niterations = 0\n").unwrap();
+        let e = format!("{:#}", BuildConfig::load(&p).unwrap_err());
+        assert!(e.contains("gaussians.train.iterations"), "{e}");
+        std::fs::write(&p, "[gaussians]\nsource = \"train\"\n[render.options]\nmip_compensation = true\n").unwrap();
+        let e = format!("{:#}", BuildConfig::load(&p).unwrap_err());
+        assert!(e.contains("render.options.mip_compensation") && e.contains("train"), "{e}");
+        // `--gaussians` means "ply" unless training; "ply" needs it.
+        use crate::build::gaussians::resolve_source;
+        assert_eq!(resolve_source(GaussianSource::Rgbd, true).unwrap(), GaussianSource::Ply);
+        assert_eq!(resolve_source(GaussianSource::Rgbd, false).unwrap(), GaussianSource::Rgbd);
+        assert_eq!(resolve_source(GaussianSource::Train, false).unwrap(), GaussianSource::Train);
+        assert_eq!(resolve_source(GaussianSource::Ply, true).unwrap(), GaussianSource::Ply);
+        assert!(resolve_source(GaussianSource::Ply, false).unwrap_err().to_string().contains("needs --gaussians"));
+        assert!(resolve_source(GaussianSource::Train, true).unwrap_err().to_string().contains("source = \"train\""));
     }
 }

@@ -1,19 +1,30 @@
-//! Stage 1: the Gaussians, read from the PLY or initialised from the dataset's RGB-D.
-//! Cached as a PLY keyed by the inputs and the initialisation settings.
+//! Stage 1: the Gaussians, read from the PLY, initialised from the dataset's RGB-D, or
+//! initialised and trained (plumb-gs-train). Cached as a PLY keyed by the inputs and the
+//! settings read; training also caches its report, and while it runs a checkpoint every
+//! `checkpoint_every` steps, so a killed build continues from the last one.
+
+use std::path::Path;
 
 use anyhow::Context;
 use plumb_gaussians::{Gaussians, InitOptions, RgbdFrame, init_from_rgbd, read_ply_bytes, write_ply_bytes};
+use plumb_gs_train::{Checkpoint, Setup, TrainError, TrainOptions, TrainReport, Trainer};
+use plumb_render::RenderOptions;
 use serde::Serialize;
 
 use super::cache::{Key, KeyBuilder, read_usable, write_entry};
+use super::config::GaussianSource;
 use super::input::Inputs;
 use super::{Log, StageContext, StageOutcome};
 
-/// What this stage reads from the build configuration: the RGB-D initialisation settings, or
-/// nothing when a PLY is given (its cache key hashes all of it).
+/// What this stage reads from the build configuration: the RGB-D initialisation settings
+/// (none when a PLY is given) and the training settings (only when training); its cache key
+/// hashes all of it but how often progress lines and checkpoints are written.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Config {
     pub init: Option<InitConfig>,
+    /// Absent from the hashed form when not training, so keys of untrained maps stay as they were.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub train: Option<TrainConfig>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -23,36 +34,149 @@ pub struct InitConfig {
     pub options: InitOptions,
 }
 
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TrainConfig {
+    pub options: TrainOptions,
+    /// The builder's rasteriser settings: the map is trained through what renders it.
+    pub render: RenderOptions,
+}
+
 pub struct GaussianMap {
     pub gaussians: Gaussians,
     pub key: Key,
-    /// "ply" or "rgbd-init".
+    /// "ply", "rgbd-init" or "trained".
     pub source: &'static str,
     pub outcome: StageOutcome,
+    /// What training measured (trained maps only).
+    pub training: Option<TrainReport>,
+}
+
+/// The source a build uses. `--gaussians` means "ply" unless the config asks for training
+/// (then it is an error: training starts from the dataset's RGB-D, and silently not training
+/// would misreport the map); `source = "ply"` needs `--gaussians`.
+pub fn resolve_source(configured: GaussianSource, ply_given: bool) -> anyhow::Result<GaussianSource> {
+    match (configured, ply_given) {
+        (GaussianSource::Ply, false) => anyhow::bail!("[gaussians] source = \"ply\" needs --gaussians PLY"),
+        (GaussianSource::Train, true) => anyhow::bail!(
+            "--gaussians with [gaussians] source = \"train\": training starts from the dataset's RGB-D; drop --gaussians, or set source = \"ply\" to use the PLY"
+        ),
+        (_, true) => Ok(GaussianSource::Ply),
+        (s, false) => Ok(s),
+    }
 }
 
 /// The stage's cache key: its slice and the inputs (the PLY, or the RGB-D frames).
 pub fn key(cfg: &Config, inputs: Key) -> Key {
-    KeyBuilder::new("gaussians", 2).config(cfg).key(inputs).finish()
+    // How often progress lines and checkpoints are written does not change the result (a
+    // resumed run continues bit for bit).
+    let mut hashed = cfg.clone();
+    if let Some(t) = &mut hashed.train {
+        (t.options.log_every, t.options.checkpoint_every) = (0, 0);
+    }
+    KeyBuilder::new("gaussians", 2).config(&hashed).key(inputs).finish()
 }
+
+/// The checkpoint file in a stage folder.
+pub const CHECKPOINT_FILE: &str = "checkpoint.bin";
 
 pub fn run(cfg: &Config, inputs: &Inputs, ctx: &StageContext) -> anyhow::Result<GaussianMap> {
     let key = key(cfg, inputs.key);
     let dir = ctx.cache.stage_dir("gaussians", key)?;
     let cached = dir.join("gaussians.ply");
-    let source = if inputs.ply.is_some() { "ply" } else { "rgbd-init" };
+    let report_file = dir.join("training.json");
+    let source = match (&inputs.ply, &cfg.train) {
+        (Some(_), _) => "ply",
+        (None, None) => "rgbd-init",
+        (None, Some(_)) => "trained",
+    };
     if let Some(g) = read_usable(&cached, ctx.log, |b| Ok(read_ply_bytes(b)?)) {
-        ctx.log.line(format!("gaussians: {} from the cache ({})", g.len(), cached.display()));
-        return Ok(GaussianMap { gaussians: g, key, source, outcome: StageOutcome::Cached });
+        // A trained map is usable with its report only: the bundle says what trained it.
+        let training = match cfg.train {
+            None => Some(None),
+            Some(_) => match read_usable(&report_file, ctx.log, |b| Ok(serde_json::from_slice::<TrainReport>(b)?)) {
+                Some(r) => Some(Some(r)),
+                None => {
+                    ctx.log.warn(format!("{}: training report missing; training again", report_file.display()));
+                    None
+                }
+            },
+        };
+        if let Some(training) = training {
+            ctx.log.line(format!("gaussians: {} from the cache ({})", g.len(), cached.display()));
+            return Ok(GaussianMap { gaussians: g, key, source, outcome: StageOutcome::Cached, training });
+        }
     }
-    let g = match (&inputs.ply, &cfg.init) {
-        (Some(p), _) => plumb_gaussians::read_ply(p)?,
-        (None, Some(init_cfg)) => init(inputs, init_cfg, ctx.log)?,
-        (None, None) => anyhow::bail!("no PLY and no initialisation settings"),
+    let (g, training, outcome) = match (&inputs.ply, &cfg.init, &cfg.train) {
+        (Some(p), _, _) => (plumb_gaussians::read_ply(p)?, None, StageOutcome::Computed),
+        (None, Some(init_cfg), None) => (init(inputs, init_cfg, ctx.log)?, None, StageOutcome::Computed),
+        (None, Some(init_cfg), Some(train_cfg)) => {
+            let setup = Setup { init: init_cfg.options, init_max_frames: init_cfg.max_frames, render: train_cfg.render };
+            let (g, report, outcome) = train(&setup, &train_cfg.options, inputs, &dir, ctx.log)?;
+            (g, Some(report), outcome)
+        }
+        (None, None, _) => anyhow::bail!("no PLY and no initialisation settings"),
     };
     anyhow::ensure!(!g.is_empty(), "the Gaussian map is empty");
+    if let Some(r) = &training {
+        write_entry(&report_file, &serde_json::to_vec_pretty(r)?).context("writing the training report to the build cache")?;
+    }
     write_entry(&cached, &write_ply_bytes(&g)).context("writing the Gaussians to the build cache")?;
-    Ok(GaussianMap { gaussians: g, key, source, outcome: StageOutcome::Computed })
+    // The map is complete: its checkpoint is of no further use (and as large as it, twice over).
+    let _ = std::fs::remove_file(dir.join(CHECKPOINT_FILE));
+    Ok(GaussianMap { gaussians: g, key, source, outcome, training })
+}
+
+/// Trains from the RGB-D initialisation, or from the stage folder's checkpoint when one is
+/// there and usable (a damaged one is said and ignored); writes a checkpoint every
+/// `checkpoint_every` steps.
+fn train(setup: &Setup, opts: &TrainOptions, inputs: &Inputs, dir: &Path, log: &Log) -> anyhow::Result<(Gaussians, TrainReport, StageOutcome)> {
+    let ds = &inputs.dataset;
+    let ck_path = dir.join(CHECKPOINT_FILE);
+    let resumed = match read_usable(&ck_path, log, |b| Ok(Checkpoint::from_bytes(b)?)) {
+        Some(ck) => match Trainer::resume(ds, setup, opts, ck) {
+            Ok(t) => Some(t),
+            Err(TrainError::Checkpoint(e)) => {
+                log.warn(format!("{}: damaged build-cache entry ({e}); training from the start", ck_path.display()));
+                let _ = std::fs::remove_file(&ck_path);
+                None
+            }
+            Err(e) => return Err(e.into()),
+        },
+        None => None,
+    };
+    let outcome = if resumed.is_some() { StageOutcome::Resumed } else { StageOutcome::Computed };
+    let mut trainer = match resumed {
+        Some(t) => {
+            log.line(format!("gaussians: training resumed at step {} of {} ({})", t.step_count(), opts.iterations, ck_path.display()));
+            t
+        }
+        None => {
+            let t = Trainer::start(ds, setup, opts)?;
+            log.line(format!("gaussians: {} initialised from RGB-D; training {} steps", t.gaussian_count(), opts.iterations));
+            t
+        }
+    };
+    let bar = log.bar(opts.iterations as u64, "training Gaussians");
+    bar.set_position(trainer.step_count() as u64);
+    while !trainer.is_done() {
+        let progress = trainer.step()?;
+        bar.inc(1);
+        if let Some(p) = progress {
+            let line = format!(
+                "step {}/{}  loss {:.4}  train PSNR {:.2} dB  {} Gaussians  SH {}  {:.0} s",
+                p.iteration, opts.iterations, p.loss, p.train_psnr, p.gaussians, p.sh_degree, p.seconds
+            );
+            bar.suspend(|| log.line(format!("gaussians: {line}")));
+        }
+        let step = trainer.step_count();
+        if opts.checkpoint_every > 0 && step.is_multiple_of(opts.checkpoint_every) && !trainer.is_done() {
+            write_entry(&ck_path, &trainer.checkpoint().to_bytes()).context("writing a training checkpoint to the build cache")?;
+        }
+    }
+    bar.finish_and_clear();
+    let (g, report) = trainer.finish();
+    log.line(format!("gaussians: trained: {}", report.summary()));
+    Ok((g, report, outcome))
 }
 
 fn init(inputs: &Inputs, cfg: &InitConfig, log: &Log) -> anyhow::Result<Gaussians> {

@@ -1,7 +1,8 @@
 //! `plumb-build build`: keyframes (+ a 3DGS PLY) to one bundle. One module per stage:
 //!
 //! 0. [`input`]: dataset, poses, depth, PLY header checked before any work.
-//! 1. [`gaussians`]: PLY or RGB-D initialisation.
+//! 1. [`gaussians`]: PLY, RGB-D initialisation, or that trained (plumb-gs-train, resumable
+//!    from checkpoints in the cache).
 //! 2. [`keyframes`]: ALIKED on the photos, [`lift`]ed by sensor or rendered depth, then
 //!    [`depth_fusion`]: each keypoint's depth re-estimated from the neighbouring keyframes' depth.
 //! 3. [`renders`]: N sampled poses per keyframe, rendered, checked, ALIKED + rendered depth.
@@ -37,7 +38,7 @@ use plumb_bundle::{Bundle, Metadata, view_kind};
 use serde::Serialize;
 
 use cache::Key;
-pub use config::BuildConfig;
+pub use config::{BuildConfig, GaussianSource};
 use lift::LiftStats;
 
 /// Whether a stage ran, came from the cache, or finished what an interrupted run started.
@@ -107,13 +108,15 @@ pub struct Slices {
 }
 
 impl Slices {
-    /// `ply_given`: the Gaussians come from a PLY, so the initialisation settings are read by nobody.
-    pub fn of(cfg: &BuildConfig, ply_given: bool) -> Self {
+    /// `source` as [`gaussians::resolve_source`] gives it: with a PLY the initialisation and
+    /// training settings are read by nobody, without training the training settings.
+    pub fn of(cfg: &BuildConfig, source: GaussianSource) -> Self {
         let extraction = cfg.features.extraction();
         let render = cfg.render.options;
         Self {
             gaussians: gaussians::Config {
-                init: (!ply_given).then_some(gaussians::InitConfig { max_frames: cfg.gaussians.init_max_frames, options: cfg.init }),
+                init: (source != GaussianSource::Ply).then_some(gaussians::InitConfig { max_frames: cfg.gaussians.init_max_frames, options: cfg.init }),
+                train: (source == GaussianSource::Train).then_some(gaussians::TrainConfig { options: cfg.gaussians.train, render }),
             },
             keyframes: keyframes::Config { extraction: extraction.clone(), lift: cfg.lift, render },
             depth_fusion: depth_fusion::Config { fusion: cfg.depth_fusion, lift: cfg.lift },
@@ -146,10 +149,10 @@ pub struct StageKeys {
     pub write: Key,
 }
 
-/// The stage keys of `cfg` for inputs of key `inputs` (and a PLY or not) and an SCR encoder
-/// graph of key `scr_encoder`, computed without running any stage.
-pub fn stage_keys(cfg: &BuildConfig, inputs: Key, ply_given: bool, scr_encoder: Key) -> StageKeys {
-    let s = Slices::of(cfg, ply_given);
+/// The stage keys of `cfg` for inputs of key `inputs`, Gaussians from `source` (resolved) and
+/// an SCR encoder graph of key `scr_encoder`, computed without running any stage.
+pub fn stage_keys(cfg: &BuildConfig, inputs: Key, source: GaussianSource, scr_encoder: Key) -> StageKeys {
+    let s = Slices::of(cfg, source);
     let g = gaussians::key(&s.gaussians, inputs);
     let lifted = keyframes::key(&s.keyframes, g, inputs);
     let fused = s.depth_fusion.fusion.enabled.then(|| depth_fusion::key(&s.depth_fusion, lifted, inputs));
@@ -195,7 +198,11 @@ pub struct BuildReport {
     pub out: PathBuf,
     pub renderer: Option<String>,
     pub gaussians: usize,
+    /// "ply", "rgbd-init" or "trained".
     pub gaussians_source: &'static str,
+    /// What training measured (`[gaussians] source = "train"`): held-out PSNR and depth error
+    /// before and after, counts, seconds, the step a resumed run continued from.
+    pub gaussians_training: Option<plumb_gs_train::TrainReport>,
     pub keyframes: usize,
     pub render_candidates: usize,
     pub renders_accepted: usize,
@@ -246,13 +253,14 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
         stages.push(StageTime { stage, seconds, outcome });
     };
     cfg.check()?;
+    let source = gaussians::resolve_source(cfg.gaussians.source, args.gaussians.is_some())?;
     // Every output path is checked before any work: a bad one costs seconds, not a build.
     outputs::check(args)?;
     remove_stale_temporaries(&args.out);
 
     let t = Instant::now();
     let inputs = input::check(&args.dataset, args.gaussians.as_deref(), log)?;
-    let slices = Slices::of(cfg, inputs.ply.is_some());
+    let slices = Slices::of(cfg, source);
     // Models are needed at the end; a missing one should fail now, not after rendering.
     write::model_files(&slices.write)?;
     timed("check inputs", t, StageOutcome::Computed);
@@ -348,6 +356,7 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
         "render_lifting": render_lift,
         "gaussians": g.len(),
         "gaussians_source": map.source,
+        "gaussians_training": map.training,
     });
     partial["stages_so_far"] = serde_json::to_value(&stages)?;
     meta.extra.insert("build".into(), partial);
@@ -378,6 +387,7 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
         renderer: tools.renderer_used(),
         gaussians: g.len(),
         gaussians_source: map.source,
+        gaussians_training: map.training.clone(),
         keyframes: frames.len(),
         render_candidates: rejection.candidates,
         renders_accepted: rejection.accepted,
@@ -417,6 +427,9 @@ impl BuildReport {
         );
         let _ = writeln!(s, "renderer    {}", self.renderer.as_deref().unwrap_or("none needed (all views cached)"));
         let _ = writeln!(s, "gaussians   {} ({})", self.gaussians, self.gaussians_source);
+        if let Some(t) = &self.gaussians_training {
+            let _ = writeln!(s, "training    {}", t.summary());
+        }
         let _ = writeln!(
             s,
             "views       {} keyframes + {} renders ({} candidates; rejected: {} inside geometry, {} low coverage, {} too few 3D keypoints)",

@@ -2,11 +2,11 @@
 //! folder with RGB-D and poses: RGB-D initialisation, optimisation, INRIA PLY out. Every K-th
 //! frame is held out and the PSNR on those frames is reported before and after training.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use plumb_dataset::Dataset;
-use plumb_gs_train::{TrainOptions, train};
+use plumb_gs_train::{Setup, TrainOptions, train};
 
 /// Arguments of `plumb-build train-gaussians`.
 #[derive(clap::Args)]
@@ -17,7 +17,8 @@ pub struct Args {
     /// The PLY to write (INRIA layout).
     #[arg(long)]
     pub out: PathBuf,
-    /// TOML file of training options (plumb-gs-train's `TrainOptions`; unknown keys are errors).
+    /// TOML file of training options: plumb-gs-train's `TrainOptions` at the top level (the
+    /// builder's `[gaussians.train]`), `[init]` and `[render]` tables; unknown keys are errors.
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Optimisation steps (overrides the config).
@@ -34,13 +35,27 @@ pub struct Args {
     pub report: Option<PathBuf>,
 }
 
+/// Reads `--config`: the top level is [`TrainOptions`], `[init]` and `[render]` are the
+/// initialisation's and the rasteriser's settings ([`Setup`]); unknown keys are errors.
+pub fn load_config(path: &Path) -> anyhow::Result<(Setup, TrainOptions)> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let err = |what: &str, e: toml::de::Error| anyhow::anyhow!("{}: {what}{}", path.display(), e.message().trim().replace('\n', " "));
+    let mut table: toml::Table = toml::from_str(&text).map_err(|e| err("", e))?;
+    let mut setup = Setup::default();
+    if let Some(v) = table.remove("init") {
+        setup.init = v.try_into().map_err(|e| err("init: ", e))?;
+    }
+    if let Some(v) = table.remove("render") {
+        setup.render = v.try_into().map_err(|e| err("render: ", e))?;
+    }
+    let opts = toml::Value::Table(table).try_into().map_err(|e| err("", e))?;
+    Ok((setup, opts))
+}
+
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let mut opts = match &args.config {
-        Some(p) => {
-            let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            toml::from_str::<TrainOptions>(&text).map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.message()))?
-        }
-        None => TrainOptions::default(),
+    let (setup, mut opts) = match &args.config {
+        Some(p) => load_config(p)?,
+        None => (Setup::default(), TrainOptions::default()),
     };
     if let Some(n) = args.iterations {
         opts.iterations = n;
@@ -51,7 +66,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(s) = args.downscale {
         opts.downscale = s;
     }
-    opts.validate()?;
+    let where_ = args.config.as_ref().map(|p| format!("{}: ", p.display())).unwrap_or_default();
+    opts.validate().map_err(|e| anyhow::anyhow!("{where_}{e}"))?;
+    setup.validate().map_err(|e| anyhow::anyhow!("{where_}{e}"))?;
     if args.out.extension().and_then(|e| e.to_str()) != Some("ply") {
         bail!("--out {}: expected a .ply file", args.out.display());
     }
@@ -66,31 +83,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         bail!("dataset {}: training needs a pose and a depth image for every frame", args.dataset.display());
     }
     let iterations = opts.iterations;
-    let (g, report) = train(&ds, &opts, |p| {
+    let (g, report) = train(&ds, &setup, &opts, |p| {
         eprintln!(
             "train-gaussians: step {}/{iterations}  loss {:.4}  train PSNR {:.2} dB  {} Gaussians  SH {}  {:.0} s",
             p.iteration, p.loss, p.train_psnr, p.gaussians, p.sh_degree, p.seconds
         )
     })?;
     plumb_gaussians::write_ply(&g, &args.out).with_context(|| format!("writing {}", args.out.display()))?;
-    eprintln!(
-        "train-gaussians: {} train / {} held-out views at {}x{}; held-out PSNR {:.2} -> {:.2} dB, depth L1 {:.3} -> {:.3} m; {} -> {} Gaussians; init {:.0} s, training {:.0} s; wrote {}",
-        report.train_views,
-        report.heldout_views,
-        report.width,
-        report.height,
-        report.heldout_psnr_init,
-        report.heldout_psnr,
-        report.heldout_depth_l1_init,
-        report.heldout_depth_l1,
-        report.initial_gaussians,
-        report.final_gaussians,
-        report.init_seconds,
-        report.train_seconds,
-        args.out.display()
-    );
+    eprintln!("train-gaussians: {}; wrote {}", report.summary(), args.out.display());
     if let Some(path) = &args.report {
-        let json = serde_json::json!({ "options": opts, "report": report });
+        let json = serde_json::json!({ "options": opts, "setup": setup, "report": report });
         std::fs::write(path, serde_json::to_string_pretty(&json)?).with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
