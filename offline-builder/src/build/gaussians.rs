@@ -96,7 +96,7 @@ pub fn run(cfg: &Config, inputs: &Inputs, ctx: &StageContext) -> anyhow::Result<
             Some(_) => match read_usable(&report_file, ctx.log, |b| Ok(serde_json::from_slice::<TrainReport>(b)?)) {
                 Some(r) => Some(Some(r)),
                 None => {
-                    ctx.log.warn(format!("{}: training report missing; training again", report_file.display()));
+                    ctx.log.warn(format!("{}: no usable training report beside the cached map; training again", report_file.display()));
                     None
                 }
             },
