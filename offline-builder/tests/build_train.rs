@@ -94,7 +94,7 @@ fn a_killed_training_build_resumes_and_the_bundle_says_trained() {
     assert_eq!(r["gaussians_source"], "trained");
     let t = &r["gaussians_training"];
     let from = t["resumed_from_step"].as_u64().unwrap();
-    assert!(from >= 5 && from < 60 && from % 5 == 0, "resumed from step {from}");
+    assert!((5..60).contains(&from) && from.is_multiple_of(5), "resumed from step {from}");
     assert_eq!(t["iterations"], 60);
     assert_eq!((t["train_views"].as_u64(), t["heldout_views"].as_u64(), t["width"].as_u64()), (Some(4), Some(2), Some(80)));
     let (before, after) = (t["heldout_psnr_init"].as_f64().unwrap(), t["heldout_psnr"].as_f64().unwrap());

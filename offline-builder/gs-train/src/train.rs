@@ -310,6 +310,9 @@ pub struct Trainer {
     resumed_from_step: Option<usize>,
 }
 
+/// (training views, held-out views, training frames).
+type Loaded<'d> = (Vec<View>, Vec<View>, Vec<&'d Frame>);
+
 /// FNV-1a of the settings that change what is trained and of the views' names.
 fn fingerprint(opts: &TrainOptions, setup: &Setup, views: &[View], heldout: &[View]) -> u64 {
     let mut o = *opts;
@@ -402,8 +405,8 @@ impl Trainer {
         })
     }
 
-    /// (training views, held-out views, training frames), after validating the options.
-    fn load<'d>(ds: &'d Dataset, setup: &Setup, opts: &TrainOptions) -> Result<(Vec<View>, Vec<View>, Vec<&'d Frame>), TrainError> {
+    /// The views (and the training frames), after validating the options.
+    fn load<'d>(ds: &'d Dataset, setup: &Setup, opts: &TrainOptions) -> Result<Loaded<'d>, TrainError> {
         opts.validate()?;
         setup.validate()?;
         let (train_frames, test_frames) = split_frames(ds.frames(), opts.holdout);
