@@ -6,6 +6,7 @@
 use std::path::Path;
 
 use anyhow::Context;
+use plumb_dataset::Dataset;
 use plumb_gaussians::{Gaussians, InitOptions, RgbdFrame, init_from_rgbd, read_ply_bytes, write_ply_bytes};
 use plumb_gs_train::{Checkpoint, Setup, TrainError, TrainOptions, TrainReport, Trainer};
 use plumb_render::RenderOptions;
@@ -111,7 +112,8 @@ pub fn run(cfg: &Config, inputs: &Inputs, ctx: &StageContext) -> anyhow::Result<
         (None, Some(init_cfg), None) => (init(inputs, init_cfg, ctx.log)?, None, StageOutcome::Computed),
         (None, Some(init_cfg), Some(train_cfg)) => {
             let setup = Setup { init: init_cfg.options, init_max_frames: init_cfg.max_frames, render: train_cfg.render };
-            let (g, report, outcome) = train(&setup, &train_cfg.options, inputs, &dir, ctx.log)?;
+            let ck = dir.join(CHECKPOINT_FILE);
+            let (g, report, outcome) = train_resumable(&inputs.dataset, &setup, &train_cfg.options, Some(&ck), ctx.log, "gaussians")?;
             (g, Some(report), outcome)
         }
         (None, None, _) => anyhow::bail!("no PLY and no initialisation settings"),
@@ -126,18 +128,28 @@ pub fn run(cfg: &Config, inputs: &Inputs, ctx: &StageContext) -> anyhow::Result<
     Ok(GaussianMap { gaussians: g, key, source, outcome, training })
 }
 
-/// Trains from the RGB-D initialisation, or from the stage folder's checkpoint when one is
-/// there and usable (a damaged one is said and ignored); writes a checkpoint every
-/// `checkpoint_every` steps.
-fn train(setup: &Setup, opts: &TrainOptions, inputs: &Inputs, dir: &Path, log: &Log) -> anyhow::Result<(Gaussians, TrainReport, StageOutcome)> {
-    let ds = &inputs.dataset;
-    let ck_path = dir.join(CHECKPOINT_FILE);
-    let resumed = match read_usable(&ck_path, log, |b| Ok(Checkpoint::from_bytes(b)?)) {
-        Some(ck) => match Trainer::resume(ds, setup, opts, ck) {
-            Ok(t) => Some(t),
+/// Trains from the RGB-D initialisation, or from the checkpoint at `checkpoint` when one is
+/// there and usable (a damaged one, or one of other settings, is said and ignored); writes it
+/// every `checkpoint_every` steps (the caller removes it once the result is stored, so a kill
+/// before that still resumes). Progress lines start with `label`.
+/// Also `plumb-build train-gaussians --checkpoint-dir`.
+pub fn train_resumable(
+    ds: &Dataset,
+    setup: &Setup,
+    opts: &TrainOptions,
+    checkpoint: Option<&Path>,
+    log: &Log,
+    label: &str,
+) -> anyhow::Result<(Gaussians, TrainReport, StageOutcome)> {
+    let resumed = match checkpoint.and_then(|p| Some((p, read_usable(p, log, |b| Ok(Checkpoint::from_bytes(b)?))?))) {
+        Some((path, ck)) => match Trainer::resume(ds, setup, opts, ck) {
+            Ok(t) => {
+                log.line(format!("{label}: training resumed at step {} of {} ({})", t.step_count(), opts.iterations, path.display()));
+                Some(t)
+            }
             Err(TrainError::Checkpoint(e)) => {
-                log.warn(format!("{}: damaged build-cache entry ({e}); training from the start", ck_path.display()));
-                let _ = std::fs::remove_file(&ck_path);
+                log.warn(format!("{}: damaged build-cache entry ({e}); training from the start", path.display()));
+                let _ = std::fs::remove_file(path);
                 None
             }
             Err(e) => return Err(e.into()),
@@ -146,13 +158,10 @@ fn train(setup: &Setup, opts: &TrainOptions, inputs: &Inputs, dir: &Path, log: &
     };
     let outcome = if resumed.is_some() { StageOutcome::Resumed } else { StageOutcome::Computed };
     let mut trainer = match resumed {
-        Some(t) => {
-            log.line(format!("gaussians: training resumed at step {} of {} ({})", t.step_count(), opts.iterations, ck_path.display()));
-            t
-        }
+        Some(t) => t,
         None => {
             let t = Trainer::start(ds, setup, opts)?;
-            log.line(format!("gaussians: {} initialised from RGB-D; training {} steps", t.gaussian_count(), opts.iterations));
+            log.line(format!("{label}: {} Gaussians initialised from RGB-D; training {} steps", t.gaussian_count(), opts.iterations));
             t
         }
     };
@@ -166,16 +175,19 @@ fn train(setup: &Setup, opts: &TrainOptions, inputs: &Inputs, dir: &Path, log: &
                 "step {}/{}  loss {:.4}  train PSNR {:.2} dB  {} Gaussians  SH {}  {:.0} s",
                 p.iteration, opts.iterations, p.loss, p.train_psnr, p.gaussians, p.sh_degree, p.seconds
             );
-            bar.suspend(|| log.line(format!("gaussians: {line}")));
+            bar.suspend(|| log.line(format!("{label}: {line}")));
         }
-        let step = trainer.step_count();
-        if opts.checkpoint_every > 0 && step.is_multiple_of(opts.checkpoint_every) && !trainer.is_done() {
-            write_entry(&ck_path, &trainer.checkpoint().to_bytes()).context("writing a training checkpoint to the build cache")?;
+        if let Some(path) = checkpoint
+            && opts.checkpoint_every > 0
+            && trainer.step_count().is_multiple_of(opts.checkpoint_every)
+            && !trainer.is_done()
+        {
+            write_entry(path, &trainer.checkpoint().to_bytes()).with_context(|| format!("{}: writing a training checkpoint", path.display()))?;
         }
     }
     bar.finish_and_clear();
     let (g, report) = trainer.finish();
-    log.line(format!("gaussians: trained: {}", report.summary()));
+    log.line(format!("{label}: trained: {}", report.summary()));
     Ok((g, report, outcome))
 }
 

@@ -12,7 +12,10 @@ pub struct Args {
     /// Dataset folder (7-Scenes layout) with the keyframes: colour, poses, optional depth.
     #[arg(long)]
     pub dataset: PathBuf,
-    /// A trained 3DGS PLY; without it the Gaussians are initialised from the dataset's RGB-D.
+    /// A trained 3DGS PLY (what `[gaussians] source = "ply"` reads). Without it the Gaussians
+    /// come from `[gaussians] source`: "rgbd" (the default) initialises them from the dataset's
+    /// RGB-D, "train" also trains them (plumb-gs-train, `[gaussians.train]`, resumable). Given
+    /// with source "rgbd" (the default) or "ply" it means "ply"; with "train" it is an error.
     #[arg(long)]
     pub gaussians: Option<PathBuf>,
     /// Novel views sampled per keyframe (overrides novel_views.per_keyframe; 0 = keyframes only).

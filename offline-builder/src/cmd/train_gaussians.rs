@@ -6,7 +6,10 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use plumb_dataset::Dataset;
-use plumb_gs_train::{Setup, TrainOptions, train};
+use plumb_gs_train::{Setup, TrainOptions};
+
+use crate::build::Log;
+use crate::build::gaussians::{CHECKPOINT_FILE, train_resumable};
 
 /// Arguments of `plumb-build train-gaussians`.
 #[derive(clap::Args)]
@@ -30,6 +33,11 @@ pub struct Args {
     /// Train at 1/N of the colour resolution (overrides the config).
     #[arg(long)]
     pub downscale: Option<u32>,
+    /// Keep a resumable checkpoint here every `checkpoint_every` steps (created if missing): run
+    /// again with the same folder, dataset and settings and a killed run continues where it
+    /// stopped; a damaged checkpoint is said and ignored. Removed when the PLY is written.
+    #[arg(long)]
+    pub checkpoint_dir: Option<PathBuf>,
     /// Write the run's numbers (PSNR before / after, times, counts) as JSON.
     #[arg(long)]
     pub report: Option<PathBuf>,
@@ -82,15 +90,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if !ds.has_poses() || !ds.has_depth() {
         bail!("dataset {}: training needs a pose and a depth image for every frame", args.dataset.display());
     }
-    let iterations = opts.iterations;
-    let (g, report) = train(&ds, &setup, &opts, |p| {
-        eprintln!(
-            "train-gaussians: step {}/{iterations}  loss {:.4}  train PSNR {:.2} dB  {} Gaussians  SH {}  {:.0} s",
-            p.iteration, p.loss, p.train_psnr, p.gaussians, p.sh_degree, p.seconds
-        )
-    })?;
+    let checkpoint = match &args.checkpoint_dir {
+        Some(d) => {
+            std::fs::create_dir_all(d).with_context(|| format!("--checkpoint-dir {}", d.display()))?;
+            Some(d.join(CHECKPOINT_FILE))
+        }
+        None => None,
+    };
+    let log = Log::new(false);
+    let (g, report, _) = train_resumable(&ds, &setup, &opts, checkpoint.as_deref(), &log, "train-gaussians")?;
     plumb_gaussians::write_ply(&g, &args.out).with_context(|| format!("writing {}", args.out.display()))?;
-    eprintln!("train-gaussians: {}; wrote {}", report.summary(), args.out.display());
+    if let Some(p) = &checkpoint {
+        let _ = std::fs::remove_file(p);
+    }
+    eprintln!("train-gaussians: wrote {}", args.out.display());
     if let Some(path) = &args.report {
         let json = serde_json::json!({ "options": opts, "setup": setup, "report": report });
         std::fs::write(path, serde_json::to_string_pretty(&json)?).with_context(|| format!("writing {}", path.display()))?;
