@@ -148,7 +148,7 @@ def cmd_calibrate(sets, r, a):
     grid = {
         "min_inliers": [15, 20, 25, 30, 35, 40, 50, 60],
         "min_inlier_ratio": [0.0, 0.1, 0.15, 0.2],
-        "min_covered_cells": [0, 3, 5],
+        "min_covered_cells": [0, 3, 4, 5],
         "max_position_std_m": [1000.0, 0.05, 0.03, 0.02],
         "max_rotation_std_deg": [180.0, 0.5, 0.4, 0.3],
         "rival_min_inliers": [10, 15, 20],

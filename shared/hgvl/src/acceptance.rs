@@ -50,13 +50,15 @@ impl Default for AcceptanceOptions {
     /// (tools/hgvl_acceptance_curve.py calibrate, margin 7.5 deg / 0.75 m): the best rule there
     /// had 20 inliers, 0.15 ratio, 0.05 m position std and a rival at 20 inliers / 0.35; 15
     /// inliers already let a wrong pose through, so the shipped minimum is one step above, 25.
-    /// Coverage (3 cells) and rotation std (1 deg) are sanity bounds that cost ~1 % there.
+    /// Re-checked on the fused-depth poses (2026-12-17): 25 inliers over 3 cells let one
+    /// wrong pose through on seed 4 (a) and (b) each (25-27 inliers bunched in 3 cells), 4
+    /// cells none; `rival.min_lead` 0.3 settles the look-alike rivals (README "Acceptance").
     fn default() -> Self {
         Self {
             enabled: true,
             min_inliers: 25,
             min_inlier_ratio: 0.15,
-            min_covered_cells: 3,
+            min_covered_cells: 4,
             max_position_std_m: 0.05,
             max_rotation_std_deg: 1.0,
             rival: RivalOptions::default(),
@@ -88,7 +90,7 @@ pub struct RivalOptions {
 
 impl Default for RivalOptions {
     fn default() -> Self {
-        Self { enabled: true, iterations: 1000, min_inliers: 20, apart_m: 1.0, apart_deg: 10.0, max_ratio: 0.35, min_lead: 1.0 }
+        Self { enabled: true, iterations: 1000, min_inliers: 20, apart_m: 1.0, apart_deg: 10.0, max_ratio: 0.35, min_lead: 0.3 }
     }
 }
 
