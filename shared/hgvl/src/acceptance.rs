@@ -50,15 +50,16 @@ impl Default for AcceptanceOptions {
     /// (tools/hgvl_acceptance_curve.py calibrate, margin 7.5 deg / 0.75 m): the best rule there
     /// had 20 inliers, 0.15 ratio, 0.05 m position std and a rival at 20 inliers / 0.35; 15
     /// inliers already let a wrong pose through, so the shipped minimum is one step above, 25.
-    /// Re-checked on the fused-depth poses (2026-12-17): 25 inliers over 3 cells let one
-    /// wrong pose through on seed 4 (a) and (b) each (25-27 inliers bunched in 3 cells), 4
-    /// cells none; `rival.min_lead` 0.3 settles the look-alike rivals (README "Acceptance").
+    /// Re-checked on the fused-depth poses (2026-12-17, seeds 1-5 and 7): every pose beyond
+    /// 5 deg / 0.5 m had its inliers in at most 4 of the 16 cells (25-27 inliers in 3 cells on
+    /// seed 4; 77-91 inliers in 4 cells matched to a look-alike place on seed 5), so 5 cells
+    /// are required; `rival.min_lead` 0.3 settles the look-alike rivals (README "Acceptance").
     fn default() -> Self {
         Self {
             enabled: true,
             min_inliers: 25,
             min_inlier_ratio: 0.15,
-            min_covered_cells: 4,
+            min_covered_cells: 5,
             max_position_std_m: 0.05,
             max_rotation_std_deg: 1.0,
             rival: RivalOptions::default(),
