@@ -13,6 +13,7 @@ Then:
     tools/hgvl_acceptance_curve.py rule  NAME=R.json ...   # the shipped rule (configs/runtime.toml) per data set
     tools/hgvl_acceptance_curve.py curve NAME=R.json ...   # wrong poses vs localised share, sweeping min_inliers
     tools/hgvl_acceptance_curve.py calibrate NAME=R.json ...  # grid search on calibration reports only
+    tools/hgvl_acceptance_curve.py table NAME=R.json ...   # markdown: rule off / rule on per data set
 
 `rule` applies exactly `judge()` of shared/hgvl/src/acceptance.rs (same tests, same order) to
 the recorded quality, so its numbers are what a replay with the rule on reports; a replay with
@@ -131,6 +132,17 @@ def cmd_rule(sets, r, _a):
         print(line("  (rule off)", score(frames, off)))
 
 
+def cmd_table(sets, r, _a):
+    """The README's markdown table: per data set, rule off and the rule, wrong and recall."""
+    cols = ["0.5deg_0.02m", "1.5deg_0.05m", "10deg_1m"]
+    print("| data set | rule off: wrong | 0.5/2 | 1.5/5 | 10/1 | rule on: wrong | 0.5/2 | 1.5/5 | 10/1 |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name, frames in sets:
+        off, on = score(frames, dict(r, enabled=False)), score(frames, r)
+        cells = [str(off["wrong"])] + [f"{off['recall'][c]:.1f}" for c in cols] + [str(on["wrong"])] + [f"{on['recall'][c]:.1f}" for c in cols]
+        print(f"| {name} | " + " | ".join(cells) + " |")
+
+
 def cmd_curve(sets, r, a):
     print("min_inliers sweep, the other tests as in the rule:", json.dumps({k: v for k, v in r.items() if not k.startswith("_")}))
     print(f"{'data set':<14} " + " ".join(f"{m:>10}" for m in a.sweep) + "   (wrong poses / localised % within 10 deg, 1 m)")
@@ -180,7 +192,7 @@ def cmd_calibrate(sets, r, a):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("command", choices=["rule", "curve", "calibrate"])
+    ap.add_argument("command", choices=["rule", "curve", "calibrate", "table"])
     ap.add_argument("reports", nargs="+", help="NAME=report.json (a replay with [hgvl.acceptance] enabled = false)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a rule value (rival.max_ratio=0.4); default: configs/runtime.toml")
     ap.add_argument("--sweep", type=lambda s: [int(v) for v in s.split(",")], default=[15, 20, 25, 30, 40, 50, 60, 80, 100])
@@ -196,7 +208,7 @@ def main():
         else:
             r[k] = float(v) if "." in v else int(v)
     sets = [load(x) for x in a.reports]
-    {"rule": cmd_rule, "curve": cmd_curve, "calibrate": cmd_calibrate}[a.command](sets, r, a)
+    {"rule": cmd_rule, "curve": cmd_curve, "calibrate": cmd_calibrate, "table": cmd_table}[a.command](sets, r, a)
 
 
 if __name__ == "__main__":

@@ -59,10 +59,11 @@ fn check_bundle(path: &Path, keyframes: usize) -> (usize, usize) {
             let w = cam.pinhole.fy * pc.y / pc.z + cam.pinhole.cy;
             let err = ((u - k.x as f64).powi(2) + (w - k.y as f64).powi(2)).sqrt();
             assert!(err < 0.02, "view {}: point reprojects {err} px from its keypoint", v.id);
-            if k.flags & KeypointRecord::FROM_SENSOR_DEPTH != 0 {
-                assert_eq!(v.kind, view_kind::KEYFRAME, "only keyframes have sensor depth");
-                sensor += 1;
-            }
+            let from_sensor = k.flags & KeypointRecord::FROM_SENSOR_DEPTH != 0;
+            // Depth fusion (on by default) keeps only the render keypoints whose depth the
+            // keyframes' sensor depth confirms, and flags them so.
+            assert!(from_sensor || v.kind == view_kind::KEYFRAME, "render {}: a keypoint no keyframe confirmed", v.id);
+            sensor += from_sensor as usize;
         }
     }
     assert!(sensor > kps.len() / 4, "kitchen50 keyframes have depth: {sensor} of {} points from it", kps.len());

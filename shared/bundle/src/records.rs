@@ -132,7 +132,8 @@ pub struct KeypointRecord {
 }
 
 impl KeypointRecord {
-    /// The 3D point came from sensor depth (otherwise rendered depth).
+    /// The 3D point came from sensor depth (otherwise rendered depth): a keyframe's own, or
+    /// for a render the keyframes' depth along its ray (the builder's depth fusion).
     pub const FROM_SENSOR_DEPTH: u32 = 1;
 }
 
