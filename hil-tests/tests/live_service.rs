@@ -149,14 +149,20 @@ impl Proc {
 
     /// Waits until a JSON line of stdout satisfies `pred` (or the process ends); returns it.
     fn wait_json(&mut self, timeout: Duration, pred: impl Fn(&Value) -> bool) -> Option<(Instant, Value)> {
+        self.wait_json_since(None, timeout, pred)
+    }
+
+    /// The first matching line printed at or after `since` (all lines when None).
+    fn wait_json_since(&mut self, since: Option<Instant>, timeout: Duration, pred: impl Fn(&Value) -> bool) -> Option<(Instant, Value)> {
         let end = Instant::now() + timeout;
+        let hit = |lines: Vec<(Instant, Value)>| lines.into_iter().find(|(at, v)| since.is_none_or(|s| *at >= s) && pred(v));
         loop {
-            if let Some(hit) = self.json().into_iter().find(|(_, v)| pred(v)) {
+            if let Some(hit) = hit(self.json()) {
                 return Some(hit);
             }
             if Instant::now() >= end || !self.running() {
                 // One last look: the process may have printed it just before ending.
-                return self.json().into_iter().find(|(_, v)| pred(v));
+                return hit(self.json());
             }
             std::thread::sleep(Duration::from_millis(10));
         }
@@ -465,12 +471,15 @@ fn plumb_killed_and_restarted_on_the_same_prefix() {
     let mut l = listen(p);
     let mut cam = camera(p, &["--rate", "5", "--loop", "--limit", "400"]);
     assert!(l.wait_json(Duration::from_secs(20), |v| v["type"] == "pose").is_some(), "no pose before the kill");
+    // Taken before the signal: on a loaded machine reaping the child can take longer than the
+    // 500 ms status deadline, and the miss is then reported before `wait` returns.
+    let killed = Instant::now();
     serve1.signal("KILL");
     assert!(serve1.wait(Duration::from_secs(5)).is_some());
-    let killed = Instant::now();
-    let missed = l.wait_json(Duration::from_secs(5), |v| v["type"] == "heartbeat_missed");
+    // A miss before the kill (a late status on a loaded machine) is not the one looked for.
+    let missed = l.wait_json_since(Some(killed), Duration::from_secs(5), |v| v["type"] == "heartbeat_missed");
     let (at, _) = missed.expect("listen reported no missed heartbeat while plumb was dead");
-    assert!(at >= killed && at - killed < Duration::from_millis(1500), "heartbeat miss {:?} after the kill", at.saturating_duration_since(killed));
+    assert!(at - killed < Duration::from_millis(1500), "heartbeat miss {:?} after the kill", at - killed);
     assert!(cam.running(), "the camera stopped when plumb died: {}", cam.stderr());
     let before = l.json().len();
     let (mut serve2, id2) = serve(p, &d.bundle);
