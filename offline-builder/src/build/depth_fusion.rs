@@ -178,7 +178,7 @@ pub fn run(cfg: &Config, inputs: &Inputs, kf: ViewSet, ctx: &StageContext) -> an
         .into_par_iter()
         .map(|i| {
             let mut view = ViewData::read(&kf.files[i])?;
-            let neighbours = neighbours_near(&inputs.poses[i], Some(i), cfg.fusion.max_angle_deg, cfg.fusion.max_neighbours, &kd, &cfg.fusion);
+            let neighbours = neighbours_near(&inputs.poses[i], Some(i), &kd, &cfg.fusion);
             let mut shifts = Vec::new();
             let mut measurements = 0;
             for k in &mut view.keypoints {
@@ -221,12 +221,12 @@ struct ViewFusion {
     measurements: usize,
 }
 
-/// The `count` nearest keyframes (with depth, other than `exclude`) within range of a view at
-/// `pose` that look within `max_angle_deg` of its direction.
-fn neighbours_near(pose: &Pose, exclude: Option<usize>, max_angle_deg: f64, count: usize, kd: &KeyframeDepths, opts: &DepthFusionOptions) -> Vec<usize> {
+/// The nearest keyframes (with depth, other than `exclude`) within range of a view at `pose`
+/// that look roughly the same way.
+fn neighbours_near(pose: &Pose, exclude: Option<usize>, kd: &KeyframeDepths, opts: &DepthFusionOptions) -> Vec<usize> {
     let c = pose.translation.vector;
     let dir = pose.rotation * Vector3::z();
-    let cos_max = max_angle_deg.to_radians().cos();
+    let cos_max = opts.max_angle_deg.to_radians().cos();
     let poses = &kd.poses;
     let mut near: Vec<(f64, usize)> = (0..poses.len())
         .filter(|&j| Some(j) != exclude && kd.views[j].is_some())
@@ -237,7 +237,7 @@ fn neighbours_near(pose: &Pose, exclude: Option<usize>, max_angle_deg: f64, coun
         })
         .collect();
     near.sort_by(|a, b| a.0.total_cmp(&b.0));
-    near.into_iter().take(count).map(|(_, j)| j).collect()
+    near.into_iter().take(opts.max_neighbours).map(|(_, j)| j).collect()
 }
 
 /// Moves keypoint `k` (of a view at `pose`) along its ray to the fused depth; returns the
@@ -336,8 +336,7 @@ pub fn fuse_render_view(view: &mut ViewData, kd: &KeyframeDepths, cfg: &Config) 
     // The same neighbours as a keyframe's. (Keyframes of any direction that see the point
     // from within 60 deg of the render's ray confirmed 24 % more keypoints, and renders, but
     // their points were worse: 75 against 81 % of held-out hall queries within 0.5 deg / 2 cm.)
-    let o = &cfg.fusion;
-    let neighbours = neighbours_near(&view.pose, None, o.max_angle_deg, o.max_neighbours, kd, o);
+    let neighbours = neighbours_near(&view.pose, None, kd, &cfg.fusion);
     let pose = view.pose;
     let mut keep = Vec::with_capacity(view.keypoints.len());
     let mut out = RenderFusion::default();
@@ -446,7 +445,7 @@ mod tests {
         let kd = keyframe_depths(&poses, depths.clone(), k);
         let opts = DepthFusionOptions { depth_sigma_at_1m: sigma / 25.0, depth_sigma_min_m: 0.001, ..Default::default() };
         let cfg = Config { fusion: opts, lift: LiftOptions { max_edge_ratio: 1.0, ..LiftOptions::default() } };
-        let neighbours = neighbours_near(&poses[4], Some(4), opts.max_angle_deg, opts.max_neighbours, &kd, &opts);
+        let neighbours = neighbours_near(&poses[4], Some(4), &kd, &opts);
         assert_eq!(neighbours.len(), 8);
         let (mut err_before, mut err_after, mut n) = (0.0, 0.0, 0.0);
         for y in (6..42).step_by(3) {
