@@ -117,7 +117,7 @@ mod tests {
                 other => panic!("{other:?}"),
             }
         }
-        let e = crate::SessionOptions { intra_threads: 512, spin_wait: false }.validate().unwrap_err();
+        let e = crate::SessionOptions { intra_threads: 512, ..Default::default() }.validate().unwrap_err();
         assert_eq!(e.to_string(), "intra_threads = 512 is out of range: must be 1..=64");
     }
 

@@ -229,7 +229,7 @@ mod tests {
             (HgvlOptions { nn: NnOptions { ratio: 0.0, ..d().nn }, ..d() }, "nn.ratio"),
             (HgvlOptions { pnp: AbsolutePoseOptions { max_reproj_px: 0.0, ..d().pnp }, ..d() }, "pnp.max_reproj_px"),
             (HgvlOptions { triangulation: TriangulationOptions { min_angle_deg: -1.0, ..d().triangulation }, ..d() }, "triangulation.min_angle_deg"),
-            (HgvlOptions { session: SessionOptions { intra_threads: 512, spin_wait: false }, ..d() }, "session.intra_threads"),
+            (HgvlOptions { session: SessionOptions { intra_threads: 512, ..Default::default() }, ..d() }, "session.intra_threads"),
         ];
         for (o, key) in cases {
             let e = o.validate().unwrap_err();

@@ -83,7 +83,7 @@ fn main() -> Res<()> {
     let args = parse()?;
     // Other work on the machine inflates wall-clock times; the load average says how much.
     let load_start = std::fs::read_to_string("/proc/loadavg").unwrap_or_default().trim().to_string();
-    let session = SessionOptions { intra_threads: args.threads, spin_wait: args.spin };
+    let session = SessionOptions { intra_threads: args.threads, spin_wait: args.spin, ..Default::default() };
     let img = RgbImage::open(&args.image)?;
     let img2 = RgbImage::open(&args.image2)?;
 

@@ -92,7 +92,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let t0 = Instant::now();
     let bundle = Bundle::open(&args.bundle)?;
     let opts = ScrOptions {
-        session: plumb_features::SessionOptions { intra_threads: args.threads, spin_wait: args.spin },
+        session: plumb_features::SessionOptions { intra_threads: args.threads, spin_wait: args.spin, ..Default::default() },
         ransac: RansacOptions { hypotheses: args.hypotheses, ..Default::default() },
         ..Default::default()
     };
