@@ -25,5 +25,5 @@ pub use image::RgbImage;
 pub use lightglue::{LightGlue, LightGlueOptions, MatchInput, Matches};
 pub use nn::{NnOptions, match_nn};
 pub use runtime::SessionOptions;
-pub use store::{CacheStore, MemoryStore, ModelStore};
+pub use store::{CacheStore, FolderStore, MemoryStore, ModelStore};
 pub use traits::{LocalFeatureExtractor, LocalMatcher, NnMatcher};

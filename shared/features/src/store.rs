@@ -26,6 +26,18 @@ impl ModelStore for CacheStore {
     }
 }
 
+/// Another models folder laid out as the cache's (e.g. a fresh export to compare against).
+#[derive(Debug, Clone)]
+pub struct FolderStore {
+    pub root: std::path::PathBuf,
+}
+
+impl ModelStore for FolderStore {
+    fn session(&self, name: &str, opts: SessionOptions) -> Result<Session> {
+        runtime::session(&self.root.join(name), opts)
+    }
+}
+
 /// Graphs held in memory, by name.
 #[derive(Debug, Clone, Default)]
 pub struct MemoryStore {

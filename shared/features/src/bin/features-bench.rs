@@ -12,7 +12,9 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use plumb_features::{Aliked, AlikedBackbone, AlikedOptions, LightGlue, LightGlueOptions, MatchInput, NnOptions, RgbImage, SessionOptions, match_nn};
+use plumb_features::{
+    Aliked, AlikedBackbone, AlikedOptions, FolderStore, LightGlue, LightGlueOptions, MatchInput, NnOptions, RgbImage, SessionOptions, match_nn,
+};
 use serde_json::json;
 
 type Res<T> = Result<T, Box<dyn std::error::Error>>;
@@ -24,11 +26,28 @@ struct Args {
     iters: usize,
     out: Option<PathBuf>,
     spin: bool,
+    /// Keep subnormal floats (the setting before `flush_denormals`), for before/after runs.
+    keep_denormals: bool,
+    /// Only this part: `aliked` or `lightglue` (both by default).
+    only: Option<String>,
+    /// A second models folder whose LightGlue graphs are timed against the cache's,
+    /// interleaved run by run (the machine's drift hits both alike).
+    compare: Option<PathBuf>,
 }
 
 fn parse() -> Res<Args> {
     let kit = PathBuf::from("../shared/data/kitchen50");
-    let mut a = Args { image: kit.join("frame-000150.color.png"), image2: kit.join("frame-000160.color.png"), threads: 2, iters: 10, out: None, spin: false };
+    let mut a = Args {
+        image: kit.join("frame-000150.color.png"),
+        image2: kit.join("frame-000160.color.png"),
+        threads: 2,
+        iters: 10,
+        out: None,
+        spin: false,
+        keep_denormals: false,
+        only: None,
+        compare: None,
+    };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
         let mut val = || it.next().ok_or_else(|| format!("{flag} needs a value"));
@@ -39,6 +58,15 @@ fn parse() -> Res<Args> {
             "--iters" => a.iters = val()?.parse()?,
             "--out" => a.out = Some(val()?.into()),
             "--spin" => a.spin = true,
+            "--keep-denormals" => a.keep_denormals = true,
+            "--compare-lightglue" => a.compare = Some(val()?.into()),
+            "--only" => {
+                let part = val()?;
+                if !["aliked", "lightglue"].contains(&part.as_str()) {
+                    return Err(format!("--only takes aliked or lightglue, got {part}").into());
+                }
+                a.only = Some(part)
+            }
             other => return Err(format!("unknown argument {other}").into()),
         }
     }
@@ -57,15 +85,21 @@ fn time<T>(iters: usize, mut f: impl FnMut() -> Res<T>) -> Res<(serde_json::Valu
         ms.push(t.elapsed().as_secs_f64() * 1e3);
     }
     let cpu_ms = (process_cpu_ms() - cpu0) / iters as f64;
+    let mut stats = summary(&mut ms);
+    stats["cpu_ms_per_run"] = json!(cpu_ms);
+    Ok((stats, last))
+}
+
+/// Run count, min, p50, p90, max and mean of `ms` (sorted in place).
+fn summary(ms: &mut [f64]) -> serde_json::Value {
     ms.sort_by(f64::total_cmp);
     // Nearest rank, the definition of plumb_geometry::stats::percentile (this crate may not
     // depend on plumb-geometry): the smallest sample with at least p of the samples <= it.
     let pct = |p: f64| ms[(((p * 100.0).round() * ms.len() as f64 / 100.0).ceil() as usize).clamp(1, ms.len()) - 1];
-    let stats = json!({
+    json!({
         "runs": ms.len(), "min_ms": ms[0], "p50_ms": pct(0.5), "p90_ms": pct(0.9), "max_ms": ms[ms.len() - 1],
-        "mean_ms": ms.iter().sum::<f64>() / ms.len() as f64, "cpu_ms_per_run": cpu_ms,
-    });
-    Ok((stats, last))
+        "mean_ms": ms.iter().sum::<f64>() / ms.len() as f64,
+    })
 }
 
 /// User + system CPU time of this process (all threads) from /proc/self/stat, in ms.
@@ -83,13 +117,15 @@ fn main() -> Res<()> {
     let args = parse()?;
     // Other work on the machine inflates wall-clock times; the load average says how much.
     let load_start = std::fs::read_to_string("/proc/loadavg").unwrap_or_default().trim().to_string();
-    let session = SessionOptions { intra_threads: args.threads, spin_wait: args.spin, ..Default::default() };
+    let session = SessionOptions { intra_threads: args.threads, spin_wait: args.spin, flush_denormals: !args.keep_denormals };
+    let runs = |part: &str| args.only.as_deref().is_none_or(|o| o == part);
     let img = RgbImage::open(&args.image)?;
     let img2 = RgbImage::open(&args.image2)?;
 
     let mut aliked_rows = Vec::new();
     let mut aliked = Aliked::new(AlikedOptions { session, ..Default::default() })?;
-    for (w, h) in [(480usize, 270usize), (640, 480), (960, 540)] {
+    let sizes: &[(usize, usize)] = if runs("aliked") { &[(480, 270), (640, 480), (960, 540)] } else { &[] };
+    for &(w, h) in sizes {
         let im = if (w, h) == (img.width, img.height) { img.clone() } else { img.resized(w, h)? };
         let (stats, f) = time(args.iters, || Ok(aliked.extract(&im)?))?;
         eprintln!("aliked-n16 {w}x{h}: {} keypoints, p50 {:.1} ms", f.len(), stats["p50_ms"].as_f64().unwrap_or(0.0));
@@ -100,22 +136,25 @@ fn main() -> Res<()> {
     // The Rust part between the graphs: keypoint detection on a 480x270 score map.
     let small = img.resized(480, 270)?;
     let maps = aliked.dense_maps(&small)?;
-    let (dkd_stats, n_dkd) = time(args.iters, || Ok(plumb_features::dkd::detect(&maps.score_map, 480, 270, &aliked.options().detection).scores.len()))?;
+    let iters_aliked = if runs("aliked") { args.iters } else { 1 };
+    let (dkd_stats, n_dkd) = time(iters_aliked, || Ok(plumb_features::dkd::detect(&maps.score_map, 480, 270, &aliked.options().detection).scores.len()))?;
     eprintln!("dkd 480x270: {n_dkd} keypoints, p50 {:.2} ms", dkd_stats["p50_ms"].as_f64().unwrap_or(0.0));
 
     let mut backbone = AlikedBackbone::new("aliked-n16", session)?;
     let bb_img = img.resized(480, 288)?;
-    let (bb, _) = time(args.iters, || Ok(backbone.run(&bb_img)?.s8.len()))?;
+    let (bb, _) = time(iters_aliked, || Ok(backbone.run(&bb_img)?.s8.len()))?;
 
     let mut lg_rows = Vec::new();
     let mut nn_rows = Vec::new();
-    for n in [512usize, 1024] {
+    let counts: &[usize] = if runs("lightglue") { &[512, 1024] } else { &[] };
+    for &n in counts {
         let mut ex = Aliked::new(AlikedOptions { session, ..Default::default() }.with_limits(0.0, Some(n)))?;
         let (fa, fb) = (ex.extract(&img)?, ex.extract(&img2)?);
         for (mode, opts) in [("adaptive", LightGlueOptions::default()), ("all_layers", LightGlueOptions::non_adaptive())] {
             let mut lg = LightGlue::new(LightGlueOptions { session, ..opts })?;
             let (stats, m) = time(args.iters, || Ok(lg.match_pair(&MatchInput::from(&fa), &MatchInput::from(&fb))?))?;
-            eprintln!("lightglue {n}x{n} {mode}: {} matches, {} layers, p50 {:.1} ms", m.matches.len(), m.layers_run, stats["p50_ms"].as_f64().unwrap_or(0.0));
+            let ms = |k: &str| stats[k].as_f64().unwrap_or(0.0);
+            eprintln!("lightglue {n}x{n} {mode}: {} matches, {} layers, p50 {:.1} ms, min {:.1} ms", m.matches.len(), m.layers_run, ms("p50_ms"), ms("min_ms"));
             lg_rows.push(json!({"keypoints": [fa.len(), fb.len()], "mode": mode, "matches": m.matches.len(),
                 "layers_run": m.layers_run, "time": stats}));
         }
@@ -123,11 +162,57 @@ fn main() -> Res<()> {
         nn_rows.push(json!({"keypoints": [fa.len(), fb.len()], "matches": m.matches.len(), "time": stats}));
     }
 
+    let mut compare_rows = Vec::new();
+    if let Some(dir) = &args.compare {
+        for &n in counts {
+            let mut ex = Aliked::new(AlikedOptions { session, ..Default::default() }.with_limits(0.0, Some(n)))?;
+            let (fa, fb) = (ex.extract(&img)?, ex.extract(&img2)?);
+            for (mode, opts) in [("adaptive", LightGlueOptions::default()), ("all_layers", LightGlueOptions::non_adaptive())] {
+                let opts = LightGlueOptions { session, ..opts };
+                let mut a = LightGlue::new(opts)?;
+                let mut b = LightGlue::from_store(opts, &FolderStore { root: dir.clone() })?;
+                let (ia, ib) = (MatchInput::from(&fa), MatchInput::from(&fb));
+                let (ma, mb) = (a.match_pair(&ia, &ib)?, b.match_pair(&ia, &ib)?);
+                let (mut ta, mut tb) = (Vec::new(), Vec::new());
+                for round in 0..args.iters.max(2) {
+                    // Alternate which goes first, so neither always runs on a warmer cache.
+                    let order: [bool; 2] = if round % 2 == 0 { [false, true] } else { [true, false] };
+                    for second in order {
+                        let t = std::time::Instant::now();
+                        if second {
+                            b.match_pair(&ia, &ib)?;
+                        } else {
+                            a.match_pair(&ia, &ib)?;
+                        }
+                        let ms = t.elapsed().as_secs_f64() * 1e3;
+                        if second { tb.push(ms) } else { ta.push(ms) }
+                    }
+                }
+                let same = ma.matches.iter().filter(|m| mb.matches.contains(m)).count();
+                let (sa, sb) = (summary(&mut ta), summary(&mut tb));
+                eprintln!(
+                    "lightglue {n}x{n} {mode}: cache p50 {:.1} / min {:.1} ms, {} p50 {:.1} / min {:.1} ms; {same} of {} matches shared",
+                    sa["p50_ms"].as_f64().unwrap_or(0.0),
+                    sa["min_ms"].as_f64().unwrap_or(0.0),
+                    dir.display(),
+                    sb["p50_ms"].as_f64().unwrap_or(0.0),
+                    sb["min_ms"].as_f64().unwrap_or(0.0),
+                    ma.matches.len()
+                );
+                compare_rows.push(json!({"keypoints": [fa.len(), fb.len()], "mode": mode, "cache": sa, "other": sb,
+                    "other_dir": dir.display().to_string(), "matches_cache": ma.matches.len(), "matches_other": mb.matches.len(),
+                    "matches_shared": same, "layers_run": [ma.layers_run, mb.layers_run]}));
+            }
+        }
+    }
+
     let report = json!({
         "bench": "features-bench",
         "onnxruntime": plumb_features::locate::ORT_VERSION,
         "intra_op_threads": args.threads,
         "inter_op_threads": 1,
+        "flush_denormals": session.flush_denormals,
+        "only": args.only,
         "available_cpus": std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0),
         "loadavg_at_start": load_start,
         "loadavg_at_end": std::fs::read_to_string("/proc/loadavg").unwrap_or_default().trim(),
@@ -137,6 +222,7 @@ fn main() -> Res<()> {
         "dkd_480x270": dkd_stats,
         "lightglue": lg_rows,
         "mutual_nn": nn_rows,
+        "lightglue_compare": compare_rows,
     });
     let text = serde_json::to_string_pretty(&report)?;
     match args.out {
