@@ -6,7 +6,11 @@
 //!   token confidence and matchability of every point (for early stopping and pruning).
 //! - `assign_i`: the log assignment matrix (without dustbins) from layer i's descriptors.
 //!
-//! All tensors carry a leading batch dimension, so equal-sized pairs can run together.
+//! Inputs and outputs carry a leading batch dimension of 1 (one pair per run). Inside the
+//! layer and assignment graphs the two images' rows are stacked, [M + N, 256]: the blocks
+//! share their weights between the images, so every linear is one Gemm with its bias fused,
+//! and only attention runs per image. Each attention output projection is folded into the
+//! first FFN linear that alone consumes it.
 
 use crate::ExportError;
 use crate::onnx::{Attr, Dim, Elem, Graph};
@@ -58,25 +62,58 @@ fn linear(g: &mut Graph, w: &W, x: &str, key: &str, scale: f32) -> Result<String
     Ok(g.op("Add", &[&y, &bn], vec![]))
 }
 
-fn linear_raw(g: &mut Graph, x: &str, name: &str, wt: &[f32], in_dim: usize, out_dim: usize, b: &[f32]) -> String {
+/// A stacked linear: `x` [T, in] (both images' rows) -> [T, out] as one Gemm with the bias
+/// fused; `wt` is pre-transposed [in, out].
+fn gemm(g: &mut Graph, x: &str, name: &str, wt: &[f32], in_dim: usize, out_dim: usize, b: &[f32]) -> String {
     let wn = g.f32s(&format!("{name}.weight_t"), &[in_dim, out_dim], wt);
     let bn = g.f32s(&format!("{name}.bias"), &[out_dim], b);
-    let y = g.op("MatMul", &[x, &wn], vec![]);
-    g.op("Add", &[&y, &bn], vec![])
+    g.op("Gemm", &[x, &wn, &bn], vec![])
 }
 
-/// [B, N, 256] -> [B, 4, N, 64]
-fn split_heads(g: &mut Graph, x: &str) -> String {
-    let s = g.i64s(&[0, 0, HEADS as i64, HEAD_DIM as i64]);
+/// A torch Linear's weight pre-transposed to [in, out] and its bias, both times `scale`.
+fn linear_weights(w: &W, key: &str, scale: f32) -> Result<(Vec<f32>, Vec<f32>, usize, usize), ExportError> {
+    let (shape, weight) = w.get(&format!("{key}.weight"))?;
+    let (_, bias) = w.get(&format!("{key}.bias"))?;
+    let wt = transpose(shape, weight).into_iter().map(|v| v * scale).collect();
+    Ok((wt, bias.iter().map(|v| v * scale).collect(), shape[1], shape[0]))
+}
+
+/// Several linears on the same input as one: their output columns side by side.
+fn concat_columns(parts: &[(Vec<f32>, Vec<f32>, usize, usize)]) -> (Vec<f32>, Vec<f32>, usize, usize) {
+    let in_dim = parts[0].2;
+    let out_dim: usize = parts.iter().map(|p| p.3).sum();
+    let mut wt = Vec::with_capacity(in_dim * out_dim);
+    for r in 0..in_dim {
+        for (pw, _, _, o) in parts {
+            wt.extend_from_slice(&pw[r * o..(r + 1) * o]);
+        }
+    }
+    (wt, parts.iter().flat_map(|p| p.1.iter().copied()).collect(), in_dim, out_dim)
+}
+
+/// [L, heads * 64] -> [heads, L, 64]
+fn split_heads(g: &mut Graph, x: &str, heads: usize) -> String {
+    let s = g.i64s(&[-1, heads as i64, HEAD_DIM as i64]);
     let x = g.op("Reshape", &[x, &s], vec![]);
-    g.op("Transpose", &[&x], vec![("perm", Attr::Ints(vec![0, 2, 1, 3]))])
+    g.op("Transpose", &[&x], vec![("perm", Attr::Ints(vec![1, 0, 2]))])
 }
 
-/// [B, 4, N, 64] -> [B, N, 256]
+/// [4, L, 64] -> [L, 256]
 fn merge_heads(g: &mut Graph, x: &str) -> String {
-    let x = g.op("Transpose", &[x], vec![("perm", Attr::Ints(vec![0, 2, 1, 3]))]);
-    let s = g.i64s(&[0, 0, DIM as i64]);
+    let x = g.op("Transpose", &[x], vec![("perm", Attr::Ints(vec![1, 0, 2]))]);
+    let s = g.i64s(&[-1, DIM as i64]);
     g.op("Reshape", &[&x, &s], vec![])
+}
+
+/// Splits the stacked rows [M + N, d] back into the two images' [M, d] and [N, d].
+fn split_rows(g: &mut Graph, x: &str, sizes: &str) -> (String, String) {
+    let mut parts = g.op_n("Split", &[x, sizes], vec![("axis", Attr::Int(0))], 2);
+    let b = parts.pop().expect("two parts");
+    (parts.pop().expect("two parts"), b)
+}
+
+fn stack_rows(g: &mut Graph, a: &str, b: &str) -> String {
+    g.op("Concat", &[a, b], vec![("axis", Attr::Int(0))])
 }
 
 fn gelu(g: &mut Graph, x: &str) -> String {
@@ -91,26 +128,44 @@ fn gelu(g: &mut Graph, x: &str) -> String {
     g.op("Mul", &[&y, &half], vec![])
 }
 
-/// x + ffn(cat[x, message]): Linear 512 -> LayerNorm -> GELU -> Linear 256.
-fn ffn_residual(g: &mut Graph, w: &W, x: &str, msg: &str, key: &str) -> Result<String, ExportError> {
-    let cat = g.op("Concat", &[x, msg], vec![("axis", Attr::Int(-1))]);
-    let h = linear(g, w, &cat, &format!("{key}.ffn.0"), 1.0)?;
+/// x + ffn(cat[x, out_proj(ctx)]) on the stacked rows: Linear 512 -> LayerNorm -> GELU ->
+/// Linear 256. The message projection is linear and feeds only the first FFN linear, so it
+/// is folded into that linear's lower half (W1b Wo, b1 + W1b bo, computed in f64): one Gemm
+/// on cat[x, ctx] instead of two, and 256 x 256 multiply-adds per point fewer.
+fn ffn_residual(g: &mut Graph, w: &W, x: &str, ctx: &str, key: &str, out_key: &str) -> Result<String, ExportError> {
+    let (s1, w1) = w.get(&format!("{key}.ffn.0.weight"))?; // [512 out, 512 in]
+    let (_, b1) = w.get(&format!("{key}.ffn.0.bias"))?;
+    let (so, wo) = w.get(&format!("{out_key}.weight"))?; // [256 out, 256 in]
+    let (_, bo) = w.get(&format!("{out_key}.bias"))?;
+    let (hid, cat_in, d) = (s1[0], s1[1], so[0]);
+    if cat_in != 2 * d || so[1] != d {
+        return Err(ExportError::MissingWeight { model: "aliked_lightglue".into(), key: format!("{key}.ffn.0.weight of shape [{hid}, {}]", 2 * d) });
+    }
+    let mut wt = vec![0.0f32; cat_in * hid]; // [in = x (d) | ctx (d), out = hid]
+    let mut bias = vec![0.0f32; hid];
+    for o in 0..hid {
+        let row = &w1[o * cat_in..(o + 1) * cat_in];
+        for c in 0..d {
+            wt[c * hid + o] = row[c];
+        }
+        for c in 0..d {
+            let folded: f64 = (0..d).map(|k| row[d + k] as f64 * wo[k * d + c] as f64).sum();
+            wt[(d + c) * hid + o] = folded as f32;
+        }
+        let fb: f64 = (0..d).map(|k| row[d + k] as f64 * bo[k] as f64).sum();
+        bias[o] = (b1[o] as f64 + fb) as f32;
+    }
+    let cat = g.op("Concat", &[x, ctx], vec![("axis", Attr::Int(-1))]);
+    let h = gemm(g, &cat, &format!("{key}.ffn.0+{out_key}"), &wt, cat_in, hid, &bias);
     let (_, gamma) = w.get(&format!("{key}.ffn.1.weight"))?;
     let (_, beta) = w.get(&format!("{key}.ffn.1.bias"))?;
     let gn = g.f32s(&format!("{key}.ffn.1.weight"), &[gamma.len()], gamma);
     let bn = g.f32s(&format!("{key}.ffn.1.bias"), &[beta.len()], beta);
     let h = g.op("LayerNormalization", &[&h, &gn, &bn], vec![("axis", Attr::Int(-1)), ("epsilon", Attr::Float(1e-5))]);
     let h = gelu(g, &h);
-    let h = linear(g, w, &h, &format!("{key}.ffn.3"), 1.0)?;
+    let (wt3, b3, i3, o3) = linear_weights(w, &format!("{key}.ffn.3"), 1.0)?;
+    let h = gemm(g, &h, &format!("{key}.ffn.3"), &wt3, i3, o3, &b3);
     Ok(g.op("Add", &[x, &h], vec![]))
-}
-
-/// Rotary embedding: t * cos + rotate_half(t) * sin, rotate_half as a fixed 64x64 matmul.
-fn rotary(g: &mut Graph, t: &str, cos: &str, sin: &str, rot: &str) -> String {
-    let a = g.op("Mul", &[t, cos], vec![]);
-    let r = g.op("MatMul", &[t, rot], vec![]);
-    let b = g.op("Mul", &[&r, sin], vec![]);
-    g.op("Add", &[&a, &b], vec![])
 }
 
 fn rotate_half_matrix() -> Vec<f32> {
@@ -123,76 +178,95 @@ fn rotate_half_matrix() -> Vec<f32> {
     r
 }
 
-fn self_block(g: &mut Graph, w: &W, x: &str, cos: &str, sin: &str, rot: &str, key: &str) -> Result<String, ExportError> {
-    // Wqkv rows are laid out [head][dim][q|k|v]; take out q, k and v as three linears.
+/// One image's self-attention from its rows of the stacked q|k|v projection [L, 768]:
+/// rotary encoding on q and k together (t cos + rotate_half(t) sin, rotate_half as a fixed
+/// 64 x 64 matmul), softmax attention, heads merged -> [L, 256].
+fn self_attention(g: &mut Graph, qkv: &str, cos: &str, sin: &str, rot: &str) -> String {
+    let h = split_heads(g, qkv, 3 * HEADS); // [12, L, 64]: q heads, k heads, v heads
+    let split = g.i64s(&[2 * HEADS as i64, HEADS as i64]);
+    let parts = g.op_n("Split", &[&h, &split], vec![("axis", Attr::Int(0))], 2);
+    let flat = g.i64s(&[-1, HEAD_DIM as i64]);
+    let (cos, sin) = (g.op("Reshape", &[cos, &flat], vec![]), g.op("Reshape", &[sin, &flat], vec![]));
+    let a = g.op("Mul", &[&parts[0], &cos], vec![]);
+    let r = g.op("MatMul", &[&parts[0], rot], vec![]);
+    let b = g.op("Mul", &[&r, &sin], vec![]);
+    let qk = g.op("Add", &[&a, &b], vec![]);
+    let halves = g.i64s(&[HEADS as i64, HEADS as i64]);
+    let qk = g.op_n("Split", &[&qk, &halves], vec![("axis", Attr::Int(0))], 2);
+    let kt = g.op("Transpose", &[&qk[1]], vec![("perm", Attr::Ints(vec![0, 2, 1]))]);
+    let sim = g.op("MatMul", &[&qk[0], &kt], vec![]);
+    let attn = g.op("Softmax", &[&sim], vec![("axis", Attr::Int(-1))]);
+    let ctx = g.op("MatMul", &[&attn, &parts[1]], vec![]);
+    merge_heads(g, &ctx)
+}
+
+/// Self block on the stacked rows `x` [M + N, 256]; `sizes` = [M, N].
+#[allow(clippy::too_many_arguments)]
+fn self_block(g: &mut Graph, w: &W, x: &str, sizes: &str, cos: [&str; 2], sin: [&str; 2], rot: &str, key: &str) -> Result<String, ExportError> {
+    // Wqkv rows are laid out [head][dim][q|k|v]; reorder the columns to [q heads | k heads |
+    // v heads] so one Gemm gives all three. The attention scale 1/sqrt(head_dim) is folded
+    // into the query columns: the rotary embedding is linear, so scaling before or after it
+    // is the same.
     let (shape, wqkv) = w.get(&format!("{key}.Wqkv.weight"))?;
     let (_, bqkv) = w.get(&format!("{key}.Wqkv.bias"))?;
     let in_dim = shape[1];
-    let mut heads = Vec::new();
-    // The attention scale 1/sqrt(head_dim) is folded into the query projection: the rotary
-    // embedding is linear, so scaling before or after it is the same.
+    let out_dim = 3 * DIM;
     let q_scale = (HEAD_DIM as f32).powf(-0.5);
-    for (t, name) in ["q", "k", "v"].iter().enumerate() {
+    let mut wt = vec![0.0f32; in_dim * out_dim];
+    let mut b = vec![0.0f32; out_dim];
+    for t in 0..3 {
         let sc = if t == 0 { q_scale } else { 1.0 };
-        let mut wt = vec![0.0f32; in_dim * DIM];
-        let mut b = vec![0.0f32; DIM];
         for h in 0..HEADS {
             for d in 0..HEAD_DIM {
                 let src = h * HEAD_DIM * 3 + d * 3 + t;
-                let dst = h * HEAD_DIM + d;
+                let dst = t * DIM + h * HEAD_DIM + d;
                 for c in 0..in_dim {
-                    wt[c * DIM + dst] = wqkv[src * in_dim + c] * sc;
+                    wt[c * out_dim + dst] = wqkv[src * in_dim + c] * sc;
                 }
                 b[dst] = bqkv[src] * sc;
             }
         }
-        let y = linear_raw(g, x, &format!("{key}.W{name}"), &wt, in_dim, DIM, &b);
-        heads.push(split_heads(g, &y));
     }
-    let q = rotary(g, &heads[0], cos, sin, rot);
-    let k = rotary(g, &heads[1], cos, sin, rot);
-    let kt = g.op("Transpose", &[&k], vec![("perm", Attr::Ints(vec![0, 1, 3, 2]))]);
-    let sim = g.op("MatMul", &[&q, &kt], vec![]);
-    let attn = g.op("Softmax", &[&sim], vec![("axis", Attr::Int(-1))]);
-    let ctx = g.op("MatMul", &[&attn, &heads[2]], vec![]);
-    let ctx = merge_heads(g, &ctx);
-    let msg = linear(g, w, &ctx, &format!("{key}.out_proj"), 1.0)?;
-    ffn_residual(g, w, x, &msg, key)
+    let qkv = gemm(g, x, &format!("{key}.Wqkv_qkv"), &wt, in_dim, out_dim, &b);
+    let (qkv0, qkv1) = split_rows(g, &qkv, sizes);
+    let ctx0 = self_attention(g, &qkv0, cos[0], sin[0], rot);
+    let ctx1 = self_attention(g, &qkv1, cos[1], sin[1], rot);
+    let ctx = stack_rows(g, &ctx0, &ctx1);
+    ffn_residual(g, w, x, &ctx, key, &format!("{key}.out_proj"))
 }
 
-fn cross_block(g: &mut Graph, w: &W, x0: &str, x1: &str, key: &str) -> Result<(String, String), ExportError> {
+/// Cross block on the stacked rows: one similarity per head for both directions (softmax
+/// over its rows for image 0, over its columns for image 1), as the reference.
+fn cross_block(g: &mut Graph, w: &W, x: &str, sizes: &str, key: &str) -> Result<String, ExportError> {
     // The shared query/key projection is scaled by head_dim^-1/4 on both sides (folded in).
     let s = (HEAD_DIM as f32).powf(-0.25);
-    let qk0 = linear(g, w, x0, &format!("{key}.to_qk"), s)?;
-    let qk1 = linear(g, w, x1, &format!("{key}.to_qk"), s)?;
-    let v0 = linear(g, w, x0, &format!("{key}.to_v"), 1.0)?;
-    let v1 = linear(g, w, x1, &format!("{key}.to_v"), 1.0)?;
-    let qk0 = split_heads(g, &qk0);
-    let qk1 = split_heads(g, &qk1);
-    let v0 = split_heads(g, &v0);
-    let v1 = split_heads(g, &v1);
-    let qk1t = g.op("Transpose", &[&qk1], vec![("perm", Attr::Ints(vec![0, 1, 3, 2]))]);
-    let sim = g.op("MatMul", &[&qk0, &qk1t], vec![]); // [B, H, M, N]
+    let (wt, b, i, o) = concat_columns(&[linear_weights(w, &format!("{key}.to_qk"), s)?, linear_weights(w, &format!("{key}.to_v"), 1.0)?]);
+    let qkv = gemm(g, x, &format!("{key}.to_qk_v"), &wt, i, o, &b);
+    let (p0, p1) = split_rows(g, &qkv, sizes);
+    let halves = g.i64s(&[HEADS as i64, HEADS as i64]);
+    let mut side = |p: &str| {
+        let h = split_heads(g, p, 2 * HEADS); // [8, L, 64]: qk heads, v heads
+        g.op_n("Split", &[&h, &halves], vec![("axis", Attr::Int(0))], 2)
+    };
+    let (s0, s1) = (side(&p0), side(&p1));
+    let qk1t = g.op("Transpose", &[&s1[0]], vec![("perm", Attr::Ints(vec![0, 2, 1]))]);
+    let sim = g.op("MatMul", &[&s0[0], &qk1t], vec![]); // [H, M, N]
     let a01 = g.op("Softmax", &[&sim], vec![("axis", Attr::Int(-1))]);
-    let simt = g.op("Transpose", &[&sim], vec![("perm", Attr::Ints(vec![0, 1, 3, 2]))]);
+    let simt = g.op("Transpose", &[&sim], vec![("perm", Attr::Ints(vec![0, 2, 1]))]);
     let a10 = g.op("Softmax", &[&simt], vec![("axis", Attr::Int(-1))]);
-    let m0 = g.op("MatMul", &[&a01, &v1], vec![]);
-    let m1 = g.op("MatMul", &[&a10, &v0], vec![]);
-    let m0 = merge_heads(g, &m0);
-    let m1 = merge_heads(g, &m1);
-    let m0 = linear(g, w, &m0, &format!("{key}.to_out"), 1.0)?;
-    let m1 = linear(g, w, &m1, &format!("{key}.to_out"), 1.0)?;
-    let y0 = ffn_residual(g, w, x0, &m0, key)?;
-    let y1 = ffn_residual(g, w, x1, &m1, key)?;
-    Ok((y0, y1))
+    let m0 = g.op("MatMul", &[&a01, &s1[1]], vec![]);
+    let m1 = g.op("MatMul", &[&a10, &s0[1]], vec![]);
+    let (m0, m1) = (merge_heads(g, &m0), merge_heads(g, &m1));
+    let ctx = stack_rows(g, &m0, &m1);
+    ffn_residual(g, w, x, &ctx, key, &format!("{key}.to_out"))
 }
 
 fn desc_dims(n: &'static str) -> Vec<Dim> {
-    vec![Dim::Named("batch"), Dim::Named(n), Dim::Fixed(DIM as i64)]
+    vec![Dim::Fixed(1), Dim::Named(n), Dim::Fixed(DIM as i64)]
 }
 
 fn enc_dims(n: &'static str) -> Vec<Dim> {
-    vec![Dim::Named("batch"), Dim::Fixed(1), Dim::Named(n), Dim::Fixed(HEAD_DIM as i64)]
+    vec![Dim::Fixed(1), Dim::Fixed(1), Dim::Named(n), Dim::Fixed(HEAD_DIM as i64)]
 }
 
 /// `encode`: `keypoints` [B,N,2] (normalised as the reference: (k - size/2) / (max(size)/2)),
@@ -200,10 +274,10 @@ fn enc_dims(n: &'static str) -> Vec<Dim> {
 pub fn encode_graph(sd: &StateDict) -> Result<Graph, ExportError> {
     let w = W { sd };
     let mut g = Graph::new();
-    let k = g.input("keypoints", Elem::F32, vec![Dim::Named("batch"), Dim::Named("n"), Dim::Fixed(2)]);
+    let k = g.input("keypoints", Elem::F32, vec![Dim::Fixed(1), Dim::Named("n"), Dim::Fixed(2)]);
     let (dshape, _) = w.get("input_proj.weight")?;
     let in_dim = dshape[1] as i64;
-    let d = g.input("descriptors", Elem::F32, vec![Dim::Named("batch"), Dim::Named("n"), Dim::Fixed(in_dim)]);
+    let d = g.input("descriptors", Elem::F32, vec![Dim::Fixed(1), Dim::Named("n"), Dim::Fixed(in_dim)]);
     let desc = linear(&mut g, &w, &d, "input_proj", 1.0)?;
     // Wr [32, 2]; repeat_interleave(2) of cos/sin == projecting with each row used twice.
     let (wr_shape, wr) = w.get("posenc.Wr.weight")?;
@@ -227,9 +301,28 @@ pub fn encode_graph(sd: &StateDict) -> Result<Graph, ExportError> {
     Ok(g)
 }
 
-/// `layer_i`: `desc0` [B,M,256], `desc1` [B,N,256], `cos0`, `sin0` [B,1,M,64], `cos1`, `sin1`
-/// -> `desc0_out`, `desc1_out`; for i < N_LAYERS-1 also `conf0` [B,M,1], `conf1` (token
-/// confidence) and `match0` [B,M,1], `match1` (matchability), all after the sigmoid.
+/// Image 0's and image 1's descriptors [1, L, 256] as one [M + N, 256] block (the blocks'
+/// weights are shared, so every linear runs once on both), and `sizes` = [M, N].
+fn stacked_input(g: &mut Graph, d0: &str, d1: &str) -> (String, String) {
+    let flat = g.i64s(&[-1, DIM as i64]);
+    let x0 = g.op("Reshape", &[d0, &flat], vec![]);
+    let x1 = g.op("Reshape", &[d1, &flat], vec![]);
+    let m = g.op("Shape", &[d0], vec![("start", Attr::Int(1)), ("end", Attr::Int(2))]);
+    let n = g.op("Shape", &[d1], vec![("start", Attr::Int(1)), ("end", Attr::Int(2))]);
+    let sizes = g.op("Concat", &[&m, &n], vec![("axis", Attr::Int(0))]);
+    (stack_rows(g, &x0, &x1), sizes)
+}
+
+/// [L, d] -> [1, L, d]
+fn with_batch(g: &mut Graph, x: &str, d: usize) -> String {
+    let s = g.i64s(&[1, -1, d as i64]);
+    g.op("Reshape", &[x, &s], vec![])
+}
+
+/// `layer_i`: `desc0` [1,M,256], `desc1` [1,N,256], `cos0`, `sin0` [1,1,M,64], `cos1`, `sin1`
+/// -> `desc0_out`, `desc1_out`; for i < N_LAYERS-1 also `conf0` [1,M,1], `conf1` (token
+/// confidence) and `match0` [1,M,1], `match1` (matchability), all after the sigmoid.
+/// Inside, the two images' rows are stacked so each linear is one Gemm.
 pub fn layer_graph(sd: &StateDict, i: usize) -> Result<Graph, ExportError> {
     let w = W { sd };
     let mut g = Graph::new();
@@ -240,19 +333,28 @@ pub fn layer_graph(sd: &StateDict, i: usize) -> Result<Graph, ExportError> {
     let c1 = g.input("cos1", Elem::F32, enc_dims("n"));
     let s1 = g.input("sin1", Elem::F32, enc_dims("n"));
     let rot = g.f32s("rotate_half", &[HEAD_DIM, HEAD_DIM], &rotate_half_matrix());
-    let key = format!("transformers.{i}.self_attn");
-    let x0 = self_block(&mut g, &w, &d0, &c0, &s0, &rot, &key)?;
-    let x1 = self_block(&mut g, &w, &d1, &c1, &s1, &rot, &key)?;
-    let (y0, y1) = cross_block(&mut g, &w, &x0, &x1, &format!("transformers.{i}.cross_attn"))?;
-    g.output("desc0_out", &y0, Elem::F32, desc_dims("m"));
-    g.output("desc1_out", &y1, Elem::F32, desc_dims("n"));
+    let (x, sizes) = stacked_input(&mut g, &d0, &d1);
+    let x = self_block(&mut g, &w, &x, &sizes, [&c0, &c1], [&s0, &s1], &rot, &format!("transformers.{i}.self_attn"))?;
+    let y = cross_block(&mut g, &w, &x, &sizes, &format!("transformers.{i}.cross_attn"))?;
+    let (y0, y1) = split_rows(&mut g, &y, &sizes);
+    let (o0, o1) = (with_batch(&mut g, &y0, DIM), with_batch(&mut g, &y1, DIM));
+    g.output("desc0_out", &o0, Elem::F32, desc_dims("m"));
+    g.output("desc1_out", &o1, Elem::F32, desc_dims("n"));
     if i + 1 < N_LAYERS {
-        for (name, y, n) in [("0", &y0, "m"), ("1", &y1, "n")] {
-            let conf = linear(&mut g, &w, y, &format!("token_confidence.{i}.token.0"), 1.0)?;
-            let conf = g.op("Sigmoid", &[&conf], vec![]);
-            let mt = linear(&mut g, &w, y, &format!("log_assignment.{i}.matchability"), 1.0)?;
-            let mt = g.op("Sigmoid", &[&mt], vec![]);
-            let dims = vec![Dim::Named("batch"), Dim::Named(n), Dim::Fixed(1)];
+        // Token confidence and matchability as one 256 -> 2 Gemm on the stacked rows.
+        let (wt, b, ii, oo) = concat_columns(&[
+            linear_weights(&w, &format!("token_confidence.{i}.token.0"), 1.0)?,
+            linear_weights(&w, &format!("log_assignment.{i}.matchability"), 1.0)?,
+        ]);
+        let z = gemm(&mut g, &y, &format!("heads_{i}"), &wt, ii, oo, &b);
+        let z = g.op("Sigmoid", &[&z], vec![]);
+        let (z0, z1) = split_rows(&mut g, &z, &sizes);
+        let ones = g.i64s(&[1, 1]);
+        for (name, zs, n) in [("0", &z0, "m"), ("1", &z1, "n")] {
+            let cm = g.op_n("Split", &[zs, &ones], vec![("axis", Attr::Int(1))], 2);
+            let dims = vec![Dim::Fixed(1), Dim::Named(n), Dim::Fixed(1)];
+            let conf = with_batch(&mut g, &cm[0], 1);
+            let mt = with_batch(&mut g, &cm[1], 1);
             g.output(&format!("conf{name}"), &conf, Elem::F32, dims.clone());
             g.output(&format!("match{name}"), &mt, Elem::F32, dims);
         }
@@ -260,7 +362,7 @@ pub fn layer_graph(sd: &StateDict, i: usize) -> Result<Graph, ExportError> {
     Ok(g)
 }
 
-/// `assign_i`: `desc0` [B,M,256], `desc1` [B,N,256] -> `log_assignment` [B,M,N]:
+/// `assign_i`: `desc0` [1,M,256], `desc1` [1,N,256] -> `log_assignment` [1,M,N]:
 /// log_softmax over rows + over columns + log sigmoid of both matchabilities.
 pub fn assign_graph(sd: &StateDict, i: usize) -> Result<Graph, ExportError> {
     let w = W { sd };
@@ -268,27 +370,34 @@ pub fn assign_graph(sd: &StateDict, i: usize) -> Result<Graph, ExportError> {
     let d0 = g.input("desc0", Elem::F32, desc_dims("m"));
     let d1 = g.input("desc1", Elem::F32, desc_dims("n"));
     let key = format!("log_assignment.{i}");
+    let (x, sizes) = stacked_input(&mut g, &d0, &d1);
+    // Final projection (scaled by 256^-1/4 on both sides) and matchability as one Gemm.
     let s = (DIM as f32).powf(-0.25);
-    let m0 = linear(&mut g, &w, &d0, &format!("{key}.final_proj"), s)?;
-    let m1 = linear(&mut g, &w, &d1, &format!("{key}.final_proj"), s)?;
-    let m1t = g.op("Transpose", &[&m1], vec![("perm", Attr::Ints(vec![0, 2, 1]))]);
-    let sim = g.op("MatMul", &[&m0, &m1t], vec![]);
-    let ls0 = g.op("LogSoftmax", &[&sim], vec![("axis", Attr::Int(2))]);
-    let ls1 = g.op("LogSoftmax", &[&sim], vec![("axis", Attr::Int(1))]);
-    let z0 = linear(&mut g, &w, &d0, &format!("{key}.matchability"), 1.0)?;
-    let z1 = linear(&mut g, &w, &d1, &format!("{key}.matchability"), 1.0)?;
+    let (wt, b, ii, oo) = concat_columns(&[linear_weights(&w, &format!("{key}.final_proj"), s)?, linear_weights(&w, &format!("{key}.matchability"), 1.0)?]);
+    let p = gemm(&mut g, &x, &format!("{key}.final_proj+matchability"), &wt, ii, oo, &b);
+    let (p0, p1) = split_rows(&mut g, &p, &sizes);
+    let cols = g.i64s(&[DIM as i64, 1]);
+    let a = g.op_n("Split", &[&p0, &cols], vec![("axis", Attr::Int(1))], 2);
+    let c = g.op_n("Split", &[&p1, &cols], vec![("axis", Attr::Int(1))], 2);
+    let m1t = g.op("Transpose", &[&c[0]], vec![("perm", Attr::Ints(vec![1, 0]))]);
+    let sim = g.op("MatMul", &[&a[0], &m1t], vec![]); // [M, N]
+    let ls0 = g.op("LogSoftmax", &[&sim], vec![("axis", Attr::Int(1))]);
+    let ls1 = g.op("LogSoftmax", &[&sim], vec![("axis", Attr::Int(0))]);
     // log sigmoid(z) = -softplus(-z)
     let logsig = |g: &mut Graph, z: &str| {
         let nz = g.op("Neg", &[z], vec![]);
         let sp = g.op("Softplus", &[&nz], vec![]);
         g.op("Neg", &[&sp], vec![])
     };
-    let l0 = logsig(&mut g, &z0); // [B, M, 1]
-    let l1 = logsig(&mut g, &z1); // [B, N, 1]
-    let l1t = g.op("Transpose", &[&l1], vec![("perm", Attr::Ints(vec![0, 2, 1]))]);
+    let l0 = logsig(&mut g, &a[1]); // [M, 1]
+    let l1 = logsig(&mut g, &c[1]); // [N, 1]
+    let row = g.i64s(&[1, -1]);
+    let l1t = g.op("Reshape", &[&l1, &row], vec![]); // [1, N]
     let s = g.op("Add", &[&ls0, &ls1], vec![]);
     let s = g.op("Add", &[&s, &l0], vec![]);
     let s = g.op("Add", &[&s, &l1t], vec![]);
-    g.output("log_assignment", &s, Elem::F32, vec![Dim::Named("batch"), Dim::Named("m"), Dim::Named("n")]);
+    let batch = g.i64s(&[0]);
+    let s = g.op("Unsqueeze", &[&s, &batch], vec![]);
+    g.output("log_assignment", &s, Elem::F32, vec![Dim::Fixed(1), Dim::Named("m"), Dim::Named("n")]);
     Ok(g)
 }
