@@ -33,6 +33,8 @@ struct Args {
     /// A second models folder whose LightGlue graphs are timed against the cache's,
     /// interleaved run by run (the machine's drift hits both alike).
     compare: Option<PathBuf>,
+    /// Keypoints per image of the LightGlue and mutual-NN pairs.
+    keypoints: Vec<usize>,
 }
 
 fn parse() -> Res<Args> {
@@ -47,6 +49,7 @@ fn parse() -> Res<Args> {
         keep_denormals: false,
         only: None,
         compare: None,
+        keypoints: vec![128, 256, 512, 1024],
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -60,6 +63,7 @@ fn parse() -> Res<Args> {
             "--spin" => a.spin = true,
             "--keep-denormals" => a.keep_denormals = true,
             "--compare-lightglue" => a.compare = Some(val()?.into()),
+            "--keypoints" => a.keypoints = val()?.split(',').map(|v| v.trim().parse()).collect::<Result<_, _>>()?,
             "--only" => {
                 let part = val()?;
                 if !["aliked", "lightglue"].contains(&part.as_str()) {
@@ -146,7 +150,7 @@ fn main() -> Res<()> {
 
     let mut lg_rows = Vec::new();
     let mut nn_rows = Vec::new();
-    let counts: &[usize] = if runs("lightglue") { &[512, 1024] } else { &[] };
+    let counts: &[usize] = if runs("lightglue") { &args.keypoints } else { &[] };
     for &n in counts {
         let mut ex = Aliked::new(AlikedOptions { session, ..Default::default() }.with_limits(0.0, Some(n)))?;
         let (fa, fb) = (ex.extract(&img)?, ex.extract(&img2)?);
