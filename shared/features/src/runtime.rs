@@ -124,3 +124,16 @@ pub fn session_from_memory(name: &str, bytes: &[u8], opts: SessionOptions) -> Re
     let what = format!("loading {name} from memory");
     builder(env, &what, opts)?.commit_from_memory(bytes).map_err(ort_err(what))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn subnormals_are_flushed_unless_a_config_says_otherwise() {
+        assert!(SessionOptions::default().flush_denormals);
+        let kept: SessionOptions = serde_json::from_str(r#"{"flush_denormals": false}"#).unwrap();
+        assert_eq!(kept, SessionOptions { flush_denormals: false, ..SessionOptions::default() });
+        assert!(serde_json::from_str::<SessionOptions>(r#"{"flush_denormal": false}"#).is_err(), "a misspelt key is refused");
+    }
+}
