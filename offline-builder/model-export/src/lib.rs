@@ -25,6 +25,9 @@ pub enum ExportError {
     /// A checkpoint lacks a tensor the architecture needs.
     #[error("{model}: checkpoint has no tensor {key}")]
     MissingWeight { model: String, key: String },
+    /// Tensors the architecture combines have shapes that do not fit together.
+    #[error("{model}: {key} have unexpected shapes (expected {expected})")]
+    WeightShape { model: String, key: String, expected: String },
     /// A required checkpoint file is absent.
     #[error("missing checkpoint {0}")]
     MissingCheckpoint(PathBuf),

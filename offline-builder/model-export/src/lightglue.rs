@@ -44,51 +44,52 @@ fn transpose(shape: &[usize], w: &[f32]) -> Vec<f32> {
     t
 }
 
-/// torch Linear (y = x W^T + b) as MatMul + Add with the weight pre-transposed.
-fn linear(g: &mut Graph, w: &W, x: &str, key: &str, scale: f32) -> Result<String, ExportError> {
-    let (shape, weight) = w.get(&format!("{key}.weight"))?;
-    let mut wt = transpose(shape, weight);
-    let (_, bias) = w.get(&format!("{key}.bias"))?;
-    let mut b = bias.to_vec();
-    if scale != 1.0 {
-        wt.iter_mut().for_each(|v| *v *= scale);
-        b.iter_mut().for_each(|v| *v *= scale);
+/// A linear layer's weights as the graphs use them: pre-transposed to [in, out], bias [out].
+struct Dense {
+    wt: Vec<f32>,
+    bias: Vec<f32>,
+    in_dim: usize,
+    out_dim: usize,
+}
+
+impl Dense {
+    /// A torch Linear (y = x W^T + b) under `key`, weight and bias times `scale`.
+    fn from_torch(w: &W, key: &str, scale: f32) -> Result<Self, ExportError> {
+        let (shape, weight) = w.get(&format!("{key}.weight"))?;
+        let (_, bias) = w.get(&format!("{key}.bias"))?;
+        let wt = transpose(shape, weight).into_iter().map(|v| v * scale).collect();
+        Ok(Self { wt, bias: bias.iter().map(|v| v * scale).collect(), in_dim: shape[1], out_dim: shape[0] })
     }
-    // Scaled copies get their own names: initializers are shared by name.
-    let suffix = if scale != 1.0 { format!("_x{scale}") } else { String::new() };
-    let wn = g.f32s(&format!("{key}.weight_t{suffix}"), &[shape[1], shape[0]], &wt);
-    let bn = g.f32s(&format!("{key}.bias{suffix}"), &[shape[0]], &b);
+
+    /// Several linears on the same input as one: their output columns side by side.
+    fn side_by_side(parts: &[Dense]) -> Self {
+        let in_dim = parts[0].in_dim;
+        let out_dim = parts.iter().map(|p| p.out_dim).sum();
+        let mut wt = Vec::with_capacity(in_dim * out_dim);
+        for r in 0..in_dim {
+            for p in parts {
+                wt.extend_from_slice(&p.wt[r * p.out_dim..(r + 1) * p.out_dim]);
+            }
+        }
+        Self { wt, bias: parts.iter().flat_map(|p| p.bias.iter().copied()).collect(), in_dim, out_dim }
+    }
+}
+
+/// torch Linear on a batched input [B, N, in] as MatMul + Add (the encoder's).
+fn linear(g: &mut Graph, w: &W, x: &str, key: &str) -> Result<String, ExportError> {
+    let d = Dense::from_torch(w, key, 1.0)?;
+    let wn = g.f32s(&format!("{key}.weight_t"), &[d.in_dim, d.out_dim], &d.wt);
+    let bn = g.f32s(&format!("{key}.bias"), &[d.out_dim], &d.bias);
     let y = g.op("MatMul", &[x, &wn], vec![]);
     Ok(g.op("Add", &[&y, &bn], vec![]))
 }
 
 /// A stacked linear: `x` [T, in] (both images' rows) -> [T, out] as one Gemm with the bias
-/// fused; `wt` is pre-transposed [in, out].
-fn gemm(g: &mut Graph, x: &str, name: &str, wt: &[f32], in_dim: usize, out_dim: usize, b: &[f32]) -> String {
-    let wn = g.f32s(&format!("{name}.weight_t"), &[in_dim, out_dim], wt);
-    let bn = g.f32s(&format!("{name}.bias"), &[out_dim], b);
+/// fused. Initializers are shared by name, so `name` must say what was folded in.
+fn gemm(g: &mut Graph, x: &str, name: &str, d: &Dense) -> String {
+    let wn = g.f32s(&format!("{name}.weight_t"), &[d.in_dim, d.out_dim], &d.wt);
+    let bn = g.f32s(&format!("{name}.bias"), &[d.out_dim], &d.bias);
     g.op("Gemm", &[x, &wn, &bn], vec![])
-}
-
-/// A torch Linear's weight pre-transposed to [in, out] and its bias, both times `scale`.
-fn linear_weights(w: &W, key: &str, scale: f32) -> Result<(Vec<f32>, Vec<f32>, usize, usize), ExportError> {
-    let (shape, weight) = w.get(&format!("{key}.weight"))?;
-    let (_, bias) = w.get(&format!("{key}.bias"))?;
-    let wt = transpose(shape, weight).into_iter().map(|v| v * scale).collect();
-    Ok((wt, bias.iter().map(|v| v * scale).collect(), shape[1], shape[0]))
-}
-
-/// Several linears on the same input as one: their output columns side by side.
-fn concat_columns(parts: &[(Vec<f32>, Vec<f32>, usize, usize)]) -> (Vec<f32>, Vec<f32>, usize, usize) {
-    let in_dim = parts[0].2;
-    let out_dim: usize = parts.iter().map(|p| p.3).sum();
-    let mut wt = Vec::with_capacity(in_dim * out_dim);
-    for r in 0..in_dim {
-        for (pw, _, _, o) in parts {
-            wt.extend_from_slice(&pw[r * o..(r + 1) * o]);
-        }
-    }
-    (wt, parts.iter().flat_map(|p| p.1.iter().copied()).collect(), in_dim, out_dim)
 }
 
 /// [L, heads * 64] -> [heads, L, 64]
@@ -139,7 +140,11 @@ fn ffn_residual(g: &mut Graph, w: &W, x: &str, ctx: &str, key: &str, out_key: &s
     let (_, bo) = w.get(&format!("{out_key}.bias"))?;
     let (hid, cat_in, d) = (s1[0], s1[1], so[0]);
     if cat_in != 2 * d || so[1] != d {
-        return Err(ExportError::MissingWeight { model: "aliked_lightglue".into(), key: format!("{key}.ffn.0.weight of shape [{hid}, {}]", 2 * d) });
+        return Err(ExportError::WeightShape {
+            model: "aliked_lightglue".into(),
+            key: format!("{key}.ffn.0 / {out_key}"),
+            expected: format!("[h, {}] and [{d}, {d}]", 2 * d),
+        });
     }
     let mut wt = vec![0.0f32; cat_in * hid]; // [in = x (d) | ctx (d), out = hid]
     let mut bias = vec![0.0f32; hid];
@@ -156,15 +161,14 @@ fn ffn_residual(g: &mut Graph, w: &W, x: &str, ctx: &str, key: &str, out_key: &s
         bias[o] = (b1[o] as f64 + fb) as f32;
     }
     let cat = g.op("Concat", &[x, ctx], vec![("axis", Attr::Int(-1))]);
-    let h = gemm(g, &cat, &format!("{key}.ffn.0+{out_key}"), &wt, cat_in, hid, &bias);
+    let h = gemm(g, &cat, &format!("{key}.ffn.0+{out_key}"), &Dense { wt, bias, in_dim: cat_in, out_dim: hid });
     let (_, gamma) = w.get(&format!("{key}.ffn.1.weight"))?;
     let (_, beta) = w.get(&format!("{key}.ffn.1.bias"))?;
     let gn = g.f32s(&format!("{key}.ffn.1.weight"), &[gamma.len()], gamma);
     let bn = g.f32s(&format!("{key}.ffn.1.bias"), &[beta.len()], beta);
     let h = g.op("LayerNormalization", &[&h, &gn, &bn], vec![("axis", Attr::Int(-1)), ("epsilon", Attr::Float(1e-5))]);
     let h = gelu(g, &h);
-    let (wt3, b3, i3, o3) = linear_weights(w, &format!("{key}.ffn.3"), 1.0)?;
-    let h = gemm(g, &h, &format!("{key}.ffn.3"), &wt3, i3, o3, &b3);
+    let h = gemm(g, &h, &format!("{key}.ffn.3"), &Dense::from_torch(w, &format!("{key}.ffn.3"), 1.0)?);
     Ok(g.op("Add", &[x, &h], vec![]))
 }
 
@@ -227,7 +231,7 @@ fn self_block(g: &mut Graph, w: &W, x: &str, sizes: &str, cos: [&str; 2], sin: [
             }
         }
     }
-    let qkv = gemm(g, x, &format!("{key}.Wqkv_qkv"), &wt, in_dim, out_dim, &b);
+    let qkv = gemm(g, x, &format!("{key}.Wqkv_qkv"), &Dense { wt, bias: b, in_dim, out_dim });
     let (qkv0, qkv1) = split_rows(g, &qkv, sizes);
     let ctx0 = self_attention(g, &qkv0, cos[0], sin[0], rot);
     let ctx1 = self_attention(g, &qkv1, cos[1], sin[1], rot);
@@ -240,8 +244,8 @@ fn self_block(g: &mut Graph, w: &W, x: &str, sizes: &str, cos: [&str; 2], sin: [
 fn cross_block(g: &mut Graph, w: &W, x: &str, sizes: &str, key: &str) -> Result<String, ExportError> {
     // The shared query/key projection is scaled by head_dim^-1/4 on both sides (folded in).
     let s = (HEAD_DIM as f32).powf(-0.25);
-    let (wt, b, i, o) = concat_columns(&[linear_weights(w, &format!("{key}.to_qk"), s)?, linear_weights(w, &format!("{key}.to_v"), 1.0)?]);
-    let qkv = gemm(g, x, &format!("{key}.to_qk_v"), &wt, i, o, &b);
+    let qk_v = Dense::side_by_side(&[Dense::from_torch(w, &format!("{key}.to_qk"), s)?, Dense::from_torch(w, &format!("{key}.to_v"), 1.0)?]);
+    let qkv = gemm(g, x, &format!("{key}.to_qk_v"), &qk_v);
     let (p0, p1) = split_rows(g, &qkv, sizes);
     let halves = g.i64s(&[HEADS as i64, HEADS as i64]);
     let mut side = |p: &str| {
@@ -278,7 +282,7 @@ pub fn encode_graph(sd: &StateDict) -> Result<Graph, ExportError> {
     let (dshape, _) = w.get("input_proj.weight")?;
     let in_dim = dshape[1] as i64;
     let d = g.input("descriptors", Elem::F32, vec![Dim::Fixed(1), Dim::Named("n"), Dim::Fixed(in_dim)]);
-    let desc = linear(&mut g, &w, &d, "input_proj", 1.0)?;
+    let desc = linear(&mut g, &w, &d, "input_proj")?;
     // Wr [32, 2]; repeat_interleave(2) of cos/sin == projecting with each row used twice.
     let (wr_shape, wr) = w.get("posenc.Wr.weight")?;
     let (f, m) = (wr_shape[0], wr_shape[1]);
@@ -342,11 +346,11 @@ pub fn layer_graph(sd: &StateDict, i: usize) -> Result<Graph, ExportError> {
     g.output("desc1_out", &o1, Elem::F32, desc_dims("n"));
     if i + 1 < N_LAYERS {
         // Token confidence and matchability as one 256 -> 2 Gemm on the stacked rows.
-        let (wt, b, ii, oo) = concat_columns(&[
-            linear_weights(&w, &format!("token_confidence.{i}.token.0"), 1.0)?,
-            linear_weights(&w, &format!("log_assignment.{i}.matchability"), 1.0)?,
+        let heads = Dense::side_by_side(&[
+            Dense::from_torch(&w, &format!("token_confidence.{i}.token.0"), 1.0)?,
+            Dense::from_torch(&w, &format!("log_assignment.{i}.matchability"), 1.0)?,
         ]);
-        let z = gemm(&mut g, &y, &format!("heads_{i}"), &wt, ii, oo, &b);
+        let z = gemm(&mut g, &y, &format!("heads_{i}"), &heads);
         let z = g.op("Sigmoid", &[&z], vec![]);
         let (z0, z1) = split_rows(&mut g, &z, &sizes);
         let ones = g.i64s(&[1, 1]);
@@ -373,8 +377,8 @@ pub fn assign_graph(sd: &StateDict, i: usize) -> Result<Graph, ExportError> {
     let (x, sizes) = stacked_input(&mut g, &d0, &d1);
     // Final projection (scaled by 256^-1/4 on both sides) and matchability as one Gemm.
     let s = (DIM as f32).powf(-0.25);
-    let (wt, b, ii, oo) = concat_columns(&[linear_weights(&w, &format!("{key}.final_proj"), s)?, linear_weights(&w, &format!("{key}.matchability"), 1.0)?]);
-    let p = gemm(&mut g, &x, &format!("{key}.final_proj+matchability"), &wt, ii, oo, &b);
+    let proj = Dense::side_by_side(&[Dense::from_torch(&w, &format!("{key}.final_proj"), s)?, Dense::from_torch(&w, &format!("{key}.matchability"), 1.0)?]);
+    let p = gemm(&mut g, &x, &format!("{key}.final_proj+matchability"), &proj);
     let (p0, p1) = split_rows(&mut g, &p, &sizes);
     let cols = g.i64s(&[DIM as i64, 1]);
     let a = g.op_n("Split", &[&p0, &cols], vec![("axis", Attr::Int(1))], 2);

@@ -63,9 +63,10 @@ pub struct SessionOptions {
     /// model, wasted CPU where cores are shared (the default, off).
     pub spin_wait: bool,
     /// Treat subnormal floats as zero (DAZ/FTZ on ONNX Runtime's threads). Attention softmax
-    /// weights underflow into subnormals, which the CPU handles up to 100x slower: with them
-    /// flushed a LightGlue layer runs about 27 % faster (512 + 512 points, 2 threads). Values
-    /// below 1.2e-38 become zero; the features and matches stay those of the reference.
+    /// weights underflow into subnormals, which the CPU handles on a slow path: with them
+    /// flushed LightGlue runs 25 % faster at 512 + 512 points and 2x at 1024 + 1024 (all
+    /// layers, 2 threads; shared/features/README.md). Values below 1.2e-38 become zero; the
+    /// features and matches stay those of the reference.
     pub flush_denormals: bool,
 }
 

@@ -13,7 +13,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use plumb_features::{
-    Aliked, AlikedBackbone, AlikedOptions, FolderStore, LightGlue, LightGlueOptions, MatchInput, NnOptions, RgbImage, SessionOptions, match_nn,
+    Aliked, AlikedBackbone, AlikedOptions, FolderStore, LightGlue, LightGlueOptions, MatchInput, Matches, NnOptions, RgbImage, SessionOptions, match_nn,
 };
 use serde_json::json;
 
@@ -94,6 +94,33 @@ fn time<T>(iters: usize, mut f: impl FnMut() -> Res<T>) -> Res<(serde_json::Valu
     Ok((stats, last))
 }
 
+/// Times `a` and `b` on the same pair, alternating which runs first each round, so drift of
+/// the machine's speed hits both alike. Returns both timings and `b`'s matches.
+fn time_interleaved(
+    rounds: usize,
+    a: &mut LightGlue,
+    b: &mut LightGlue,
+    ia: &MatchInput,
+    ib: &MatchInput,
+) -> Res<(serde_json::Value, serde_json::Value, Matches)> {
+    let mut last = b.match_pair(ia, ib)?;
+    let (mut ta, mut tb) = (Vec::with_capacity(rounds), Vec::with_capacity(rounds));
+    for round in 0..rounds {
+        let b_first = round % 2 == 1;
+        for run_b in [b_first, !b_first] {
+            let t = Instant::now();
+            if run_b {
+                last = b.match_pair(ia, ib)?;
+            } else {
+                a.match_pair(ia, ib)?;
+            }
+            let ms = t.elapsed().as_secs_f64() * 1e3;
+            if run_b { tb.push(ms) } else { ta.push(ms) }
+        }
+    }
+    Ok((summary(&mut ta), summary(&mut tb), last))
+}
+
 /// Run count, min, p50, p90, max and mean of `ms` (sorted in place).
 fn summary(ms: &mut [f64]) -> serde_json::Value {
     ms.sort_by(f64::total_cmp);
@@ -150,6 +177,7 @@ fn main() -> Res<()> {
 
     let mut lg_rows = Vec::new();
     let mut nn_rows = Vec::new();
+    let mut compare_rows = Vec::new();
     let counts: &[usize] = if runs("lightglue") { &args.keypoints } else { &[] };
     for &n in counts {
         let mut ex = Aliked::new(AlikedOptions { session, ..Default::default() }.with_limits(0.0, Some(n)))?;
@@ -161,53 +189,28 @@ fn main() -> Res<()> {
             eprintln!("lightglue {n}x{n} {mode}: {} matches, {} layers, p50 {:.1} ms, min {:.1} ms", m.matches.len(), m.layers_run, ms("p50_ms"), ms("min_ms"));
             lg_rows.push(json!({"keypoints": [fa.len(), fb.len()], "mode": mode, "matches": m.matches.len(),
                 "layers_run": m.layers_run, "time": stats}));
+            if let Some(dir) = &args.compare {
+                let mut other = LightGlue::from_store(*lg.options(), &FolderStore { root: dir.clone() })?;
+                let (ia, ib) = (MatchInput::from(&fa), MatchInput::from(&fb));
+                let (sa, sb, mb) = time_interleaved(args.iters.max(2), &mut lg, &mut other, &ia, &ib)?;
+                let same = m.matches.iter().filter(|x| mb.matches.contains(x)).count();
+                let ms = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(0.0);
+                eprintln!(
+                    "lightglue {n}x{n} {mode}: cache p50 {:.1} / min {:.1} ms, {} p50 {:.1} / min {:.1} ms; {same} of {} matches shared",
+                    ms(&sa, "p50_ms"),
+                    ms(&sa, "min_ms"),
+                    dir.display(),
+                    ms(&sb, "p50_ms"),
+                    ms(&sb, "min_ms"),
+                    m.matches.len()
+                );
+                compare_rows.push(json!({"keypoints": [fa.len(), fb.len()], "mode": mode, "cache": sa, "other": sb,
+                    "other_dir": dir.display().to_string(), "matches_cache": m.matches.len(), "matches_other": mb.matches.len(),
+                    "matches_shared": same, "layers_run": [m.layers_run, mb.layers_run]}));
+            }
         }
         let (stats, m) = time(args.iters, || Ok(match_nn(&fa.descriptors, &fb.descriptors, 128, &NnOptions::default())?))?;
         nn_rows.push(json!({"keypoints": [fa.len(), fb.len()], "matches": m.matches.len(), "time": stats}));
-    }
-
-    let mut compare_rows = Vec::new();
-    if let Some(dir) = &args.compare {
-        for &n in counts {
-            let mut ex = Aliked::new(AlikedOptions { session, ..Default::default() }.with_limits(0.0, Some(n)))?;
-            let (fa, fb) = (ex.extract(&img)?, ex.extract(&img2)?);
-            for (mode, opts) in [("adaptive", LightGlueOptions::default()), ("all_layers", LightGlueOptions::non_adaptive())] {
-                let opts = LightGlueOptions { session, ..opts };
-                let mut a = LightGlue::new(opts)?;
-                let mut b = LightGlue::from_store(opts, &FolderStore { root: dir.clone() })?;
-                let (ia, ib) = (MatchInput::from(&fa), MatchInput::from(&fb));
-                let (ma, mb) = (a.match_pair(&ia, &ib)?, b.match_pair(&ia, &ib)?);
-                let (mut ta, mut tb) = (Vec::new(), Vec::new());
-                for round in 0..args.iters.max(2) {
-                    // Alternate which goes first, so neither always runs on a warmer cache.
-                    let order: [bool; 2] = if round % 2 == 0 { [false, true] } else { [true, false] };
-                    for second in order {
-                        let t = std::time::Instant::now();
-                        if second {
-                            b.match_pair(&ia, &ib)?;
-                        } else {
-                            a.match_pair(&ia, &ib)?;
-                        }
-                        let ms = t.elapsed().as_secs_f64() * 1e3;
-                        if second { tb.push(ms) } else { ta.push(ms) }
-                    }
-                }
-                let same = ma.matches.iter().filter(|m| mb.matches.contains(m)).count();
-                let (sa, sb) = (summary(&mut ta), summary(&mut tb));
-                eprintln!(
-                    "lightglue {n}x{n} {mode}: cache p50 {:.1} / min {:.1} ms, {} p50 {:.1} / min {:.1} ms; {same} of {} matches shared",
-                    sa["p50_ms"].as_f64().unwrap_or(0.0),
-                    sa["min_ms"].as_f64().unwrap_or(0.0),
-                    dir.display(),
-                    sb["p50_ms"].as_f64().unwrap_or(0.0),
-                    sb["min_ms"].as_f64().unwrap_or(0.0),
-                    ma.matches.len()
-                );
-                compare_rows.push(json!({"keypoints": [fa.len(), fb.len()], "mode": mode, "cache": sa, "other": sb,
-                    "other_dir": dir.display().to_string(), "matches_cache": ma.matches.len(), "matches_other": mb.matches.len(),
-                    "matches_shared": same, "layers_run": [ma.layers_run, mb.layers_run]}));
-            }
-        }
     }
 
     let report = json!({
