@@ -98,6 +98,18 @@ fn eval_writes_a_report_whose_markdown_matches_its_json_and_whose_figures_draw_e
         assert_eq!(poses.lines().count() as u64, 1 + r["localized"].as_u64().unwrap());
     }
     assert!(md.contains("| *HGVL (b) Ress et al.* | *69.3* | *89.8* | *92.3* | *95.3* | *97.4* |"), "{md}");
+    // What the renders contributed, from each frame's HGVL details: nothing on (a), a part of
+    // what was matched on (b); SCR has no such figures.
+    let renders = |v: &str| &results.iter().find(|r| r["method"] == "hgvl" && r["variant"] == v).unwrap()["renders"];
+    let (a, b) = (renders("a"), renders("b"));
+    assert!(a["matched_pairs"].as_u64() >= Some(3), "every query matched at least one view: {a}");
+    assert_eq!((a["render_pairs"].as_u64(), a["render_inliers"].as_u64(), a["frames_with_render_inliers"].as_u64()), (Some(0), Some(0), Some(0)), "{a}");
+    assert!(b["render_pairs"].as_u64() <= b["matched_pairs"].as_u64() && b["render_inliers"].as_u64() <= b["inliers"].as_u64(), "{b}");
+    assert!(b["frames_with_render_inliers"].as_u64() <= Some(3), "{b}");
+    assert!(results.iter().filter(|r| r["method"] == "scr").all(|r| r["renders"].is_null()));
+    let inlier_share = if a["inliers"] == 0 { "-" } else { "0.0" };
+    let row = format!("| HGVL (a) | 0 of {} | 0.0 | {inlier_share} | 0 of 3 |", a["matched_pairs"]);
+    assert!(md.lines().any(|l| l == row), "report.md lacks the renders-in-use row {row}:\n{md}");
     assert_eq!(json["bundles"][1]["render_views"].as_u64(), json["bundles"][1]["build"]["renders_accepted"].as_u64());
     assert_eq!(json["bundles"][0]["render_views"].as_u64(), Some(0));
     assert!(json["commit"].as_str().is_some_and(|c| !c.is_empty()) && json["machine"]["cores"].as_u64() >= Some(1));

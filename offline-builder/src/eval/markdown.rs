@@ -72,6 +72,22 @@ pub fn latency_row(r: &ResultEntry) -> String {
     )
 }
 
+/// The renders-in-use row of one HGVL result.
+pub fn render_use_row(r: &ResultEntry) -> String {
+    let u = r.renders.unwrap_or_default();
+    let share = |part: usize, all: usize| if all == 0 { "-".to_string() } else { pct(100.0 * part as f64 / all as f64) };
+    format!(
+        "| {} | {} of {} | {} | {} | {} of {} |",
+        row_label(r.method, r.variant),
+        u.render_pairs,
+        u.matched_pairs,
+        share(u.render_matches, u.matches),
+        share(u.render_inliers, u.inliers),
+        u.frames_with_render_inliers,
+        r.queries
+    )
+}
+
 pub fn render(r: &EvalReport) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "# plumb evaluation: {}\n", r.query.display());
@@ -104,6 +120,16 @@ pub fn render(r: &EvalReport) -> String {
     let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
     for res in &r.results {
         let _ = writeln!(s, "{}", latency_row(res));
+    }
+
+    let used: Vec<&ResultEntry> = r.results.iter().filter(|res| res.renders.is_some()).collect();
+    if !used.is_empty() {
+        let _ = writeln!(s, "\n## Renders in use (HGVL, summed over the replayed frames)\n");
+        let _ = writeln!(s, "| | pairs matched: renders of all | matches from renders % | inliers from renders % | frames with render inliers |");
+        let _ = writeln!(s, "|---|---|---|---|---|");
+        for res in used {
+            let _ = writeln!(s, "{}", render_use_row(res));
+        }
     }
 
     let _ = writeln!(s, "\n## Bundles\n");

@@ -28,7 +28,8 @@ use anyhow::Context;
 use plumb_bundle::{Bundle, view_kind};
 use plumb_dataset::Dataset;
 use plumb_geometry::stats::LatencySummary;
-use plumb_report::{Method, PosesFormat, ReplayReport};
+use plumb_hgvl::RenderUse;
+use plumb_report::{FrameReport, Method, PosesFormat, ReplayReport};
 use serde::{Deserialize, Serialize};
 
 use crate::build::{BuildArgs, BuildConfig, BuildReport, Log};
@@ -127,9 +128,54 @@ pub struct ResultEntry {
     pub latency_ms: LatencySummary,
     pub stages_ms: Vec<(String, LatencySummary)>,
     pub setup_ms: f64,
+    /// HGVL: how much of the evidence came from renders (None for SCR).
+    pub renders: Option<RenderUseSummary>,
     /// Relative to the report folder.
     pub replay_report: PathBuf,
     pub poses: PathBuf,
+}
+
+/// How much HGVL's evidence came from renders, summed over the replayed frames: whether the
+/// renders of bundle (b) are matched at all and carry poses (with keyframes only, all zero).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct RenderUseSummary {
+    /// Candidate views the matcher ran on, and how many of them were renders.
+    pub matched_pairs: usize,
+    pub render_pairs: usize,
+    /// Matches over all those pairs, and over the render pairs.
+    pub matches: usize,
+    pub render_matches: usize,
+    /// Inliers of the solved poses (published or not), and those whose 3D point is a render's.
+    pub inliers: usize,
+    pub render_inliers: usize,
+    /// Frames whose solved pose has at least one render inlier.
+    pub frames_with_render_inliers: usize,
+}
+
+impl RenderUseSummary {
+    /// Sums the per-frame details of an HGVL replay; frames without details (a failed frame)
+    /// add nothing, details without the render keys are an error (an older plumb-run).
+    pub fn of_frames(frames: &[FrameReport]) -> anyhow::Result<Self> {
+        let mut s = Self::default();
+        for f in frames.iter().filter(|f| !f.details.is_null()) {
+            let u: RenderUse = serde_json::from_value(f.details.clone()).with_context(|| {
+                format!("replay frame {}: its HGVL details do not say what renders contributed (a plumb-run older than this plumb-build?)", f.name)
+            })?;
+            for c in u.candidates {
+                let Some(m) = c.matches else { continue };
+                s.matched_pairs += 1;
+                s.matches += m;
+                if c.render {
+                    s.render_pairs += 1;
+                    s.render_matches += m;
+                }
+            }
+            s.inliers += u.inliers;
+            s.render_inliers += u.render_inliers;
+            s.frames_with_render_inliers += usize::from(u.render_inliers > 0);
+        }
+        Ok(s)
+    }
 }
 
 /// report.json.
@@ -297,6 +343,7 @@ fn replay(opts: &EvalOptions, method: Method, bundle: &BundleEntry, every: usize
         out.status
     );
     let report = ReplayReport::read(&opts.out.join(&report_rel)).map_err(anyhow::Error::msg)?;
+    let renders = if method == Method::Hgvl { Some(RenderUseSummary::of_frames(&report.frames).context(report_rel.display().to_string())?) } else { None };
     let entry = ResultEntry {
         method,
         variant: bundle.variant,
@@ -313,6 +360,7 @@ fn replay(opts: &EvalOptions, method: Method, bundle: &BundleEntry, every: usize
         latency_ms: report.latency_ms,
         stages_ms: report.stages_ms.clone(),
         setup_ms: report.setup_ms,
+        renders,
         replay_report: report_rel,
         poses: poses_rel,
     };
@@ -363,4 +411,54 @@ pub fn summary(report: &EvalReport, out: &Path) -> String {
     let _ = writeln!(s, "report: {}", out.join("report.md").display());
     let _ = writeln!(s, "files:  {}", report.files.join(", "));
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frame(details: serde_json::Value) -> FrameReport {
+        FrameReport {
+            name: "frame-000001".into(),
+            localized: true,
+            latency_ms: 1.0,
+            inliers: 0,
+            confidence: 0.0,
+            failure: None,
+            rot_err_deg: None,
+            trans_err_m: None,
+            unscored: None,
+            stages_ms: Vec::new(),
+            details,
+        }
+    }
+
+    #[test]
+    fn render_use_sums_matched_renders_and_refuses_details_without_it() {
+        let details = |render_inliers: usize| {
+            serde_json::json!({
+                "inliers": 50, "render_inliers": render_inliers, "failure": null,
+                "candidates": [
+                    {"view": 0, "render": false, "matches": 40},
+                    {"view": 9, "render": true, "matches": 20},
+                    {"view": 4, "render": true, "matches": null},
+                ]
+            })
+        };
+        let frames = [frame(details(10)), frame(details(0)), frame(serde_json::Value::Null)];
+        let u = RenderUseSummary::of_frames(&frames).unwrap();
+        let want = RenderUseSummary {
+            matched_pairs: 4,
+            render_pairs: 2,
+            matches: 120,
+            render_matches: 40,
+            inliers: 100,
+            render_inliers: 10,
+            frames_with_render_inliers: 1,
+        };
+        assert_eq!(u, want, "a candidate the matcher did not run on and a failed frame add nothing");
+        let old = frame(serde_json::json!({"inliers": 50, "candidates": []}));
+        let e = RenderUseSummary::of_frames(&[old]).unwrap_err();
+        assert!(format!("{e:#}").contains("frame-000001"), "{e:#}");
+    }
 }

@@ -13,7 +13,7 @@ pub mod retrieve;
 pub use acceptance::{AcceptanceOptions, FixQuality, PriorCheck, Rejection, Rival, RivalOptions, Solved};
 pub use error::{FrameError, HgvlError};
 pub use fuse::{FuseError, FuseOptions, FusedPose, fuse_stationary};
-pub use localise::{CandidateReport, Hgvl, HgvlResult, StageTimes};
+pub use localise::{CandidateReport, CandidateUse, Hgvl, HgvlResult, PnpModel, RenderUse, StageTimes};
 pub use map::{BundleModels, ReferenceMap};
 pub use options::{HgvlOptions, MatcherKind, ModelKind, PriorMode};
 pub use outcome::{HgvlOutcome, NoPose, PnpFailure};

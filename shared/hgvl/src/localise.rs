@@ -4,11 +4,11 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use nalgebra::{Vector2, Vector3};
-use plumb_bundle::Bundle;
+use plumb_bundle::{Bundle, view_kind};
 use plumb_features::{Aliked, AlikedOptions, Features, LightGlue, LightGlueOptions, MatchInput, Matches, RgbImage, match_nn};
 use plumb_geometry::triangulation::{Observation, triangulate};
 use plumb_geometry::{AbsolutePoseSolver, Camera, Pose, PoseEstimate, PoseOutcome};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::acceptance::{FixQuality, Solved, assess, judge};
 use crate::error::{FrameError, HgvlError};
@@ -42,6 +42,25 @@ pub struct CandidateReport {
     /// Matches of the expensive matcher, when it ran on this candidate.
     pub matches: Option<usize>,
     pub lightglue_layers: Option<usize>,
+    /// The view is a render from the Gaussians (false: a keyframe).
+    pub render: bool,
+}
+
+/// What an evaluation reads back from a serialised [`HgvlResult`] (a replay's per-frame
+/// details): how much of the frame's evidence came from renders. Reading fails on a result
+/// without these keys (one written before they existed) rather than counting zeros.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct RenderUse {
+    pub inliers: usize,
+    pub render_inliers: usize,
+    pub candidates: Vec<CandidateUse>,
+}
+
+/// One candidate of [`RenderUse`].
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+pub struct CandidateUse {
+    pub render: bool,
+    pub matches: Option<usize>,
 }
 
 /// Query frames larger than this are refused (a 8K frame is 33 Mpx).
@@ -55,6 +74,9 @@ pub struct HgvlResult {
     pub outcome: HgvlOutcome,
     pub inliers: usize,
     pub correspondences: usize,
+    /// Inliers whose 3D point is a render's keypoint (a triangulated point counts as neither):
+    /// how much the renders carried the pose.
+    pub render_inliers: usize,
     /// What the solved pose shows about itself, whether or not it passed the acceptance rule
     /// (None when nothing was solved).
     pub quality: Option<FixQuality>,
@@ -94,6 +116,7 @@ impl HgvlResult {
             outcome: HgvlOutcome::NoPose(reason),
             inliers: 0,
             correspondences: 0,
+            render_inliers: 0,
             quality: None,
             query_keypoints,
             query_scale,
@@ -138,6 +161,8 @@ pub struct TrackObservation {
 struct Correspondences {
     points2d: Vec<Vector2<f64>>,
     points3d: Vec<Vector3<f64>>,
+    /// Per correspondence: the view its lifted point comes from (None: triangulated).
+    sources: Vec<Option<usize>>,
     /// Per query keypoint: every reference keypoint it matched.
     tracks: Vec<Vec<TrackObservation>>,
 }
@@ -329,9 +354,10 @@ impl Hgvl {
             let may_stop = self.opts.early_stop.enabled && step + 1 >= min_candidates;
             if last || may_stop {
                 let t = Instant::now();
-                let (p2, p3) = model_from_tracks(&self.map, &query.keypoints, &corr.tracks, self.opts.model, &self.opts.triangulation);
-                corr.points2d = p2;
-                corr.points3d = p3;
+                let model = model_from_tracks(&self.map, &query.keypoints, &corr.tracks, self.opts.model, &self.opts.triangulation);
+                corr.points2d = model.points2d;
+                corr.points3d = model.points3d;
+                corr.sources = model.sources;
                 times.model_ms += ms(t);
                 let t = Instant::now();
                 let o = self.solve(&corr.points2d, &corr.points3d, camera);
@@ -346,8 +372,11 @@ impl Hgvl {
         }
         let correspondences = corr.points2d.len();
         let no_pose = |reason| HgvlOutcome::NoPose(NoPose::Pnp { reason, correspondences, candidates: matched });
+        let mut render_inliers = 0;
         let (outcome, inliers, quality) = match outcome {
             Some(Ok(PoseOutcome::Found(e))) => {
+                // Before `accept`: the rival search reuses a solver, not this one's inlier flags.
+                render_inliers = self.render_inliers(&corr.sources);
                 let t = Instant::now();
                 let (outcome, quality) = self.accept(e, &corr, camera, prior);
                 times.pnp_ms += ms(t);
@@ -362,6 +391,7 @@ impl Hgvl {
             outcome,
             inliers,
             correspondences,
+            render_inliers,
             quality,
             query_keypoints: nq,
             query_scale: scale,
@@ -388,10 +418,18 @@ impl Hgvl {
         (outcome, q)
     }
 
+    /// Inliers of the last solve whose lifted point is a render's keypoint.
+    fn render_inliers(&self, sources: &[Option<usize>]) -> usize {
+        let is_render = |v: usize| self.map.view(v).is_ok_and(|r| r.kind == view_kind::RENDER);
+        sources.iter().zip(self.solver.inlier_mask()).filter(|(s, inlier)| **inlier && s.is_some_and(is_render)).count()
+    }
+
     fn report(&self, c: &Candidate) -> Result<CandidateReport, HgvlError> {
+        let view = self.map.view(c.view)?;
         Ok(CandidateReport {
             view: c.view,
-            name: self.map.view(c.view)?.name_str().to_string(),
+            name: view.name_str().to_string(),
+            render: view.kind == view_kind::RENDER,
             global_score: c.global_score,
             overlap: c.overlap,
             nn_matches: None,
@@ -419,6 +457,15 @@ impl Hgvl {
     }
 }
 
+/// A 2D-3D set for the solver.
+#[derive(Debug, Default)]
+pub struct PnpModel {
+    pub points2d: Vec<Vector2<f64>>,
+    pub points3d: Vec<Vector3<f64>>,
+    /// Per correspondence: the view its lifted point comes from (None: triangulated).
+    pub sources: Vec<Option<usize>>,
+}
+
 /// The 2D-3D set of `mode` from the tracks:
 /// - points: every matched reference keypoint's lifted 3D point;
 /// - triangulate: a point triangulated from the track's views (two or more distinct views)
@@ -430,9 +477,8 @@ pub fn model_from_tracks(
     tracks: &[Vec<TrackObservation>],
     mode: ModelKind,
     opts: &plumb_geometry::triangulation::TriangulationOptions,
-) -> (Vec<Vector2<f64>>, Vec<Vector3<f64>>) {
-    let mut p2 = Vec::new();
-    let mut p3 = Vec::new();
+) -> PnpModel {
+    let mut m = PnpModel::default();
     let mut obs: Vec<(usize, Observation)> = Vec::new();
     for (qi, track) in tracks.iter().enumerate() {
         if track.is_empty() {
@@ -450,8 +496,9 @@ pub fn model_from_tracks(
             if obs.len() >= 2 {
                 let views: Vec<Observation> = obs.iter().map(|o| o.1).collect();
                 if let Ok(t) = triangulate(&views, opts) {
-                    p2.push(q);
-                    p3.push(t.point);
+                    m.points2d.push(q);
+                    m.points3d.push(t.point);
+                    m.sources.push(None);
                     continue;
                 }
             }
@@ -461,10 +508,41 @@ pub fn model_from_tracks(
         }
         for o in track {
             if let Some(p) = o.point {
-                p2.push(q);
-                p3.push(p);
+                m.points2d.push(q);
+                m.points3d.push(p);
+                m.sources.push(Some(o.view));
             }
         }
     }
-    (p2, p3)
+    m
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_serialised_result_reads_back_as_render_use() {
+        let mut r = HgvlResult::failed(NoPose::NoCandidates, 120, 1.0, StageTimes::default());
+        r.inliers = 64;
+        r.render_inliers = 12;
+        let candidate = |view, render, matches| CandidateReport {
+            view,
+            name: format!("v{view}"),
+            global_score: 0.5,
+            overlap: None,
+            nn_matches: Some(10),
+            matches,
+            lightglue_layers: None,
+            render,
+        };
+        r.candidates = vec![candidate(3, false, Some(80)), candidate(7, true, None)];
+        let back: RenderUse = serde_json::from_value(serde_json::to_value(&r).unwrap()).unwrap();
+        let want = RenderUse {
+            inliers: 64,
+            render_inliers: 12,
+            candidates: vec![CandidateUse { render: false, matches: Some(80) }, CandidateUse { render: true, matches: None }],
+        };
+        assert_eq!(back, want);
+    }
 }
