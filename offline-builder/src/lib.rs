@@ -5,6 +5,7 @@ pub mod build;
 pub mod cmd;
 pub mod eval;
 pub mod import;
+pub mod named_poses;
 
 use std::process::ExitCode;
 

@@ -10,7 +10,7 @@ use build_common::*;
 use plumb_offline_builder::build::{self, BuildArgs, BuildConfig, Log};
 
 fn args(ds: &Path, out: &Path) -> BuildArgs {
-    BuildArgs { dataset: ds.to_path_buf(), gaussians: None, out: out.to_path_buf(), report: None, config: None }
+    BuildArgs { dataset: ds.to_path_buf(), gaussians: None, out: out.to_path_buf(), report: None, config: None, work_poses: None }
 }
 
 fn refused(a: &BuildArgs) -> String {

@@ -204,3 +204,61 @@ fn builds_resumes_and_reuses_early_stages() {
     assert_eq!(r["render_candidates"], 18);
     check_bundle(&out2, 6);
 }
+
+/// A kitchen50 frame's pose as a `--work-poses` line (TUM order, camera-to-world).
+fn work_pose_line(name: &str, frame: u32) -> String {
+    let text = std::fs::read_to_string(Path::new(KITCHEN).join(format!("frame-{frame:06}.pose.txt"))).unwrap();
+    let v: Vec<f64> = text.split_whitespace().map(|w| w.parse().unwrap()).collect();
+    let m = nalgebra::Matrix3::new(v[0], v[1], v[2], v[4], v[5], v[6], v[8], v[9], v[10]);
+    let q = nalgebra::UnitQuaternion::from_matrix(&m);
+    format!("{name} {} {} {} {} {} {} {}\n", v[3], v[7], v[11], q.i, q.j, q.k, q.w)
+}
+
+#[test]
+fn work_poses_add_renders_around_each_planned_pose_and_a_bad_file_is_refused_naming_its_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = kitchen_subset(tmp.path(), &FRAMES);
+    let cfg = fast_config(tmp.path(), "fast", "");
+    let mut text = std::fs::read_to_string(&cfg).unwrap();
+    text.push_str("[work_poses]\nper_pose = 3\n");
+    std::fs::write(&cfg, text).unwrap();
+    let poses = tmp.path().join("work.txt");
+    std::fs::write(&poses, format!("# drill sites\n{}{}", work_pose_line("wall-a", 162), work_pose_line("bench", 178))).unwrap();
+    let (ds_s, cfg_s, poses_s) = (ds.to_str().unwrap(), cfg.to_str().unwrap(), poses.to_str().unwrap());
+    let out = tmp.path().join("site.plumb");
+    let rep = tmp.path().join("report.json");
+    let args = [
+        "build",
+        "--dataset",
+        ds_s,
+        "--renders-per-keyframe",
+        "0",
+        "--config",
+        cfg_s,
+        "--work-poses",
+        poses_s,
+        "--out",
+        out.to_str().unwrap(),
+        "--report",
+        rep.to_str().unwrap(),
+    ];
+    let o = plumb_build(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r = report(&rep);
+    assert_eq!((r["work_poses"].as_u64(), r["work_pose_render_candidates"].as_u64(), r["render_candidates"].as_u64()), (Some(2), Some(6), Some(6)), "{r}");
+    let accepted = r["work_pose_renders_accepted"].as_u64().unwrap() as usize;
+    assert!(accepted >= 1, "no render around the work poses accepted: {r}");
+    assert_eq!(check_bundle(&out, 6), (6, accepted));
+    let b = Bundle::open(&out).unwrap();
+    let names: Vec<String> = b.views().unwrap().iter().filter(|v| v.kind == view_kind::RENDER).map(|v| v.name_str().to_string()).collect();
+    assert!(names.iter().all(|n| n.starts_with("work-wall-a-r") || n.starts_with("work-bench-r")), "{names:?}");
+    assert!(String::from_utf8_lossy(&o.stdout).contains("work poses  2:"), "the summary counts them");
+
+    // A line with a missing field: one line naming the flag, the file and the line.
+    std::fs::write(&poses, "# drill sites\nwall-a 1 2 3 0 0 0\n").unwrap();
+    let o = plumb_build(&args);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(err.contains("--work-poses") && err.contains("work.txt:2") && err.contains("found 7 fields"), "{err}");
+    assert_eq!(err.lines().filter(|l| l.contains("error")).count(), 1, "{err}");
+}

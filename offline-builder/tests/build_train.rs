@@ -128,7 +128,7 @@ fn damaged_checkpoints_are_said_and_ignored_an_intact_one_is_continued() {
 
     // `--gaussians` with training is refused before any work.
     let ply = tmp.path().join("map.ply");
-    let args = build::BuildArgs { dataset: ds.clone(), gaussians: Some(ply), out: tmp.path().join("x.plumb"), report: None, config: None };
+    let args = build::BuildArgs { dataset: ds.clone(), gaussians: Some(ply), out: tmp.path().join("x.plumb"), report: None, config: None, work_poses: None };
     let e = format!("{:#}", build::run(&args, &cfg, &quiet).err().unwrap());
     assert!(e.contains("--gaussians") && e.contains("source = \"train\""), "{e}");
 

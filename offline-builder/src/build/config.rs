@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use plumb_gaussians::{InitOptions, NovelViewOptions};
+use plumb_gaussians::{InitOptions, NovelViewOptions, WorkPoseOptions};
 use plumb_geometry::OptionError;
 use plumb_geometry::options::{Validated, count, in_range, positive};
 use plumb_render::RenderOptions;
@@ -24,6 +24,8 @@ pub struct BuildConfig {
     /// RGB-D initialisation (used when no PLY is given).
     pub init: InitOptions,
     pub novel_views: NovelViewOptions,
+    /// Renders around the planned working locations of `--work-poses` (none without it).
+    pub work_poses: WorkPoseOptions,
     pub render: RenderStage,
     pub features: FeatureStage,
     pub lift: LiftOptions,
@@ -386,6 +388,7 @@ impl BuildConfig {
         }
         self.init.validate().map_err(|e| e.under("init"))?;
         check_novel_views(&self.novel_views, "novel_views")?;
+        self.work_poses.validate().map_err(|e| e.under("work_poses"))?;
 
         let f = &self.features;
         if !plumb_features::aliked::MODELS.contains(&f.model.as_str()) {
@@ -430,6 +433,7 @@ impl BuildConfig {
         count("depth_fusion.iterations", f.iterations, 1, 100)?;
         in_range("depth_fusion.render_depth_sigma_m", f.render_depth_sigma_m, 1e-3, 10.0)?;
         count("depth_fusion.render_min_agreeing", f.render_min_agreeing, 1, 1000)?;
+        in_range("depth_fusion.render_seed_min_alpha", f.render_seed_min_alpha as f64, 0.01, 1.0)?;
 
         let v = &self.retrieval.vocabulary;
         retrieval("retrieval.vocabulary", v.validate())?;
@@ -680,7 +684,7 @@ mod tests {
             k if k.starts_with("gaussians.") || k.starts_with("init.") => &["gaussians"],
             // The map is trained through the rasteriser that renders it.
             k if k.starts_with("render.options.") && training => &["gaussians", "keyframes", "renders", "scr", "write"],
-            k if k.starts_with("novel_views.") => &["renders"],
+            k if k.starts_with("novel_views.") || k.starts_with("work_poses.") => &["renders"],
             // How the tools run, not what they compute; where the cache is.
             "render.backend" | "render.batch" | "features.threads" => &[],
             k if k.starts_with("cache.") => &[],

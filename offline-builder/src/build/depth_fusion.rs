@@ -67,6 +67,11 @@ pub struct DepthFusionOptions {
     pub render_min_agreeing: usize,
     /// Drop render keypoints the keyframes do not confirm (else they keep the rendered depth).
     pub drop_unconfirmed_renders: bool,
+    /// With `drop_unconfirmed_renders`: a render keypoint's ray casts start from the rendered
+    /// depth where alpha is at least this (instead of `lift.min_alpha`). Trained Gaussians are
+    /// semi-transparent, so alpha 0.9 dropped most keypoints of their renders; the start only
+    /// seeds the search, the keyframes' sensor depth decides.
+    pub render_seed_min_alpha: f32,
 }
 
 impl Default for DepthFusionOptions {
@@ -85,6 +90,7 @@ impl Default for DepthFusionOptions {
             render_depth_sigma_m: 0.25,
             render_min_agreeing: 2,
             drop_unconfirmed_renders: true,
+            render_seed_min_alpha: 0.5,
         }
     }
 }

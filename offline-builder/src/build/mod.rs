@@ -35,6 +35,8 @@ use std::time::Instant;
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use plumb_bundle::{Bundle, Metadata, view_kind};
+use plumb_gaussians::SampledAround;
+use plumb_geometry::Pose;
 use serde::Serialize;
 
 use cache::Key;
@@ -127,6 +129,8 @@ impl Slices {
                 novel_views: cfg.novel_views,
                 min_keypoints: cfg.render.min_keypoints,
                 fusion: (cfg.depth_fusion.enabled && cfg.depth_fusion.renders).then_some(cfg.depth_fusion),
+                work: cfg.work_poses,
+                work_poses: Vec::new(),
             },
             retrieval: cfg.retrieval.clone(),
             scr: scr::Config { scr: cfg.scr.clone(), min_alpha: cfg.lift.min_alpha, render },
@@ -167,6 +171,12 @@ pub fn stage_keys(cfg: &BuildConfig, inputs: Key, source: GaussianSource, scr_en
     StageKeys { gaussians: g, keyframes: lifted, depth_fusion: fused, renders: rs, retrieval, scr, write }
 }
 
+/// The keyframe nearest `p` (by position): what a work-pose render names as its source.
+fn nearest(keyframes: &[Pose], p: &Pose) -> usize {
+    let d = |k: &Pose| (k.translation.vector - p.translation.vector).norm_squared();
+    (0..keyframes.len()).min_by(|&a, &b| d(&keyframes[a]).total_cmp(&d(&keyframes[b]))).unwrap_or(0)
+}
+
 /// What to build from.
 pub struct BuildArgs {
     pub dataset: PathBuf,
@@ -176,6 +186,8 @@ pub struct BuildArgs {
     pub report: Option<PathBuf>,
     /// The config file read (never overwritten by an output).
     pub config: Option<PathBuf>,
+    /// Planned working locations (named pose file): renders around each (`[work_poses]`).
+    pub work_poses: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -210,6 +222,10 @@ pub struct BuildReport {
     pub renders_rejected_inside_geometry: usize,
     pub renders_rejected_low_coverage: usize,
     pub renders_rejected_few_keypoints: usize,
+    /// `--work-poses`: the poses read, and of the render candidates / accepted those around them.
+    pub work_poses: usize,
+    pub work_pose_render_candidates: usize,
+    pub work_pose_renders_accepted: usize,
     pub keyframe_lifting: LiftStats,
     /// None when `[depth_fusion]` is off or the dataset has no depth.
     pub depth_fusion: Option<depth_fusion::FusionStats>,
@@ -261,7 +277,11 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
 
     let t = Instant::now();
     let inputs = input::check(&args.dataset, args.gaussians.as_deref(), log)?;
-    let slices = Slices::of(cfg, source);
+    let mut slices = Slices::of(cfg, source);
+    if let Some(path) = &args.work_poses {
+        let poses = crate::named_poses::read_named_poses(path).context("--work-poses")?;
+        slices.renders.work_poses = poses.into_iter().map(|(name, pose)| renders::WorkPose { name, pose }).collect();
+    }
     // Models are needed at the end; a missing one should fail now, not after rendering.
     write::model_files(&slices.write)?;
     timed("check inputs", t, StageOutcome::Computed);
@@ -298,6 +318,14 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
         "renders: {} of {} accepted ({} inside geometry, {} low coverage, {} too few 3D keypoints)",
         rejection.accepted, rejection.candidates, rejection.inside_geometry, rejection.low_coverage, rejection.few_keypoints
     ));
+    if rejection.work_candidates > 0 {
+        log.line(format!(
+            "renders: {} of them around {} work poses, {} accepted",
+            rejection.work_candidates,
+            slices.renders.work_poses.len(),
+            rejection.work_accepted
+        ));
+    }
 
     let t = Instant::now();
     let all_files: Vec<PathBuf> = kf.files.iter().chain(&rs.files).cloned().collect();
@@ -317,12 +345,11 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
         .map(|(f, file)| write::ViewEntry { file: file.clone(), kind: view_kind::KEYFRAME, name: f.name.clone(), source_keyframe: 0 })
         .collect();
     for (s, file) in samples.iter().zip(&rs.files) {
-        entries.push(write::ViewEntry {
-            file: file.clone(),
-            kind: view_kind::RENDER,
-            name: format!("{}-r{:03}", frames[s.keyframe].name, s.index),
-            source_keyframe: s.keyframe as u32,
-        });
+        let (name, source_keyframe) = match s.around {
+            SampledAround::Keyframe(k) => (format!("{}-r{:03}", frames[k].name, s.index), k),
+            SampledAround::WorkPose(w) => (format!("work-{}-r{:03}", slices.renders.work_poses[w].name, s.index), nearest(&inputs.poses, &s.pose)),
+        };
+        entries.push(write::ViewEntry { file: file.clone(), kind: view_kind::RENDER, name, source_keyframe: source_keyframe as u32 });
     }
 
     let kf_lift = view_file::total_stats(&kf.files)?;
@@ -352,6 +379,9 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
         "renders_rejected_inside_geometry": rejection.inside_geometry,
         "renders_rejected_low_coverage": rejection.low_coverage,
         "renders_rejected_few_keypoints": rejection.few_keypoints,
+        "work_poses": slices.renders.work_poses.len(),
+        "work_pose_render_candidates": rejection.work_candidates,
+        "work_pose_renders_accepted": rejection.work_accepted,
         "keyframe_lifting": kf_lift,
         "depth_fusion": fusion,
         "render_lifting": render_lift,
@@ -395,6 +425,9 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
         renders_rejected_inside_geometry: rejection.inside_geometry,
         renders_rejected_low_coverage: rejection.low_coverage,
         renders_rejected_few_keypoints: rejection.few_keypoints,
+        work_poses: slices.renders.work_poses.len(),
+        work_pose_render_candidates: rejection.work_candidates,
+        work_pose_renders_accepted: rejection.work_accepted,
         keyframe_lifting: kf_lift,
         depth_fusion: fusion,
         render_lifting: render_lift,
@@ -441,6 +474,13 @@ impl BuildReport {
             self.renders_rejected_low_coverage,
             self.renders_rejected_few_keypoints
         );
+        if self.work_poses > 0 {
+            let _ = writeln!(
+                s,
+                "work poses  {}: {} of {} renders around them accepted (counted in the views above)",
+                self.work_poses, self.work_pose_renders_accepted, self.work_pose_render_candidates
+            );
+        }
         for (what, l) in [("keyframes", &self.keyframe_lifting), ("renders", &self.render_lifting)] {
             let _ = writeln!(
                 s,

@@ -42,10 +42,11 @@ pub fn check(args: &BuildArgs) -> anyhow::Result<()> {
     let out = check_file("--out", &args.out)?;
     let report = args.report.as_deref().map(|r| check_file("--report", r).map(|c| (r, c))).transpose()?;
     let dataset = args.dataset.canonicalize().ok();
-    let inputs: Vec<(&str, PathBuf)> = [("--gaussians", args.gaussians.as_deref()), ("--config", args.config.as_deref())]
-        .into_iter()
-        .filter_map(|(what, p)| Some((what, p?.canonicalize().ok()?)))
-        .collect();
+    let inputs: Vec<(&str, PathBuf)> =
+        [("--gaussians", args.gaussians.as_deref()), ("--config", args.config.as_deref()), ("--work-poses", args.work_poses.as_deref())]
+            .into_iter()
+            .filter_map(|(what, p)| Some((what, p?.canonicalize().ok()?)))
+            .collect();
     let mut outputs = vec![("--out", args.out.as_path(), out)];
     outputs.extend(report.map(|(r, c)| ("--report", r, c)));
     for (what, given, canon) in &outputs {

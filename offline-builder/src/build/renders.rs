@@ -6,7 +6,11 @@
 
 use std::path::PathBuf;
 
-use plumb_gaussians::{NovelViewOptions, Rejection, SampledPose, judge, sample_novel_poses};
+use nalgebra::Vector3;
+use plumb_gaussians::{
+    NovelViewOptions, Rejection, SampledAround, SampledPose, WorkPoseOptions, estimate_up, judge, sample_around_work_poses, sample_novel_poses,
+};
+use plumb_geometry::Pose;
 use plumb_render::{RenderCamera, RenderOptions, view_check};
 use serde::Serialize;
 
@@ -29,6 +33,43 @@ pub struct Config {
     pub min_keypoints: usize,
     /// Render keypoints' depth from the keyframes' sensor depth; None: the rendered depth.
     pub fusion: Option<DepthFusionOptions>,
+    /// The denser render set around the robot's planned working locations (`--work-poses`).
+    pub work: WorkPoseOptions,
+    pub work_poses: Vec<WorkPose>,
+}
+
+/// One planned working location of `--work-poses`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct WorkPose {
+    pub name: String,
+    /// Camera-to-world.
+    #[serde(serialize_with = "pose_as_tum")]
+    pub pose: Pose,
+}
+
+fn pose_as_tum<S: serde::Serializer>(p: &Pose, s: S) -> Result<S::Ok, S::Error> {
+    let (t, q) = (p.translation.vector, p.rotation.quaternion());
+    serde::Serialize::serialize(&[t.x, t.y, t.z, q.i, q.j, q.k, q.w], s)
+}
+
+/// Every pose to render: `per_keyframe` around each keyframe, then `per_pose` around each
+/// work pose.
+pub fn samples(cfg: &Config, keyframes: &[Pose]) -> Vec<SampledPose> {
+    let mut samples = sample_novel_poses(keyframes, &cfg.novel_views);
+    if !cfg.work_poses.is_empty() && !keyframes.is_empty() {
+        let up = cfg.novel_views.up.map(Vector3::from).unwrap_or_else(|| estimate_up(keyframes));
+        let work: Vec<Pose> = cfg.work_poses.iter().map(|w| w.pose).collect();
+        samples.extend(sample_around_work_poses(&work, up, &cfg.work));
+    }
+    samples
+}
+
+/// The cache file name of a sample (also what the write step names the view after).
+fn file_stem(s: &SampledPose) -> String {
+    match s.around {
+        SampledAround::Keyframe(k) => format!("kf{k:06}-r{:03}", s.index),
+        SampledAround::WorkPose(w) => format!("wp{w:06}-r{:03}", s.index),
+    }
 }
 
 /// The stage's cache key: its slice, the Gaussians and the inputs (the keyframe poses).
@@ -44,6 +85,9 @@ pub struct RenderReport {
     pub inside_geometry: usize,
     pub low_coverage: usize,
     pub few_keypoints: usize,
+    /// Of `candidates` and `accepted`: those around work poses.
+    pub work_candidates: usize,
+    pub work_accepted: usize,
 }
 
 /// Sample, render in batches, check, ALIKED + rendered depth. Returns the accepted views,
@@ -52,8 +96,8 @@ pub fn run(cfg: &Config, inputs: &Inputs, gaussians: Key, tools: &mut Tools, ctx
     let key = key(cfg, gaussians, inputs.key);
     let dir = ctx.cache.stage_dir("renders", key)?;
     let cam = inputs.dataset.color_camera();
-    let samples = sample_novel_poses(&inputs.poses, &cfg.novel_views);
-    let files: Vec<PathBuf> = samples.iter().map(|s| view_path(&dir, &format!("kf{:06}-r{:03}", s.keyframe, s.index))).collect();
+    let samples = samples(cfg, &inputs.poses);
+    let files: Vec<PathBuf> = samples.iter().map(|s| view_path(&dir, &file_stem(s))).collect();
     let todo = missing_views(&files, ctx.log);
     let outcome = if todo.is_empty() {
         StageOutcome::Cached
@@ -67,6 +111,11 @@ pub fn run(cfg: &Config, inputs: &Inputs, gaussians: Key, tools: &mut Tools, ctx
             Some(fusion) => KeyframeDepths::load(inputs)?.map(|kd| (kd, depth_fusion::Config { fusion, lift: cfg.lift })),
             None => None,
         };
+        // Where the keyframes decide every render keypoint's depth, rendered depth only seeds them.
+        let render_lift = match &fusion {
+            Some((_, f)) if f.fusion.drop_unconfirmed_renders => LiftOptions { min_alpha: f.fusion.render_seed_min_alpha, ..cfg.lift },
+            _ => cfg.lift,
+        };
         let bar = ctx.log.bar(samples.len() as u64, "renders: render + check + ALIKED");
         bar.inc((samples.len() - todo.len()) as u64);
         for chunk in todo.chunks(tools.settings().batch.max(1)) {
@@ -79,7 +128,7 @@ pub fn run(cfg: &Config, inputs: &Inputs, gaussians: Key, tools: &mut Tools, ctx
                     Some(Rejection::LowCoverage) => ViewData::rejected(LOW_COVERAGE, pose),
                     None => {
                         let features = tools.extract(&cfg.extraction, &out.color_rgb8(), out.width, out.height)?;
-                        let mut view = view_from(&features, cam, &pose, &out, None, &cfg.lift);
+                        let mut view = view_from(&features, cam, &pose, &out, None, &render_lift);
                         if let Some((kd, fusion_cfg)) = &fusion {
                             fuse_render_view(&mut view, kd, fusion_cfg);
                         }
@@ -101,9 +150,12 @@ pub fn run(cfg: &Config, inputs: &Inputs, gaussians: Key, tools: &mut Tools, ctx
     let mut accepted = Vec::new();
     let mut accepted_files = Vec::new();
     for (s, f) in samples.iter().zip(&files) {
+        let work = matches!(s.around, SampledAround::WorkPose(_));
+        report.work_candidates += usize::from(work);
         match ViewData::read(f)?.status {
             ACCEPTED => {
                 report.accepted += 1;
+                report.work_accepted += usize::from(work);
                 accepted.push(*s);
                 accepted_files.push(f.clone());
             }

@@ -21,6 +21,11 @@ pub struct Args {
     /// Novel views sampled per keyframe (overrides novel_views.per_keyframe; 0 = keyframes only).
     #[arg(long)]
     pub renders_per_keyframe: Option<usize>,
+    /// Planned working locations, one per line `name tx ty tz qx qy qz qw` (camera-to-world,
+    /// TUM order; `#` comments): `[work_poses] per_pose` renders are sampled around each, so a
+    /// precision fix there has reference views close by. Named `work-<name>-rNNN` in the bundle.
+    #[arg(long)]
+    pub work_poses: Option<PathBuf>,
     /// Build configuration (TOML, defaults in configs/builder.toml); only differences need be given.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -38,7 +43,14 @@ pub struct Args {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let cfg = BuildConfig::from_command_line(args.config.as_deref(), args.renders_per_keyframe)?;
     let log = Log::new(args.quiet);
-    let build_args = BuildArgs { dataset: args.dataset, gaussians: args.gaussians, out: args.out, report: args.report.clone(), config: args.config.clone() };
+    let build_args = BuildArgs {
+        dataset: args.dataset,
+        gaussians: args.gaussians,
+        out: args.out,
+        report: args.report.clone(),
+        config: args.config.clone(),
+        work_poses: args.work_poses,
+    };
     let report = crate::build::run(&build_args, &cfg, &log)?;
     print!("{}", report.table());
     if let Some(p) = &args.report {

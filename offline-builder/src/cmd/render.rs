@@ -7,8 +7,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{Context, bail};
-use plumb_geometry::Pose;
+use anyhow::Context;
 use plumb_render::{GpuRenderer, RenderCamera, RenderOptions, RenderOutput, render_cpu};
 
 /// Arguments of `plumb-build render`.
@@ -42,37 +41,6 @@ pub struct Args {
     pub mip: bool,
 }
 
-/// Reads a named pose file; errors name the file and line.
-pub fn read_named_poses(path: &Path) -> anyhow::Result<Vec<(String, Pose)>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
-    let mut out = Vec::new();
-    for (i, line) in text.lines().enumerate() {
-        let line = line.trim();
-        if line.is_empty() || line.starts_with('#') {
-            continue;
-        }
-        let at = || format!("{}:{}", path.display(), i + 1);
-        let words: Vec<&str> = line.split_whitespace().collect();
-        if words.len() != 8 {
-            bail!("{}: expected `name tx ty tz qx qy qz qw`, found {} fields", at(), words.len());
-        }
-        let name = words[0];
-        if name.starts_with('.') || name.contains(['/', '\\']) {
-            bail!("{}: pose name {name:?} is not a plain file name", at());
-        }
-        let mut v = [0.0f64; 7];
-        for (k, w) in words[1..].iter().enumerate() {
-            v[k] = w.parse().with_context(|| format!("{}: {w:?} is not a number", at()))?;
-        }
-        let pose = plumb_geometry::pose::pose_from_tum(&v).with_context(|| format!("{}: non-finite value or zero quaternion", at()))?;
-        out.push((name.to_string(), pose));
-    }
-    if out.is_empty() {
-        bail!("{}: no poses", path.display());
-    }
-    Ok(out)
-}
-
 fn write_view(dir: &Path, name: &str, out: &RenderOutput) -> anyhow::Result<()> {
     let rgb = image::RgbImage::from_raw(out.width, out.height, out.color_rgb8()).context("colour buffer size")?;
     plumb_dataset::write_color_png(&dir.join(format!("{name}.color.png")), &rgb)?;
@@ -84,7 +52,7 @@ fn write_view(dir: &Path, name: &str, out: &RenderOutput) -> anyhow::Result<()> 
 pub fn run(args: Args) -> anyhow::Result<()> {
     super::features::check_size("--width, --height", args.width as usize, args.height as usize)?;
     let g = plumb_gaussians::read_ply(&args.gaussians)?;
-    let poses = read_named_poses(&args.poses)?;
+    let poses = crate::named_poses::read_named_poses(&args.poses)?;
     let k = plumb_dataset::read_intrinsics_txt(&args.intrinsics)?;
     let cams = poses
         .iter()

@@ -304,6 +304,7 @@ fn build_variant(opts: &EvalOptions, variant: Variant, log: &Log) -> anyhow::Res
         out: opts.out.join(&rel),
         report: Some(opts.out.join(&report_rel)),
         config: opts.build_config_path.clone(),
+        work_poses: None,
     };
     let build = crate::build::run(&args, &cfg, log).with_context(|| format!("building ({})", variant.key()))?;
     let path = opts.out.join(&report_rel);

@@ -18,7 +18,10 @@ pub mod sh;
 pub use compact::{CompactError, CompactGaussians, CompactHeader, CompactRecord, decode_compact, encode_compact};
 pub use init::{InitError, InitOptions, InitStats, RgbdFrame, init_from_rgbd};
 pub use ply::{PlyError, read_ply, read_ply_bytes, write_ply, write_ply_bytes};
-pub use sampling::{NovelViewOptions, Rejection, RejectionReport, SampledPose, ViewCheck, filter_samples, judge, sample_novel_poses};
+pub use sampling::{
+    NovelViewOptions, Rejection, RejectionReport, SampledAround, SampledPose, ViewCheck, WorkPoseOptions, estimate_up, filter_samples, judge,
+    sample_around_work_poses, sample_novel_poses,
+};
 
 /// Highest spherical-harmonics degree supported (16 coefficients per channel).
 pub const MAX_SH_DEGREE: u8 = 3;

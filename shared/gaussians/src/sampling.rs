@@ -77,11 +77,59 @@ impl NovelViewOptions {
     }
 }
 
+/// The denser render set around the robot's planned working locations (`plumb-build build
+/// --work-poses`, builder.toml `[work_poses]`): a precision fix is asked for there, so views
+/// close to those poses are worth more than the keyframes' spread. The same sampling as
+/// [`NovelViewOptions`], centred on each work pose and with the camera's own horizontal
+/// viewing direction as "along"; rejection uses `[novel_views]`' bounds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct WorkPoseOptions {
+    pub per_pose: usize,
+    pub along_m: f64,
+    pub lateral_m: f64,
+    pub height_m: f64,
+    pub yaw_deg: f64,
+    pub pitch_deg: f64,
+    pub roll_deg: f64,
+    pub seed: u64,
+}
+
+impl Default for WorkPoseOptions {
+    /// Within the approach error of a robot driving to a planned pose (tens of centimetres, a
+    /// few tens of degrees), not the keyframes' ±2 m / ±180°.
+    fn default() -> Self {
+        Self { per_pose: 20, along_m: 0.5, lateral_m: 0.5, height_m: 0.1, yaw_deg: 30.0, pitch_deg: 5.0, roll_deg: 0.0, seed: 1 }
+    }
+}
+
+impl WorkPoseOptions {
+    /// Keys relative to `[work_poses]`.
+    pub fn validate(&self) -> Validated {
+        count("per_pose", self.per_pose, 0, 1000)?;
+        in_range("along_m", self.along_m, 0.0, 100.0)?;
+        in_range("lateral_m", self.lateral_m, 0.0, 100.0)?;
+        in_range("height_m", self.height_m, 0.0, 100.0)?;
+        in_range("yaw_deg", self.yaw_deg, 0.0, 180.0)?;
+        in_range("pitch_deg", self.pitch_deg, 0.0, 90.0)?;
+        in_range("roll_deg", self.roll_deg, 0.0, 180.0)
+    }
+}
+
+/// What a sampled pose was sampled around.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SampledAround {
+    /// The keyframe of this index.
+    Keyframe(usize),
+    /// The work pose of this index (`--work-poses`).
+    WorkPose(usize),
+}
+
 /// One sampled pose and where it came from.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SampledPose {
-    pub keyframe: usize,
-    /// Index within the keyframe's samples.
+    pub around: SampledAround,
+    /// Index within the samples of the same keyframe or work pose.
     pub index: usize,
     /// Camera-to-world.
     pub pose: Pose,
@@ -152,23 +200,72 @@ pub fn sample_novel_poses(keyframes: &[Pose], opts: &NovelViewOptions) -> Vec<Sa
         let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
         rng.set_stream(k as u64);
         let along = driving_direction(keyframes, k, &up);
-        let lateral = up.cross(&along);
+        let ranges = Ranges::of_novel_views(opts);
         for index in 0..opts.per_keyframe {
-            let a = uniform(&mut rng, opts.along_m);
-            let l = uniform(&mut rng, opts.lateral_m);
-            let h = uniform(&mut rng, opts.height_m);
-            let yaw = uniform(&mut rng, opts.yaw_deg).to_radians();
-            let pitch = uniform(&mut rng, opts.pitch_deg).to_radians();
-            let roll = uniform(&mut rng, opts.roll_deg).to_radians();
-            let t = kf.translation.vector + along * a + lateral * l + up * h;
-            let r = UnitQuaternion::from_axis_angle(&up_axis, yaw)
-                * kf.rotation
-                * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), pitch)
-                * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), roll);
-            out.push(SampledPose { keyframe: k, index, pose: Pose::from_parts(t.into(), r) });
+            out.push(SampledPose { around: SampledAround::Keyframe(k), index, pose: ranges.draw(&mut rng, kf, &along, &up_axis) });
         }
     }
     out
+}
+
+/// Samples `opts.per_pose` poses around every work pose; `up` is the world up (the keyframes'
+/// [`estimate_up`] unless configured). Work pose `i` draws from ChaCha8 stream `i` of `seed`.
+pub fn sample_around_work_poses(work: &[Pose], up: Vector3<f64>, opts: &WorkPoseOptions) -> Vec<SampledPose> {
+    let up = up.try_normalize(1e-9).unwrap_or(Vector3::z());
+    let up_axis = Unit::new_unchecked(up);
+    let ranges = Ranges {
+        along_m: opts.along_m,
+        lateral_m: opts.lateral_m,
+        height_m: opts.height_m,
+        yaw_deg: opts.yaw_deg,
+        pitch_deg: opts.pitch_deg,
+        roll_deg: opts.roll_deg,
+    };
+    let mut out = Vec::with_capacity(work.len() * opts.per_pose);
+    for (w, centre) in work.iter().enumerate() {
+        let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+        rng.set_stream(w as u64);
+        // A lone pose has no motion: its own viewing direction is "along".
+        let along = driving_direction(std::slice::from_ref(centre), 0, &up);
+        for index in 0..opts.per_pose {
+            out.push(SampledPose { around: SampledAround::WorkPose(w), index, pose: ranges.draw(&mut rng, centre, &along, &up_axis) });
+        }
+    }
+    out
+}
+
+/// Half-ranges of one sampling.
+struct Ranges {
+    along_m: f64,
+    lateral_m: f64,
+    height_m: f64,
+    yaw_deg: f64,
+    pitch_deg: f64,
+    roll_deg: f64,
+}
+
+impl Ranges {
+    fn of_novel_views(o: &NovelViewOptions) -> Self {
+        Self { along_m: o.along_m, lateral_m: o.lateral_m, height_m: o.height_m, yaw_deg: o.yaw_deg, pitch_deg: o.pitch_deg, roll_deg: o.roll_deg }
+    }
+
+    /// One pose around `centre`: translation along / across the horizontal `along` and up,
+    /// yaw about world up, pitch and roll about the camera's own x and z.
+    fn draw(&self, rng: &mut ChaCha8Rng, centre: &Pose, along: &Vector3<f64>, up: &Unit<Vector3<f64>>) -> Pose {
+        let lateral = up.cross(along);
+        let a = uniform(rng, self.along_m);
+        let l = uniform(rng, self.lateral_m);
+        let h = uniform(rng, self.height_m);
+        let yaw = uniform(rng, self.yaw_deg).to_radians();
+        let pitch = uniform(rng, self.pitch_deg).to_radians();
+        let roll = uniform(rng, self.roll_deg).to_radians();
+        let t = centre.translation.vector + along * a + lateral * l + up.into_inner() * h;
+        let r = UnitQuaternion::from_axis_angle(up, yaw)
+            * centre.rotation
+            * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), pitch)
+            * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), roll);
+        Pose::from_parts(t.into(), r)
+    }
 }
 
 /// Why `check` rejects a view, if it does.
@@ -219,6 +316,37 @@ mod tests {
         (0..5).map(|i| Pose::from_parts(Translation3::new(i as f64 * 0.3, 0.0, 1.5), UnitQuaternion::from_rotation_matrix(&r))).collect()
     }
 
+    fn keyframe_of(p: &SampledPose) -> usize {
+        match p.around {
+            SampledAround::Keyframe(k) => k,
+            SampledAround::WorkPose(w) => panic!("a keyframe sample names work pose {w}"),
+        }
+    }
+
+    #[test]
+    fn work_pose_samples_stay_within_their_ranges_around_their_pose() {
+        let work = [track()[1], track()[4]];
+        let opts = WorkPoseOptions { per_pose: 300, ..Default::default() };
+        let s = sample_around_work_poses(&work, Vector3::z(), &opts);
+        assert_eq!(s.len(), 600);
+        assert_eq!(s, sample_around_work_poses(&work, Vector3::z(), &opts), "deterministic");
+        let (mut max_yaw, mut max_l) = (0.0f64, 0.0f64);
+        for p in &s {
+            let SampledAround::WorkPose(w) = p.around else { panic!("not a work-pose sample") };
+            // The cameras look along +x: along is x, lateral y, up z.
+            let d = p.pose.translation.vector - work[w].translation.vector;
+            assert!(d.x.abs() <= 0.5 + 1e-9 && d.y.abs() <= 0.5 + 1e-9 && d.z.abs() <= 0.1 + 1e-9, "{d:?}");
+            max_l = max_l.max(d.y.abs());
+            let angle = p.pose.rotation.angle_to(&work[w].rotation).to_degrees();
+            assert!(angle <= 30.0 + 5.0 + 1e-6, "{angle}");
+            max_yaw = max_yaw.max(angle);
+        }
+        assert!(max_l > 0.45 && max_yaw > 25.0, "the ranges are used: {max_l} m, {max_yaw} deg");
+        let other_seed = sample_around_work_poses(&work, Vector3::z(), &WorkPoseOptions { seed: 2, ..opts });
+        assert_ne!(s[0].pose, other_seed[0].pose);
+        assert!(WorkPoseOptions { yaw_deg: 200.0, ..opts }.validate().is_err());
+    }
+
     #[test]
     fn ranges_and_determinism() {
         let kfs = track();
@@ -230,7 +358,7 @@ mod tests {
         assert!((up - Vector3::z()).norm() < 1e-9);
         let (mut max_a, mut max_l, mut max_yaw) = (0.0f64, 0.0f64, 0.0f64);
         for p in &s {
-            let d = p.pose.translation.vector - kfs[p.keyframe].translation.vector;
+            let d = p.pose.translation.vector - kfs[keyframe_of(p)].translation.vector;
             assert!(d.x.abs() <= 0.5 + 1e-9 && d.y.abs() <= 2.0 + 1e-9 && d.z.abs() < 1e-9);
             max_a = max_a.max(d.x.abs());
             max_l = max_l.max(d.y.abs());
