@@ -227,31 +227,26 @@ fn work_poses_add_renders_around_each_planned_pose_and_a_bad_file_is_refused_nam
     let (ds_s, cfg_s, poses_s) = (ds.to_str().unwrap(), cfg.to_str().unwrap(), poses.to_str().unwrap());
     let out = tmp.path().join("site.plumb");
     let rep = tmp.path().join("report.json");
-    let args = [
-        "build",
-        "--dataset",
-        ds_s,
-        "--renders-per-keyframe",
-        "0",
-        "--config",
-        cfg_s,
-        "--work-poses",
-        poses_s,
-        "--out",
-        out.to_str().unwrap(),
-        "--report",
-        rep.to_str().unwrap(),
-    ];
+    let base =
+        ["build", "--dataset", ds_s, "--renders-per-keyframe", "1", "--config", cfg_s, "--out", out.to_str().unwrap(), "--report", rep.to_str().unwrap()];
+    let o = plumb_build(&base);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let keyframe_renders = report(&rep)["renders_accepted"].as_u64().unwrap() as usize;
+    let args: Vec<&str> = base.iter().copied().chain(["--work-poses", poses_s]).collect();
     let o = plumb_build(&args);
     assert!(o.status.success(), "{}", stderr(&o));
     let r = report(&rep);
-    assert_eq!((r["work_poses"].as_u64(), r["work_pose_render_candidates"].as_u64(), r["render_candidates"].as_u64()), (Some(2), Some(6), Some(6)), "{r}");
+    assert_eq!((r["work_poses"].as_u64(), r["work_pose_render_candidates"].as_u64(), r["render_candidates"].as_u64()), (Some(2), Some(6), Some(12)), "{r}");
+    // Only the renders around the work poses were rendered: the keyframes' came from the cache.
+    assert_eq!(stage_outcome(&r, "renders"), "resumed");
     let accepted = r["work_pose_renders_accepted"].as_u64().unwrap() as usize;
     assert!(accepted >= 1, "no render around the work poses accepted: {r}");
-    assert_eq!(check_bundle(&out, 6), (6, accepted));
+    assert_eq!(r["renders_accepted"].as_u64(), Some((keyframe_renders + accepted) as u64));
+    assert_eq!(check_bundle(&out, 6), (6, keyframe_renders + accepted));
     let b = Bundle::open(&out).unwrap();
     let names: Vec<String> = b.views().unwrap().iter().filter(|v| v.kind == view_kind::RENDER).map(|v| v.name_str().to_string()).collect();
-    assert!(names.iter().all(|n| n.starts_with("work-wall-a-r") || n.starts_with("work-bench-r")), "{names:?}");
+    let work = names.iter().filter(|n| n.starts_with("work-wall-a-r") || n.starts_with("work-bench-r")).count();
+    assert_eq!(work, accepted, "{names:?}");
     assert!(String::from_utf8_lossy(&o.stdout).contains("work poses  2:"), "the summary counts them");
 
     // A line with a missing field: one line naming the flag, the file and the line.

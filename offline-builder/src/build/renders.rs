@@ -74,7 +74,15 @@ fn file_stem(s: &SampledPose) -> String {
 
 /// The stage's cache key: its slice, the Gaussians and the inputs (the keyframe poses).
 pub fn key(cfg: &Config, gaussians: Key, inputs: Key) -> Key {
-    KeyBuilder::new("renders", 3).config(cfg).key(gaussians).key(inputs).finish()
+    KeyBuilder::new("renders", 4).key(keyframe_renders_key(cfg, gaussians, inputs)).config(&(cfg.work, &cfg.work_poses)).finish()
+}
+
+/// The key of the renders around keyframes: everything but the work poses, so a site's work
+/// poses can change (every job has its own) without rendering the keyframe renders again.
+/// The work-pose renders have a folder of their own, under [`key`].
+fn keyframe_renders_key(cfg: &Config, gaussians: Key, inputs: Key) -> Key {
+    let without_work = Config { work: WorkPoseOptions::default(), work_poses: Vec::new(), ..cfg.clone() };
+    KeyBuilder::new("renders", 3).config(&without_work).key(gaussians).key(inputs).finish()
 }
 
 /// What happened to the sampled poses.
@@ -94,10 +102,17 @@ pub struct RenderReport {
 /// their sampled poses and the rejection counts.
 pub fn run(cfg: &Config, inputs: &Inputs, gaussians: Key, tools: &mut Tools, ctx: &StageContext) -> anyhow::Result<(ViewSet, Vec<SampledPose>, RenderReport)> {
     let key = key(cfg, gaussians, inputs.key);
-    let dir = ctx.cache.stage_dir("renders", key)?;
+    let keyframe_dir = ctx.cache.stage_dir("renders", keyframe_renders_key(cfg, gaussians, inputs.key))?;
+    let work_dir = if cfg.work_poses.is_empty() { None } else { Some(ctx.cache.stage_dir("renders", key)?) };
     let cam = inputs.dataset.color_camera();
     let samples = samples(cfg, &inputs.poses);
-    let files: Vec<PathBuf> = samples.iter().map(|s| view_path(&dir, &file_stem(s))).collect();
+    let files: Vec<PathBuf> = samples
+        .iter()
+        .map(|s| match (s.around, &work_dir) {
+            (SampledAround::WorkPose(_), Some(dir)) => view_path(dir, &file_stem(s)),
+            _ => view_path(&keyframe_dir, &file_stem(s)),
+        })
+        .collect();
     let todo = missing_views(&files, ctx.log);
     let outcome = if todo.is_empty() {
         StageOutcome::Cached
