@@ -684,7 +684,9 @@ mod tests {
             k if k.starts_with("gaussians.") || k.starts_with("init.") => &["gaussians"],
             // The map is trained through the rasteriser that renders it.
             k if k.starts_with("render.options.") && training => &["gaussians", "keyframes", "renders", "scr", "write"],
-            k if k.starts_with("novel_views.") || k.starts_with("work_poses.") => &["renders"],
+            k if k.starts_with("novel_views.") => &["renders"],
+            // Read only with --work-poses (these keys have none).
+            k if k.starts_with("work_poses.") => &[],
             // How the tools run, not what they compute; where the cache is.
             "render.backend" | "render.batch" | "features.threads" => &[],
             k if k.starts_with("cache.") => &[],

@@ -73,8 +73,13 @@ fn file_stem(s: &SampledPose) -> String {
 }
 
 /// The stage's cache key: its slice, the Gaussians and the inputs (the keyframe poses).
+/// Without work poses it is the keyframe renders' key (and `[work_poses]` is read by nobody).
 pub fn key(cfg: &Config, gaussians: Key, inputs: Key) -> Key {
-    KeyBuilder::new("renders", 4).key(keyframe_renders_key(cfg, gaussians, inputs)).config(&(cfg.work, &cfg.work_poses)).finish()
+    let keyframes = keyframe_renders_key(cfg, gaussians, inputs);
+    if cfg.work_poses.is_empty() {
+        return keyframes;
+    }
+    KeyBuilder::new("renders-work-poses", 1).key(keyframes).config(&(cfg.work, &cfg.work_poses)).finish()
 }
 
 /// The key of the renders around keyframes: everything but the work poses, so a site's work
