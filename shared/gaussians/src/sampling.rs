@@ -60,12 +60,7 @@ impl NovelViewOptions {
     /// Every value in range; keys relative to the table (`[novel_views]`, or novel-views.toml).
     pub fn validate(&self) -> Validated {
         count("per_keyframe", self.per_keyframe, 0, 1000)?;
-        in_range("along_m", self.along_m, 0.0, 100.0)?;
-        in_range("lateral_m", self.lateral_m, 0.0, 100.0)?;
-        in_range("height_m", self.height_m, 0.0, 100.0)?;
-        in_range("yaw_deg", self.yaw_deg, 0.0, 180.0)?;
-        in_range("pitch_deg", self.pitch_deg, 0.0, 90.0)?;
-        in_range("roll_deg", self.roll_deg, 0.0, 180.0)?;
+        Ranges::of_novel_views(self).validate()?;
         if let Some(up) = self.up {
             let norm = up.iter().map(|v| v * v).sum::<f64>().sqrt();
             if !(up.iter().all(|v| v.is_finite()) && norm > 1e-6) {
@@ -107,12 +102,7 @@ impl WorkPoseOptions {
     /// Keys relative to `[work_poses]`.
     pub fn validate(&self) -> Validated {
         count("per_pose", self.per_pose, 0, 1000)?;
-        in_range("along_m", self.along_m, 0.0, 100.0)?;
-        in_range("lateral_m", self.lateral_m, 0.0, 100.0)?;
-        in_range("height_m", self.height_m, 0.0, 100.0)?;
-        in_range("yaw_deg", self.yaw_deg, 0.0, 180.0)?;
-        in_range("pitch_deg", self.pitch_deg, 0.0, 90.0)?;
-        in_range("roll_deg", self.roll_deg, 0.0, 180.0)
+        Ranges::of_work_poses(self).validate()
     }
 }
 
@@ -234,7 +224,7 @@ pub fn sample_around_work_poses(work: &[Pose], up: Vector3<f64>, opts: &WorkPose
     out
 }
 
-/// Half-ranges of one sampling.
+/// Half-ranges of one sampling (the same keys in `[novel_views]` and `[work_poses]`).
 struct Ranges {
     along_m: f64,
     lateral_m: f64,
@@ -247,6 +237,19 @@ struct Ranges {
 impl Ranges {
     fn of_novel_views(o: &NovelViewOptions) -> Self {
         Self { along_m: o.along_m, lateral_m: o.lateral_m, height_m: o.height_m, yaw_deg: o.yaw_deg, pitch_deg: o.pitch_deg, roll_deg: o.roll_deg }
+    }
+
+    fn of_work_poses(o: &WorkPoseOptions) -> Self {
+        Self { along_m: o.along_m, lateral_m: o.lateral_m, height_m: o.height_m, yaw_deg: o.yaw_deg, pitch_deg: o.pitch_deg, roll_deg: o.roll_deg }
+    }
+
+    fn validate(&self) -> Validated {
+        in_range("along_m", self.along_m, 0.0, 100.0)?;
+        in_range("lateral_m", self.lateral_m, 0.0, 100.0)?;
+        in_range("height_m", self.height_m, 0.0, 100.0)?;
+        in_range("yaw_deg", self.yaw_deg, 0.0, 180.0)?;
+        in_range("pitch_deg", self.pitch_deg, 0.0, 90.0)?;
+        in_range("roll_deg", self.roll_deg, 0.0, 180.0)
     }
 
     /// One pose around `centre`: translation along / across the horizontal `along` and up,
