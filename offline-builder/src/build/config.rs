@@ -284,6 +284,9 @@ pub struct ScrStage {
     /// the one-hot code of its camera's region, so look-alike places in different regions are
     /// told apart); 0 = no code.
     pub regions: usize,
+    /// A render's depth is a training target only where its alpha is at least this (depth is
+    /// normalised by alpha, so a half-opaque trained surface still has its depth).
+    pub render_min_alpha: f32,
     pub buffer: plumb_scr_train::BufferOptions,
     pub train: plumb_scr_train::TrainOptions,
 }
@@ -299,6 +302,7 @@ impl Default for ScrStage {
             use_s32: true,
             max_buffer_samples: 400_000,
             regions: 0,
+            render_min_alpha: 0.5,
             buffer: plumb_scr_train::BufferOptions::default(),
             train: plumb_scr_train::TrainOptions::default(),
         }
@@ -462,6 +466,7 @@ impl BuildConfig {
         }
         count("scr.max_buffer_samples", s.max_buffer_samples, 16, limits::SCR_SAMPLES)?;
         count("scr.regions", s.regions, 0, plumb_scr::regions::MAX_REGIONS)?;
+        in_range("scr.render_min_alpha", s.render_min_alpha, 0.01, 1.0)?;
         s.buffer.validate().map_err(|e| e.under("scr.buffer"))?;
         s.train.validate().map_err(|e| e.under("scr.train"))
     }

@@ -133,7 +133,7 @@ impl Slices {
                 work_poses: Vec::new(),
             },
             retrieval: cfg.retrieval.clone(),
-            scr: scr::Config { scr: cfg.scr.clone(), min_alpha: cfg.lift.min_alpha, render },
+            scr: scr::Config { scr: cfg.scr.clone(), render },
             write: write::Config { encoding: cfg.encoding.clone(), extraction, render },
             tools: tools::ToolSettings { backend: cfg.render.backend, batch: cfg.render.batch, threads: cfg.features.threads },
         }
@@ -312,7 +312,7 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
     }
 
     let t = Instant::now();
-    let (rs, samples, rejection) = renders::run(&slices.renders, &inputs, map.key, &mut tools, &ctx)?;
+    let renders::Renders { views: rs, accepted: samples, view_checked, report: rejection } = renders::run(&slices.renders, &inputs, map.key, &mut tools, &ctx)?;
     timed("renders", t, rs.outcome);
     log.line(format!(
         "renders: {} of {} accepted ({} inside geometry, {} low coverage, {} too few 3D keypoints)",
@@ -333,7 +333,7 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
     timed("retrieval", t, global.outcome);
 
     let t = Instant::now();
-    let scr_model = scr::run(&slices.scr, &inputs, [kf.key, rs.key], &samples, &mut tools, &ctx)?;
+    let scr_model = scr::run(&slices.scr, &inputs, [kf.key, rs.key], &view_checked, &mut tools, &ctx)?;
     if let Some(m) = &scr_model {
         timed("scr", t, m.outcome);
     }

@@ -103,9 +103,21 @@ pub struct RenderReport {
     pub work_accepted: usize,
 }
 
+/// What the stage hands on.
+pub struct Renders {
+    /// The accepted views (reference views of the bundle).
+    pub views: ViewSet,
+    /// Their sampled poses, in the same order.
+    pub accepted: Vec<SampledPose>,
+    /// Every sample that passed the view check (inside geometry, coverage), accepted or
+    /// not: training images for SCR, which needs colour and depth, not keypoints.
+    pub view_checked: Vec<SampledPose>,
+    pub report: RenderReport,
+}
+
 /// Sample, render in batches, check, ALIKED + rendered depth. Returns the accepted views,
-/// their sampled poses and the rejection counts.
-pub fn run(cfg: &Config, inputs: &Inputs, gaussians: Key, tools: &mut Tools, ctx: &StageContext) -> anyhow::Result<(ViewSet, Vec<SampledPose>, RenderReport)> {
+/// the sampled poses that passed the view check and the rejection counts.
+pub fn run(cfg: &Config, inputs: &Inputs, gaussians: Key, tools: &mut Tools, ctx: &StageContext) -> anyhow::Result<Renders> {
     let key = key(cfg, gaussians, inputs.key);
     let keyframe_dir = ctx.cache.stage_dir("renders", keyframe_renders_key(cfg, gaussians, inputs.key))?;
     let work_dir = if cfg.work_poses.is_empty() { None } else { Some(ctx.cache.stage_dir("renders", key)?) };
@@ -168,6 +180,7 @@ pub fn run(cfg: &Config, inputs: &Inputs, gaussians: Key, tools: &mut Tools, ctx
     // The rejection report from the files (also right after a resume).
     let mut report = RenderReport { candidates: samples.len(), ..Default::default() };
     let mut accepted = Vec::new();
+    let mut view_checked = Vec::new();
     let mut accepted_files = Vec::new();
     for (s, f) in samples.iter().zip(&files) {
         let work = matches!(s.around, SampledAround::WorkPose(_));
@@ -177,13 +190,17 @@ pub fn run(cfg: &Config, inputs: &Inputs, gaussians: Key, tools: &mut Tools, ctx
                 report.accepted += 1;
                 report.work_accepted += usize::from(work);
                 accepted.push(*s);
+                view_checked.push(*s);
                 accepted_files.push(f.clone());
             }
             INSIDE_GEOMETRY => report.inside_geometry += 1,
-            FEW_KEYPOINTS => report.few_keypoints += 1,
+            FEW_KEYPOINTS => {
+                report.few_keypoints += 1;
+                view_checked.push(*s);
+            }
             LOW_COVERAGE => report.low_coverage += 1,
             other => anyhow::bail!("{}: damaged build-cache file (status {other})", f.display()),
         }
     }
-    Ok((ViewSet { key, files: accepted_files, outcome }, accepted, report))
+    Ok(Renders { views: ViewSet { key, files: accepted_files, outcome }, accepted, view_checked, report })
 }

@@ -1,7 +1,7 @@
 //! Stage: the site's SCR head (plumb-scr-train). The frozen encoder (the ALIKED backbone
-//! graph) runs on augmented keyframes (sensor depth as targets) and accepted renders (rendered
-//! depth where alpha >= lift.min_alpha), re-rendered here since the views stage keeps no
-//! images; the head is trained on the sampled cells and cached as ONNX with its
+//! graph) runs on augmented keyframes (sensor depth as targets) and every render that passed
+//! the view check, keypoints or not (rendered depth where alpha >= `[scr] render_min_alpha`),
+//! re-rendered here since the views stage keeps no images; the head is trained on the sampled cells and cached as ONNX with its
 //! normalisation, so a rebuild with the same inputs and [scr] settings skips all of it.
 
 use std::path::{Path, PathBuf};
@@ -25,8 +25,6 @@ use super::{StageContext, StageOutcome};
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Config {
     pub scr: ScrStage,
-    /// Rendered depth is a target only where alpha is at least this (`lift.min_alpha`).
-    pub min_alpha: f32,
     /// The accepted renders are rendered again with these.
     pub render: plumb_render::RenderOptions,
 }
@@ -77,7 +75,7 @@ pub fn encoder_path(cfg: &Config) -> anyhow::Result<PathBuf> {
 
 /// The stage's cache key: its slice, the encoder graph's bytes and the view stages' keys.
 pub fn key(cfg: &Config, encoder: Key, views: [Key; 2]) -> Key {
-    KeyBuilder::new("scr", 4).config(cfg).key(encoder).key(views[0]).key(views[1]).finish()
+    KeyBuilder::new("scr", 5).config(cfg).key(encoder).key(views[0]).key(views[1]).finish()
 }
 
 /// The key of a file's bytes (the encoder graph).
@@ -159,7 +157,7 @@ pub fn run(cfg: &Config, inputs: &Inputs, views: [Key; 2], renders: &[SampledPos
         let cams: Vec<RenderCamera> = chunk.iter().map(|r| RenderCamera::from_camera(&cam, &r.pose)).collect::<Result<_, _>>()?;
         for (out, r) in tools.render(&cams, &cfg.render)?.iter().zip(chunk) {
             let rgb = out.color_rgb8();
-            let metres: Vec<f32> = out.depth.iter().zip(&out.alpha).map(|(d, a)| if *a >= cfg.min_alpha { *d } else { 0.0 }).collect();
+            let metres: Vec<f32> = out.depth.iter().zip(&out.alpha).map(|(d, a)| if *a >= s.render_min_alpha { *d } else { 0.0 }).collect();
             let depth = Some(DepthMap { metres: &metres, width: out.width as usize, height: out.height as usize, k: cam.pinhole });
             builder.add(&TrainingImage { rgb: &rgb, camera: cam, pose: r.pose, depth })?;
             bar.inc(1);

@@ -516,21 +516,16 @@ impl Estimator for PnpEstimator<'_> {
     }
 
     fn score(&self, m: &CamFromWorld, bound: f64) -> Score {
-        let (fx, fy, th2) = (self.data.fx, self.data.fy, self.th2);
+        let th2 = self.th2;
         let mut sc = Score { cost: 0.0, inliers: 0 };
-        for (xw, xn) in self.data.xw.iter().zip(self.data.xn) {
-            let p = m.r * xw + m.t;
+        for i in 0..self.data.xw.len() {
             let mut e = th2;
-            if p.z > 0.0 {
-                let iz = 1.0 / p.z;
-                let du = fx * (p.x * iz - xn.x);
-                let dv = fy * (p.y * iz - xn.y);
-                let s = du * du + dv * dv;
-                // NaN (an observation that could not be undistorted) falls through as outlier.
-                if s < th2 {
-                    e = s;
-                    sc.inliers += 1;
-                }
+            // Behind the camera, or NaN (an observation that could not be undistorted): outlier.
+            if let Some(s) = self.data.residual(m, i).map(|r| r.norm_squared())
+                && s < th2
+            {
+                e = s;
+                sc.inliers += 1;
             }
             sc.cost += e;
             if sc.cost > bound {

@@ -58,6 +58,10 @@ pub enum RansacMode {
     /// Exactly `fixed_iterations` samples and at most `max_local_optimizations` refits:
     /// the runtime's fixed-cost mode.
     Fixed,
+    /// Exactly `fixed_iterations` samples that gave a model, drawing at most `max_iterations`
+    /// samples: fixed cost for estimators that reject samples in [`Estimator::generate`]
+    /// (SCR's fourth-cell check, as DSAC* scores a fixed number of hypotheses).
+    FixedModels,
 }
 
 /// Sampling and stopping options.
@@ -116,7 +120,10 @@ impl RansacOptions {
 /// What a run did.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct RansacStats {
+    /// Minimal samples drawn.
     pub iterations: usize,
+    /// Of them, those that gave at least one model.
+    pub productive_samples: usize,
     pub models_scored: usize,
     pub local_optimizations: usize,
     /// Inliers of the best model.
@@ -207,7 +214,9 @@ impl<M: Copy> Ransac<M> {
         let (min_iter, max_iter) = match opts.mode {
             RansacMode::Adaptive => (opts.min_iterations.min(opts.max_iterations), opts.max_iterations),
             RansacMode::Fixed => (opts.fixed_iterations, opts.fixed_iterations),
+            RansacMode::FixedModels => (opts.max_iterations, opts.max_iterations),
         };
+        let productive_budget = if opts.mode == RansacMode::FixedModels { opts.fixed_iterations } else { usize::MAX };
         let mut needed = max_iter;
         let mut best: Option<M> = None;
         let mut best_score = Score::WORST;
@@ -221,11 +230,12 @@ impl<M: Copy> Ransac<M> {
         let mut best_raw_inliers = 0;
         let slack = est.score_slack();
 
-        while stats.iterations < needed.max(min_iter).min(max_iter) {
+        while stats.iterations < needed.max(min_iter).min(max_iter) && stats.productive_samples < productive_budget {
             stats.iterations += 1;
             self.draw_sample(&mut rng, n, s);
             self.models.clear();
             est.generate(&self.sample, &mut self.models);
+            stats.productive_samples += usize::from(!self.models.is_empty());
             let mut candidate: Option<(M, Score)> = None;
             for k in 0..self.models.len() {
                 let m = self.models[k];
@@ -371,6 +381,42 @@ mod tests {
         assert!(model.is_some());
         assert_eq!(stats.iterations, 123);
         assert!(stats.local_optimizations <= 2 && est.refits <= 2);
+    }
+
+    /// [`Mean`] that rejects samples far from the inliers, as SCR's fourth-cell check does.
+    struct Picky(Mean);
+
+    impl Estimator for Picky {
+        type Model = f64;
+        const SAMPLE_SIZE: usize = 1;
+        const MAX_MODELS: usize = 1;
+        fn num_data(&self) -> usize {
+            self.0.num_data()
+        }
+        fn generate(&mut self, sample: &[usize], models: &mut Vec<f64>) {
+            if self.0.data[sample[0]] < 50.0 {
+                self.0.generate(sample, models);
+            }
+        }
+        fn score(&self, m: &f64, bound: f64) -> Score {
+            self.0.score(m, bound)
+        }
+        fn refine(&mut self, m: &f64) -> Option<f64> {
+            self.0.refine(m)
+        }
+    }
+
+    #[test]
+    fn fixed_models_mode_counts_only_samples_that_gave_a_model() {
+        let opts = RansacOptions { mode: RansacMode::FixedModels, fixed_iterations: 30, max_iterations: 1000, ..Default::default() };
+        let (model, stats) = Ransac::new().run(&mut Picky(problem(0.3, 200)), &opts);
+        assert!((model.unwrap() - 5.0).abs() < 0.1);
+        assert_eq!(stats.productive_samples, 30);
+        assert!(stats.iterations > 60, "about 100 draws give 30 inlier samples at 30 %: {stats:?}");
+        // Too few usable samples: the draw cap ends the run.
+        let (_, stats) = Ransac::new().run(&mut Picky(problem(0.01, 200)), &opts);
+        assert_eq!(stats.iterations, 1000);
+        assert!(stats.productive_samples < 30);
     }
 
     #[test]

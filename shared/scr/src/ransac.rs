@@ -1,11 +1,16 @@
-//! DSAC*-style RANSAC on dense scene coordinates, with a fixed cost per frame:
+//! DSAC*-style RANSAC on dense scene coordinates, with a fixed cost per frame, run by
+//! plumb-geometry's RANSAC runner ([`plumb_geometry::ransac::Ransac`], mode `FixedModels`)
+//! on the [`ScrEstimator`] below, so SCR and HGVL share one projection and cheirality rule
+//! ([`PnpData::residual`]):
 //!
 //! 1. exactly `hypotheses` pose hypotheses, each from P3P (plumb-geometry) on three sampled
 //!    cells, the P3P solution chosen by a fourth cell (as DSAC* samples four); a sample whose
-//!    best solution misses the fourth cell by more than the threshold is redrawn, at most
-//!    `max_draws` draws in all;
+//!    best solution misses the fourth cell by more than the threshold gives no hypothesis and
+//!    is redrawn, at most `max_draws` draws in all;
 //! 2. soft inlier scoring: `Σ sigmoid(beta (tau - e_i))` over all cells, e_i the reprojection
-//!    error in input pixels, so nearly-inliers count a little and the score is smooth;
+//!    error in input pixels, so nearly-inliers count a little and the score is smooth; the
+//!    runner's cost is its negative, and scoring stops once the cells left cannot lift a
+//!    hypothesis past the best (each adds at most 1);
 //! 3. the best hypothesis is refined on its inliers (e < tau) with plumb-geometry's robust
 //!    Levenberg-Marquardt, re-selecting the inliers after each refit until they stop changing.
 //!
@@ -14,7 +19,7 @@
 use nalgebra::{Vector2, Vector3};
 use plumb_geometry::p3p::p3p;
 use plumb_geometry::pose::CamFromWorld;
-use plumb_geometry::ransac::SplitMix64;
+use plumb_geometry::ransac::{Estimator, Ransac, RansacMode, Score};
 use plumb_geometry::refine::{LmOptions, LossKind, PnpData, RobustLoss, refine_absolute_pose};
 use plumb_geometry::{Camera, OptionError};
 use serde::{Deserialize, Serialize};
@@ -89,6 +94,19 @@ impl RansacOptions {
         in_range("min_sample_spread_m", self.min_sample_spread_m, 0.0, 1e3)
     }
 
+    /// The runner's options: exactly `hypotheses` samples that give one, at most `max_draws`
+    /// drawn, no local optimisation (the winner alone is refined).
+    fn runner_options(&self) -> plumb_geometry::ransac::RansacOptions {
+        plumb_geometry::ransac::RansacOptions {
+            mode: RansacMode::FixedModels,
+            fixed_iterations: self.hypotheses,
+            max_iterations: self.max_draws,
+            local_optimization: false,
+            seed: self.seed,
+            ..Default::default()
+        }
+    }
+
     /// [`RansacOptions::validate`] as this crate's error.
     pub fn check(&self) -> Result<()> {
         self.validate().map_err(|e| ScrError::BadOptions(format!("ransac.{e}")))
@@ -160,7 +178,7 @@ pub struct ScrRansac {
     xn: Vec<Vector2<f64>>,
     xw: Vec<Vector3<f64>>,
     indices: Vec<u32>,
-    models: Vec<CamFromWorld>,
+    runner: Ransac<CamFromWorld>,
 }
 
 impl ScrRansac {
@@ -172,7 +190,7 @@ impl ScrRansac {
             xn: Vec::with_capacity(max_cells),
             xw: Vec::with_capacity(max_cells),
             indices: Vec::with_capacity(max_cells),
-            models: Vec::with_capacity(8),
+            runner: Ransac::for_estimator::<ScrEstimator>(),
         })
     }
 
@@ -207,42 +225,15 @@ impl ScrRansac {
         }
         let data = PnpData { xn: &self.xn, xw: &self.xw, fx: camera.pinhole.fx, fy: camera.pinhole.fy };
         let tau2 = o.inlier_threshold_px * o.inlier_threshold_px;
-        let spread2 = o.min_sample_spread_m * o.min_sample_spread_m;
-        let mut rng = SplitMix64::new(o.seed);
-        let mut best: Option<(CamFromWorld, f64)> = None;
-        while result.hypotheses < o.hypotheses && result.draws < o.max_draws {
-            result.draws += 1;
-            let s = [rng.below(n), rng.below(n), rng.below(n), rng.below(n)];
-            if s[0] == s[1] || s[0] == s[2] || s[1] == s[2] || s[3] == s[0] || s[3] == s[1] || s[3] == s[2] {
-                continue;
-            }
-            let x = [self.xw[s[0]], self.xw[s[1]], self.xw[s[2]]];
-            if (x[0] - x[1]).norm_squared() < spread2 || (x[0] - x[2]).norm_squared() < spread2 || (x[1] - x[2]).norm_squared() < spread2 {
-                continue;
-            }
-            let b = [s[0], s[1], s[2]].map(|i| Vector3::new(self.xn[i].x, self.xn[i].y, 1.0));
-            self.models.clear();
-            p3p(&b, &x, &mut self.models);
-            // The solution the fourth cell agrees with most.
-            let mut chosen: Option<(CamFromWorld, f64)> = None;
-            for m in &self.models {
-                let e = data.residual(m, s[3]).map_or(f64::INFINITY, |r| r.norm_squared());
-                if chosen.is_none_or(|(_, ce)| e < ce) {
-                    chosen = Some((*m, e));
-                }
-            }
-            let Some((model, e4)) = chosen.filter(|(_, e)| *e < tau2) else { continue };
-            let _ = e4;
-            result.hypotheses += 1;
-            let score = soft_score(&data, &model, o.inlier_threshold_px, o.soft_beta);
-            if best.is_none_or(|(_, bs)| score > bs) {
-                best = Some((model, score));
-            }
-        }
-        let Some((mut pose, soft)) = best else {
+        let mut estimator = ScrEstimator { data, tau2, tau: o.inlier_threshold_px, beta: o.soft_beta, spread2: o.min_sample_spread_m * o.min_sample_spread_m };
+        let (best, stats) = self.runner.run(&mut estimator, &o.runner_options());
+        result.hypotheses = stats.productive_samples;
+        result.draws = stats.iterations;
+        let Some(mut pose) = best else {
             result.failure = Some(NoPose::NoHypothesis);
             return Ok(result);
         };
+        let soft = -stats.cost;
         result.soft_inliers = soft;
         let lm = LmOptions {
             loss: RobustLoss { kind: LossKind::Huber, scale_px: 0.5 * o.inlier_threshold_px },
@@ -280,20 +271,62 @@ impl ScrRansac {
     }
 }
 
-/// `Σ sigmoid(beta (tau - e_i))`; cells behind the camera count 0.
-fn soft_score(data: &PnpData, m: &CamFromWorld, tau: f64, beta: f64) -> f64 {
-    let mut s = 0.0;
-    for (xw, xn) in data.xw.iter().zip(data.xn) {
-        let p = m.r * xw + m.t;
-        if p.z > 1e-6 {
-            let iz = 1.0 / p.z;
-            let du = data.fx * (p.x * iz - xn.x);
-            let dv = data.fy * (p.y * iz - xn.y);
-            let e = (du * du + dv * dv).sqrt();
-            s += 1.0 / (1.0 + (-beta * (tau - e)).exp());
-        }
+/// SCR's RANSAC problem on plumb-geometry's estimator layer: P3P on three cells checked by
+/// a fourth, the soft inlier count as (negated) cost, no local optimisation (the winner is
+/// refined once, after sampling).
+struct ScrEstimator<'a> {
+    data: PnpData<'a>,
+    tau: f64,
+    tau2: f64,
+    beta: f64,
+    /// Sampled world points closer than this (squared metres) are a degenerate sample.
+    spread2: f64,
+}
+
+impl Estimator for ScrEstimator<'_> {
+    type Model = CamFromWorld;
+    const SAMPLE_SIZE: usize = 4;
+    /// P3P gives at most 4 solutions; the fourth cell keeps one.
+    const MAX_MODELS: usize = 4;
+
+    fn num_data(&self) -> usize {
+        self.data.xw.len()
     }
-    s
+
+    fn generate(&mut self, sample: &[usize], models: &mut Vec<CamFromWorld>) {
+        let x = [self.data.xw[sample[0]], self.data.xw[sample[1]], self.data.xw[sample[2]]];
+        if (x[0] - x[1]).norm_squared() < self.spread2 || (x[0] - x[2]).norm_squared() < self.spread2 || (x[1] - x[2]).norm_squared() < self.spread2 {
+            return;
+        }
+        let b = [sample[0], sample[1], sample[2]].map(|i| Vector3::new(self.data.xn[i].x, self.data.xn[i].y, 1.0));
+        p3p(&b, &x, models);
+        // Keep the solution the fourth cell agrees with most, if it agrees within tau.
+        let error4 = |m: &CamFromWorld| self.data.residual(m, sample[3]).map_or(f64::INFINITY, |r| r.norm_squared());
+        let chosen = models.iter().copied().map(|m| (m, error4(&m))).filter(|(_, e)| *e < self.tau2).min_by(|a, b| a.1.total_cmp(&b.1));
+        models.clear();
+        models.extend(chosen.map(|(m, _)| m));
+    }
+
+    /// Cost `-Σ sigmoid(beta (tau - e_i))`; cells behind the camera count 0. Stops once even
+    /// a full count on the cells left could not bring the cost down to `bound`.
+    fn score(&self, m: &CamFromWorld, bound: f64) -> Score {
+        let n = self.data.xw.len();
+        let mut sc = Score { cost: 0.0, inliers: 0 };
+        for i in 0..n {
+            if let Some(e2) = self.data.residual(m, i).map(|r| r.norm_squared()) {
+                sc.cost -= 1.0 / (1.0 + (-self.beta * (self.tau - e2.sqrt())).exp());
+                sc.inliers += usize::from(e2 < self.tau2);
+            }
+            if i % 64 == 63 && sc.cost - (n - 1 - i) as f64 > bound {
+                return sc;
+            }
+        }
+        sc
+    }
+
+    fn refine(&mut self, _: &CamFromWorld) -> Option<CamFromWorld> {
+        None
+    }
 }
 
 /// Inliers (squared error below `tau2`) into `indices`; whether the set changed.
@@ -323,6 +356,7 @@ mod tests {
     use super::*;
     use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
     use plumb_geometry::Pose;
+    use plumb_geometry::ransac::SplitMix64;
 
     /// A 60 x 34 grid of cells seeing a box room, `outliers` of them with random coordinates.
     pub(crate) fn problem(outliers: f64, noise_m: f64, seed: u64) -> (Camera, Pose, Vec<Vector2<f64>>, Vec<Vector3<f64>>) {
