@@ -128,6 +128,16 @@ fn builds_resumes_and_reuses_early_stages() {
     );
     assert!(accepted >= 1, "no render of 12 accepted: {r}");
     assert_eq!(check_bundle(&out, 6), (6, accepted as usize));
+    // The SCR head's fit is in the report; it trains on every render that passed the view
+    // check, including those with too few keypoints to be a reference view.
+    let scr = &r["scr"];
+    assert_eq!(scr["keyframe_images"].as_u64(), Some(6));
+    let view_checked = accepted + r["renders_rejected_few_keypoints"].as_u64().unwrap();
+    assert_eq!(scr["render_images"].as_u64(), Some(view_checked), "{scr}");
+    let fit = &scr["training"];
+    assert!(fit["median_error_m"].as_f64().is_some_and(|m| m.is_finite() && m > 0.0), "{fit}");
+    assert!(fit["within_10cm"].as_f64().is_some_and(|w| (0.0..=1.0).contains(&w)), "{fit}");
+    assert!(String::from_utf8_lossy(&o.stdout).contains("fit on the buffer: median"));
 
     // A late-stage change (local descriptor encoding) redoes only the bundle writing.
     let cfg_i8 = fast_config(tmp.path(), "int8", "local_descriptors = \"i8\"");

@@ -100,6 +100,8 @@ fn a_killed_training_build_resumes_and_the_bundle_says_trained() {
     let (before, after) = (t["heldout_psnr_init"].as_f64().unwrap(), t["heldout_psnr"].as_f64().unwrap());
     eprintln!("held-out PSNR {before:.2} -> {after:.2} dB, depth L1 {} -> {} m", t["heldout_depth_l1_init"], t["heldout_depth_l1"]);
     assert!(after > before + 0.5, "held-out PSNR {before:.2} -> {after:.2} dB");
+    let ssim = t["heldout_ssim"].as_f64().unwrap();
+    assert!(ssim > 0.0 && ssim < 1.0, "held-out SSIM {ssim}");
     assert!(checkpoints(&cache).is_empty(), "the checkpoint outlived the finished map");
     let b = plumb_bundle::Bundle::open(&out).unwrap();
     b.verify().unwrap();

@@ -26,7 +26,7 @@ use crate::densify::{DensifyOptions, DensifyReport, DensifyStats, densify_and_pr
 use crate::exposure::Exposure;
 use crate::filter3d;
 use crate::forward::forward;
-use crate::loss::{colour_loss, depth_l1};
+use crate::loss::{colour_loss, depth_l1, ssim};
 
 /// Loss terms.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -214,6 +214,10 @@ pub struct TrainReport {
     /// Mean |D - D_sensor| over held-out masked pixels (alpha > 0.5), metres.
     pub heldout_depth_l1_init: Option<f64>,
     pub heldout_depth_l1: Option<f64>,
+    /// Mean SSIM over held-out views after training (3DGS's 11x11 Gaussian window), the
+    /// paper's Table 2 measure next to PSNR.
+    #[serde(default)]
+    pub heldout_ssim: Option<f64>,
     pub init_seconds: f64,
     /// Seconds of optimisation, summed over a resumed run's parts.
     pub train_seconds: f64,
@@ -226,13 +230,14 @@ impl TrainReport {
         let r = self;
         let f = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |v| format!("{v:.p$}"));
         format!(
-            "{} train / {} held-out views at {}x{}; held-out PSNR {} -> {} dB, depth L1 {} -> {} m; {} -> {} Gaussians; init {:.0} s, training {:.0} s{}",
+            "{} train / {} held-out views at {}x{}; held-out PSNR {} -> {} dB, SSIM {}, depth L1 {} -> {} m; {} -> {} Gaussians; init {:.0} s, training {:.0} s{}",
             r.train_views,
             r.heldout_views,
             r.width,
             r.height,
             f(r.heldout_psnr_init, 2),
             f(r.heldout_psnr, 2),
+            f(r.heldout_ssim, 4),
             f(r.heldout_depth_l1_init, 3),
             f(r.heldout_depth_l1, 3),
             r.initial_gaussians,
@@ -244,15 +249,25 @@ impl TrainReport {
     }
 }
 
-/// Held-out PSNR and depth error of `g` (no exposure transform).
-pub fn evaluate(g: &Gaussians, views: &[View], opts: &RenderOptions) -> (f64, f64) {
+/// Held-out measures of some Gaussians (means over the views).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HeldOut {
+    pub psnr: f64,
+    pub ssim: f64,
+    /// Metres, over depth-valid pixels the render covers (alpha > 0.5).
+    pub depth_l1: f64,
+}
+
+/// Held-out PSNR, SSIM and depth error of `g` (no exposure transform).
+pub fn evaluate(g: &Gaussians, views: &[View], opts: &RenderOptions) -> HeldOut {
     if views.is_empty() {
-        return (f64::NAN, f64::NAN);
+        return HeldOut { psnr: f64::NAN, ssim: f64::NAN, depth_l1: f64::NAN };
     }
-    let (mut p, mut d, mut nd) = (0.0, 0.0, 0usize);
+    let (mut p, mut ss, mut d, mut nd) = (0.0, 0.0, 0.0, 0usize);
     for v in views {
         let out = forward(g, &v.cam, opts).out;
         p += psnr(&out, &target_output(v));
+        ss += ssim(&out.color, &v.color, v.cam.width as usize, v.cam.height as usize).value;
         for i in 0..v.depth.len() {
             if v.depth_valid[i] && out.alpha[i] > 0.5 {
                 d += (out.depth[i] - v.depth[i]).abs() as f64;
@@ -260,7 +275,8 @@ pub fn evaluate(g: &Gaussians, views: &[View], opts: &RenderOptions) -> (f64, f6
             }
         }
     }
-    (p / views.len() as f64, d / nd.max(1) as f64)
+    let n = views.len() as f64;
+    HeldOut { psnr: p / n, ssim: ss / n, depth_l1: d / nd.max(1) as f64 }
 }
 
 fn target_output(v: &View) -> RenderOutput {
@@ -333,8 +349,8 @@ impl Trainer {
         let (g, _) = init_gaussians(ds, &picked, &setup.init)?;
         let mut g = g;
         g.validate().map_err(|e| TrainError::BadInit(e.to_string()))?;
-        let (heldout_psnr, heldout_depth_l1) = evaluate(&g, &heldout, &setup.render);
-        let init = InitMeasures { heldout_psnr, heldout_depth_l1, gaussians: g.len(), seconds: t0.elapsed().as_secs_f64() };
+        let h = evaluate(&g, &heldout, &setup.render);
+        let init = InitMeasures { heldout_psnr: h.psnr, heldout_depth_l1: h.depth_l1, gaussians: g.len(), seconds: t0.elapsed().as_secs_f64() };
         let fingerprint = fingerprint(opts, setup, &views, &heldout);
         let mut t = Self {
             opts: *opts,
@@ -552,7 +568,7 @@ impl Trainer {
     pub fn finish(self) -> (Gaussians, TrainReport) {
         let train_seconds = self.seconds();
         let g = self.effective();
-        let (heldout_psnr, heldout_depth_l1) = evaluate(&g, &self.heldout, &self.render);
+        let h = evaluate(&g, &self.heldout, &self.render);
         let held = !self.heldout.is_empty();
         let report = TrainReport {
             train_views: self.views.len(),
@@ -564,9 +580,10 @@ impl Trainer {
             initial_gaussians: self.init.gaussians,
             final_gaussians: g.len(),
             heldout_psnr_init: held.then_some(self.init.heldout_psnr),
-            heldout_psnr: held.then_some(heldout_psnr),
+            heldout_psnr: held.then_some(h.psnr),
             heldout_depth_l1_init: held.then_some(self.init.heldout_depth_l1),
-            heldout_depth_l1: held.then_some(heldout_depth_l1),
+            heldout_depth_l1: held.then_some(h.depth_l1),
+            heldout_ssim: held.then_some(h.ssim),
             init_seconds: self.init.seconds,
             train_seconds,
             densify: self.densify_log,

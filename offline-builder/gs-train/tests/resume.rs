@@ -84,6 +84,7 @@ fn a_resumed_run_continues_bit_for_bit() {
     assert!(r_straight.densify.iter().any(|(it, r)| *it > 12 && r.cloned + r.split > 0), "{:?}", r_straight.densify);
     assert_eq!(r_resumed.heldout_psnr.map(f64::to_bits), r_straight.heldout_psnr.map(f64::to_bits));
     assert_eq!(r_resumed.heldout_psnr_init, r_straight.heldout_psnr_init);
+    assert_eq!(r_resumed.heldout_ssim.map(f64::to_bits), r_straight.heldout_ssim.map(f64::to_bits));
 
     // Other settings: the checkpoint is of another run.
     let other = TrainOptions { seed: 2, ..opts };

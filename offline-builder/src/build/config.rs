@@ -698,7 +698,6 @@ mod tests {
             "render.min_keypoints" => &["renders"],
             k if k.starts_with("render.options.") => &["keyframes", "renders", "scr", "write"],
             k if k.starts_with("features.") => &["keyframes", "renders", "write"],
-            "lift.min_alpha" => &["keyframes", "renders", "scr"],
             k if k.starts_with("lift.") => &["keyframes", "renders"],
             // Renders fuse their keypoints with the same options (the render-only ones are
             // hashed by both: a keyframe fusion of 1-2 s redone is cheaper than two sections).

@@ -216,6 +216,9 @@ pub struct BuildReport {
     /// What training measured (`[gaussians] source = "train"`): held-out PSNR and depth error
     /// before and after, counts, seconds, the step a resumed run continued from.
     pub gaussians_training: Option<plumb_gs_train::TrainReport>,
+    /// The SCR head (`[scr] enabled`): training images, buffer, steps and the head's fit on its
+    /// buffer (median error, share within 5 / 10 cm and 10 px). Also in the bundle's `scr` metadata.
+    pub scr: Option<scr::ScrReport>,
     pub keyframes: usize,
     pub render_candidates: usize,
     pub renders_accepted: usize,
@@ -419,6 +422,7 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
         gaussians: g.len(),
         gaussians_source: map.source,
         gaussians_training: map.training.clone(),
+        scr: scr_model.as_ref().map(|m| m.report.clone()),
         keyframes: frames.len(),
         render_candidates: rejection.candidates,
         renders_accepted: rejection.accepted,
@@ -479,6 +483,23 @@ impl BuildReport {
                 s,
                 "work poses  {}: {} of {} renders around them accepted (counted in the views above)",
                 self.work_poses, self.work_pose_renders_accepted, self.work_pose_render_candidates
+            );
+        }
+        if let Some(r) = &self.scr {
+            let t = &r.training;
+            let _ = writeln!(
+                s,
+                "scr         {} keyframe + {} render images, {} cells, {} steps in {:.0} s (buffer {:.0} s); fit on the buffer: median {:.3} m, {:.1} % within 10 cm, {:.1} % within 10 px{}",
+                r.keyframe_images,
+                r.render_images,
+                t.samples,
+                t.iterations,
+                t.seconds,
+                r.buffer_seconds,
+                t.median_error_m,
+                100.0 * t.within_10cm,
+                100.0 * t.reproj_within_10px,
+                if r.regions.is_empty() { String::new() } else { format!(", {} region codes", r.regions.len()) }
             );
         }
         for (what, l) in [("keyframes", &self.keyframe_lifting), ("renders", &self.render_lifting)] {
