@@ -76,7 +76,7 @@ fn check_bundle(path: &Path, keyframes: usize) -> (usize, usize) {
     assert!(b.section_named(SectionKind::NeuralModel, "aliked-n16/dense").is_some());
     // The SCR sections open as a localiser (a tiny head here: the fast config trains 60 steps).
     let scr = plumb_scr::Scr::open(&b, &Default::default()).unwrap();
-    assert_eq!((scr.geometry().width, scr.geometry().height), (480, 360));
+    assert_eq!((scr.geometry().width, scr.geometry().height), (416, 312), "a 4:3 camera keeps the pixels of 480 x 270");
     (kf, renders)
 }
 

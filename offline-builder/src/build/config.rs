@@ -274,6 +274,10 @@ pub struct ScrStage {
     pub input_width: usize,
     pub input_height: usize,
     pub keep_aspect: bool,
+    /// With `keep_aspect`: a camera taller than `input_width` x `input_height` (4:3 against
+    /// 16:9) gets that many pixels at its own aspect (416 x 312), not `input_width` and a
+    /// taller input, so SCR costs the same per frame for every camera.
+    pub keep_pixels: bool,
     /// Frozen encoder: the backbone of this ALIKED variant (aliked-n16, aliked-t16, ...).
     pub encoder: String,
     /// Append the backbone's stride-32 features to the stride-8 ones (more context per cell).
@@ -298,6 +302,7 @@ impl Default for ScrStage {
             input_width: 480,
             input_height: 270,
             keep_aspect: true,
+            keep_pixels: true,
             encoder: "aliked-n16".into(),
             use_s32: true,
             max_buffer_samples: 400_000,

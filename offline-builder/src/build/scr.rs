@@ -11,7 +11,7 @@ use plumb_bundle::{ScrNormalisation, ScrRegion};
 use plumb_features::{AlikedBackbone, SessionOptions};
 use plumb_gaussians::SampledPose;
 use plumb_render::RenderCamera;
-use plumb_scr::{Encoder, InputGeometry};
+use plumb_scr::{Encoder, InputGeometry, InputSizing};
 use plumb_scr_train::{BufferBuilder, BufferOptions, DepthMap, Regions, SampleRegions, TrainStats, TrainingImage};
 use serde::{Deserialize, Serialize};
 
@@ -122,7 +122,7 @@ pub fn run(cfg: &Config, inputs: &Inputs, views: [Key; 2], renders: &[SampledPos
     let ds = &inputs.dataset;
     let cam = *ds.color_camera();
     let depth_k = ds.depth_camera().map(|c| c.pinhole).unwrap_or(cam.pinhole);
-    let geom = InputGeometry::for_camera(s.input_width, s.input_height, s.keep_aspect, cam.width, cam.height)?;
+    let geom = InputGeometry::for_camera(s.input_width, s.input_height, InputSizing::from_keys(s.keep_aspect, s.keep_pixels), cam.width, cam.height)?;
     let bytes = std::fs::read(&encoder_path).with_context(|| format!("{}", encoder_path.display()))?;
     let encoder = Encoder::new(&bytes, geom, SessionOptions { intra_threads: tools.settings().threads, ..Default::default() })?;
     let images = ds.frames().len() + renders.len();

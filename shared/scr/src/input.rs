@@ -19,6 +19,29 @@ pub const STRIDE: usize = 8;
 /// The backbone needs input sides that are multiples of this.
 pub const PAD_TO: usize = 32;
 
+/// How the network input follows the camera's aspect ratio (`[scr] keep_aspect`, `keep_pixels`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InputSizing {
+    /// Exactly `width` x `height` (the image is stretched to it).
+    Fixed,
+    /// `width` wide, as tall as the camera's aspect says (a 4:3 camera: 480 x 360).
+    KeepWidth,
+    /// The camera's aspect at no more pixels than `width` x `height` (a 4:3 camera: 416 x 312;
+    /// a camera as wide as the nominal size or wider: as `KeepWidth`).
+    KeepPixels,
+}
+
+impl InputSizing {
+    /// From the builder's two keys (`keep_pixels` only matters with `keep_aspect`).
+    pub fn from_keys(keep_aspect: bool, keep_pixels: bool) -> Self {
+        match (keep_aspect, keep_pixels) {
+            (false, _) => Self::Fixed,
+            (true, false) => Self::KeepWidth,
+            (true, true) => Self::KeepPixels,
+        }
+    }
+}
+
 /// Size of the network input and where the image sits in the padded tensor.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct InputGeometry {
@@ -82,14 +105,21 @@ impl InputGeometry {
         }
     }
 
-    /// The input size for a `camera_width` x `camera_height` camera: `width` wide and, when
-    /// `keep_aspect`, as tall as the camera's aspect ratio says (rounded to even), else `height`.
-    pub fn for_camera(width: usize, height: usize, keep_aspect: bool, camera_width: u32, camera_height: u32) -> Result<Self> {
-        if !keep_aspect || camera_width == 0 {
+    /// The input size for a `camera_width` x `camera_height` camera, `width` x `height` sized
+    /// as `sizing` says.
+    pub fn for_camera(width: usize, height: usize, sizing: InputSizing, camera_width: u32, camera_height: u32) -> Result<Self> {
+        if sizing == InputSizing::Fixed || camera_width == 0 || camera_height == 0 {
             return Self::new(width, height);
         }
-        let h = ((width as f64 * camera_height as f64 / camera_width as f64 / 2.0).round() as usize * 2).max(PAD_TO);
-        Self::new(width, h)
+        let even = |v: f64| ((v / 2.0).round() as usize * 2).max(PAD_TO);
+        let aspect = camera_width as f64 / camera_height as f64;
+        // A camera taller than the nominal size (4:3 against 16:9) gets its pixel count, not
+        // its width, so the encoder's cost does not grow with the aspect ratio.
+        if sizing == InputSizing::KeepPixels && aspect < width as f64 / height as f64 {
+            let w = even((width as f64 * height as f64 * aspect).sqrt());
+            return Self::new(w, even(w as f64 / aspect));
+        }
+        Self::new(width, even(width as f64 / aspect))
     }
 }
 
@@ -204,7 +234,16 @@ mod tests {
         assert_eq!(g.cell_centre(1, 0), (3.5, 2.5));
         assert!(!g.cell_on_image(0, 0) && !g.cell_on_image(35, 0) && g.cell_on_image(34, 59));
         assert!(InputGeometry::new(8, 270).is_err());
-        assert_eq!(InputGeometry::for_camera(480, 270, true, 640, 480).unwrap().height, 360);
+        let size = |sizing, w, h| {
+            let g = InputGeometry::for_camera(480, 270, sizing, w, h).unwrap();
+            (g.width, g.height)
+        };
+        assert_eq!(size(InputSizing::KeepWidth, 640, 480), (480, 360));
+        assert_eq!(size(InputSizing::Fixed, 640, 480), (480, 270));
+        // 4:3 at about the pixels of 480 x 270 (416 x 312 = 129 792 against 129 600).
+        assert_eq!(size(InputSizing::KeepPixels, 640, 480), (416, 312));
+        assert_eq!(size(InputSizing::KeepPixels, 1920, 1080), (480, 270));
+        assert_eq!(size(InputSizing::KeepPixels, 2000, 500), (480, 120));
     }
 
     #[test]

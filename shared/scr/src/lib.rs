@@ -26,7 +26,7 @@ use plumb_geometry::{Camera, Pose};
 use serde::{Deserialize, Serialize};
 
 pub use error::{FrameError, Result, ScrError};
-pub use input::{Affine, InputGeometry, Photometric, resample};
+pub use input::{Affine, InputGeometry, InputSizing, Photometric, resample};
 pub use network::{Encoder, Head};
 pub use ransac::{EngineStage, NoPose, RansacOptions, RansacResult, ScrRansac};
 pub use regions::{RegionCodes, RegionOptions};

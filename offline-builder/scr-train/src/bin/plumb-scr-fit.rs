@@ -132,7 +132,7 @@ fn main() -> anyhow::Result<()> {
     let variants: Vec<Variant> = args.variants.iter().map(|s| parse_variant(s)).collect::<anyhow::Result<_>>()?;
     let mapping = Dataset::open(&args.mapping)?;
     let cam = *mapping.color_camera();
-    let geom = InputGeometry::for_camera(args.width, args.height, true, cam.width, cam.height)?;
+    let geom = InputGeometry::for_camera(args.width, args.height, plumb_scr::InputSizing::KeepWidth, cam.width, cam.height)?;
     let graph = plumb_features::locate::model_file(&AlikedBackbone::graph_name(&args.encoder))?;
     let bytes = std::fs::read(&graph).with_context(|| graph.display().to_string())?;
     let session = SessionOptions { intra_threads: args.threads, ..Default::default() };
