@@ -166,6 +166,10 @@ pub struct PriorCheck {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct FixQuality {
     pub inliers: usize,
+    /// Distinct query keypoints among the inliers: a keypoint matched in several candidates
+    /// is one correspondence per candidate but one piece of evidence. `min_inliers` is judged
+    /// on this count.
+    pub inlier_keypoints: usize,
     pub correspondences: usize,
     pub inlier_ratio: f64,
     /// Cells of the 4x4 image grid holding an inlier.
@@ -182,7 +186,7 @@ pub struct FixQuality {
 /// Why a pose was not published.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
 pub enum Rejection {
-    #[error("{found} inliers, {required} required")]
+    #[error("{found} distinct inlier keypoints, {required} required")]
     FewInliers { found: usize, required: usize },
     #[error("inlier ratio {found:.2}, {required:.2} required")]
     LowInlierRatio { found: f64, required: f64 },
@@ -199,8 +203,8 @@ pub enum Rejection {
 
 /// The acceptance rule: `Ok` publishes the pose, `Err` says which test failed first.
 pub fn judge(q: &FixQuality, o: &AcceptanceOptions) -> Result<(), Rejection> {
-    if q.inliers < o.min_inliers {
-        return Err(Rejection::FewInliers { found: q.inliers, required: o.min_inliers });
+    if q.inlier_keypoints < o.min_inliers {
+        return Err(Rejection::FewInliers { found: q.inlier_keypoints, required: o.min_inliers });
     }
     if q.inlier_ratio < o.min_inlier_ratio {
         return Err(Rejection::LowInlierRatio { found: q.inlier_ratio, required: o.min_inlier_ratio });
@@ -247,6 +251,7 @@ pub fn assess(s: &Solved, prior: Option<&Pose>, pnp: &AbsolutePoseOptions, o: &A
     let rival = if o.rival.enabled { find_rival(s, pnp, &o.rival, solver) } else { None };
     FixQuality {
         inliers: e.num_inliers,
+        inlier_keypoints: inlier_keypoints(s.points2d, s.inliers).len(),
         correspondences: e.num_points,
         inlier_ratio: e.inlier_ratio(),
         covered_cells: covered_cells(s.points2d, s.inliers, s.camera),
@@ -282,6 +287,11 @@ fn weakest_std(e: &PoseEstimate) -> (f64, f64) {
         return (f64::NAN, f64::NAN);
     }
     (largest(pos), largest(rot).to_degrees())
+}
+
+/// The distinct query keypoints (by pixel) among the inlier correspondences.
+pub fn inlier_keypoints(p2: &[Vector2<f64>], inliers: &[bool]) -> HashSet<(u64, u64)> {
+    p2.iter().zip(inliers).filter(|(_, i)| **i).map(|(p, _)| (p.x.to_bits(), p.y.to_bits())).collect()
 }
 
 /// Cells of a GRID x GRID split of the image that hold at least one inlier pixel.
@@ -324,9 +334,8 @@ fn find_rival(s: &Solved, pnp: &AbsolutePoseOptions, o: &RivalOptions, solver: &
         let (apart_m, apart_deg) = apart(&r.pose, &e.pose);
         let mask = solver.inlier_mask();
         if apart_m > o.apart_m || apart_deg > o.apart_deg {
-            let pixel = |p: &Vector2<f64>| (p.x.to_bits(), p.y.to_bits());
-            let explained: HashSet<(u64, u64)> = p2.iter().zip(inliers).filter(|(_, i)| **i).map(|(p, _)| pixel(p)).collect();
-            let seen: HashSet<(u64, u64)> = rest.iter().zip(mask).filter(|(_, m)| **m).map(|(&i, _)| pixel(&p2[i])).collect();
+            let explained = inlier_keypoints(p2, inliers);
+            let seen: HashSet<(u64, u64)> = rest.iter().zip(mask).filter(|(_, m)| **m).map(|(&i, _)| (p2[i].x.to_bits(), p2[i].y.to_bits())).collect();
             let exclusive_inliers = seen.difference(&explained).count();
             let shared_keypoints = seen.len() - exclusive_inliers;
             return Some(Rival {
@@ -351,6 +360,7 @@ mod tests {
     fn quality() -> FixQuality {
         FixQuality {
             inliers: 120,
+            inlier_keypoints: 120,
             correspondences: 300,
             inlier_ratio: 0.4,
             covered_cells: 10,
@@ -379,7 +389,9 @@ mod tests {
         let o = strict();
         assert_eq!(judge(&quality(), &o), Ok(()));
         let q = quality;
-        assert!(matches!(judge(&FixQuality { inliers: 39, ..q() }, &o), Err(Rejection::FewInliers { found: 39, required: 40 })));
+        assert!(matches!(judge(&FixQuality { inlier_keypoints: 39, ..q() }, &o), Err(Rejection::FewInliers { found: 39, required: 40 })));
+        // One keypoint matched in several candidates is one piece of evidence.
+        assert!(matches!(judge(&FixQuality { inliers: 137, inlier_keypoints: 39, ..q() }, &o), Err(Rejection::FewInliers { found: 39, .. })));
         assert!(matches!(judge(&FixQuality { inlier_ratio: 0.1, ..q() }, &o), Err(Rejection::LowInlierRatio { .. })));
         assert!(matches!(judge(&FixQuality { covered_cells: 4, ..q() }, &o), Err(Rejection::Bunched { found: 4, required: 5 })));
         assert!(matches!(judge(&FixQuality { position_std_m: 0.2, ..q() }, &o), Err(Rejection::LoosePosition { .. })));
