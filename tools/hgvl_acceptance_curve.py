@@ -45,8 +45,7 @@ def shipped_rule():
 
 def judge(q, r):
     """None when accepted, else the failed test's name (acceptance.rs `judge`, same order)."""
-    # min_inliers is judged on distinct inlier keypoints (replays of before that key: inliers).
-    if q.get("inlier_keypoints", q["inliers"]) < r["min_inliers"]:
+    if q["inliers"] < r["min_inliers"]:
         return "few_inliers"
     if q["inlier_ratio"] < r["min_inlier_ratio"]:
         return "low_inlier_ratio"

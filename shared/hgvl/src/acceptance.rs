@@ -166,9 +166,10 @@ pub struct PriorCheck {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct FixQuality {
     pub inliers: usize,
-    /// Distinct query keypoints among the inliers: a keypoint matched in several candidates
-    /// is one correspondence per candidate but one piece of evidence. `min_inliers` is judged
-    /// on this count.
+    /// Distinct query keypoints among the inliers (a keypoint matched in several candidates is
+    /// one correspondence per candidate). Reported, not judged: `min_inliers` = 25 counted this
+    /// way turned away 9 correct poses (all < 0.7° / 3 cm) of seed 4 (a) and no wrong one
+    /// (shared/hgvl/README.md); it would need its own calibration.
     pub inlier_keypoints: usize,
     pub correspondences: usize,
     pub inlier_ratio: f64,
@@ -186,7 +187,7 @@ pub struct FixQuality {
 /// Why a pose was not published.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
 pub enum Rejection {
-    #[error("{found} distinct inlier keypoints, {required} required")]
+    #[error("{found} inliers, {required} required")]
     FewInliers { found: usize, required: usize },
     #[error("inlier ratio {found:.2}, {required:.2} required")]
     LowInlierRatio { found: f64, required: f64 },
@@ -203,8 +204,8 @@ pub enum Rejection {
 
 /// The acceptance rule: `Ok` publishes the pose, `Err` says which test failed first.
 pub fn judge(q: &FixQuality, o: &AcceptanceOptions) -> Result<(), Rejection> {
-    if q.inlier_keypoints < o.min_inliers {
-        return Err(Rejection::FewInliers { found: q.inlier_keypoints, required: o.min_inliers });
+    if q.inliers < o.min_inliers {
+        return Err(Rejection::FewInliers { found: q.inliers, required: o.min_inliers });
     }
     if q.inlier_ratio < o.min_inlier_ratio {
         return Err(Rejection::LowInlierRatio { found: q.inlier_ratio, required: o.min_inlier_ratio });
@@ -389,9 +390,7 @@ mod tests {
         let o = strict();
         assert_eq!(judge(&quality(), &o), Ok(()));
         let q = quality;
-        assert!(matches!(judge(&FixQuality { inlier_keypoints: 39, ..q() }, &o), Err(Rejection::FewInliers { found: 39, required: 40 })));
-        // One keypoint matched in several candidates is one piece of evidence.
-        assert!(matches!(judge(&FixQuality { inliers: 137, inlier_keypoints: 39, ..q() }, &o), Err(Rejection::FewInliers { found: 39, .. })));
+        assert!(matches!(judge(&FixQuality { inliers: 39, ..q() }, &o), Err(Rejection::FewInliers { found: 39, required: 40 })));
         assert!(matches!(judge(&FixQuality { inlier_ratio: 0.1, ..q() }, &o), Err(Rejection::LowInlierRatio { .. })));
         assert!(matches!(judge(&FixQuality { covered_cells: 4, ..q() }, &o), Err(Rejection::Bunched { found: 4, required: 5 })));
         assert!(matches!(judge(&FixQuality { position_std_m: 0.2, ..q() }, &o), Err(Rejection::LoosePosition { .. })));

@@ -362,10 +362,7 @@ impl Hgvl {
                 let t = Instant::now();
                 let o = self.solve(&corr.points2d, &corr.points3d, camera);
                 times.pnp_ms += ms(t);
-                // Counted in distinct query keypoints: one keypoint matched in five candidates
-                // (LightGlue's and the re-rank's nearest-neighbour matches) is not five inliers.
-                let good = matches!(&o, Ok(PoseOutcome::Found(_)))
-                    && crate::acceptance::inlier_keypoints(&corr.points2d, self.solver.inlier_mask()).len() >= self.opts.early_stop.min_inliers;
+                let good = matches!(&o, Ok(PoseOutcome::Found(e)) if e.num_inliers >= self.opts.early_stop.min_inliers);
                 outcome = Some(o);
                 if good && may_stop && !last {
                     stopped_early = true;
