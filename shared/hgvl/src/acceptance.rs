@@ -290,9 +290,15 @@ fn weakest_std(e: &PoseEstimate) -> (f64, f64) {
     (largest(pos), largest(rot).to_degrees())
 }
 
-/// The distinct query keypoints (by pixel) among the inlier correspondences.
+/// A query keypoint's identity across correspondences: its exact pixel (every match of one
+/// keypoint carries the same coordinates).
+fn keypoint_key(p: &Vector2<f64>) -> (u64, u64) {
+    (p.x.to_bits(), p.y.to_bits())
+}
+
+/// The distinct query keypoints among the inlier correspondences.
 pub fn inlier_keypoints(p2: &[Vector2<f64>], inliers: &[bool]) -> HashSet<(u64, u64)> {
-    p2.iter().zip(inliers).filter(|(_, i)| **i).map(|(p, _)| (p.x.to_bits(), p.y.to_bits())).collect()
+    p2.iter().zip(inliers).filter(|(_, i)| **i).map(|(p, _)| keypoint_key(p)).collect()
 }
 
 /// Cells of a GRID x GRID split of the image that hold at least one inlier pixel.
@@ -336,7 +342,7 @@ fn find_rival(s: &Solved, pnp: &AbsolutePoseOptions, o: &RivalOptions, solver: &
         let mask = solver.inlier_mask();
         if apart_m > o.apart_m || apart_deg > o.apart_deg {
             let explained = inlier_keypoints(p2, inliers);
-            let seen: HashSet<(u64, u64)> = rest.iter().zip(mask).filter(|(_, m)| **m).map(|(&i, _)| (p2[i].x.to_bits(), p2[i].y.to_bits())).collect();
+            let seen: HashSet<(u64, u64)> = rest.iter().zip(mask).filter(|(_, m)| **m).map(|(&i, _)| keypoint_key(&p2[i])).collect();
             let exclusive_inliers = seen.difference(&explained).count();
             let shared_keypoints = seen.len() - exclusive_inliers;
             return Some(Rival {
