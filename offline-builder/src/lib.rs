@@ -3,6 +3,7 @@
 
 pub mod build;
 pub mod cmd;
+pub mod depth_registration;
 pub mod eval;
 pub mod import;
 pub mod named_poses;
@@ -43,6 +44,8 @@ pub enum Command {
     Features(cmd::features::FeaturesArgs),
     /// Match two images' ALIKED features with LightGlue (default) or mutual nearest neighbours.
     Match(cmd::features::MatchArgs),
+    /// Estimate where the depth camera sits relative to the colour camera (dataset.toml's `depth.colour_from_depth`) from matches between frames.
+    RegisterDepth(cmd::register_depth::Args),
     /// Import a COLMAP model, TUM RGB-D sequence, nerfstudio capture or 7-Scenes folder into the dataset layout.
     Import(cmd::import::Args),
     /// Ress et al.'s protocol: build bundles (a) keyframes only and (b) with renders, replay the query run with HGVL and SCR, write report.md, report.json and plots.
@@ -61,6 +64,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Render(args) => cmd::render::run(args),
         Command::Features(args) => cmd::features::run_features(args),
         Command::Match(args) => cmd::features::run_match(args),
+        Command::RegisterDepth(args) => cmd::register_depth::run(args),
         Command::Import(args) => cmd::import::run(args),
         Command::Eval(args) => cmd::eval::run(args),
     }

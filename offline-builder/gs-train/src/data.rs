@@ -1,7 +1,6 @@
 //! Training views from a dataset folder: colour box-filtered to 1/downscale, sensor depth
-//! resampled into the colour camera at the same resolution (depth and colour cameras treated
-//! as co-located, as plumb-gaussians' initialisation does: each colour pixel's ray is projected
-//! with the depth camera's intrinsics and the nearest depth pixel is read), and the RGB-D
+//! registered to the colour camera by plumb-dataset (`load_depth_in_colour`: the depth camera's
+//! intrinsics and offset applied) and read at the nearest full-resolution pixel, and the RGB-D
 //! initialisation from the training frames.
 
 use plumb_dataset::{Dataset, Frame, scale_pinhole};
@@ -38,7 +37,7 @@ pub fn load_views(ds: &Dataset, frames: &[&Frame], downscale: u32, depth_edge: f
         return Err(TrainError::BadDownscale(downscale, cc.width, cc.height));
     }
     let k = scale_pinhole(&cc.pinhole, 1.0 / s as f64, 1.0 / s as f64);
-    let depth_k = ds.depth_camera().map(|c| c.pinhole).unwrap_or(cc.pinhole);
+    let depth_k = cc.pinhole;
     let mut views = Vec::with_capacity(frames.len());
     for f in frames {
         let pose = pose_of(ds, f)?;
@@ -60,7 +59,7 @@ pub fn load_views(ds: &Dataset, frames: &[&Frame], downscale: u32, depth_edge: f
             }
         }
         let mut depth = vec![0.0f32; (w * h) as usize];
-        if let Some(d) = ds.load_depth_m(f)? {
+        if let Some(d) = ds.load_depth_in_colour(f)? {
             for y in 0..h {
                 for x in 0..w {
                     let (xn, yn) = ((x as f64 - k.cx) / k.fx, (y as f64 - k.cy) / k.fy);
@@ -79,11 +78,11 @@ pub fn load_views(ds: &Dataset, frames: &[&Frame], downscale: u32, depth_edge: f
 
 /// Flat-disc Gaussians from the RGB-D of `frames` (plumb-gaussians' initialisation).
 pub fn init_gaussians(ds: &Dataset, frames: &[&Frame], opts: &InitOptions) -> Result<(Gaussians, InitStats), TrainError> {
-    let depth_k = ds.depth_camera().map(|c| c.pinhole).unwrap_or(ds.color_camera().pinhole);
+    let depth_k = ds.color_camera().pinhole;
     let mut loaded = Vec::new();
     for f in frames {
         let color = ds.load_color(f)?;
-        let Some(depth) = ds.load_depth_m(f)? else { continue };
+        let Some(depth) = ds.load_depth_in_colour(f)? else { continue };
         loaded.push((color, depth, pose_of(ds, f)?));
     }
     let rgbd: Vec<RgbdFrame> = loaded

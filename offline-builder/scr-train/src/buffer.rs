@@ -104,7 +104,8 @@ impl BufferOptions {
 }
 
 /// Depth of a training image: metres per pixel (0 or non-finite = none) of a camera with
-/// intrinsics `k` co-located with the colour camera.
+/// intrinsics `k` co-located with the colour camera (datasets give depth registered to colour,
+/// `Dataset::load_depth_in_colour`, so `k` is the colour camera's at the depth's resolution).
 #[derive(Debug, Clone, Copy)]
 pub struct DepthMap<'a> {
     pub metres: &'a [f32],

@@ -143,17 +143,12 @@ impl KeyframeDepths {
     /// Loads the dataset's depth images; None when it has none.
     pub fn load(inputs: &Inputs) -> anyhow::Result<Option<Self>> {
         let ds = &inputs.dataset;
-        let depths: Vec<Option<DepthImage>> = ds.frames().iter().map(|f| ds.load_depth_m(f)).collect::<Result<_, _>>()?;
+        let depths: Vec<Option<DepthImage>> = ds.frames().iter().map(|f| ds.load_depth_in_colour(f)).collect::<Result<_, _>>()?;
         if depths.iter().all(Option::is_none) {
             return Ok(None);
         }
         let views = depths.into_iter().zip(&inputs.poses).map(|(d, p)| d.map(|depth| DepthView { world_to_cam: p.inverse(), depth })).collect();
-        Ok(Some(Self {
-            views,
-            poses: inputs.poses.clone(),
-            color_k: ds.color_camera().pinhole,
-            depth_k: ds.depth_camera().map(|c| c.pinhole).unwrap_or(ds.color_camera().pinhole),
-        }))
+        Ok(Some(Self { views, poses: inputs.poses.clone(), color_k: ds.color_camera().pinhole, depth_k: ds.color_camera().pinhole }))
     }
 }
 

@@ -201,13 +201,12 @@ fn init(inputs: &Inputs, cfg: &InitConfig, log: &Log) -> anyhow::Result<Gaussian
     for &i in &pick {
         let f = &frames[i];
         let color = ds.load_color(f)?;
-        let depth = ds.load_depth_m(f)?.with_context(|| format!("{}: no depth", f.name))?;
+        let depth = ds.load_depth_in_colour(f)?.with_context(|| format!("{}: no depth", f.name))?;
         loaded.push((color, depth, inputs.poses[i]));
         bar.inc(1);
     }
     bar.finish_and_clear();
     let ck = ds.color_camera();
-    let dk = ds.depth_camera().map(|c| c.pinhole).unwrap_or(ck.pinhole);
     let rgbd: Vec<RgbdFrame> = loaded
         .iter()
         .map(|(c, d, pose)| RgbdFrame {
@@ -216,7 +215,7 @@ fn init(inputs: &Inputs, cfg: &InitConfig, log: &Log) -> anyhow::Result<Gaussian
             color_k: ck.pinhole,
             depth: &d.metres,
             depth_size: (d.width, d.height),
-            depth_k: dk,
+            depth_k: ck.pinhole,
             pose: *pose,
         })
         .collect();

@@ -182,10 +182,10 @@ fn check_poses(dataset: &Dataset, poses: &[Pose], median_depth: Option<f64>) -> 
         .collect();
     let step = pairs.len().div_ceil(MAX_DEPTH_PAIRS).max(1);
     pairs = pairs.into_iter().step_by(step).collect();
-    let k = dataset.depth_camera().map(|c| c.pinhole).unwrap_or(dataset.color_camera().pinhole);
+    let k = dataset.color_camera().pinhole;
     let (mut metres, mut millimetres, mut n) = (0.0, 0.0, 0usize);
     for (i, j) in pairs {
-        let (Some(a), Some(b)) = (dataset.load_depth_m(&frames[i])?, dataset.load_depth_m(&frames[j])?) else { continue };
+        let (Some(a), Some(b)) = (dataset.load_depth_in_colour(&frames[i])?, dataset.load_depth_in_colour(&frames[j])?) else { continue };
         metres += depth_agreement(&a, &b, &k, &poses[i], &poses[j], 1.0);
         millimetres += depth_agreement(&a, &b, &k, &poses[i], &poses[j], 1e-3);
         n += 1;

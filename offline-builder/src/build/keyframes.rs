@@ -36,7 +36,6 @@ pub fn run(cfg: &Config, inputs: &Inputs, gaussians: Key, tools: &mut Tools, ctx
     let dir = ctx.cache.stage_dir("keyframes", key)?;
     let ds = &inputs.dataset;
     let cam = ds.color_camera();
-    let depth_k = ds.depth_camera().map(|c| c.pinhole).unwrap_or(cam.pinhole);
     let files: Vec<PathBuf> = ds.frames().iter().map(|f| view_path(&dir, &f.name)).collect();
     let todo = missing_views(&files, ctx.log);
     if todo.is_empty() {
@@ -48,11 +47,11 @@ pub fn run(cfg: &Config, inputs: &Inputs, gaussians: Key, tools: &mut Tools, ctx
         let f = &ds.frames()[i];
         let pose = inputs.poses[i];
         let color = ds.load_color(f)?;
-        let depth = ds.load_depth_m(f)?;
+        let depth = ds.load_depth_in_colour(f)?;
         let rc = RenderCamera::from_camera(cam, &pose).with_context(|| f.name.clone())?;
         let rendered = tools.render(&[rc], &cfg.render)?.remove(0);
         let features = tools.extract(&cfg.extraction, color.as_raw(), color.width(), color.height()).with_context(|| format!("{}", f.color_path.display()))?;
-        let sensor = depth.as_ref().map(|d| SensorDepth { depth: d, k: depth_k });
+        let sensor = depth.as_ref().map(|d| SensorDepth { depth: d, k: cam.pinhole });
         let view = view_from(&features, cam, &pose, &rendered, sensor.as_ref(), &cfg.lift);
         write_entry(&files[i], &view.to_bytes())?;
         bar.inc(1);

@@ -10,9 +10,10 @@ use serde::{Deserialize, Serialize};
 
 use super::config::LiftOptions;
 
-/// Sensor depth of a keyframe and the intrinsics of its camera. Depth and colour cameras are
-/// treated as co-located (as plumb-gaussians' RGB-D initialisation does), so a colour pixel maps
-/// to a depth pixel by the ratio of the intrinsics, whatever the depth.
+/// Sensor depth of a keyframe and the intrinsics of its camera, co-located with the colour
+/// camera: the builder passes depth registered to colour (`Dataset::load_depth_in_colour`), so
+/// `k` is the colour camera's and a colour pixel maps to a depth pixel by the ratio of the
+/// intrinsics (the identity at equal resolution).
 pub struct SensorDepth<'a> {
     pub depth: &'a DepthImage,
     pub k: Pinhole,
@@ -118,7 +119,7 @@ pub fn lift(
         let r = depth_at(x, y, rendered.width, rendered.height, opts, render_at);
         let mut chosen = None;
         if let (Some(s), true) = (sensor, opts.use_sensor_depth) {
-            // Colour pixel -> depth pixel of the co-located depth camera.
+            // Colour pixel -> depth pixel of the co-located (registered) depth image.
             let dx = (x as f64 - k.cx) / k.fx * s.k.fx + s.k.cx;
             let dy = (y as f64 - k.cy) / k.fy * s.k.fy + s.k.cy;
             let ds = depth_at(dx as f32, dy as f32, s.depth.width, s.depth.height, opts, |u, v| s.depth.at(u, v));

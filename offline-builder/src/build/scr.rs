@@ -121,7 +121,6 @@ pub fn run(cfg: &Config, inputs: &Inputs, views: [Key; 2], renders: &[SampledPos
 
     let ds = &inputs.dataset;
     let cam = *ds.color_camera();
-    let depth_k = ds.depth_camera().map(|c| c.pinhole).unwrap_or(cam.pinhole);
     let geom = InputGeometry::for_camera(s.input_width, s.input_height, InputSizing::from_keys(s.keep_aspect, s.keep_pixels), cam.width, cam.height)?;
     let bytes = std::fs::read(&encoder_path).with_context(|| format!("{}", encoder_path.display()))?;
     let encoder = Encoder::new(&bytes, geom, SessionOptions { intra_threads: tools.settings().threads, ..Default::default() })?;
@@ -148,8 +147,8 @@ pub fn run(cfg: &Config, inputs: &Inputs, views: [Key; 2], renders: &[SampledPos
     let bar = log.bar(images as u64, "scr: encoder features");
     for (i, f) in ds.frames().iter().enumerate() {
         let color = ds.load_color(f)?;
-        let depth = ds.load_depth_m(f)?;
-        let depth = depth.as_ref().map(|d| DepthMap { metres: &d.metres, width: d.width as usize, height: d.height as usize, k: depth_k });
+        let depth = ds.load_depth_in_colour(f)?;
+        let depth = depth.as_ref().map(|d| DepthMap { metres: &d.metres, width: d.width as usize, height: d.height as usize, k: cam.pinhole });
         builder.add(&TrainingImage { rgb: color.as_raw(), camera: cam, pose: inputs.poses[i], depth }).with_context(|| f.name.clone())?;
         bar.inc(1);
     }

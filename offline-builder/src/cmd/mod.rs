@@ -7,6 +7,7 @@ pub mod features;
 pub mod import;
 pub mod inspect;
 pub mod recode;
+pub mod register_depth;
 pub mod render;
 pub mod synth;
 pub mod train_gaussians;

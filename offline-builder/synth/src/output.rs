@@ -211,7 +211,8 @@ fn write_run(
         frame_rate: None,
         timestamps: Some(stamps_file.to_string()),
         camera: Default::default(),
-        depth: DepthSection { units_per_metre: 1000.0, max_range_m: Some(cfg.depth.max_range_m) },
+        depth: DepthSection { units_per_metre: 1000.0, max_range_m: Some(cfg.depth.max_range_m), colour_from_depth: None },
+        poses: Default::default(),
     };
     meta.write(dir)?;
 

@@ -8,8 +8,13 @@
 //! frame-XXXXXX.pose.txt           optional, 4x4 camera-to-world (T_wc), metres, OpenCV axes
 //! camera-intrinsics.txt           3x3 K of the colour camera
 //! depth-intrinsics.txt            optional 3x3 K of the depth camera, when depth is not registered to colour
-//! dataset.toml                    optional: distortion, depth scale, frame rate, timestamps
+//! dataset.toml                    optional: distortion, depth scale, depth-to-colour extrinsic,
+//!                                 whose poses the pose files hold, frame rate, timestamps
 //! ```
+//!
+//! Consumers read depth through [`Dataset::load_depth_in_colour`] (depth on the colour image's
+//! pixels, whatever depth camera recorded it) and poses through [`Dataset::load_pose`] (always the
+//! colour camera's), so the depth camera's intrinsics and offset are handled here only.
 //!
 //! Depends on plumb-geometry only. [`Dataset::open`] lists frames in order and checks the
 //! folder-level files; [`Dataset::validate`] checks every frame's files (sizes, matrices)
@@ -18,6 +23,7 @@
 mod error;
 mod matrix_text;
 mod meta;
+mod registration;
 mod write;
 
 use std::path::{Path, PathBuf};
@@ -26,7 +32,8 @@ use plumb_geometry::{Camera, OpenCvDistortion, Pinhole, Pose};
 
 pub use error::DatasetError;
 pub use matrix_text::{read_intrinsics_txt, read_pose_txt};
-pub use meta::{CameraSection, DEFAULT_DEPTH_UNITS_PER_METRE, DatasetToml, DepthSection};
+pub use meta::{CameraSection, DEFAULT_DEPTH_UNITS_PER_METRE, DatasetToml, DepthSection, PoseCamera, PosesSection, pose_to_rows};
+pub use registration::register_depth;
 pub use write::{write_color_png, write_depth_png, write_intrinsics_txt, write_pose_txt};
 
 /// File name of the colour intrinsics.
@@ -78,6 +85,8 @@ pub struct Dataset {
     /// The depth camera when depth is not registered to colour; `None` means depth pixels
     /// correspond to colour pixels.
     depth_camera: Option<Camera>,
+    /// `depth.colour_from_depth` of dataset.toml; `None`: co-located cameras.
+    colour_from_depth: Option<Pose>,
     meta: DatasetToml,
     skipped: Vec<SkippedFile>,
 }
@@ -141,7 +150,14 @@ impl Dataset {
         } else {
             None
         };
-        Ok(Self { root, frames, color_camera, depth_camera, meta, skipped })
+        // Checked when dataset.toml was read; a failure here cannot happen.
+        let colour_from_depth = match &meta.depth.colour_from_depth {
+            Some(m) => Some(
+                meta::colour_from_depth_pose(m).map_err(|e| DatasetError::malformed(&root.join(DATASET_TOML_FILE), format!("depth.colour_from_depth: {e}")))?,
+            ),
+            None => None,
+        };
+        Ok(Self { root, frames, color_camera, depth_camera, colour_from_depth, meta, skipped })
     }
 
     pub fn root(&self) -> &Path {
@@ -157,6 +173,16 @@ impl Dataset {
     /// The depth camera when depth is not registered to colour.
     pub fn depth_camera(&self) -> Option<&Camera> {
         self.depth_camera.as_ref()
+    }
+    /// The depth camera's pose in the colour camera's frame (`T_colour_depth`), when
+    /// dataset.toml gives one; `None` means the two cameras share their optical centre.
+    pub fn colour_from_depth(&self) -> Option<&Pose> {
+        self.colour_from_depth.as_ref()
+    }
+    /// True when depth pixels are not colour pixels (separate intrinsics or an offset), so
+    /// [`load_depth_in_colour`](Self::load_depth_in_colour) warps them.
+    pub fn depth_needs_registration(&self) -> bool {
+        self.depth_camera.is_some() || self.colour_from_depth.is_some()
     }
     pub fn meta(&self) -> &DatasetToml {
         &self.meta
@@ -231,9 +257,28 @@ impl Dataset {
         Ok(Some(DepthImage { width, height, metres }))
     }
 
-    /// Reads a frame's camera-to-world pose. `Ok(None)` when the frame has none.
+    /// A frame's depth on the colour image's pixels (metres, the colour camera's z, 0 =
+    /// invalid), the form every consumer uses: depth from a separate depth camera is
+    /// forward-warped with its intrinsics and `depth.colour_from_depth` ([`register_depth`]).
+    /// `Ok(None)` when the frame has no depth.
+    pub fn load_depth_in_colour(&self, frame: &Frame) -> Result<Option<DepthImage>, DatasetError> {
+        let Some(raw) = self.load_depth_m(frame)? else { return Ok(None) };
+        if !self.depth_needs_registration() {
+            return Ok(Some(raw));
+        }
+        let depth_k = self.depth_camera.map(|c| c.pinhole).unwrap_or(self.color_camera.pinhole);
+        Ok(Some(register_depth(&raw, &depth_k, &self.color_camera, &self.colour_from_depth.unwrap_or_else(Pose::identity))))
+    }
+
+    /// Reads a frame's camera-to-world pose of the colour camera. `Ok(None)` when the frame has
+    /// none. Pose files of the depth camera (`[poses] camera = "depth"`) are moved to the colour
+    /// camera: `T_world_colour = T_world_depth * T_colour_depth^-1`.
     pub fn load_pose(&self, frame: &Frame) -> Result<Option<Pose>, DatasetError> {
-        frame.pose_path.as_deref().map(read_pose_txt).transpose()
+        let pose = frame.pose_path.as_deref().map(read_pose_txt).transpose()?;
+        Ok(match (self.meta.poses.camera, &self.colour_from_depth) {
+            (PoseCamera::Depth, Some(colour_from_depth)) => pose.map(|p| p * colour_from_depth.inverse()),
+            _ => pose,
+        })
     }
 }
 

@@ -2,6 +2,9 @@
 
 use std::path::Path;
 
+use nalgebra::Matrix4;
+use plumb_geometry::Pose;
+use plumb_geometry::pose::pose_from_matrix;
 use serde::{Deserialize, Serialize};
 
 use crate::{DatasetError, Frame};
@@ -21,6 +24,7 @@ pub struct DatasetToml {
     pub timestamps: Option<String>,
     pub camera: CameraSection,
     pub depth: DepthSection,
+    pub poses: PosesSection,
 }
 
 /// Colour camera details beyond K.
@@ -39,12 +43,49 @@ pub struct DepthSection {
     pub units_per_metre: f64,
     /// Depth beyond this is treated as invalid.
     pub max_range_m: Option<f64>,
+    /// The depth camera's pose in the colour camera's frame, `T_colour_depth`, as a row-major
+    /// 4x4 (`x_colour = T x_depth`, metres). Absent: the two cameras share their optical centre
+    /// and axes (only their intrinsics may differ). [`crate::Dataset::load_depth_in_colour`]
+    /// applies it; `plumb-build register-depth` estimates it.
+    pub colour_from_depth: Option<[[f64; 4]; 4]>,
 }
 
 impl Default for DepthSection {
     fn default() -> Self {
-        Self { units_per_metre: DEFAULT_DEPTH_UNITS_PER_METRE, max_range_m: None }
+        Self { units_per_metre: DEFAULT_DEPTH_UNITS_PER_METRE, max_range_m: None, colour_from_depth: None }
     }
+}
+
+/// Which camera the pose files describe.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct PosesSection {
+    pub camera: PoseCamera,
+}
+
+/// The camera whose camera-to-world pose each `frame-XXXXXX.pose.txt` holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum PoseCamera {
+    /// The colour camera (plumb's own datasets, COLMAP, nerfstudio, TUM after import).
+    #[default]
+    Colour,
+    /// The depth camera (7-Scenes: KinectFusion tracked the depth camera).
+    /// [`crate::Dataset::load_pose`] moves such poses to the colour camera with
+    /// `depth.colour_from_depth`.
+    Depth,
+}
+
+/// `depth.colour_from_depth` as a rigid transform, checked like a pose file.
+pub(crate) fn colour_from_depth_pose(m: &[[f64; 4]; 4]) -> Result<Pose, plumb_geometry::PoseError> {
+    let rows: Vec<f64> = m.iter().flatten().copied().collect();
+    pose_from_matrix(&Matrix4::from_row_slice(&rows))
+}
+
+/// A rigid transform as the row-major 4x4 of `depth.colour_from_depth`.
+pub fn pose_to_rows(p: &Pose) -> [[f64; 4]; 4] {
+    let m = p.to_homogeneous();
+    std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))
 }
 
 impl DatasetToml {
@@ -68,13 +109,16 @@ impl DatasetToml {
         if meta.camera.distortion.is_some_and(|d| d.iter().any(|c| !c.is_finite())) {
             return Err(DatasetError::malformed(path, "camera.distortion has a non-finite coefficient"));
         }
+        if let Some(m) = &meta.depth.colour_from_depth {
+            colour_from_depth_pose(m).map_err(|e| DatasetError::malformed(path, format!("depth.colour_from_depth: {e}")))?;
+        }
         Ok(meta)
     }
 
     /// Writes this as `dir/dataset.toml`.
     pub fn write(&self, dir: &Path) -> Result<(), DatasetError> {
         let path = dir.join(crate::DATASET_TOML_FILE);
-        let text = toml::to_string_pretty(self).map_err(|e| DatasetError::malformed(&path, e.to_string()))?;
+        let text = toml::to_string(self).map_err(|e| DatasetError::malformed(&path, e.to_string()))?;
         std::fs::write(&path, text).map_err(|e| DatasetError::io(&path, e))
     }
 

@@ -64,7 +64,8 @@ fn dataset_toml_sets_scale_distortion_and_timestamps() {
     let meta = DatasetToml {
         frame_rate: Some(10.0),
         camera: CameraSection { distortion: Some([0.1, -0.01, 0.0, 0.0, 0.0]) },
-        depth: DepthSection { units_per_metre: 500.0, max_range_m: None },
+        depth: DepthSection { units_per_metre: 500.0, max_range_m: None, colour_from_depth: None },
+        poses: Default::default(),
         ..Default::default()
     };
     meta.write(dir.path()).unwrap();
@@ -229,4 +230,118 @@ fn a_fifo_or_folder_in_place_of_a_folder_level_file_is_named_for_what_it_is() {
     std::fs::create_dir(dir.path().join(COLOR_INTRINSICS_FILE)).unwrap();
     let e = open_within(dir.path()).unwrap_err().to_string();
     assert!(e.ends_with("camera-intrinsics.txt: is a directory, not a regular file"), "not `missing`: {e}");
+}
+
+/// Depth of the scene `z = z0 + slope * x` (colour camera coordinates) seen by a depth camera
+/// `depth_k` at `colour_from_depth`, as that camera's z: a plane is what a registration must
+/// move exactly, because its depth changes across the image.
+fn plane_depth_image(depth_k: &Pinhole, w: u32, h: u32, colour_from_depth: &Pose, z0: f64, slope: f64) -> DepthImage {
+    let mut metres = vec![0.0f32; (w * h) as usize];
+    for v in 0..h {
+        for u in 0..w {
+            let ray_d = Vector3::new((u as f64 - depth_k.cx) / depth_k.fx, (v as f64 - depth_k.cy) / depth_k.fy, 1.0);
+            // Ray in colour coordinates: o + s * dir; solve o.z + s dir.z = z0 + slope (o.x + s dir.x).
+            let o = colour_from_depth.translation.vector;
+            let dir = colour_from_depth.rotation * ray_d;
+            let s = (z0 + slope * o.x - o.z) / (dir.z - slope * dir.x);
+            metres[(v * w + u) as usize] = s as f32; // ray_d has z = 1, so s is the depth camera's z
+        }
+    }
+    DepthImage { width: w, height: h, metres }
+}
+
+#[test]
+fn registered_depth_is_the_colour_cameras_z_of_the_same_surface() {
+    // kitchen50's cameras: colour 525, depth 585, a few centimetres apart.
+    let colour = Camera::pinhole(160, 120, 131.25, 131.25, 79.5, 59.5);
+    let depth_k = Pinhole { fx: 146.25, fy: 146.25, cx: 79.5, cy: 59.5 };
+    let colour_from_depth = Isometry3::new(Vector3::new(-0.025, 0.004, 0.002), Vector3::new(0.0, 0.01, 0.0));
+    let depth = plane_depth_image(&depth_k, 160, 120, &colour_from_depth, 1.5, 0.3);
+    let reg = register_depth(&depth, &depth_k, &colour, &colour_from_depth);
+    // Treating the cameras as co-located (only the intrinsics applied) reads the plane about
+    // 2 px to the side.
+    let colocated = register_depth(&depth, &depth_k, &colour, &Pose::identity());
+    assert_eq!((reg.width, reg.height), (160, 120));
+    let (mut n, mut worst, mut sum, mut sum_colocated) = (0, 0.0f64, 0.0, 0.0);
+    // The depth camera sees a narrower field (585 > 525): check the colour pixels well inside it.
+    for y in 15..105 {
+        for x in 20..140 {
+            let truth = 1.5 / (1.0 - 0.3 * (x as f64 - 79.5) / 131.25);
+            let got = reg.at(x, y).unwrap_or_else(|| panic!("hole at ({x}, {y})")) as f64;
+            worst = worst.max((got - truth).abs() / truth);
+            sum += (got - truth).abs();
+            sum_colocated += colocated.at(x, y).map_or(0.0, |d| (d as f64 - truth).abs());
+            n += 1;
+        }
+    }
+    let (mean, mean_colocated) = (sum / n as f64, sum_colocated / n as f64);
+    // Refined along each colour ray: the plane's depth at the pixel centre, not at the splat's.
+    assert!(worst < 1e-4, "worst relative error {worst} over {n} pixels");
+    assert!(mean < 0.2 * mean_colocated, "mean error {mean} m registered, {mean_colocated} m co-located");
+}
+
+#[test]
+fn registration_of_colocated_equal_cameras_is_the_identity() {
+    let colour = Camera::pinhole(64, 48, 50.0, 50.0, 31.5, 23.5);
+    let depth = plane_depth_image(&colour.pinhole, 64, 48, &Pose::identity(), 1.2, 0.4);
+    let reg = register_depth(&depth, &colour.pinhole, &colour, &Pose::identity());
+    for (a, b) in reg.metres.iter().zip(&depth.metres) {
+        assert!((a - b).abs() <= 1e-6 * b, "{a} vs {b}");
+    }
+}
+
+#[test]
+fn registration_keeps_the_nearest_surface_and_leaves_edges_unfilled() {
+    let colour = Camera::pinhole(40, 30, 40.0, 40.0, 19.5, 14.5);
+    let k = colour.pinhole;
+    // A box in front (1 m) over the left half, a wall behind (3 m); the depth camera 5 cm to the right.
+    let colour_from_depth = Isometry3::translation(0.05, 0.0, 0.0);
+    let metres = (0..30 * 40).map(|i| if i % 40 < 20 { 1.0 } else { 3.0 }).collect();
+    let reg = register_depth(&DepthImage { width: 40, height: 30, metres }, &k, &colour, &colour_from_depth);
+    for &d in reg.metres.iter().filter(|d| **d > 0.0) {
+        assert!((d - 1.0).abs() < 1e-6 || (d - 3.0).abs() < 1e-6, "a depth between the surfaces: {d}");
+    }
+    // The box moves 0.05 * 40 / 1 = 2 px to the right in the colour image and hides the wall there.
+    assert_eq!(reg.at(20, 15), Some(1.0));
+    assert_eq!(reg.at(21, 15), Some(1.0));
+    assert_eq!(reg.at(23, 15), Some(3.0));
+}
+
+#[test]
+fn depth_camera_poses_are_moved_to_the_colour_camera() {
+    let dir = tempfile::tempdir().unwrap();
+    tiny(dir.path(), 2);
+    std::fs::write(
+        dir.path().join(DATASET_TOML_FILE),
+        "[depth]\ncolour_from_depth = [[1, 0, 0, -0.025], [0, 1, 0, 0], [0, 0, 1, 0.01], [0, 0, 0, 1]]\n[poses]\ncamera = \"depth\"\n",
+    )
+    .unwrap();
+    let ds = Dataset::open(dir.path()).unwrap();
+    assert!(ds.depth_needs_registration());
+    let f = &ds.frames()[1];
+    let depth_pose = read_pose_txt(f.pose_path.as_ref().unwrap()).unwrap();
+    let colour_pose = ds.load_pose(f).unwrap().unwrap();
+    // The colour camera sits at T_depth_colour = (0.025, 0, -0.01) in the depth camera's frame.
+    let expected = depth_pose * nalgebra::Point3::new(0.025, 0.0, -0.01);
+    assert!((colour_pose.translation.vector - expected.coords).norm() < 1e-12);
+    assert!(colour_pose.rotation.angle_to(&depth_pose.rotation) < 1e-12);
+    let depth = ds.load_depth_in_colour(f).unwrap().unwrap();
+    assert_eq!((depth.width, depth.height), (8, 6));
+
+    // Colour poses (the default) are left alone, with or without the extrinsic.
+    std::fs::write(dir.path().join(DATASET_TOML_FILE), "[depth]\ncolour_from_depth = [[1, 0, 0, -0.025], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]\n").unwrap();
+    let ds = Dataset::open(dir.path()).unwrap();
+    assert_eq!(ds.load_pose(f).unwrap().unwrap(), depth_pose);
+}
+
+#[test]
+fn a_non_rigid_depth_extrinsic_is_refused_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    tiny(dir.path(), 1);
+    std::fs::write(dir.path().join(DATASET_TOML_FILE), "[depth]\ncolour_from_depth = [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]\n").unwrap();
+    let e = error_of(dir.path());
+    assert!(e.contains("dataset.toml") && e.contains("colour_from_depth") && e.contains("rotation"), "{e}");
+    std::fs::write(dir.path().join(DATASET_TOML_FILE), "[poses]\ncamera = \"infrared\"\n").unwrap();
+    let e = error_of(dir.path());
+    assert!(e.contains("dataset.toml") && e.contains("infrared"), "{e}");
 }

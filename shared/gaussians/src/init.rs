@@ -1,8 +1,9 @@
 //! Gaussians from RGB-D keyframes, for users without a trained 3DGS.
 //!
 //! Valid depth pixels are back-projected with the depth camera's intrinsics, coloured by
-//! projecting them into the colour image (the two cameras are treated as co-located, the usual
-//! approximation for Kinect-style sensors; the pose is the depth camera's), and merged in a voxel
+//! projecting them into the colour image (the two cameras are co-located: the builder passes
+//! depth already registered to the colour camera by plumb-dataset, with the colour camera's
+//! pose), and merged in a voxel
 //! grid. Each occupied voxel becomes one flat disc: centre and colour are the means of its
 //! points, the disc normal is the mean of the per-pixel normals (from depth neighbours, oriented
 //! towards the camera), the in-plane size is the larger of the pixel footprint and half the

@@ -111,13 +111,12 @@ struct Report {
 
 fn fill(ds: &Dataset, encoder: Encoder, opts: BufferOptions) -> anyhow::Result<FeatureBuffer> {
     let cam = *ds.color_camera();
-    let depth_k = ds.depth_camera().map(|c| c.pinhole).unwrap_or(cam.pinhole);
     let mut b = BufferBuilder::new(encoder, true, opts);
     for f in ds.frames() {
         let pose = ds.load_pose(f)?.with_context(|| format!("{}: no pose", f.name))?;
         let color = ds.load_color(f)?;
-        let depth = ds.load_depth_m(f)?;
-        let depth = depth.as_ref().map(|d| DepthMap { metres: &d.metres, width: d.width as usize, height: d.height as usize, k: depth_k });
+        let depth = ds.load_depth_in_colour(f)?;
+        let depth = depth.as_ref().map(|d| DepthMap { metres: &d.metres, width: d.width as usize, height: d.height as usize, k: cam.pinhole });
         b.add(&TrainingImage { rgb: color.as_raw(), camera: cam, pose, depth })?;
     }
     Ok(b.buffer)
