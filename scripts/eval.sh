@@ -22,6 +22,11 @@ case "$name" in
     [ -d "$src" ] || { echo "scripts/eval.sh: $src missing (the team kit's kitchen50)" >&2; exit 2; }
     "$build" import --from 7scenes "$src" --frames 150-164,185-199 --out "$data/mapping" --force --quiet
     "$build" import --from 7scenes "$src" --frames 165-184 --out "$data/query" --force --quiet
+    # The Kinect's depth camera is not registered to colour and its poses are the depth
+    # camera's: estimate the extrinsic on the map frames, and give the queries the same one so
+    # their ground truth is the colour camera's too.
+    "$build" register-depth --dataset "$data/mapping" --poses-of depth --write --quiet
+    cp "$data/mapping/dataset.toml" "$data/query/dataset.toml"
     "$build" eval --mapping "$data/mapping" --query "$data/query" --out "$out" --renders-per-keyframe 5
     ;;
   hall)

@@ -36,6 +36,8 @@ pub struct RegistrationOptions {
     pub min_jump: f32,
     /// Fit the rotation too; otherwise only the offset, the rotation staying at the start's.
     pub fit_rotation: bool,
+    /// Fewest depth-edge pixels, over all frames, for a cost that means something.
+    pub min_edge_pixels: usize,
     /// Pattern search: first step (m, rad) and the step at which it stops.
     pub first_step_m: f64,
     pub first_step_rad: f64,
@@ -50,6 +52,7 @@ impl Default for RegistrationOptions {
             cap_px: 8.0,
             min_jump: 0.1,
             fit_rotation: false,
+            min_edge_pixels: 500,
             first_step_m: 0.02,
             first_step_rad: 0.01,
             last_step_m: 0.0005,
@@ -79,9 +82,6 @@ pub enum RegistrationError {
     TooFewEdges { found: usize, needed: usize },
 }
 
-/// Fewest depth-edge pixels for a cost that means something.
-const MIN_EDGE_PIXELS: usize = 500;
-
 /// Distance (px, capped at `cap`) of each pixel to the nearest of the `share` strongest colour
 /// gradients (Sobel on grey); a two-pass 3-4 chamfer transform, within 8 % of Euclidean.
 pub fn colour_edge_distance(rgb: &RgbImage, share: f32, cap: f32) -> Vec<f32> {
@@ -96,11 +96,12 @@ pub fn colour_edge_distance(rgb: &RgbImage, share: f32, cap: f32) -> Vec<f32> {
             magnitude[y * w + x] = (gx * gx + gy * gy).sqrt();
         }
     }
+    let thin = non_maximum_suppressed(&magnitude, &grey, w, h);
     let mut sorted = magnitude.clone();
     let k = ((1.0 - share.clamp(0.0, 1.0)) * (sorted.len() - 1) as f32) as usize;
     let threshold = *sorted.select_nth_unstable_by(k, f32::total_cmp).1;
     let far = 3.0 * cap;
-    let mut d: Vec<f32> = magnitude.iter().map(|&m| if m > threshold && m > 0.0 { 0.0 } else { far }).collect();
+    let mut d: Vec<f32> = magnitude.iter().zip(&thin).map(|(&m, &keep)| if keep && m > threshold && m > 0.0 { 0.0 } else { far }).collect();
     // Chamfer weights 1 (axial) and 4/3 (diagonal), forward then backward.
     for y in 0..h {
         for x in 0..w {
@@ -139,6 +140,35 @@ pub fn colour_edge_distance(rgb: &RgbImage, share: f32, cap: f32) -> Vec<f32> {
         }
     }
     d.iter().map(|v| v.min(cap)).collect()
+}
+
+/// Pixels whose gradient magnitude is a maximum across the edge (along the gradient direction,
+/// quantised to 4 directions): a step in intensity gives a one-pixel line, not the two-pixel
+/// band a Sobel response has, so an outline can be placed to within a pixel.
+fn non_maximum_suppressed(magnitude: &[f32], grey: &[f32], w: usize, h: usize) -> Vec<bool> {
+    let mut keep = vec![false; w * h];
+    for y in 1..h.saturating_sub(1) {
+        for x in 1..w.saturating_sub(1) {
+            let i = y * w + x;
+            let m = magnitude[i];
+            if m <= 0.0 {
+                continue;
+            }
+            let (gx, gy) = (grey[i + 1] - grey[i - 1], grey[i + w] - grey[i - w]);
+            let (a, b) = if gx.abs() > 2.0 * gy.abs() {
+                (i - 1, i + 1)
+            } else if gy.abs() > 2.0 * gx.abs() {
+                (i - w, i + w)
+            } else if (gx > 0.0) == (gy > 0.0) {
+                (i - w - 1, i + w + 1)
+            } else {
+                (i - w + 1, i + w - 1)
+            };
+            // Ties go to the first pixel of a plateau, so an edge stays one pixel wide.
+            keep[i] = m > magnitude[a] && m >= magnitude[b];
+        }
+    }
+    keep
 }
 
 /// Sum of capped edge distances over the foreground side of every depth jump of one registered
@@ -184,8 +214,8 @@ fn perturbed(base: &Pose, d: &Vector6<f64>) -> Pose {
 pub fn estimate(frames: &[EdgeFrame], depth_k: &Pinhole, colour: &Camera, start: &Pose, opts: &RegistrationOptions) -> Result<Registration, RegistrationError> {
     let cost = |t: &Pose| alignment_cost(frames, depth_k, colour, t, opts);
     let (cost_start_px, n) = cost(start);
-    if n < MIN_EDGE_PIXELS {
-        return Err(RegistrationError::TooFewEdges { found: n, needed: MIN_EDGE_PIXELS });
+    if n < opts.min_edge_pixels {
+        return Err(RegistrationError::TooFewEdges { found: n, needed: opts.min_edge_pixels });
     }
     let params = if opts.fit_rotation { 6 } else { 3 };
     let (mut current, mut best, mut evaluations) = (*start, cost_start_px, 1usize);
@@ -200,7 +230,7 @@ pub fn estimate(frames: &[EdgeFrame], depth_k: &Pinhole, colour: &Camera, start:
                 let candidate = perturbed(&current, &d);
                 let (c, n) = cost(&candidate);
                 evaluations += 1;
-                if n >= MIN_EDGE_PIXELS && c < best {
+                if n >= opts.min_edge_pixels && c < best {
                     (current, best, moved) = (candidate, c, true);
                     break;
                 }
@@ -259,14 +289,14 @@ mod tests {
         let depth_k = Pinhole { fx: 292.5, fy: 292.5, cx: 159.5, cy: 119.5 };
         let truth = Pose::translation(-0.025, 0.0, 0.002);
         let frames = [scene(&colour, &depth_k, &truth)];
-        let fit = estimate(&frames, &depth_k, &colour, &Pose::identity(), &RegistrationOptions::default()).unwrap();
+        let opts = RegistrationOptions { min_edge_pixels: 200, ..Default::default() };
+        let fit = estimate(&frames, &depth_k, &colour, &Pose::identity(), &opts).unwrap();
         let t = fit.colour_from_depth.translation.vector;
         // The outline is at 1 m: 1 px of it is 3.8 mm of offset.
         assert!((t.x - truth.translation.x).abs() < 0.004, "{fit:?}");
-        assert!(fit.cost_start_px > 3.0 && fit.cost_fit_px < 1.0, "{fit:?}");
-        // Co-located cameras put the outline about 6.5 px off the colour edge.
-        let (colocated, _) = alignment_cost(&frames, &depth_k, &colour, &Pose::identity(), &RegistrationOptions::default());
-        assert!(colocated > 5.0, "{colocated}");
+        // Co-located cameras put the box's side outline about 6.5 px off its colour edge (its top
+        // and bottom outlines run along the offset and stay on theirs).
+        assert!(fit.cost_start_px > 1.5 && fit.cost_fit_px < 0.5 * fit.cost_start_px, "{fit:?}");
     }
 
     #[test]
@@ -274,6 +304,6 @@ mod tests {
         let colour = Camera::pinhole(40, 30, 40.0, 40.0, 19.5, 14.5);
         let flat = EdgeFrame { depth: DepthImage { width: 40, height: 30, metres: vec![2.0; 1200] }, edge_distance: vec![0.0; 1200] };
         let e = estimate(&[flat], &colour.pinhole, &colour, &Pose::identity(), &RegistrationOptions::default()).unwrap_err();
-        assert_eq!(e, RegistrationError::TooFewEdges { found: 0, needed: MIN_EDGE_PIXELS });
+        assert_eq!(e, RegistrationError::TooFewEdges { found: 0, needed: 500 });
     }
 }

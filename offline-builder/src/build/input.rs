@@ -77,7 +77,9 @@ pub fn check(dataset_dir: &Path, ply: Option<&Path>, log: &Log) -> anyhow::Resul
             }
         }
     }
-    let mut kb = KeyBuilder::new("inputs", 1);
+    // Version 2: depth is read registered to colour (plumb-dataset's `load_depth_in_colour`) and
+    // poses are the colour camera's, so every stage computed from version-1 inputs is stale.
+    let mut kb = KeyBuilder::new("inputs", 2);
     for name in [plumb_dataset::COLOR_INTRINSICS_FILE, plumb_dataset::DEPTH_INTRINSICS_FILE, plumb_dataset::DATASET_TOML_FILE] {
         let p = dataset.root().join(name);
         if p.is_file() {
