@@ -77,7 +77,14 @@ fn replay_hgvl_localises_real_frames_and_flags_garbage() {
         let f = by_name(n);
         assert!(f["inliers"].as_u64().unwrap() >= 15, "{f}");
         assert!(f["rot_err_deg"].as_f64().unwrap() < 3.0 && f["trans_err_m"].as_f64().unwrap() < 0.1, "{f}");
+        // The accepted pose was refined against the views that see it (guided matching and
+        // the depth-noise-weighted solve), within the bounds of configs/runtime.toml.
+        let refinement = &f["details"]["refinement"];
+        assert!(refinement["views"].as_u64().unwrap() >= 1 && refinement["applied"] == true, "{f}");
+        assert!(refinement["inliers"].as_u64().unwrap() >= 15, "{refinement}");
+        assert!(refinement["shift_deg"].as_f64().unwrap() <= 1.0 && refinement["shift_m"].as_f64().unwrap() <= 0.1, "{refinement}");
     }
+    assert!(frames.iter().all(|f| f["localized"] == true || f["details"]["refinement"].is_null()), "only accepted poses are refined");
 
     // Poses file: one `name tx ty tz qx qy qz qw` line per localised frame, unit quaternions.
     let lines: Vec<String> = std::fs::read_to_string(&poses).unwrap().lines().map(str::to_string).collect();

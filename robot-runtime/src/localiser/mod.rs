@@ -80,11 +80,11 @@ pub enum StageTimes {
 impl StageTimes {
     /// `(stage, ms)` in the order the stages ran (a fixed array: no allocation).
     pub fn named(&self) -> impl Iterator<Item = (&'static str, f64)> {
-        let (names, values): (&[&'static str], [f64; 6]) = match self {
-            Self::Scr(t) => (&["resample", "encoder", "head", "ransac"], [t.resample_ms, t.encoder_ms, t.head_ms, t.ransac_ms, 0.0, 0.0]),
+        let (names, values): (&[&'static str], [f64; 7]) = match self {
+            Self::Scr(t) => (&["resample", "encoder", "head", "ransac"], [t.resample_ms, t.encoder_ms, t.head_ms, t.ransac_ms, 0.0, 0.0, 0.0]),
             Self::Hgvl(t) => (
-                &["features", "retrieval", "rerank", "matching", "model", "pnp"],
-                [t.features_ms, t.retrieval_ms, t.rerank_ms, t.matching_ms, t.model_ms, t.pnp_ms],
+                &["features", "retrieval", "rerank", "matching", "model", "pnp", "refine"],
+                [t.features_ms, t.retrieval_ms, t.rerank_ms, t.matching_ms, t.model_ms, t.pnp_ms, t.refine_ms],
             ),
         };
         names.iter().copied().zip(values)

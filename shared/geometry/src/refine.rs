@@ -12,7 +12,7 @@
 //! Robust losses act on the squared residual norm s = |r|² through IRLS weights ρ'(s).
 //! Nothing here allocates.
 
-use nalgebra::{Matrix2x6, Matrix6, Rotation3, Vector2, Vector3, Vector6};
+use nalgebra::{Matrix2, Matrix2x6, Matrix3, Matrix6, Rotation3, Vector2, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
 use crate::pose::CamFromWorld;
@@ -206,7 +206,59 @@ pub fn pose_cost(data: &PnpData, pose: &CamFromWorld, indices: &[u32], loss: &Ro
 
 /// Levenberg-Marquardt on the points `indices`, starting from (and updating) `pose`.
 pub fn refine_absolute_pose(data: &PnpData, pose: &mut CamFromWorld, indices: &[u32], opts: &LmOptions) -> LmSummary {
-    let mut lin = linearise(data, pose, indices, &opts.loss);
+    levenberg_marquardt(pose, opts, |p| linearise(data, p, indices, &opts.loss))
+}
+
+/// The world points' uncertainty, for [`refine_absolute_pose_weighted`].
+#[derive(Debug, Clone, Copy)]
+pub struct PointUncertainty<'a> {
+    /// Covariance of each world point (m², world frame), indexed like `PnpData::xw`.
+    pub covariance: &'a [Matrix3<f64>],
+    /// Noise of an observed keypoint, pixels.
+    pub pixel_sigma_px: f64,
+}
+
+/// Levenberg-Marquardt like [`refine_absolute_pose`], with each residual whitened by its
+/// covariance: the pixel noise plus the world point's covariance projected into the image,
+/// `C = σ² I + A Σ Aᵀ` with `A = ∂r/∂X` (re-linearised at every step). A point whose error
+/// (say depth noise along the ray of the view it was lifted from) moves its projection far
+/// counts for less; with zero point covariance this is [`refine_absolute_pose`]. Residuals are
+/// scaled by σ so that the loss scale stays in pixels.
+pub fn refine_absolute_pose_weighted(data: &PnpData, pose: &mut CamFromWorld, indices: &[u32], points: &PointUncertainty, opts: &LmOptions) -> LmSummary {
+    levenberg_marquardt(pose, opts, |p| linearise_weighted(data, p, indices, points, &opts.loss))
+}
+
+fn linearise_weighted(data: &PnpData, pose: &CamFromWorld, indices: &[u32], points: &PointUncertainty, loss: &RobustLoss) -> Linearisation {
+    let mut lin = Linearisation { cost: 0.0, h: Matrix6::zeros(), g: Vector6::zeros(), wss: 0.0, used: 0 };
+    let s2 = points.pixel_sigma_px * points.pixel_sigma_px;
+    for &i in indices {
+        let Some((r, j)) = data.residual_jacobian(pose, i as usize) else {
+            lin.cost += loss.cost(BEHIND_CAMERA_SQ_PX);
+            continue;
+        };
+        // ∂r/∂X = ∂r/∂P R, and ∂r/∂P is the translational block of the pose Jacobian.
+        let a = j.fixed_view::<2, 3>(0, 3) * pose.r;
+        let c = Matrix2::identity() * s2 + a * points.covariance.get(i as usize).copied().unwrap_or_else(Matrix3::zeros) * a.transpose();
+        let Some(w) = c.try_inverse().filter(|w| w.iter().all(|v| v.is_finite())) else { continue };
+        // Whitened, in units of the pixel noise: C = σ² I gives the plain residual.
+        let w = w * s2;
+        let s = (r.transpose() * w * r)[0];
+        let rho = loss.weight(s);
+        lin.cost += loss.cost(s);
+        lin.wss += rho * s;
+        lin.used += 1;
+        if rho > 0.0 {
+            let jtw = j.transpose() * w;
+            lin.h += (jtw * j) * rho;
+            lin.g += (jtw * r) * rho;
+        }
+    }
+    lin
+}
+
+/// The LM loop around a linearisation of the cost at a pose.
+fn levenberg_marquardt(pose: &mut CamFromWorld, opts: &LmOptions, linearise_at: impl Fn(&CamFromWorld) -> Linearisation) -> LmSummary {
+    let mut lin = linearise_at(pose);
     let initial_cost = lin.cost;
     let mut lambda = 1e-4;
     let mut iterations = 0;
@@ -225,7 +277,7 @@ pub fn refine_absolute_pose(data: &PnpData, pose: &mut CamFromWorld, indices: &[
         };
         let step = -chol.solve(&lin.g);
         let candidate = apply_update(pose, &step);
-        let next = linearise(data, &candidate, indices, &opts.loss);
+        let next = linearise_at(&candidate);
         if next.cost < lin.cost {
             let decrease = (lin.cost - next.cost) / lin.cost.max(1e-300);
             *pose = candidate;
@@ -307,5 +359,35 @@ mod tests {
         let before = pose;
         refine_absolute_pose(&data, &mut pose, &idx, &opts);
         assert!((pose.t - before.t).norm() < 1e-9);
+    }
+
+    #[test]
+    fn weighting_by_point_covariance_discounts_points_moved_along_their_uncertain_direction() {
+        let (gt, xn, mut xw) = scene();
+        // A reference camera far to the side lifted every third point; its depth error moves
+        // those points along its rays by 15 cm, which the query sees across.
+        let reference = Vector3::new(-3.0, 0.0, 0.0);
+        let mut cov = vec![Matrix3::zeros(); xw.len()];
+        for i in (0..xw.len()).step_by(3) {
+            let ray = (xw[i] - reference).normalize();
+            xw[i] += ray * 0.15 * if i % 2 == 0 { 1.0 } else { 0.6 };
+            cov[i] = ray * ray.transpose() * (0.15 * 0.15);
+        }
+        let data = PnpData { xn: &xn, xw: &xw, fx: 500.0, fy: 500.0 };
+        let idx: Vec<u32> = (0..xn.len() as u32).collect();
+        let opts = LmOptions::default();
+        let mut plain = gt;
+        refine_absolute_pose(&data, &mut plain, &idx, &opts);
+        let points = PointUncertainty { covariance: &cov, pixel_sigma_px: 0.5 };
+        let mut weighted = gt;
+        refine_absolute_pose_weighted(&data, &mut weighted, &idx, &points, &opts);
+        let err = |p: &CamFromWorld| (p.r.transpose() * p.t - gt.r.transpose() * gt.t).norm();
+        assert!(err(&weighted) < 0.3 * err(&plain), "weighted {:.4} m vs plain {:.4} m", err(&weighted), err(&plain));
+
+        // Without point covariance both refinements are one and the same.
+        let zero = vec![Matrix3::zeros(); xw.len()];
+        let mut a = gt;
+        refine_absolute_pose_weighted(&data, &mut a, &idx, &PointUncertainty { covariance: &zero, pixel_sigma_px: 0.5 }, &opts);
+        assert!((a.t - plain.t).norm() < 1e-9 && (a.r - plain.r).abs().max() < 1e-9);
     }
 }

@@ -8,6 +8,7 @@ pub mod localise;
 pub mod map;
 pub mod options;
 pub mod outcome;
+pub mod refine;
 pub mod retrieve;
 
 pub use acceptance::{AcceptanceOptions, FixQuality, PriorCheck, Rejection, Rival, RivalOptions, Solved};
@@ -17,4 +18,5 @@ pub use localise::{CandidateReport, CandidateUse, Hgvl, HgvlResult, PnpModel, Re
 pub use map::{BundleModels, ReferenceMap};
 pub use options::{HgvlOptions, MatcherKind, ModelKind, PriorMode};
 pub use outcome::{HgvlOutcome, NoPose, PnpFailure};
+pub use refine::{RefineOptions, RefinementReport};
 pub use retrieve::{Candidate, Retrieved, frustum_overlap, probe_points, retrieve};

@@ -15,6 +15,7 @@ use crate::error::{FrameError, HgvlError};
 use crate::map::ReferenceMap;
 use crate::options::{HgvlOptions, MatcherKind, ModelKind, PriorMode};
 use crate::outcome::{HgvlOutcome, NoPose, PnpFailure};
+use crate::refine::{Evidence, RefinementReport, Refiner};
 use crate::retrieve::{Candidate, retrieve};
 
 /// Wall time of each stage, milliseconds.
@@ -27,6 +28,8 @@ pub struct StageTimes {
     /// Building the 2D-3D set (triangulation in that mode).
     pub model_ms: f64,
     pub pnp_ms: f64,
+    /// Guided matching at the accepted estimate and the second solve.
+    pub refine_ms: f64,
     pub total_ms: f64,
 }
 
@@ -90,6 +93,8 @@ pub struct HgvlResult {
     pub stopped_early: bool,
     /// A prior was given but no reference view overlapped it; all views were searched.
     pub prior_ignored: bool,
+    /// What the refinement at the accepted estimate did (None: not run, no accepted pose).
+    pub refinement: Option<RefinementReport>,
     pub timings: StageTimes,
 }
 
@@ -124,6 +129,7 @@ impl HgvlResult {
             matched_candidates: 0,
             stopped_early: false,
             prior_ignored: false,
+            refinement: None,
             timings,
         }
     }
@@ -138,6 +144,7 @@ pub struct Hgvl {
     solver: AbsolutePoseSolver,
     /// Scratch of the rival search (keeps `solver`'s inlier flags of the winner intact).
     rival_solver: AbsolutePoseSolver,
+    refiner: Refiner,
 }
 
 /// The solver's answer, or why the correspondences could not be solved at all.
@@ -201,7 +208,15 @@ impl Hgvl {
             }
             MatcherKind::Nn => None,
         };
-        Ok(Self { map, opts, aliked, lightglue, solver: AbsolutePoseSolver::with_capacity(4096), rival_solver: AbsolutePoseSolver::with_capacity(4096) })
+        Ok(Self {
+            map,
+            opts,
+            aliked,
+            lightglue,
+            solver: AbsolutePoseSolver::with_capacity(4096),
+            rival_solver: AbsolutePoseSolver::with_capacity(4096),
+            refiner: Refiner::default(),
+        })
     }
 
     pub fn map(&self) -> &ReferenceMap {
@@ -387,6 +402,27 @@ impl Hgvl {
             Some(Err(e)) => (no_pose(PnpFailure::Input(e)), 0, None),
             None => (HgvlOutcome::NoPose(NoPose::NoCandidates), 0, None),
         };
+        let mut refinement = None;
+        let outcome = match outcome {
+            HgvlOutcome::Found(e) if self.opts.refine.enabled => {
+                let t = Instant::now();
+                let matched_views: Vec<Vec<usize>> = corr.tracks.iter().map(|t| t.iter().map(|o| o.view).collect()).collect();
+                // The solver's inlier flags are still the winner's: `accept` solves rivals on its own solver.
+                let evidence = Evidence {
+                    points2d: &corr.points2d,
+                    points3d: &corr.points3d,
+                    inliers: self.solver.inlier_mask(),
+                    sources: &corr.sources,
+                    matched_views: &matched_views,
+                };
+                let (refined, mut report) = self.refiner.refine(&self.map, &query, camera, &e, &evidence, &self.opts.pnp, &self.opts.refine)?;
+                report.ms = ms(t);
+                times.refine_ms = report.ms;
+                refinement = Some(report);
+                HgvlOutcome::Found(Box::new(refined))
+            }
+            other => other,
+        };
         Ok(HgvlResult {
             outcome,
             inliers,
@@ -399,6 +435,7 @@ impl Hgvl {
             matched_candidates: matched,
             stopped_early,
             prior_ignored: retrieved.prior_ignored,
+            refinement,
             timings: times,
         })
     }

@@ -1,0 +1,381 @@
+//! Centimetres after the fix: guided matching at the accepted estimate ("search by projection").
+//!
+//! LightGlue sees one to four retrieved candidates, and the early stop often ends after the
+//! first, so an accepted pose rests on the 3D points of few views. At the estimate, the views
+//! that see what the query sees are known from their poses: their keypoints' 3D points project
+//! into the query, each is compared by descriptor with the query keypoints within a few pixels
+//! of where it lands, and the mutual best pairs join the correspondences. The pose is solved
+//! again on the union. The new evidence is only used near the estimate: a refined pose further
+//! from it than `max_shift_*` is not taken, and the frame keeps the estimate (reported).
+
+use nalgebra::{Matrix3, Vector2, Vector3};
+use plumb_features::Features;
+use plumb_geometry::camera::MIN_DEPTH;
+use plumb_geometry::metrics::pose_errors;
+use plumb_geometry::refine::{LmOptions, LossKind, PnpData, PointUncertainty, RobustLoss, refine_absolute_pose_weighted};
+use plumb_geometry::{AbsolutePoseOptions, AbsolutePoseSolver, CamFromWorld, Camera, OptionError, Pose, PoseEstimate, PoseOutcome};
+use serde::{Deserialize, Serialize};
+
+use crate::error::HgvlError;
+use crate::map::ReferenceMap;
+use crate::retrieve::{frustum_overlap, probe_points};
+
+/// `[hgvl.refine]`: guided matching at the accepted estimate.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RefineOptions {
+    pub enabled: bool,
+    /// Reference views searched: the ones whose frustum overlaps the estimate's most (0: no
+    /// guided matching, only the weighted solve on the fix's own inliers).
+    pub views: usize,
+    /// Overlap (share of the estimate's probe points a view sees) a searched view needs.
+    pub min_overlap: f32,
+    /// A query keypoint is compared with a projected reference point within this radius
+    /// (pixels at the working resolution).
+    pub radius_px: f64,
+    /// Descriptor dot product (unit rows: 1 = identical) a guided match needs.
+    pub min_similarity: f32,
+    /// Match and solve again at the refined pose this many times in all (1 or 2).
+    pub rounds: usize,
+    /// The refined pose replaces the estimate only within these bounds of it.
+    pub max_shift_deg: f64,
+    pub max_shift_m: f64,
+    /// Depth noise of the reference points at 1 m from the view they were lifted from; at z it
+    /// is this times z² (a structured-light or time-of-flight sensor). The last solve weighs
+    /// each point by how far this error along its view's ray moves it in the query. 0: off.
+    pub depth_sigma_at_1m: f64,
+    /// Noise of a query keypoint, pixels (the weighting's other half).
+    pub pixel_sigma_px: f64,
+}
+
+impl Default for RefineOptions {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            views: 6,
+            min_overlap: 0.3,
+            radius_px: 6.0,
+            min_similarity: 0.7,
+            rounds: 2,
+            max_shift_deg: 1.0,
+            max_shift_m: 0.1,
+            depth_sigma_at_1m: 0.0015,
+            pixel_sigma_px: 1.0,
+        }
+    }
+}
+
+impl RefineOptions {
+    pub fn validate(&self) -> Result<(), OptionError> {
+        use plumb_geometry::options::{count, in_range};
+        count("views", self.views, 0, 256)?;
+        in_range("min_overlap", self.min_overlap, 0.0, 1.0)?;
+        in_range("radius_px", self.radius_px, 0.5, 64.0)?;
+        in_range("min_similarity", self.min_similarity, -1.0, 1.0)?;
+        count("rounds", self.rounds, 1, 4)?;
+        in_range("max_shift_deg", self.max_shift_deg, 0.0, 180.0)?;
+        in_range("max_shift_m", self.max_shift_m, 0.0, 1000.0)?;
+        in_range("depth_sigma_at_1m", self.depth_sigma_at_1m, 0.0, 1.0)?;
+        in_range("pixel_sigma_px", self.pixel_sigma_px, 0.01, 100.0)
+    }
+}
+
+/// What the refinement did to one frame (the replay's `details.refinement`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct RefinementReport {
+    /// Reference views searched.
+    pub views: usize,
+    /// Guided matches added (over every round, the last round's set).
+    pub guided_matches: usize,
+    /// Correspondences of the final solve, and its inliers.
+    pub correspondences: usize,
+    pub inliers: usize,
+    /// How far the refined pose lies from the estimate.
+    pub shift_deg: f64,
+    pub shift_m: f64,
+    /// The refined pose replaced the estimate.
+    pub applied: bool,
+    /// Why not, when it was not: "no solve", "shift".
+    pub kept_estimate: Option<&'static str>,
+    pub ms: f64,
+}
+
+/// The correspondences the fix was solved on: pixel, 3D point, and which query keypoint and
+/// reference view each came from (so guided matches do not repeat a pair already there).
+pub struct Evidence<'a> {
+    pub points2d: &'a [Vector2<f64>],
+    pub points3d: &'a [Vector3<f64>],
+    pub inliers: &'a [bool],
+    /// Per correspondence, the view its 3D point was lifted from (None: triangulated).
+    pub sources: &'a [Option<usize>],
+    /// Per query keypoint, the views it already matched.
+    pub matched_views: &'a [Vec<usize>],
+}
+
+/// Reusable state of the refinement (a solver and the query keypoints' grid).
+pub struct Refiner {
+    solver: AbsolutePoseSolver,
+    grid: QueryGrid,
+    points2d: Vec<Vector2<f64>>,
+    points3d: Vec<Vector3<f64>>,
+    sources: Vec<Option<usize>>,
+}
+
+impl Default for Refiner {
+    fn default() -> Self {
+        Self { solver: AbsolutePoseSolver::with_capacity(8192), grid: QueryGrid::default(), points2d: Vec::new(), points3d: Vec::new(), sources: Vec::new() }
+    }
+}
+
+impl Refiner {
+    /// Refines `estimate` (of the query `query`, taken with `camera`) against the map near it.
+    /// Returns the pose to publish and what was done.
+    pub fn refine(
+        &mut self,
+        map: &ReferenceMap,
+        query: &Features,
+        camera: &Camera,
+        estimate: &PoseEstimate,
+        evidence: &Evidence,
+        pnp: &AbsolutePoseOptions,
+        opts: &RefineOptions,
+    ) -> Result<(PoseEstimate, RefinementReport), HgvlError> {
+        let mut report = RefinementReport::default();
+        let views = views_seeing(map, &estimate.pose, camera, opts);
+        report.views = views.len();
+        self.grid.fill(&query.keypoints, camera, opts.radius_px);
+        let mut current = *estimate;
+        for _ in 0..opts.rounds {
+            self.points2d.clear();
+            self.points3d.clear();
+            self.sources.clear();
+            for (i, inlier) in evidence.inliers.iter().enumerate() {
+                if *inlier {
+                    self.points2d.push(evidence.points2d[i]);
+                    self.points3d.push(evidence.points3d[i]);
+                    self.sources.push(evidence.sources.get(i).copied().flatten());
+                }
+            }
+            let mut guided = 0;
+            let to_cam = CamFromWorld::from_pose(&current.pose);
+            for &view in &views {
+                let pairs = guided_matches(map, view, query, &self.grid, &to_cam, camera, opts)?;
+                for (q, point) in pairs {
+                    if evidence.matched_views.get(q).is_some_and(|vs| vs.contains(&view)) {
+                        continue;
+                    }
+                    let [x, y] = query.keypoints[q];
+                    self.points2d.push(Vector2::new(x as f64, y as f64));
+                    self.points3d.push(point);
+                    self.sources.push(Some(view));
+                    guided += 1;
+                }
+            }
+            report.guided_matches = guided;
+            match self.solver.solve(&self.points2d, &self.points3d, camera, pnp) {
+                Ok(PoseOutcome::Found(e)) => {
+                    report.correspondences = self.points2d.len();
+                    report.inliers = e.num_inliers;
+                    current = e;
+                }
+                _ => {
+                    report.kept_estimate = Some("no solve");
+                    return Ok((*estimate, report));
+                }
+            }
+        }
+        if opts.depth_sigma_at_1m > 0.0 {
+            self.weigh_by_depth_noise(map, camera, &mut current, opts);
+        }
+        let shift = pose_errors(&current.pose, &estimate.pose);
+        report.shift_deg = shift.rot_deg;
+        report.shift_m = shift.trans_m;
+        if shift.rot_deg > opts.max_shift_deg || shift.trans_m > opts.max_shift_m {
+            report.kept_estimate = Some("shift");
+            return Ok((*estimate, report));
+        }
+        report.applied = true;
+        Ok((current, report))
+    }
+}
+
+impl Refiner {
+    /// Refines `e` (solved last by `self.solver` on `self.points*`) on its inliers, each
+    /// residual weighted by its point's depth noise seen from the query
+    /// ([`refine_absolute_pose_weighted`]); the covariance follows the weighted fit.
+    fn weigh_by_depth_noise(&self, map: &ReferenceMap, camera: &Camera, e: &mut PoseEstimate, opts: &RefineOptions) {
+        let indices: Vec<u32> = self.solver.inlier_mask().iter().enumerate().filter(|(_, m)| **m).map(|(i, _)| i as u32).collect();
+        let covariance: Vec<Matrix3<f64>> = self
+            .points3d
+            .iter()
+            .zip(&self.sources)
+            .map(|(x, source)| match source {
+                Some(v) => {
+                    let z = map.world_to_cam(*v).transform(x).z;
+                    let ray = (x - map.pose(*v).translation.vector).normalize();
+                    let sigma = opts.depth_sigma_at_1m * z * z;
+                    ray * ray.transpose() * (sigma * sigma)
+                }
+                None => Matrix3::zeros(),
+            })
+            .collect();
+        let xn: Vec<Vector2<f64>> = self.points2d.iter().map(|p| camera.pixel_to_normalized(p).unwrap_or(Vector2::new(f64::NAN, f64::NAN))).collect();
+        let data = PnpData { xn: &xn, xw: &self.points3d, fx: camera.pinhole.fx, fy: camera.pinhole.fy };
+        let mut pose = CamFromWorld::from_pose(&e.pose);
+        let lm = LmOptions { loss: RobustLoss { kind: LossKind::Huber, scale_px: e.loss_scale_px.max(0.5) }, max_iterations: 30, ..Default::default() };
+        let points = PointUncertainty { covariance: &covariance, pixel_sigma_px: opts.pixel_sigma_px };
+        let s = refine_absolute_pose_weighted(&data, &mut pose, &indices, &points, &lm);
+        let dof = (2 * s.points_used).saturating_sub(6).max(1) as f64;
+        if let Some(info_inv) = s.normal_matrix.try_inverse().filter(|m| m.iter().all(|v| v.is_finite())) {
+            e.pose = pose.to_pose();
+            e.covariance = info_inv * (s.weighted_sq_sum / dof);
+        }
+    }
+}
+
+/// The `opts.views` views with the largest frustum overlap with a camera at `pose`.
+fn views_seeing(map: &ReferenceMap, pose: &Pose, camera: &Camera, opts: &RefineOptions) -> Vec<usize> {
+    let probes = probe_points(pose, camera);
+    let mut scored: Vec<(f32, usize)> = (0..map.len()).map(|v| (frustum_overlap(map, v, &probes), v)).filter(|(o, _)| *o >= opts.min_overlap).collect();
+    scored.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+    scored.truncate(opts.views);
+    scored.into_iter().map(|(_, v)| v).collect()
+}
+
+/// Mutual best pairs (query keypoint, reference 3D point) of one view at the pose `to_cam`:
+/// each reference point picks the most similar query keypoint within the radius of its
+/// projection, and each query keypoint keeps the most similar reference point that picked it.
+fn guided_matches(
+    map: &ReferenceMap,
+    view: usize,
+    query: &Features,
+    grid: &QueryGrid,
+    to_cam: &CamFromWorld,
+    camera: &Camera,
+    opts: &RefineOptions,
+) -> Result<Vec<(usize, Vector3<f64>)>, HgvlError> {
+    let keypoints = map.keypoints(view)?;
+    let descriptors = map.local_descriptors(view)?;
+    let dim = query.dim;
+    if descriptors.len() != keypoints.len() * dim {
+        return Err(HgvlError::Internal(format!("view {view}: {} descriptor values for {} keypoints", descriptors.len(), keypoints.len())));
+    }
+    let r2 = opts.radius_px * opts.radius_px;
+    // Per query keypoint: (similarity, point) of the best reference point that chose it.
+    let mut best: Vec<(usize, f32, Vector3<f64>)> = Vec::new();
+    for (k, kp) in keypoints.iter().enumerate() {
+        let point = Vector3::new(kp.point[0] as f64, kp.point[1] as f64, kp.point[2] as f64);
+        if !point.iter().all(|v| v.is_finite()) {
+            continue;
+        }
+        let pc = to_cam.transform(&point);
+        if pc.z < MIN_DEPTH {
+            continue;
+        }
+        let Some(px) = camera.project(&pc) else { continue };
+        let d = &descriptors[k * dim..(k + 1) * dim];
+        let mut choice: Option<(usize, f32)> = None;
+        grid.near(px, |q| {
+            let [x, y] = query.keypoints[q];
+            if (x as f64 - px.x).powi(2) + (y as f64 - px.y).powi(2) > r2 {
+                return;
+            }
+            let s = dot(d, query.descriptor(q));
+            if s >= opts.min_similarity && choice.is_none_or(|(_, b)| s > b) {
+                choice = Some((q, s));
+            }
+        });
+        if let Some((q, s)) = choice {
+            match best.iter_mut().find(|(bq, _, _)| *bq == q) {
+                Some(b) if s > b.1 => *b = (q, s, point),
+                Some(_) => {}
+                None => best.push((q, s, point)),
+            }
+        }
+    }
+    Ok(best.into_iter().map(|(q, _, p)| (q, p)).collect())
+}
+
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// Query keypoints bucketed by pixel, cells as large as the search radius.
+#[derive(Default)]
+struct QueryGrid {
+    cell: f64,
+    cols: usize,
+    rows: usize,
+    /// Keypoint indices sorted by cell, and where each cell's run starts (CSR layout).
+    order: Vec<usize>,
+    starts: Vec<usize>,
+}
+
+impl QueryGrid {
+    fn fill(&mut self, keypoints: &[[f32; 2]], camera: &Camera, radius: f64) {
+        self.cell = radius.max(1.0);
+        self.cols = (camera.width as f64 / self.cell).ceil() as usize + 1;
+        self.rows = (camera.height as f64 / self.cell).ceil() as usize + 1;
+        let cell_of = |p: &[f32; 2]| -> Option<usize> {
+            let (cx, cy) = ((p[0] as f64 / self.cell).floor(), (p[1] as f64 / self.cell).floor());
+            (cx >= 0.0 && cy >= 0.0 && (cx as usize) < self.cols && (cy as usize) < self.rows).then(|| cy as usize * self.cols + cx as usize)
+        };
+        let mut counts = vec![0usize; self.cols * self.rows + 1];
+        for p in keypoints {
+            if let Some(c) = cell_of(p) {
+                counts[c + 1] += 1;
+            }
+        }
+        for c in 1..counts.len() {
+            counts[c] += counts[c - 1];
+        }
+        self.starts = counts.clone();
+        self.order = vec![usize::MAX; *counts.last().unwrap_or(&0)];
+        for (i, p) in keypoints.iter().enumerate() {
+            if let Some(c) = cell_of(p) {
+                self.order[counts[c]] = i;
+                counts[c] += 1;
+            }
+        }
+    }
+
+    /// Calls `f` on every keypoint in the 3x3 cells around `px` (a superset of the radius).
+    fn near(&self, px: Vector2<f64>, mut f: impl FnMut(usize)) {
+        let (cx, cy) = ((px.x / self.cell).floor() as i64, (px.y / self.cell).floor() as i64);
+        for y in cy - 1..=cy + 1 {
+            for x in cx - 1..=cx + 1 {
+                if x < 0 || y < 0 || x as usize >= self.cols || y as usize >= self.rows {
+                    continue;
+                }
+                let c = y as usize * self.cols + x as usize;
+                for &i in &self.order[self.starts[c]..self.starts[c + 1]] {
+                    f(i);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_grid_finds_every_keypoint_within_the_radius_and_only_nearby_ones() {
+        let cam = Camera::pinhole(64, 48, 50.0, 50.0, 31.5, 23.5);
+        let kps: Vec<[f32; 2]> = (0..200).map(|i| [((i * 37) % 64) as f32 + 0.3, ((i * 11) % 48) as f32 + 0.6]).collect();
+        let mut grid = QueryGrid::default();
+        grid.fill(&kps, &cam, 5.0);
+        for probe in [Vector2::new(10.0, 10.0), Vector2::new(0.0, 0.0), Vector2::new(63.5, 47.5), Vector2::new(-3.0, 20.0)] {
+            let mut seen = Vec::new();
+            grid.near(probe, |i| seen.push(i));
+            for (i, k) in kps.iter().enumerate() {
+                let d = ((k[0] as f64 - probe.x).powi(2) + (k[1] as f64 - probe.y).powi(2)).sqrt();
+                if d <= 5.0 {
+                    assert!(seen.contains(&i), "keypoint {i} at {d:.2} px from {probe:?} missed");
+                }
+            }
+            assert!(seen.iter().all(|&i| ((kps[i][0] as f64 - probe.x).abs() <= 10.0 + 1e-9)), "only the 3x3 cells are visited");
+        }
+    }
+}
