@@ -409,13 +409,14 @@ impl Hgvl {
                 let matched_views: Vec<Vec<usize>> = corr.tracks.iter().map(|t| t.iter().map(|o| o.view).collect()).collect();
                 // The solver's inlier flags are still the winner's: `accept` solves rivals on its own solver.
                 let evidence = Evidence {
+                    estimate: &e,
                     points2d: &corr.points2d,
                     points3d: &corr.points3d,
                     inliers: self.solver.inlier_mask(),
                     sources: &corr.sources,
                     matched_views: &matched_views,
                 };
-                let (refined, mut report) = self.refiner.refine(&self.map, &query, camera, &e, &evidence, &self.opts.pnp, &self.opts.refine)?;
+                let (refined, mut report) = self.refiner.refine(&self.map, &query, camera, &evidence, &self.opts.pnp, &self.opts.refine)?;
                 report.ms = ms(t);
                 times.refine_ms = report.ms;
                 refinement = Some(report);

@@ -56,7 +56,7 @@ impl Default for RefineOptions {
             min_overlap: 0.3,
             radius_px: 6.0,
             min_similarity: 0.7,
-            rounds: 2,
+            rounds: 1,
             max_shift_deg: 1.0,
             max_shift_m: 0.1,
             depth_sigma_at_1m: 0.0015,
@@ -103,6 +103,8 @@ pub struct RefinementReport {
 /// The correspondences the fix was solved on: pixel, 3D point, and which query keypoint and
 /// reference view each came from (so guided matches do not repeat a pair already there).
 pub struct Evidence<'a> {
+    /// The accepted pose, solved on these correspondences.
+    pub estimate: &'a PoseEstimate,
     pub points2d: &'a [Vector2<f64>],
     pub points3d: &'a [Vector3<f64>],
     pub inliers: &'a [bool],
@@ -128,18 +130,18 @@ impl Default for Refiner {
 }
 
 impl Refiner {
-    /// Refines `estimate` (of the query `query`, taken with `camera`) against the map near it.
+    /// Refines the accepted estimate of `evidence` (of the query `query`, taken with `camera`) against the map near it.
     /// Returns the pose to publish and what was done.
     pub fn refine(
         &mut self,
         map: &ReferenceMap,
         query: &Features,
         camera: &Camera,
-        estimate: &PoseEstimate,
         evidence: &Evidence,
         pnp: &AbsolutePoseOptions,
         opts: &RefineOptions,
     ) -> Result<(PoseEstimate, RefinementReport), HgvlError> {
+        let estimate = evidence.estimate;
         let mut report = RefinementReport::default();
         let views = views_seeing(map, &estimate.pose, camera, opts);
         report.views = views.len();
@@ -262,7 +264,7 @@ fn guided_matches(
     }
     let r2 = opts.radius_px * opts.radius_px;
     // Per query keypoint: (similarity, point) of the best reference point that chose it.
-    let mut best: Vec<(usize, f32, Vector3<f64>)> = Vec::new();
+    let mut best: Vec<Option<(f32, Vector3<f64>)>> = vec![None; query.len()];
     for (k, kp) in keypoints.iter().enumerate() {
         let point = Vector3::new(kp.point[0] as f64, kp.point[1] as f64, kp.point[2] as f64);
         if !point.iter().all(|v| v.is_finite()) {
@@ -285,15 +287,13 @@ fn guided_matches(
                 choice = Some((q, s));
             }
         });
-        if let Some((q, s)) = choice {
-            match best.iter_mut().find(|(bq, _, _)| *bq == q) {
-                Some(b) if s > b.1 => *b = (q, s, point),
-                Some(_) => {}
-                None => best.push((q, s, point)),
-            }
+        if let Some((q, s)) = choice
+            && best[q].is_none_or(|(b, _)| s > b)
+        {
+            best[q] = Some((s, point));
         }
     }
-    Ok(best.into_iter().map(|(q, _, p)| (q, p)).collect())
+    Ok(best.into_iter().enumerate().filter_map(|(q, b)| b.map(|(_, p)| (q, p))).collect())
 }
 
 fn dot(a: &[f32], b: &[f32]) -> f32 {
@@ -375,7 +375,8 @@ mod tests {
                     assert!(seen.contains(&i), "keypoint {i} at {d:.2} px from {probe:?} missed");
                 }
             }
-            assert!(seen.iter().all(|&i| ((kps[i][0] as f64 - probe.x).abs() <= 10.0 + 1e-9)), "only the 3x3 cells are visited");
+            let in_block = |i: usize| (kps[i][0] as f64 - probe.x).abs() <= 10.0 + 1e-9 && (kps[i][1] as f64 - probe.y).abs() <= 10.0 + 1e-9;
+            assert!(seen.iter().all(|&i| in_block(i)), "only the 3x3 cells are visited");
         }
     }
 }
