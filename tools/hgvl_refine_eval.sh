@@ -7,6 +7,8 @@
 #   tools/hgvl_refine_eval.sh OUT [SEED ...]        # default seeds: 2 4 5 8 9 10
 #   ABLATE=1 tools/hgvl_refine_eval.sh OUT 8 9       # also guided matching only / weighting only
 #   KITCHEN=0 ...                                    # halls only
+#   BUILD_TOML=F ...                                 # F's builder settings added to every build
+#   CONFIGS="on" BUNDLES="a" ...                     # only these replays (off on guided-only weighted-only) / bundles
 #
 # Uses the release binaries (cargo build --release); everything goes under OUT and is reused
 # when present (delete a file to redo it). Seed 2 is where the defaults were chosen.
@@ -19,11 +21,12 @@ seeds=("$@")
 bin="${CARGO_TARGET_DIR:-$HOME/.cache/plumb/target}/release"
 mkdir -p "$out"
 printf '[scr]\nenabled = false\n' > "$out/noscr.toml"
+[ -z "${BUILD_TOML:-}" ] || cat "$BUILD_TOML" >> "$out/noscr.toml"
 printf '[hgvl.refine]\nenabled = false\n' > "$out/refine-off.toml"
 printf '[hgvl.refine]\nviews = 0\n' > "$out/weighted-only.toml"
 printf '[hgvl.refine]\ndepth_sigma_at_1m = 0.0\n' > "$out/guided-only.toml"
 
-configs=(off on)
+read -r -a configs <<< "${CONFIGS:-off on}"
 [ "${ABLATE:-0}" = 1 ] && configs+=(guided-only weighted-only)
 replay() { # bundle sequence report config [every]
   [ -f "$3" ] && return
@@ -35,7 +38,7 @@ rows=()
 for s in "${seeds[@]}"; do
   hall="$out/h$s"
   [ -d "$hall/query" ] || "$bin/plumb-build" synth --preset ci --seed "$s" --out "$hall" --force
-  for x in a b; do
+  for x in ${BUNDLES:-a b}; do
     bundle="$out/h$s-$x.plumb"
     [ -f "$bundle" ] || "$bin/plumb-build" build --dataset "$hall/mapping" --renders-per-keyframe "$([ $x = a ] && echo 0 || echo 1)" \
       --out "$bundle" --config "$out/noscr.toml" --quiet
@@ -54,7 +57,7 @@ if [ "${KITCHEN:-1}" = 1 ]; then
     "$bin/plumb-build" register-depth --dataset "$k/mapping" --poses-of depth --write --quiet
     cp "$k/mapping/dataset.toml" "$k/query/dataset.toml"
   fi
-  for x in a b; do
+  for x in ${BUNDLES:-a b}; do
     bundle="$out/k-$x.plumb"
     [ -f "$bundle" ] || "$bin/plumb-build" build --dataset "$k/mapping" --renders-per-keyframe "$([ $x = a ] && echo 0 || echo 5)" \
       --out "$bundle" --config "$out/noscr.toml" --quiet
