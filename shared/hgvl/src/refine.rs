@@ -130,8 +130,8 @@ impl Default for Refiner {
 }
 
 impl Refiner {
-    /// Refines the accepted estimate of `evidence` (of the query `query`, taken with `camera`) against the map near it.
-    /// Returns the pose to publish and what was done.
+    /// Refines the accepted estimate of `evidence` (of the query `query`, taken with `camera`)
+    /// against the map near it. Returns the pose to publish and what was done.
     pub fn refine(
         &mut self,
         map: &ReferenceMap,
@@ -199,9 +199,7 @@ impl Refiner {
         report.applied = true;
         Ok((current, report))
     }
-}
 
-impl Refiner {
     /// Refines `e` (solved last by `self.solver` on `self.points*`) on its inliers, each
     /// residual weighted by its point's depth noise seen from the query
     /// ([`refine_absolute_pose_weighted`]); the covariance follows the weighted fit.
