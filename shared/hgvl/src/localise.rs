@@ -28,7 +28,7 @@ pub struct StageTimes {
     /// Building the 2D-3D set (triangulation in that mode).
     pub model_ms: f64,
     pub pnp_ms: f64,
-    /// Guided matching at the accepted estimate and the second solve.
+    /// Refinement of the accepted pose: guided matching, the second solve, the weighted fit.
     pub refine_ms: f64,
     pub total_ms: f64,
 }
@@ -406,7 +406,6 @@ impl Hgvl {
         let outcome = match outcome {
             HgvlOutcome::Found(e) if self.opts.refine.enabled => {
                 let t = Instant::now();
-                let matched_views: Vec<Vec<usize>> = corr.tracks.iter().map(|t| t.iter().map(|o| o.view).collect()).collect();
                 // The solver's inlier flags are still the winner's: `accept` solves rivals on its own solver.
                 let evidence = Evidence {
                     estimate: &e,
@@ -414,7 +413,7 @@ impl Hgvl {
                     points3d: &corr.points3d,
                     inliers: self.solver.inlier_mask(),
                     sources: &corr.sources,
-                    matched_views: &matched_views,
+                    tracks: &corr.tracks,
                 };
                 let (refined, mut report) = self.refiner.refine(&self.map, &query, camera, &evidence, &self.opts.pnp, &self.opts.refine)?;
                 report.ms = ms(t);

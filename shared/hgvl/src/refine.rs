@@ -17,6 +17,7 @@ use plumb_geometry::{AbsolutePoseOptions, AbsolutePoseSolver, CamFromWorld, Came
 use serde::{Deserialize, Serialize};
 
 use crate::error::HgvlError;
+use crate::localise::TrackObservation;
 use crate::map::ReferenceMap;
 use crate::retrieve::{frustum_overlap, probe_points};
 
@@ -110,8 +111,8 @@ pub struct Evidence<'a> {
     pub inliers: &'a [bool],
     /// Per correspondence, the view its 3D point was lifted from (None: triangulated).
     pub sources: &'a [Option<usize>],
-    /// Per query keypoint, the views it already matched.
-    pub matched_views: &'a [Vec<usize>],
+    /// Per query keypoint, the reference keypoints it already matched (their views).
+    pub tracks: &'a [Vec<TrackObservation>],
 }
 
 /// Reusable state of the refinement (a solver and the query keypoints' grid).
@@ -163,7 +164,7 @@ impl Refiner {
             for &view in &views {
                 let pairs = guided_matches(map, view, query, &self.grid, &to_cam, camera, opts)?;
                 for (q, point) in pairs {
-                    if evidence.matched_views.get(q).is_some_and(|vs| vs.contains(&view)) {
+                    if evidence.tracks.get(q).is_some_and(|t| t.iter().any(|o| o.view == view)) {
                         continue;
                     }
                     let [x, y] = query.keypoints[q];
