@@ -284,6 +284,10 @@ pub struct ScrStage {
     pub use_s32: bool,
     /// Cells in the training buffer at most (cells per image shrink to fit).
     pub max_buffer_samples: usize,
+    /// Training images at most: above it keyframes and renders are each taken at one even
+    /// stride (every k-th), so a site of 29k views encodes thousands, not all, for a buffer
+    /// that holds `max_buffer_samples` cells anyway.
+    pub max_images: usize,
     /// Site regions of a region-coded head (k-means of the keyframe positions; the head takes
     /// the one-hot code of its camera's region, so look-alike places in different regions are
     /// told apart); 0 = no code.
@@ -306,6 +310,7 @@ impl Default for ScrStage {
             encoder: "aliked-n16".into(),
             use_s32: true,
             max_buffer_samples: 400_000,
+            max_images: 4000,
             regions: 0,
             render_min_alpha: 0.5,
             buffer: plumb_scr_train::BufferOptions::default(),
@@ -470,6 +475,7 @@ impl BuildConfig {
             return Err(OptionError::new("scr.encoder", format!("{:?}", s.encoder), format!("must be one of {:?}", plumb_features::aliked::MODELS)));
         }
         count("scr.max_buffer_samples", s.max_buffer_samples, 16, limits::SCR_SAMPLES)?;
+        count("scr.max_images", s.max_images, 1, limits::SCR_SAMPLES)?;
         count("scr.regions", s.regions, 0, plumb_scr::regions::MAX_REGIONS)?;
         in_range("scr.render_min_alpha", s.render_min_alpha, 0.01, 1.0)?;
         s.buffer.validate().map_err(|e| e.under("scr.buffer"))?;

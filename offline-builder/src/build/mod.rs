@@ -195,6 +195,8 @@ pub struct StageTime {
     pub stage: &'static str,
     pub seconds: f64,
     pub outcome: StageOutcome,
+    /// The process's peak resident memory during the stage, MiB (None where /proc cannot say).
+    pub peak_rss_mib: Option<f64>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -238,6 +240,8 @@ pub struct BuildReport {
     pub encoding_cost: write::EncodingCost,
     pub stages: Vec<StageTime>,
     pub total_seconds: f64,
+    /// The build's peak resident memory, MiB: the largest of the stages'.
+    pub peak_rss_mib: Option<f64>,
     pub bundle_bytes: u64,
     pub bytes_per_view: f64,
     /// Every section but the neural models, SCR head, retrieval model and Gaussians (views,
@@ -247,6 +251,13 @@ pub struct BuildReport {
     pub cache_dir: PathBuf,
     /// Damaged cache entries recomputed, and the like.
     pub warnings: Vec<String>,
+}
+
+/// The peak resident memory since the last call (the stage just ended), then a new mark.
+fn stage_peak_rss() -> Option<f64> {
+    let peak = plumb_report::memory::peak_rss_mib();
+    plumb_report::memory::reset_peak_rss();
+    peak
 }
 
 /// Removes temporaries of earlier, killed writes of `out` (their process is gone).
@@ -267,10 +278,13 @@ fn remove_stale_temporaries(out: &Path) {
 pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<BuildReport> {
     let t_all = Instant::now();
     let mut stages = Vec::new();
+    plumb_report::memory::reset_peak_rss();
     let mut timed = |stage: &'static str, t: Instant, outcome: StageOutcome| {
         let seconds = t.elapsed().as_secs_f64();
-        log.line(format!("{stage}: {seconds:.2} s ({outcome:?})"));
-        stages.push(StageTime { stage, seconds, outcome });
+        let peak_rss_mib = stage_peak_rss();
+        let peak = peak_rss_mib.map(|m| format!(", peak {m:.0} MiB")).unwrap_or_default();
+        log.line(format!("{stage}: {seconds:.2} s ({outcome:?}{peak})"));
+        stages.push(StageTime { stage, seconds, outcome, peak_rss_mib });
     };
     cfg.check()?;
     let source = gaussians::resolve_source(cfg.gaussians.source, args.gaussians.is_some())?;
@@ -401,8 +415,9 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
     let cost = write::write_bundle(&args.out, &mut meta, &camera, &entries, &global, g, Some((cost_renderer, first_pose)), scr_model.as_ref(), &slices.write)
         .with_context(|| format!("writing {}", args.out.display()))?;
     let t_write = t.elapsed().as_secs_f64();
+    let peak_rss_mib = stage_peak_rss();
     log.line(format!("write bundle: {t_write:.2} s"));
-    stages.push(StageTime { stage: "write bundle", seconds: t_write, outcome: StageOutcome::Computed });
+    stages.push(StageTime { stage: "write bundle", seconds: t_write, outcome: StageOutcome::Computed, peak_rss_mib });
 
     let bundle = Bundle::open(&args.out)?;
     let summary = bundle.summary();
@@ -438,6 +453,7 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
         keypoints: kf_lift.kept() + render_lift.kept(),
         global_dim: global.model.output_dim(),
         encoding_cost: cost,
+        peak_rss_mib: stages.iter().filter_map(|st| st.peak_rss_mib).reduce(f64::max),
         stages,
         total_seconds: t_all.elapsed().as_secs_f64(),
         bundle_bytes: summary.file_bytes,
@@ -536,9 +552,11 @@ impl BuildReport {
         );
         let _ = writeln!(s, "stages");
         for st in &self.stages {
-            let _ = writeln!(s, "  {:14} {:9.2} s  {:?}", st.stage, st.seconds, st.outcome);
+            let peak = st.peak_rss_mib.map(|m| format!("{m:8.0} MiB peak")).unwrap_or_default();
+            let _ = writeln!(s, "  {:14} {:9.2} s  {:9} {peak}", st.stage, st.seconds, format!("{:?}", st.outcome));
         }
-        let _ = writeln!(s, "  {:14} {:9.2} s", "total", self.total_seconds);
+        let peak = self.peak_rss_mib.map(|m| format!("{:9} {m:8.0} MiB peak", "")).unwrap_or_default();
+        let _ = writeln!(s, "  {:14} {:9.2} s  {peak}", "total", self.total_seconds);
         let _ = writeln!(s, "sections");
         for sec in &self.sections {
             let _ = writeln!(s, "  {:20} {:26} {:>10} x  {:>12} B", sec.kind, sec.name, sec.count, sec.bytes);

@@ -49,14 +49,22 @@ pub struct ScrReport {
     pub with_s32: bool,
     pub centre: [f32; 3],
     pub scale: f32,
+    /// Training images: keyframes and renders that passed the view check, each taken every
+    /// `image_stride`-th (`[scr] max_images`).
     pub keyframe_images: usize,
     pub render_images: usize,
+    #[serde(default = "one")]
+    pub image_stride: usize,
     pub cells_per_image: usize,
     pub buffer_seconds: f64,
     /// Region centres of a region-coded head (camera positions, world metres), in code order.
     #[serde(default)]
     pub regions: Vec<[f32; 3]>,
     pub training: TrainStats,
+}
+
+fn one() -> usize {
+    1
 }
 
 const HEAD_FILE: &str = "head.onnx";
@@ -124,7 +132,11 @@ pub fn run(cfg: &Config, inputs: &Inputs, views: [Key; 2], renders: &[SampledPos
     let geom = InputGeometry::for_camera(s.input_width, s.input_height, InputSizing::from_keys(s.keep_aspect, s.keep_pixels), cam.width, cam.height)?;
     let bytes = std::fs::read(&encoder_path).with_context(|| format!("{}", encoder_path.display()))?;
     let encoder = Encoder::new(&bytes, geom, SessionOptions { intra_threads: tools.settings().threads, ..Default::default() })?;
-    let images = ds.frames().len() + renders.len();
+    let views_checked = renders.len();
+    let stride = (ds.frames().len() + renders.len()).div_ceil(s.max_images).max(1);
+    let keyframes: Vec<usize> = (0..ds.frames().len()).step_by(stride).collect();
+    let renders: Vec<SampledPose> = renders.iter().step_by(stride).copied().collect();
+    let images = keyframes.len() + renders.len();
     // passes = 0: as many augmented passes as fill the buffer (at most 16): a site with few
     // keyframes gets more augmented copies of each.
     let passes = if s.buffer.passes == 0 { (s.max_buffer_samples / (images * s.buffer.cells_per_image).max(1)).clamp(1, 16) } else { s.buffer.passes };
@@ -132,20 +144,23 @@ pub fn run(cfg: &Config, inputs: &Inputs, views: [Key; 2], renders: &[SampledPos
     let opts = BufferOptions { cells_per_image: per_image, passes, ..s.buffer };
     let mut builder = BufferBuilder::new(encoder, s.use_s32, opts);
     log.line(format!(
-        "scr: encoder {} at {}x{} (padded {}x{}), {} images x {} passes x {} cells",
+        "scr: encoder {} at {}x{} (padded {}x{}), {} images (of {} keyframes and {} renders, at stride {stride}) x {} passes x {} cells",
         s.encoder,
         geom.width,
         geom.height,
         geom.padded_width,
         geom.padded_height,
         images,
+        ds.frames().len(),
+        views_checked,
         opts.passes.max(1),
         per_image
     ));
 
     let t = std::time::Instant::now();
     let bar = log.bar(images as u64, "scr: encoder features");
-    for (i, f) in ds.frames().iter().enumerate() {
+    for &i in &keyframes {
+        let f = &ds.frames()[i];
         let color = ds.load_color(f)?;
         let depth = ds.load_depth_in_colour(f)?;
         let depth = depth.as_ref().map(|d| DepthMap { metres: &d.metres, width: d.width as usize, height: d.height as usize, k: cam.pinhole });
@@ -210,8 +225,9 @@ pub fn run(cfg: &Config, inputs: &Inputs, views: [Key; 2], renders: &[SampledPos
         with_s32: s.use_s32,
         centre,
         scale,
-        keyframe_images: ds.frames().len(),
+        keyframe_images: keyframes.len(),
         render_images: renders.len(),
+        image_stride: stride,
         cells_per_image: per_image,
         buffer_seconds,
         regions: site_regions.map_or(Vec::new(), |r| r.centres.iter().map(|c| [c.x as f32, c.y as f32, c.z as f32]).collect()),

@@ -76,12 +76,16 @@ pub struct Args {
     pub quiet: bool,
 }
 
-fn open_localiser(args: &Args, cfg: &RuntimeConfig) -> anyhow::Result<Box<dyn Localiser>> {
+/// The localiser, and how long reading and checking the bundle took (ms) of its set-up.
+fn open_localiser(args: &Args, cfg: &RuntimeConfig) -> anyhow::Result<(Box<dyn Localiser>, f64)> {
+    let t = Instant::now();
     let map = crate::localiser::load_map(&args.bundle)?;
-    Ok(match args.method {
+    let bundle_open_ms = t.elapsed().as_secs_f64() * 1e3;
+    let localiser: Box<dyn Localiser> = match args.method {
         Method::Hgvl => Box::new(crate::localiser::hgvl::HgvlLocaliser::open(&map, &cfg.hgvl)?),
         Method::Scr => Box::new(crate::localiser::scr::ScrLocaliser::open(&map, &cfg.scr)?),
-    })
+    };
+    Ok((localiser, bundle_open_ms))
 }
 
 fn noisy(gt: &Pose, sigma_m: f64, sigma_deg: f64, rng: &mut impl Rng) -> Pose {
@@ -124,8 +128,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
 
     let t = Instant::now();
-    let mut localiser = open_localiser(&args, &cfg)?;
+    let (mut localiser, bundle_open_ms) = open_localiser(&args, &cfg)?;
     let setup_ms = t.elapsed().as_secs_f64() * 1e3;
+    let setup_rss_mib = plumb_report::memory::rss_mib();
 
     let bar = if args.quiet { ProgressBar::hidden() } else { ProgressBar::new(frames.len() as u64) };
     bar.set_style(ProgressStyle::with_template("{msg:12} [{bar:30}] {pos}/{len} {elapsed_precise} eta {eta}").expect("valid template").progress_chars("=> "));
@@ -228,6 +233,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         latency_ms: LatencySummary::from_samples(&latencies),
         stages_ms,
         setup_ms,
+        bundle_open_ms: Some(bundle_open_ms),
+        setup_rss_mib,
+        peak_rss_mib: plumb_report::memory::peak_rss_mib(),
         config: cfg.clone(),
         frames: reports,
     };
@@ -267,6 +275,10 @@ fn table(r: &Report) -> String {
     }
     let l = &r.latency_ms;
     let _ = writeln!(s, "latency ms  p50 {:.1}  p95 {:.1}  p99 {:.1}  max {:.1}  (set-up {:.0} ms)", l.p50, l.p95, l.p99, l.max, r.setup_ms);
+    if let (Some(open), Some(peak)) = (r.bundle_open_ms, r.peak_rss_mib) {
+        let after_setup = r.setup_rss_mib.map(|m| format!(", {m:.0} MiB after set-up")).unwrap_or_default();
+        let _ = writeln!(s, "memory      peak {peak:.0} MiB resident{after_setup}; bundle read and checked in {open:.0} ms");
+    }
     for (name, l) in &r.stages_ms {
         let _ = writeln!(s, "  {:12} p50 {:8.2}  p95 {:8.2}  max {:8.2}", name, l.p50, l.p95, l.max);
     }

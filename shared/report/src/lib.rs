@@ -6,6 +6,8 @@
 //! `config` is generic: the runtime writes its typed `RuntimeConfig`, a reader that only passes
 //! the effective settings on reads them as [`serde_json::Value`].
 
+pub mod memory;
+
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
@@ -155,6 +157,15 @@ pub struct ReplayReport<C = serde_json::Value> {
     pub stages_ms: Vec<(String, LatencySummary)>,
     /// Bundle open + localiser set-up (sessions from the bundle's graphs).
     pub setup_ms: f64,
+    /// Of `setup_ms`: reading and checking the bundle.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bundle_open_ms: Option<f64>,
+    /// Resident memory of the replaying process after set-up, and its peak over the whole
+    /// replay, MiB (Linux; absent where /proc cannot say).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub setup_rss_mib: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub peak_rss_mib: Option<f64>,
     /// The effective runtime settings (defaults with --config applied).
     pub config: C,
     pub frames: Vec<FrameReport>,
@@ -204,6 +215,9 @@ mod tests {
             latency_ms: LatencySummary::from_samples(&[12.5, 12.5]),
             stages_ms: vec![],
             setup_ms: 3.0,
+            bundle_open_ms: Some(1.5),
+            setup_rss_mib: None,
+            peak_rss_mib: Some(120.0),
             config: serde_json::json!({"scr": {"iterations": 1}}),
             frames: vec![frame("a", Some(0.1), Some(0.01)), frame("b", Some(12.0), Some(0.2)), frame("c", None, None)],
         };
