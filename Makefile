@@ -11,13 +11,14 @@ CARGO_TARGET_DIR ?= $(PLUMB_CACHE)/target
 export CARGO_TARGET_DIR
 CARGO ?= cargo
 
-.PHONY: setup build test demo eval-kitchen50 eval-hall fuzz bench clean-cache help
+.PHONY: setup build test demo eval-kitchen50 eval-hall eval-hall-preset fuzz bench clean-cache help
 
 help:
 	@echo "make demo   - run the main job on the embedded default"
 	@echo "make test   - set up everything the tests need, then run all tests"
 	@echo "make setup  - only the set-up (apt packages, models, onnxruntime), idempotent"
 	@echo "make eval-kitchen50, make eval-hall - the evaluations the READMEs quote (plumb-build eval)"
+	@echo "make eval-hall-preset - the 50 x 50 m hall at the paper's ~29k reference views (hours; resumes)"
 	@echo "make fuzz   - run the bundle reader fuzz target for FUZZ_SECONDS (default 60)"
 
 setup:
@@ -40,6 +41,8 @@ eval-kitchen50: setup
 	@scripts/eval.sh kitchen50
 eval-hall: setup
 	@scripts/eval.sh hall
+eval-hall-preset: setup
+	@scripts/eval.sh hall-preset
 
 FUZZ_SECONDS ?= 60
 fuzz:

@@ -7,6 +7,9 @@
 #              frames 150-164 and 185-199, queries 165-184 (20 frames up to 0.3 m off the mapped
 #              path; the even/odd split would put every query 1-2 cm from a keyframe)
 #   hall       the synthetic hall of `make demo` (preset ci, seed 1): 204 keyframes, 300 queries
+#   hall-preset  the 50 x 50 m hall (preset hall, seed 1): 2052 keyframes, bundle (b) at 25 renders
+#              per keyframe (about 29k reference views, the paper's count), every 10th of 3000
+#              queries. Hours on 2 cores; every stage resumes from the build cache when killed
 set -euo pipefail
 cd "$(dirname "$0")/.."
 : "${PLUMB_CACHE:=$HOME/.cache/plumb}"
@@ -33,8 +36,14 @@ case "$name" in
     "$build" synth --preset ci --seed 1 --out "$data" --force
     "$build" eval --mapping "$data/mapping" --query "$data/query" --out "$out" --renders-per-keyframe 1 --hgvl-every 5
     ;;
+  hall-preset)
+    # synth is deterministic: a finished hall of this preset and seed is kept.
+    grep -qs 'preset = "hall"' "$data/scene.toml" && [ -f "$data/query/frame-002999.pose.txt" ] ||
+      "$build" synth --preset hall --seed 1 --out "$data" --force
+    "$build" eval --mapping "$data/mapping" --query "$data/query" --out "$out" --renders-per-keyframe 25 --every 10
+    ;;
   *)
-    echo "usage: scripts/eval.sh kitchen50|hall [OUT]" >&2
+    echo "usage: scripts/eval.sh kitchen50|hall|hall-preset [OUT]" >&2
     exit 2
     ;;
 esac

@@ -133,14 +133,16 @@ pub fn render(r: &EvalReport) -> String {
     }
 
     let _ = writeln!(s, "\n## Bundles\n");
-    let _ =
-        writeln!(s, "| | views (keyframes + renders) | renders accepted of sampled | size MiB | KiB per view: all / view data | build s (stages computed) |");
-    let _ = writeln!(s, "|---|---|---|---|---|---|");
+    let _ = writeln!(
+        s,
+        "| | views (keyframes + renders) | renders accepted of sampled | size MiB | KiB per view: all / view data | build s (stages computed) | build peak memory MiB |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
     for b in &r.bundles {
         let computed: Vec<&str> = b.build.stages.iter().filter(|st| st.outcome != crate::build::StageOutcome::Cached).map(|st| st.stage).collect();
         let _ = writeln!(
             s,
-            "| ({}) {} | {} + {} | {} of {} | {:.1} | {:.1} / {:.1} | {:.1} ({}) |",
+            "| ({}) {} | {} + {} | {} of {} | {:.1} | {:.1} / {:.1} | {:.1} ({}) | {} |",
             b.variant.key(),
             b.label,
             b.keyframe_views,
@@ -151,7 +153,8 @@ pub fn render(r: &EvalReport) -> String {
             b.build.bytes_per_view / 1024.0,
             b.build.view_data_bytes_per_view / 1024.0,
             b.build.total_seconds,
-            computed.join(", ")
+            computed.join(", "),
+            b.build.peak_rss_mib.map(|m| format!("{m:.0}")).unwrap_or_else(|| "-".into())
         );
     }
 
