@@ -123,8 +123,7 @@ pub fn project_gaussian(g: &Gaussians, i: usize, cam: &RenderCamera, opts: &Rend
     let d = [p[0] - cam.position[0], p[1] - cam.position[1], p[2] - cam.position[2]];
     let dn = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt().max(1e-12);
     let color = eval_sh(g.sh_of(i), d.map(|v| v / dn)).map(|v| v.max(0.0));
-    let min_power = (1.0 / (255.0 * opacity)).ln() - 1e-3;
-    Some(Splat { mean, conic: [cc / det, -cb / det, ca / det], opacity, color, depth: z, radius, min_power })
+    Some(Splat { mean, conic: [cc / det, -cb / det, ca / det], opacity, color, depth: z, radius, min_power: min_power(opacity) })
 }
 
 /// Pixel box `[x0, x1) x [y0, y1)` a splat visits inside the tile whose pixels span `tile`
@@ -158,6 +157,11 @@ pub fn tile_rect(mean: [f32; 2], radius: f32, cam: &RenderCamera) -> (u32, u32, 
     (x0, y0, x1, y1)
 }
 
+/// [`Splat::min_power`] of a splat of this opacity.
+fn min_power(opacity: f32) -> f32 {
+    (1.0 / (255.0 * opacity)).ln() - 1e-3
+}
+
 /// Alpha of a splat at a pixel centre, `None` when it contributes nothing (outside the radius
 /// box or below 1/255).
 #[inline]
@@ -178,3 +182,66 @@ pub fn splat_alpha(s: &Splat, px: f32, py: f32) -> Option<f32> {
 
 /// Transmittance below which a pixel stops compositing.
 pub const MIN_TRANSMITTANCE: f32 = 1e-4;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// `splat_alpha` without the `min_power` shortcut: the definition it must reproduce.
+    fn alpha_by_definition(s: &Splat, px: f32, py: f32) -> Option<f32> {
+        let (dx, dy) = (s.mean[0] - px, s.mean[1] - py);
+        if dx.abs() > s.radius || dy.abs() > s.radius {
+            return None;
+        }
+        let power = -0.5 * (s.conic[0] * dx * dx + s.conic[2] * dy * dy) - s.conic[1] * dx * dy;
+        if power > 0.0 {
+            return None;
+        }
+        let alpha = (s.opacity * power.exp()).min(0.99);
+        (alpha >= 1.0 / 255.0).then_some(alpha)
+    }
+
+    #[test]
+    fn the_exp_shortcut_changes_no_pixel() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut skipped = 0;
+        let mut kept = 0;
+        for _ in 0..2000 {
+            // Opacities down to below 1/255 and up to 1, ellipses of 0.5-20 px, any orientation.
+            let opacity = if rng.random_bool(0.1) { rng.random_range(0.0..0.005) } else { rng.random_range(0.004..1.0f32) };
+            let (sx, sy, th) = (rng.random_range(0.5..20.0f32), rng.random_range(0.5..20.0f32), rng.random_range(0.0..std::f32::consts::PI));
+            let (c, s) = (th.cos(), th.sin());
+            let (a, b, cc) = (c * c / (sx * sx) + s * s / (sy * sy), c * s * (1.0 / (sx * sx) - 1.0 / (sy * sy)), s * s / (sx * sx) + c * c / (sy * sy));
+            let radius = (3.0 * sx.max(sy)).ceil();
+            let splat = Splat {
+                mean: [rng.random_range(0.0..64.0), rng.random_range(0.0..64.0)],
+                conic: [a, b, cc],
+                opacity,
+                color: [0.5; 3],
+                depth: 1.0,
+                radius,
+                min_power: min_power(opacity),
+            };
+            // Points on both sides of the alpha = 1/255 contour along a random direction, and
+            // anywhere in the box.
+            let (ux, uy) = (th.sin(), th.cos());
+            let q = a * ux * ux + 2.0 * b * ux * uy + cc * uy * uy;
+            let contour = (2.0 * (255.0 * opacity).ln() / q).max(0.0).sqrt();
+            let near_contour = [0.999, 0.9999, 1.0, 1.0001, 1.001].map(|f| (splat.mean[0] + f * contour * ux, splat.mean[1] + f * contour * uy));
+            let anywhere: Vec<(f32, f32)> =
+                (0..45).map(|_| (splat.mean[0] + rng.random_range(-radius..=radius), splat.mean[1] + rng.random_range(-radius..=radius))).collect();
+            for (px, py) in near_contour.into_iter().chain(anywhere) {
+                let expected = alpha_by_definition(&splat, px, py);
+                assert_eq!(splat_alpha(&splat, px, py), expected, "splat {splat:?} at ({px}, {py})");
+                if expected.is_some() {
+                    kept += 1;
+                } else {
+                    skipped += 1;
+                }
+            }
+        }
+        // Both sides of the 1/255 contour were exercised.
+        assert!(kept > 10_000 && skipped > 10_000, "kept {kept}, skipped {skipped}");
+    }
+}
