@@ -36,3 +36,16 @@ fn inspect_of_garbage_is_one_line_exit_2() {
     assert_eq!(stderr.lines().count(), 1, "{stderr}");
     assert!(stderr.contains("garbage.plumb") && stderr.contains("wrong magic"), "{stderr}");
 }
+
+#[test]
+fn a_closed_stdout_ends_quietly_with_141_not_a_panic() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = plumb_bundle::example::write_example(&dir.path().join("site.plumb")).unwrap();
+    // A pipe whose reader is already gone, like `plumb-build inspect X | head` once head exits.
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let out = Command::new(env!("CARGO_BIN_EXE_plumb-build")).arg("inspect").arg(&path).stdout(writer).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(141), "{stderr}");
+    assert!(stderr.is_empty(), "{stderr}");
+}

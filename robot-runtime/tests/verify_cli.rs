@@ -76,3 +76,16 @@ fn newer_major_says_so() {
     let found = format!("format 2.{}", plumb_bundle::FORMAT_MINOR);
     assert!(stderr.contains(&found) && stderr.contains("update plumb"), "{stderr}");
 }
+
+#[test]
+fn a_closed_stdout_ends_quietly_with_141_not_a_panic() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = plumb_bundle::example::write_example(&dir.path().join("site.plumb")).unwrap();
+    // `plumb-run verify X | head` after head has exited: the reader is gone before the first line.
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let out = Command::new(env!("CARGO_BIN_EXE_plumb-run")).args(["verify", "--format-only"]).arg(&path).stdout(writer).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(141), "{stderr}");
+    assert!(stderr.is_empty(), "{stderr}");
+}

@@ -52,7 +52,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         work_poses: args.work_poses,
     };
     let report = crate::build::run(&build_args, &cfg, &log)?;
-    print!("{}", report.table());
+    out!("{}", report.table())?;
     if let Some(p) = &args.report {
         std::fs::write(p, serde_json::to_string_pretty(&report)?).with_context(|| format!("{}: writing the report", p.display()))?;
     }

@@ -86,6 +86,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let log = Log::new(args.quiet);
     let report = crate::eval::run(&opts, &log)?;
-    print!("{}", crate::eval::summary(&report, &opts.out));
+    out!("{}", crate::eval::summary(&report, &opts.out))?;
     Ok(())
 }

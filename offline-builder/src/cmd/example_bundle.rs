@@ -11,6 +11,6 @@ pub struct Args {
 /// Writes the small example bundle of plumb-bundle (for trying `inspect` and `verify`).
 pub fn run(args: Args) -> anyhow::Result<()> {
     let path = plumb_bundle::example::write_example(&args.out)?;
-    println!("wrote {}", path.display());
+    outln!("wrote {}", path.display())?;
     Ok(())
 }

@@ -113,9 +113,9 @@ pub fn run_features(args: FeaturesArgs) -> anyhow::Result<()> {
         let descriptors: Vec<&[f32]> = (0..f.len()).map(|i| f.descriptor(i)).collect();
         let out = json!({"width": f.width, "height": f.height, "keypoints": f.keypoints, "scores": f.scores,
             "descriptors": descriptors});
-        println!("{}", serde_json::to_string(&out)?);
+        outln!("{}", serde_json::to_string(&out)?)?;
     } else {
-        println!("{}: {}x{}, {} keypoints ({}-d descriptors)", args.image.display(), f.width, f.height, f.len(), f.dim);
+        outln!("{}: {}x{}, {} keypoints ({}-d descriptors)", args.image.display(), f.width, f.height, f.len(), f.dim)?;
     }
     Ok(())
 }
@@ -129,9 +129,9 @@ pub fn run_match(args: MatchArgs) -> anyhow::Result<()> {
         Matcher::Nn => plumb_features::match_nn(&fa.descriptors, &fb.descriptors, fa.dim, &NnOptions::default())?,
     };
     if args.json {
-        println!("{}", serde_json::to_string(&json!({"matches": m.matches, "scores": m.scores}))?);
+        outln!("{}", serde_json::to_string(&json!({"matches": m.matches, "scores": m.scores}))?)?;
     } else {
-        println!("{} matches between {} and {} keypoints", m.matches.len(), fa.len(), fb.len());
+        outln!("{} matches between {} and {} keypoints", m.matches.len(), fa.len(), fb.len())?;
     }
     Ok(())
 }

@@ -78,7 +78,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Format::SevenScenes => {
             let bar = log.bar(0, "copying files");
             let s = import::seven_scenes::import(&args.src, &args.out, intrinsics, args.frames.as_ref(), args.force, &bar)?;
-            report(&s, &args);
+            report(&s, &args)?;
             return Ok(());
         }
     };
@@ -87,12 +87,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let bar = log.bar(source.frames.len() as u64, "copying frames");
     let s = import::write_dataset(&source, &args.out, args.force, &bar)?;
-    report(&s, &args);
+    report(&s, &args)?;
     Ok(())
 }
 
-fn report(s: &import::Summary, args: &Args) {
-    println!(
+fn report(s: &import::Summary, args: &Args) -> anyhow::Result<()> {
+    outln!(
         "imported {} frames ({}x{}, {} with depth, {} with poses) from {} into {}",
         s.frames,
         s.width,
@@ -101,5 +101,5 @@ fn report(s: &import::Summary, args: &Args) {
         s.with_pose,
         args.src.display(),
         args.out.display()
-    );
+    )
 }

@@ -17,9 +17,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let bundle = Bundle::open(&args.file)?;
     let summary = bundle.summary();
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&summary)?);
+        outln!("{}", serde_json::to_string_pretty(&summary)?)?;
     } else {
-        print!("{}", summary.table());
+        out!("{}", summary.table())?;
     }
     Ok(())
 }

@@ -144,7 +144,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         keypoint_max_point_error_m: max_err,
         local: local_stats,
     };
-    println!(
+    outln!(
         "{}: {} views, {} keypoints; view data {:.1} -> {:.1} KiB per view ({} keypoints, {} descriptors: mean cosine {:.4}); max point error {:.2} mm",
         args.out.display(),
         report.views,
@@ -155,7 +155,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         report.local_encoding,
         report.local.mean_cosine,
         report.keypoint_max_point_error_m * 1000.0
-    );
+    )?;
     if let Some(p) = &args.report {
         std::fs::write(p, serde_json::to_string_pretty(&report)?).with_context(|| format!("{}", p.display()))?;
     }

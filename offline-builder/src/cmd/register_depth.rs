@@ -95,11 +95,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let colocated = alignment_cost(&frames, &depth_k, &colour, &Pose::identity(), &opts).0;
     let current = ds.colour_from_depth().map(|t| alignment_cost(&frames, &depth_k, &colour, t, &opts).0);
     if args.score_only {
-        println!(
+        outln!(
             "register-depth: mean distance of depth outlines to colour edges over {} frames: co-located {colocated:.2} px{}",
             frames.len(),
             current.map(|c| format!(", dataset.toml {c:.2} px")).unwrap_or_default()
-        );
+        )?;
         return Ok(());
     }
     log.line(format!("register-depth: {} frames, pattern search over {} parameters", frames.len(), if opts.fit_rotation { 6 } else { 3 }));
@@ -117,19 +117,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         })
         .collect();
 
-    println!(
+    outln!(
         "register-depth: mean distance of depth outlines to colour edges: co-located {colocated:.2} px{}, fitted {:.2} px ({} outline pixels, {} evaluations)",
         current.map(|c| format!(", dataset.toml {c:.2} px")).unwrap_or_default(),
         fit.cost_fit_px,
         fit.edge_pixels,
         fit.evaluations
-    );
-    println!("  fit:        {}", describe(&fit.colour_from_depth));
+    )?;
+    outln!("  fit:        {}", describe(&fit.colour_from_depth))?;
     for (h, half) in halves.iter().enumerate() {
         let name = if h == 0 { "even frames" } else { "odd frames " };
         match half {
-            Some(f) => println!("  {name}: {} ({:.2} px)", describe(&f.colour_from_depth), f.cost_fit_px),
-            None => println!("  {name}: too few outlines for a fit"),
+            Some(f) => outln!("  {name}: {} ({:.2} px)", describe(&f.colour_from_depth), f.cost_fit_px)?,
+            None => outln!("  {name}: too few outlines for a fit")?,
         }
     }
     let rows = pose_to_rows(&fit.colour_from_depth);
@@ -139,13 +139,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         None => ds.meta().poses.camera,
     };
     let snippet = toml::to_string(&json!({"depth": {"colour_from_depth": rows}, "poses": {"camera": poses_of}}))?;
-    println!("dataset.toml:\n{snippet}");
+    outln!("dataset.toml:\n{snippet}")?;
     if args.write {
         let mut meta = ds.meta().clone();
         meta.depth.colour_from_depth = Some(rows);
         meta.poses.camera = poses_of;
         meta.write(&args.dataset)?;
-        println!("wrote {}", args.dataset.join(plumb_dataset::DATASET_TOML_FILE).display());
+        outln!("wrote {}", args.dataset.join(plumb_dataset::DATASET_TOML_FILE).display())?;
     }
     if let Some(path) = &args.report {
         let half_json =

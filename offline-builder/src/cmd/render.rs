@@ -84,7 +84,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "cpu".to_string()
         }
     };
-    println!(
+    outln!(
         "rendered {} views of {} Gaussians at {}x{} ({backend}) in {:.2} s into {}",
         poses.len(),
         g.len(),
@@ -92,6 +92,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.height,
         start.elapsed().as_secs_f64(),
         args.out.display()
-    );
+    )?;
     Ok(())
 }

@@ -43,7 +43,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let opts = GenerateOptions { preset, seed: args.seed, out: args.out.clone(), overwrite: args.force };
     let s = plumb_synth::generate(&cfg, &opts)?;
-    println!(
+    outln!(
         "synth {} seed {}: {} mapping keyframes, {} queries at {}x{}, {} objects; query to nearest keyframe: median {:.2} m, {:.1} deg",
         preset.name(),
         args.seed,
@@ -54,7 +54,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         s.objects,
         s.median_query_distance_m,
         s.median_query_angle_deg
-    );
-    println!("time: world {:.2} s, mapping {:.2} s, query {:.2} s; wrote {}", s.seconds_world, s.seconds_mapping, s.seconds_query, args.out.display());
+    )?;
+    outln!("time: world {:.2} s, mapping {:.2} s, query {:.2} s; wrote {}", s.seconds_world, s.seconds_mapping, s.seconds_query, args.out.display())?;
     Ok(())
 }

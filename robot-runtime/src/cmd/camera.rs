@@ -143,7 +143,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let late = plumb_geometry::stats::LatencySummary::from_samples(&late_ms);
     if args.json {
-        println!("{}", serde_json::json!({"type": "camera_summary", "sent": sent, "rate_hz": 1.0 / period.max(1e-9), "send_lateness_ms": late}));
+        outln!("{}", serde_json::json!({"type": "camera_summary", "sent": sent, "rate_hz": 1.0 / period.max(1e-9), "send_lateness_ms": late}))?;
     } else {
         eprintln!(
             "plumb-run camera: sent {sent} frames at {:.1} fps; send lateness p50 {:.2} / p99 {:.2} / max {:.2} ms",

@@ -139,23 +139,23 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         Err(reason) => serde_json::json!({"fix": false, "reason": reason, "frames": per_frame, "elapsed_ms": elapsed_ms}),
     };
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&out)?);
+        outln!("{}", serde_json::to_string_pretty(&out)?)?;
     } else {
         match &fused {
             Ok(f) => {
                 let [tx, ty, tz, qx, qy, qz, qw] = pose_to_tum(&f.pose);
-                println!("fix         {tx:.4} {ty:.4} {tz:.4}  q {qx:.6} {qy:.6} {qz:.6} {qw:.6} (camera-to-world)");
-                println!(
+                outln!("fix         {tx:.4} {ty:.4} {tz:.4}  q {qx:.6} {qy:.6} {qz:.6} {qw:.6} (camera-to-world)")?;
+                outln!(
                     "spread      {:.3} deg, {:.2} cm over {} frames ({} rejected)",
                     f.spread_rot_deg,
                     f.spread_trans_m * 100.0,
                     f.used.len(),
                     f.rejected.len()
-                );
+                )?;
             }
-            Err(reason) => println!("no fix      {reason}"),
+            Err(reason) => outln!("no fix      {reason}")?,
         }
-        println!("time        {elapsed_ms:.0} ms for {} frames", frames.len());
+        outln!("time        {elapsed_ms:.0} ms for {} frames", frames.len())?;
     }
     Ok(if fused.is_ok() { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }

@@ -100,11 +100,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let end = args.duration.map(|d| monotonic_ns() + (d * 1e9) as u64);
     let started = monotonic_ns();
     let mut tally = Tally { warmup: args.warmup, ..Tally::default() };
+    // A reader that goes away (`| head`) ends the printing, not the tally: the summary goes
+    // to stderr at the end as always.
+    let stdout_open = std::cell::Cell::new(true);
     let print = |v: serde_json::Value, human: String| {
-        if args.json {
-            println!("{v}");
-        } else {
-            println!("{human}");
+        if stdout_open.get() {
+            let line = if args.json { outln!("{v}") } else { outln!("{human}") };
+            stdout_open.set(line.is_ok());
         }
     };
 
@@ -155,7 +157,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     waitset.wait_and_process(on_event).map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
     let summary = tally.summary((monotonic_ns() - started) as f64 / 1e9, truth.as_ref().map(|t| t.len()));
     if args.json {
-        println!("{summary}");
+        outln!("{summary}")?;
     } else {
         eprintln!("{}", serde_json::to_string_pretty(&summary)?);
     }

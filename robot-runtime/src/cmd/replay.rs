@@ -246,7 +246,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let mut f = std::fs::File::create(path).with_context(|| format!("{}", path.display()))?;
         f.write_all(serde_json::to_string_pretty(&report)?.as_bytes()).with_context(|| format!("{}", path.display()))?;
     }
-    print!("{}", table(&report));
+    out!("{}", table(&report))?;
     Ok(())
 }
 

@@ -105,59 +105,59 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             if r.request_id != req.request_id {
                 continue;
             }
-            print(&args, &r);
+            print(&args, &r)?;
             if r.kind == FixResponseKind::Result as u32 {
                 return Ok(if r.code == FixCode::Succeeded as u32 { ExitCode::SUCCESS } else { ExitCode::from(1) });
             }
         }
         if !pending.is_connected() {
-            say(&args, "no_result", "plumb ended the request without a result (stopped or restarted)");
+            say(&args, "no_result", "plumb ended the request without a result (stopped or restarted)")?;
             return Ok(ExitCode::from(1));
         }
         let now = monotonic_ns();
         if now >= give_up {
-            say(&args, "timeout", &format!("no result within the deadline ({} ms)", req.deadline_ms));
+            say(&args, "timeout", &format!("no result within the deadline ({} ms)", req.deadline_ms))?;
             return Ok(ExitCode::from(1));
         }
         if node.wait(Duration::from_millis(2)).is_err() {
-            say(&args, "canceled", "interrupted");
+            say(&args, "canceled", "interrupted")?;
             return Ok(ExitCode::from(1));
         }
     }
 }
 
-fn print(args: &Args, r: &plumb_messages::FixResponse) {
+fn print(args: &Args, r: &plumb_messages::FixResponse) -> anyhow::Result<()> {
     if args.json {
-        println!("{}", json::fix_response(r));
-        return;
+        return outln!("{}", json::fix_response(r));
     }
     let kind = FixResponseKind::try_from(r.kind).map_or("?".into(), |k| k.to_string());
     match FixResponseKind::try_from(r.kind) {
         Ok(FixResponseKind::Result) if r.code == FixCode::Succeeded as u32 => {
             let [x, y, z] = r.position;
             let [qx, qy, qz, qw] = r.orientation_xyzw;
-            println!("fix         {x:.4} {y:.4} {z:.4}  q {qx:.6} {qy:.6} {qz:.6} {qw:.6} (camera-to-world)");
-            println!(
+            outln!("fix         {x:.4} {y:.4} {z:.4}  q {qx:.6} {qy:.6} {qz:.6} {qw:.6} (camera-to-world)")?;
+            outln!(
                 "spread      {:.3} deg, {:.2} cm over {} of {} frames; {:.0} ms",
                 r.spread_rot_deg,
                 r.spread_trans_m * 100.0,
                 r.frames_localised,
                 r.frames_done,
                 r.elapsed_ms
-            );
+            )?;
         }
         Ok(FixResponseKind::Result) => {
             let code = FixCode::try_from(r.code).map_or("?".into(), |c| c.to_string());
-            println!("no fix      {code} ({} of {} frames localised; {:.0} ms)", r.frames_localised, r.frames_done, r.elapsed_ms);
+            outln!("no fix      {code} ({} of {} frames localised; {:.0} ms)", r.frames_localised, r.frames_done, r.elapsed_ms)?;
         }
-        _ => println!("{:11} {}/{} frames ({:.0} ms)", kind.to_lowercase(), r.frames_done, r.frames_wanted, r.elapsed_ms),
+        _ => outln!("{:11} {}/{} frames ({:.0} ms)", kind.to_lowercase(), r.frames_done, r.frames_wanted, r.elapsed_ms)?,
     }
+    Ok(())
 }
 
-fn say(args: &Args, kind: &str, text: &str) {
+fn say(args: &Args, kind: &str, text: &str) -> anyhow::Result<()> {
     if args.json {
-        println!("{}", serde_json::json!({"type": "fix", "kind": kind, "code": if kind == "timeout" { "TIMEOUT" } else { "NO_RESULT" }, "message": text}));
+        outln!("{}", serde_json::json!({"type": "fix", "kind": kind, "code": if kind == "timeout" { "TIMEOUT" } else { "NO_RESULT" }, "message": text}))
     } else {
-        println!("no fix      {text}");
+        outln!("no fix      {text}")
     }
 }

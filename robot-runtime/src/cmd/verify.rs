@@ -31,18 +31,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         if let Some(s) = &serves {
             v["serves"] = serde_json::json!({ "hgvl": true, "scr": s.scr });
         }
-        println!("{}", serde_json::to_string_pretty(&v)?);
+        outln!("{}", serde_json::to_string_pretty(&v)?)?;
     } else {
-        print!("{}", summary.table());
+        out!("{}", summary.table())?;
         if let Some(s) = &serves {
-            println!("serves: HGVL (precision fix){}", if s.scr { ", SCR (continuous pose)" } else { "; no SCR (built without [scr])" });
+            outln!("serves: HGVL (precision fix){}", if s.scr { ", SCR (continuous pose)" } else { "; no SCR (built without [scr])" })?;
         }
-        println!(
+        outln!(
             "verify: ok ({} sections, all checksums match; open {:.2} ms, verify {:.1} ms)",
             summary.sections.len(),
             opened.as_secs_f64() * 1e3,
             verified.as_secs_f64() * 1e3
-        );
+        )?;
     }
     Ok(())
 }
