@@ -54,11 +54,15 @@ impl Default for AcceptanceOptions {
     /// 5 deg / 0.5 m had its inliers in at most 4 of the 16 cells (25-27 inliers in 3 cells on
     /// seed 4; 77-91 inliers in 4 cells matched to a look-alike place on seed 5), so 5 cells
     /// are required; `rival.min_lead` 0.3 settles the look-alike rivals (README "Acceptance").
+    /// At site scale (the 50 x 50 m hall preset, 2026-12-23) a pose 11 m off passed with 26
+    /// inliers at ratio 0.20; none of the 2231 correct poses accepted on 22 replays (ci halls,
+    /// kitchen50, both hall-preset seeds) has a ratio below 0.229, so it is now 0.22 (README
+    /// "Site scale").
     fn default() -> Self {
         Self {
             enabled: true,
             min_inliers: 25,
-            min_inlier_ratio: 0.15,
+            min_inlier_ratio: 0.22,
             min_covered_cells: 5,
             max_position_std_m: 0.05,
             max_rotation_std_deg: 1.0,
