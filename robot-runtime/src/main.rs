@@ -1,33 +1,13 @@
 //! plumb-run: the on-robot localisation process. One module per subcommand under `cmd/`.
 
-/// Standard output of the commands. `println!` panics when the reader has gone
-/// (`plumb-run ... | head`); `out!` / `outln!` return [`StdoutClosed`] instead, and `main` then
-/// ends quietly with status 141, that of a process stopped by SIGPIPE, as coreutils do.
+/// Standard output that a closed pipe (`plumb-run ... | head`) ends quietly instead of with a
+/// panic: `out!` / `outln!` return [`plumb_report::stdout::StdoutError`] (see that module).
 macro_rules! out {
-    ($($arg:tt)*) => { $crate::write_stdout(format_args!($($arg)*)) };
+    ($($arg:tt)*) => { plumb_report::stdout::write(format_args!($($arg)*)).map_err(anyhow::Error::from) };
 }
 macro_rules! outln {
-    ($($arg:tt)*) => { $crate::write_stdout(format_args!("{}\n", format_args!($($arg)*))) };
+    ($($arg:tt)*) => { plumb_report::stdout::write(format_args!("{}\n", format_args!($($arg)*))).map_err(anyhow::Error::from) };
 }
-
-/// The reader of standard output has gone (a closed pipe).
-#[derive(Debug, thiserror::Error)]
-#[error("standard output closed")]
-struct StdoutClosed;
-
-/// Writes (and flushes) to standard output; a closed pipe is [`StdoutClosed`].
-fn write_stdout(args: std::fmt::Arguments) -> anyhow::Result<()> {
-    use std::io::Write;
-    let mut stdout = std::io::stdout().lock();
-    match stdout.write_fmt(args).and_then(|()| stdout.flush()) {
-        Ok(()) => Ok(()),
-        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Err(StdoutClosed.into()),
-        Err(e) => Err(anyhow::Error::new(e).context("writing to standard output")),
-    }
-}
-
-/// Exit status after standard output was closed: 128 + SIGPIPE.
-const STDOUT_CLOSED_STATUS: u8 = 141;
 
 mod cmd;
 mod config;
@@ -102,7 +82,7 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(code) => code,
-        Err(e) if e.is::<StdoutClosed>() => ExitCode::from(STDOUT_CLOSED_STATUS),
+        Err(e) if plumb_report::stdout::is_closed(e.as_ref()) => ExitCode::from(plumb_report::stdout::CLOSED_STATUS),
         Err(e) => {
             eprintln!("plumb-run: error: {}", one_line(&e));
             ExitCode::from(2)

@@ -7,6 +7,7 @@
 //! the effective settings on reads them as [`serde_json::Value`].
 
 pub mod memory;
+pub mod stdout;
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
