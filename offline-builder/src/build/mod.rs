@@ -416,7 +416,8 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
         .with_context(|| format!("writing {}", args.out.display()))?;
     let t_write = t.elapsed().as_secs_f64();
     let peak_rss_mib = stage_peak_rss();
-    log.line(format!("write bundle: {t_write:.2} s"));
+    let peak = peak_rss_mib.map(|m| format!(", peak {m:.0} MiB")).unwrap_or_default();
+    log.line(format!("write bundle: {t_write:.2} s{peak}"));
     stages.push(StageTime { stage: "write bundle", seconds: t_write, outcome: StageOutcome::Computed, peak_rss_mib });
 
     let bundle = Bundle::open(&args.out)?;

@@ -67,6 +67,20 @@ fn one() -> usize {
     1
 }
 
+/// The smallest k such that every k-th keyframe and every k-th render are at most
+/// `max_images` in all (`[scr] max_images`; 1 when all fit). Each list keeps its first image,
+/// so a cap of 1 with both lists non-empty still takes 2.
+fn image_stride(keyframes: usize, renders: usize, max_images: usize) -> usize {
+    let taken = |k: usize| keyframes.div_ceil(k) + renders.div_ceil(k);
+    let longest = keyframes.max(renders).max(1);
+    let mut k = (keyframes + renders).div_ceil(max_images.max(1)).clamp(1, longest);
+    // Rounding up each list separately can take one image too many.
+    while taken(k) > max_images && k < longest {
+        k += 1;
+    }
+    k
+}
+
 const HEAD_FILE: &str = "head.onnx";
 const REPORT_FILE: &str = "scr.json";
 
@@ -133,7 +147,7 @@ pub fn run(cfg: &Config, inputs: &Inputs, views: [Key; 2], renders: &[SampledPos
     let bytes = std::fs::read(&encoder_path).with_context(|| format!("{}", encoder_path.display()))?;
     let encoder = Encoder::new(&bytes, geom, SessionOptions { intra_threads: tools.settings().threads, ..Default::default() })?;
     let views_checked = renders.len();
-    let stride = (ds.frames().len() + renders.len()).div_ceil(s.max_images).max(1);
+    let stride = image_stride(ds.frames().len(), renders.len(), s.max_images);
     let keyframes: Vec<usize> = (0..ds.frames().len()).step_by(stride).collect();
     let renders: Vec<SampledPose> = renders.iter().step_by(stride).copied().collect();
     let images = keyframes.len() + renders.len();
@@ -237,4 +251,23 @@ pub fn run(cfg: &Config, inputs: &Inputs, views: [Key; 2], renders: &[SampledPos
     write_entry(&dir.join(HEAD_FILE), &head_onnx)?;
     write_entry(&dir.join(REPORT_FILE), &serde_json::to_vec_pretty(&report)?)?;
     Ok(Some(ScrModel { encoder_path, head_onnx, normalisation: normalisation(&report), regions: regions(&report), report, outcome: StageOutcome::Computed }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::image_stride;
+
+    #[test]
+    fn the_stride_keeps_training_images_within_the_cap() {
+        assert_eq!(image_stride(204, 114, 4000), 1, "a ci hall is untouched");
+        assert_eq!(image_stride(2052, 0, 4000), 1);
+        assert_eq!(image_stride(1, 1, 1), 1, "each list keeps its first image");
+        assert_eq!(image_stride(0, 0, 5), 1);
+        for (kf, r, max) in [(2052, 33_000, 4000), (3, 3, 5), (10, 0, 3), (7, 9, 4), (2046, 27_000, 4000), (5, 5, 2)] {
+            let k = image_stride(kf, r, max);
+            let taken = kf.div_ceil(k) + r.div_ceil(k);
+            assert!(taken <= max, "{kf} + {r} at stride {k}: {taken} > {max}");
+            assert!(k == 1 || kf.div_ceil(k - 1) + r.div_ceil(k - 1) > max, "{kf} + {r}: stride {k} is not the smallest");
+        }
+    }
 }

@@ -1,0 +1,105 @@
+#!/usr/bin/env python3
+"""Small checks behind the hall-preset figures of shared/hgvl/README.md and
+offline-builder/README.md ("Site scale"). Plain Python, no packages.
+
+    tools/hall_preset_checks.py poses DATASET EVERY > poses.txt
+        every EVERY-th frame's pose.txt as named poses (`name tx ty tz qx qy qz qw`), the input
+        of `plumb-build render --poses` (the rasteriser timing: 40 keyframe poses = EVERY 51)
+    tools/hall_preset_checks.py ratios R.json ...
+        correct (<= 10 deg / 1 m) published poses of `plumb-run replay --method hgvl` reports
+        and the lowest inlier ratios among them (what `min_inlier_ratio` would turn away)
+    tools/hall_preset_checks.py ranks R.json MAPPING QUERY [--max-m 3] [--max-deg 45]
+        for each frame of a replay (run with a large `[hgvl.retrieval] k`), the candidates'
+        ranks that are keyframes of the true place (within max-m and max-deg of the query's
+        ground truth): does retrieval bring the true place in?
+"""
+import json
+import math
+import sys
+
+
+def read_pose(path):
+    with open(path) as f:
+        return [[float(v) for v in line.split()] for line in f if line.strip()]
+
+
+def quaternion(m):
+    """(x, y, z, w) of a rotation matrix."""
+    t = m[0][0] + m[1][1] + m[2][2]
+    if t > 0:
+        s = math.sqrt(t + 1) * 2
+        return ((m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s, 0.25 * s)
+    i = max(range(3), key=lambda k: m[k][k])
+    if i == 0:
+        s = math.sqrt(1 + m[0][0] - m[1][1] - m[2][2]) * 2
+        return (0.25 * s, (m[0][1] + m[1][0]) / s, (m[0][2] + m[2][0]) / s, (m[2][1] - m[1][2]) / s)
+    if i == 1:
+        s = math.sqrt(1 + m[1][1] - m[0][0] - m[2][2]) * 2
+        return ((m[0][1] + m[1][0]) / s, 0.25 * s, (m[1][2] + m[2][1]) / s, (m[0][2] - m[2][0]) / s)
+    s = math.sqrt(1 + m[2][2] - m[0][0] - m[1][1]) * 2
+    return ((m[0][2] + m[2][0]) / s, (m[1][2] + m[2][1]) / s, 0.25 * s, (m[1][0] - m[0][1]) / s)
+
+
+def frame_names(dataset):
+    with open(f"{dataset}/timestamps.txt") as f:
+        return [line.split()[0] for line in f if line.strip()]
+
+
+def poses(dataset, every):
+    for name in frame_names(dataset)[::every]:
+        m = read_pose(f"{dataset}/{name}.pose.txt")
+        x, y, z, w = quaternion(m)
+        print(f"{name} {m[0][3]} {m[1][3]} {m[2][3]} {x} {y} {z} {w}")
+
+
+def is_wrong(f):
+    return (f["rot_err_deg"] or 0) > 10 or (f["trans_err_m"] or 0) > 1
+
+
+def ratios(paths):
+    rows = []
+    for path in paths:
+        with open(path) as fh:
+            report = json.load(fh)
+        for f in report["frames"]:
+            if f["localized"] and not is_wrong(f):
+                rows.append((f["details"]["quality"]["inlier_ratio"], path, f["name"]))
+    rows.sort()
+    print(f"{len(paths)} reports, {len(rows)} correct published poses; lowest inlier ratios:")
+    for ratio, path, name in rows[:5]:
+        print(f"  {ratio:.3f}  {path}  {name}")
+
+
+def ranks(path, mapping, query, max_m, max_deg):
+    position = lambda m: (m[0][3], m[1][3], m[2][3])
+    forward = lambda m: (m[0][2], m[1][2], m[2][2])
+    with open(path) as fh:
+        report = json.load(fh)
+    for f in report["frames"]:
+        truth = read_pose(f"{query}/{f['name']}.pose.txt")
+        cands = f["details"].get("candidates") or []
+        err = f["trans_err_m"]
+        print(f"{f['name']}: {len(cands)} candidates, error {err if err is None else round(err, 3)} m")
+        for rank, c in enumerate(cands, 1):
+            m = read_pose(f"{mapping}/{c['name']}.pose.txt")
+            d = math.dist(position(m), position(truth))
+            cos = max(-1.0, min(1.0, sum(a * b for a, b in zip(forward(m), forward(truth)))))
+            angle = math.degrees(math.acos(cos))
+            if d <= max_m and angle <= max_deg:
+                print(f"  rank {rank:4}  {c['name']}  {d:.1f} m  {angle:.0f} deg  score {c['global_score']:.3f}  nn {c['nn_matches']}")
+
+
+def main(argv):
+    if len(argv) >= 3 and argv[0] == "poses":
+        poses(argv[1], int(argv[2]))
+    elif len(argv) >= 2 and argv[0] == "ratios":
+        ratios(argv[1:])
+    elif len(argv) >= 4 and argv[0] == "ranks":
+        opt = lambda flag, default: float(argv[argv.index(flag) + 1]) if flag in argv else default
+        ranks(argv[1], argv[2], argv[3], opt("--max-m", 3.0), opt("--max-deg", 45.0))
+    else:
+        sys.exit(__doc__)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
