@@ -15,29 +15,11 @@ offline-builder/README.md ("Site scale"). Plain Python, no packages.
 """
 import json
 import math
+import os
 import sys
 
-
-def read_pose(path):
-    with open(path) as f:
-        return [[float(v) for v in line.split()] for line in f if line.strip()]
-
-
-def quaternion(m):
-    """(x, y, z, w) of a rotation matrix."""
-    t = m[0][0] + m[1][1] + m[2][2]
-    if t > 0:
-        s = math.sqrt(t + 1) * 2
-        return ((m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s, 0.25 * s)
-    i = max(range(3), key=lambda k: m[k][k])
-    if i == 0:
-        s = math.sqrt(1 + m[0][0] - m[1][1] - m[2][2]) * 2
-        return (0.25 * s, (m[0][1] + m[1][0]) / s, (m[0][2] + m[2][0]) / s, (m[2][1] - m[1][2]) / s)
-    if i == 1:
-        s = math.sqrt(1 + m[1][1] - m[0][0] - m[2][2]) * 2
-        return ((m[0][1] + m[1][0]) / s, 0.25 * s, (m[1][2] + m[2][1]) / s, (m[0][2] - m[2][0]) / s)
-    s = math.sqrt(1 + m[2][2] - m[0][0] - m[1][1]) * 2
-    return ((m[0][2] + m[2][0]) / s, (m[1][2] + m[2][1]) / s, 0.25 * s, (m[1][0] - m[0][1]) / s)
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from work_poses_eval import quat_of, read_pose  # noqa: E402  (pose.txt -> (R, t); R -> (qx, qy, qz, qw))
 
 
 def frame_names(dataset):
@@ -47,9 +29,9 @@ def frame_names(dataset):
 
 def poses(dataset, every):
     for name in frame_names(dataset)[::every]:
-        m = read_pose(f"{dataset}/{name}.pose.txt")
-        x, y, z, w = quaternion(m)
-        print(f"{name} {m[0][3]} {m[1][3]} {m[2][3]} {x} {y} {z} {w}")
+        r, t = read_pose(f"{dataset}/{name}.pose.txt")
+        x, y, z, w = quat_of(r)
+        print(f"{name} {t[0]} {t[1]} {t[2]} {x} {y} {z} {w}")
 
 
 def is_wrong(f):
@@ -71,19 +53,18 @@ def ratios(paths):
 
 
 def ranks(path, mapping, query, max_m, max_deg):
-    position = lambda m: (m[0][3], m[1][3], m[2][3])
-    forward = lambda m: (m[0][2], m[1][2], m[2][2])
+    forward = lambda r: (r[0][2], r[1][2], r[2][2])
     with open(path) as fh:
         report = json.load(fh)
     for f in report["frames"]:
-        truth = read_pose(f"{query}/{f['name']}.pose.txt")
+        r_true, t_true = read_pose(f"{query}/{f['name']}.pose.txt")
         cands = f["details"].get("candidates") or []
         err = f["trans_err_m"]
         print(f"{f['name']}: {len(cands)} candidates, error {err if err is None else round(err, 3)} m")
         for rank, c in enumerate(cands, 1):
-            m = read_pose(f"{mapping}/{c['name']}.pose.txt")
-            d = math.dist(position(m), position(truth))
-            cos = max(-1.0, min(1.0, sum(a * b for a, b in zip(forward(m), forward(truth)))))
+            r, t = read_pose(f"{mapping}/{c['name']}.pose.txt")
+            d = math.dist(t, t_true)
+            cos = max(-1.0, min(1.0, sum(a * b for a, b in zip(forward(r), forward(r_true)))))
             angle = math.degrees(math.acos(cos))
             if d <= max_m and angle <= max_deg:
                 print(f"  rank {rank:4}  {c['name']}  {d:.1f} m  {angle:.0f} deg  score {c['global_score']:.3f}  nn {c['nn_matches']}")
