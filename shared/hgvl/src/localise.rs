@@ -154,6 +154,28 @@ fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
+/// The re-rank of the retrieved candidates by their mutual-NN match counts (indices into
+/// `nn_counts`, which is in global-retrieval order): the candidates for the expensive
+/// matcher, best first, and the others whose mutual-NN matches still count, in global order.
+/// Both skip candidates under `min_matches` (never the best one); ties keep the global order.
+fn rerank(nn_counts: &[usize], opts: &crate::options::RerankOptions) -> (Vec<usize>, Vec<usize>) {
+    let mut by_count: Vec<usize> = (0..nn_counts.len()).collect();
+    by_count.sort_by_key(|&i| std::cmp::Reverse(nn_counts[i]));
+    let mut kept = Vec::new();
+    let mut rest = Vec::new();
+    for (rank, &i) in by_count.iter().enumerate() {
+        let enough = nn_counts[i] >= opts.min_matches;
+        if kept.len() < opts.keep && (rank == 0 || enough) {
+            kept.push(i);
+        } else if opts.nn_matches_of_the_rest && enough && rest.len() < opts.max_rest {
+            rest.push(i);
+        }
+    }
+    // Global order, as before the cap existed: the order of the correspondences steers RANSAC's draws.
+    rest.sort_unstable();
+    (kept, rest)
+}
+
 /// One match of a query keypoint: the reference view, its keypoint's pixel and 3D point.
 #[derive(Debug, Clone, Copy)]
 pub struct TrackObservation {
@@ -302,32 +324,20 @@ impl Hgvl {
                 decoded[i] = Some(d);
             }
         }
-        let mut order: Vec<usize> = (0..reports.len()).collect();
-        if self.opts.rerank.enabled {
-            // Stable: ties keep the global ranking.
-            order.sort_by_key(|&i| std::cmp::Reverse(reports[i].nn_matches.unwrap_or(0)));
-            let r = self.opts.rerank;
-            let mut kept: Vec<usize> = Vec::new();
-            for (rank, &i) in order.iter().enumerate() {
-                if kept.len() < r.keep && (rank == 0 || reports[i].nn_matches.unwrap_or(0) >= r.min_matches) {
-                    kept.push(i);
-                }
-            }
-            order = kept;
-        }
+        let (order, rest) = if self.opts.rerank.enabled {
+            let nn_counts: Vec<usize> = reports.iter().map(|r| r.nn_matches.unwrap_or(0)).collect();
+            rerank(&nn_counts, &self.opts.rerank)
+        } else {
+            ((0..reports.len()).collect(), Vec::new())
+        };
         times.rerank_ms = if self.opts.rerank.enabled { ms(t) } else { 0.0 };
 
         let mut corr = Correspondences { tracks: vec![Vec::new(); nq], ..Default::default() };
-        if self.opts.rerank.enabled && self.opts.rerank.nn_matches_of_the_rest {
-            // The candidates LightGlue will not see still add their mutual-NN matches: few
-            // but precise, and free (computed for the re-rank).
-            for (i, m) in nn.iter().enumerate() {
-                if !order.contains(&i)
-                    && let Some(m) = m.as_ref()
-                    && m.matches.len() >= self.opts.rerank.min_matches
-                {
-                    self.add_matches(&query, retrieved.candidates[i].view, m, &mut corr)?;
-                }
+        // The candidates LightGlue will not see still add their mutual-NN matches: few but
+        // precise, and free (computed for the re-rank).
+        for &i in &rest {
+            if let Some(m) = nn[i].as_ref() {
+                self.add_matches(&query, retrieved.candidates[i].view, m, &mut corr)?;
             }
         }
         let mut outcome: Option<PoseOutcomeOrInput> = None;
@@ -581,5 +591,24 @@ mod tests {
             candidates: vec![CandidateUse { render: false, matches: Some(80) }, CandidateUse { render: true, matches: None }],
         };
         assert_eq!(back, want);
+    }
+
+    #[test]
+    fn the_rerank_keeps_the_best_for_lightglue_and_caps_the_rest() {
+        use crate::options::RerankOptions;
+        let opts = RerankOptions { keep: 2, min_matches: 8, max_rest: 2, ..Default::default() };
+        // Global order 0..6; mutual-NN counts decide.
+        let counts = [10, 40, 3, 25, 9, 30, 12];
+        let (kept, rest) = rerank(&counts, &opts);
+        assert_eq!(kept, vec![1, 5], "the two best counts, best first");
+        assert_eq!(rest, vec![3, 6], "the next two by count (25, 12), in global order; 10 and 9 are over the cap");
+        // No cap that bites: every other candidate with enough matches, as before the cap.
+        let (_, rest) = rerank(&counts, &RerankOptions { max_rest: 100, ..opts });
+        assert_eq!(rest, vec![0, 3, 4, 6]);
+        // The best is always tried, however few its matches; the rest never below min_matches.
+        let (kept, rest) = rerank(&[2, 1, 0], &opts);
+        assert_eq!((kept, rest), (vec![0], vec![]));
+        let (_, rest) = rerank(&counts, &RerankOptions { nn_matches_of_the_rest: false, ..opts });
+        assert!(rest.is_empty());
     }
 }

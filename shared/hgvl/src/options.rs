@@ -109,11 +109,15 @@ pub struct RerankOptions {
     pub min_matches: usize,
     /// Candidates not passed to LightGlue still contribute their mutual-NN matches.
     pub nn_matches_of_the_rest: bool,
+    /// Most of those other candidates, best re-rank score first: with many retrieved
+    /// candidates, their matches would flood PnP with wrong correspondences (each adds
+    /// RANSAC iterations and lowers the inlier ratio), so only the best few count.
+    pub max_rest: usize,
 }
 
 impl Default for RerankOptions {
     fn default() -> Self {
-        Self { enabled: true, keep: 4, min_matches: 8, nn_matches_of_the_rest: true }
+        Self { enabled: true, keep: 4, min_matches: 8, nn_matches_of_the_rest: true, max_rest: 6 }
     }
 }
 
@@ -198,6 +202,7 @@ impl HgvlOptions {
             count("rerank.keep", self.rerank.keep, 1, MAX_CANDIDATES)?;
         }
         count("rerank.min_matches", self.rerank.min_matches, 0, MAX_COUNT)?;
+        count("rerank.max_rest", self.rerank.max_rest, 0, MAX_CANDIDATES)?;
         count("lightglue.n_layers", self.lightglue.n_layers, 1, 9)?;
         in_range("lightglue.depth_confidence", self.lightglue.depth_confidence, -1.0, 1.0)?;
         in_range("lightglue.width_confidence", self.lightglue.width_confidence, -1.0, 1.0)?;
