@@ -12,6 +12,9 @@ offline-builder/README.md ("Site scale"). Plain Python, no packages.
         for each frame of a replay (run with a large `[hgvl.retrieval] k`), the candidates'
         ranks that are keyframes of the true place (within max-m and max-deg of the query's
         ground truth): does retrieval bring the true place in?
+    tools/hall_preset_checks.py compare NAME=R.json ...
+        one markdown row per replay report: localised share, wrong poses, recall at
+        0.5/2, 1.5/5 and 10/1, and p50 / p95 of the re-rank, PnP and total latency (ms)
 """
 import json
 import math
@@ -70,6 +73,24 @@ def ranks(path, mapping, query, max_m, max_deg):
                 print(f"  rank {rank:4}  {c['name']}  {d:.1f} m  {angle:.0f} deg  score {c['global_score']:.3f}  nn {c['nn_matches']}")
 
 
+def compare(specs):
+    print("| replay | queries | localised % | wrong | 0.5/2 | 1.5/5 | 10/1 | rerank p50 / p95 | pnp p50 / p95 | total p50 / p95 |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for spec in specs:
+        name, _, path = spec.partition("=")
+        with open(path) as fh:
+            report = json.load(fh)
+        stages = dict(report["stages_ms"])
+        cost = lambda s: f"{s['p50']:.1f} / {s['p95']:.1f}"
+        recall = report["recall"]
+        cells = " | ".join(f"{recall[k]:.1f}" for k in ("0.5deg_0.02m", "1.5deg_0.05m", "10deg_1m"))
+        localised = 100.0 * report["localized"] / report["queries"]
+        print(
+            f"| {name} | {report['queries']} | {localised:.1f} | {report['wrong_poses']} | {cells} | "
+            f"{cost(stages['rerank'])} | {cost(stages['pnp'])} | {cost(report['latency_ms'])} |"
+        )
+
+
 def main(argv):
     if len(argv) >= 3 and argv[0] == "poses":
         poses(argv[1], int(argv[2]))
@@ -78,6 +99,8 @@ def main(argv):
     elif len(argv) >= 4 and argv[0] == "ranks":
         opt = lambda flag, default: float(argv[argv.index(flag) + 1]) if flag in argv else default
         ranks(argv[1], argv[2], argv[3], opt("--max-m", 3.0), opt("--max-deg", 45.0))
+    elif len(argv) >= 2 and argv[0] == "compare":
+        compare(argv[1:])
     else:
         sys.exit(__doc__)
 

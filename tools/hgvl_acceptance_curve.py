@@ -47,6 +47,9 @@ def judge(q, r):
     """None when accepted, else the failed test's name (acceptance.rs `judge`, same order)."""
     if q["inliers"] < r["min_inliers"]:
         return "few_inliers"
+    # A report without the distinct-keypoint count is judged on its inliers.
+    if q.get("inlier_keypoints", q["inliers"]) < r.get("min_inlier_keypoints", 0):
+        return "few_inlier_keypoints"
     if q["inlier_ratio"] < r["min_inlier_ratio"]:
         return "low_inlier_ratio"
     if q["covered_cells"] < r["min_covered_cells"]:

@@ -34,6 +34,9 @@ pub struct AcceptanceOptions {
     /// false: every pose the solver finds is published (calibration runs record the quality).
     pub enabled: bool,
     pub min_inliers: usize,
+    /// Distinct query keypoints among the inliers: a keypoint matched in several views is one
+    /// observation, however many correspondences it adds.
+    pub min_inlier_keypoints: usize,
     /// Inliers over all 2D-3D correspondences.
     pub min_inlier_ratio: f64,
     /// Cells of a 4x4 image grid holding at least one inlier (0..=16).
@@ -57,11 +60,14 @@ impl Default for AcceptanceOptions {
     /// At site scale (the 50 x 50 m hall preset, 2026-12-23) a pose 11 m off passed with 26
     /// inliers at ratio 0.20; none of the 2231 correct poses accepted on 22 replays (ci halls,
     /// kitchen50, both hall-preset seeds) has a ratio below 0.229, so it is now 0.22 (README
-    /// "Site scale").
+    /// "Site scale"). With 50 retrieval candidates a pose 4 m off passed on 30 inliers that were
+    /// only 12 query keypoints, each matched in 2-3 views; PnP's own floor of 15 now also holds
+    /// for distinct keypoints (it turns away 20 of 4258 correct poses on the replays at hand).
     fn default() -> Self {
         Self {
             enabled: true,
             min_inliers: 25,
+            min_inlier_keypoints: 15,
             min_inlier_ratio: 0.22,
             min_covered_cells: 5,
             max_position_std_m: 0.05,
@@ -103,6 +109,7 @@ impl AcceptanceOptions {
     /// Keys relative to `[hgvl.acceptance]`.
     pub fn validate(&self) -> Result<(), OptionError> {
         count("min_inliers", self.min_inliers, 0, crate::options::MAX_COUNT)?;
+        count("min_inlier_keypoints", self.min_inlier_keypoints, 0, crate::options::MAX_COUNT)?;
         in_range("min_inlier_ratio", self.min_inlier_ratio, 0.0, 1.0)?;
         count("min_covered_cells", self.min_covered_cells, 0, GRID * GRID)?;
         in_range("max_position_std_m", self.max_position_std_m, 0.0, 1000.0)?;
@@ -193,6 +200,8 @@ pub struct FixQuality {
 pub enum Rejection {
     #[error("{found} inliers, {required} required")]
     FewInliers { found: usize, required: usize },
+    #[error("inliers are {found} distinct query keypoints, {required} required")]
+    FewInlierKeypoints { found: usize, required: usize },
     #[error("inlier ratio {found:.2}, {required:.2} required")]
     LowInlierRatio { found: f64, required: f64 },
     #[error("inliers cover {found} of 16 image cells, {required} required")]
@@ -210,6 +219,9 @@ pub enum Rejection {
 pub fn judge(q: &FixQuality, o: &AcceptanceOptions) -> Result<(), Rejection> {
     if q.inliers < o.min_inliers {
         return Err(Rejection::FewInliers { found: q.inliers, required: o.min_inliers });
+    }
+    if q.inlier_keypoints < o.min_inlier_keypoints {
+        return Err(Rejection::FewInlierKeypoints { found: q.inlier_keypoints, required: o.min_inlier_keypoints });
     }
     if q.inlier_ratio < o.min_inlier_ratio {
         return Err(Rejection::LowInlierRatio { found: q.inlier_ratio, required: o.min_inlier_ratio });
@@ -402,6 +414,11 @@ mod tests {
         let q = quality;
         assert!(matches!(judge(&FixQuality { inliers: 39, ..q() }, &o), Err(Rejection::FewInliers { found: 39, required: 40 })));
         assert!(matches!(judge(&FixQuality { inlier_ratio: 0.1, ..q() }, &o), Err(Rejection::LowInlierRatio { .. })));
+        // 30 inliers from 12 keypoints seen in 2-3 views each (the site-scale wrong pose): enough
+        // correspondences, too few distinct observations.
+        let few_keypoints = FixQuality { inliers: 45, inlier_keypoints: 14, ..q() };
+        assert!(matches!(judge(&few_keypoints, &o), Err(Rejection::FewInlierKeypoints { found: 14, required: 15 })));
+        assert_eq!(judge(&FixQuality { inlier_keypoints: 15, ..few_keypoints }, &o), Ok(()));
         assert!(matches!(judge(&FixQuality { covered_cells: 4, ..q() }, &o), Err(Rejection::Bunched { found: 4, required: 5 })));
         assert!(matches!(judge(&FixQuality { position_std_m: 0.2, ..q() }, &o), Err(Rejection::LoosePosition { .. })));
         assert!(matches!(judge(&FixQuality { position_std_m: f64::NAN, ..q() }, &o), Err(Rejection::LoosePosition { .. })));
