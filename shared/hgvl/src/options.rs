@@ -92,8 +92,12 @@ pub struct RetrievalOptions {
 }
 
 impl Default for RetrievalOptions {
+    /// 50, not Ress et al.'s 10: at site scale the true place's views can rank 12-94 by
+    /// global score behind a look-alike aisle, while the mutual-NN re-rank still puts them
+    /// first (shared/hgvl/README.md "Site scale"); `rerank.max_rest` keeps PnP's input as
+    /// small as with 10.
     fn default() -> Self {
-        Self { k: 10, prior_mode: PriorMode::Restrict, min_overlap: 0.25 }
+        Self { k: 50, prior_mode: PriorMode::Restrict, min_overlap: 0.25 }
     }
 }
 
