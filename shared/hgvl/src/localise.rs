@@ -8,6 +8,7 @@ use plumb_bundle::{Bundle, view_kind};
 use plumb_features::{Aliked, AlikedOptions, Features, LightGlue, LightGlueOptions, MatchInput, Matches, RgbImage, match_nn};
 use plumb_geometry::triangulation::{Observation, triangulate};
 use plumb_geometry::{AbsolutePoseSolver, Camera, Pose, PoseEstimate, PoseOutcome};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::acceptance::{FixQuality, Solved, assess, judge};
@@ -316,9 +317,19 @@ impl Hgvl {
         // Decoded once here and kept for LightGlue, which runs on some of the same candidates.
         let mut decoded: Vec<Option<Vec<f32>>> = vec![None; reports.len()];
         if need_nn {
-            for (i, c) in retrieved.candidates.iter().enumerate() {
-                let d = self.map.local_descriptors(c.view)?;
-                let m = match_nn(&query.descriptors, &d, query.dim, &self.opts.nn)?;
+            // Candidates are independent, and with tens of them the re-rank is a real share of
+            // the fix: they are decoded and matched in parallel (results in candidate order).
+            let (map, nn_opts) = (&self.map, &self.opts.nn);
+            let looked: Vec<(Vec<f32>, Matches)> = retrieved
+                .candidates
+                .par_iter()
+                .map(|c| -> Result<_, HgvlError> {
+                    let d = map.local_descriptors(c.view)?;
+                    let m = match_nn(&query.descriptors, &d, query.dim, nn_opts)?;
+                    Ok((d, m))
+                })
+                .collect::<Result<_, _>>()?;
+            for (i, (d, m)) in looked.into_iter().enumerate() {
                 reports[i].nn_matches = Some(m.matches.len());
                 nn[i] = Some(m);
                 decoded[i] = Some(d);
