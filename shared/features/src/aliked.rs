@@ -25,13 +25,26 @@ pub struct AlikedOptions {
     /// One of [`MODELS`].
     pub model: String,
     pub detection: DkdOptions,
+    /// Detection again at a lower threshold when the first finds too few keypoints (None: never).
+    pub sparse: Option<SparseFallback>,
     pub session: SessionOptions,
 }
 
 impl Default for AlikedOptions {
     fn default() -> Self {
-        Self { model: "aliked-n16".into(), detection: DkdOptions::default(), session: SessionOptions::default() }
+        Self { model: "aliked-n16".into(), detection: DkdOptions::default(), sparse: None, session: SessionOptions::default() }
     }
+}
+
+/// For images where the detection threshold leaves few keypoints (a bare wall, a floor): the
+/// same score map is thresholded again, lower. The network is not run twice; images with
+/// enough keypoints are untouched, so they stay exact against the reference.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SparseFallback {
+    /// Fewer keypoints than this at the detection threshold trigger the fallback.
+    pub min_keypoints: usize,
+    /// The lower threshold (threshold mode only; a top-k detection never falls back).
+    pub threshold: f32,
 }
 
 impl AlikedOptions {
@@ -61,6 +74,8 @@ pub struct Features {
     /// Row-major N x `dim`, each row of unit length.
     pub descriptors: Vec<f32>,
     pub dim: usize,
+    /// Detected at [`SparseFallback::threshold`]: the detection threshold found too few.
+    pub sparse_fallback: bool,
 }
 
 impl Features {
@@ -329,7 +344,16 @@ impl Aliked {
         let out = self.dense.run(ort::inputs!["image" => p.tensor]).map_err(ort_err("running the ALIKED dense graph"))?;
         let (_, score_padded) = out["score_map"].try_extract_tensor::<f32>().map_err(ort_err("reading score_map"))?;
         let score = crop(score_padded, p.wp, p.left, p.top, w, h);
-        let det = dkd::detect(&score, w, h, &self.opts.detection);
+        let mut det = dkd::detect(&score, w, h, &self.opts.detection);
+        let mut sparse_fallback = false;
+        if let Some(s) = self.opts.sparse
+            && self.opts.detection.top_k.is_none()
+            && s.threshold < self.opts.detection.threshold
+            && det.normalized.len() < s.min_keypoints
+        {
+            det = dkd::detect(&score, w, h, &DkdOptions { threshold: s.threshold, ..self.opts.detection });
+            sparse_fallback = true;
+        }
         let mut parts: Vec<(&[f32], usize, usize, usize)> = Vec::new();
         for name in LEVELS {
             let (s, d) = out[name].try_extract_tensor::<f32>().map_err(ort_err(format!("reading {name}")))?;
@@ -339,7 +363,7 @@ impl Aliked {
         let dim: usize = parts.iter().map(|p| p.1).sum();
         let n = det.normalized.len();
         let wh = [(w - 1) as f32, (h - 1) as f32];
-        let mut features = Features { width: w, height: h, dim, ..Default::default() };
+        let mut features = Features { width: w, height: h, dim, sparse_fallback, ..Default::default() };
         if n == 0 {
             return Ok(features);
         }

@@ -19,7 +19,7 @@ pub mod runtime;
 pub mod store;
 pub mod traits;
 
-pub use aliked::{Aliked, AlikedBackbone, AlikedOptions, DenseMaps, Features};
+pub use aliked::{Aliked, AlikedBackbone, AlikedOptions, DenseMaps, Features, SparseFallback};
 pub use error::{FeaturesError, OptionError, Result};
 pub use image::RgbImage;
 pub use lightglue::{LightGlue, LightGlueOptions, MatchInput, Matches};

@@ -4,7 +4,9 @@
 mod common;
 
 use common::*;
-use plumb_features::{Aliked, AlikedOptions, Features, LightGlue, LightGlueOptions, LocalFeatureExtractor, LocalMatcher, MatchInput, NnMatcher, RgbImage};
+use plumb_features::{
+    Aliked, AlikedOptions, Features, LightGlue, LightGlueOptions, LocalFeatureExtractor, LocalMatcher, MatchInput, NnMatcher, RgbImage, SparseFallback,
+};
 
 fn features(ex: &mut dyn LocalFeatureExtractor, frame: &str) -> Features {
     ex.extract(&RgbImage::open(&image_path(&format!("frame-{frame}.color.png"))).unwrap()).unwrap()
@@ -52,4 +54,24 @@ fn every_matcher_conforms() {
     for (name, m) in matchers {
         check_matcher(name, m, &a, &b);
     }
+}
+
+#[test]
+fn a_sparse_image_is_detected_again_lower_and_a_rich_one_is_untouched() {
+    let with = |sparse| {
+        let mut opts = AlikedOptions::default().with_limits(0.2, Some(4096));
+        opts.sparse = sparse;
+        features(&mut Aliked::new(opts).unwrap(), "000150")
+    };
+    let plain = with(None);
+    let n = plain.len();
+    assert!(n > 50 && !plain.sparse_fallback, "{n} keypoints");
+    // Exactly enough keypoints: nothing changes (the reference's output stays exact).
+    let enough = with(Some(SparseFallback { min_keypoints: n, threshold: 0.05 }));
+    assert!(!enough.sparse_fallback);
+    assert_eq!((enough.keypoints, enough.descriptors), (plain.keypoints.clone(), plain.descriptors.clone()));
+    // One short: detected again at the lower threshold, a superset of the first detection.
+    let lower = with(Some(SparseFallback { min_keypoints: n + 1, threshold: 0.05 }));
+    assert!(lower.sparse_fallback && lower.len() > n, "{} keypoints after the fallback, {n} before", lower.len());
+    assert!(plain.keypoints.iter().all(|k| lower.keypoints.contains(k)), "the fallback lost a keypoint of the first detection");
 }

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use nalgebra::{Vector2, Vector3};
 use plumb_bundle::{Bundle, view_kind};
-use plumb_features::{Aliked, AlikedOptions, Features, LightGlue, LightGlueOptions, MatchInput, Matches, RgbImage, match_nn};
+use plumb_features::{Aliked, AlikedOptions, Features, LightGlue, LightGlueOptions, MatchInput, Matches, RgbImage, SparseFallback, match_nn};
 use plumb_geometry::triangulation::{Observation, triangulate};
 use plumb_geometry::{AbsolutePoseSolver, Camera, Pose, PoseEstimate, PoseOutcome};
 use rayon::prelude::*;
@@ -85,6 +85,9 @@ pub struct HgvlResult {
     /// (None when nothing was solved).
     pub quality: Option<FixQuality>,
     pub query_keypoints: usize,
+    /// The query had too few keypoints at the detection threshold and was detected again lower
+    /// (`[hgvl.query] sparse_min_keypoints`).
+    pub query_sparse_fallback: bool,
     /// The query was resized by this factor to the map's working resolution (1 = as taken).
     pub query_scale: f64,
     pub candidates: Vec<CandidateReport>,
@@ -125,6 +128,7 @@ impl HgvlResult {
             render_inliers: 0,
             quality: None,
             query_keypoints,
+            query_sparse_fallback: false,
             query_scale,
             candidates: Vec::new(),
             matched_candidates: 0,
@@ -210,6 +214,8 @@ impl Hgvl {
         let mut aopts = AlikedOptions { model: f.model.clone(), session: opts.session, ..AlikedOptions::default() }
             .with_limits(opts.query.detection_threshold.unwrap_or(f.detection_threshold), Some(opts.query.max_keypoints));
         aopts.detection.radius = f.nms_radius;
+        aopts.sparse = (opts.query.sparse_min_keypoints > 0)
+            .then_some(SparseFallback { min_keypoints: opts.query.sparse_min_keypoints, threshold: opts.query.sparse_detection_threshold });
         let aliked = Aliked::from_store(aopts, &map.models())?;
         let lightglue = match opts.matcher {
             MatcherKind::LightGlue => {
@@ -451,6 +457,7 @@ impl Hgvl {
             render_inliers,
             quality,
             query_keypoints: nq,
+            query_sparse_fallback: query.sparse_fallback,
             query_scale: scale,
             candidates: reports,
             matched_candidates: matched,

@@ -62,11 +62,16 @@ pub struct QueryOptions {
     pub max_keypoints: usize,
     /// Override the bundle's detection threshold (None = the builder's).
     pub detection_threshold: Option<f32>,
+    /// A query with fewer keypoints than this at the detection threshold (a bare wall, a
+    /// floor) is detected again on the same score map at `sparse_detection_threshold`
+    /// (0: never).
+    pub sparse_min_keypoints: usize,
+    pub sparse_detection_threshold: f32,
 }
 
 impl Default for QueryOptions {
     fn default() -> Self {
-        Self { max_keypoints: 1024, detection_threshold: None }
+        Self { max_keypoints: 1024, detection_threshold: None, sparse_min_keypoints: 64, sparse_detection_threshold: 0.05 }
     }
 }
 
@@ -200,6 +205,8 @@ impl HgvlOptions {
         if let Some(t) = self.query.detection_threshold {
             in_range("query.detection_threshold", t, 0.0, 1.0)?;
         }
+        count("query.sparse_min_keypoints", self.query.sparse_min_keypoints, 0, MAX_KEYPOINTS)?;
+        in_range("query.sparse_detection_threshold", self.query.sparse_detection_threshold, 0.0, 1.0)?;
         count("retrieval.k", self.retrieval.k, 1, MAX_CANDIDATES)?;
         in_range("retrieval.min_overlap", self.retrieval.min_overlap, 0.0, 1.0)?;
         if self.rerank.enabled {
