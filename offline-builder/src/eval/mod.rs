@@ -247,7 +247,7 @@ pub fn run(opts: &EvalOptions, log: &Log) -> anyhow::Result<EvalReport> {
     for &method in &opts.methods {
         for bundle in &bundles {
             let every = opts.every.get(&method).copied().unwrap_or(1);
-            let which = if every == 1 { "every frame".to_string() } else { format!("every {every}th frame") };
+            let which = if every == 1 { "every frame".to_string() } else { format!("every {} frame", ordinal(every)) };
             next(format!("replay {} on ({}), {which}", method.label(), bundle.variant.key()));
             let (entry, report) = replay(opts, method, bundle, every)?;
             runtime_config = report.config.clone();
@@ -414,9 +414,27 @@ pub fn summary(report: &EvalReport, out: &Path) -> String {
     s
 }
 
+/// 2 -> "2nd", 3 -> "3rd", 11 -> "11th", 21 -> "21st".
+fn ordinal(n: usize) -> String {
+    let suffix = match (n % 10, n % 100) {
+        (_, 11..=13) => "th",
+        (1, _) => "st",
+        (2, _) => "nd",
+        (3, _) => "rd",
+        _ => "th",
+    };
+    format!("{n}{suffix}")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn ordinals_read_as_english() {
+        let got: Vec<String> = [1, 2, 3, 4, 10, 11, 12, 13, 21, 22, 103, 111].into_iter().map(ordinal).collect();
+        assert_eq!(got, ["1st", "2nd", "3rd", "4th", "10th", "11th", "12th", "13th", "21st", "22nd", "103rd", "111th"]);
+    }
 
     fn frame(details: serde_json::Value) -> FrameReport {
         FrameReport {
