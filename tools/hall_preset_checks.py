@@ -14,7 +14,8 @@ offline-builder/README.md ("Site scale"). Plain Python, no packages.
         ground truth): does retrieval bring the true place in?
     tools/hall_preset_checks.py compare NAME=R.json ...
         one markdown row per replay report: localised share, wrong poses, recall at
-        0.5/2, 1.5/5 and 10/1, and p50 / p95 of the re-rank, PnP and total latency (ms)
+        0.5/2, 1.5/5 and 10/1, and p50 / p95 of the re-rank, PnP and total latency (ms);
+        with several reports, an "all" row over their queries (the READMEs' aggregate rows)
 """
 import json
 import math
@@ -73,9 +74,13 @@ def ranks(path, mapping, query, max_m, max_deg):
                 print(f"  rank {rank:4}  {c['name']}  {d:.1f} m  {angle:.0f} deg  score {c['global_score']:.3f}  nn {c['nn_matches']}")
 
 
+RECALL_KEYS = ("0.5deg_0.02m", "1.5deg_0.05m", "10deg_1m")
+
+
 def compare(specs):
     print("| replay | queries | localised % | wrong | 0.5/2 | 1.5/5 | 10/1 | rerank p50 / p95 | pnp p50 / p95 | total p50 / p95 |")
     print("|---|---|---|---|---|---|---|---|---|---|")
+    total = dict.fromkeys(["queries", "localized", "wrong", *RECALL_KEYS], 0.0)
     for spec in specs:
         name, _, path = spec.partition("=")
         with open(path) as fh:
@@ -83,12 +88,21 @@ def compare(specs):
         stages = dict(report["stages_ms"])
         cost = lambda s: f"{s['p50']:.1f} / {s['p95']:.1f}"
         recall = report["recall"]
-        cells = " | ".join(f"{recall[k]:.1f}" for k in ("0.5deg_0.02m", "1.5deg_0.05m", "10deg_1m"))
+        cells = " | ".join(f"{recall[k]:.1f}" for k in RECALL_KEYS)
         localised = 100.0 * report["localized"] / report["queries"]
         print(
             f"| {name} | {report['queries']} | {localised:.1f} | {report['wrong_poses']} | {cells} | "
             f"{cost(stages['rerank'])} | {cost(stages['pnp'])} | {cost(report['latency_ms'])} |"
         )
+        total["queries"] += report["queries"]
+        total["localized"] += report["localized"]
+        total["wrong"] += report["wrong_poses"]
+        for k in RECALL_KEYS:
+            total[k] += recall[k] * report["queries"] / 100.0
+    if len(specs) > 1 and total["queries"]:
+        n = total["queries"]
+        cells = " | ".join(f"{100.0 * total[k] / n:.1f}" for k in RECALL_KEYS)
+        print(f"| all | {n:.0f} | {100.0 * total['localized'] / n:.1f} | {total['wrong']:.0f} | {cells} | | | |")
 
 
 def main(argv):
