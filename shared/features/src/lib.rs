@@ -6,6 +6,7 @@
 //! - [`nn`]: mutual nearest-neighbour matching with a ratio test.
 //! - [`runtime`] / [`locate`]: ONNX Runtime loaded from the plumb cache (`load-dynamic`), the
 //!   exported models found there; scripts/setup.sh provisions both.
+//! - [`selu`]: a vectorised SELU kernel that replaces ONNX Runtime's own in every session.
 //! - [`store`]: graphs from that cache or from memory (a map bundle's model sections).
 
 pub mod aliked;
@@ -16,6 +17,7 @@ pub mod lightglue;
 pub mod locate;
 pub mod nn;
 pub mod runtime;
+pub mod selu;
 pub mod store;
 pub mod traits;
 

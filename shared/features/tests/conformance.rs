@@ -75,3 +75,18 @@ fn a_sparse_image_is_detected_again_lower_and_a_rich_one_is_untouched() {
     assert!(lower.sparse_fallback && lower.len() > n, "{} keypoints after the fallback, {n} before", lower.len());
     assert!(plain.keypoints.iter().all(|k| lower.keypoints.contains(k)), "the fallback lost a keypoint of the first detection");
 }
+
+#[test]
+fn plumbs_selu_kernel_gives_onnx_runtimes_features() {
+    let with = |plumb_selu| {
+        let mut opts = AlikedOptions::default().with_limits(0.2, Some(4096));
+        opts.session.plumb_selu = plumb_selu;
+        features(&mut Aliked::new(opts).unwrap(), "000150")
+    };
+    let (ours, theirs) = (with(true), with(false));
+    assert_eq!(ours.len(), theirs.len(), "the kernels detect different keypoint counts");
+    let worst_px = ours.keypoints.iter().zip(&theirs.keypoints).map(|(a, b)| (a[0] - b[0]).abs().max((a[1] - b[1]).abs())).fold(0.0, f32::max);
+    let worst_desc = ours.descriptors.iter().zip(&theirs.descriptors).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+    let worst_score = ours.scores.iter().zip(&theirs.scores).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+    assert!(worst_px < 1e-3 && worst_desc < 1e-4 && worst_score < 1e-5, "keypoints {worst_px} px, descriptors {worst_desc}, scores {worst_score} apart");
+}

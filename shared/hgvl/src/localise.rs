@@ -1,5 +1,6 @@
 //! The HGVL query path: features -> retrieval -> re-rank -> matching -> 2D-3D -> PnP.
 
+use std::borrow::Cow;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -137,6 +138,38 @@ impl HgvlResult {
             refinement: None,
             timings,
         }
+    }
+}
+
+/// At most `cap` keypoints of one side, the best by detection score, in their original order
+/// (LightGlue's cost grows with the product of both sides' counts).
+struct Strongest<'a> {
+    keypoints: Cow<'a, [[f32; 2]]>,
+    descriptors: Cow<'a, [f32]>,
+    /// Original index of each kept keypoint; empty when all are kept.
+    index: Vec<usize>,
+}
+
+impl<'a> Strongest<'a> {
+    fn of(keypoints: &'a [[f32; 2]], scores: &[f32], descriptors: &'a [f32], dim: usize, cap: usize) -> Self {
+        if keypoints.len() <= cap {
+            return Self { keypoints: Cow::Borrowed(keypoints), descriptors: Cow::Borrowed(descriptors), index: Vec::new() };
+        }
+        let mut index: Vec<usize> = (0..keypoints.len()).collect();
+        // Ties by index: the same keypoints whatever the sort's internals.
+        index.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]).then(a.cmp(&b)));
+        index.truncate(cap);
+        index.sort_unstable();
+        Self {
+            keypoints: index.iter().map(|&k| keypoints[k]).collect(),
+            descriptors: index.iter().flat_map(|&k| descriptors[k * dim..(k + 1) * dim].iter().copied()).collect::<Vec<f32>>().into(),
+            index,
+        }
+    }
+
+    /// The index in the full set of kept keypoint `k`.
+    fn original(&self, k: usize) -> usize {
+        if self.index.is_empty() { k } else { self.index[k] }
     }
 }
 
@@ -364,6 +397,8 @@ impl Hgvl {
             ModelKind::Points => self.opts.early_stop.min_candidates.max(1),
             ModelKind::Triangulate | ModelKind::Hybrid => self.opts.early_stop.min_candidates.max(2),
         };
+        let cap = self.opts.lightglue.max_keypoints;
+        let query_strongest = Strongest::of(&query.keypoints, &query.scores, &query.descriptors, query.dim, cap);
         for (step, &i) in order.iter().enumerate() {
             let view = retrieved.candidates[i].view;
             let t = Instant::now();
@@ -371,13 +406,29 @@ impl Hgvl {
                 (Some(lg), _) => {
                     let kps = self.map.keypoints(view)?;
                     let pixels: Vec<[f32; 2]> = kps.iter().map(|k| [k.x, k.y]).collect();
+                    let scores: Vec<f32> = kps.iter().map(|k| k.score).collect();
                     let descriptors = match decoded[i].take() {
                         Some(d) => d,
                         None => self.map.local_descriptors(view)?,
                     };
+                    let reference = Strongest::of(&pixels, &scores, &descriptors, query.dim, cap);
                     let cam = self.map.camera();
-                    let reference = MatchInput { keypoints: &pixels, descriptors: &descriptors, width: cam.width as usize, height: cam.height as usize };
-                    let m = lg.match_pair(&MatchInput::from(&query), &reference)?;
+                    let reference_input = MatchInput {
+                        keypoints: &reference.keypoints,
+                        descriptors: &reference.descriptors,
+                        width: cam.width as usize,
+                        height: cam.height as usize,
+                    };
+                    let query_input = MatchInput {
+                        keypoints: &query_strongest.keypoints,
+                        descriptors: &query_strongest.descriptors,
+                        width: query.width,
+                        height: query.height,
+                    };
+                    let mut m = lg.match_pair(&query_input, &reference_input)?;
+                    for pair in &mut m.matches {
+                        *pair = [query_strongest.original(pair[0]), reference.original(pair[1])];
+                    }
                     reports[i].lightglue_layers = Some(m.layers_run);
                     m
                 }
@@ -609,6 +660,21 @@ mod tests {
             candidates: vec![CandidateUse { render: false, matches: Some(80) }, CandidateUse { render: true, matches: None }],
         };
         assert_eq!(back, want);
+    }
+
+    #[test]
+    fn lightglue_sees_the_strongest_keypoints_in_their_order_and_matches_map_back() {
+        let keypoints: Vec<[f32; 2]> = (0..5).map(|i| [i as f32, 10.0 * i as f32]).collect();
+        let scores = [0.3, 0.9, 0.1, 0.9, 0.5];
+        let descriptors: Vec<f32> = (0..10).map(|v| v as f32).collect(); // dim 2
+        let all = Strongest::of(&keypoints, &scores, &descriptors, 2, 5);
+        assert!(matches!(all.keypoints, Cow::Borrowed(_)), "under the cap nothing is copied");
+        assert_eq!(all.original(4), 4);
+        // The three best (a tie at 0.9 kept whole), in their original order.
+        let best = Strongest::of(&keypoints, &scores, &descriptors, 2, 3);
+        assert_eq!(best.keypoints.as_ref(), &[[1.0, 10.0], [3.0, 30.0], [4.0, 40.0]]);
+        assert_eq!(best.descriptors.as_ref(), &[2.0, 3.0, 6.0, 7.0, 8.0, 9.0]);
+        assert_eq!((0..3).map(|k| best.original(k)).collect::<Vec<_>>(), vec![1, 3, 4]);
     }
 
     #[test]

@@ -163,11 +163,15 @@ pub struct LightGlueSettings {
     /// Point pruning (<= 0 never prunes).
     pub width_confidence: f32,
     pub filter_threshold: f32,
+    /// Keypoints per side passed to LightGlue at most, the best by detection score (its cost
+    /// grows with the product of both sides). The re-rank, the 2D-3D model and the refinement
+    /// still use every keypoint.
+    pub max_keypoints: usize,
 }
 
 impl Default for LightGlueSettings {
     fn default() -> Self {
-        Self { n_layers: 9, depth_confidence: 0.95, width_confidence: 0.99, filter_threshold: 0.1 }
+        Self { n_layers: 9, depth_confidence: 0.95, width_confidence: 0.99, filter_threshold: 0.1, max_keypoints: MAX_KEYPOINTS }
     }
 }
 
@@ -218,6 +222,7 @@ impl HgvlOptions {
         in_range("lightglue.depth_confidence", self.lightglue.depth_confidence, -1.0, 1.0)?;
         in_range("lightglue.width_confidence", self.lightglue.width_confidence, -1.0, 1.0)?;
         in_range("lightglue.filter_threshold", self.lightglue.filter_threshold, 0.0, 1.0)?;
+        count("lightglue.max_keypoints", self.lightglue.max_keypoints, 8, MAX_KEYPOINTS)?;
         let features = |e: plumb_features::OptionError, table: &str| OptionError { key: e.key, value: e.value, allowed: e.allowed }.under(table);
         self.nn.validate().map_err(|e| features(e, "nn"))?;
         self.triangulation.validate().map_err(|e| e.under("triangulation"))?;

@@ -28,6 +28,8 @@ struct Args {
     spin: bool,
     /// Keep subnormal floats (the setting before `flush_denormals`), for before/after runs.
     keep_denormals: bool,
+    /// ONNX Runtime's own SELU kernel instead of plumb's (`plumb_selu` off), for before/after runs.
+    ort_selu: bool,
     /// Only this part: `aliked` or `lightglue` (both by default).
     only: Option<String>,
     /// A second models folder whose LightGlue graphs are timed against the cache's,
@@ -47,6 +49,7 @@ fn parse() -> Res<Args> {
         out: None,
         spin: false,
         keep_denormals: false,
+        ort_selu: false,
         only: None,
         compare: None,
         keypoints: vec![128, 256, 512, 1024],
@@ -62,6 +65,7 @@ fn parse() -> Res<Args> {
             "--out" => a.out = Some(val()?.into()),
             "--spin" => a.spin = true,
             "--keep-denormals" => a.keep_denormals = true,
+            "--ort-selu" => a.ort_selu = true,
             "--compare-lightglue" => a.compare = Some(val()?.into()),
             "--keypoints" => a.keypoints = val()?.split(',').map(|v| v.trim().parse()).collect::<Result<_, _>>()?,
             "--only" => {
@@ -148,7 +152,7 @@ fn main() -> Res<()> {
     let args = parse()?;
     // Other work on the machine inflates wall-clock times; the load average says how much.
     let load_start = std::fs::read_to_string("/proc/loadavg").unwrap_or_default().trim().to_string();
-    let session = SessionOptions { intra_threads: args.threads, spin_wait: args.spin, flush_denormals: !args.keep_denormals };
+    let session = SessionOptions { intra_threads: args.threads, spin_wait: args.spin, flush_denormals: !args.keep_denormals, plumb_selu: !args.ort_selu };
     let runs = |part: &str| args.only.as_deref().is_none_or(|o| o == part);
     let img = RgbImage::open(&args.image)?;
     let img2 = RgbImage::open(&args.image2)?;
@@ -219,6 +223,7 @@ fn main() -> Res<()> {
         "intra_op_threads": args.threads,
         "inter_op_threads": 1,
         "flush_denormals": session.flush_denormals,
+        "plumb_selu": session.plumb_selu,
         "only": args.only,
         "available_cpus": std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0),
         "loadavg_at_start": load_start,
