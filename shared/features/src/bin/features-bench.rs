@@ -2,6 +2,8 @@
 //! and writes the numbers as JSON.
 //!
 //!   features-bench [--image PNG] [--image2 PNG] [--threads N] [--iters N] [--spin] [--out FILE]
+//!                  [--only aliked|lightglue] [--keypoints N,..] [--keep-denormals] [--ort-selu]
+//!                  [--compare-selu] [--compare-lightglue DIR]
 //!
 //! Wall-clock and process CPU time are both reported: on a machine shared with other work
 //! the wall clock includes waiting for a core, the CPU time does not.
@@ -30,6 +32,8 @@ struct Args {
     keep_denormals: bool,
     /// ONNX Runtime's own SELU kernel instead of plumb's (`plumb_selu` off), for before/after runs.
     ort_selu: bool,
+    /// Time ALIKED with both SELU kernels, alternating run by run ("this" is the one asked for).
+    compare_selu: bool,
     /// Only this part: `aliked` or `lightglue` (both by default).
     only: Option<String>,
     /// A second models folder whose LightGlue graphs are timed against the cache's,
@@ -50,6 +54,7 @@ fn parse() -> Res<Args> {
         spin: false,
         keep_denormals: false,
         ort_selu: false,
+        compare_selu: false,
         only: None,
         compare: None,
         keypoints: vec![128, 256, 512, 1024],
@@ -66,6 +71,7 @@ fn parse() -> Res<Args> {
             "--spin" => a.spin = true,
             "--keep-denormals" => a.keep_denormals = true,
             "--ort-selu" => a.ort_selu = true,
+            "--compare-selu" => a.compare_selu = true,
             "--compare-lightglue" => a.compare = Some(val()?.into()),
             "--keypoints" => a.keypoints = val()?.split(',').map(|v| v.trim().parse()).collect::<Result<_, _>>()?,
             "--only" => {
@@ -98,31 +104,26 @@ fn time<T>(iters: usize, mut f: impl FnMut() -> Res<T>) -> Res<(serde_json::Valu
     Ok((stats, last))
 }
 
-/// Times `a` and `b` on the same pair, alternating which runs first each round, so drift of
-/// the machine's speed hits both alike. Returns both timings and `b`'s matches.
-fn time_interleaved(
-    rounds: usize,
-    a: &mut LightGlue,
-    b: &mut LightGlue,
-    ia: &MatchInput,
-    ib: &MatchInput,
-) -> Res<(serde_json::Value, serde_json::Value, Matches)> {
-    let mut last = b.match_pair(ia, ib)?;
+/// Times `a` and `b` alternately, swapping which runs first each round, so that drift of the
+/// machine's speed hits both alike (after one warm-up run each).
+fn time_alternating(rounds: usize, mut a: impl FnMut() -> Res<()>, mut b: impl FnMut() -> Res<()>) -> Res<(serde_json::Value, serde_json::Value)> {
+    a()?;
+    b()?;
     let (mut ta, mut tb) = (Vec::with_capacity(rounds), Vec::with_capacity(rounds));
     for round in 0..rounds {
         let b_first = round % 2 == 1;
         for run_b in [b_first, !b_first] {
             let t = Instant::now();
             if run_b {
-                last = b.match_pair(ia, ib)?;
+                b()?
             } else {
-                a.match_pair(ia, ib)?;
+                a()?
             }
             let ms = t.elapsed().as_secs_f64() * 1e3;
             if run_b { tb.push(ms) } else { ta.push(ms) }
         }
     }
-    Ok((summary(&mut ta), summary(&mut tb), last))
+    Ok((summary(&mut ta), summary(&mut tb)))
 }
 
 /// Run count, min, p50, p90, max and mean of `ms` (sorted in place).
@@ -168,6 +169,31 @@ fn main() -> Res<()> {
         aliked_rows.push(json!({"model": "aliked-n16", "width": w, "height": h, "keypoints": f.len(),
             "extract": stats, "dense_graph_with_copy_out": dense}));
     }
+    // plumb's SELU kernel against ONNX Runtime's, run by run on the same images.
+    let mut selu_rows = Vec::new();
+    if args.compare_selu && runs("aliked") {
+        let other_session = SessionOptions { plumb_selu: !session.plumb_selu, ..session };
+        let mut other = Aliked::new(AlikedOptions { session: other_session, ..Default::default() })?;
+        let mut other_backbone = AlikedBackbone::new("aliked-n16", other_session)?;
+        let mut backbone = AlikedBackbone::new("aliked-n16", session)?;
+        for &(w, h) in sizes {
+            let im = if (w, h) == (img.width, img.height) { img.clone() } else { img.resized(w, h)? };
+            let (sa, sb) = time_alternating(args.iters.max(2), || Ok(drop(aliked.extract(&im)?)), || Ok(drop(other.extract(&im)?)))?;
+            let ms = |v: &serde_json::Value| v["p50_ms"].as_f64().unwrap_or(0.0);
+            eprintln!(
+                "aliked-n16 {w}x{h}: plumb_selu {} p50 {:.1} ms, plumb_selu {} p50 {:.1} ms",
+                session.plumb_selu,
+                ms(&sa),
+                other_session.plumb_selu,
+                ms(&sb)
+            );
+            selu_rows.push(json!({"what": "extract", "width": w, "height": h, "this": sa, "other": sb}));
+        }
+        let bb_img = img.resized(480, 288)?;
+        let (sa, sb) = time_alternating(args.iters.max(2), || Ok(drop(backbone.run(&bb_img)?)), || Ok(drop(other_backbone.run(&bb_img)?)))?;
+        selu_rows.push(json!({"what": "backbone", "width": 480, "height": 288, "this": sa, "other": sb}));
+    }
+
     // The Rust part between the graphs: keypoint detection on a 480x270 score map.
     let small = img.resized(480, 270)?;
     let maps = aliked.dense_maps(&small)?;
@@ -196,7 +222,15 @@ fn main() -> Res<()> {
             if let Some(dir) = &args.compare {
                 let mut other = LightGlue::from_store(*lg.options(), &FolderStore { root: dir.clone() })?;
                 let (ia, ib) = (MatchInput::from(&fa), MatchInput::from(&fb));
-                let (sa, sb, mb) = time_interleaved(args.iters.max(2), &mut lg, &mut other, &ia, &ib)?;
+                let mut mb = Matches::default();
+                let (sa, sb) = time_alternating(
+                    args.iters.max(2),
+                    || Ok(drop(lg.match_pair(&ia, &ib)?)),
+                    || {
+                        mb = other.match_pair(&ia, &ib)?;
+                        Ok(())
+                    },
+                )?;
                 let same = m.matches.iter().filter(|x| mb.matches.contains(x)).count();
                 let ms = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(0.0);
                 eprintln!(
@@ -235,6 +269,7 @@ fn main() -> Res<()> {
         "lightglue": lg_rows,
         "mutual_nn": nn_rows,
         "lightglue_compare": compare_rows,
+        "selu_compare": selu_rows,
     });
     let text = serde_json::to_string_pretty(&report)?;
     match args.out {
