@@ -106,7 +106,7 @@ fn time<T>(iters: usize, mut f: impl FnMut() -> Res<T>) -> Res<(serde_json::Valu
 
 /// Times `a` and `b` alternately, swapping which runs first each round, so that drift of the
 /// machine's speed hits both alike (after one warm-up run each).
-fn time_alternating(rounds: usize, mut a: impl FnMut() -> Res<()>, mut b: impl FnMut() -> Res<()>) -> Res<(serde_json::Value, serde_json::Value)> {
+fn time_alternating<A, B>(rounds: usize, mut a: impl FnMut() -> Res<A>, mut b: impl FnMut() -> Res<B>) -> Res<(serde_json::Value, serde_json::Value)> {
     a()?;
     b()?;
     let (mut ta, mut tb) = (Vec::with_capacity(rounds), Vec::with_capacity(rounds));
@@ -115,9 +115,9 @@ fn time_alternating(rounds: usize, mut a: impl FnMut() -> Res<()>, mut b: impl F
         for run_b in [b_first, !b_first] {
             let t = Instant::now();
             if run_b {
-                b()?
+                b()?;
             } else {
-                a()?
+                a()?;
             }
             let ms = t.elapsed().as_secs_f64() * 1e3;
             if run_b { tb.push(ms) } else { ta.push(ms) }
@@ -178,7 +178,7 @@ fn main() -> Res<()> {
         let mut backbone = AlikedBackbone::new("aliked-n16", session)?;
         for &(w, h) in sizes {
             let im = if (w, h) == (img.width, img.height) { img.clone() } else { img.resized(w, h)? };
-            let (sa, sb) = time_alternating(args.iters.max(2), || Ok(drop(aliked.extract(&im)?)), || Ok(drop(other.extract(&im)?)))?;
+            let (sa, sb) = time_alternating(args.iters.max(2), || aliked.extract(&im).map_err(Into::into), || other.extract(&im).map_err(Into::into))?;
             let ms = |v: &serde_json::Value| v["p50_ms"].as_f64().unwrap_or(0.0);
             eprintln!(
                 "aliked-n16 {w}x{h}: plumb_selu {} p50 {:.1} ms, plumb_selu {} p50 {:.1} ms",
@@ -190,7 +190,7 @@ fn main() -> Res<()> {
             selu_rows.push(json!({"what": "extract", "width": w, "height": h, "this": sa, "other": sb}));
         }
         let bb_img = img.resized(480, 288)?;
-        let (sa, sb) = time_alternating(args.iters.max(2), || Ok(drop(backbone.run(&bb_img)?)), || Ok(drop(other_backbone.run(&bb_img)?)))?;
+        let (sa, sb) = time_alternating(args.iters.max(2), || backbone.run(&bb_img).map_err(Into::into), || other_backbone.run(&bb_img).map_err(Into::into))?;
         selu_rows.push(json!({"what": "backbone", "width": 480, "height": 288, "this": sa, "other": sb}));
     }
 
@@ -225,7 +225,7 @@ fn main() -> Res<()> {
                 let mut mb = Matches::default();
                 let (sa, sb) = time_alternating(
                     args.iters.max(2),
-                    || Ok(drop(lg.match_pair(&ia, &ib)?)),
+                    || lg.match_pair(&ia, &ib).map_err(Into::into),
                     || {
                         mb = other.match_pair(&ia, &ib)?;
                         Ok(())
