@@ -165,13 +165,14 @@ pub struct LightGlueSettings {
     pub filter_threshold: f32,
     /// Keypoints per side passed to LightGlue at most, the best by detection score (its cost
     /// grows with the product of both sides). The re-rank, the 2D-3D model and the refinement
-    /// still use every keypoint.
+    /// still use every keypoint. 256 halves LightGlue's time on 640x480 frames (~410 keypoints)
+    /// at equal recall; 480x270 hall frames (median ~170) rarely reach it (shared/hgvl/README.md).
     pub max_keypoints: usize,
 }
 
 impl Default for LightGlueSettings {
     fn default() -> Self {
-        Self { n_layers: 9, depth_confidence: 0.95, width_confidence: 0.99, filter_threshold: 0.1, max_keypoints: MAX_KEYPOINTS }
+        Self { n_layers: 9, depth_confidence: 0.95, width_confidence: 0.99, filter_threshold: 0.1, max_keypoints: 256 }
     }
 }
 
