@@ -98,6 +98,14 @@ fn replay_hgvl_localises_real_frames_and_flags_garbage() {
         assert!((qn - 1.0).abs() < 1e-6, "{line}");
     }
 
+    // Candidates matched two at a time, on two threads: the same poses as one at a time.
+    let parallel = dir.path().join("parallel.toml");
+    std::fs::write(&parallel, "[hgvl.lightglue]\nparallel_pairs = 2\n").unwrap();
+    let parallel_poses = dir.path().join("parallel-poses.txt");
+    let o = replay(&["--config", parallel.to_str().unwrap(), "--poses-out", parallel_poses.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert_eq!(std::fs::read_to_string(&parallel_poses).unwrap().lines().collect::<Vec<_>>(), lines, "parallel_pairs = 2 changed a pose");
+
     // The same trajectory for TUM's tools (header, frame index as timestamp: the folder has
     // no timestamps) and as COLMAP images.txt (world-to-camera, name, empty points line).
     let tum = dir.path().join("poses.tum");

@@ -69,8 +69,8 @@ pub struct SessionOptions {
     /// features and matches stay those of the reference.
     pub flush_denormals: bool,
     /// Run SELU with plumb's vectorised kernel ([`crate::selu`]) instead of ONNX Runtime's,
-    /// which evaluates `exp` one value at a time: ALIKED's dense graph and the SCR encoder
-    /// run 20-25 % faster, features within float rounding of the reference's.
+    /// which evaluates `exp` one value at a time: ALIKED runs 3-10 % faster, features within
+    /// float rounding of ONNX Runtime's (shared/features/README.md "SELU").
     pub plumb_selu: bool,
 }
 
@@ -110,11 +110,7 @@ fn builder(env: &Environment, what: &str, opts: SessionOptions) -> Result<ort::s
         .map_err(ort_err(what))?
         .with_intra_op_spinning(opts.spin_wait)
         .map_err(ort_err(what))?;
-    let builder = if opts.plumb_selu {
-        builder.with_operators(crate::selu::operators(opts.intra_threads.max(1)).map_err(ort_err(what))?).map_err(ort_err(what))?
-    } else {
-        builder
-    };
+    let builder = if opts.plumb_selu { builder.with_operators(crate::selu::operators().map_err(ort_err(what))?).map_err(ort_err(what))? } else { builder };
     if opts.flush_denormals { builder.with_flush_to_zero().map_err(ort_err(what)) } else { Ok(builder) }
 }
 

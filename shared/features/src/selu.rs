@@ -3,9 +3,9 @@
 //! ALIKED (and the SCR encoder, its backbone) applies SELU after nearly every convolution:
 //! 15 activations over 33 M values at 640x480. ONNX Runtime's own Selu kernel evaluates
 //! `exp` one value at a time and took 58 of the dense graph's 193 ms there (its profiler,
-//! 2 threads); this one is branch-free over fixed-size chunks, which the compiler vectorises,
-//! and splits a tensor over the session's intra-op thread count. Same formula, same
-//! constants: results agree with the built-in kernel to a few float ulps (tests below).
+//! 2 threads); this one is one branch-free loop, which the compiler vectorises (AVX2 + FMA
+//! through pulp's runtime dispatch). Same formula, same constants: results agree with the
+//! built-in kernel to a few float ulps (tests below).
 
 use ort::operator::{BoxedKernel, ComputeContext, KernelContext, Operator, OperatorDomain, OperatorInput, OperatorOutput, ShapeInferenceContext};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -18,10 +18,6 @@ static UNKNOWN_DIMS: AtomicUsize = AtomicUsize::new(0);
 /// torch.nn.SELU's and ONNX's default constants.
 const ALPHA: f32 = 1.673_263_2;
 const GAMMA: f32 = 1.050_701;
-
-/// Values per chunk a thread takes at a time: large enough to amortise a spawn, small
-/// enough that 2-4 threads share a 1/32-scale feature map.
-const CHUNK: usize = 1 << 16;
 
 /// e^x for x <= 0 (x > 0 is evaluated as 0: the caller does not use it there); Cephes'
 /// single-precision polynomial after reduction by ln 2. Below -87 it returns e^-87 (1.6e-38),
@@ -65,10 +61,11 @@ pub fn selu(x: &[f32], y: &mut [f32], alpha: f32, gamma: f32) {
     )
 }
 
-/// The ONNX `Selu` operator (default domain), run by [`selu`] on `threads` threads.
-struct SeluOperator {
-    threads: usize,
-}
+/// The ONNX `Selu` operator (default domain), run by [`selu`] on the calling thread: splitting
+/// a tensor over threads made ~10 heap allocations per call (spawns, the split lists), and the
+/// live SCR path keeps its allocations per frame fixed and few. One AVX2 thread is already
+/// faster than ONNX Runtime's kernel on two.
+struct SeluOperator;
 
 impl Operator for SeluOperator {
     type Kernel<'attr> = BoxedKernel<'attr>;
@@ -106,42 +103,20 @@ impl Operator for SeluOperator {
     fn create_kernel<'attr>(&self, info: &KernelContext<'attr>) -> ort::Result<Self::Kernel<'attr>> {
         let alpha = info.get::<f32>("alpha").unwrap_or(ALPHA);
         let gamma = info.get::<f32>("gamma").unwrap_or(GAMMA);
-        let threads = self.threads;
         Ok(Box::new(move |ctx: &ComputeContext| {
             let input = ctx.input(0)?.ok_or_else(|| ort::Error::new("Selu: no input"))?;
             let (shape, x) = input.try_extract_tensor::<f32>()?;
-            let mut output = ctx.output(0, shape.to_vec())?.ok_or_else(|| ort::Error::new("Selu: no output"))?;
+            let mut output = ctx.output(0, shape.clone())?.ok_or_else(|| ort::Error::new("Selu: no output"))?;
             let (_, y) = output.try_extract_tensor_mut::<f32>()?;
-            run_split(x, y, alpha, gamma, threads);
+            selu(x, y, alpha, gamma);
             Ok(())
         }))
     }
 }
 
-/// [`selu`] with the chunks dealt round-robin to at most `threads` scoped threads.
-fn run_split(x: &[f32], y: &mut [f32], alpha: f32, gamma: f32, threads: usize) {
-    let chunks = x.len().div_ceil(CHUNK);
-    let threads = threads.clamp(1, chunks.max(1));
-    if threads == 1 {
-        return selu(x, y, alpha, gamma);
-    }
-    let mut lanes: Vec<Vec<(&[f32], &mut [f32])>> = (0..threads).map(|_| Vec::new()).collect();
-    for (i, pair) in x.chunks(CHUNK).zip(y.chunks_mut(CHUNK)).enumerate() {
-        lanes[i % threads].push(pair);
-    }
-    std::thread::scope(|s| {
-        let mut lanes = lanes.into_iter();
-        let own = lanes.next().unwrap_or_default();
-        for lane in lanes {
-            s.spawn(move || lane.into_iter().for_each(|(x, y)| selu(x, y, alpha, gamma)));
-        }
-        own.into_iter().for_each(|(x, y)| selu(x, y, alpha, gamma));
-    });
-}
-
-/// The default-domain operators plumb runs itself, for a session with `threads` intra-op threads.
-pub(crate) fn operators(threads: usize) -> ort::Result<OperatorDomain> {
-    OperatorDomain::new("")?.add(SeluOperator { threads })
+/// The default-domain operators plumb runs itself.
+pub(crate) fn operators() -> ort::Result<OperatorDomain> {
+    OperatorDomain::new("")?.add(SeluOperator)
 }
 
 #[cfg(test)]
@@ -162,14 +137,5 @@ mod tests {
             let r = reference(x);
             assert!((v - r).abs() <= 4.0 * f32::EPSILON * r.abs().max(1.0), "selu({x}) = {v}, expected {r}");
         }
-    }
-
-    #[test]
-    fn split_over_threads_gives_the_single_thread_result() {
-        let xs: Vec<f32> = (0..300_001u64).map(|i| ((i * 7919) % 2001) as f32 * 0.01 - 10.0).collect();
-        let (mut one, mut four) = (vec![0.0; xs.len()], vec![0.0; xs.len()]);
-        run_split(&xs, &mut one, ALPHA, GAMMA, 1);
-        run_split(&xs, &mut four, ALPHA, GAMMA, 4);
-        assert_eq!(one, four);
     }
 }

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use nalgebra::{Vector2, Vector3};
 use plumb_bundle::{Bundle, view_kind};
-use plumb_features::{Aliked, AlikedOptions, Features, LightGlue, LightGlueOptions, MatchInput, Matches, RgbImage, SparseFallback, match_nn};
+use plumb_features::{Aliked, AlikedOptions, Features, LightGlue, LightGlueOptions, MatchInput, Matches, RgbImage, SessionOptions, SparseFallback, match_nn};
 use plumb_geometry::triangulation::{Observation, triangulate};
 use plumb_geometry::{AbsolutePoseSolver, Camera, Pose, PoseEstimate, PoseOutcome};
 use rayon::prelude::*;
@@ -173,12 +173,50 @@ impl<'a> Strongest<'a> {
     }
 }
 
+/// One candidate's side of a LightGlue pair, read from the map.
+struct ReferenceSide {
+    keypoints: Vec<plumb_bundle::KeypointRecord>,
+    descriptors: Vec<f32>,
+}
+
+/// LightGlue on `references` against the query, each on its own matcher of `matchers` (one
+/// thread each; a single reference runs on the calling thread), matches in full-set indices.
+fn match_wave(
+    matchers: &mut [LightGlue],
+    query: &MatchInput,
+    query_strongest: &Strongest,
+    references: &[ReferenceSide],
+    (width, height): (usize, usize),
+    dim: usize,
+    cap: usize,
+) -> Result<Vec<Matches>, HgvlError> {
+    let one = |lg: &mut LightGlue, r: &ReferenceSide| -> Result<Matches, HgvlError> {
+        let pixels: Vec<[f32; 2]> = r.keypoints.iter().map(|k| [k.x, k.y]).collect();
+        let scores: Vec<f32> = r.keypoints.iter().map(|k| k.score).collect();
+        let strongest = Strongest::of(&pixels, &scores, &r.descriptors, dim, cap);
+        let input = MatchInput { keypoints: &strongest.keypoints, descriptors: &strongest.descriptors, width, height };
+        let mut m = lg.match_pair(query, &input)?;
+        for pair in &mut m.matches {
+            *pair = [query_strongest.original(pair[0]), strongest.original(pair[1])];
+        }
+        Ok(m)
+    };
+    if let ([lg, ..], [r]) = (&mut *matchers, references) {
+        return Ok(vec![one(lg, r)?]);
+    }
+    std::thread::scope(|s| {
+        let handles: Vec<_> = matchers.iter_mut().zip(references).map(|(lg, r)| s.spawn(move || one(lg, r))).collect();
+        handles.into_iter().map(|h| h.join().map_err(|_| HgvlError::Internal("a LightGlue thread panicked".into()))?).collect()
+    })
+}
+
 /// The HGVL localiser of one site: the map, the models and reusable buffers.
 pub struct Hgvl {
     map: ReferenceMap,
     opts: HgvlOptions,
     aliked: Aliked,
-    lightglue: Option<LightGlue>,
+    /// `lightglue.parallel_pairs` matchers (none with `matcher = "nn"`).
+    lightglue: Vec<LightGlue>,
     solver: AbsolutePoseSolver,
     /// Scratch of the rival search (keeps `solver`'s inlier flags of the winner intact).
     rival_solver: AbsolutePoseSolver,
@@ -253,22 +291,28 @@ impl Hgvl {
         let lightglue = match opts.matcher {
             MatcherKind::LightGlue => {
                 let l = opts.lightglue;
+                // The session's threads shared out: one pair per thread when pairs run in parallel.
+                let threads = (opts.session.intra_threads / l.parallel_pairs).max(1);
                 let lo = LightGlueOptions {
                     depth_confidence: l.depth_confidence,
                     width_confidence: l.width_confidence,
                     filter_threshold: l.filter_threshold,
                     n_layers: l.n_layers,
-                    session: opts.session,
+                    session: SessionOptions { intra_threads: threads, ..opts.session },
                 };
-                Some(LightGlue::from_store(lo, &map.models()).map_err(|e| match e {
-                    plumb_features::FeaturesError::ModelMissing(_) => HgvlError::Map {
-                        path: map.bundle().path().to_path_buf(),
-                        what: "LightGlue graphs missing (rebuild with encoding.include_lightglue = true, or set matcher = \"nn\")".into(),
-                    },
-                    other => other.into(),
-                })?)
+                (0..l.parallel_pairs)
+                    .map(|_| {
+                        LightGlue::from_store(lo, &map.models()).map_err(|e| match e {
+                            plumb_features::FeaturesError::ModelMissing(_) => HgvlError::Map {
+                                path: map.bundle().path().to_path_buf(),
+                                what: "LightGlue graphs missing (rebuild with encoding.include_lightglue = true, or set matcher = \"nn\")".into(),
+                            },
+                            other => other.into(),
+                        })
+                    })
+                    .collect::<Result<Vec<_>, _>>()?
             }
-            MatcherKind::Nn => None,
+            MatcherKind::Nn => Vec::new(),
         };
         Ok(Self {
             map,
@@ -399,67 +443,62 @@ impl Hgvl {
         };
         let cap = self.opts.lightglue.max_keypoints;
         let query_strongest = Strongest::of(&query.keypoints, &query.scores, &query.descriptors, query.dim, cap);
-        for (step, &i) in order.iter().enumerate() {
-            let view = retrieved.candidates[i].view;
+        let query_input =
+            MatchInput { keypoints: &query_strongest.keypoints, descriptors: &query_strongest.descriptors, width: query.width, height: query.height };
+        // Candidates are matched `parallel_pairs` at a time; those after an early stop within a
+        // wave are dropped unused, so the outcome is the one-at-a-time outcome.
+        let wave_len = self.lightglue.len().max(1);
+        let mut step = 0;
+        'waves: for wave in order.chunks(wave_len) {
             let t = Instant::now();
-            let matches = match (&mut self.lightglue, nn[i].take()) {
-                (Some(lg), _) => {
-                    let kps = self.map.keypoints(view)?;
-                    let pixels: Vec<[f32; 2]> = kps.iter().map(|k| [k.x, k.y]).collect();
-                    let scores: Vec<f32> = kps.iter().map(|k| k.score).collect();
-                    let descriptors = match decoded[i].take() {
-                        Some(d) => d,
-                        None => self.map.local_descriptors(view)?,
-                    };
-                    let reference = Strongest::of(&pixels, &scores, &descriptors, query.dim, cap);
-                    let cam = self.map.camera();
-                    let reference_input = MatchInput {
-                        keypoints: &reference.keypoints,
-                        descriptors: &reference.descriptors,
-                        width: cam.width as usize,
-                        height: cam.height as usize,
-                    };
-                    let query_input = MatchInput {
-                        keypoints: &query_strongest.keypoints,
-                        descriptors: &query_strongest.descriptors,
-                        width: query.width,
-                        height: query.height,
-                    };
-                    let mut m = lg.match_pair(&query_input, &reference_input)?;
-                    for pair in &mut m.matches {
-                        *pair = [query_strongest.original(pair[0]), reference.original(pair[1])];
-                    }
-                    reports[i].lightglue_layers = Some(m.layers_run);
-                    m
-                }
-                (None, Some(m)) => m,
+            let wave_matches: Vec<Matches> = if self.lightglue.is_empty() {
                 // need_nn holds whenever there is no LightGlue, so every candidate has its matches.
-                (None, None) => return Err(HgvlError::Internal("nearest-neighbour matches missing".into())),
+                wave.iter().map(|&i| nn[i].take().ok_or_else(|| HgvlError::Internal("nearest-neighbour matches missing".into()))).collect::<Result<_, _>>()?
+            } else {
+                let references = wave
+                    .iter()
+                    .map(|&i| {
+                        let descriptors = match decoded[i].take() {
+                            Some(d) => d,
+                            None => self.map.local_descriptors(retrieved.candidates[i].view)?,
+                        };
+                        Ok(ReferenceSide { keypoints: self.map.keypoints(retrieved.candidates[i].view)?, descriptors })
+                    })
+                    .collect::<Result<Vec<_>, HgvlError>>()?;
+                let cam = self.map.camera();
+                match_wave(&mut self.lightglue, &query_input, &query_strongest, &references, (cam.width as usize, cam.height as usize), query.dim, cap)?
             };
             times.matching_ms += ms(t);
-            reports[i].matches = Some(matches.matches.len());
-            matched += 1;
+            for (&i, matches) in wave.iter().zip(wave_matches) {
+                let view = retrieved.candidates[i].view;
+                if !self.lightglue.is_empty() {
+                    reports[i].lightglue_layers = Some(matches.layers_run);
+                }
+                reports[i].matches = Some(matches.matches.len());
+                matched += 1;
 
-            let t = Instant::now();
-            self.add_matches(&query, view, &matches, &mut corr)?;
-            times.model_ms += ms(t);
-            let last = step + 1 == order.len();
-            let may_stop = self.opts.early_stop.enabled && step + 1 >= min_candidates;
-            if last || may_stop {
                 let t = Instant::now();
-                let model = model_from_tracks(&self.map, &query.keypoints, &corr.tracks, self.opts.model, &self.opts.triangulation);
-                corr.points2d = model.points2d;
-                corr.points3d = model.points3d;
-                corr.sources = model.sources;
+                self.add_matches(&query, view, &matches, &mut corr)?;
                 times.model_ms += ms(t);
-                let t = Instant::now();
-                let o = self.solve(&corr.points2d, &corr.points3d, camera);
-                times.pnp_ms += ms(t);
-                let good = matches!(&o, Ok(PoseOutcome::Found(e)) if e.num_inliers >= self.opts.early_stop.min_inliers);
-                outcome = Some(o);
-                if good && may_stop && !last {
-                    stopped_early = true;
-                    break;
+                step += 1;
+                let last = step == order.len();
+                let may_stop = self.opts.early_stop.enabled && step >= min_candidates;
+                if last || may_stop {
+                    let t = Instant::now();
+                    let model = model_from_tracks(&self.map, &query.keypoints, &corr.tracks, self.opts.model, &self.opts.triangulation);
+                    corr.points2d = model.points2d;
+                    corr.points3d = model.points3d;
+                    corr.sources = model.sources;
+                    times.model_ms += ms(t);
+                    let t = Instant::now();
+                    let o = self.solve(&corr.points2d, &corr.points3d, camera);
+                    times.pnp_ms += ms(t);
+                    let good = matches!(&o, Ok(PoseOutcome::Found(e)) if e.num_inliers >= self.opts.early_stop.min_inliers);
+                    outcome = Some(o);
+                    if good && may_stop && !last {
+                        stopped_early = true;
+                        break 'waves;
+                    }
                 }
             }
         }

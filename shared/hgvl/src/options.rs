@@ -168,11 +168,16 @@ pub struct LightGlueSettings {
     /// still use every keypoint. 256 halves LightGlue's time on 640x480 frames (~410 keypoints)
     /// at equal recall; 480x270 hall frames (median ~170) rarely reach it (shared/hgvl/README.md).
     pub max_keypoints: usize,
+    /// Candidates matched at the same time, each on its own thread with its own copy of the
+    /// graphs (`session.intra_threads` shared out among them). Those after an early stop are
+    /// dropped unused: the outcome is the sequential one, in less wall time when several
+    /// candidates are needed and a little more when the first suffices.
+    pub parallel_pairs: usize,
 }
 
 impl Default for LightGlueSettings {
     fn default() -> Self {
-        Self { n_layers: 9, depth_confidence: 0.95, width_confidence: 0.99, filter_threshold: 0.1, max_keypoints: 256 }
+        Self { n_layers: 9, depth_confidence: 0.95, width_confidence: 0.99, filter_threshold: 0.1, max_keypoints: 256, parallel_pairs: 1 }
     }
 }
 
@@ -224,6 +229,7 @@ impl HgvlOptions {
         in_range("lightglue.width_confidence", self.lightglue.width_confidence, -1.0, 1.0)?;
         in_range("lightglue.filter_threshold", self.lightglue.filter_threshold, 0.0, 1.0)?;
         count("lightglue.max_keypoints", self.lightglue.max_keypoints, 8, MAX_KEYPOINTS)?;
+        count("lightglue.parallel_pairs", self.lightglue.parallel_pairs, 1, 8)?;
         let features = |e: plumb_features::OptionError, table: &str| OptionError { key: e.key, value: e.value, allowed: e.allowed }.under(table);
         self.nn.validate().map_err(|e| features(e, "nn"))?;
         self.triangulation.validate().map_err(|e| e.under("triangulation"))?;

@@ -3,6 +3,7 @@
 //! encoder output equals a plain ONNX Runtime run, and steady-state frames do not allocate
 //! in Rust's allocator (a counting allocator in this test binary).
 use plumb_bundle::ScrNormalisation;
+use plumb_features::SessionOptions;
 use plumb_geometry::Camera;
 use plumb_model_export::onnx::{Attr, Dim, Elem, Graph};
 use plumb_scr::{Scr, ScrError, ScrOptions};
@@ -79,21 +80,31 @@ fn a_bundle_without_scr_sections_says_so() {
 
 #[test]
 fn steady_state_frames_do_not_allocate() {
-    let mut scr = Scr::from_parts(&encoder_bytes(), &head_bytes(192), norm(), Vec::new(), ScrOptions::default()).unwrap();
-    let cam = Camera::pinhole(960, 540, 700.0, 700.0, 479.5, 269.5);
-    let frames: Vec<Vec<u8>> = (0..4).map(|s| frame(960, 540, s)).collect();
-    scr.localise(&frames[0], &cam).unwrap();
-    let mut per_frame = Vec::new();
-    for f in &frames {
-        let before = allocations();
-        let out = scr.localise(f, &cam).unwrap();
-        per_frame.push(allocations() - before);
-        assert_eq!(out.cells, 60 * 34);
-    }
+    let per_frame = |plumb_selu: bool| {
+        let opts = ScrOptions { session: SessionOptions { plumb_selu, ..Default::default() }, ..ScrOptions::default() };
+        let mut scr = Scr::from_parts(&encoder_bytes(), &head_bytes(192), norm(), Vec::new(), opts).unwrap();
+        let cam = Camera::pinhole(960, 540, 700.0, 700.0, 479.5, 269.5);
+        let frames: Vec<Vec<u8>> = (0..4).map(|s| frame(960, 540, s)).collect();
+        scr.localise(&frames[0], &cam).unwrap();
+        let mut counts = Vec::new();
+        for f in &frames {
+            let before = allocations();
+            let out = scr.localise(f, &cam).unwrap();
+            counts.push(allocations() - before);
+            assert_eq!(out.cells, 60 * 34);
+        }
+        counts
+    };
     // ort's run_binding returns an outputs map (a few small Rust allocations per session run);
     // everything plumb-scr does itself is allocation-free. Report what the run costs.
-    eprintln!("Rust heap allocations per frame (two ort runs included): {per_frame:?}");
-    assert!(per_frame.iter().all(|&n| n <= 16), "allocations per frame: {per_frame:?}");
+    let plain = per_frame(false);
+    eprintln!("Rust heap allocations per frame (two ort runs included): {plain:?}");
+    assert!(plain.iter().all(|&n| n <= 16), "allocations per frame: {plain:?}");
+    // plumb's SELU kernel (the default) runs through ort's custom-operator wrapper, which makes
+    // a handle for the input and the output of each call: 8 calls in the encoder, a fixed count.
+    let with_selu = per_frame(true);
+    eprintln!("... with plumb's SELU kernel: {with_selu:?}");
+    assert!(with_selu.iter().zip(&plain).all(|(&n, &p)| n <= p + 2 * 8), "allocations per frame: {with_selu:?} against {plain:?}");
 }
 
 #[test]
