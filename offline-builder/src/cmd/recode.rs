@@ -26,6 +26,10 @@ pub struct Args {
     /// Local-descriptor encoding: f32 | f16 | i8 | pq<m> (m bytes per keypoint, m divides 128).
     #[arg(long, default_value = "f16")]
     pub local_descriptors: String,
+    /// Keep at most this many keypoints per view, the best by detection score (in their order):
+    /// HGVL's LightGlue sees 256 per side anyway (`[hgvl.lightglue] max_keypoints`).
+    #[arg(long)]
+    pub max_keypoints_per_view: Option<usize>,
     /// Write what changed (bytes per reference view before and after, encoding errors) as JSON.
     #[arg(long)]
     pub report: Option<PathBuf>,
@@ -83,16 +87,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // Every view's keypoints and descriptors, decoded, in view order.
     let (mut all_kps, mut all_desc) = (Vec::<KeypointRecord>::new(), Vec::<f32>::new());
     let mut new_views: Vec<ViewRecord> = Vec::with_capacity(views.len());
+    let dim = 128;
     for v in views {
-        let k = b.view_keypoints(v)?;
-        let d = decode_view_descriptors(&b, v)?;
+        let (k, d) = strongest(b.view_keypoints(v)?, decode_view_descriptors(&b, v)?, dim, args.max_keypoints_per_view);
         let mut nv = *v;
         nv.first_keypoint = all_kps.len() as u64;
+        nv.keypoint_count = k.len() as u32;
         new_views.push(nv);
         all_kps.extend_from_slice(&k);
         all_desc.extend_from_slice(&d);
     }
-    let dim = 128;
     let (desc_bytes, codebook, local_stats) = encode_local_descriptors(&all_desc, dim, local)?;
 
     let mut w = BundleWriter::create(&args.out)?;
@@ -127,7 +131,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     let mut meta = meta.clone();
-    meta.extra.insert("recoded".into(), serde_json::json!({ "from": args.bundle, "keypoints": keypoints.label(), "local_descriptors": local.label() }));
+    meta.extra.insert(
+        "recoded".into(),
+        serde_json::json!({ "from": args.bundle, "keypoints": keypoints.label(), "local_descriptors": local.label(), "max_keypoints_per_view": args.max_keypoints_per_view }),
+    );
     w.add_metadata(&meta)?;
     w.finish()?;
 
@@ -162,6 +169,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// A view's keypoints and descriptor rows, cut to the `cap` best by score when it has more
+/// (ties by index, the kept ones in their original order).
+fn strongest(kps: Vec<KeypointRecord>, desc: Vec<f32>, dim: usize, cap: Option<usize>) -> (Vec<KeypointRecord>, Vec<f32>) {
+    let Some(cap) = cap.filter(|&c| kps.len() > c) else { return (kps, desc) };
+    let mut index: Vec<usize> = (0..kps.len()).collect();
+    index.sort_by(|&a, &b| kps[b].score.total_cmp(&kps[a].score).then(a.cmp(&b)));
+    index.truncate(cap);
+    index.sort_unstable();
+    (index.iter().map(|&i| kps[i]).collect(), index.iter().flat_map(|&i| desc[i * dim..(i + 1) * dim].iter().copied()).collect())
+}
+
 /// A view's local descriptors as f32 rows, from any encoding the bundle may hold.
 fn decode_view_descriptors(b: &Bundle, v: &ViewRecord) -> anyhow::Result<Vec<f32>> {
     let s = b.require(SectionKind::LocalDescriptors)?;
@@ -180,4 +198,22 @@ fn decode_view_descriptors(b: &Bundle, v: &ViewRecord) -> anyhow::Result<Vec<f32
             plumb_retrieval::ProductQuantiser::from_codebook(values, values.len() / plumb_retrieval::pq::CENTROIDS, m)?.decode(bytes)?
         }
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_strongest_keypoints_keep_their_order_and_their_descriptors() {
+        let kps: Vec<KeypointRecord> =
+            [0.3f32, 0.9, 0.1, 0.5].iter().enumerate().map(|(i, &score)| KeypointRecord { x: i as f32, score, ..bytemuck::Zeroable::zeroed() }).collect();
+        let desc: Vec<f32> = (0..8).map(|v| v as f32).collect(); // dim 2
+        let (k, d) = strongest(kps.clone(), desc.clone(), 2, Some(2));
+        assert_eq!(k.iter().map(|k| k.x).collect::<Vec<_>>(), vec![1.0, 3.0]);
+        assert_eq!(d, vec![2.0, 3.0, 6.0, 7.0]);
+        let (k, d) = strongest(kps.clone(), desc.clone(), 2, None);
+        assert_eq!((k.len(), d), (4, desc.clone()));
+        assert_eq!(strongest(kps, desc, 2, Some(10)).0.len(), 4, "under the cap nothing is dropped");
+    }
 }
