@@ -173,10 +173,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 /// (ties by index, the kept ones in their original order).
 fn strongest(kps: Vec<KeypointRecord>, desc: Vec<f32>, dim: usize, cap: Option<usize>) -> (Vec<KeypointRecord>, Vec<f32>) {
     let Some(cap) = cap.filter(|&c| kps.len() > c) else { return (kps, desc) };
-    let mut index: Vec<usize> = (0..kps.len()).collect();
-    index.sort_by(|&a, &b| kps[b].score.total_cmp(&kps[a].score).then(a.cmp(&b)));
-    index.truncate(cap);
-    index.sort_unstable();
+    let scores: Vec<f32> = kps.iter().map(|k| k.score).collect();
+    let index = plumb_features::dkd::strongest(&scores, cap);
     (index.iter().map(|&i| kps[i]).collect(), index.iter().flat_map(|&i| desc[i * dim..(i + 1) * dim].iter().copied()).collect())
 }
 

@@ -94,6 +94,18 @@ pub(crate) fn bilinear_zero(map: &[f32], w: usize, h: usize, x: f32, y: f32) -> 
     at(x0, y0) * (1.0 - ax) * (1.0 - ay) + at(x0 + 1.0, y0) * ax * (1.0 - ay) + at(x0, y0 + 1.0) * (1.0 - ax) * ay + at(x0 + 1.0, y0 + 1.0) * ax * ay
 }
 
+/// Indices of the `n` highest `scores` (ties to the lower index), in ascending index order:
+/// a keypoint subset that keeps the set's own order (all of them when there are at most `n`).
+pub fn strongest(scores: &[f32], n: usize) -> Vec<usize> {
+    let mut index: Vec<usize> = (0..scores.len()).collect();
+    if scores.len() > n {
+        index.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]).then(a.cmp(&b)));
+        index.truncate(n);
+        index.sort_unstable();
+    }
+    index
+}
+
 /// Detects keypoints on a `w` x `h` score map (row-major).
 pub fn detect(score: &[f32], w: usize, h: usize, opts: &DkdOptions) -> Detections {
     let r = opts.radius;

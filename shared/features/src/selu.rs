@@ -2,10 +2,10 @@
 //!
 //! ALIKED (and the SCR encoder, its backbone) applies SELU after nearly every convolution:
 //! 15 activations over 33 M values at 640x480. ONNX Runtime's own Selu kernel evaluates
-//! `exp` one value at a time and took 58 of the dense graph's 193 ms there (its profiler,
-//! 2 threads); this one is one branch-free loop, which the compiler vectorises (AVX2 + FMA
-//! through pulp's runtime dispatch). Same formula, same constants: results agree with the
-//! built-in kernel to a few float ulps (tests below).
+//! `exp` one value at a time and took 29-31 % of the dense graph there (its profiler, 2
+//! threads, `tools/ort_op_profile.py`); this one is one branch-free loop, which the compiler
+//! vectorises (AVX2 + FMA through pulp's runtime dispatch). Same formula, same constants:
+//! results agree with the built-in kernel to a few float ulps (tests below).
 
 use ort::operator::{BoxedKernel, ComputeContext, KernelContext, Operator, OperatorDomain, OperatorInput, OperatorOutput, ShapeInferenceContext};
 use std::sync::atomic::{AtomicUsize, Ordering};

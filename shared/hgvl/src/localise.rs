@@ -155,11 +155,7 @@ impl<'a> Strongest<'a> {
         if keypoints.len() <= cap {
             return Self { keypoints: Cow::Borrowed(keypoints), descriptors: Cow::Borrowed(descriptors), index: Vec::new() };
         }
-        let mut index: Vec<usize> = (0..keypoints.len()).collect();
-        // Ties by index: the same keypoints whatever the sort's internals.
-        index.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]).then(a.cmp(&b)));
-        index.truncate(cap);
-        index.sort_unstable();
+        let index = plumb_features::dkd::strongest(scores, cap);
         Self {
             keypoints: index.iter().map(|&k| keypoints[k]).collect(),
             descriptors: index.iter().flat_map(|&k| descriptors[k * dim..(k + 1) * dim].iter().copied()).collect::<Vec<f32>>().into(),
@@ -441,7 +437,8 @@ impl Hgvl {
             ModelKind::Points => self.opts.early_stop.min_candidates.max(1),
             ModelKind::Triangulate | ModelKind::Hybrid => self.opts.early_stop.min_candidates.max(2),
         };
-        let cap = self.opts.lightglue.max_keypoints;
+        // Only LightGlue is capped (the nearest-neighbour matcher sees every keypoint, uncopied).
+        let cap = if self.lightglue.is_empty() { usize::MAX } else { self.opts.lightglue.max_keypoints };
         let query_strongest = Strongest::of(&query.keypoints, &query.scores, &query.descriptors, query.dim, cap);
         let query_input =
             MatchInput { keypoints: &query_strongest.keypoints, descriptors: &query_strongest.descriptors, width: query.width, height: query.height };
