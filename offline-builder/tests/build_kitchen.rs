@@ -169,6 +169,33 @@ fn builds_resumes_and_reuses_early_stages() {
     let book = b.section_named(SectionKind::DescriptorCodebook, "aliked-n16:pq32").unwrap();
     assert_eq!(book.element_count(), 256 * 128);
     assert!(matches!(b.keypoint_store().unwrap(), plumb_bundle::KeypointStore::Full(k) if k.len() as u64 == local.element_count()));
+    assert_eq!(r["encoding_cost"]["max_keypoints_per_view"].as_u64(), Some(256), "the default cap");
+    assert!(b.views().unwrap().iter().all(|v| v.keypoint_count <= 256));
+    let uncut: Vec<Vec<KeypointRecord>> = b.views().unwrap().iter().map(|v| b.view_keypoints(v).unwrap()).collect();
+    drop(b);
+
+    // A tighter keypoint cap redoes only the write; each view keeps its strongest, in order.
+    let cfg_cap = fast_config(tmp.path(), "cap", "local_descriptors = \"pq32\"\nkeypoints = \"f32\"\nmax_keypoints_per_view = 100");
+    let o = plumb_build(&["build", "--dataset", ds_s, "--renders-per-keyframe", "2", "--config", cfg_cap.to_str().unwrap(), "--out", out_s, "--report", rep_s]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r = report(&rep);
+    assert_eq!(stage_outcome(&r, "renders"), "cached");
+    let b = Bundle::open(&out).unwrap();
+    b.verify().unwrap();
+    let mut cut = 0;
+    for (v, before) in b.views().unwrap().iter().zip(&uncut) {
+        let kept = b.view_keypoints(v).unwrap();
+        let mut by_score = before.clone();
+        by_score.sort_by(|a, b| b.score.total_cmp(&a.score));
+        let floor = by_score.get(99).map_or(f32::NEG_INFINITY, |k| k.score);
+        assert_eq!(kept.len(), before.len().min(100), "view {}", v.id);
+        assert!(kept.iter().all(|k| k.score >= floor), "view {}: a weaker keypoint kept", v.id);
+        assert!(kept.iter().all(|k| before.contains(k)), "view {}: a keypoint not in the view", v.id);
+        assert!(kept.windows(2).all(|w| before.iter().position(|k| k == &w[0]) < before.iter().position(|k| k == &w[1])), "view {}: order", v.id);
+        cut += before.len() - kept.len();
+    }
+    assert!(cut > 0, "kitchen views have more than 100 keypoints");
+    assert_eq!(r["encoding_cost"]["keypoints_written"].as_u64(), Some(b.section(SectionKind::LocalDescriptors).unwrap().element_count()));
     drop(b);
 
     // An interrupted build leaves no bundle at the target, and the next run resumes.

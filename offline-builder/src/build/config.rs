@@ -214,6 +214,16 @@ pub struct EncodingStage {
     pub gaussians_sh_degree: u8,
     /// Embed the LightGlue graphs (HGVL matching) next to ALIKED's.
     pub include_lightglue: bool,
+    /// Keypoints a reference view keeps at most, its strongest by detection score (0: all).
+    /// LightGlue sees each side's 256 best anyway (`[hgvl.lightglue] max_keypoints`).
+    pub max_keypoints_per_view: usize,
+}
+
+impl EncodingStage {
+    /// The per-view keypoint cap, None when views keep all their keypoints.
+    pub fn keypoint_cap(&self) -> Option<usize> {
+        (self.max_keypoints_per_view > 0).then_some(self.max_keypoints_per_view)
+    }
 }
 
 impl Default for EncodingStage {
@@ -226,6 +236,8 @@ impl Default for EncodingStage {
             global_descriptors: Encoding::F16,
             gaussians_sh_degree: 3,
             include_lightglue: true,
+            // Issue 18: 19.0 -> 8.5 KiB per view on the hall preset (b) at equal recall (offline-builder README).
+            max_keypoints_per_view: 256,
         }
     }
 }

@@ -47,6 +47,16 @@ pub fn view_from(
     ViewData { status: ACCEPTED, pose: *pose, keypoints, descriptors, dim: features.dim, stats }
 }
 
+/// A view's keypoints and descriptor rows (`dim` per keypoint), cut to the `cap` best by
+/// detection score when it has more (ties by index; the kept ones in their original order).
+/// The bundle writer and `plumb-build recode` cut the same way.
+pub fn strongest_keypoints(kps: Vec<KeypointRecord>, desc: Vec<f32>, dim: usize, cap: Option<usize>) -> (Vec<KeypointRecord>, Vec<f32>) {
+    let Some(cap) = cap.filter(|&c| kps.len() > c) else { return (kps, desc) };
+    let scores: Vec<f32> = kps.iter().map(|k| k.score).collect();
+    let index = plumb_features::dkd::strongest(&scores, cap);
+    (index.iter().map(|&i| kps[i]).collect(), index.iter().flat_map(|&i| desc[i * dim..(i + 1) * dim].iter().copied()).collect())
+}
+
 /// Lifting totals over view files.
 pub fn total_stats(files: &[PathBuf]) -> anyhow::Result<LiftStats> {
     let mut s = LiftStats::default();
@@ -103,6 +113,19 @@ fn pose_from(a: &[f64; 7]) -> Pose {
 impl ViewData {
     pub fn rejected(status: u32, pose: Pose) -> Self {
         Self { status, pose, keypoints: Vec::new(), descriptors: Vec::new(), dim: 0, stats: LiftStats::default() }
+    }
+
+    /// The view as the bundle stores it: at most `cap` keypoints, the strongest (None: all).
+    pub fn read_capped(path: &Path, cap: Option<usize>) -> anyhow::Result<Self> {
+        Ok(Self::read(path)?.capped(cap))
+    }
+
+    /// This view with at most `cap` keypoints, its strongest (None: all).
+    pub fn capped(mut self, cap: Option<usize>) -> Self {
+        let (k, d) = strongest_keypoints(std::mem::take(&mut self.keypoints), std::mem::take(&mut self.descriptors), self.dim, cap);
+        self.keypoints = k;
+        self.descriptors = d;
+        self
     }
 
     pub fn to_bytes(&self) -> Vec<u8> {

@@ -44,6 +44,10 @@ pub struct EncodingCost {
     /// Largest distance between a keypoint's lifted world point and the one rebuilt from its
     /// compact record (0 for `f32`).
     pub keypoint_max_point_error_m: f64,
+    /// The cap each view's keypoints were cut to (0: none), and the keypoints written and cut.
+    pub max_keypoints_per_view: usize,
+    pub keypoints_written: u64,
+    pub keypoints_cut: u64,
     pub local_encoding: String,
     pub local_mean_cosine: f64,
     pub local_min_cosine: f64,
@@ -190,10 +194,12 @@ pub fn write_bundle(
     cfg: &Config,
 ) -> anyhow::Result<EncodingCost> {
     let enc = &cfg.encoding;
+    let cap = enc.keypoint_cap();
     let mut cost = EncodingCost {
         keypoint_encoding: enc.keypoints.label().into(),
         local_encoding: enc.local_descriptors.label(),
         global_encoding: enc.global_descriptors.label().into(),
+        max_keypoints_per_view: enc.max_keypoints_per_view,
         ..Default::default()
     };
 
@@ -203,6 +209,9 @@ pub fn write_bundle(
     let mut dim = 0usize;
     for (id, v) in views.iter().enumerate() {
         let data = ViewData::read(&v.file)?;
+        let all = data.keypoints.len();
+        let data = data.capped(cap);
+        cost.keypoints_cut += (all - data.keypoints.len()) as u64;
         dim = dim.max(data.dim);
         let mut r = ViewRecord::zeroed();
         r.id = id as u32;
@@ -216,6 +225,7 @@ pub fn write_bundle(
         first += data.keypoints.len() as u64;
         records.push(r);
     }
+    cost.keypoints_written = first;
 
     // Gaussians: compact encoding and its cost.
     let sh = enc.gaussians_sh_degree.min(g.sh_degree);
@@ -258,7 +268,7 @@ pub fn write_bundle(
         KeypointEncoding::F32 => {
             let mut s = w.begin_section(SectionKind::Keypoints, contract::KEYPOINTS, size_of::<plumb_bundle::KeypointRecord>() as u32)?;
             for v in views {
-                let data = ViewData::read(&v.file)?;
+                let data = ViewData::read_capped(&v.file, cap)?;
                 s.write_all(bytemuck::cast_slice(&data.keypoints)).context("writing keypoints")?;
             }
             s.finish()?;
@@ -266,7 +276,7 @@ pub fn write_bundle(
         KeypointEncoding::Compact => {
             let mut s = w.begin_section(SectionKind::CompactKeypoints, contract::COMPACT_KEYPOINTS, size_of::<CompactKeypoint>() as u32)?;
             for (v, r) in views.iter().zip(&records) {
-                let data = ViewData::read(&v.file)?;
+                let data = ViewData::read_capped(&v.file, cap)?;
                 let (compact, err) = compact_keypoints(&data.keypoints, &r.pose(), &camera.pinhole).with_context(|| format!("{}", v.file.display()))?;
                 cost.keypoint_max_point_error_m = cost.keypoint_max_point_error_m.max(err);
                 s.write_all(bytemuck::cast_slice(&compact)).context("writing keypoints")?;
@@ -287,7 +297,7 @@ pub fn write_bundle(
                 let stride = total.div_ceil(opts.max_samples).max(1);
                 let (mut sample, mut seen) = (Vec::new(), 0usize);
                 for v in views {
-                    let data = ViewData::read(&v.file)?;
+                    let data = ViewData::read_capped(&v.file, cap)?;
                     for row in data.descriptors.chunks_exact(d) {
                         if seen.is_multiple_of(stride) {
                             sample.extend_from_slice(row);
@@ -301,7 +311,7 @@ pub fn write_bundle(
         let mut s = w.begin_section(SectionKind::LocalDescriptors, &name, lenc.row_bytes(d) as u32)?;
         let mut stats = CosineStats::default();
         for v in views {
-            let data = ViewData::read(&v.file)?;
+            let data = ViewData::read_capped(&v.file, cap)?;
             let (bytes, back) = match (&pq, lenc) {
                 (Some(pq), _) => {
                     let b = pq.encode(&data.descriptors)?;

@@ -10,6 +10,7 @@ use plumb_retrieval::LocalEncoding;
 use serde::Serialize;
 
 use crate::build::config::KeypointEncoding;
+use crate::build::view_file::strongest_keypoints;
 use crate::build::write::{LocalDescriptorStats, compact_keypoints, encode_local_descriptors};
 
 /// Arguments of `plumb-build recode`.
@@ -89,7 +90,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut new_views: Vec<ViewRecord> = Vec::with_capacity(views.len());
     let dim = 128;
     for v in views {
-        let (k, d) = strongest(b.view_keypoints(v)?, decode_view_descriptors(&b, v)?, dim, args.max_keypoints_per_view);
+        let (k, d) = strongest_keypoints(b.view_keypoints(v)?, decode_view_descriptors(&b, v)?, dim, args.max_keypoints_per_view);
         let mut nv = *v;
         nv.first_keypoint = all_kps.len() as u64;
         nv.keypoint_count = k.len() as u32;
@@ -169,15 +170,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// A view's keypoints and descriptor rows, cut to the `cap` best by score when it has more
-/// (ties by index, the kept ones in their original order).
-fn strongest(kps: Vec<KeypointRecord>, desc: Vec<f32>, dim: usize, cap: Option<usize>) -> (Vec<KeypointRecord>, Vec<f32>) {
-    let Some(cap) = cap.filter(|&c| kps.len() > c) else { return (kps, desc) };
-    let scores: Vec<f32> = kps.iter().map(|k| k.score).collect();
-    let index = plumb_features::dkd::strongest(&scores, cap);
-    (index.iter().map(|&i| kps[i]).collect(), index.iter().flat_map(|&i| desc[i * dim..(i + 1) * dim].iter().copied()).collect())
-}
-
 /// A view's local descriptors as f32 rows, from any encoding the bundle may hold.
 fn decode_view_descriptors(b: &Bundle, v: &ViewRecord) -> anyhow::Result<Vec<f32>> {
     let s = b.require(SectionKind::LocalDescriptors)?;
@@ -207,11 +199,11 @@ mod tests {
         let kps: Vec<KeypointRecord> =
             [0.3f32, 0.9, 0.1, 0.5].iter().enumerate().map(|(i, &score)| KeypointRecord { x: i as f32, score, ..bytemuck::Zeroable::zeroed() }).collect();
         let desc: Vec<f32> = (0..8).map(|v| v as f32).collect(); // dim 2
-        let (k, d) = strongest(kps.clone(), desc.clone(), 2, Some(2));
+        let (k, d) = strongest_keypoints(kps.clone(), desc.clone(), 2, Some(2));
         assert_eq!(k.iter().map(|k| k.x).collect::<Vec<_>>(), vec![1.0, 3.0]);
         assert_eq!(d, vec![2.0, 3.0, 6.0, 7.0]);
-        let (k, d) = strongest(kps.clone(), desc.clone(), 2, None);
+        let (k, d) = strongest_keypoints(kps.clone(), desc.clone(), 2, None);
         assert_eq!((k.len(), d), (4, desc.clone()));
-        assert_eq!(strongest(kps, desc, 2, Some(10)).0.len(), 4, "under the cap nothing is dropped");
+        assert_eq!(strongest_keypoints(kps, desc, 2, Some(10)).0.len(), 4, "under the cap nothing is dropped");
     }
 }
