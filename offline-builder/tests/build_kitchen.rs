@@ -180,6 +180,7 @@ fn builds_resumes_and_reuses_early_stages() {
     assert!(o.status.success(), "{}", stderr(&o));
     let r = report(&rep);
     assert_eq!(stage_outcome(&r, "renders"), "cached");
+    assert!(String::from_utf8_lossy(&o.stdout).contains("cut (at most 100 per view)"), "the summary names the cap");
     let b = Bundle::open(&out).unwrap();
     b.verify().unwrap();
     let mut cut = 0;

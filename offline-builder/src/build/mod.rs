@@ -546,6 +546,11 @@ impl BuildReport {
             c.global_top1_agreement_f16,
             c.global_top1_agreement_int8
         );
+        let cap = match c.max_keypoints_per_view {
+            0 => "no cap".to_string(),
+            n => format!("at most {n} per view"),
+        };
+        let _ = writeln!(s, "            keypoints {}: {} written, {} cut ({cap})", c.keypoint_encoding, c.keypoints_written, c.keypoints_cut);
         let _ = writeln!(
             s,
             "            gaussians SH {} {:.1} B each, max position error {:.2e} m, PSNR {:.1} dB vs f32",
