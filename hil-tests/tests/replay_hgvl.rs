@@ -66,6 +66,7 @@ fn replay_hgvl_localises_real_frames_and_flags_garbage() {
     let by_name = |n: u32| frames.iter().find(|f| f["name"] == format!("frame-{n:06}")).unwrap();
     assert!(by_name(901)["failure"].as_str().unwrap().contains("unreadable"), "{}", by_name(901));
     assert!(by_name(903)["failure"].as_str().unwrap().contains("64x48"), "{}", by_name(903));
+    assert_eq!(by_name(901)["confidence"].as_f64(), Some(0.0), "no pose, no confidence");
     // The six real frames sit between mapped frames 2 cm - 5 cm apart: every one is localised
     // well, and recall counts the two garbage frames as misses (6 of 8 = 75 %).
     let localized = r["localized"].as_u64().unwrap();
@@ -76,6 +77,11 @@ fn replay_hgvl_localises_real_frames_and_flags_garbage() {
     for n in QUERIES {
         let f = by_name(n);
         assert!(f["inliers"].as_u64().unwrap() >= 15, "{f}");
+        // Confidence is [hgvl.confidence]'s P(within 1.5° / 5 cm): these poses are tight and
+        // well spread, so it is high, and the report carries HGVL's own number.
+        let confidence = f["confidence"].as_f64().unwrap();
+        assert!(confidence > 0.5 && confidence <= 1.0, "{f}");
+        assert_eq!(f["details"]["confidence"].as_f64(), Some(confidence), "{f}");
         assert!(f["rot_err_deg"].as_f64().unwrap() < 3.0 && f["trans_err_m"].as_f64().unwrap() < 0.1, "{f}");
         // The accepted pose was refined against the views that see it (guided matching and
         // the depth-noise-weighted solve), within the bounds of configs/runtime.toml.

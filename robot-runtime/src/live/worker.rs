@@ -113,6 +113,15 @@ fn spawn_hgvl(mut hgvl: HgvlLocaliser) -> (Sender<Job>, Receiver<JobResult>) {
 
 type Request = ActiveRequest<Ipc, FixRequest, (), FixResponse, ()>;
 
+/// One localised frame of a fix.
+struct FramePose {
+    pose: Pose,
+    /// ROS order, map frame.
+    covariance: Option<[f64; 36]>,
+    inliers: u32,
+    confidence: f64,
+}
+
 /// One fix in progress.
 struct FixRun {
     active: Request,
@@ -121,7 +130,7 @@ struct FixRun {
     deadline_mono: u64,
     job: Option<u64>,
     used_seqs: heapless::Vec<u64, { MAX_FIX_FRAMES as usize }>,
-    poses: Vec<(Pose, Option<[f64; 36]>, u32)>,
+    poses: Vec<FramePose>,
     done: u32,
     newest_stamp: u64,
     last_seq: u64,
@@ -202,8 +211,8 @@ impl Worker {
         run.done += 1;
         run.newest_stamp = run.newest_stamp.max(r.frame.stamp_ns);
         run.last_seq = r.frame.seq;
-        if let Some((pose, cov, inliers, _)) = r.found {
-            run.poses.push((pose, cov, inliers));
+        if let Some((pose, covariance, inliers, confidence)) = r.found {
+            run.poses.push(FramePose { pose, covariance, inliers, confidence });
         }
         let progress = response(run, FixResponseKind::Progress, FixCode::Succeeded, s.map_id);
         let _ = run.active.send_copy(progress);
@@ -345,7 +354,7 @@ impl Worker {
         }
         let max_rot_deg = if run.req.max_rot_deg > 0.0 { run.req.max_rot_deg } else { s.fix.max_rot_deg };
         let max_trans_m = if run.req.max_trans_m > 0.0 { run.req.max_trans_m } else { s.fix.max_trans_m };
-        let poses: Vec<Pose> = run.poses.iter().map(|p| p.0).collect();
+        let poses: Vec<Pose> = run.poses.iter().map(|p| p.pose).collect();
         let fused = match fuse_stationary(&poses, &FuseOptions { max_rot_deg, max_trans_m, ..FuseOptions::default() }) {
             Ok(f) => f,
             Err(_) => return self.fail(FixCode::Disagree, s),
@@ -360,22 +369,25 @@ impl Worker {
         }
         // The kept frame with the most inliers stands for the fix's covariance (conservative:
         // the mean of n agreeing frames is tighter).
-        let best = fused.used.iter().copied().max_by_key(|&i| run.poses[i].2).unwrap_or(0);
-        let covariance = run.poses[best].1;
+        let best = fused.used.iter().copied().max_by_key(|&i| run.poses[i].inliers).unwrap_or(0);
+        let covariance = run.poses[best].covariance;
+        // The least confident kept frame stands for the fix's confidence (conservative, as the
+        // covariance: agreeing frames of one standing camera share most of their errors).
+        let confidence = fused.used.iter().map(|&i| run.poses[i].confidence).fold(1.0, f64::min);
         let mut out = response(run, FixResponseKind::Result, FixCode::Succeeded, s.map_id);
         (out.position, out.orientation_xyzw) = pose_parts(&fused.pose);
         out.covariance = covariance.unwrap_or([0.0; 36]);
         out.spread_rot_deg = fused.spread_rot_deg;
         out.spread_trans_m = fused.spread_trans_m;
-        out.inliers_min = fused.used.iter().map(|&i| run.poses[i].2).min().unwrap_or(0);
-        out.inliers_total = fused.used.iter().map(|&i| run.poses[i].2).sum();
+        out.inliers_min = fused.used.iter().map(|&i| run.poses[i].inliers).min().unwrap_or(0);
+        out.inliers_total = fused.used.iter().map(|&i| run.poses[i].inliers).sum();
         let _ = run.active.send_copy(out);
         let w = WorkerPose {
             method: Method::Fix,
             pose: fused.pose,
             covariance,
             inliers: out.inliers_total,
-            confidence: 1.0,
+            confidence,
             frame_seq: run.last_seq,
             stamp_ns: run.newest_stamp,
             capture_mono_ns: monotonic_ns(),

@@ -85,6 +85,9 @@ pub struct HgvlResult {
     /// What the solved pose shows about itself, whether or not it passed the acceptance rule
     /// (None when nothing was solved).
     pub quality: Option<FixQuality>,
+    /// P(the published pose is within 1.5° / 5 cm), from `quality` through `[hgvl.confidence]`;
+    /// 0 without a published pose.
+    pub confidence: f64,
     pub query_keypoints: usize,
     /// The query had too few keypoints at the detection threshold and was detected again lower
     /// (`[hgvl.query] sparse_min_keypoints`).
@@ -116,9 +119,9 @@ impl HgvlResult {
         self.outcome.estimate().map(|e| e.pose)
     }
 
-    /// In [0, 1], rising with the inlier count (about 0.9 at 115 inliers).
+    /// P(the published pose is within 1.5° / 5 cm of the truth), in [0, 1]; 0 without a pose.
     pub fn confidence(&self) -> f64 {
-        if self.outcome.estimate().is_none() { 0.0 } else { 1.0 - (-(self.inliers as f64) / 50.0).exp() }
+        self.confidence
     }
 
     fn failed(reason: NoPose, query_keypoints: usize, query_scale: f64, timings: StageTimes) -> Self {
@@ -128,6 +131,7 @@ impl HgvlResult {
             correspondences: 0,
             render_inliers: 0,
             quality: None,
+            confidence: 0.0,
             query_keypoints,
             query_sparse_fallback: false,
             query_scale,
@@ -537,12 +541,17 @@ impl Hgvl {
             }
             other => other,
         };
+        let confidence = match (&outcome, &quality) {
+            (HgvlOutcome::Found(_), Some(q)) => self.opts.confidence.probability(q),
+            _ => 0.0,
+        };
         Ok(HgvlResult {
             outcome,
             inliers,
             correspondences,
             render_inliers,
             quality,
+            confidence,
             query_keypoints: nq,
             query_sparse_fallback: query.sparse_fallback,
             query_scale: scale,

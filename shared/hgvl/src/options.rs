@@ -6,6 +6,7 @@ use plumb_geometry::{AbsolutePoseOptions, OptionError};
 use serde::{Deserialize, Serialize};
 
 use crate::acceptance::AcceptanceOptions;
+use crate::confidence::ConfidenceModel;
 use crate::refine::RefineOptions;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -24,6 +25,8 @@ pub struct HgvlOptions {
     pub pnp: AbsolutePoseOptions,
     /// Whether a solved pose is published (below the line: no pose with the reason).
     pub acceptance: AcceptanceOptions,
+    /// The published confidence: P(within 1.5° / 5 cm) from the estimate's quality.
+    pub confidence: ConfidenceModel,
     /// Guided matching at the accepted estimate, and a second solve (centimetres).
     pub refine: RefineOptions,
     pub session: SessionOptions,
@@ -47,6 +50,7 @@ impl Default for HgvlOptions {
             early_stop: EarlyStopOptions::default(),
             pnp,
             acceptance: AcceptanceOptions::default(),
+            confidence: ConfidenceModel::default(),
             refine: RefineOptions::default(),
             session: SessionOptions::default(),
         }
@@ -237,6 +241,7 @@ impl HgvlOptions {
         count("early_stop.min_candidates", self.early_stop.min_candidates, 0, MAX_CANDIDATES)?;
         self.pnp.validate().map_err(|e| e.under("pnp"))?;
         self.acceptance.validate().map_err(|e| e.under("acceptance"))?;
+        self.confidence.validate().map_err(|e| e.under("confidence"))?;
         self.refine.validate().map_err(|e| e.under("refine"))?;
         self.session.validate().map_err(|e| features(e, "session"))
     }

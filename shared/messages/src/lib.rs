@@ -98,7 +98,9 @@ pub struct PoseMsg {
     pub orientation_xyzw: [f64; 4],
     /// Row-major 6x6, ROS order (x y z rotX rotY rotZ), map frame; valid with the flag.
     pub covariance: [f64; 36],
-    /// In [0, 1], the method's own.
+    /// In [0, 1], the method's own. HGVL: the probability that the pose is within 1.5° / 5 cm
+    /// (calibrated on synthetic halls, `[hgvl.confidence]`); FIX: the least confident of its
+    /// frames; SCR: the share of soft inliers among the sampled cells.
     pub confidence: f64,
     /// published_mono - capture_mono, milliseconds.
     pub latency_ms: f64,
