@@ -200,6 +200,14 @@ def main():
     print("|---|---|---|---|")
     for lo, hi, n, p, y in reliability(rows, new):
         print(f"| {lo:.2f}-{hi:.2f} | {n} | {p:.3f} | {y:.3f} |")
+    # What a controller acting only above a confidence gets.
+    print()
+    print("| act at confidence >= | poses kept | within 1.5°/5 cm among them | not within, kept |")
+    print("|---|---|---|---|")
+    for t in (0.0, 0.5, 0.8, 0.9, 0.95, 0.99):
+        kept = [r for r in rows if new(r) >= t]
+        fine = sum(r[1] for r in kept)
+        print(f"| {t:.2f} | {len(kept)} ({100 * len(kept) / len(rows):.1f} %) | {100 * fine / max(len(kept), 1):.1f} % | {len(kept) - fine} |")
 
 
 if __name__ == "__main__":
