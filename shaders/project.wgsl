@@ -120,8 +120,15 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let mid = 0.5 * (ca + cc);
     let lambda = mid + sqrt(max(mid * mid - det, 0.1));
-    let radius = ceil(3.0 * sqrt(lambda));
     let mean = vec2<f32>(fx * pc.x / z + cx, fy * pc.y / z + cy);
+    // 3 sigma, or less for a faint splat: its alpha reaches 1/255 only within
+    // sqrt(-2 min_power lambda) of the mean (project.rs, splat_radius), so nothing changes.
+    let min_power = log(1.0 / (255.0 * opacity)) - 1e-3;
+    if (!(min_power < 0.0)) {
+        cull(i);
+        return;
+    }
+    let radius = ceil(min(3.0 * sqrt(lambda), sqrt(-2.0 * min_power * lambda)));
     let rect = tile_rect(mean, radius, view);
     if (rect.x >= rect.z || rect.y >= rect.w) {
         cull(i);

@@ -3,6 +3,7 @@
 //! the parameters.
 
 use plumb_gaussians::Gaussians;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::backward::Grads;
@@ -48,13 +49,44 @@ const B1: f32 = 0.9;
 const B2: f32 = 0.999;
 const EPS: f32 = 1e-15;
 
-fn update(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], lr: impl Fn(usize) -> f32, step: u64) {
-    let (c1, c2) = (1.0 - B1.powi(step as i32), 1.0 - B2.powi(step as i32));
-    for i in 0..p.len() {
-        m[i] = B1 * m[i] + (1.0 - B1) * g[i];
-        v[i] = B2 * v[i] + (1.0 - B2) * g[i] * g[i];
-        p[i] -= lr(i) * (m[i] / c1) / ((v[i] / c2).sqrt() + EPS);
+/// Parameters per parallel chunk (elementwise, so the result does not depend on it).
+const CHUNK: usize = 1 << 14;
+
+/// Bias corrections 1 - β^t of the first and second moments.
+fn corrections(step: u64) -> (f32, f32) {
+    (1.0 - B1.powi(step as i32), 1.0 - B2.powi(step as i32))
+}
+
+/// Adam on one run of parameters sharing a learning rate: a plain loop over slices, which the
+/// compiler vectorises (the same operations per element as one at a time, so the same bits).
+fn adam_run(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], lr: f32, (c1, c2): (f32, f32)) {
+    for (((p, g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+        *m = B1 * *m + (1.0 - B1) * g;
+        *v = B2 * *v + (1.0 - B2) * g * g;
+        *p -= lr * (*m / c1) / ((*v / c2).sqrt() + EPS);
     }
+}
+
+fn update(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], lr: f32, step: u64) {
+    let c = corrections(step);
+    p.par_chunks_mut(CHUNK)
+        .zip(g.par_chunks(CHUNK))
+        .zip(m.par_chunks_mut(CHUNK))
+        .zip(v.par_chunks_mut(CHUNK))
+        .for_each(|(((p, g), m), v)| adam_run(p, g, m, v, lr, c));
+}
+
+/// The SH table, `row` values per Gaussian: its first 3 (the DC band) at `lr_dc`, the rest at
+/// `lr_rest`.
+fn update_sh(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], row: usize, (lr_dc, lr_rest): (f32, f32), step: u64) {
+    let c = corrections(step);
+    let chunk = row * (CHUNK / row).max(1);
+    p.par_chunks_mut(chunk).zip(g.par_chunks(chunk)).zip(m.par_chunks_mut(chunk)).zip(v.par_chunks_mut(chunk)).for_each(|(((p, g), m), v)| {
+        for (((p, g), m), v) in p.chunks_mut(row).zip(g.chunks(row)).zip(m.chunks_mut(row)).zip(v.chunks_mut(row)) {
+            adam_run(&mut p[..3], &g[..3], &mut m[..3], &mut v[..3], lr_dc, c);
+            adam_run(&mut p[3..], &g[3..], &mut m[3..], &mut v[3..], lr_rest, c);
+        }
+    });
 }
 
 /// A table of zeros shaped like `g`.
@@ -80,20 +112,13 @@ impl Adam {
         self.step += 1;
         let t = self.step;
         let (m, v) = (&mut self.m, &mut self.v);
-        update(g.positions.as_flattened_mut(), d.positions.as_flattened(), m.positions.as_flattened_mut(), v.positions.as_flattened_mut(), |_| lr_position, t);
-        update(g.rotations.as_flattened_mut(), d.rotations.as_flattened(), m.rotations.as_flattened_mut(), v.rotations.as_flattened_mut(), |_| lr.rotation, t);
-        update(g.log_scales.as_flattened_mut(), d.log_scales.as_flattened(), m.log_scales.as_flattened_mut(), v.log_scales.as_flattened_mut(), |_| lr.scale, t);
-        update(&mut g.opacity_logits, &d.opacity_logits, &mut m.opacity_logits, &mut v.opacity_logits, |_| lr.opacity, t);
-        let k = g.coeffs();
+        update(g.positions.as_flattened_mut(), d.positions.as_flattened(), m.positions.as_flattened_mut(), v.positions.as_flattened_mut(), lr_position, t);
+        update(g.rotations.as_flattened_mut(), d.rotations.as_flattened(), m.rotations.as_flattened_mut(), v.rotations.as_flattened_mut(), lr.rotation, t);
+        update(g.log_scales.as_flattened_mut(), d.log_scales.as_flattened(), m.log_scales.as_flattened_mut(), v.log_scales.as_flattened_mut(), lr.scale, t);
+        update(&mut g.opacity_logits, &d.opacity_logits, &mut m.opacity_logits, &mut v.opacity_logits, lr.opacity, t);
+        let row = 3 * g.coeffs();
         let rest = lr.sh_dc / lr.sh_rest_divisor;
-        update(
-            g.sh.as_flattened_mut(),
-            d.sh.as_flattened(),
-            m.sh.as_flattened_mut(),
-            v.sh.as_flattened_mut(),
-            |i| if (i / 3) % k == 0 { lr.sh_dc } else { rest },
-            t,
-        );
+        update_sh(g.sh.as_flattened_mut(), d.sh.as_flattened(), m.sh.as_flattened_mut(), v.sh.as_flattened_mut(), row, (lr.sh_dc, rest), t);
         for q in &mut g.rotations {
             let n = q.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-12);
             q.iter_mut().for_each(|x| *x /= n);

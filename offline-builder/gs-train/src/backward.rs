@@ -7,7 +7,7 @@ use plumb_render::RenderOptions;
 use plumb_render::TILE;
 use rayon::prelude::*;
 
-use crate::composite::PixelBack;
+use crate::composite::{PixelBack, min_power};
 use crate::forward::{Forward, tile_span};
 use crate::project_grad::{self, Params, Splat64, SplatGrad};
 use plumb_render::project::splat_box;
@@ -73,6 +73,7 @@ pub fn splat_grads(g: &Gaussians, f: &Forward, opts: &RenderOptions, d_color: &[
                 let gi = list[k] as usize;
                 let (Some(s32), Some(s)) = (f.splats[gi].as_ref(), s64[gi].as_ref()) else { continue };
                 let (bx0, by0, bx1, by1) = splat_box(s32, span);
+                let floor = min_power(s.opacity);
                 let mut acc = SplatGrad::default();
                 let mut any = false;
                 for y in by0..by1 {
@@ -82,7 +83,7 @@ pub fn splat_grads(g: &Gaussians, f: &Forward, opts: &RenderOptions, d_color: &[
                             continue;
                         }
                         let Some(state) = states[l].as_mut() else { continue };
-                        if let Some(gs) = state.step(s, s32.radius as f64, x as f64, y as f64) {
+                        if let Some(gs) = state.step(s, s32.radius as f64, floor, x as f64, y as f64) {
                             acc.add(&gs);
                             any = true;
                         }
@@ -109,32 +110,38 @@ pub fn splat_grads(g: &Gaussians, f: &Forward, opts: &RenderOptions, d_color: &[
 pub fn backward(g: &Gaussians, f: &Forward, opts: &RenderOptions, d_color: &[[f32; 3]], d_depth: &[f32], out: &mut Grads) {
     let sg = splat_grads(g, f, opts, d_color, d_depth);
     let cam = &f.cam;
-    let per: Vec<Option<Params>> = (0..g.len())
-        .into_par_iter()
-        .map(|i| {
-            let s = &sg[i];
-            let zero = s.opacity == 0.0 && s.depth == 0.0 && s.color == [0.0; 3] && s.mean == [0.0; 2];
-            (!zero).then(|| project_grad::backward(&Params::of(g, i), cam, opts, s))
-        })
-        .collect();
     let k = g.coeffs();
     let (hw, hh) = (0.5 * cam.width as f64, 0.5 * cam.height as f64);
-    for i in 0..g.len() {
-        if f.splats[i].is_some() {
-            out.visible[i] = true;
-        }
-        let Some(p) = &per[i] else { continue };
-        let add = |dst: &mut [f32], src: &[f64]| dst.iter_mut().zip(src).for_each(|(d, s)| *d += *s as f32);
-        add(&mut out.positions[i], &p.position);
-        add(&mut out.rotations[i], &p.rotation);
-        add(&mut out.log_scales[i], &p.log_scale);
-        out.opacity_logits[i] += p.opacity_logit as f32;
-        for j in 0..k {
-            add(&mut out.sh[i * k + j], &p.sh[j]);
-        }
-        let m = sg[i].mean;
-        out.mean2d_norm[i] += ((m[0] * hw).powi(2) + (m[1] * hh).powi(2)).sqrt() as f32;
-    }
+    let add = |dst: &mut [f32], src: &[f64]| dst.iter_mut().zip(src).for_each(|(d, s)| *d += *s as f32);
+    (
+        out.positions.par_iter_mut(),
+        out.rotations.par_iter_mut(),
+        out.log_scales.par_iter_mut(),
+        out.opacity_logits.par_iter_mut(),
+        out.sh.par_chunks_mut(k.max(1)),
+        out.mean2d_norm.par_iter_mut(),
+        out.visible.par_iter_mut(),
+    )
+        .into_par_iter()
+        .enumerate()
+        .for_each(|(i, (position, rotation, log_scale, opacity_logit, sh, mean2d_norm, visible))| {
+            if f.splats[i].is_some() {
+                *visible = true;
+            }
+            let s = &sg[i];
+            if s.opacity == 0.0 && s.depth == 0.0 && s.color == [0.0; 3] && s.mean == [0.0; 2] {
+                return;
+            }
+            let p = project_grad::backward(&Params::of(g, i), cam, opts, s);
+            add(position, &p.position);
+            add(rotation, &p.rotation);
+            add(log_scale, &p.log_scale);
+            *opacity_logit += p.opacity_logit as f32;
+            for (dst, src) in sh.iter_mut().zip(&p.sh) {
+                add(dst, src);
+            }
+            *mean2d_norm += ((s.mean[0] * hw).powi(2) + (s.mean[1] * hh).powi(2)).sqrt() as f32;
+        });
 }
 
 #[cfg(test)]

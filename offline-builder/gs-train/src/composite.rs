@@ -24,16 +24,24 @@ pub struct Alpha {
     pub capped: bool,
 }
 
-/// `None` when the splat contributes nothing at (px, py).
+/// The power below which a splat of this opacity stays under alpha 1/255 (with a margin for
+/// rounding): [`alpha_at`] skips `exp` there, as plumb-render's `splat_alpha` does.
+pub fn min_power(opacity: f64) -> f64 {
+    (1.0 / (255.0 * opacity)).ln() - 1e-3
+}
+
+/// `None` when the splat contributes nothing at (px, py). `min_power` is [`min_power`] of the
+/// splat's opacity (a lower value only costs time).
 #[inline]
-pub fn alpha_at(s: &Splat64, radius: f64, px: f64, py: f64) -> Option<Alpha> {
+pub fn alpha_at(s: &Splat64, radius: f64, min_power: f64, px: f64, py: f64) -> Option<Alpha> {
     let dx = s.mean[0] - px;
     let dy = s.mean[1] - py;
     if dx.abs() > radius || dy.abs() > radius {
         return None;
     }
     let power = -0.5 * (s.conic[0] * dx * dx + s.conic[2] * dy * dy) - s.conic[1] * dx * dy;
-    if power > 0.0 {
+    // The faint rim of the box: alpha < 1/255 without evaluating it.
+    if power > 0.0 || power < min_power {
         return None;
     }
     let falloff = power.exp();
@@ -47,7 +55,7 @@ pub fn alpha_at(s: &Splat64, radius: f64, px: f64, py: f64) -> Option<Alpha> {
 pub fn composite_pixel(splats: &[(Splat64, f64)], px: f64, py: f64) -> ([f64; 3], f64, f64, usize) {
     let (mut c, mut d, mut t, mut last) = ([0.0; 3], 0.0, 1.0, 0);
     for (k, (s, radius)) in splats.iter().enumerate() {
-        let Some(a) = alpha_at(s, *radius, px, py) else { continue };
+        let Some(a) = alpha_at(s, *radius, min_power(s.opacity), px, py) else { continue };
         let next_t = t * (1.0 - a.alpha);
         if next_t < MIN_TRANSMITTANCE as f64 {
             break;
@@ -84,10 +92,11 @@ impl PixelBack {
         Self { t: t_final, t_final, suffix: [0.0; 4], g_color, g_raw_depth, g_alpha }
     }
 
-    /// Visits the next splat towards the front; returns its gradient when it contributes here.
+    /// Visits the next splat towards the front; returns its gradient when it contributes here
+    /// (`min_power` as for [`alpha_at`]).
     #[inline]
-    pub fn step(&mut self, s: &Splat64, radius: f64, px: f64, py: f64) -> Option<SplatGrad> {
-        let a = alpha_at(s, radius, px, py)?;
+    pub fn step(&mut self, s: &Splat64, radius: f64, min_power: f64, px: f64, py: f64) -> Option<SplatGrad> {
+        let a = alpha_at(s, radius, min_power, px, py)?;
         let one_m = 1.0 - a.alpha;
         let t_i = self.t / one_m;
         let w = a.alpha * t_i;
@@ -154,7 +163,7 @@ mod tests {
             let mut grads = vec![SplatGrad::default(); n];
             // Back to front from the last contributing splat, as the tile backward walks.
             for k in (0..last).rev() {
-                if let Some(g) = state.step(&splats[k].0, splats[k].1, px, py) {
+                if let Some(g) = state.step(&splats[k].0, splats[k].1, min_power(splats[k].0.opacity), px, py) {
                     grads[k] = g;
                 }
             }

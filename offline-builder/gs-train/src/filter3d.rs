@@ -46,32 +46,32 @@ pub fn filter_variance(g: &Gaussians, cams: &[RenderCamera], scale: f32, near: f
 /// The effective Gaussians: scales sqrt(s² + σ_f²), opacity x Π s_k / sqrt(s_k² + σ_f²).
 pub fn apply(g: &Gaussians, var: &[f32]) -> Gaussians {
     let mut e = g.clone();
-    for i in 0..g.len() {
+    e.log_scales.par_iter_mut().zip(e.opacity_logits.par_iter_mut()).enumerate().for_each(|(i, (ls, ol))| {
         let s2 = g.log_scales[i].map(|l| (2.0 * l).exp());
         let coef: f32 = (0..3).map(|k| (s2[k] / (s2[k] + var[i])).sqrt()).product();
-        e.log_scales[i] = std::array::from_fn(|k| 0.5 * (s2[k] + var[i]).ln());
-        e.opacity_logits[i] = logit(sigmoid(g.opacity_logits[i]) * coef);
-    }
+        *ls = std::array::from_fn(|k| 0.5 * (s2[k] + var[i]).ln());
+        *ol = logit(sigmoid(g.opacity_logits[i]) * coef);
+    });
     e
 }
 
 /// Gradients with respect to the raw parameters from those of the effective ones (in place:
 /// only log-scales and opacity logits change).
 pub fn backward(g: &Gaussians, var: &[f32], d: &mut Grads) {
-    for i in 0..g.len() {
+    d.opacity_logits.par_iter_mut().zip(d.log_scales.par_iter_mut()).enumerate().for_each(|(i, (d_ol, d_ls))| {
         let s2 = g.log_scales[i].map(|l| (2.0 * l as f64).exp());
         let f = var[i] as f64;
         let p = sigmoid(g.opacity_logits[i]) as f64;
         let coef: f64 = (0..3).map(|k| (s2[k] / (s2[k] + f)).sqrt()).product();
         let p_eff = (p * coef).clamp(1e-6, 1.0 - 1e-6);
-        let g_ol = d.opacity_logits[i] as f64;
+        let g_ol = *d_ol as f64;
         // logit(p c): d/do = (1 - p) / (1 - p c); d/dlog s_k = σ_f² / ((s_k² + σ_f²) (1 - p c)).
-        d.opacity_logits[i] = (g_ol * (1.0 - p) / (1.0 - p_eff)) as f32;
+        *d_ol = (g_ol * (1.0 - p) / (1.0 - p_eff)) as f32;
         for k in 0..3 {
-            let g_ls = d.log_scales[i][k] as f64;
-            d.log_scales[i][k] = (g_ls * s2[k] / (s2[k] + f) + g_ol * f / ((s2[k] + f) * (1.0 - p_eff))) as f32;
+            let g_ls = d_ls[k] as f64;
+            d_ls[k] = (g_ls * s2[k] / (s2[k] + f) + g_ol * f / ((s2[k] + f) * (1.0 - p_eff))) as f32;
         }
-    }
+    });
 }
 
 #[cfg(test)]

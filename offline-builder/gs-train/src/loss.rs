@@ -1,6 +1,8 @@
 //! Losses and their gradients with respect to the rendered image: L1, D-SSIM (3DGS's 11x11
 //! Gaussian window, σ = 1.5, zero padding, C1 = 0.01², C2 = 0.03²) and masked depth L1.
 
+use rayon::prelude::*;
+
 /// Colour loss value and dL/dcolour.
 #[derive(Debug, Clone)]
 pub struct LossOut {
@@ -41,35 +43,28 @@ fn window() -> [f64; WINDOW] {
 }
 
 /// Separable Gaussian blur with zero padding ("same" size). Symmetric, so it is its own adjoint.
+/// Rows in parallel; the vertical pass accumulates whole rows so it runs along memory.
 fn blur(x: &[f64], w: usize, h: usize) -> Vec<f64> {
     let k = window();
-    let r = (WINDOW / 2) as isize;
+    let r = WINDOW / 2;
     let mut tmp = vec![0.0; w * h];
-    for y in 0..h {
-        for xx in 0..w {
-            let mut s = 0.0;
-            for (i, kv) in k.iter().enumerate() {
-                let sx = xx as isize + i as isize - r;
-                if sx >= 0 && (sx as usize) < w {
-                    s += kv * x[y * w + sx as usize];
-                }
-            }
-            tmp[y * w + xx] = s;
+    tmp.par_chunks_mut(w.max(1)).zip(x.par_chunks(w.max(1))).for_each(|(out, row)| {
+        for (xx, o) in out.iter_mut().enumerate() {
+            // Taps i with 0 <= xx + i - r < w (zero padding outside).
+            let (lo, hi) = (r.saturating_sub(xx), (w + r - xx).min(WINDOW));
+            *o = (lo..hi).map(|i| k[i] * row[xx + i - r]).sum();
         }
-    }
+    });
     let mut out = vec![0.0; w * h];
-    for y in 0..h {
-        for xx in 0..w {
-            let mut s = 0.0;
-            for (i, kv) in k.iter().enumerate() {
-                let sy = y as isize + i as isize - r;
-                if sy >= 0 && (sy as usize) < h {
-                    s += kv * tmp[sy as usize * w + xx];
-                }
+    out.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, row)| {
+        let (lo, hi) = (r.saturating_sub(y), (h + r - y).min(WINDOW));
+        for i in lo..hi {
+            let src = &tmp[(y + i - r) * w..(y + i - r + 1) * w];
+            for (o, v) in row.iter_mut().zip(src) {
+                *o += k[i] * v;
             }
-            out[y * w + xx] = s;
         }
-    }
+    });
     out
 }
 

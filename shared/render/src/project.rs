@@ -8,7 +8,8 @@
 //!   far outside the view do not blow up;
 //! - screen covariance + `low_pass` px² on the diagonal; optional Mip-Splatting compensation
 //!   scales opacity by sqrt(det(Σ) / det(Σ + low_pass I));
-//! - radius = ceil(3 sqrt(largest eigenvalue)); a splat covers the pixel centres within its
+//! - radius = ceil(min(3, sqrt(2 ln(255 opacity))) sqrt(largest eigenvalue)): 3σ, tighter for
+//!   faint splats (nothing composites beyond it either way); a splat covers the pixel centres within its
 //!   radius box, and the tiles holding them; order within a tile is (view depth bits, index).
 
 use plumb_gaussians::{Gaussians, sh::eval_sh, sigmoid};
@@ -111,19 +112,35 @@ pub fn project_gaussian(g: &Gaussians, i: usize, cam: &RenderCamera, opts: &Rend
     }
     let mid = 0.5 * (ca + cc);
     let lambda = mid + (mid * mid - det).max(0.1).sqrt();
-    let radius = (3.0 * lambda.sqrt()).ceil();
+    let three_sigma = (3.0 * lambda.sqrt()).ceil();
     let mean = [cam.fx * x / z + cam.cx, cam.fy * y / z + cam.cy];
-    if !(mean[0].is_finite() && mean[1].is_finite() && radius.is_finite()) {
+    if !(mean[0].is_finite() && mean[1].is_finite() && three_sigma.is_finite()) {
         return None;
     }
-    let (x0, y0, x1, y1) = tile_rect(mean, radius, cam);
+    // Visible (Some) as in 3DGS: the 3σ box is on screen; it composites within `radius`.
+    let (x0, y0, x1, y1) = tile_rect(mean, three_sigma, cam);
     if x0 >= x1 || y0 >= y1 {
         return None;
     }
+    let min_power = min_power(opacity);
+    let radius = splat_radius(lambda, min_power);
     let d = [p[0] - cam.position[0], p[1] - cam.position[1], p[2] - cam.position[2]];
     let dn = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt().max(1e-12);
     let color = eval_sh(g.sh_of(i), d.map(|v| v / dn)).map(|v| v.max(0.0));
-    Some(Splat { mean, conic: [cc / det, -cb / det, ca / det], opacity, color, depth: z, radius, min_power: min_power(opacity) })
+    Some(Splat { mean, conic: [cc / det, -cb / det, ca / det], opacity, color, depth: z, radius, min_power })
+}
+
+/// The half-width of a splat's pixel box: 3σ along the largest eigenvalue `lambda` of its
+/// screen covariance (3DGS), or less where the splat is faint. Its alpha reaches 1/255 only
+/// where `power >= min_power`, i.e. within sqrt(-2 min_power lambda) of the mean, so a tighter
+/// box composites exactly the same pixels: a trained map's Gaussians (median opacity ~0.1,
+/// 2.5σ) then visit fewer tiles and pixels. 0 for a splat that can never reach 1/255.
+pub fn splat_radius(lambda: f32, min_power: f32) -> f32 {
+    // NaN opacity gives a NaN power floor: nothing composites either.
+    if min_power.is_nan() || min_power >= 0.0 {
+        return 0.0;
+    }
+    (3.0 * lambda.sqrt()).min((-2.0 * min_power * lambda).sqrt()).ceil()
 }
 
 /// Pixel box `[x0, x1) x [y0, y1)` a splat visits inside the tile whose pixels span `tile`
@@ -200,6 +217,39 @@ mod tests {
         }
         let alpha = (s.opacity * power.exp()).min(0.99);
         (alpha >= 1.0 / 255.0).then_some(alpha)
+    }
+
+    /// The opacity-aware box drops only pixels the 3σ box would have drawn nothing at.
+    #[test]
+    fn the_faint_splats_tighter_box_changes_no_pixel() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
+        let mut tighter = 0;
+        for _ in 0..2000 {
+            let opacity = if rng.random_bool(0.1) { rng.random_range(0.0..0.005) } else { rng.random_range(0.004..1.0f32) };
+            let (sx, sy, th) = (rng.random_range(0.5..20.0f32), rng.random_range(0.5..20.0f32), rng.random_range(0.0..std::f32::consts::PI));
+            let (c, s) = (th.cos(), th.sin());
+            let (a, b, cc) = (c * c / (sx * sx) + s * s / (sy * sy), c * s * (1.0 / (sx * sx) - 1.0 / (sy * sy)), s * s / (sx * sx) + c * c / (sy * sy));
+            let lambda = sx.max(sy).powi(2);
+            let three_sigma = (3.0 * lambda.sqrt()).ceil();
+            let old = Splat {
+                mean: [rng.random_range(0.0..64.0), rng.random_range(0.0..64.0)],
+                conic: [a, b, cc],
+                opacity,
+                color: [0.5; 3],
+                depth: 1.0,
+                radius: three_sigma,
+                min_power: min_power(opacity),
+            };
+            let radius = splat_radius(lambda, old.min_power);
+            assert!(radius <= three_sigma && (radius > 0.0 || opacity < 1.0 / 255.0), "opacity {opacity}: radius {radius}");
+            tighter += (radius < three_sigma) as usize;
+            let new = Splat { radius, ..old };
+            for _ in 0..60 {
+                let (px, py) = (old.mean[0] + rng.random_range(-three_sigma..=three_sigma), old.mean[1] + rng.random_range(-three_sigma..=three_sigma));
+                assert_eq!(splat_alpha(&new, px, py), splat_alpha(&old, px, py), "splat {old:?}, radius {radius}, at ({px}, {py})");
+            }
+        }
+        assert!(tighter > 500, "only {tighter} boxes got tighter");
     }
 
     #[test]
