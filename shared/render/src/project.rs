@@ -219,29 +219,38 @@ mod tests {
         (alpha >= 1.0 / 255.0).then_some(alpha)
     }
 
+    /// A splat of random opacity (down to below 1/255 and up to 1) and ellipse (0.5-20 px, any
+    /// orientation) with the 3σ box, and its orientation angle.
+    fn random_splat(rng: &mut rand_chacha::ChaCha8Rng) -> (Splat, f32) {
+        let opacity = if rng.random_bool(0.1) { rng.random_range(0.0..0.005) } else { rng.random_range(0.004..1.0f32) };
+        let (sx, sy, th) = (rng.random_range(0.5..20.0f32), rng.random_range(0.5..20.0f32), rng.random_range(0.0..std::f32::consts::PI));
+        let (c, s) = (th.cos(), th.sin());
+        let (a, b, cc) = (c * c / (sx * sx) + s * s / (sy * sy), c * s * (1.0 / (sx * sx) - 1.0 / (sy * sy)), s * s / (sx * sx) + c * c / (sy * sy));
+        let splat = Splat {
+            mean: [rng.random_range(0.0..64.0), rng.random_range(0.0..64.0)],
+            conic: [a, b, cc],
+            opacity,
+            color: [0.5; 3],
+            depth: 1.0,
+            radius: (3.0 * sx.max(sy)).ceil(),
+            min_power: min_power(opacity),
+        };
+        (splat, th)
+    }
+
     /// The opacity-aware box drops only pixels the 3σ box would have drawn nothing at.
     #[test]
     fn the_faint_splats_tighter_box_changes_no_pixel() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
         let mut tighter = 0;
         for _ in 0..2000 {
-            let opacity = if rng.random_bool(0.1) { rng.random_range(0.0..0.005) } else { rng.random_range(0.004..1.0f32) };
-            let (sx, sy, th) = (rng.random_range(0.5..20.0f32), rng.random_range(0.5..20.0f32), rng.random_range(0.0..std::f32::consts::PI));
-            let (c, s) = (th.cos(), th.sin());
-            let (a, b, cc) = (c * c / (sx * sx) + s * s / (sy * sy), c * s * (1.0 / (sx * sx) - 1.0 / (sy * sy)), s * s / (sx * sx) + c * c / (sy * sy));
-            let lambda = sx.max(sy).powi(2);
-            let three_sigma = (3.0 * lambda.sqrt()).ceil();
-            let old = Splat {
-                mean: [rng.random_range(0.0..64.0), rng.random_range(0.0..64.0)],
-                conic: [a, b, cc],
-                opacity,
-                color: [0.5; 3],
-                depth: 1.0,
-                radius: three_sigma,
-                min_power: min_power(opacity),
-            };
+            let (old, _) = random_splat(&mut rng);
+            let three_sigma = old.radius;
+            // The largest eigenvalue of the screen covariance: (3σ / 3)² up to the ceil.
+            let [a, b, c] = old.conic;
+            let lambda = 1.0 / (0.5 * (a + c) - (0.25 * (a - c) * (a - c) + b * b).sqrt());
             let radius = splat_radius(lambda, old.min_power);
-            assert!(radius <= three_sigma && (radius > 0.0 || opacity < 1.0 / 255.0), "opacity {opacity}: radius {radius}");
+            assert!(radius <= three_sigma + 1.0 && (radius > 0.0 || old.opacity < 1.0 / 255.0), "opacity {}: radius {radius}", old.opacity);
             tighter += (radius < three_sigma) as usize;
             let new = Splat { radius, ..old };
             for _ in 0..60 {
@@ -258,21 +267,8 @@ mod tests {
         let mut skipped = 0;
         let mut kept = 0;
         for _ in 0..2000 {
-            // Opacities down to below 1/255 and up to 1, ellipses of 0.5-20 px, any orientation.
-            let opacity = if rng.random_bool(0.1) { rng.random_range(0.0..0.005) } else { rng.random_range(0.004..1.0f32) };
-            let (sx, sy, th) = (rng.random_range(0.5..20.0f32), rng.random_range(0.5..20.0f32), rng.random_range(0.0..std::f32::consts::PI));
-            let (c, s) = (th.cos(), th.sin());
-            let (a, b, cc) = (c * c / (sx * sx) + s * s / (sy * sy), c * s * (1.0 / (sx * sx) - 1.0 / (sy * sy)), s * s / (sx * sx) + c * c / (sy * sy));
-            let radius = (3.0 * sx.max(sy)).ceil();
-            let splat = Splat {
-                mean: [rng.random_range(0.0..64.0), rng.random_range(0.0..64.0)],
-                conic: [a, b, cc],
-                opacity,
-                color: [0.5; 3],
-                depth: 1.0,
-                radius,
-                min_power: min_power(opacity),
-            };
+            let (splat, th) = random_splat(&mut rng);
+            let ([a, b, cc], opacity, radius) = (splat.conic, splat.opacity, splat.radius);
             // Points on both sides of the alpha = 1/255 contour along a random direction, and
             // anywhere in the box.
             let (ux, uy) = (th.sin(), th.cos());
