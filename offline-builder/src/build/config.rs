@@ -473,6 +473,7 @@ impl BuildConfig {
             .map_err(|e| OptionError { allowed: format!("{} (retrieval.vocabulary.clusters x 128)", e.allowed), ..e })?;
 
         count("encoding.gaussians_sh_degree", self.encoding.gaussians_sh_degree as usize, 0, 3)?;
+        count("encoding.max_keypoints_per_view", self.encoding.max_keypoints_per_view, 0, limits::KEYPOINTS)?;
         self.validate_scr()
     }
 
