@@ -66,6 +66,10 @@ pub struct TrainOptions {
     /// Per-view 3x4 affine colour transform optimised with the map, not used on held-out views.
     pub exposure: bool,
     pub exposure_lr: f32,
+    /// Keep the first training view's transform at identity. The map's colours and the
+    /// transforms share a gauge (an affine change of the map can be undone in every
+    /// transform); the anchor pins the map to what that camera saw.
+    pub exposure_anchor: bool,
     /// Mip-Splatting 3D filter: variance `filter3d_scale` x (z / f)² at the nearest training
     /// camera, baked into the written Gaussians.
     pub filter3d: bool,
@@ -91,6 +95,7 @@ impl Default for TrainOptions {
             loss: LossOptions::default(),
             exposure: true,
             exposure_lr: 1e-3,
+            exposure_anchor: false,
             filter3d: true,
             filter3d_scale: 0.2,
             seed: 1,
@@ -493,7 +498,8 @@ impl Trainer {
         let colour = colour_loss(&shown, &view.color, w, h, opts.loss.ssim_lambda as f64);
         let mut loss = colour.value;
         let mut d_color = colour.grad;
-        if opts.exposure {
+        // The anchor view's transform stays the identity: its colour gradient passes through.
+        if opts.exposure && !(opts.exposure_anchor && vi == 0) {
             d_color = self.exposure[vi].backward(&f.out.color, &d_color, opts.exposure_lr);
         }
         let d_depth = if opts.loss.depth_weight > 0.0 {

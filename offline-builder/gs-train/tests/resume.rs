@@ -94,3 +94,22 @@ fn a_resumed_run_continues_bit_for_bit() {
     let chatty = TrainOptions { log_every: 1, checkpoint_every: 3, ..opts };
     assert!(Trainer::resume(&ds, &setup, &chatty, Checkpoint::from_bytes(&bytes).unwrap()).is_ok());
 }
+
+/// With the anchor, the first training view's transform stays the identity while the others
+/// move (the colour gauge is pinned to that camera); without it, it moves too.
+#[test]
+fn the_exposure_anchor_keeps_the_first_views_transform_at_identity() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = dataset(tmp.path());
+    let identity = plumb_gs_train::exposure::Exposure::identity().affine;
+    for anchor in [true, false] {
+        let opts = TrainOptions { exposure_anchor: anchor, ..options() };
+        let mut t = Trainer::start(&ds, &setup(), &opts).unwrap();
+        while !t.is_done() {
+            t.step().unwrap();
+        }
+        let ck = t.checkpoint();
+        assert_eq!(ck.exposure[0].affine == identity, anchor, "anchor {anchor}: {:?}", ck.exposure[0].affine);
+        assert!(ck.exposure[1..].iter().all(|e| e.affine != identity), "anchor {anchor}: another view's transform did not move");
+    }
+}
