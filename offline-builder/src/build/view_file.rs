@@ -172,3 +172,21 @@ impl ViewData {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_strongest_keypoints_keep_their_order_and_their_descriptors() {
+        let kps: Vec<KeypointRecord> =
+            [0.3f32, 0.9, 0.1, 0.5].iter().enumerate().map(|(i, &score)| KeypointRecord { x: i as f32, score, ..bytemuck::Zeroable::zeroed() }).collect();
+        let desc: Vec<f32> = (0..8).map(|v| v as f32).collect(); // dim 2
+        let (k, d) = strongest_keypoints(kps.clone(), desc.clone(), 2, Some(2));
+        assert_eq!(k.iter().map(|k| k.x).collect::<Vec<_>>(), vec![1.0, 3.0]);
+        assert_eq!(d, vec![2.0, 3.0, 6.0, 7.0]);
+        let (k, d) = strongest_keypoints(kps.clone(), desc.clone(), 2, None);
+        assert_eq!((k.len(), d), (4, desc.clone()));
+        assert_eq!(strongest_keypoints(kps, desc, 2, Some(10)).0.len(), 4, "under the cap nothing is dropped");
+    }
+}
