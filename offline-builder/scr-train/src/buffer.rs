@@ -164,6 +164,25 @@ impl FeatureBuffer {
     pub fn with_target(&self) -> usize {
         self.target.iter().filter(|t| t[0].is_finite()).count()
     }
+    /// The samples at `rows`, in that order (a region expert's share of the buffer).
+    pub fn subset(&self, rows: &[usize]) -> FeatureBuffer {
+        fn pick<T: Copy>(v: &[T], rows: &[usize]) -> Vec<T> {
+            rows.iter().map(|&i| v[i]).collect()
+        }
+        let d = self.dim;
+        FeatureBuffer {
+            dim: d,
+            features: rows.iter().flat_map(|&i| self.features[i * d..(i + 1) * d].iter().copied()).collect(),
+            ray: pick(&self.ray, rows),
+            rotation: pick(&self.rotation, rows),
+            translation: pick(&self.translation, rows),
+            focal_px: pick(&self.focal_px, rows),
+            target: pick(&self.target, rows),
+            pseudo: pick(&self.pseudo, rows),
+            images: self.images,
+        }
+    }
+
     /// Position of sample `i`'s camera (world): `-R^T t`.
     pub fn camera_centre(&self, i: usize) -> Vector3<f64> {
         let (r, t) = (&self.rotation[i], &self.translation[i]);

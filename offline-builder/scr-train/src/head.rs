@@ -90,6 +90,43 @@ impl TrainedHead {
     }
 }
 
+/// Region experts as one ONNX model: `features` [1, dim, h, w] and `expert` (int64 [1], the
+/// region) -> `coords` [1, 3, h, w]. The experts' layers are stacked and the graph gathers the
+/// chosen expert's weights (a few hundred kilobytes) before its 1x1 convolutions, so one
+/// session serves every region and a frame pays only for the experts it tries.
+pub fn experts_to_onnx(experts: &[TrainedHead]) -> Result<Vec<u8>, TrainError> {
+    let Some(first) = experts.first() else {
+        return Err(TrainError::BadInput("no experts to export".into()));
+    };
+    let shape: Vec<(usize, usize)> = first.layers.iter().map(|l| (l.outputs, l.inputs)).collect();
+    if let Some(k) = experts.iter().position(|e| e.layers.iter().map(|l| (l.outputs, l.inputs)).collect::<Vec<_>>() != shape) {
+        return Err(TrainError::BadInput(format!("expert {k} has other layer shapes than expert 0")));
+    }
+    let count = experts.len();
+    let mut g = Graph::new();
+    let dim = first.input_dim() as i64;
+    let mut x = g.input("features", Elem::F32, vec![Dim::Fixed(1), Dim::Fixed(dim), Dim::Named("h"), Dim::Named("w")]);
+    let expert = g.input("expert", Elem::I64, vec![Dim::Fixed(1)]);
+    for (k, &(o, i)) in shape.iter().enumerate() {
+        let w: Vec<f32> = experts.iter().flat_map(|e| e.layers[k].weight.iter().copied()).collect();
+        let b: Vec<f32> = experts.iter().flat_map(|e| e.layers[k].bias.iter().copied()).collect();
+        let w = g.f32s(&format!("layer{k}.weight"), &[count, o, i, 1, 1], &w);
+        let b = g.f32s(&format!("layer{k}.bias"), &[count, o], &b);
+        let w_shape = g.i64s(&[o as i64, i as i64, 1, 1]);
+        let b_shape = g.i64s(&[o as i64]);
+        let w = g.op("Gather", &[&w, &expert], vec![("axis", Attr::Int(0))]);
+        let w = g.op("Reshape", &[&w, &w_shape], vec![]);
+        let b = g.op("Gather", &[&b, &expert], vec![("axis", Attr::Int(0))]);
+        let b = g.op("Reshape", &[&b, &b_shape], vec![]);
+        x = g.op("Conv", &[&x, &w, &b], vec![("kernel_shape", Attr::Ints(vec![1, 1]))]);
+        if k + 1 < shape.len() {
+            x = g.op("Relu", &[&x], vec![]);
+        }
+    }
+    g.output("coords", &x, Elem::F32, vec![Dim::Fixed(1), Dim::Fixed(3), Dim::Named("h"), Dim::Named("w")]);
+    Ok(g.to_model_bytes("plumb-scr-experts", &format!("plumb SCR site head: {count} region experts of 1x1 convolutions, normalised scene coordinates")))
+}
+
 /// The head's variables while training (on standardised inputs).
 pub(crate) struct CandleHead {
     pub weights: Vec<Var>,

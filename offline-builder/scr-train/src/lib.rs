@@ -4,7 +4,8 @@
 //!   (keyframes and 3DGS renders), with metric targets from sensor or rendered depth;
 //! - [`train`]: the head on that buffer, depth + annealed reprojection loss (ACE-style);
 //! - [`head`]: the head's layers and their ONNX export (1x1 convolutions);
-//! - [`regions`]: the site's regions, whose one-hot code the head can take as extra input.
+//! - [`regions`]: the site's regions: their one-hot code as extra head input, or one expert
+//!   head per region ([`train_experts`]).
 //!
 //! The build stage that calls this is `plumb-build build` (offline-builder/src/build/scr.rs).
 
@@ -14,9 +15,9 @@ pub mod regions;
 pub mod train;
 
 pub use buffer::{Augmentation, BufferBuilder, BufferOptions, DepthMap, FeatureBuffer, TrainingImage, normalisation};
-pub use head::{HeadShape, Layer, TrainedHead};
-pub use regions::Regions;
-pub use train::{SampleRegions, TrainOptions, TrainStats, train};
+pub use head::{HeadShape, Layer, TrainedHead, experts_to_onnx};
+pub use regions::{RegionModel, Regions};
+pub use train::{SampleRegions, TrainOptions, TrainStats, train, train_experts};
 
 /// Why training could not run.
 #[derive(Debug, thiserror::Error)]

@@ -1,7 +1,8 @@
 //! Site regions for a region-coded head: a k-means of the training cameras' positions. The
-//! head gets the one-hot code of the region its camera is in as extra input channels, so cells
-//! that look alike in different parts of a hall (repeated columns, shelving, signs) are told
-//! apart by the code instead of being pulled to the average of their look-alikes.
+//! head gets the one-hot code of the region its camera is in as extra input channels, or each
+//! region gets an expert head of its own ([`RegionModel`]), so cells that look alike in
+//! different parts of a hall (repeated columns, shelving, signs) are told apart by the region
+//! instead of being pulled to the average of their look-alikes.
 //!
 //! At run time plumb-scr tries a few codes per frame (the regions nearest the prior, or a
 //! round over all of them when there is none) and keeps the one whose pose has most inliers.
@@ -10,6 +11,18 @@ use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 
 use crate::buffer::FeatureBuffer;
+
+/// How a head tells its regions apart.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RegionModel {
+    /// One head; the region's one-hot code as extra input channels.
+    #[default]
+    OneHot,
+    /// One expert head per region, trained on its region's cells (ESAC); exported as one
+    /// graph that gathers the chosen expert's weights.
+    Experts,
+}
 
 /// Region centres (camera positions, world metres).
 #[derive(Debug, Clone, PartialEq)]

@@ -293,19 +293,74 @@ fn batch_loss(head: &CandleHead, c: &Columns, idx: &Tensor, centre: &Tensor, sca
     Ok(per.mean_all()?)
 }
 
+/// Region experts (ESAC's route to large sites): one head per region, each trained on the
+/// cells of its region's cameras only, so look-alike places in different regions never share
+/// a head and each head spends its capacity on one part of the site. Every expert runs
+/// `iterations` steps at 1/K of the batch (at least 64) within 1/K of the time budget: the
+/// samples of one plain head in all. A region with fewer than 16 cells gets an expert
+/// trained on the whole buffer. `progress` gets (step over all experts, loss).
+pub fn train_experts(
+    buf: &FeatureBuffer,
+    centre: [f32; 3],
+    scale: f32,
+    opts: &TrainOptions,
+    regions: SampleRegions,
+    progress: &mut dyn FnMut(usize, f64),
+) -> Result<(Vec<TrainedHead>, TrainStats), TrainError> {
+    opts.check()?;
+    regions.check(buf.len())?;
+    let t0 = Instant::now();
+    let k = regions.count;
+    let expert_opts = TrainOptions { batch: (opts.batch / k).max(64).min(opts.batch), max_seconds: opts.max_seconds / k as f64, ..*opts };
+    let mut experts = Vec::with_capacity(k);
+    let mut stats = TrainStats { samples: buf.len(), samples_with_depth: buf.with_target(), images: buf.images, ..Default::default() };
+    for e in 0..k {
+        let rows: Vec<usize> = (0..buf.len()).filter(|&i| regions.of_sample[i] as usize == e).collect();
+        let own = if rows.len() >= 16 { buf.subset(&rows) } else { buf.subset(&(0..buf.len()).collect::<Vec<_>>()) };
+        let o = TrainOptions { seed: opts.seed.wrapping_add(e as u64), ..expert_opts };
+        let offset = e * opts.iterations;
+        let (head, s) = train(&own, centre, scale, &o, None, &mut |step, loss| progress(offset + step, loss))?;
+        stats.iterations += s.iterations;
+        stats.loss_start += s.loss_start / k as f64;
+        stats.loss_end += s.loss_end / k as f64;
+        experts.push(head);
+    }
+    stats.seconds = t0.elapsed().as_secs_f64();
+    evaluate_with(buf, None, centre, scale, &mut stats, |i| &experts[regions.of_sample[i] as usize]);
+    Ok((experts, stats))
+}
+
 /// Fit of the exported head on (up to 20 000) samples of `buf` (its own f64 forward pass):
 /// the training buffer, or a held-out one.
 pub fn evaluate(head: &TrainedHead, buf: &FeatureBuffer, regions: Option<SampleRegions>, centre: [f32; 3], scale: f32, stats: &mut TrainStats) {
+    evaluate_with(buf, regions, centre, scale, stats, |_| head);
+}
+
+/// Fit of region experts: each sample goes to the expert of `regions` (its camera's region).
+pub fn evaluate_experts(experts: &[TrainedHead], buf: &FeatureBuffer, regions: SampleRegions, centre: [f32; 3], scale: f32, stats: &mut TrainStats) {
+    evaluate_with(buf, None, centre, scale, stats, |i| &experts[regions.of_sample[i] as usize]);
+}
+
+/// [`evaluate`] with the head of each sample chosen by `head_of`; `regions` (one-hot code
+/// channels) only for a region-coded head.
+fn evaluate_with<'h>(
+    buf: &FeatureBuffer,
+    regions: Option<SampleRegions>,
+    centre: [f32; 3],
+    scale: f32,
+    stats: &mut TrainStats,
+    head_of: impl Fn(usize) -> &'h TrainedHead,
+) {
     let n = buf.len();
     let step = (n / 20_000).max(1);
     let (mut errs, mut reproj_ok, mut count) = (Vec::new(), 0usize, 0usize);
     let raw = vec![0.0f32; buf.dim];
     let unit = vec![1.0f32; buf.dim];
-    let mut row = Vec::with_capacity(head.input_dim());
+    let mut row = Vec::new();
     for i in (0..n).step_by(step) {
         row.clear();
         input_row(buf, i, &raw, &unit, regions, &mut row);
-        let o = head.forward(&row);
+        let o = head_of(i).forward(&row);
         let w: [f32; 3] = std::array::from_fn(|k| centre[k] + scale * o[k]);
         let t = buf.target[i];
         if t[0].is_finite() {

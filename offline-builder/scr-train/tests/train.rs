@@ -1,9 +1,10 @@
 //! Training and export: the exported ONNX head (run by plumb-scr on ONNX Runtime) equals the
-//! training-time forward pass; training on a small synthetic scene fits its coordinates.
+//! training-time forward pass (a region-experts graph: the chosen expert's); training on a small
+//! synthetic scene fits its coordinates.
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use plumb_scr::Head;
-use plumb_scr_train::{FeatureBuffer, HeadShape, Regions, SampleRegions, TrainOptions, normalisation, train};
+use plumb_scr_train::{FeatureBuffer, HeadShape, Regions, SampleRegions, TrainOptions, experts_to_onnx, normalisation, train, train_experts};
 
 /// A synthetic buffer: 6 cameras looking at a 4 m wall; each sample's "features" are random
 /// Fourier features of its true world point (a learnable, ambiguity-free encoder stand-in).
@@ -121,4 +122,52 @@ fn a_region_code_tells_look_alike_places_apart() {
     let bad = vec![2u16; buf.len()];
     let e = train(&buf, centre, scale, &opts, Some(SampleRegions { of_sample: &bad, count: 2 }), &mut |_, _| {}).unwrap_err();
     assert!(e.to_string().contains("region codes"), "{e}");
+}
+
+#[test]
+fn region_experts_tell_look_alike_places_apart_and_their_graph_runs_the_chosen_expert() {
+    // The two identical bays again: one expert per bay fits each.
+    let buf = synthetic_at(800, 64, &[0.0, 10.0]);
+    let (centre, scale) = normalisation(&buf);
+    let opts = TrainOptions { head: HeadShape { hidden: 64, layers: 2 }, iterations: 600, batch: 1024, ..Default::default() };
+    let cameras: Vec<_> = (0..buf.len()).map(|i| buf.camera_centre(i)).collect();
+    let regions = Regions::fit(&cameras, 2, 0);
+    let of_sample = regions.of_samples(&buf);
+    let codes = SampleRegions { of_sample: &of_sample, count: regions.len() };
+    let mut last_step = 0;
+    let (experts, stats) = train_experts(&buf, centre, scale, &opts, codes, &mut |step, _| last_step = step).unwrap();
+    assert_eq!(experts.len(), 2);
+    assert!(last_step >= 600, "progress counts the steps of every expert: {last_step}");
+    assert!(stats.median_error_m < 0.15 && stats.within_10cm > 0.4, "each bay fits its expert: {stats:?}");
+
+    // The graph gathers the chosen expert: on ONNX Runtime it equals that expert's forward pass.
+    let (rows, cols) = (2, 3);
+    let mut ort_head = Head::new(&experts_to_onnx(&experts).unwrap(), rows, cols, Default::default()).unwrap();
+    assert!(ort_head.has_experts());
+    assert_eq!(ort_head.dim(), 64);
+    let n = rows * cols;
+    let input = ort_head.input_mut();
+    for cell in 0..n {
+        for c in 0..64 {
+            input[c * n + cell] = buf.features[(cell * 131) * 64 + c];
+        }
+    }
+    for (e, expert) in experts.iter().enumerate() {
+        ort_head.set_expert(e as u16);
+        ort_head.run().unwrap();
+        let out = ort_head.output();
+        for cell in 0..n {
+            let want = expert.forward(&buf.features[(cell * 131) * 64..(cell * 131 + 1) * 64]);
+            for k in 0..3 {
+                assert!((out[k * n + cell] - want[k]).abs() < 1e-4 * (1.0 + want[k].abs()), "expert {e} cell {cell}: {} vs {}", out[k * n + cell], want[k]);
+            }
+        }
+    }
+    // An expert the graph does not hold is a run error, not a silent wrong answer.
+    ort_head.set_expert(2);
+    assert!(ort_head.run().is_err());
+    // Experts of different shapes cannot share a graph.
+    let mut odd = experts.clone();
+    odd[1].layers.pop();
+    assert!(experts_to_onnx(&odd).is_err());
 }

@@ -304,6 +304,9 @@ pub struct ScrStage {
     /// the one-hot code of its camera's region, so look-alike places in different regions are
     /// told apart); 0 = no code.
     pub regions: usize,
+    /// How a head with regions tells them apart: their one-hot code as extra input of one
+    /// head, or one expert head per region.
+    pub region_model: plumb_scr_train::RegionModel,
     /// A render's depth is a training target only where its alpha is at least this (depth is
     /// normalised by alpha, so a half-opaque trained surface still has its depth).
     pub render_min_alpha: f32,
@@ -324,6 +327,7 @@ impl Default for ScrStage {
             max_buffer_samples: 400_000,
             max_images: 4000,
             regions: 0,
+            region_model: plumb_scr_train::RegionModel::default(),
             render_min_alpha: 0.5,
             buffer: plumb_scr_train::BufferOptions::default(),
             train: plumb_scr_train::TrainOptions::default(),

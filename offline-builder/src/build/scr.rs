@@ -12,7 +12,7 @@ use plumb_features::{AlikedBackbone, SessionOptions};
 use plumb_gaussians::SampledPose;
 use plumb_render::RenderCamera;
 use plumb_scr::{Encoder, InputGeometry, InputSizing};
-use plumb_scr_train::{BufferBuilder, BufferOptions, DepthMap, Regions, SampleRegions, TrainStats, TrainingImage};
+use plumb_scr_train::{BufferBuilder, BufferOptions, DepthMap, RegionModel, Regions, SampleRegions, TrainStats, TrainingImage};
 use serde::{Deserialize, Serialize};
 
 use super::cache::{Key, KeyBuilder, read_usable, write_entry};
@@ -60,6 +60,9 @@ pub struct ScrReport {
     /// Region centres of a region-coded head (camera positions, world metres), in code order.
     #[serde(default)]
     pub regions: Vec<[f32; 3]>,
+    /// How the head tells its regions apart (one-hot code or experts; one_hot without regions).
+    #[serde(default)]
+    pub region_model: RegionModel,
     pub training: TrainStats,
 }
 
@@ -209,18 +212,31 @@ pub fn run(cfg: &Config, inputs: &Inputs, views: [Key; 2], renders: &[SampledPos
     });
     let of_sample = site_regions.as_ref().map(|r| r.of_samples(&buf));
     let codes = of_sample.as_deref().zip(site_regions.as_ref()).map(|(of_sample, r)| SampleRegions { of_sample, count: r.len() });
+    let experts = codes.filter(|_| s.region_model == RegionModel::Experts);
     if let Some(r) = &site_regions {
-        log.line(format!("scr: {} site regions (k-means of the keyframe positions), one-hot code as head input", r.len()));
+        let how = if experts.is_some() { "one expert head per region" } else { "one-hot code as head input" };
+        log.line(format!("scr: {} site regions (k-means of the keyframe positions), {how}", r.len()));
     }
-    let bar = log.bar(s.train.iterations as u64, "scr: training the head");
-    let every = (s.train.iterations / 5).max(1);
-    let (head, training) = plumb_scr_train::train(&buf, centre, scale, &s.train, codes, &mut |step, loss| {
+    let steps = s.train.iterations * experts.map_or(1, |c| c.count);
+    let bar = log.bar(steps as u64, "scr: training the head");
+    let every = (steps / 5).max(1);
+    let mut progress = |step: usize, loss: f64| {
         bar.set_position(step as u64 + 1);
         bar.set_message(format!("scr: training the head, loss {loss:.2}"));
         if step % every == 0 && bar.is_hidden() {
-            log.line(format!("scr: step {step}, loss {loss:.2}"));
+            log.line(format!("scr: step {step} of {steps}, loss {loss:.2}"));
         }
-    })?;
+    };
+    let (head_onnx, training) = match experts {
+        Some(codes) => {
+            let (heads, training) = plumb_scr_train::train_experts(&buf, centre, scale, &s.train, codes, &mut progress)?;
+            (plumb_scr_train::experts_to_onnx(&heads)?, training)
+        }
+        None => {
+            let (head, training) = plumb_scr_train::train(&buf, centre, scale, &s.train, codes, &mut progress)?;
+            (head.to_onnx(), training)
+        }
+    };
     bar.finish_and_clear();
     log.line(format!(
         "scr: trained {} steps in {:.1} s, loss {:.2} -> {:.2}; on the buffer: median error {:.3} m, {:.1} % within 10 cm, {:.1} % within 10 px",
@@ -245,9 +261,9 @@ pub fn run(cfg: &Config, inputs: &Inputs, views: [Key; 2], renders: &[SampledPos
         cells_per_image: per_image,
         buffer_seconds,
         regions: site_regions.map_or(Vec::new(), |r| r.centres.iter().map(|c| [c.x as f32, c.y as f32, c.z as f32]).collect()),
+        region_model: if experts.is_some() { RegionModel::Experts } else { RegionModel::OneHot },
         training,
     };
-    let head_onnx = head.to_onnx();
     write_entry(&dir.join(HEAD_FILE), &head_onnx)?;
     write_entry(&dir.join(REPORT_FILE), &serde_json::to_vec_pretty(&report)?)?;
     Ok(Some(ScrModel { encoder_path, head_onnx, normalisation: normalisation(&report), regions: regions(&report), report, outcome: StageOutcome::Computed }))

@@ -22,6 +22,7 @@ use std::time::Instant;
 use nalgebra::{Vector2, Vector3};
 use plumb_bundle::{Bundle, ScrNormalisation, ScrRegion, SectionKind};
 use plumb_features::SessionOptions;
+use plumb_geometry::pose::CamFromWorld;
 use plumb_geometry::{Camera, Pose};
 use serde::{Deserialize, Serialize};
 
@@ -109,6 +110,9 @@ pub struct ScrOutput {
     pub cells: usize,
     /// Soft inlier count of the winning hypothesis.
     pub soft_inliers: f64,
+    /// Cells the winning code's hypotheses were sampled from (fewer than `cells` when the
+    /// prior gate was on).
+    pub sampled: usize,
     /// The region code of the pose (region-coded heads), and how many codes the frame tried.
     pub region: Option<u16>,
     pub codes_tried: usize,
@@ -190,7 +194,12 @@ impl Scr {
         let encoder = Encoder::new(encoder, geom, opts.session)?;
         let (rows, cols) = encoder.grid();
         let head = Head::new(head, rows, cols, opts.session)?;
-        let codes = regions.len();
+        // A one-hot head takes the region code as channels; an experts head takes the region
+        // as its `expert` input.
+        let codes = if head.has_experts() { 0 } else { regions.len() };
+        if head.has_experts() && regions.is_empty() {
+            return Err(ScrError::Graph { graph: "head", what: "holds region experts, but the bundle has no scr_regions".into() });
+        }
         let with_s32 = if head.dim() == encoder.feature_dim(true) + codes {
             true
         } else if head.dim() == encoder.feature_dim(false) + codes {
@@ -207,6 +216,13 @@ impl Scr {
             });
         };
         let feature_dim = encoder.feature_dim(with_s32);
+        let mut head = head;
+        if head.has_experts() {
+            // Every region must have its expert: a graph with fewer fails here, not mid-run.
+            head.set_expert((regions.len() - 1) as u16);
+            head.run().map_err(|e| ScrError::Graph { graph: "head", what: format!("has no expert for each of the {} regions: {e}", regions.len()) })?;
+            head.set_expert(0);
+        }
         let cells = geom.image_cells();
         let centres = cells
             .iter()
@@ -279,7 +295,6 @@ impl Scr {
             return Err(FrameError::Input(format!("image of {w}x{h} pixels: each side must be at most {}", input::MAX_SOURCE_SIDE)));
         }
         let mut times = StageTimes::default();
-        let prior = prior.map(|p| p.translation.vector);
         match self.run_frame(rgb, camera, prior, &mut times) {
             Ok(out) => Ok(out),
             Err(stage) => Ok(ScrOutput {
@@ -287,6 +302,7 @@ impl Scr {
                 inliers: 0,
                 cells: 0,
                 soft_inliers: 0.0,
+                sampled: 0,
                 region: None,
                 codes_tried: 0,
                 times,
@@ -294,7 +310,7 @@ impl Scr {
         }
     }
 
-    fn run_frame(&mut self, rgb: &[u8], camera: &Camera, prior: Option<Vector3<f64>>, times: &mut StageTimes) -> std::result::Result<ScrOutput, EngineStage> {
+    fn run_frame(&mut self, rgb: &[u8], camera: &Camera, prior: Option<&Pose>, times: &mut StageTimes) -> std::result::Result<ScrOutput, EngineStage> {
         let (w, h) = (camera.width as usize, camera.height as usize);
         let t = Instant::now();
         let map = Affine::resize(w, h, &self.geom);
@@ -308,7 +324,8 @@ impl Scr {
         let (rows, cols) = self.geom.grid();
         let n = rows * cols;
         self.encoder.assemble(self.with_s32, &mut self.head.input_mut()[..self.feature_dim * n]).map_err(|_| EngineStage::Head)?;
-        self.regions.candidates(prior, &mut self.candidates);
+        self.regions.candidates(prior.map(|p| p.translation.vector), &mut self.candidates);
+        let prior_cam = prior.map(CamFromWorld::from_pose);
         let cam = self.geom.scale_camera(camera);
         self.results.clear();
         let mut best: Option<usize> = None;
@@ -316,7 +333,9 @@ impl Scr {
         for j in 0..self.candidates.len().max(1) {
             let code = self.candidates.get(j).copied();
             let t = Instant::now();
-            if let Some(code) = code {
+            if let Some(code) = code.filter(|_| self.head.has_experts()) {
+                self.head.set_expert(code);
+            } else if let Some(code) = code {
                 let input = self.head.input_mut();
                 for k in 0..self.regions.len() {
                     input[(self.feature_dim + k) * n..(self.feature_dim + k + 1) * n].fill(if k == code as usize { 1.0 } else { 0.0 });
@@ -332,7 +351,7 @@ impl Scr {
             times.head_ms += ms(t);
 
             let t = Instant::now();
-            let r = self.ransac.solve(&self.centres, &self.points, &cam).map_err(|_| EngineStage::Ransac)?;
+            let r = self.ransac.solve(&self.centres, &self.points, &cam, prior_cam.as_ref()).map_err(|_| EngineStage::Ransac)?;
             times.ransac_ms += ms(t);
             self.results.push(r);
             if best.is_none_or(|b| r.inliers > self.results[b].inliers) {
@@ -356,6 +375,7 @@ impl Scr {
             inliers: r.inliers,
             cells: r.cells,
             soft_inliers: r.soft_inliers,
+            sampled: r.sampled,
             region: self.candidates.get(b).copied(),
             codes_tried: self.candidates.len(),
             times: *times,

@@ -7,7 +7,8 @@
 //!   (with `with_s32`) the s32 features of the cell's 4x4 block appended (nearest upsampling),
 //!   which adds the wider context the stride-8 block alone lacks.
 //! - [`Head`]: the site's 1x1-convolution head: `features` [1,C,h,w] -> `coords` [1,3,h,w],
-//!   scene coordinates normalised by the bundle's `ScrNormalisation`.
+//!   scene coordinates normalised by the bundle's `ScrNormalisation`; a region-experts graph
+//!   also takes `expert` (int64 [1]): which region's head to run.
 
 use ort::memory::Allocator;
 use ort::session::{IoBinding, Session};
@@ -129,6 +130,8 @@ pub struct Head {
     binding: IoBinding,
     input: Tensor<f32>,
     output: Tensor<f32>,
+    /// The region expert input of an experts graph (int64 [1]); None: a single head.
+    expert: Option<Tensor<i64>>,
     dim: usize,
 }
 
@@ -145,14 +148,34 @@ impl Head {
         let mut output = zeros([1, 3, rows, cols], "creating the head output")?;
         let mut binding = session.create_binding().map_err(ort_err("binding the head"))?;
         binding.bind_input("features", &input).map_err(ort_err("binding the head input"))?;
+        let expert = if session.inputs().iter().any(|i| i.name() == "expert") {
+            let mut t = Tensor::<i64>::new(&Allocator::default(), vec![1i64]).map_err(ort_err("creating the expert input"))?;
+            t.extract_tensor_mut().1[0] = 0;
+            binding.bind_input("expert", &t).map_err(ort_err("binding the expert input"))?;
+            Some(t)
+        } else {
+            None
+        };
         binding.bind_output("coords", &mut output).map_err(ort_err("binding the head output"))?;
         session.run_binding(&binding).map_err(ort_err("running the head"))?;
-        Ok(Self { session, binding, input, output, dim })
+        Ok(Self { session, binding, input, output, expert, dim })
     }
 
     /// Input channels the head was trained on.
     pub fn dim(&self) -> usize {
         self.dim
+    }
+
+    /// Whether the graph holds one expert head per region (input `expert`).
+    pub fn has_experts(&self) -> bool {
+        self.expert.is_some()
+    }
+
+    /// Chooses the region expert the next run uses (experts graphs only; ignored otherwise).
+    pub fn set_expert(&mut self, k: u16) {
+        if let Some(t) = &mut self.expert {
+            t.extract_tensor_mut().1[0] = k as i64;
+        }
     }
 
     pub fn input_mut(&mut self) -> &mut [f32] {

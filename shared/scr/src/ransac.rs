@@ -51,6 +51,12 @@ pub struct RansacOptions {
     pub min_inlier_ratio: f64,
     /// Sampled world points closer than this (metres) are a degenerate sample.
     pub min_sample_spread_m: f64,
+    /// With a prior pose (the last published one), hypotheses are sampled only from the cells
+    /// whose scene coordinate projects within this many input pixels of the cell under the
+    /// prior (every cell still scores them); 0 = sample from all cells. Between two frames the
+    /// camera moves a few centimetres and degrees, so a cell's correct coordinate stays close,
+    /// and most of the wrong ones (metres off) fall outside.
+    pub prior_gate_px: f64,
     pub seed: u64,
 }
 
@@ -66,6 +72,7 @@ impl Default for RansacOptions {
             min_inliers: 30,
             min_inlier_ratio: 0.25,
             min_sample_spread_m: 0.05,
+            prior_gate_px: 0.0,
             seed: 0x5c4_0001,
         }
     }
@@ -91,7 +98,8 @@ impl RansacOptions {
         count("refine_iterations", self.refine_iterations, 0, MAX_LM_ITERATIONS)?;
         count("min_inliers", self.min_inliers, 4, MAX_MIN_INLIERS)?;
         in_range("min_inlier_ratio", self.min_inlier_ratio, 0.0, 1.0)?;
-        in_range("min_sample_spread_m", self.min_sample_spread_m, 0.0, 1e3)
+        in_range("min_sample_spread_m", self.min_sample_spread_m, 0.0, 1e3)?;
+        in_range("prior_gate_px", self.prior_gate_px, 0.0, MAX_PIXELS)
     }
 
     /// The runner's options: exactly `hypotheses` samples that give one, at most `max_draws`
@@ -167,6 +175,8 @@ pub struct RansacResult {
     pub soft_inliers: f64,
     /// Cells that took part (finite predictions).
     pub cells: usize,
+    /// Of them, the cells hypotheses were sampled from (all but those the prior gate left out).
+    pub sampled: usize,
     /// Hypotheses scored and samples drawn.
     pub hypotheses: usize,
     pub draws: usize,
@@ -199,8 +209,10 @@ impl ScrRansac {
     }
 
     /// Pose from `pixels` (of `camera`) and their predicted world points. Pairs with a
-    /// non-finite value are skipped; more pairs than the capacity is an error.
-    pub fn solve(&mut self, pixels: &[Vector2<f64>], points: &[Vector3<f64>], camera: &Camera) -> Result<RansacResult> {
+    /// non-finite value are skipped; more pairs than the capacity is an error. With `prior`
+    /// (world-to-camera) and `prior_gate_px` set, hypotheses come from the cells near their
+    /// prediction's projection under the prior (all cells when fewer than [`MIN_GATED_CELLS`]).
+    pub fn solve(&mut self, pixels: &[Vector2<f64>], points: &[Vector3<f64>], camera: &Camera, prior: Option<&CamFromWorld>) -> Result<RansacResult> {
         if pixels.len() != points.len() || pixels.len() > self.xn.capacity() {
             return Err(ScrError::BadInput(format!("{} pixels and {} points for a solver of {} cells", pixels.len(), points.len(), self.xn.capacity())));
         }
@@ -218,14 +230,24 @@ impl ScrRansac {
         }
         let o = self.opts;
         let n = self.xn.len();
-        let mut result = RansacResult { pose: None, failure: None, inliers: 0, soft_inliers: 0.0, cells: n, hypotheses: 0, draws: 0 };
+        let mut result = RansacResult { pose: None, failure: None, inliers: 0, soft_inliers: 0.0, cells: n, sampled: 0, hypotheses: 0, draws: 0 };
         if n < 4 {
             result.failure = Some(NoPose::TooFewCells);
             return Ok(result);
         }
-        let data = PnpData { xn: &self.xn, xw: &self.xw, fx: camera.pinhole.fx, fy: camera.pinhole.fy };
+        let (fx, fy) = (camera.pinhole.fx, camera.pinhole.fy);
+        let sampled = match prior {
+            Some(prior) if o.prior_gate_px > 0.0 => {
+                let gated = gate_first(&mut self.xn, &mut self.xw, prior, fx, fy, o.prior_gate_px);
+                if gated >= MIN_GATED_CELLS { gated } else { n }
+            }
+            _ => n,
+        };
+        result.sampled = sampled;
+        let data = PnpData { xn: &self.xn, xw: &self.xw, fx, fy };
         let tau2 = o.inlier_threshold_px * o.inlier_threshold_px;
-        let mut estimator = ScrEstimator { data, tau2, tau: o.inlier_threshold_px, beta: o.soft_beta, spread2: o.min_sample_spread_m * o.min_sample_spread_m };
+        let mut estimator =
+            ScrEstimator { data, sampled, tau2, tau: o.inlier_threshold_px, beta: o.soft_beta, spread2: o.min_sample_spread_m * o.min_sample_spread_m };
         let (best, stats) = self.runner.run(&mut estimator, &o.runner_options());
         result.hypotheses = stats.productive_samples;
         result.draws = stats.iterations;
@@ -276,6 +298,8 @@ impl ScrRansac {
 /// refined once, after sampling).
 struct ScrEstimator<'a> {
     data: PnpData<'a>,
+    /// Samples come from the first `sampled` cells; every cell scores.
+    sampled: usize,
     tau: f64,
     tau2: f64,
     beta: f64,
@@ -290,7 +314,7 @@ impl Estimator for ScrEstimator<'_> {
     const MAX_MODELS: usize = 4;
 
     fn num_data(&self) -> usize {
-        self.data.xw.len()
+        self.sampled
     }
 
     fn generate(&mut self, sample: &[usize], models: &mut Vec<CamFromWorld>) {
@@ -327,6 +351,31 @@ impl Estimator for ScrEstimator<'_> {
     fn refine(&mut self, _: &CamFromWorld) -> Option<CamFromWorld> {
         None
     }
+}
+
+/// Fewer cells than this inside the prior gate: the prior does not help, sample from all.
+pub const MIN_GATED_CELLS: usize = 16;
+
+/// Reorders the cells so that those whose world point projects within `gate_px` of the cell
+/// under `prior` come first; returns how many they are. Order within each part is not kept.
+fn gate_first(xn: &mut [Vector2<f64>], xw: &mut [Vector3<f64>], prior: &CamFromWorld, fx: f64, fy: f64, gate_px: f64) -> usize {
+    let gate2 = gate_px * gate_px;
+    let near = |n: &Vector2<f64>, w: &Vector3<f64>| {
+        let p = prior.transform(w);
+        p.z > plumb_geometry::camera::MIN_DEPTH && {
+            let (dx, dy) = (fx * (p.x / p.z - n.x), fy * (p.y / p.z - n.y));
+            dx * dx + dy * dy < gate2
+        }
+    };
+    let mut k = 0;
+    for i in 0..xn.len() {
+        if near(&xn[i], &xw[i]) {
+            xn.swap(i, k);
+            xw.swap(i, k);
+            k += 1;
+        }
+    }
+    k
 }
 
 /// Inliers (squared error below `tau2`) into `indices`; whether the set changed.
@@ -404,7 +453,7 @@ mod tests {
         for (outliers, seed) in [(0.3, 1), (0.5, 2), (0.7, 3)] {
             let (cam, truth, px, xw) = problem(outliers, 0.01, seed);
             let mut r = ScrRansac::new(RansacOptions::default(), px.len()).unwrap();
-            let out = r.solve(&px, &xw, &cam).unwrap();
+            let out = r.solve(&px, &xw, &cam, None).unwrap();
             assert_eq!(out.failure, None, "outliers {outliers}");
             // All-inlier samples of four are rare at 80 % outliers: the draw budget may end first.
             assert!(out.hypotheses == 64 || (outliers > 0.5 && out.hypotheses >= 16 && out.draws == 2048), "{out:?}");
@@ -421,12 +470,12 @@ mod tests {
     fn garbage_gives_no_pose_with_a_reason() {
         let (cam, _, px, xw) = problem(1.0, 0.0, 4);
         let mut r = ScrRansac::new(RansacOptions::default(), px.len()).unwrap();
-        let out = r.solve(&px, &xw, &cam).unwrap();
+        let out = r.solve(&px, &xw, &cam, None).unwrap();
         assert!(out.failure.is_some(), "{out:?}");
         let nan = vec![Vector3::new(f64::NAN, 0.0, 0.0); px.len()];
-        let out = r.solve(&px, &nan, &cam).unwrap();
+        let out = r.solve(&px, &nan, &cam, None).unwrap();
         assert_eq!(out.failure, Some(NoPose::TooFewCells));
-        assert!(r.solve(&px[1..], &xw, &cam).is_err());
+        assert!(r.solve(&px[1..], &xw, &cam, None).is_err());
         assert!(ScrRansac::new(RansacOptions { hypotheses: 0, ..Default::default() }, 10).is_err());
     }
 }

@@ -134,12 +134,12 @@ fn resampling_and_ransac_alone_do_not_allocate_and_the_bound_encoder_matches_a_p
     let (px, xw) = (scr.cell_centres().to_vec(), scr.coordinates().to_vec());
     let mut ransac = ScrRansac::new(RansacOptions::default(), px.len()).unwrap();
     let small = geom.scale_camera(&cam);
-    ransac.solve(&px, &xw, &small).unwrap();
+    ransac.solve(&px, &xw, &small, None).unwrap();
     let mut buf = vec![0.0; geom.tensor_len()];
     let before = allocations();
     for _ in 0..3 {
         resample(&src, 640, 360, &map, Photometric::IDENTITY, &geom, &mut buf).unwrap();
-        ransac.solve(&px, &xw, &small).unwrap();
+        ransac.solve(&px, &xw, &small, None).unwrap();
     }
     assert_eq!(allocations() - before, 0);
 }

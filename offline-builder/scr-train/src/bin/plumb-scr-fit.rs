@@ -7,7 +7,9 @@
 //!
 //! A variant is `HIDDENxLAYERS:STEPS` with an optional `:rK` (K site regions from a k-means of
 //! the keyframe positions; each cell gets the one-hot code of its camera's region, the oracle
-//! code on held-out cells too) and `:sSECONDS` (wall-time budget, default none):
+//! code on held-out cells too), `:eK` (K region experts instead: one head per region, each on
+//! its region's cells at 1/K of the batch; the oracle region's expert on held-out cells) and
+//! `:sSECONDS` (wall-time budget, default none):
 //!
 //!     plumb-scr-fit --mapping hall/mapping --query hall/query \
 //!         --variant 128x3:2000 --variant 512x4:20000 --variant 128x3:2000:r8 --out fit.json
@@ -21,7 +23,7 @@ use plumb_dataset::Dataset;
 use plumb_features::{AlikedBackbone, SessionOptions};
 use plumb_scr::{Encoder, InputGeometry};
 use plumb_scr_train::buffer::Augmentation;
-use plumb_scr_train::train::evaluate;
+use plumb_scr_train::train::{evaluate, evaluate_experts};
 use plumb_scr_train::{BufferBuilder, BufferOptions, DepthMap, FeatureBuffer, HeadShape, Regions, SampleRegions, TrainOptions, TrainStats, TrainingImage};
 use serde::Serialize;
 
@@ -61,6 +63,8 @@ struct Variant {
     shape: HeadShape,
     steps: usize,
     regions: usize,
+    /// Region experts: one head per region, each trained on its region's cells only.
+    experts: usize,
     seconds: f64,
 }
 
@@ -75,11 +79,14 @@ fn parse_variant(spec: &str) -> anyhow::Result<Variant> {
         shape: HeadShape { hidden: h.parse().with_context(bad)?, layers: l.parse().with_context(bad)? },
         steps,
         regions: 0,
+        experts: 0,
         seconds: 0.0,
     };
     for p in parts {
         if let Some(k) = p.strip_prefix('r') {
             v.regions = k.parse().with_context(bad)?;
+        } else if let Some(k) = p.strip_prefix('e') {
+            v.experts = k.parse().with_context(bad)?;
         } else if let Some(s) = p.strip_prefix('s') {
             v.seconds = s.parse().with_context(bad)?;
         } else {
@@ -157,6 +164,12 @@ fn main() -> anyhow::Result<()> {
 
     let mut reports = Vec::new();
     for v in &variants {
+        if v.experts > 0 {
+            let r = experts(v, &train_buf, held_out.as_ref(), &positions, centre, scale)?;
+            reports.push(r);
+            write_report(&args, &train_buf, held_out.as_ref(), buffer_seconds, &reports)?;
+            continue;
+        }
         let regions = (v.regions > 0).then(|| Regions::fit(&positions, v.regions, 0));
         let of_train = regions.as_ref().map(|r| r.of_samples(&train_buf));
         let of_held = regions.as_ref().zip(held_out.as_ref()).map(|(r, b)| r.of_samples(b));
@@ -181,17 +194,65 @@ fn main() -> anyhow::Result<()> {
             held.as_ref().map_or("-".into(), |h| format!("median {:.3} m, {:.1} % within 10 cm", h.median_error_m, 100.0 * h.within_10cm))
         );
         reports.push(VariantReport { spec: v.spec.clone(), hidden: v.shape.hidden, layers: v.shape.layers, regions: v.regions, train: stats, held_out: held });
-        if let Some(out) = &args.out {
-            let report = Report {
-                mapping: args.mapping.clone(),
-                query: args.query.clone(),
-                training_cells: train_buf.len(),
-                held_out_cells: held_out.as_ref().map_or(0, |b| b.len()),
-                buffer_seconds,
-                variants: reports.clone(),
-            };
-            std::fs::write(out, serde_json::to_vec_pretty(&report)?).with_context(|| out.display().to_string())?;
-        }
+        write_report(&args, &train_buf, held_out.as_ref(), buffer_seconds, &reports)?;
     }
     Ok(())
+}
+
+fn write_report(
+    args: &Args,
+    train_buf: &FeatureBuffer,
+    held_out: Option<&FeatureBuffer>,
+    buffer_seconds: f64,
+    reports: &[VariantReport],
+) -> anyhow::Result<()> {
+    if let Some(out) = &args.out {
+        let report = Report {
+            mapping: args.mapping.clone(),
+            query: args.query.clone(),
+            training_cells: train_buf.len(),
+            held_out_cells: held_out.map_or(0, |b| b.len()),
+            buffer_seconds,
+            variants: reports.to_vec(),
+        };
+        std::fs::write(out, serde_json::to_vec_pretty(&report)?).with_context(|| out.display().to_string())?;
+    }
+    Ok(())
+}
+
+/// K region experts ([`plumb_scr_train::train_experts`]); held-out cells go to their region's
+/// expert (the oracle region).
+fn experts(
+    v: &Variant,
+    train_buf: &FeatureBuffer,
+    held_out: Option<&FeatureBuffer>,
+    positions: &[nalgebra::Vector3<f64>],
+    centre: [f32; 3],
+    scale: f32,
+) -> anyhow::Result<VariantReport> {
+    let regions = Regions::fit(positions, v.experts, 0);
+    let of_train = regions.of_samples(train_buf);
+    let opts = TrainOptions { head: v.shape, iterations: v.steps, max_seconds: v.seconds, ..Default::default() };
+    let every = (v.steps / 2).max(1);
+    let codes = SampleRegions { of_sample: &of_train, count: regions.len() };
+    let (heads, train) = plumb_scr_train::train_experts(train_buf, centre, scale, &opts, codes, &mut |step, loss| {
+        if step % every == 0 {
+            eprintln!("{}: step {step} (expert {}), loss {loss:.2}", v.spec, step / v.steps.max(1));
+        }
+    })?;
+    let held = held_out.map(|b| {
+        let of_held = regions.of_samples(b);
+        let mut s = TrainStats::default();
+        evaluate_experts(&heads, b, SampleRegions { of_sample: &of_held, count: regions.len() }, centre, scale, &mut s);
+        s
+    });
+    eprintln!(
+        "{}: {:.0} s; training cells median {:.3} m, {:.1} % within 10 px; held out {}",
+        v.spec,
+        train.seconds,
+        train.median_error_m,
+        100.0 * train.reproj_within_10px,
+        held.as_ref().map_or("-".into(), |h| format!("median {:.3} m, {:.1} % within 10 px", h.median_error_m, 100.0 * h.reproj_within_10px))
+    );
+    Ok(VariantReport { spec: v.spec.clone(), hidden: v.shape.hidden, layers: v.shape.layers, regions: v.experts, train, held_out: held })
 }
