@@ -1,12 +1,14 @@
 //! `plumb-run replay --method hgvl` end to end, as separate processes: `plumb-build build` maps
 //! 12 real kitchen50 frames (even numbers), the odd frames in between are localised. Garbage
 //! and wrong-size frames in the sequence are flagged and skipped without ending the replay;
-//! the report and the poses file keep their documented keys and format.
+//! the report and the poses file keep their documented keys and format. `replay --method scr
+//! --escalate-after N` hands the frame to HGVL after N frames without an SCR pose, as the live
+//! service escalates.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use plumb_hil_tests::{KITCHEN50 as KITCHEN, build_kitchen_bundle, kitchen_frames, workspace_binary};
+use plumb_hil_tests::{KITCHEN50 as KITCHEN, build_kitchen_bundle, build_kitchen_bundle_with_scr, kitchen_frames, workspace_binary};
 
 const MAP: [u32; 12] = [150, 152, 154, 156, 158, 160, 162, 164, 166, 168, 170, 172];
 const QUERIES: [u32; 6] = [151, 155, 159, 163, 167, 171];
@@ -208,4 +210,49 @@ fn replay_hgvl_localises_real_frames_and_flags_garbage() {
         assert!(err.contains(want), "{err}");
         assert!(o.stdout.is_empty());
     }
+}
+
+#[test]
+fn replay_scr_escalates_to_hgvl_after_lost_frames_as_the_live_service_does() {
+    let dir = tempfile::tempdir().unwrap();
+    // A head of 30 steps: SCR gives (almost) no pose, so the replay has to escalate.
+    let bundle = build_kitchen_bundle_with_scr(dir.path(), &MAP, 30);
+    let seq = dir.path().join("query");
+    copy_frames(&seq, &QUERIES);
+    let report = dir.path().join("r.json");
+    let args = |n: &str| {
+        let a = ["replay", "--bundle", bundle.to_str().unwrap(), "--sequence", seq.to_str().unwrap(), "--method", "scr", "--prior", "track", "--quiet"];
+        let mut a: Vec<String> = a.iter().map(|s| s.to_string()).collect();
+        a.extend(["--escalate-after".into(), n.into(), "--report".into(), report.to_str().unwrap().into()]);
+        a
+    };
+    let o = Command::new(workspace_binary("plumb-run")).args(args("1")).output().unwrap();
+    assert!(o.status.success(), "replay failed: {}", text(&o.stderr));
+    assert!(text(&o.stdout).contains("escalated"), "{}", text(&o.stdout));
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    let frames = r["frames"].as_array().unwrap();
+    let escalated: Vec<&serde_json::Value> = frames.iter().filter(|f| f["escalated"] == true).collect();
+    assert_eq!(r["escalations"].as_u64().unwrap() as usize, escalated.len());
+    assert!(!escalated.is_empty(), "a lost SCR escalates: {}", r["frames"]);
+    // The first frame cannot escalate (nothing was lost yet); every escalated frame follows a
+    // frame without a pose, and HGVL localises these real frames (its details, not SCR's).
+    assert_ne!(frames[0]["escalated"], true);
+    for (i, f) in frames.iter().enumerate().filter(|(_, f)| f["escalated"] == true) {
+        assert_eq!(frames[i - 1]["localized"], false, "frame {i} escalated after a localised frame");
+        assert_eq!(f["localized"], true, "HGVL localises kitchen frame {i}: {f}");
+        assert!(f["details"].is_object() && f["details"].get("soft_inliers").is_none(), "HGVL's details, not SCR's: {f}");
+    }
+    assert_eq!(r["wrong_poses"], 0);
+    // Without --escalate-after nothing escalates and the report says so.
+    let mut plain = args("1");
+    plain.truncate(plain.len() - 4);
+    plain.extend(["--report".into(), report.to_str().unwrap().into()]);
+    assert!(Command::new(workspace_binary("plumb-run")).args(&plain).output().unwrap().status.success());
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    assert_eq!(r["escalations"], 0);
+    assert!(r["frames"].as_array().unwrap().iter().all(|f| f.get("escalated").is_none()));
+    // Escalation is SCR's: with --method hgvl it is refused with a clear error.
+    let o =
+        run("plumb-run", &["replay", "--bundle", bundle.to_str().unwrap(), "--sequence", seq.to_str().unwrap(), "--method", "hgvl", "--escalate-after", "3"]);
+    assert!(!o.status.success() && text(&o.stderr).contains("--escalate-after"), "{}", text(&o.stderr));
 }

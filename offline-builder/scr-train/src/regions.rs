@@ -13,11 +13,10 @@ use rand::{Rng, SeedableRng};
 use crate::buffer::FeatureBuffer;
 
 /// How a head tells its regions apart.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum RegionModel {
     /// One head; the region's one-hot code as extra input channels.
-    #[default]
     OneHot,
     /// One expert head per region, trained on its region's cells (ESAC); exported as one
     /// graph that gathers the chosen expert's weights.

@@ -327,7 +327,9 @@ impl Default for ScrStage {
             max_buffer_samples: 400_000,
             max_images: 4000,
             regions: 0,
-            region_model: plumb_scr_train::RegionModel::default(),
+            // Experts fit a hall's buffer to 0.21 m where a one-hot code reaches 0.34-0.60 m
+            // (offline-builder/scr-train/README.md), at the same samples.
+            region_model: plumb_scr_train::RegionModel::Experts,
             render_min_alpha: 0.5,
             buffer: plumb_scr_train::BufferOptions::default(),
             train: plumb_scr_train::TrainOptions::default(),

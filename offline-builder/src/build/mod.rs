@@ -516,7 +516,11 @@ impl BuildReport {
                 t.median_error_m,
                 100.0 * t.within_10cm,
                 100.0 * t.reproj_within_10px,
-                if r.regions.is_empty() { String::new() } else { format!(", {} region codes", r.regions.len()) }
+                match (r.regions.len(), r.region_model) {
+                    (0, _) => String::new(),
+                    (k, plumb_scr_train::RegionModel::Experts) => format!(", {k} region experts"),
+                    (k, plumb_scr_train::RegionModel::OneHot) => format!(", {k} region codes"),
+                }
             );
         }
         for (what, l) in [("keyframes", &self.keyframe_lifting), ("renders", &self.render_lifting)] {

@@ -60,14 +60,19 @@ pub struct ScrReport {
     /// Region centres of a region-coded head (camera positions, world metres), in code order.
     #[serde(default)]
     pub regions: Vec<[f32; 3]>,
-    /// How the head tells its regions apart (one-hot code or experts; one_hot without regions).
-    #[serde(default)]
+    /// How the head tells its regions apart (one-hot code or experts; one_hot without regions,
+    /// and in records written before experts existed).
+    #[serde(default = "one_hot")]
     pub region_model: RegionModel,
     pub training: TrainStats,
 }
 
 fn one() -> usize {
     1
+}
+
+fn one_hot() -> RegionModel {
+    RegionModel::OneHot
 }
 
 /// The smallest k such that every k-th keyframe and every k-th render are at most
@@ -223,7 +228,7 @@ pub fn run(cfg: &Config, inputs: &Inputs, views: [Key; 2], renders: &[SampledPos
     let mut progress = |step: usize, loss: f64| {
         bar.set_position(step as u64 + 1);
         bar.set_message(format!("scr: training the head, loss {loss:.2}"));
-        if step % every == 0 && bar.is_hidden() {
+        if step.is_multiple_of(every) && bar.is_hidden() {
             log.line(format!("scr: step {step} of {steps}, loss {loss:.2}"));
         }
     };

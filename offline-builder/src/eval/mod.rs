@@ -449,6 +449,7 @@ mod tests {
             unscored: None,
             stages_ms: Vec::new(),
             details,
+            escalated: false,
         }
     }
 

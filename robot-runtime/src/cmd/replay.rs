@@ -71,6 +71,13 @@ pub struct Args {
     /// Stop after this many frames.
     #[arg(long)]
     pub limit: Option<usize>,
+    /// With --method scr: after this many frames in a row without an SCR pose, HGVL localises
+    /// the next one without a prior and its pose becomes SCR's prior, as `plumb-run serve`
+    /// escalates (`[serve] lost_frames_to_escalate`), again on every frame while it finds none
+    /// (the live worker runs HGVL beside the loop, here it takes the frame); such frames are
+    /// marked `escalated` and their latency is HGVL's. 0: never.
+    #[arg(long, default_value_t = 0)]
+    pub escalate_after: usize,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -106,6 +113,7 @@ fn noisy(gt: &Pose, sigma_m: f64, sigma_deg: f64, rng: &mut impl Rng) -> Pose {
 fn check_args(args: &Args) -> anyhow::Result<()> {
     anyhow::ensure!(args.every >= 1, "--every must be at least 1");
     anyhow::ensure!(args.limit != Some(0), "--limit must be at least 1");
+    anyhow::ensure!(args.escalate_after == 0 || args.method == Method::Scr, "--escalate-after escalates SCR to HGVL: it needs --method scr");
     checks::number_in("--prior-noise-m", args.prior_noise_m, 0.0, 100.0)?;
     checks::number_in("--prior-noise-deg", args.prior_noise_deg, 0.0, 180.0)?;
     let outputs: Vec<(&str, &std::path::Path)> =
@@ -129,6 +137,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
     let t = Instant::now();
     let (mut localiser, bundle_open_ms) = open_localiser(&args, &cfg)?;
+    let mut escalation: Option<Box<dyn Localiser>> = if args.escalate_after > 0 {
+        let map = crate::localiser::load_map(&args.bundle)?;
+        Some(Box::new(crate::localiser::hgvl::HgvlLocaliser::open(&map, &cfg.hgvl)?))
+    } else {
+        None
+    };
     let setup_ms = t.elapsed().as_secs_f64() * 1e3;
     let setup_rss_mib = plumb_report::memory::rss_mib();
 
@@ -140,6 +154,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut errors: Vec<Option<PoseErrors>> = Vec::with_capacity(frames.len());
     let mut poses_out = String::from(args.poses_format.header());
     let mut previous_pose = None;
+    let mut lost_in_row = 0;
     for (index, f) in frames.iter().enumerate() {
         // Ground truth is only for scoring (and the gt-noise prior): a frame without a readable
         // pose.txt is localised as any other and counted as unscored, never the end of the replay.
@@ -153,6 +168,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             PriorKind::GtNoise => gt.map(|g| noisy(&g, args.prior_noise_m, args.prior_noise_deg, &mut rng)),
             PriorKind::Track => previous_pose,
         };
+        let escalate = escalation.is_some() && lost_in_row >= args.escalate_after;
         // A frame that cannot be read or has the wrong size is a failed frame, not the end of
         // the replay: the robot's camera can deliver garbage too.
         let (out, latency_ms): (Result<Localised, String>, f64) = match ds.load_color(f) {
@@ -161,12 +177,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 (Err(format!("frame is {}x{}, the camera {}x{}", img.width(), img.height(), camera.width, camera.height)), 0.0)
             }
             Ok(img) => {
+                // Lost long enough: HGVL takes the frame, without a prior (as the live worker's escalation).
+                let (by, prior) = match &mut escalation {
+                    Some(hgvl) if escalate => (hgvl, None),
+                    _ => (&mut localiser, prior),
+                };
                 let t = Instant::now();
-                let out = localiser.localise(&FrameInput { image: &img, camera: &camera, prior }).map_err(|e| format!("bad frame: {e}"));
+                let out = by.localise(&FrameInput { image: &img, camera: &camera, prior }).map_err(|e| format!("bad frame: {e}"));
                 (out, t.elapsed().as_secs_f64() * 1e3)
             }
         };
+        // A frame that could not be read ran nothing (latency 0).
+        let escalated = escalate && latency_ms > 0.0;
         let pose = out.as_ref().ok().and_then(Localised::pose);
+        // As the live loop: escalate again after each failed attempt while SCR stays lost.
+        lost_in_row = if pose.is_some() { 0 } else { lost_in_row + 1 };
         previous_pose = pose;
         let err = match (&pose, &gt) {
             (Some(p), Some(g)) => Some(pose_errors(p, g)),
@@ -192,7 +217,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             trans_err_m: err.map(|e| e.trans_m),
             unscored,
             stages_ms: out.as_ref().map(|o| o.stages.named().map(|(k, v)| (k.to_string(), v)).collect()).unwrap_or_default(),
-            details: if out.is_ok() { localiser.details() } else { serde_json::Value::Null },
+            details: match (&out, &escalation) {
+                (Err(_), _) => serde_json::Value::Null,
+                (Ok(_), Some(hgvl)) if escalated => hgvl.details(),
+                (Ok(_), _) => localiser.details(),
+            },
+            escalated,
         });
         bar.inc(1);
     }
@@ -224,6 +254,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         queries: reports.len(),
         localized: reports.iter().filter(|r| r.localized).count(),
         wrong_poses: errors.iter().flatten().filter(|e| e.is_wrong()).count(),
+        escalations: reports.iter().filter(|r| r.escalated).count(),
         scored,
         unscored: reports.len() - scored,
         skipped: ds.skipped().iter().map(|s| s.path.display().to_string()).collect(),
@@ -255,6 +286,10 @@ fn table(r: &Report) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "replay {:?} on {} ({} frames, prior {:?})", r.method, r.sequence.display(), r.queries, r.prior);
     let _ = writeln!(s, "localized   {} of {} ({:.1} %)", r.localized, r.queries, 100.0 * r.localized as f64 / r.queries.max(1) as f64);
+    if r.escalations > 0 {
+        let by_hgvl = r.frames.iter().filter(|f| f.escalated && f.localized).count();
+        let _ = writeln!(s, "escalated   {} frames to HGVL ({by_hgvl} localised by it, {} by SCR)", r.escalations, r.localized - by_hgvl);
+    }
     if let Some(recall) = &r.recall {
         if r.unscored == 0 {
             let _ = writeln!(s, "recall (% of all queries, failures count as misses)");

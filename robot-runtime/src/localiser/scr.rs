@@ -42,7 +42,7 @@ impl Localiser for ScrLocaliser {
     fn details(&self) -> serde_json::Value {
         match &self.last {
             Some(r) => {
-                serde_json::json!({ "cells": r.cells, "soft_inliers": r.soft_inliers, "sampled": r.sampled, "region": r.region, "codes_tried": r.codes_tried })
+                serde_json::json!({ "cells": r.cells, "soft_inliers": r.soft_inliers, "sampled": r.sampled, "tracked": r.tracked, "region": r.region, "codes_tried": r.codes_tried })
             }
             None => serde_json::Value::Null,
         }

@@ -112,6 +112,10 @@ pub struct FrameReport {
     /// The localiser's own per-frame details (method-specific).
     #[serde(default)]
     pub details: serde_json::Value,
+    /// SCR had given no pose for `--escalate-after` frames in a row, so HGVL localised this
+    /// frame (as `plumb-run serve` escalates): pose, failure, latency and details are HGVL's.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub escalated: bool,
 }
 
 impl FrameReport {
@@ -136,6 +140,9 @@ pub struct ReplayReport<C = serde_json::Value> {
     pub localized: usize,
     /// Scored poses more than 10 deg or 1 m off ground truth: published and wrong.
     pub wrong_poses: usize,
+    /// Frames HGVL localised because SCR was lost (`--escalate-after`; 0 without it).
+    #[serde(default)]
+    pub escalations: usize,
     /// Frames with a readable pose.txt: the ones recall and medians are over.
     pub scored: usize,
     /// Frames without one (missing or unreadable pose.txt; see each frame's `unscored`).
@@ -198,6 +205,7 @@ mod tests {
             unscored: None,
             stages_ms: vec![("pnp".into(), 1.0)],
             details: serde_json::Value::Null,
+            escalated: false,
         };
         let report = ReplayReport {
             method: Method::Scr,
@@ -207,6 +215,7 @@ mod tests {
             queries: 3,
             localized: 2,
             wrong_poses: 1,
+            escalations: 0,
             scored: 3,
             unscored: 0,
             skipped: vec![],

@@ -16,6 +16,7 @@ pub mod input;
 pub mod network;
 pub mod ransac;
 pub mod regions;
+pub mod tracking;
 
 use std::time::Instant;
 
@@ -29,8 +30,9 @@ use serde::{Deserialize, Serialize};
 pub use error::{FrameError, Result, ScrError};
 pub use input::{Affine, InputGeometry, InputSizing, Photometric, resample};
 pub use network::{Encoder, Head};
-pub use ransac::{EngineStage, NoPose, RansacOptions, RansacResult, ScrRansac};
+pub use ransac::{EngineStage, NoPose, PriorGate, RansacOptions, RansacResult, ScrRansac};
 pub use regions::{RegionCodes, RegionOptions};
+pub use tracking::TrackingOptions;
 
 /// Section names in the bundle (the builder-to-runtime contract of plumb-bundle).
 pub mod sections {
@@ -45,6 +47,8 @@ pub struct ScrOptions {
     pub ransac: RansacOptions,
     /// Which region codes a frame tries (region-coded heads only).
     pub regions: RegionOptions,
+    /// What the prior (the last published pose) buys a frame.
+    pub tracking: TrackingOptions,
 }
 
 impl ScrOptions {
@@ -52,7 +56,8 @@ impl ScrOptions {
     pub fn validate(&self) -> std::result::Result<(), plumb_geometry::OptionError> {
         self.session.validate().map_err(|e| plumb_geometry::OptionError { key: e.key, value: e.value, allowed: e.allowed }.under("session"))?;
         self.ransac.validate().map_err(|e| e.under("ransac"))?;
-        self.regions.validate().map_err(|e| e.under("regions"))
+        self.regions.validate().map_err(|e| e.under("regions"))?;
+        self.tracking.validate().map_err(|e| e.under("tracking"))
     }
 }
 
@@ -113,6 +118,9 @@ pub struct ScrOutput {
     /// Cells the winning code's hypotheses were sampled from (fewer than `cells` when the
     /// prior gate was on).
     pub sampled: usize,
+    /// Whether the frame had a prior it used (gated sampling) and its pose came out within
+    /// `[scr.tracking]`'s shift of it (published with the tracked inlier ratio).
+    pub tracked: bool,
     /// The region code of the pose (region-coded heads), and how many codes the frame tried.
     pub region: Option<u16>,
     pub codes_tried: usize,
@@ -129,6 +137,7 @@ pub struct Scr {
     /// Encoder channels of the head input; the region code's channels follow.
     feature_dim: usize,
     regions: RegionCodes,
+    tracking: TrackingOptions,
     /// This frame's codes and each one's RANSAC result.
     candidates: Vec<u16>,
     results: Vec<RansacResult>,
@@ -184,6 +193,7 @@ impl Scr {
     /// no region code).
     pub fn from_parts(encoder: &[u8], head: &[u8], norm: ScrNormalisation, regions: Vec<Vector3<f64>>, opts: ScrOptions) -> Result<Self> {
         opts.regions.validate().map_err(|e| ScrError::BadOptions(format!("regions.{e}")))?;
+        opts.tracking.validate().map_err(|e| ScrError::BadOptions(format!("tracking.{e}")))?;
         if !(norm.scale > 0.0 && norm.scale.is_finite() && norm.centre.iter().all(|v| v.is_finite())) {
             return Err(ScrError::BadOptions(format!("SCR normalisation has scale {} and centre {:?}", norm.scale, norm.centre)));
         }
@@ -240,6 +250,7 @@ impl Scr {
             with_s32,
             feature_dim,
             regions: RegionCodes::new(regions, opts.regions),
+            tracking: opts.tracking,
             candidates: Vec::with_capacity(regions::MAX_CANDIDATES),
             results: Vec::with_capacity(regions::MAX_CANDIDATES),
             ransac,
@@ -303,6 +314,7 @@ impl Scr {
                 cells: 0,
                 soft_inliers: 0.0,
                 sampled: 0,
+                tracked: false,
                 region: None,
                 codes_tried: 0,
                 times,
@@ -324,8 +336,10 @@ impl Scr {
         let (rows, cols) = self.geom.grid();
         let n = rows * cols;
         self.encoder.assemble(self.with_s32, &mut self.head.input_mut()[..self.feature_dim * n]).map_err(|_| EngineStage::Head)?;
+        // A prior that kept giving no pose is not used until a frame is localised again.
+        let prior = prior.filter(|_| self.regions.trusts_prior());
         self.regions.candidates(prior.map(|p| p.translation.vector), &mut self.candidates);
-        let prior_cam = prior.map(CamFromWorld::from_pose);
+        let gate = prior.map(|p| PriorGate { prior: CamFromWorld::from_pose(p), radius_px: self.tracking.gate_px });
         let cam = self.geom.scale_camera(camera);
         self.results.clear();
         let mut best: Option<usize> = None;
@@ -351,7 +365,7 @@ impl Scr {
             times.head_ms += ms(t);
 
             let t = Instant::now();
-            let r = self.ransac.solve(&self.centres, &self.points, &cam, prior_cam.as_ref()).map_err(|_| EngineStage::Ransac)?;
+            let r = self.ransac.solve(&self.centres, &self.points, &cam, gate.as_ref()).map_err(|_| EngineStage::Ransac)?;
             times.ransac_ms += ms(t);
             self.results.push(r);
             if best.is_none_or(|b| r.inliers > self.results[b].inliers) {
@@ -361,7 +375,14 @@ impl Scr {
         }
         std::mem::swap(&mut self.points, &mut self.best_points);
         let b = best.unwrap_or(0);
-        let r = self.results[b];
+        let mut r = self.results[b];
+        let tracked = prior.zip(r.pose).is_some_and(|(prior, p)| self.tracking.is_tracked(&p.to_pose(), prior));
+        if tracked && r.failure == Some(NoPose::TooFewInliers) {
+            let min_inliers = self.ransac.options().min_inliers;
+            if r.inliers >= min_inliers && r.inliers as f64 >= self.tracking.min_inlier_ratio * r.cells as f64 {
+                r.failure = None;
+            }
+        }
         self.regions.record(prior.is_some(), r.failure.is_none() && r.pose.is_some());
         let ambiguous = r.pose.is_some_and(|p| self.has_rival(b, &p.to_pose()));
         let outcome = match (r.failure, r.pose) {
@@ -376,6 +397,7 @@ impl Scr {
             cells: r.cells,
             soft_inliers: r.soft_inliers,
             sampled: r.sampled,
+            tracked,
             region: self.candidates.get(b).copied(),
             codes_tried: self.candidates.len(),
             times: *times,

@@ -51,12 +51,6 @@ pub struct RansacOptions {
     pub min_inlier_ratio: f64,
     /// Sampled world points closer than this (metres) are a degenerate sample.
     pub min_sample_spread_m: f64,
-    /// With a prior pose (the last published one), hypotheses are sampled only from the cells
-    /// whose scene coordinate projects within this many input pixels of the cell under the
-    /// prior (every cell still scores them); 0 = sample from all cells. Between two frames the
-    /// camera moves a few centimetres and degrees, so a cell's correct coordinate stays close,
-    /// and most of the wrong ones (metres off) fall outside.
-    pub prior_gate_px: f64,
     pub seed: u64,
 }
 
@@ -72,7 +66,6 @@ impl Default for RansacOptions {
             min_inliers: 30,
             min_inlier_ratio: 0.25,
             min_sample_spread_m: 0.05,
-            prior_gate_px: 0.0,
             seed: 0x5c4_0001,
         }
     }
@@ -98,8 +91,7 @@ impl RansacOptions {
         count("refine_iterations", self.refine_iterations, 0, MAX_LM_ITERATIONS)?;
         count("min_inliers", self.min_inliers, 4, MAX_MIN_INLIERS)?;
         in_range("min_inlier_ratio", self.min_inlier_ratio, 0.0, 1.0)?;
-        in_range("min_sample_spread_m", self.min_sample_spread_m, 0.0, 1e3)?;
-        in_range("prior_gate_px", self.prior_gate_px, 0.0, MAX_PIXELS)
+        in_range("min_sample_spread_m", self.min_sample_spread_m, 0.0, 1e3)
     }
 
     /// The runner's options: exactly `hypotheses` samples that give one, at most `max_draws`
@@ -209,10 +201,10 @@ impl ScrRansac {
     }
 
     /// Pose from `pixels` (of `camera`) and their predicted world points. Pairs with a
-    /// non-finite value are skipped; more pairs than the capacity is an error. With `prior`
-    /// (world-to-camera) and `prior_gate_px` set, hypotheses come from the cells near their
-    /// prediction's projection under the prior (all cells when fewer than [`MIN_GATED_CELLS`]).
-    pub fn solve(&mut self, pixels: &[Vector2<f64>], points: &[Vector3<f64>], camera: &Camera, prior: Option<&CamFromWorld>) -> Result<RansacResult> {
+    /// non-finite value are skipped; more pairs than the capacity is an error. With `gate`,
+    /// hypotheses come from the cells near their prediction's projection under the prior
+    /// (all cells when fewer than [`MIN_GATED_CELLS`] are); every cell scores them.
+    pub fn solve(&mut self, pixels: &[Vector2<f64>], points: &[Vector3<f64>], camera: &Camera, gate: Option<&PriorGate>) -> Result<RansacResult> {
         if pixels.len() != points.len() || pixels.len() > self.xn.capacity() {
             return Err(ScrError::BadInput(format!("{} pixels and {} points for a solver of {} cells", pixels.len(), points.len(), self.xn.capacity())));
         }
@@ -236,9 +228,9 @@ impl ScrRansac {
             return Ok(result);
         }
         let (fx, fy) = (camera.pinhole.fx, camera.pinhole.fy);
-        let sampled = match prior {
-            Some(prior) if o.prior_gate_px > 0.0 => {
-                let gated = gate_first(&mut self.xn, &mut self.xw, prior, fx, fy, o.prior_gate_px);
+        let sampled = match gate {
+            Some(g) if g.radius_px > 0.0 => {
+                let gated = gate_first(&mut self.xn, &mut self.xw, &g.prior, fx, fy, g.radius_px);
                 if gated >= MIN_GATED_CELLS { gated } else { n }
             }
             _ => n,
@@ -353,6 +345,17 @@ impl Estimator for ScrEstimator<'_> {
     }
 }
 
+/// Where hypotheses are sampled when there is a prior: the cells whose predicted scene
+/// coordinate projects within `radius_px` (input pixels) of the cell under `prior`. Between
+/// two frames the camera moves centimetres and a few degrees, so a cell's correct coordinate
+/// stays near its cell while most wrong ones (metres off) fall outside.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PriorGate {
+    /// World-to-camera.
+    pub prior: CamFromWorld,
+    pub radius_px: f64,
+}
+
 /// Fewer cells than this inside the prior gate: the prior does not help, sample from all.
 pub const MIN_GATED_CELLS: usize = 16;
 
@@ -464,6 +467,35 @@ mod tests {
             let expect = (1.0 - outliers) * px.len() as f64;
             assert!((out.inliers as f64) > 0.8 * expect, "{} inliers, about {expect} expected", out.inliers);
         }
+    }
+
+    #[test]
+    fn a_prior_gate_finds_the_pose_where_sampling_from_all_cells_does_not() {
+        // 92 % outliers: all-inlier samples of four are about 4e-5 of the draws, so the budget
+        // ends first; near a prior a few centimetres and a degree off, most outliers fall
+        // outside the gate and the inliers inside it make the samples.
+        let (cam, truth, px, xw) = problem(0.92, 0.01, 5);
+        let mut r = ScrRansac::new(RansacOptions { min_inlier_ratio: 0.0, ..Default::default() }, px.len()).unwrap();
+        let error = |out: &RansacResult| {
+            let est = out.pose.map(|p| p.to_pose());
+            est.map_or(f64::INFINITY, |e| (e.translation.vector - truth.translation.vector).norm())
+        };
+        let blind = r.solve(&px, &xw, &cam, None).unwrap();
+        assert!(blind.failure.is_some() || error(&blind) > 0.1, "{blind:?}");
+        let mut prior = truth;
+        prior.translation.vector += Vector3::new(0.03, -0.02, 0.02);
+        prior.rotation = UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 1f64.to_radians(), 0.0)) * prior.rotation;
+        let gate = PriorGate { prior: CamFromWorld::from_pose(&prior), radius_px: 40.0 };
+        let gated = r.solve(&px, &xw, &cam, Some(&gate)).unwrap();
+        assert_eq!(gated.failure, None, "{gated:?}");
+        assert!(gated.sampled < px.len() / 4 && gated.sampled >= MIN_GATED_CELLS, "{gated:?}");
+        assert!(error(&gated) < 0.02, "{} m", error(&gated));
+        // A prior 3 m off gates in only outliers: no pose, never a confident wrong one.
+        let mut lost = truth;
+        lost.translation.vector += Vector3::new(3.0, 0.0, 0.0);
+        let gate = PriorGate { prior: CamFromWorld::from_pose(&lost), radius_px: 40.0 };
+        let far = r.solve(&px, &xw, &cam, Some(&gate)).unwrap();
+        assert!(far.failure.is_some() || error(&far) < 0.02, "{far:?}");
     }
 
     #[test]

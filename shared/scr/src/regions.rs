@@ -96,8 +96,7 @@ impl RegionCodes {
         if k == 0 {
             return;
         }
-        let prior = prior.filter(|_| self.lost_with_prior < self.opts.prior_patience);
-        match prior {
+        match prior.filter(|_| self.trusts_prior()) {
             Some(p) => {
                 self.order.clear();
                 self.order.extend(self.centres.iter().enumerate().map(|(i, c)| ((c - p).norm_squared(), i as u16)));
@@ -114,6 +113,12 @@ impl RegionCodes {
 }
 
 impl RegionCodes {
+    /// Whether a prior is still worth using: it has not given "no pose" `prior_patience`
+    /// frames in a row.
+    pub fn trusts_prior(&self) -> bool {
+        self.lost_with_prior < self.opts.prior_patience
+    }
+
     /// What the frame gave: a pose resets the prior's patience; no pose with a prior uses it up.
     pub fn record(&mut self, had_prior: bool, found: bool) {
         if found {
