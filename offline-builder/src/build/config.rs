@@ -790,6 +790,7 @@ mod tests {
             "features.model" | "scr.encoder" => return vec!["\"aliked-t16\"".into()],
             "encoding.local_descriptors" | "encoding.global_descriptors" => return vec!["\"i8\"".into()],
             "encoding.keypoints" => return vec!["\"f32\"".into()],
+            "scr.region_model" => return vec!["\"one_hot\"".into()],
             "retrieval.method" => return vec![],
             _ => {}
         }
