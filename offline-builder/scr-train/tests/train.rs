@@ -4,7 +4,7 @@
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use plumb_scr::Head;
-use plumb_scr_train::{FeatureBuffer, HeadShape, Regions, SampleRegions, TrainOptions, experts_to_onnx, normalisation, train, train_experts};
+use plumb_scr_train::{FeatureBuffer, HeadShape, Regions, SampleRegions, TrainOptions, TrainedHead, experts_to_onnx, normalisation, train, train_experts};
 
 /// A synthetic buffer: 6 cameras looking at a 4 m wall; each sample's "features" are random
 /// Fourier features of its true world point (a learnable, ambiguity-free encoder stand-in).
@@ -51,6 +51,31 @@ fn synthetic_at(n_per_cam: usize, dim: usize, places: &[f64]) -> FeatureBuffer {
     b
 }
 
+/// Puts buffer samples 0, `stride`, 2 `stride`, ... on the head's `cells` grid cells (planar
+/// [dim, cells] input); returns the sample of each cell.
+fn fill_grid(head: &mut Head, buf: &FeatureBuffer, cells: usize, stride: usize) -> Vec<usize> {
+    let d = buf.dim;
+    let input = head.input_mut();
+    let samples: Vec<usize> = (0..cells).map(|cell| cell * stride).collect();
+    for (cell, &i) in samples.iter().enumerate() {
+        for c in 0..d {
+            input[c * cells + cell] = buf.features[i * d + c];
+        }
+    }
+    samples
+}
+
+/// The graph's last output equals `want`'s f64 forward pass on every cell's sample.
+fn assert_graph_is(head: &Head, want: &TrainedHead, buf: &FeatureBuffer, samples: &[usize], what: &str) {
+    let (d, n, out) = (buf.dim, samples.len(), head.output());
+    for (cell, &i) in samples.iter().enumerate() {
+        let w = want.forward(&buf.features[i * d..(i + 1) * d]);
+        for k in 0..3 {
+            assert!((out[k * n + cell] - w[k]).abs() < 1e-4 * (1.0 + w[k].abs()), "{what}, cell {cell} channel {k}: {} vs {}", out[k * n + cell], w[k]);
+        }
+    }
+}
+
 #[test]
 fn training_fits_a_synthetic_scene_and_the_onnx_head_matches() {
     let buf = synthetic(1500, 64);
@@ -67,21 +92,9 @@ fn training_fits_a_synthetic_scene_and_the_onnx_head_matches() {
     let (rows, cols) = (4, 5);
     let mut ort_head = Head::new(&head.to_onnx(), rows, cols, Default::default()).unwrap();
     assert_eq!(ort_head.dim(), 64);
-    let n = rows * cols;
-    let input = ort_head.input_mut();
-    for cell in 0..n {
-        for c in 0..64 {
-            input[c * n + cell] = buf.features[(cell * 97) * 64 + c];
-        }
-    }
+    let samples = fill_grid(&mut ort_head, &buf, rows * cols, 97);
     ort_head.run().unwrap();
-    let out = ort_head.output();
-    for cell in 0..n {
-        let want = head.forward(&buf.features[(cell * 97) * 64..(cell * 97 + 1) * 64]);
-        for k in 0..3 {
-            assert!((out[k * n + cell] - want[k]).abs() < 1e-4 * (1.0 + want[k].abs()), "cell {cell} channel {k}: {} vs {}", out[k * n + cell], want[k]);
-        }
-    }
+    assert_graph_is(&ort_head, &head, &buf, &samples, "single head");
 }
 
 #[test]
@@ -145,23 +158,11 @@ fn region_experts_tell_look_alike_places_apart_and_their_graph_runs_the_chosen_e
     let mut ort_head = Head::new(&experts_to_onnx(&experts).unwrap(), rows, cols, Default::default()).unwrap();
     assert!(ort_head.has_experts());
     assert_eq!(ort_head.dim(), 64);
-    let n = rows * cols;
-    let input = ort_head.input_mut();
-    for cell in 0..n {
-        for c in 0..64 {
-            input[c * n + cell] = buf.features[(cell * 131) * 64 + c];
-        }
-    }
+    let samples = fill_grid(&mut ort_head, &buf, rows * cols, 131);
     for (e, expert) in experts.iter().enumerate() {
         ort_head.set_expert(e as u16);
         ort_head.run().unwrap();
-        let out = ort_head.output();
-        for cell in 0..n {
-            let want = expert.forward(&buf.features[(cell * 131) * 64..(cell * 131 + 1) * 64]);
-            for k in 0..3 {
-                assert!((out[k * n + cell] - want[k]).abs() < 1e-4 * (1.0 + want[k].abs()), "expert {e} cell {cell}: {} vs {}", out[k * n + cell], want[k]);
-            }
-        }
+        assert_graph_is(&ort_head, expert, &buf, &samples, &format!("expert {e}"));
     }
     // An expert the graph does not hold is a run error, not a silent wrong answer.
     ort_head.set_expert(2);
