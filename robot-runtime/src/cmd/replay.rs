@@ -90,7 +90,7 @@ fn open_localiser(args: &Args, cfg: &RuntimeConfig) -> anyhow::Result<(Box<dyn L
     let bundle_open_ms = t.elapsed().as_secs_f64() * 1e3;
     let localiser: Box<dyn Localiser> = match args.method {
         Method::Hgvl => Box::new(crate::localiser::hgvl::HgvlLocaliser::open(&map, &cfg.hgvl)?),
-        Method::Scr => Box::new(crate::localiser::scr::ScrLocaliser::open(&map, &cfg.scr)?),
+        Method::Scr => Box::new(crate::localiser::scr::ScrLocaliser::open(&map, &cfg.scr, &cfg.hgvl)?),
     };
     Ok((localiser, bundle_open_ms))
 }

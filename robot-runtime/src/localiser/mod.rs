@@ -75,16 +75,22 @@ pub enum Outcome {
 pub enum StageTimes {
     Scr(plumb_scr::StageTimes),
     Hgvl(plumb_hgvl::StageTimes),
+    /// SCR, then HGVL's guided localisation at SCR's pose (`[hgvl.guided] refine_scr`).
+    ScrGuided(plumb_scr::StageTimes, plumb_hgvl::StageTimes),
 }
 
 impl StageTimes {
     /// `(stage, ms)` in the order the stages ran (a fixed array: no allocation).
     pub fn named(&self) -> impl Iterator<Item = (&'static str, f64)> {
-        let (names, values): (&[&'static str], [f64; 7]) = match self {
-            Self::Scr(t) => (&["resample", "encoder", "head", "ransac"], [t.resample_ms, t.encoder_ms, t.head_ms, t.ransac_ms, 0.0, 0.0, 0.0]),
+        let (names, values): (&[&'static str], [f64; 8]) = match self {
+            Self::Scr(t) => (&["resample", "encoder", "head", "ransac"], [t.resample_ms, t.encoder_ms, t.head_ms, t.ransac_ms, 0.0, 0.0, 0.0, 0.0]),
             Self::Hgvl(t) => (
                 &["features", "retrieval", "rerank", "matching", "model", "pnp", "refine"],
-                [t.features_ms, t.retrieval_ms, t.rerank_ms, t.matching_ms, t.model_ms, t.pnp_ms, t.refine_ms],
+                [t.features_ms, t.retrieval_ms, t.rerank_ms, t.matching_ms, t.model_ms, t.pnp_ms, t.refine_ms, 0.0],
+            ),
+            Self::ScrGuided(s, h) => (
+                &["resample", "encoder", "head", "ransac", "features", "matching", "pnp", "refine"],
+                [s.resample_ms, s.encoder_ms, s.head_ms, s.ransac_ms, h.features_ms, h.matching_ms, h.pnp_ms, h.refine_ms],
             ),
         };
         names.iter().copied().zip(values)

@@ -1,6 +1,7 @@
 //! SCR behind the [`Localiser`] interface: the continuous pose on every frame (plumb-scr:
 //! fixed-size encoder + site head on ONNX Runtime, fixed-budget DSAC*-style RANSAC).
 
+use plumb_hgvl::{Hgvl, HgvlOptions, HgvlOutcome, HgvlResult};
 use plumb_scr::{Scr, ScrOptions, ScrOutcome, ScrOutput};
 
 use super::{Fix, FrameError, FrameInput, Localised, Localiser, NoPose, OpenError, Outcome, SharedMap, StageTimes};
@@ -8,14 +9,19 @@ use super::{Fix, FrameError, FrameInput, Localised, Localiser, NoPose, OpenError
 pub struct ScrLocaliser {
     scr: Scr,
     last: Option<ScrOutput>,
+    /// `[hgvl.guided] refine_scr`: HGVL's guided localisation at SCR's pose, and its last result.
+    guided: Option<Hgvl>,
+    last_guided: Option<HgvlResult>,
 }
 
 impl ScrLocaliser {
     /// Opens the map's SCR sections (`scr/encoder`, `scr/head`, `scr`) and allocates every
-    /// per-frame buffer; fails with the bundle named when it was built without SCR.
-    pub fn open(map: &SharedMap, opts: &ScrOptions) -> Result<Self, OpenError> {
+    /// per-frame buffer; fails with the bundle named when it was built without SCR. With
+    /// `hgvl.guided.refine_scr` it opens HGVL too, for the guided refinement of SCR's poses.
+    pub fn open(map: &SharedMap, opts: &ScrOptions, hgvl: &HgvlOptions) -> Result<Self, OpenError> {
         let scr = Scr::open(map, opts).map_err(|e| OpenError::Scr(Box::new(e)))?;
-        Ok(Self { scr, last: None })
+        let guided = if hgvl.guided.refine_scr { Some(Hgvl::open(map, hgvl)?) } else { None };
+        Ok(Self { scr, last: None, guided, last_guided: None })
     }
 }
 
@@ -32,20 +38,47 @@ impl Localiser for ScrLocaliser {
         }
         let r = self.scr.localise_near(img.as_raw(), frame.camera, frame.prior.as_ref()).map_err(|e| FrameError::BadInput(e.to_string()))?;
         self.last = Some(r);
+        self.last_guided = None;
         let outcome = match r.outcome {
             ScrOutcome::Found(e) => Outcome::Found(Fix { pose: e.pose, covariance: None, confidence: e.confidence }),
             ScrOutcome::NoPose(reason) => Outcome::NoPose(NoPose::Scr(reason)),
         };
-        Ok(Localised { outcome, inliers: r.inliers, stages: StageTimes::Scr(r.times) })
+        let (Some(hgvl), Some(seed)) = (&mut self.guided, r.candidate) else {
+            return Ok(Localised { outcome, inliers: r.inliers, stages: StageTimes::Scr(r.times) });
+        };
+        // Guided matching at SCR's pose, also at one too weak to publish: a pose the fix's
+        // acceptance passes replaces SCR's; otherwise SCR's own answer stands.
+        let rgb =
+            plumb_features::RgbImage::from_rgb8(img.width() as usize, img.height() as usize, img.as_raw()).map_err(|e| FrameError::BadInput(e.to_string()))?;
+        let g = hgvl.localise_at(&rgb, frame.camera, &seed).map_err(|e| FrameError::BadInput(e.to_string()))?;
+        let stages = StageTimes::ScrGuided(r.times, g.timings);
+        let refined = match &g.outcome {
+            HgvlOutcome::Found(e) => Some(Fix { pose: e.pose, covariance: Some(e.covariance), confidence: g.confidence() }),
+            HgvlOutcome::NoPose(_) => None,
+        };
+        let inliers = if refined.is_some() { g.inliers } else { r.inliers };
+        self.last_guided = Some(g);
+        Ok(Localised { outcome: refined.map_or(outcome, Outcome::Found), inliers, stages })
     }
 
     fn details(&self) -> serde_json::Value {
-        match &self.last {
-            Some(r) => {
-                serde_json::json!({ "cells": r.cells, "soft_inliers": r.soft_inliers, "sampled": r.sampled, "tracked": r.tracked, "region": r.region, "codes_tried": r.codes_tried })
-            }
-            None => serde_json::Value::Null,
+        let Some(r) = &self.last else { return serde_json::Value::Null };
+        let mut d = serde_json::json!({ "cells": r.cells, "soft_inliers": r.soft_inliers, "sampled": r.sampled, "tracked": r.tracked, "region": r.region, "codes_tried": r.codes_tried });
+        if let Some(g) = &self.last_guided {
+            let failure = match &g.outcome {
+                HgvlOutcome::NoPose(reason) => Some(reason.to_string()),
+                HgvlOutcome::Found(_) => None,
+            };
+            d["guided"] = serde_json::json!({
+                "found": failure.is_none(),
+                "failure": failure,
+                "inliers": g.inliers,
+                "correspondences": g.correspondences,
+                "views": g.matched_candidates,
+                "confidence": g.confidence(),
+            });
         }
+        d
     }
 }
 
@@ -71,7 +104,7 @@ mod tests {
             .map(|s| image::RgbImage::from_fn(640, 360, |x, y| image::Rgb([(x * 3 + y * 5 + s * 11) as u8, (x + 2 * y) as u8, (x * y + s) as u8])))
             .collect();
         let mut direct = plumb_scr::Scr::open(&map, &Default::default()).unwrap();
-        let mut localiser = ScrLocaliser::open(&map, &Default::default()).unwrap();
+        let mut localiser = ScrLocaliser::open(&map, &Default::default(), &Default::default()).unwrap();
         direct.localise(frames[0].as_raw(), &cam).unwrap();
         localiser.localise(&FrameInput { image: &frames[0], camera: &cam, prior: None }).unwrap();
         let (mut by_scr, mut by_runtime) = (Vec::new(), Vec::new());

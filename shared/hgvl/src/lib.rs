@@ -20,5 +20,5 @@ pub use localise::{CandidateReport, CandidateUse, Hgvl, HgvlResult, PnpModel, Re
 pub use map::{BundleModels, ReferenceMap};
 pub use options::{HgvlOptions, MatcherKind, ModelKind, PriorMode};
 pub use outcome::{HgvlOutcome, NoPose, PnpFailure};
-pub use refine::{RefineOptions, RefinementReport};
+pub use refine::{GuidedOptions, RefineOptions, RefinementReport};
 pub use retrieve::{Candidate, Retrieved, frustum_overlap, probe_points, retrieve};

@@ -7,6 +7,7 @@ use std::time::Instant;
 use nalgebra::{Vector2, Vector3};
 use plumb_bundle::{Bundle, view_kind};
 use plumb_features::{Aliked, AlikedOptions, Features, LightGlue, LightGlueOptions, MatchInput, Matches, RgbImage, SessionOptions, SparseFallback, match_nn};
+use plumb_geometry::pose::CamFromWorld;
 use plumb_geometry::triangulation::{Observation, triangulate};
 use plumb_geometry::{AbsolutePoseSolver, Camera, Pose, PoseEstimate, PoseOutcome};
 use rayon::prelude::*;
@@ -17,7 +18,7 @@ use crate::error::{FrameError, HgvlError};
 use crate::map::ReferenceMap;
 use crate::options::{HgvlOptions, MatcherKind, ModelKind, PriorMode};
 use crate::outcome::{HgvlOutcome, NoPose, PnpFailure};
-use crate::refine::{Evidence, RefinementReport, Refiner};
+use crate::refine::{Evidence, QueryGrid, RefinementReport, Refiner, guided_matches, views_seeing};
 use crate::retrieve::{Candidate, retrieve};
 
 /// Wall time of each stage, milliseconds.
@@ -338,6 +339,39 @@ impl Hgvl {
     /// Errors are for bad input only; everything else is an outcome.
     pub fn localise(&mut self, image: &RgbImage, camera: &Camera, prior: Option<&Pose>) -> Result<HgvlResult, FrameError> {
         let t_all = Instant::now();
+        Self::check_frame(image, camera, prior)?;
+        let (resized, camera, scale) = self.to_working_resolution(image, camera).map_err(|e| FrameError::Input(format!("resize: {e}")))?;
+        let image = resized.as_ref().unwrap_or(image);
+        let mut result = match self.localise_checked(image, &camera, prior, scale) {
+            Ok(r) => r,
+            // Past the input checks nothing should fail; if the engine does, the frame is
+            // flagged with the cause and the caller goes on.
+            Err(e) => HgvlResult::failed(NoPose::Engine(e.to_string()), 0, scale, StageTimes::default()),
+        };
+        result.timings.total_ms = ms(t_all);
+        Ok(result)
+    }
+
+    /// Localises one frame at `pose` (camera-to-world; SCR's pose of the frame, which may be
+    /// decimetres and degrees off): ALIKED, guided matching against the `[hgvl.guided]` views
+    /// that see `pose` (no retrieval, no LightGlue), PnP, the fix's acceptance (without a prior:
+    /// `pose` is the frame's own estimate, not evidence) and the refinement. The result has the
+    /// shape of [`Self::localise`]'s; its candidates are empty.
+    pub fn localise_at(&mut self, image: &RgbImage, camera: &Camera, pose: &Pose) -> Result<HgvlResult, FrameError> {
+        let t_all = Instant::now();
+        Self::check_frame(image, camera, Some(pose))?;
+        let (resized, camera, scale) = self.to_working_resolution(image, camera).map_err(|e| FrameError::Input(format!("resize: {e}")))?;
+        let image = resized.as_ref().unwrap_or(image);
+        let mut result = match self.localise_at_checked(image, &camera, pose, scale) {
+            Ok(r) => r,
+            Err(e) => HgvlResult::failed(NoPose::Engine(e.to_string()), 0, scale, StageTimes::default()),
+        };
+        result.timings.total_ms = ms(t_all);
+        Ok(result)
+    }
+
+    /// The input checks of every frame (the camera, the image, a finite pose).
+    fn check_frame(image: &RgbImage, camera: &Camera, prior: Option<&Pose>) -> Result<(), FrameError> {
         camera.validate().map_err(|e| FrameError::Input(format!("camera: {e}")))?;
         if image.width != camera.width as usize || image.height != camera.height as usize {
             return Err(FrameError::Input(format!("image is {}x{}, the camera {}x{}", image.width, image.height, camera.width, camera.height)));
@@ -353,16 +387,94 @@ impl Hgvl {
         {
             return Err(FrameError::Input("pose prior is not finite".into()));
         }
-        let (resized, camera, scale) = self.to_working_resolution(image, camera).map_err(|e| FrameError::Input(format!("resize: {e}")))?;
-        let image = resized.as_ref().unwrap_or(image);
-        let mut result = match self.localise_checked(image, &camera, prior, scale) {
-            Ok(r) => r,
-            // Past the input checks nothing should fail; if the engine does, the frame is
-            // flagged with the cause and the caller goes on.
-            Err(e) => HgvlResult::failed(NoPose::Engine(e.to_string()), 0, scale, StageTimes::default()),
+        Ok(())
+    }
+
+    fn localise_at_checked(&mut self, image: &RgbImage, camera: &Camera, pose: &Pose, scale: f64) -> Result<HgvlResult, HgvlError> {
+        let mut times = StageTimes::default();
+        let t = Instant::now();
+        let query = self.aliked.extract(image)?;
+        times.features_ms = ms(t);
+        let nq = query.len();
+        if nq < 8 {
+            return Ok(HgvlResult::failed(NoPose::FewKeypoints { found: nq }, nq, scale, times));
+        }
+        let t = Instant::now();
+        let search = self.opts.guided.search();
+        let views = views_seeing(&self.map, pose, camera, &search);
+        let mut grid = QueryGrid::default();
+        grid.fill(&query.keypoints, camera, search.radius_px);
+        let to_cam = CamFromWorld::from_pose(pose);
+        let mut corr = Correspondences { tracks: vec![Vec::new(); nq], ..Default::default() };
+        for &view in &views {
+            for (q, point) in guided_matches(&self.map, view, &query, &grid, &to_cam, camera, &search)? {
+                let [x, y] = query.keypoints[q];
+                corr.points2d.push(Vector2::new(x as f64, y as f64));
+                corr.points3d.push(point);
+                corr.sources.push(Some(view));
+                // The reference pixel is not needed past matching (triangulation is not used here).
+                corr.tracks[q].push(TrackObservation { view, pixel: Vector2::new(f64::NAN, f64::NAN), point: Some(point) });
+            }
+        }
+        times.matching_ms = ms(t);
+        let t = Instant::now();
+        let solved = self.solve(&corr.points2d, &corr.points3d, camera);
+        times.pnp_ms = ms(t);
+        let correspondences = corr.points2d.len();
+        let no_pose = |reason| HgvlOutcome::NoPose(NoPose::Pnp { reason, correspondences, candidates: views.len() });
+        let (outcome, inliers, quality) = match solved {
+            Ok(PoseOutcome::Found(e)) => {
+                let t = Instant::now();
+                let (outcome, quality) = self.accept(e, &corr, camera, None);
+                times.pnp_ms += ms(t);
+                (outcome, e.num_inliers, Some(quality))
+            }
+            Ok(PoseOutcome::NoPose { reason, .. }) => (no_pose(PnpFailure::Solver(reason)), 0, None),
+            Err(e) => (no_pose(PnpFailure::Input(e)), 0, None),
         };
-        result.timings.total_ms = ms(t_all);
-        Ok(result)
+        let render_inliers = if quality.is_some() { self.render_inliers(&corr.sources) } else { 0 };
+        let mut refinement = None;
+        let outcome = match outcome {
+            HgvlOutcome::Found(e) if self.opts.refine.enabled => {
+                let t = Instant::now();
+                // `accept` solved rivals on its own solver: the inlier flags are still the winner's.
+                let evidence = Evidence {
+                    estimate: &e,
+                    points2d: &corr.points2d,
+                    points3d: &corr.points3d,
+                    inliers: self.solver.inlier_mask(),
+                    sources: &corr.sources,
+                    tracks: &corr.tracks,
+                };
+                let (refined, mut report) = self.refiner.refine(&self.map, &query, camera, &evidence, &self.opts.pnp, &self.opts.refine)?;
+                report.ms = ms(t);
+                times.refine_ms = report.ms;
+                refinement = Some(report);
+                HgvlOutcome::Found(Box::new(refined))
+            }
+            other => other,
+        };
+        let confidence = match (&outcome, &quality) {
+            (HgvlOutcome::Found(_), Some(q)) => self.opts.confidence.probability(q),
+            _ => 0.0,
+        };
+        Ok(HgvlResult {
+            outcome,
+            inliers,
+            correspondences,
+            render_inliers,
+            quality,
+            confidence,
+            query_keypoints: nq,
+            query_sparse_fallback: query.sparse_fallback,
+            query_scale: scale,
+            candidates: Vec::new(),
+            matched_candidates: views.len(),
+            stopped_early: false,
+            prior_ignored: false,
+            refinement,
+            timings: times,
+        })
     }
 
     /// The frame at the map's working resolution: frames wider than the reference views by

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::acceptance::AcceptanceOptions;
 use crate::confidence::ConfidenceModel;
-use crate::refine::RefineOptions;
+use crate::refine::{GuidedOptions, RefineOptions};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -29,6 +29,8 @@ pub struct HgvlOptions {
     pub confidence: ConfidenceModel,
     /// Guided matching at the accepted estimate, and a second solve (centimetres).
     pub refine: RefineOptions,
+    /// Localisation at a pose from elsewhere (SCR's): guided matching only.
+    pub guided: GuidedOptions,
     pub session: SessionOptions,
 }
 
@@ -52,6 +54,7 @@ impl Default for HgvlOptions {
             acceptance: AcceptanceOptions::default(),
             confidence: ConfidenceModel::default(),
             refine: RefineOptions::default(),
+            guided: GuidedOptions::default(),
             session: SessionOptions::default(),
         }
     }
@@ -243,6 +246,7 @@ impl HgvlOptions {
         self.acceptance.validate().map_err(|e| e.under("acceptance"))?;
         self.confidence.validate().map_err(|e| e.under("confidence"))?;
         self.refine.validate().map_err(|e| e.under("refine"))?;
+        self.guided.validate().map_err(|e| e.under("guided"))?;
         self.session.validate().map_err(|e| features(e, "session"))
     }
 

@@ -81,6 +81,47 @@ impl RefineOptions {
     }
 }
 
+/// `[hgvl.guided]`: localisation at a pose from elsewhere ([`crate::Hgvl::localise_at`]; the
+/// SCR pose of the continuous loop): ALIKED on the frame, guided matching against the views
+/// that see the pose, PnP and the fix's acceptance; no retrieval, no LightGlue. The pose may be
+/// decimetres and degrees off, so the search radius is wide; the acceptance decides.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GuidedOptions {
+    /// Refine every SCR pose of the continuous loop this way (also one SCR found too weak to
+    /// publish); its cost is ALIKED on every frame.
+    pub refine_scr: bool,
+    /// Reference views searched, the largest frustum overlap with the pose first.
+    pub views: usize,
+    pub min_overlap: f32,
+    /// A query keypoint is compared with a projected reference point within this radius
+    /// (working-resolution pixels): 0.4 m and 4 degrees off at 3 m move a point ~50 px.
+    pub radius_px: f64,
+    /// Descriptor dot product a guided match needs.
+    pub min_similarity: f32,
+}
+
+impl Default for GuidedOptions {
+    fn default() -> Self {
+        Self { refine_scr: false, views: 8, min_overlap: 0.2, radius_px: 48.0, min_similarity: 0.7 }
+    }
+}
+
+impl GuidedOptions {
+    pub fn validate(&self) -> Result<(), OptionError> {
+        use plumb_geometry::options::{count, in_range};
+        count("views", self.views, 1, 256)?;
+        in_range("min_overlap", self.min_overlap, 0.0, 1.0)?;
+        in_range("radius_px", self.radius_px, 0.5, 256.0)?;
+        in_range("min_similarity", self.min_similarity, -1.0, 1.0)
+    }
+
+    /// As refinement options (the search of `Refiner` with these views and radius).
+    pub(crate) fn search(&self) -> RefineOptions {
+        RefineOptions { views: self.views, min_overlap: self.min_overlap, radius_px: self.radius_px, min_similarity: self.min_similarity, ..Default::default() }
+    }
+}
+
 /// What the refinement did to one frame (the replay's `details.refinement`).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct RefinementReport {
@@ -235,7 +276,7 @@ impl Refiner {
 }
 
 /// The `opts.views` views with the largest frustum overlap with a camera at `pose`.
-fn views_seeing(map: &ReferenceMap, pose: &Pose, camera: &Camera, opts: &RefineOptions) -> Vec<usize> {
+pub(crate) fn views_seeing(map: &ReferenceMap, pose: &Pose, camera: &Camera, opts: &RefineOptions) -> Vec<usize> {
     let probes = probe_points(pose, camera);
     let mut scored: Vec<(f32, usize)> = (0..map.len()).map(|v| (frustum_overlap(map, v, &probes), v)).filter(|(o, _)| *o >= opts.min_overlap).collect();
     scored.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
@@ -246,7 +287,7 @@ fn views_seeing(map: &ReferenceMap, pose: &Pose, camera: &Camera, opts: &RefineO
 /// Mutual best pairs (query keypoint, reference 3D point) of one view at the pose `to_cam`:
 /// each reference point picks the most similar query keypoint within the radius of its
 /// projection, and each query keypoint keeps the most similar reference point that picked it.
-fn guided_matches(
+pub(crate) fn guided_matches(
     map: &ReferenceMap,
     view: usize,
     query: &Features,
@@ -301,7 +342,7 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
 
 /// Query keypoints bucketed by pixel, cells as large as the search radius.
 #[derive(Default)]
-struct QueryGrid {
+pub(crate) struct QueryGrid {
     cell: f64,
     cols: usize,
     rows: usize,
@@ -311,7 +352,7 @@ struct QueryGrid {
 }
 
 impl QueryGrid {
-    fn fill(&mut self, keypoints: &[[f32; 2]], camera: &Camera, radius: f64) {
+    pub(crate) fn fill(&mut self, keypoints: &[[f32; 2]], camera: &Camera, radius: f64) {
         self.cell = radius.max(1.0);
         self.cols = (camera.width as f64 / self.cell).ceil() as usize + 1;
         self.rows = (camera.height as f64 / self.cell).ceil() as usize + 1;

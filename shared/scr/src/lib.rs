@@ -118,6 +118,9 @@ pub struct ScrOutput {
     /// Cells the winning code's hypotheses were sampled from (fewer than `cells` when the
     /// prior gate was on).
     pub sampled: usize,
+    /// The best pose RANSAC found (camera-to-world), published or not: a caller that can check
+    /// it another way (the runtime's guided refinement) starts from it.
+    pub candidate: Option<Pose>,
     /// Whether the frame had a prior it used (gated sampling) and its pose came out within
     /// `[scr.tracking]`'s shift of it (published with the tracked inlier ratio).
     pub tracked: bool,
@@ -314,6 +317,7 @@ impl Scr {
                 cells: 0,
                 soft_inliers: 0.0,
                 sampled: 0,
+                candidate: None,
                 tracked: false,
                 region: None,
                 codes_tried: 0,
@@ -397,6 +401,7 @@ impl Scr {
             cells: r.cells,
             soft_inliers: r.soft_inliers,
             sampled: r.sampled,
+            candidate: r.pose.map(|p| p.to_pose()),
             tracked,
             region: self.candidates.get(b).copied(),
             codes_tried: self.candidates.len(),
