@@ -7,6 +7,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+use std::sync::Arc;
 
 use plumb_hil_tests::{KITCHEN50 as KITCHEN, build_kitchen_bundle, build_kitchen_bundle_with_scr, kitchen_frames, workspace_binary};
 
@@ -255,4 +256,52 @@ fn replay_scr_escalates_to_hgvl_after_lost_frames_as_the_live_service_does() {
     let o =
         run("plumb-run", &["replay", "--bundle", bundle.to_str().unwrap(), "--sequence", seq.to_str().unwrap(), "--method", "hgvl", "--escalate-after", "3"]);
     assert!(!o.status.success() && text(&o.stderr).contains("--escalate-after"), "{}", text(&o.stderr));
+}
+
+/// Kitchen50 frame `n`: the image, the camera and the ground-truth pose (camera-to-world).
+fn kitchen_frame(n: u32) -> (plumb_features::RgbImage, plumb_geometry::Camera, plumb_geometry::Pose) {
+    let img = image::open(Path::new(KITCHEN).join(format!("frame-{n:06}.color.png"))).unwrap().to_rgb8();
+    let rgb = plumb_features::RgbImage::from_rgb8(img.width() as usize, img.height() as usize, img.as_raw()).unwrap();
+    let camera = plumb_geometry::Camera::pinhole(img.width(), img.height(), 525.0, 525.0, 320.0, 240.0);
+    let text = std::fs::read_to_string(Path::new(KITCHEN).join(format!("frame-{n:06}.pose.txt"))).unwrap();
+    let v: Vec<f64> = text.split_whitespace().map(|t| t.parse().unwrap()).collect();
+    let pose = plumb_geometry::pose::pose_from_matrix(&nalgebra::Matrix4::from_row_slice(&v)).unwrap();
+    (rgb, camera, pose)
+}
+
+#[test]
+fn guided_localisation_turns_a_rough_pose_into_a_centimetre_one_and_refuses_a_wrong_one() {
+    // What the continuous loop's guided refinement ([hgvl.guided] refine_scr) does with SCR's
+    // pose: a seed 6 cm and 2 degrees off (about 35 px at the kitchen's 1-2 m, as 0.4 m / 4
+    // degrees are at a hall's 3-10 m) comes back within centimetres; a seed in another place
+    // gives no pose, never a confident wrong one.
+    let dir = tempfile::tempdir().unwrap();
+    let bundle = Arc::new(plumb_bundle::Bundle::load(&bundle(dir.path())).unwrap());
+    let mut hgvl = plumb_hgvl::Hgvl::open(&bundle, &plumb_hgvl::HgvlOptions::default()).unwrap();
+    let turn = nalgebra::UnitQuaternion::from_scaled_axis(nalgebra::Vector3::new(0.0, 2f64.to_radians(), 0.0));
+    for n in [155, 163] {
+        let (rgb, camera, truth) = kitchen_frame(n);
+        let mut seed = truth;
+        seed.translation.vector += nalgebra::Vector3::new(0.04, -0.02, 0.04);
+        seed.rotation = turn * seed.rotation;
+        let r = hgvl.localise_at(&rgb, &camera, &seed).unwrap();
+        let pose = r.pose().unwrap_or_else(|| panic!("frame {n}: no pose from a seed 6 cm / 2 deg off: {:?}", r.outcome));
+        let e = plumb_geometry::metrics::pose_errors(&pose, &truth);
+        assert!(e.trans_m < 0.05 && e.rot_deg < 1.5, "frame {n}: {e:?}");
+        assert!(r.candidates.is_empty() && r.matched_candidates >= 1, "guided: views searched, no retrieval");
+        // Two metres back and turned half round: the views that see that pose do not show this
+        // frame, so nothing passes the acceptance.
+        let mut elsewhere = truth;
+        elsewhere.translation.vector += nalgebra::Vector3::new(0.0, 0.0, -2.0);
+        elsewhere.rotation = nalgebra::UnitQuaternion::from_scaled_axis(nalgebra::Vector3::new(0.0, std::f64::consts::PI, 0.0)) * elsewhere.rotation;
+        let r = hgvl.localise_at(&rgb, &camera, &elsewhere).unwrap();
+        if let Some(p) = r.pose() {
+            let e = plumb_geometry::metrics::pose_errors(&p, &truth);
+            assert!(!e.is_wrong(), "frame {n}: a wrong pose from a wrong seed: {e:?}");
+        }
+    }
+    // A non-finite seed is a bad input, not a pose.
+    let (rgb, camera, mut bad) = kitchen_frame(155);
+    bad.translation.vector.x = f64::NAN;
+    assert!(hgvl.localise_at(&rgb, &camera, &bad).is_err());
 }
