@@ -276,7 +276,7 @@ fn guided_localisation_turns_a_rough_pose_into_a_centimetre_one_and_refuses_a_wr
     // degrees are at a hall's 3-10 m) comes back within centimetres; a seed in another place
     // gives no pose, never a confident wrong one.
     let dir = tempfile::tempdir().unwrap();
-    let bundle = Arc::new(plumb_bundle::Bundle::load(&bundle(dir.path())).unwrap());
+    let bundle = Arc::new(plumb_bundle::Bundle::load(bundle(dir.path())).unwrap());
     let mut hgvl = plumb_hgvl::Hgvl::open(&bundle, &plumb_hgvl::HgvlOptions::default()).unwrap();
     let turn = nalgebra::UnitQuaternion::from_scaled_axis(nalgebra::Vector3::new(0.0, 2f64.to_radians(), 0.0));
     for n in [155, 163] {
