@@ -422,8 +422,10 @@ impl Hgvl {
         times.pnp_ms = ms(t);
         let correspondences = corr.points2d.len();
         let no_pose = |reason| HgvlOutcome::NoPose(NoPose::Pnp { reason, correspondences, candidates: views.len() });
+        let mut render_inliers = 0;
         let (outcome, inliers, quality) = match solved {
             Ok(PoseOutcome::Found(e)) => {
+                render_inliers = self.render_inliers(&corr.sources);
                 let t = Instant::now();
                 let (outcome, quality) = self.accept(e, &corr, camera, None);
                 times.pnp_ms += ms(t);
@@ -432,32 +434,8 @@ impl Hgvl {
             Ok(PoseOutcome::NoPose { reason, .. }) => (no_pose(PnpFailure::Solver(reason)), 0, None),
             Err(e) => (no_pose(PnpFailure::Input(e)), 0, None),
         };
-        let render_inliers = if quality.is_some() { self.render_inliers(&corr.sources) } else { 0 };
-        let mut refinement = None;
-        let outcome = match outcome {
-            HgvlOutcome::Found(e) if self.opts.refine.enabled => {
-                let t = Instant::now();
-                // `accept` solved rivals on its own solver: the inlier flags are still the winner's.
-                let evidence = Evidence {
-                    estimate: &e,
-                    points2d: &corr.points2d,
-                    points3d: &corr.points3d,
-                    inliers: self.solver.inlier_mask(),
-                    sources: &corr.sources,
-                    tracks: &corr.tracks,
-                };
-                let (refined, mut report) = self.refiner.refine(&self.map, &query, camera, &evidence, &self.opts.pnp, &self.opts.refine)?;
-                report.ms = ms(t);
-                times.refine_ms = report.ms;
-                refinement = Some(report);
-                HgvlOutcome::Found(Box::new(refined))
-            }
-            other => other,
-        };
-        let confidence = match (&outcome, &quality) {
-            (HgvlOutcome::Found(_), Some(q)) => self.opts.confidence.probability(q),
-            _ => 0.0,
-        };
+        let (outcome, refinement) = self.refine_accepted(outcome, &query, camera, &corr, &mut times)?;
+        let confidence = self.confidence_of(&outcome, quality.as_ref());
         Ok(HgvlResult {
             outcome,
             inliers,
@@ -632,31 +610,8 @@ impl Hgvl {
             Some(Err(e)) => (no_pose(PnpFailure::Input(e)), 0, None),
             None => (HgvlOutcome::NoPose(NoPose::NoCandidates), 0, None),
         };
-        let mut refinement = None;
-        let outcome = match outcome {
-            HgvlOutcome::Found(e) if self.opts.refine.enabled => {
-                let t = Instant::now();
-                // The solver's inlier flags are still the winner's: `accept` solves rivals on its own solver.
-                let evidence = Evidence {
-                    estimate: &e,
-                    points2d: &corr.points2d,
-                    points3d: &corr.points3d,
-                    inliers: self.solver.inlier_mask(),
-                    sources: &corr.sources,
-                    tracks: &corr.tracks,
-                };
-                let (refined, mut report) = self.refiner.refine(&self.map, &query, camera, &evidence, &self.opts.pnp, &self.opts.refine)?;
-                report.ms = ms(t);
-                times.refine_ms = report.ms;
-                refinement = Some(report);
-                HgvlOutcome::Found(Box::new(refined))
-            }
-            other => other,
-        };
-        let confidence = match (&outcome, &quality) {
-            (HgvlOutcome::Found(_), Some(q)) => self.opts.confidence.probability(q),
-            _ => 0.0,
-        };
+        let (outcome, refinement) = self.refine_accepted(outcome, &query, camera, &corr, &mut times)?;
+        let confidence = self.confidence_of(&outcome, quality.as_ref());
         Ok(HgvlResult {
             outcome,
             inliers,
@@ -674,6 +629,45 @@ impl Hgvl {
             refinement,
             timings: times,
         })
+    }
+
+    /// An accepted pose refined against the views that see it (`[hgvl.refine]`); any other
+    /// outcome as it is. Call right after [`Self::accept`]: the solver's inlier flags must
+    /// still be the winner's (`accept` solves rivals on its own solver).
+    fn refine_accepted(
+        &mut self,
+        outcome: HgvlOutcome,
+        query: &Features,
+        camera: &Camera,
+        corr: &Correspondences,
+        times: &mut StageTimes,
+    ) -> Result<(HgvlOutcome, Option<RefinementReport>), HgvlError> {
+        match outcome {
+            HgvlOutcome::Found(e) if self.opts.refine.enabled => {
+                let t = Instant::now();
+                let evidence = Evidence {
+                    estimate: &e,
+                    points2d: &corr.points2d,
+                    points3d: &corr.points3d,
+                    inliers: self.solver.inlier_mask(),
+                    sources: &corr.sources,
+                    tracks: &corr.tracks,
+                };
+                let (refined, mut report) = self.refiner.refine(&self.map, query, camera, &evidence, &self.opts.pnp, &self.opts.refine)?;
+                report.ms = ms(t);
+                times.refine_ms = report.ms;
+                Ok((HgvlOutcome::Found(Box::new(refined)), Some(report)))
+            }
+            other => Ok((other, None)),
+        }
+    }
+
+    /// The published confidence: P(within 1.5° / 5 cm) of a found pose from its quality.
+    fn confidence_of(&self, outcome: &HgvlOutcome, quality: Option<&FixQuality>) -> f64 {
+        match (outcome, quality) {
+            (HgvlOutcome::Found(_), Some(q)) => self.opts.confidence.probability(q),
+            _ => 0.0,
+        }
     }
 
     /// The quality of the winner `e` (solved last, from `corr`), and whether it is published:
