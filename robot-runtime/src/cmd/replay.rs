@@ -83,16 +83,27 @@ pub struct Args {
     pub quiet: bool,
 }
 
-/// The localiser, and how long reading and checking the bundle took (ms) of its set-up.
-fn open_localiser(args: &Args, cfg: &RuntimeConfig) -> anyhow::Result<(Box<dyn Localiser>, f64)> {
+/// The localisers of a replay, on one shared map.
+struct Localisers {
+    /// The method's.
+    main: Box<dyn Localiser>,
+    /// With `--escalate-after`: the HGVL that takes over when SCR is lost.
+    escalation: Option<Box<dyn Localiser>>,
+    /// How long reading and checking the bundle took, ms.
+    bundle_open_ms: f64,
+}
+
+fn open_localisers(args: &Args, cfg: &RuntimeConfig) -> anyhow::Result<Localisers> {
     let t = Instant::now();
     let map = crate::localiser::load_map(&args.bundle)?;
     let bundle_open_ms = t.elapsed().as_secs_f64() * 1e3;
+    let hgvl = |map| -> anyhow::Result<Box<dyn Localiser>> { Ok(Box::new(crate::localiser::hgvl::HgvlLocaliser::open(map, &cfg.hgvl)?)) };
     let localiser: Box<dyn Localiser> = match args.method {
-        Method::Hgvl => Box::new(crate::localiser::hgvl::HgvlLocaliser::open(&map, &cfg.hgvl)?),
+        Method::Hgvl => hgvl(&map)?,
         Method::Scr => Box::new(crate::localiser::scr::ScrLocaliser::open(&map, &cfg.scr, &cfg.hgvl)?),
     };
-    Ok((localiser, bundle_open_ms))
+    let escalation = if args.escalate_after > 0 { Some(hgvl(&map)?) } else { None };
+    Ok(Localisers { main: localiser, escalation, bundle_open_ms })
 }
 
 fn noisy(gt: &Pose, sigma_m: f64, sigma_deg: f64, rng: &mut impl Rng) -> Pose {
@@ -136,13 +147,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
 
     let t = Instant::now();
-    let (mut localiser, bundle_open_ms) = open_localiser(&args, &cfg)?;
-    let mut escalation: Option<Box<dyn Localiser>> = if args.escalate_after > 0 {
-        let map = crate::localiser::load_map(&args.bundle)?;
-        Some(Box::new(crate::localiser::hgvl::HgvlLocaliser::open(&map, &cfg.hgvl)?))
-    } else {
-        None
-    };
+    let Localisers { main: mut localiser, mut escalation, bundle_open_ms } = open_localisers(&args, &cfg)?;
     let setup_ms = t.elapsed().as_secs_f64() * 1e3;
     let setup_rss_mib = plumb_report::memory::rss_mib();
 

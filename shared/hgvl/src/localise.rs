@@ -18,7 +18,7 @@ use crate::error::{FrameError, HgvlError};
 use crate::map::ReferenceMap;
 use crate::options::{HgvlOptions, MatcherKind, ModelKind, PriorMode};
 use crate::outcome::{HgvlOutcome, NoPose, PnpFailure};
-use crate::refine::{Evidence, QueryGrid, RefinementReport, Refiner, guided_matches, views_seeing};
+use crate::refine::{Evidence, GuidedMatch, QueryGrid, RefinementReport, Refiner, guided_matches, views_seeing};
 use crate::retrieve::{Candidate, retrieve};
 
 /// Wall time of each stage, milliseconds.
@@ -407,13 +407,14 @@ impl Hgvl {
         let to_cam = CamFromWorld::from_pose(pose);
         let mut corr = Correspondences { tracks: vec![Vec::new(); nq], ..Default::default() };
         for &view in &views {
-            for (q, point) in guided_matches(&self.map, view, &query, &grid, &to_cam, camera, &search)? {
+            let kps = self.map.keypoints(view)?;
+            for GuidedMatch { query: q, reference, point } in guided_matches(&self.map, view, &query, &grid, &to_cam, camera, &search)? {
                 let [x, y] = query.keypoints[q];
                 corr.points2d.push(Vector2::new(x as f64, y as f64));
                 corr.points3d.push(point);
                 corr.sources.push(Some(view));
-                // The reference pixel is not needed past matching (triangulation is not used here).
-                corr.tracks[q].push(TrackObservation { view, pixel: Vector2::new(f64::NAN, f64::NAN), point: Some(point) });
+                let k = &kps[reference];
+                corr.tracks[q].push(TrackObservation { view, pixel: Vector2::new(k.x as f64, k.y as f64), point: Some(point) });
             }
         }
         times.matching_ms = ms(t);

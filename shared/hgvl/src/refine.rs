@@ -204,7 +204,7 @@ impl Refiner {
             let to_cam = CamFromWorld::from_pose(&current.pose);
             for &view in &views {
                 let pairs = guided_matches(map, view, query, &self.grid, &to_cam, camera, opts)?;
-                for (q, point) in pairs {
+                for GuidedMatch { query: q, point, .. } in pairs {
                     if evidence.tracks.get(q).is_some_and(|t| t.iter().any(|o| o.view == view)) {
                         continue;
                     }
@@ -284,7 +284,15 @@ pub(crate) fn views_seeing(map: &ReferenceMap, pose: &Pose, camera: &Camera, opt
     scored.into_iter().map(|(_, v)| v).collect()
 }
 
-/// Mutual best pairs (query keypoint, reference 3D point) of one view at the pose `to_cam`:
+/// One guided match: the query keypoint, the view's keypoint and its 3D point.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct GuidedMatch {
+    pub query: usize,
+    pub reference: usize,
+    pub point: Vector3<f64>,
+}
+
+/// Mutual best pairs (query keypoint, reference keypoint) of one view at the pose `to_cam`:
 /// each reference point picks the most similar query keypoint within the radius of its
 /// projection, and each query keypoint keeps the most similar reference point that picked it.
 pub(crate) fn guided_matches(
@@ -295,7 +303,7 @@ pub(crate) fn guided_matches(
     to_cam: &CamFromWorld,
     camera: &Camera,
     opts: &RefineOptions,
-) -> Result<Vec<(usize, Vector3<f64>)>, HgvlError> {
+) -> Result<Vec<GuidedMatch>, HgvlError> {
     let keypoints = map.keypoints(view)?;
     let descriptors = map.local_descriptors(view)?;
     let dim = query.dim;
@@ -303,8 +311,8 @@ pub(crate) fn guided_matches(
         return Err(HgvlError::Internal(format!("view {view}: {} descriptor values for {} keypoints", descriptors.len(), keypoints.len())));
     }
     let r2 = opts.radius_px * opts.radius_px;
-    // Per query keypoint: (similarity, point) of the best reference point that chose it.
-    let mut best: Vec<Option<(f32, Vector3<f64>)>> = vec![None; query.len()];
+    // Per query keypoint: (similarity, keypoint, point) of the best reference point that chose it.
+    let mut best: Vec<Option<(f32, usize, Vector3<f64>)>> = vec![None; query.len()];
     for (k, kp) in keypoints.iter().enumerate() {
         let point = Vector3::new(kp.point[0] as f64, kp.point[1] as f64, kp.point[2] as f64);
         if !point.iter().all(|v| v.is_finite()) {
@@ -328,12 +336,12 @@ pub(crate) fn guided_matches(
             }
         });
         if let Some((q, s)) = choice
-            && best[q].is_none_or(|(b, _)| s > b)
+            && best[q].is_none_or(|(b, _, _)| s > b)
         {
-            best[q] = Some((s, point));
+            best[q] = Some((s, k, point));
         }
     }
-    Ok(best.into_iter().enumerate().filter_map(|(q, b)| b.map(|(_, p)| (q, p))).collect())
+    Ok(best.into_iter().enumerate().filter_map(|(q, b)| b.map(|(_, reference, point)| GuidedMatch { query: q, reference, point })).collect())
 }
 
 fn dot(a: &[f32], b: &[f32]) -> f32 {

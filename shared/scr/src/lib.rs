@@ -206,7 +206,7 @@ impl Scr {
         let geom = InputGeometry::new(norm.input_width as usize, norm.input_height as usize)?;
         let encoder = Encoder::new(encoder, geom, opts.session)?;
         let (rows, cols) = encoder.grid();
-        let head = Head::new(head, rows, cols, opts.session)?;
+        let mut head = Head::new(head, rows, cols, opts.session)?;
         // A one-hot head takes the region code as channels; an experts head takes the region
         // as its `expert` input.
         let codes = if head.has_experts() { 0 } else { regions.len() };
@@ -229,7 +229,6 @@ impl Scr {
             });
         };
         let feature_dim = encoder.feature_dim(with_s32);
-        let mut head = head;
         if head.has_experts() {
             // Every region must have its expert: a graph with fewer fails here, not mid-run.
             head.set_expert((regions.len() - 1) as u16);

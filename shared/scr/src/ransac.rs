@@ -180,6 +180,8 @@ pub struct ScrRansac {
     xn: Vec<Vector2<f64>>,
     xw: Vec<Vector3<f64>>,
     indices: Vec<u32>,
+    /// Per cell: inside the prior gate (scratch of [`gate_first`]).
+    near: Vec<bool>,
     runner: Ransac<CamFromWorld>,
 }
 
@@ -192,6 +194,7 @@ impl ScrRansac {
             xn: Vec::with_capacity(max_cells),
             xw: Vec::with_capacity(max_cells),
             indices: Vec::with_capacity(max_cells),
+            near: Vec::with_capacity(max_cells),
             runner: Ransac::for_estimator::<ScrEstimator>(),
         })
     }
@@ -230,7 +233,7 @@ impl ScrRansac {
         let (fx, fy) = (camera.pinhole.fx, camera.pinhole.fy);
         let sampled = match gate {
             Some(g) if g.radius_px > 0.0 => {
-                let gated = gate_first(&mut self.xn, &mut self.xw, &g.prior, fx, fy, g.radius_px);
+                let gated = gate_first(&mut self.xn, &mut self.xw, &mut self.near, g, fx, fy);
                 if gated >= MIN_GATED_CELLS { gated } else { n }
             }
             _ => n,
@@ -359,20 +362,17 @@ pub struct PriorGate {
 /// Fewer cells than this inside the prior gate: the prior does not help, sample from all.
 pub const MIN_GATED_CELLS: usize = 16;
 
-/// Reorders the cells so that those whose world point projects within `gate_px` of the cell
-/// under `prior` come first; returns how many they are. Order within each part is not kept.
-fn gate_first(xn: &mut [Vector2<f64>], xw: &mut [Vector3<f64>], prior: &CamFromWorld, fx: f64, fy: f64, gate_px: f64) -> usize {
-    let gate2 = gate_px * gate_px;
-    let near = |n: &Vector2<f64>, w: &Vector3<f64>| {
-        let p = prior.transform(w);
-        p.z > plumb_geometry::camera::MIN_DEPTH && {
-            let (dx, dy) = (fx * (p.x / p.z - n.x), fy * (p.y / p.z - n.y));
-            dx * dx + dy * dy < gate2
-        }
-    };
+/// Reorders the cells so that those whose world point projects within the gate's radius of
+/// the cell under its prior (`PnpData::residual`: the projection and cheirality rule of the
+/// scoring) come first; returns how many they are. Order within each part is not kept.
+fn gate_first(xn: &mut [Vector2<f64>], xw: &mut [Vector3<f64>], near: &mut Vec<bool>, gate: &PriorGate, fx: f64, fy: f64) -> usize {
+    let r2 = gate.radius_px * gate.radius_px;
+    let data = PnpData { xn, xw, fx, fy };
+    near.clear();
+    near.extend((0..xn.len()).map(|i| data.residual(&gate.prior, i).is_some_and(|r| r.norm_squared() < r2)));
     let mut k = 0;
-    for i in 0..xn.len() {
-        if near(&xn[i], &xw[i]) {
+    for (i, &inside) in near.iter().enumerate() {
+        if inside {
             xn.swap(i, k);
             xw.swap(i, k);
             k += 1;
