@@ -258,6 +258,66 @@ fn replay_scr_escalates_to_hgvl_after_lost_frames_as_the_live_service_does() {
     assert!(!o.status.success() && text(&o.stderr).contains("--escalate-after"), "{}", text(&o.stderr));
 }
 
+#[test]
+fn guided_tracking_holds_the_pose_at_the_prior_without_scr_once_hgvl_gave_one() {
+    // `[hgvl.guided] refine_scr` with `at_prior` (configs/scr-guided.toml): after the first fix
+    // every frame is localised by guided matching at the previous frame's pose, SCR is not
+    // run, and nothing escalates again, even with a head too weak to give a pose itself.
+    let dir = tempfile::tempdir().unwrap();
+    let bundle = build_kitchen_bundle_with_scr(dir.path(), &MAP, 30);
+    let seq = dir.path().join("query");
+    copy_frames(&seq, &QUERIES);
+    let replay = |config: &str, name: &str| -> serde_json::Value {
+        let cfg = dir.path().join(format!("{name}.toml"));
+        std::fs::write(&cfg, config).unwrap();
+        let report = dir.path().join(format!("{name}.json"));
+        let (b, q, c, r) = (bundle.to_str().unwrap(), seq.to_str().unwrap(), cfg.to_str().unwrap(), report.to_str().unwrap());
+        let o = run(
+            "plumb-run",
+            &[
+                "replay",
+                "--bundle",
+                b,
+                "--sequence",
+                q,
+                "--method",
+                "scr",
+                "--prior",
+                "track",
+                "--escalate-after",
+                "1",
+                "--quiet",
+                "--config",
+                c,
+                "--report",
+                r,
+            ],
+        );
+        assert!(o.status.success(), "replay failed: {}", text(&o.stderr));
+        serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap()
+    };
+    let tracked = replay("[hgvl.guided]\nrefine_scr = true\n", "at-prior");
+    let frames = tracked["frames"].as_array().unwrap();
+    assert_eq!(tracked["wrong_poses"], 0);
+    let first = frames.iter().position(|f| f["escalated"] == true).expect("the weak head is lost, so HGVL gives the first pose");
+    assert_eq!(tracked["escalations"], 1, "the pose is never lost again: {}", tracked["frames"]);
+    for f in &frames[first + 1..] {
+        assert_eq!(f["localized"], true, "{f}");
+        assert_eq!(f["details"]["guided"]["seed"], "prior", "{f}");
+        assert!(f["details"].get("soft_inliers").is_none(), "SCR did not run: {f}");
+        assert!(f["trans_err_m"].as_f64().unwrap() < 0.05 && f["rot_err_deg"].as_f64().unwrap() < 1.5, "{f}");
+        let stages: Vec<&str> = f["stages_ms"].as_array().unwrap().iter().map(|s| s[0].as_str().unwrap()).collect();
+        assert_eq!(stages, ["features", "matching", "pnp", "refine"], "{f}");
+    }
+    // Without `at_prior` every guided try starts from SCR's pose.
+    let scr_seeded = replay("[hgvl.guided]\nrefine_scr = true\nat_prior = false\n", "scr-seeded");
+    for f in scr_seeded["frames"].as_array().unwrap().iter().filter(|f| f["escalated"] != true) {
+        if let Some(seed) = f["details"]["guided"].get("seed") {
+            assert_eq!(seed, "scr", "{f}");
+        }
+    }
+}
+
 /// Kitchen50 frame `n`: the image, the camera and the ground-truth pose (camera-to-world).
 fn kitchen_frame(n: u32) -> (plumb_features::RgbImage, plumb_geometry::Camera, plumb_geometry::Pose) {
     let img = image::open(Path::new(KITCHEN).join(format!("frame-{n:06}.color.png"))).unwrap().to_rgb8();

@@ -75,8 +75,11 @@ pub enum Outcome {
 pub enum StageTimes {
     Scr(plumb_scr::StageTimes),
     Hgvl(plumb_hgvl::StageTimes),
-    /// SCR, then HGVL's guided localisation at SCR's pose (`[hgvl.guided] refine_scr`).
+    /// SCR, then HGVL's guided localisation at SCR's pose (`[hgvl.guided] refine_scr`; the
+    /// guided times include a failed try at the prior).
     ScrGuided(plumb_scr::StageTimes, plumb_hgvl::StageTimes),
+    /// HGVL's guided localisation at the prior alone (`[hgvl.guided] at_prior`; SCR not run).
+    Guided(plumb_hgvl::StageTimes),
 }
 
 impl StageTimes {
@@ -88,6 +91,7 @@ impl StageTimes {
                 &["features", "retrieval", "rerank", "matching", "model", "pnp", "refine"],
                 [t.features_ms, t.retrieval_ms, t.rerank_ms, t.matching_ms, t.model_ms, t.pnp_ms, t.refine_ms, 0.0],
             ),
+            Self::Guided(h) => (&["features", "matching", "pnp", "refine"], [h.features_ms, h.matching_ms, h.pnp_ms, h.refine_ms, 0.0, 0.0, 0.0, 0.0]),
             Self::ScrGuided(s, h) => (
                 &["resample", "encoder", "head", "ransac", "features", "matching", "pnp", "refine"],
                 [s.resample_ms, s.encoder_ms, s.head_ms, s.ransac_ms, h.features_ms, h.matching_ms, h.pnp_ms, h.refine_ms],

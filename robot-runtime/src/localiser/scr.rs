@@ -1,17 +1,44 @@
 //! SCR behind the [`Localiser`] interface: the continuous pose on every frame (plumb-scr:
 //! fixed-size encoder + site head on ONNX Runtime, fixed-budget DSAC*-style RANSAC).
 
-use plumb_hgvl::{Hgvl, HgvlOptions, HgvlOutcome, HgvlResult};
+use plumb_hgvl::{GuidedQuery, Hgvl, HgvlOptions, HgvlOutcome, HgvlResult};
 use plumb_scr::{Scr, ScrOptions, ScrOutcome, ScrOutput};
 
 use super::{Fix, FrameError, FrameInput, Localised, Localiser, NoPose, OpenError, Outcome, SharedMap, StageTimes};
 
 pub struct ScrLocaliser {
     scr: Scr,
+    /// SCR's output on the last frame; `None` when the frame was localised at its prior alone.
     last: Option<ScrOutput>,
-    /// `[hgvl.guided] refine_scr`: HGVL's guided localisation at SCR's pose, and its last result.
-    guided: Option<Hgvl>,
-    last_guided: Option<HgvlResult>,
+    /// `[hgvl.guided] refine_scr`: HGVL's guided localisation at the prior or SCR's pose.
+    guided: Option<Guided>,
+}
+
+/// The guided refinement's state: HGVL, whether it tries the prior first, and the last result.
+struct Guided {
+    hgvl: Hgvl,
+    at_prior: bool,
+    last: Option<(Seed, HgvlResult)>,
+    /// Why the try at the prior gave no pose, when SCR's pose was tried after it.
+    prior_failure: Option<String>,
+}
+
+/// Where a guided localisation started from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Seed {
+    /// The frame's prior (the last published pose).
+    Prior,
+    /// SCR's best pose of the frame.
+    Scr,
+}
+
+impl Seed {
+    fn name(self) -> &'static str {
+        match self {
+            Self::Prior => "prior",
+            Self::Scr => "scr",
+        }
+    }
 }
 
 impl ScrLocaliser {
@@ -20,8 +47,39 @@ impl ScrLocaliser {
     /// `hgvl.guided.refine_scr` it opens HGVL too, for the guided refinement of SCR's poses.
     pub fn open(map: &SharedMap, opts: &ScrOptions, hgvl: &HgvlOptions) -> Result<Self, OpenError> {
         let scr = Scr::open(map, opts).map_err(|e| OpenError::Scr(Box::new(e)))?;
-        let guided = if hgvl.guided.refine_scr { Some(Hgvl::open(map, hgvl)?) } else { None };
-        Ok(Self { scr, last: None, guided, last_guided: None })
+        let guided = if hgvl.guided.refine_scr {
+            Some(Guided { hgvl: Hgvl::open(map, hgvl)?, at_prior: hgvl.guided.at_prior, last: None, prior_failure: None })
+        } else {
+            None
+        };
+        Ok(Self { scr, last: None, guided })
+    }
+
+    fn localise_scr(&mut self, frame: &FrameInput) -> Result<ScrOutput, FrameError> {
+        let r = self.scr.localise_near(frame.image.as_raw(), frame.camera, frame.prior.as_ref()).map_err(|e| FrameError::BadInput(e.to_string()))?;
+        self.last = Some(r);
+        Ok(r)
+    }
+}
+
+fn scr_outcome(r: &ScrOutput) -> Outcome {
+    match r.outcome {
+        ScrOutcome::Found(e) => Outcome::Found(Fix { pose: e.pose, covariance: None, confidence: e.confidence }),
+        ScrOutcome::NoPose(reason) => Outcome::NoPose(NoPose::Scr(reason)),
+    }
+}
+
+fn guided_fix(g: &HgvlResult) -> Option<Fix> {
+    match &g.outcome {
+        HgvlOutcome::Found(e) => Some(Fix { pose: e.pose, covariance: Some(e.covariance), confidence: g.confidence() }),
+        HgvlOutcome::NoPose(_) => None,
+    }
+}
+
+fn failure_of(g: &HgvlResult) -> Option<String> {
+    match &g.outcome {
+        HgvlOutcome::NoPose(reason) => Some(reason.to_string()),
+        HgvlOutcome::Found(_) => None,
     }
 }
 
@@ -30,46 +88,85 @@ impl Localiser for ScrLocaliser {
         "scr"
     }
 
-    /// Does not allocate (tested): SCR's outcome and times are plain data.
+    /// Without the guided refinement it does not allocate (tested): SCR's outcome and times
+    /// are plain data.
     fn localise(&mut self, frame: &FrameInput) -> Result<Localised, FrameError> {
         let img = frame.image;
         if img.width() != frame.camera.width || img.height() != frame.camera.height {
             return Err(FrameError::BadInput(format!("frame is {}x{}, the camera {}x{}", img.width(), img.height(), frame.camera.width, frame.camera.height)));
         }
-        let r = self.scr.localise_near(img.as_raw(), frame.camera, frame.prior.as_ref()).map_err(|e| FrameError::BadInput(e.to_string()))?;
-        self.last = Some(r);
-        self.last_guided = None;
-        let outcome = match r.outcome {
-            ScrOutcome::Found(e) => Outcome::Found(Fix { pose: e.pose, covariance: None, confidence: e.confidence }),
-            ScrOutcome::NoPose(reason) => Outcome::NoPose(NoPose::Scr(reason)),
+        self.last = None;
+        let Some(guided) = self.guided.as_mut() else {
+            let r = self.localise_scr(frame)?;
+            return Ok(Localised { outcome: scr_outcome(&r), inliers: r.inliers, stages: StageTimes::Scr(r.times) });
         };
-        let (Some(hgvl), Some(seed)) = (&mut self.guided, r.candidate) else {
-            return Ok(Localised { outcome, inliers: r.inliers, stages: StageTimes::Scr(r.times) });
+        guided.last = None;
+        guided.prior_failure = None;
+        let rgb =
+            plumb_features::RgbImage::from_rgb8(img.width() as usize, img.height() as usize, img.as_raw()).map_err(|e| FrameError::BadInput(e.to_string()))?;
+        let hgvl_err = |e: plumb_hgvl::FrameError| FrameError::BadInput(e.to_string());
+        // Tracking: guided matching at the last published pose; SCR is not needed when it holds.
+        let mut query: Option<GuidedQuery> = None;
+        let mut at_prior: Option<HgvlResult> = None;
+        if let (true, Some(prior)) = (guided.at_prior, frame.prior.as_ref()) {
+            let q = guided.hgvl.guided_query(&rgb, frame.camera).map_err(hgvl_err)?;
+            let g = guided.hgvl.localise_tracked(&q, prior).map_err(hgvl_err)?;
+            if let Some(fix) = guided_fix(&g) {
+                let localised = Localised { outcome: Outcome::Found(fix), inliers: g.inliers, stages: StageTimes::Guided(g.timings) };
+                guided.last = Some((Seed::Prior, g));
+                return Ok(localised);
+            }
+            query = Some(q);
+            at_prior = Some(g);
+        }
+        let r = self.localise_scr(frame)?;
+        let guided = self.guided.as_mut().expect("checked above");
+        let Some(seed) = r.candidate else {
+            let mut stages = StageTimes::Scr(r.times);
+            if let Some(g) = at_prior {
+                stages = StageTimes::ScrGuided(r.times, g.timings);
+                guided.last = Some((Seed::Prior, g));
+            }
+            return Ok(Localised { outcome: scr_outcome(&r), inliers: r.inliers, stages });
         };
         // Guided matching at SCR's pose, also at one too weak to publish: a pose the fix's
         // acceptance passes replaces SCR's; otherwise SCR's own answer stands.
-        let rgb =
-            plumb_features::RgbImage::from_rgb8(img.width() as usize, img.height() as usize, img.as_raw()).map_err(|e| FrameError::BadInput(e.to_string()))?;
-        let g = hgvl.localise_at(&rgb, frame.camera, &seed).map_err(|e| FrameError::BadInput(e.to_string()))?;
-        let stages = StageTimes::ScrGuided(r.times, g.timings);
-        let refined = match &g.outcome {
-            HgvlOutcome::Found(e) => Some(Fix { pose: e.pose, covariance: Some(e.covariance), confidence: g.confidence() }),
-            HgvlOutcome::NoPose(_) => None,
+        let q = match query {
+            Some(q) => q,
+            None => guided.hgvl.guided_query(&rgb, frame.camera).map_err(hgvl_err)?,
         };
+        let mut g = guided.hgvl.localise_guided(&q, &seed).map_err(hgvl_err)?;
+        if let Some(first) = &at_prior {
+            guided.prior_failure = Some(failure_of(first).unwrap_or_default());
+            // Both tries share one extraction: its time once, both searches and solves.
+            g.timings.matching_ms += first.timings.matching_ms;
+            g.timings.pnp_ms += first.timings.pnp_ms;
+            g.timings.refine_ms += first.timings.refine_ms;
+            g.timings.total_ms += first.timings.total_ms - first.timings.features_ms;
+        }
+        let stages = StageTimes::ScrGuided(r.times, g.timings);
+        let refined = guided_fix(&g);
         let inliers = if refined.is_some() { g.inliers } else { r.inliers };
-        self.last_guided = Some(g);
-        Ok(Localised { outcome: refined.map_or(outcome, Outcome::Found), inliers, stages })
+        guided.last = Some((Seed::Scr, g));
+        Ok(Localised { outcome: refined.map_or(scr_outcome(&r), Outcome::Found), inliers, stages })
     }
 
     fn details(&self) -> serde_json::Value {
-        let Some(r) = &self.last else { return serde_json::Value::Null };
-        let mut d = serde_json::json!({ "cells": r.cells, "soft_inliers": r.soft_inliers, "sampled": r.sampled, "tracked": r.tracked, "region": r.region, "codes_tried": r.codes_tried });
-        if let Some(g) = &self.last_guided {
-            let failure = match &g.outcome {
-                HgvlOutcome::NoPose(reason) => Some(reason.to_string()),
-                HgvlOutcome::Found(_) => None,
-            };
+        let guided = self.guided.as_ref().and_then(|g| g.last.as_ref());
+        if self.last.is_none() && guided.is_none() {
+            return serde_json::Value::Null;
+        }
+        let mut d = match &self.last {
+            Some(r) => {
+                serde_json::json!({ "cells": r.cells, "soft_inliers": r.soft_inliers, "sampled": r.sampled, "tracked": r.tracked, "region": r.region, "codes_tried": r.codes_tried })
+            }
+            None => serde_json::json!({}),
+        };
+        if let Some((seed, g)) = guided {
+            let failure = failure_of(g);
             d["guided"] = serde_json::json!({
+                "prior_failure": self.guided.as_ref().and_then(|g| g.prior_failure.as_ref()),
+                "seed": seed.name(),
                 "found": failure.is_none(),
                 "failure": failure,
                 "inliers": g.inliers,

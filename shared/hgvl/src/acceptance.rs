@@ -213,6 +213,9 @@ pub enum Rejection {
     /// Two places explain the frame: the winner and a rival nearly as strong.
     #[error("ambiguous: a second pose {apart_m:.1} m / {apart_deg:.0} deg away has {rival} inliers against {inliers}")]
     Ambiguous { inliers: usize, rival: usize, apart_m: f64, apart_deg: f64 },
+    /// A tracked pose that moved further from the previous frame's than a frame can.
+    #[error("{apart_m:.2} m / {apart_deg:.1} deg from the prior it was tracked from, {max_m} m / {max_deg} deg allowed")]
+    FarFromPrior { apart_m: f64, apart_deg: f64, max_m: f64, max_deg: f64 },
 }
 
 /// The acceptance rule: `Ok` publishes the pose, `Err` says which test failed first.
@@ -281,7 +284,7 @@ pub fn assess(s: &Solved, prior: Option<&Pose>, pnp: &AbsolutePoseOptions, o: &A
 }
 
 /// Distance and rotation between two camera poses.
-fn apart(a: &Pose, b: &Pose) -> (f64, f64) {
+pub(crate) fn apart(a: &Pose, b: &Pose) -> (f64, f64) {
     ((a.translation.vector - b.translation.vector).norm(), rotation_error_deg(&a.rotation, &b.rotation))
 }
 

@@ -13,7 +13,7 @@ use plumb_geometry::{AbsolutePoseSolver, Camera, Pose, PoseEstimate, PoseOutcome
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::acceptance::{FixQuality, Solved, assess, judge};
+use crate::acceptance::{FixQuality, Rejection, Solved, apart, assess, judge};
 use crate::error::{FrameError, HgvlError};
 use crate::map::ReferenceMap;
 use crate::options::{HgvlOptions, MatcherKind, ModelKind, PriorMode};
@@ -71,6 +71,17 @@ pub struct CandidateUse {
 
 /// Query frames larger than this are refused (a 8K frame is 33 Mpx).
 pub const MAX_QUERY_PIXELS: usize = 40_000_000;
+
+/// One frame's ALIKED features at the working resolution ([`Hgvl::guided_query`]), for guided
+/// localisation at several poses on one extraction.
+pub struct GuidedQuery {
+    /// The features, or the engine's failure (the outcome of every try on this frame).
+    features: Result<Features, NoPose>,
+    /// The camera at the working resolution.
+    camera: Camera,
+    scale: f64,
+    features_ms: f64,
+}
 
 /// The answer of one HGVL query: the outcome and what led to it.
 #[derive(Debug, Clone, Serialize)]
@@ -358,16 +369,62 @@ impl Hgvl {
     /// `pose` is the frame's own estimate, not evidence) and the refinement. The result has the
     /// shape of [`Self::localise`]'s; its candidates are empty.
     pub fn localise_at(&mut self, image: &RgbImage, camera: &Camera, pose: &Pose) -> Result<HgvlResult, FrameError> {
-        let t_all = Instant::now();
-        Self::check_frame(image, camera, Some(pose))?;
+        Self::check_pose(pose)?;
+        let query = self.guided_query(image, camera)?;
+        self.localise_guided(&query, pose)
+    }
+
+    /// The frame's ALIKED features at the working resolution, for one or more
+    /// [`Self::localise_guided`] calls at different poses (the continuous loop tries the prior,
+    /// then SCR's pose, on one extraction).
+    pub fn guided_query(&mut self, image: &RgbImage, camera: &Camera) -> Result<GuidedQuery, FrameError> {
+        let t = Instant::now();
+        Self::check_frame(image, camera, None)?;
         let (resized, camera, scale) = self.to_working_resolution(image, camera).map_err(|e| FrameError::Input(format!("resize: {e}")))?;
         let image = resized.as_ref().unwrap_or(image);
-        let mut result = match self.localise_at_checked(image, &camera, pose, scale) {
-            Ok(r) => r,
-            Err(e) => HgvlResult::failed(NoPose::Engine(e.to_string()), 0, scale, StageTimes::default()),
+        // An engine failure past the input checks is the frame's flagged outcome, not an error.
+        let features = self.aliked.extract(image).map_err(|e| NoPose::Engine(e.to_string()));
+        Ok(GuidedQuery { features, camera, scale, features_ms: ms(t) })
+    }
+
+    /// [`Self::localise_at`] on features from [`Self::guided_query`]; its `features_ms` is the
+    /// extraction's, so each try reports the whole cost of a single one.
+    pub fn localise_guided(&mut self, query: &GuidedQuery, pose: &Pose) -> Result<HgvlResult, FrameError> {
+        let t_all = Instant::now();
+        Self::check_pose(pose)?;
+        let times = StageTimes { features_ms: query.features_ms, ..Default::default() };
+        let mut result = match &query.features {
+            Err(reason) => HgvlResult::failed(reason.clone(), 0, query.scale, times),
+            Ok(features) => match self.localise_at_checked(features, &query.camera, pose, query.scale, times) {
+                Ok(r) => r,
+                Err(e) => HgvlResult::failed(NoPose::Engine(e.to_string()), 0, query.scale, times),
+            },
         };
-        result.timings.total_ms = ms(t_all);
+        result.timings.total_ms = query.features_ms + ms(t_all);
         Ok(result)
+    }
+
+    /// [`Self::localise_guided`] at the frame's prior (tracking from the previous frame's
+    /// pose): a pose further than `[hgvl.guided] max_shift_m` / `max_shift_deg` from the prior
+    /// is rejected ([`Rejection::FarFromPrior`]).
+    pub fn localise_tracked(&mut self, query: &GuidedQuery, prior: &Pose) -> Result<HgvlResult, FrameError> {
+        let mut result = self.localise_guided(query, prior)?;
+        if let HgvlOutcome::Found(e) = &result.outcome {
+            let (apart_m, apart_deg) = apart(prior, &e.pose);
+            let (max_m, max_deg) = (self.opts.guided.max_shift_m, self.opts.guided.max_shift_deg);
+            if !(apart_m <= max_m && apart_deg <= max_deg) {
+                result.outcome = HgvlOutcome::NoPose(NoPose::Rejected(Rejection::FarFromPrior { apart_m, apart_deg, max_m, max_deg }));
+                result.confidence = 0.0;
+            }
+        }
+        Ok(result)
+    }
+
+    fn check_pose(pose: &Pose) -> Result<(), FrameError> {
+        if !pose.translation.vector.iter().chain(pose.rotation.coords.iter()).all(|v| v.is_finite()) {
+            return Err(FrameError::Input("pose prior is not finite".into()));
+        }
+        Ok(())
     }
 
     /// The input checks of every frame (the camera, the image, a finite pose).
@@ -382,19 +439,10 @@ impl Hgvl {
         if image.data.len() != 3 * image.width * image.height || image.data.iter().any(|v| !v.is_finite()) {
             return Err(FrameError::Input("image data has the wrong length or non-finite values".into()));
         }
-        if let Some(p) = prior
-            && !p.translation.vector.iter().chain(p.rotation.coords.iter()).all(|v| v.is_finite())
-        {
-            return Err(FrameError::Input("pose prior is not finite".into()));
-        }
-        Ok(())
+        prior.map_or(Ok(()), Self::check_pose)
     }
 
-    fn localise_at_checked(&mut self, image: &RgbImage, camera: &Camera, pose: &Pose, scale: f64) -> Result<HgvlResult, HgvlError> {
-        let mut times = StageTimes::default();
-        let t = Instant::now();
-        let query = self.aliked.extract(image)?;
-        times.features_ms = ms(t);
+    fn localise_at_checked(&mut self, query: &Features, camera: &Camera, pose: &Pose, scale: f64, mut times: StageTimes) -> Result<HgvlResult, HgvlError> {
         let nq = query.len();
         if nq < 8 {
             return Ok(HgvlResult::failed(NoPose::FewKeypoints { found: nq }, nq, scale, times));
@@ -408,7 +456,7 @@ impl Hgvl {
         let mut corr = Correspondences { tracks: vec![Vec::new(); nq], ..Default::default() };
         for &view in &views {
             let kps = self.map.keypoints(view)?;
-            for GuidedMatch { query: q, reference, point } in guided_matches(&self.map, view, &query, &grid, &to_cam, camera, &search)? {
+            for GuidedMatch { query: q, reference, point } in guided_matches(&self.map, view, query, &grid, &to_cam, camera, &search)? {
                 let [x, y] = query.keypoints[q];
                 corr.points2d.push(Vector2::new(x as f64, y as f64));
                 corr.points3d.push(point);
@@ -435,7 +483,7 @@ impl Hgvl {
             Ok(PoseOutcome::NoPose { reason, .. }) => (no_pose(PnpFailure::Solver(reason)), 0, None),
             Err(e) => (no_pose(PnpFailure::Input(e)), 0, None),
         };
-        let (outcome, refinement) = self.refine_accepted(outcome, &query, camera, &corr, &mut times)?;
+        let (outcome, refinement) = self.refine_accepted(outcome, query, camera, &corr, &mut times)?;
         let confidence = self.confidence_of(&outcome, quality.as_ref());
         Ok(HgvlResult {
             outcome,

@@ -36,6 +36,10 @@ pub struct RefineOptions {
     pub radius_px: f64,
     /// Descriptor dot product (unit rows: 1 = identical) a guided match needs.
     pub min_similarity: f32,
+    /// Lowe's ratio inside the search radius: the best query keypoint's descriptor distance
+    /// over the second best's must be at most this (1: no test). Repeated texture (stripes,
+    /// grids) offers a neighbour one period away, which would pull a tracked pose along.
+    pub max_distance_ratio: f32,
     /// Match and solve again at the refined pose this many times in all (1 or 2).
     pub rounds: usize,
     /// The refined pose replaces the estimate only within these bounds of it.
@@ -57,6 +61,7 @@ impl Default for RefineOptions {
             min_overlap: 0.3,
             radius_px: 6.0,
             min_similarity: 0.7,
+            max_distance_ratio: 1.0,
             rounds: 1,
             max_shift_deg: 1.0,
             max_shift_m: 0.1,
@@ -73,6 +78,7 @@ impl RefineOptions {
         in_range("min_overlap", self.min_overlap, 0.0, 1.0)?;
         in_range("radius_px", self.radius_px, 0.5, 64.0)?;
         in_range("min_similarity", self.min_similarity, -1.0, 1.0)?;
+        in_range("max_distance_ratio", self.max_distance_ratio, 0.1, 1.0)?;
         count("rounds", self.rounds, 1, 4)?;
         in_range("max_shift_deg", self.max_shift_deg, 0.0, 180.0)?;
         in_range("max_shift_m", self.max_shift_m, 0.0, 1000.0)?;
@@ -91,6 +97,15 @@ pub struct GuidedOptions {
     /// Refine every SCR pose of the continuous loop this way (also one SCR found too weak to
     /// publish); its cost is ALIKED on every frame.
     pub refine_scr: bool,
+    /// With `refine_scr`, on a frame with a prior (the last published pose): guided
+    /// localisation at the prior first, and SCR only when that gives no pose. Consecutive
+    /// frames move centimetres, so in a hall the prior is a far better seed than SCR's pose;
+    /// SCR (and HGVL after `lost_frames_to_escalate`) finds the pose again after a gap.
+    pub at_prior: bool,
+    /// A pose found at the prior further than this from it is rejected: consecutive frames
+    /// are centimetres and a few degrees apart, so such a jump is a mismatch, not motion.
+    pub max_shift_m: f64,
+    pub max_shift_deg: f64,
     /// Reference views searched, the largest frustum overlap with the pose first.
     pub views: usize,
     pub min_overlap: f32,
@@ -99,26 +114,48 @@ pub struct GuidedOptions {
     pub radius_px: f64,
     /// Descriptor dot product a guided match needs.
     pub min_similarity: f32,
+    /// Lowe's ratio inside the radius (as `[hgvl.refine] max_distance_ratio`; 1: no test).
+    pub max_distance_ratio: f32,
 }
 
 impl Default for GuidedOptions {
     fn default() -> Self {
-        Self { refine_scr: false, views: 8, min_overlap: 0.2, radius_px: 48.0, min_similarity: 0.7 }
+        Self {
+            refine_scr: false,
+            at_prior: true,
+            max_shift_m: 0.5,
+            max_shift_deg: 10.0,
+            views: 16,
+            min_overlap: 0.2,
+            radius_px: 48.0,
+            min_similarity: 0.5,
+            max_distance_ratio: 0.9,
+        }
     }
 }
 
 impl GuidedOptions {
     pub fn validate(&self) -> Result<(), OptionError> {
         use plumb_geometry::options::{count, in_range};
+        in_range("max_shift_m", self.max_shift_m, 0.0, 1000.0)?;
+        in_range("max_shift_deg", self.max_shift_deg, 0.0, 180.0)?;
         count("views", self.views, 1, 256)?;
         in_range("min_overlap", self.min_overlap, 0.0, 1.0)?;
         in_range("radius_px", self.radius_px, 0.5, 256.0)?;
-        in_range("min_similarity", self.min_similarity, -1.0, 1.0)
+        in_range("min_similarity", self.min_similarity, -1.0, 1.0)?;
+        in_range("max_distance_ratio", self.max_distance_ratio, 0.1, 1.0)
     }
 
     /// As refinement options (the search of `Refiner` with these views and radius).
     pub(crate) fn search(&self) -> RefineOptions {
-        RefineOptions { views: self.views, min_overlap: self.min_overlap, radius_px: self.radius_px, min_similarity: self.min_similarity, ..Default::default() }
+        RefineOptions {
+            views: self.views,
+            min_overlap: self.min_overlap,
+            radius_px: self.radius_px,
+            min_similarity: self.min_similarity,
+            max_distance_ratio: self.max_distance_ratio,
+            ..Default::default()
+        }
     }
 }
 
@@ -324,24 +361,41 @@ pub(crate) fn guided_matches(
         }
         let Some(px) = camera.project(&pc) else { continue };
         let d = &descriptors[k * dim..(k + 1) * dim];
+        // The most similar query keypoint in the radius, and the runner-up's similarity.
         let mut choice: Option<(usize, f32)> = None;
+        let mut second = f32::NEG_INFINITY;
         grid.near(px, |q| {
             let [x, y] = query.keypoints[q];
             if (x as f64 - px.x).powi(2) + (y as f64 - px.y).powi(2) > r2 {
                 return;
             }
             let s = dot(d, query.descriptor(q));
-            if s >= opts.min_similarity && choice.is_none_or(|(_, b)| s > b) {
-                choice = Some((q, s));
+            match choice {
+                Some((_, b)) if s <= b => second = second.max(s),
+                _ => {
+                    second = second.max(choice.map_or(f32::NEG_INFINITY, |(_, b)| b));
+                    choice = Some((q, s));
+                }
             }
         });
         if let Some((q, s)) = choice
+            && s >= opts.min_similarity
+            && distinct(s, second, opts.max_distance_ratio)
             && best[q].is_none_or(|(b, _, _)| s > b)
         {
             best[q] = Some((s, k, point));
         }
     }
     Ok(best.into_iter().enumerate().filter_map(|(q, b)| b.map(|(_, reference, point)| GuidedMatch { query: q, reference, point })).collect())
+}
+
+/// Lowe's test on unit descriptors: distance = sqrt(2 - 2 similarity).
+fn distinct(best: f32, second: f32, max_ratio: f32) -> bool {
+    if max_ratio >= 1.0 || second == f32::NEG_INFINITY {
+        return true;
+    }
+    let distance = |s: f32| (2.0 - 2.0 * s).max(0.0).sqrt();
+    distance(best) <= max_ratio * distance(second)
 }
 
 fn dot(a: &[f32], b: &[f32]) -> f32 {
