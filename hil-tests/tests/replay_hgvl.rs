@@ -259,10 +259,10 @@ fn replay_scr_escalates_to_hgvl_after_lost_frames_as_the_live_service_does() {
 }
 
 #[test]
-fn guided_tracking_holds_the_pose_at_the_prior_without_scr_once_hgvl_gave_one() {
-    // `[hgvl.guided] refine_scr` with `at_prior` (configs/scr-guided.toml): after the first fix
+fn guided_tracking_holds_the_pose_at_the_prior_without_scr_after_the_first_pose() {
+    // `[hgvl.guided] refine_scr` with `at_prior` (configs/scr-guided.toml): after the first pose
     // every frame is localised by guided matching at the previous frame's pose, SCR is not
-    // run, and nothing escalates again, even with a head too weak to give a pose itself.
+    // run, and nothing escalates, with a head too weak to give a pose by itself.
     let dir = tempfile::tempdir().unwrap();
     let bundle = build_kitchen_bundle_with_scr(dir.path(), &MAP, 30);
     let seq = dir.path().join("query");
@@ -299,8 +299,9 @@ fn guided_tracking_holds_the_pose_at_the_prior_without_scr_once_hgvl_gave_one() 
     let tracked = replay("[hgvl.guided]\nrefine_scr = true\n", "at-prior");
     let frames = tracked["frames"].as_array().unwrap();
     assert_eq!(tracked["wrong_poses"], 0);
-    let first = frames.iter().position(|f| f["escalated"] == true).expect("the weak head is lost, so HGVL gives the first pose");
-    assert_eq!(tracked["escalations"], 1, "the pose is never lost again: {}", tracked["frames"]);
+    // The first pose comes from SCR's pose refined, or from HGVL after a lost frame.
+    let first = frames.iter().position(|f| f["localized"] == true).expect("a first pose");
+    assert!(first <= 1 && tracked["escalations"].as_u64().unwrap() <= 1, "the pose is never lost again: {}", tracked["frames"]);
     for f in &frames[first + 1..] {
         assert_eq!(f["localized"], true, "{f}");
         assert_eq!(f["details"]["guided"]["seed"], "prior", "{f}");
@@ -364,4 +365,32 @@ fn guided_localisation_turns_a_rough_pose_into_a_centimetre_one_and_refuses_a_wr
     let (rgb, camera, mut bad) = kitchen_frame(155);
     bad.translation.vector.x = f64::NAN;
     assert!(hgvl.localise_at(&rgb, &camera, &bad).is_err());
+}
+
+#[test]
+fn a_tracked_pose_is_refused_when_it_moved_further_from_the_prior_than_a_frame_can() {
+    // localise_tracked is localise_at with a motion gate: the pose it finds from a prior 6 cm
+    // off is published under the default 0.5 m / 10 deg, and refused when the gate is 1 cm, with
+    // the distance in the reason. One extraction serves both tries.
+    let dir = tempfile::tempdir().unwrap();
+    let bundle = Arc::new(plumb_bundle::Bundle::load(bundle(dir.path())).unwrap());
+    let (rgb, camera, truth) = kitchen_frame(159);
+    let mut prior = truth;
+    prior.translation.vector += nalgebra::Vector3::new(0.04, -0.02, 0.04);
+    let mut loose = plumb_hgvl::Hgvl::open(&bundle, &plumb_hgvl::HgvlOptions::default()).unwrap();
+    let query = loose.guided_query(&rgb, &camera).unwrap();
+    let r = loose.localise_tracked(&query, &prior).unwrap();
+    let pose = r.pose().unwrap_or_else(|| panic!("no pose 6 cm from the prior: {:?}", r.outcome));
+    assert!(plumb_geometry::metrics::pose_errors(&pose, &truth).trans_m < 0.05);
+    assert!(r.timings.features_ms > 0.0 && r.timings.total_ms >= r.timings.features_ms);
+    let mut opts = plumb_hgvl::HgvlOptions::default();
+    opts.guided.max_shift_m = 0.01;
+    let mut strict = plumb_hgvl::Hgvl::open(&bundle, &opts).unwrap();
+    let query = strict.guided_query(&rgb, &camera).unwrap();
+    let r = strict.localise_tracked(&query, &prior).unwrap();
+    assert!(r.pose().is_none() && r.confidence() == 0.0, "{:?}", r.outcome);
+    let reason = r.outcome.no_pose().unwrap().to_string();
+    assert!(reason.contains("from the prior it was tracked from") && reason.contains("0.01 m"), "{reason}");
+    // The same frame and prior without the gate: found.
+    assert!(strict.localise_guided(&query, &prior).unwrap().pose().is_some());
 }

@@ -481,4 +481,14 @@ mod tests {
             assert!(seen.iter().all(|&i| in_block(i)), "only the 3x3 cells are visited");
         }
     }
+
+    #[test]
+    fn lowes_ratio_turns_away_a_match_with_a_look_alike_in_the_radius() {
+        // Unit descriptors: similarity 0.9 is distance 0.447, 0.85 is 0.548, 0.5 is 1.0.
+        assert!(!distinct(0.9, 0.85, 0.8), "a period of repeated texture one stripe away");
+        assert!(distinct(0.9, 0.5, 0.8), "the runner-up is a different thing");
+        assert!(distinct(0.9, 0.9, 1.0), "ratio 1 is no test");
+        assert!(distinct(0.6, f32::NEG_INFINITY, 0.5), "alone in the radius");
+        assert!(!distinct(0.9, 0.9, 0.99), "a tie is never distinct");
+    }
 }
