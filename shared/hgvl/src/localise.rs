@@ -380,10 +380,18 @@ impl Hgvl {
     pub fn guided_query(&mut self, image: &RgbImage, camera: &Camera) -> Result<GuidedQuery, FrameError> {
         let t = Instant::now();
         Self::check_frame(image, camera, None)?;
-        let (resized, camera, scale) = self.to_working_resolution(image, camera).map_err(|e| FrameError::Input(format!("resize: {e}")))?;
-        let image = resized.as_ref().unwrap_or(image);
+        let (resized, mut camera, mut scale) = self.to_working_resolution(image, camera).map_err(|e| FrameError::Input(format!("resize: {e}")))?;
+        let mut image = Cow::Borrowed(resized.as_ref().unwrap_or(image));
+        let max_width = self.opts.guided.max_width;
+        if max_width > 0 && image.width > max_width {
+            // Tracking at a coarser resolution: ALIKED's cost goes with the pixel count.
+            let small = image.resized_to_width(max_width).map_err(|e| FrameError::Input(format!("resize: {e}")))?;
+            scale *= max_width as f64 / image.width as f64;
+            camera = camera.resized(small.width as u32, small.height as u32);
+            image = Cow::Owned(small);
+        }
         // An engine failure past the input checks is the frame's flagged outcome, not an error.
-        let features = self.aliked.extract(image).map_err(|e| NoPose::Engine(e.to_string()));
+        let features = self.aliked.extract(&image).map_err(|e| NoPose::Engine(e.to_string()));
         Ok(GuidedQuery { features, camera, scale, features_ms: ms(t) })
     }
 

@@ -116,6 +116,9 @@ pub struct GuidedOptions {
     pub min_similarity: f32,
     /// Lowe's ratio inside the radius (as `[hgvl.refine] max_distance_ratio`; 1: no test).
     pub max_distance_ratio: f32,
+    /// ALIKED runs on the frame shrunk to this width when it is wider (0: the fix's working
+    /// resolution); its time goes with the pixel count.
+    pub max_width: usize,
 }
 
 impl Default for GuidedOptions {
@@ -130,6 +133,7 @@ impl Default for GuidedOptions {
             radius_px: 48.0,
             min_similarity: 0.5,
             max_distance_ratio: 0.9,
+            max_width: 320,
         }
     }
 }
@@ -143,7 +147,11 @@ impl GuidedOptions {
         in_range("min_overlap", self.min_overlap, 0.0, 1.0)?;
         in_range("radius_px", self.radius_px, 0.5, 256.0)?;
         in_range("min_similarity", self.min_similarity, -1.0, 1.0)?;
-        in_range("max_distance_ratio", self.max_distance_ratio, 0.1, 1.0)
+        in_range("max_distance_ratio", self.max_distance_ratio, 0.1, 1.0)?;
+        if self.max_width != 0 {
+            count("max_width", self.max_width, 64, 8192)?;
+        }
+        Ok(())
     }
 
     /// As refinement options (the search of `Refiner` with these views and radius).
