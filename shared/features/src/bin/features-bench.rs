@@ -160,7 +160,7 @@ fn main() -> Res<()> {
 
     let mut aliked_rows = Vec::new();
     let mut aliked = Aliked::new(AlikedOptions { session, ..Default::default() })?;
-    let sizes: &[(usize, usize)] = if runs("aliked") { &[(480, 270), (640, 480), (960, 540)] } else { &[] };
+    let sizes: &[(usize, usize)] = if runs("aliked") { &[(320, 180), (480, 270), (640, 480), (960, 540)] } else { &[] };
     for &(w, h) in sizes {
         let im = if (w, h) == (img.width, img.height) { img.clone() } else { img.resized(w, h)? };
         let (stats, f) = time(args.iters, || Ok(aliked.extract(&im)?))?;
