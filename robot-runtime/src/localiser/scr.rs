@@ -54,11 +54,68 @@ impl ScrLocaliser {
         };
         Ok(Self { scr, last: None, guided })
     }
+}
 
-    fn localise_scr(&mut self, frame: &FrameInput) -> Result<ScrOutput, FrameError> {
-        let r = self.scr.localise_near(frame.image.as_raw(), frame.camera, frame.prior.as_ref()).map_err(|e| FrameError::BadInput(e.to_string()))?;
-        self.last = Some(r);
-        Ok(r)
+/// SCR on the frame, its output kept for the replay's details.
+fn run_scr(scr: &mut Scr, last: &mut Option<ScrOutput>, frame: &FrameInput) -> Result<ScrOutput, FrameError> {
+    let r = scr.localise_near(frame.image.as_raw(), frame.camera, frame.prior.as_ref()).map_err(|e| FrameError::BadInput(e.to_string()))?;
+    *last = Some(r);
+    Ok(r)
+}
+
+impl Guided {
+    /// Tracking at the prior first; SCR (`run_scr`) only when that gives no pose, then guided
+    /// matching at SCR's pose on the same extraction.
+    fn localise(&mut self, frame: &FrameInput, run_scr: impl FnOnce() -> Result<ScrOutput, FrameError>) -> Result<Localised, FrameError> {
+        self.last = None;
+        self.prior_failure = None;
+        let img = frame.image;
+        let rgb =
+            plumb_features::RgbImage::from_rgb8(img.width() as usize, img.height() as usize, img.as_raw()).map_err(|e| FrameError::BadInput(e.to_string()))?;
+        let hgvl_err = |e: plumb_hgvl::FrameError| FrameError::BadInput(e.to_string());
+        // Tracking: guided matching at the last published pose; SCR is not needed when it holds.
+        let mut query: Option<GuidedQuery> = None;
+        let mut at_prior: Option<HgvlResult> = None;
+        if let (true, Some(prior)) = (self.at_prior, frame.prior.as_ref()) {
+            let q = self.hgvl.guided_query(&rgb, frame.camera).map_err(hgvl_err)?;
+            let g = self.hgvl.localise_tracked(&q, prior).map_err(hgvl_err)?;
+            if let Some(fix) = guided_fix(&g) {
+                let localised = Localised { outcome: Outcome::Found(fix), inliers: g.inliers, stages: StageTimes::Guided(g.timings) };
+                self.last = Some((Seed::Prior, g));
+                return Ok(localised);
+            }
+            query = Some(q);
+            at_prior = Some(g);
+        }
+        let r = run_scr()?;
+        let Some(seed) = r.candidate else {
+            let mut stages = StageTimes::Scr(r.times);
+            if let Some(g) = at_prior {
+                stages = StageTimes::ScrGuided(r.times, g.timings);
+                self.last = Some((Seed::Prior, g));
+            }
+            return Ok(Localised { outcome: scr_outcome(&r), inliers: r.inliers, stages });
+        };
+        // Guided matching at SCR's pose, also at one too weak to publish: a pose the fix's
+        // acceptance passes replaces SCR's; otherwise SCR's own answer stands.
+        let q = match query {
+            Some(q) => q,
+            None => self.hgvl.guided_query(&rgb, frame.camera).map_err(hgvl_err)?,
+        };
+        let mut g = self.hgvl.localise_guided(&q, &seed).map_err(hgvl_err)?;
+        if let Some(first) = &at_prior {
+            self.prior_failure = Some(failure_of(first).unwrap_or_default());
+            // Both tries share one extraction: its time once, both searches and solves.
+            g.timings.matching_ms += first.timings.matching_ms;
+            g.timings.pnp_ms += first.timings.pnp_ms;
+            g.timings.refine_ms += first.timings.refine_ms;
+            g.timings.total_ms += first.timings.total_ms - first.timings.features_ms;
+        }
+        let stages = StageTimes::ScrGuided(r.times, g.timings);
+        let refined = guided_fix(&g);
+        let inliers = if refined.is_some() { g.inliers } else { r.inliers };
+        self.last = Some((Seed::Scr, g));
+        Ok(Localised { outcome: refined.map_or(scr_outcome(&r), Outcome::Found), inliers, stages })
     }
 }
 
@@ -96,59 +153,14 @@ impl Localiser for ScrLocaliser {
             return Err(FrameError::BadInput(format!("frame is {}x{}, the camera {}x{}", img.width(), img.height(), frame.camera.width, frame.camera.height)));
         }
         self.last = None;
-        let Some(guided) = self.guided.as_mut() else {
-            let r = self.localise_scr(frame)?;
-            return Ok(Localised { outcome: scr_outcome(&r), inliers: r.inliers, stages: StageTimes::Scr(r.times) });
-        };
-        guided.last = None;
-        guided.prior_failure = None;
-        let rgb =
-            plumb_features::RgbImage::from_rgb8(img.width() as usize, img.height() as usize, img.as_raw()).map_err(|e| FrameError::BadInput(e.to_string()))?;
-        let hgvl_err = |e: plumb_hgvl::FrameError| FrameError::BadInput(e.to_string());
-        // Tracking: guided matching at the last published pose; SCR is not needed when it holds.
-        let mut query: Option<GuidedQuery> = None;
-        let mut at_prior: Option<HgvlResult> = None;
-        if let (true, Some(prior)) = (guided.at_prior, frame.prior.as_ref()) {
-            let q = guided.hgvl.guided_query(&rgb, frame.camera).map_err(hgvl_err)?;
-            let g = guided.hgvl.localise_tracked(&q, prior).map_err(hgvl_err)?;
-            if let Some(fix) = guided_fix(&g) {
-                let localised = Localised { outcome: Outcome::Found(fix), inliers: g.inliers, stages: StageTimes::Guided(g.timings) };
-                guided.last = Some((Seed::Prior, g));
-                return Ok(localised);
+        let Self { scr, last, guided } = self;
+        match guided {
+            Some(guided) => guided.localise(frame, || run_scr(scr, last, frame)),
+            None => {
+                let r = run_scr(scr, last, frame)?;
+                Ok(Localised { outcome: scr_outcome(&r), inliers: r.inliers, stages: StageTimes::Scr(r.times) })
             }
-            query = Some(q);
-            at_prior = Some(g);
         }
-        let r = self.localise_scr(frame)?;
-        let guided = self.guided.as_mut().expect("checked above");
-        let Some(seed) = r.candidate else {
-            let mut stages = StageTimes::Scr(r.times);
-            if let Some(g) = at_prior {
-                stages = StageTimes::ScrGuided(r.times, g.timings);
-                guided.last = Some((Seed::Prior, g));
-            }
-            return Ok(Localised { outcome: scr_outcome(&r), inliers: r.inliers, stages });
-        };
-        // Guided matching at SCR's pose, also at one too weak to publish: a pose the fix's
-        // acceptance passes replaces SCR's; otherwise SCR's own answer stands.
-        let q = match query {
-            Some(q) => q,
-            None => guided.hgvl.guided_query(&rgb, frame.camera).map_err(hgvl_err)?,
-        };
-        let mut g = guided.hgvl.localise_guided(&q, &seed).map_err(hgvl_err)?;
-        if let Some(first) = &at_prior {
-            guided.prior_failure = Some(failure_of(first).unwrap_or_default());
-            // Both tries share one extraction: its time once, both searches and solves.
-            g.timings.matching_ms += first.timings.matching_ms;
-            g.timings.pnp_ms += first.timings.pnp_ms;
-            g.timings.refine_ms += first.timings.refine_ms;
-            g.timings.total_ms += first.timings.total_ms - first.timings.features_ms;
-        }
-        let stages = StageTimes::ScrGuided(r.times, g.timings);
-        let refined = guided_fix(&g);
-        let inliers = if refined.is_some() { g.inliers } else { r.inliers };
-        guided.last = Some((Seed::Scr, g));
-        Ok(Localised { outcome: refined.map_or(scr_outcome(&r), Outcome::Found), inliers, stages })
     }
 
     fn details(&self) -> serde_json::Value {
