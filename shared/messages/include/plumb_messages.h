@@ -218,7 +218,7 @@ typedef struct PlumbPoseMsg {
     double position[3];
     double orientation_xyzw[4];
     double covariance[36]; /* row-major 6x6, ROS order, map frame; with the flag */
-    double confidence;     /* in [0, 1]; HGVL: P(within 1.5 deg / 5 cm), FIX: least confident frame, SCR: soft inlier share */
+    double confidence;     /* in [0, 1]; HGVL: P(within 1.5 deg / 5 cm), FIX: least confident frame, SCR: soft inlier share (guided path: HGVL's figure, not calibrated there) */
     double latency_ms;     /* published_mono - capture_mono, milliseconds */
     double compute_ms;     /* time spent localising this frame, milliseconds */
 } PlumbPoseMsg;

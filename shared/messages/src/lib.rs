@@ -100,7 +100,9 @@ pub struct PoseMsg {
     pub covariance: [f64; 36],
     /// In [0, 1], the method's own. HGVL: the probability that the pose is within 1.5° / 5 cm
     /// (calibrated on synthetic halls, `[hgvl.confidence]`); FIX: the least confident of its
-    /// frames; SCR: the share of soft inliers among the sampled cells.
+    /// frames; SCR: the share of soft inliers among the sampled cells, or, for a pose from the
+    /// guided path (`[hgvl.guided] refine_scr`), HGVL's figure computed on guided matches, which
+    /// is not calibrated for them (tracked poses 10-15 cm off were seen at 0.99).
     pub confidence: f64,
     /// published_mono - capture_mono, milliseconds.
     pub latency_ms: f64,
