@@ -351,7 +351,7 @@ impl Hgvl {
     pub fn localise(&mut self, image: &RgbImage, camera: &Camera, prior: Option<&Pose>) -> Result<HgvlResult, FrameError> {
         let t_all = Instant::now();
         Self::check_frame(image, camera, prior)?;
-        let (resized, camera, scale) = self.to_working_resolution(image, camera).map_err(|e| FrameError::Input(format!("resize: {e}")))?;
+        let (resized, camera, scale) = self.to_working_resolution(image, camera, None).map_err(|e| FrameError::Input(format!("resize: {e}")))?;
         let image = resized.as_ref().unwrap_or(image);
         let mut result = match self.localise_checked(image, &camera, prior, scale) {
             Ok(r) => r,
@@ -380,18 +380,13 @@ impl Hgvl {
     pub fn guided_query(&mut self, image: &RgbImage, camera: &Camera) -> Result<GuidedQuery, FrameError> {
         let t = Instant::now();
         Self::check_frame(image, camera, None)?;
-        let (resized, mut camera, mut scale) = self.to_working_resolution(image, camera).map_err(|e| FrameError::Input(format!("resize: {e}")))?;
-        let mut image = Cow::Borrowed(resized.as_ref().unwrap_or(image));
-        let max_width = self.opts.guided.max_width;
-        if max_width > 0 && image.width > max_width {
-            // Tracking at a coarser resolution: ALIKED's cost goes with the pixel count.
-            let small = image.resized_to_width(max_width).map_err(|e| FrameError::Input(format!("resize: {e}")))?;
-            scale *= max_width as f64 / image.width as f64;
-            camera = camera.resized(small.width as u32, small.height as u32);
-            image = Cow::Owned(small);
-        }
+        // Tracking may run coarser than the fix (`max_width`): ALIKED's cost goes with the
+        // pixel count. One resize either way.
+        let max_width = Some(self.opts.guided.max_width).filter(|&w| w > 0);
+        let (resized, camera, scale) = self.to_working_resolution(image, camera, max_width).map_err(|e| FrameError::Input(format!("resize: {e}")))?;
+        let image = resized.as_ref().unwrap_or(image);
         // An engine failure past the input checks is the frame's flagged outcome, not an error.
-        let features = self.aliked.extract(&image).map_err(|e| NoPose::Engine(e.to_string()));
+        let features = self.aliked.extract(image).map_err(|e| NoPose::Engine(e.to_string()));
         Ok(GuidedQuery { features, camera, scale, features_ms: ms(t) })
     }
 
@@ -513,16 +508,19 @@ impl Hgvl {
     }
 
     /// The frame at the map's working resolution: frames wider than the reference views by
-    /// more than 25 % are shrunk to the views' width (aspect kept), with the camera scaled.
-    fn to_working_resolution(&self, image: &RgbImage, camera: &Camera) -> plumb_features::Result<(Option<RgbImage>, Camera, f64)> {
+    /// more than 25 % are shrunk to the views' width (aspect kept), and any frame to
+    /// `max_width` when given and narrower; the camera is scaled with it.
+    fn to_working_resolution(&self, image: &RgbImage, camera: &Camera, max_width: Option<usize>) -> plumb_features::Result<(Option<RgbImage>, Camera, f64)> {
         let map_width = self.map.camera().width as usize;
-        if image.width * 4 <= map_width * 5 {
+        let working = if image.width * 4 <= map_width * 5 { image.width } else { map_width };
+        let width = max_width.map_or(working, |w| working.min(w));
+        if width >= image.width {
             return Ok((None, *camera, 1.0));
         }
-        let scale = map_width as f64 / image.width as f64;
+        let scale = width as f64 / image.width as f64;
         let height = ((image.height as f64 * scale).round() as usize).max(1);
-        let small = image.resized(map_width, height)?;
-        Ok((Some(small), camera.resized(map_width as u32, height as u32), scale))
+        let small = image.resized(width, height)?;
+        Ok((Some(small), camera.resized(width as u32, height as u32), scale))
     }
 
     fn localise_checked(&mut self, image: &RgbImage, camera: &Camera, prior: Option<&Pose>, scale: f64) -> Result<HgvlResult, HgvlError> {
