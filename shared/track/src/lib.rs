@@ -1,0 +1,210 @@
+//! plumb-track: the continuous pose between map fixes, by tracking map points from frame to
+//! frame.
+//!
+//! A fix against the map (HGVL's guided matching) gives 2D-3D correspondences: the frame's
+//! keypoints and the map points they see. Those points are then followed into each next frame
+//! with pyramidal Lucas-Kanade ([`lk`]) on grey pyramids ([`pyramid`]), started where the
+//! predicted pose projects them, and the pose is solved from them again (P3P + LO-RANSAC, the
+//! fix's solver). The 3D points stay the map's, so tracking does not build up map drift; the
+//! 2D positions drift by LK's sub-pixel error per frame until the next fix replaces them.
+//! A frame costs a pyramid, a few hundred small windows and one PnP: milliseconds, not the
+//! tens of milliseconds of a feature extractor.
+
+pub mod lk;
+pub mod pyramid;
+
+use nalgebra::{Vector2, Vector3};
+use plumb_geometry::absolute_pose::{AbsolutePoseOptions, AbsolutePoseSolver, NoPoseReason, PnpInputError, PoseEstimate, PoseOutcome};
+use plumb_geometry::ransac::RansacOptions;
+use plumb_geometry::{CamFromWorld, Camera, Pose};
+use serde::{Deserialize, Serialize};
+
+pub use lk::{LkOptions, Lost, track_point};
+pub use pyramid::Pyramid;
+
+/// A map point and where it is in the last frame (level-0 pixel of the tracking camera).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Track {
+    pub pixel: [f32; 2],
+    pub point: Vector3<f64>,
+}
+
+/// `[track]` of the runtime config.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrackOptions {
+    /// Track map points between fixes (off: every frame takes the configured localiser path).
+    pub enabled: bool,
+    /// A fix started on frame t is taken up on frame t + this (it runs beside the frame loop
+    /// meanwhile); a fixed lag keeps replays deterministic whatever the machine's speed.
+    pub anchor_lag_frames: usize,
+    /// Fewer inliers than this is no tracked pose.
+    pub min_inliers: usize,
+    /// Share of the tracked points the pose must explain.
+    pub min_inlier_ratio: f64,
+    /// Inlier threshold on the reprojection error, pixels at the camera's resolution.
+    pub max_reproj_px: f64,
+    /// A tracked pose further than this from the frame's prior is refused (metres, degrees).
+    pub max_shift_m: f64,
+    pub max_shift_deg: f64,
+    /// Most points followed (the strongest fix inliers first).
+    pub max_tracks: usize,
+    pub lk: LkOptions,
+}
+
+impl Default for TrackOptions {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            anchor_lag_frames: 2,
+            min_inliers: 25,
+            min_inlier_ratio: 0.6,
+            max_reproj_px: 2.0,
+            max_shift_m: 0.5,
+            max_shift_deg: 10.0,
+            max_tracks: 400,
+            lk: LkOptions::default(),
+        }
+    }
+}
+
+impl TrackOptions {
+    pub fn validate(&self) -> plumb_options::Validated {
+        use plumb_options::{count, in_range, positive};
+        count("anchor_lag_frames", self.anchor_lag_frames, 0, 30)?;
+        count("min_inliers", self.min_inliers, 6, 10_000)?;
+        in_range("min_inlier_ratio", self.min_inlier_ratio, 0.0, 1.0)?;
+        positive("max_reproj_px", self.max_reproj_px, 100.0)?;
+        positive("max_shift_m", self.max_shift_m, 100.0)?;
+        positive("max_shift_deg", self.max_shift_deg, 180.0)?;
+        count("max_tracks", self.max_tracks, 6, 100_000)?;
+        self.lk.validate().map_err(|e| e.under("lk"))
+    }
+
+    fn pnp(&self) -> AbsolutePoseOptions {
+        // Tracked points are mostly inliers: a short adaptive RANSAC suffices.
+        let ransac = RansacOptions { min_iterations: 20, max_iterations: 2_000, ..Default::default() };
+        AbsolutePoseOptions { max_reproj_px: self.max_reproj_px, min_inliers: self.min_inliers, ransac, ..Default::default() }
+    }
+}
+
+/// Why a frame has no tracked pose.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TrackFailure {
+    #[error("{tracked} map points tracked, {needed} needed")]
+    FewTracks { tracked: usize, needed: usize },
+    #[error("tracked points: {0}")]
+    Input(PnpInputError),
+    #[error("tracked points: {0}")]
+    Solver(NoPoseReason),
+    #[error("the tracked pose explains {inliers} of {tracked} points, {ratio:.2} of them needed")]
+    Inconsistent { inliers: usize, tracked: usize, ratio: f64 },
+    #[error("the tracked pose is {apart_m:.2} m / {apart_deg:.1} deg from its prior, {max_m} m / {max_deg} deg allowed")]
+    FarFromPrior { apart_m: f64, apart_deg: f64, max_m: f64, max_deg: f64 },
+}
+
+/// Follows map points from frame to frame and solves the pose from them; all per-frame
+/// memory lives here.
+#[derive(Default)]
+pub struct Tracker {
+    solver: AbsolutePoseSolver,
+    points2d: Vec<Vector2<f64>>,
+    points3d: Vec<Vector3<f64>>,
+    kept: Vec<Track>,
+}
+
+/// What one frame's tracking did.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Followed {
+    /// Points given to LK.
+    pub tried: usize,
+    /// Points LK followed (the forward-backward check included).
+    pub tracked: usize,
+}
+
+impl Tracker {
+    /// Moves `tracks` from `prev` into `next`, each started where `predicted` projects its map
+    /// point; points LK loses are dropped.
+    pub fn follow(&mut self, prev: &Pyramid, next: &Pyramid, tracks: &mut Vec<Track>, camera: &Camera, predicted: &Pose, opts: &LkOptions) -> Followed {
+        let to_cam = CamFromWorld::from_pose(predicted);
+        let tried = tracks.len();
+        tracks.retain_mut(|t| {
+            let guess = camera.project(&to_cam.transform(&t.point)).map_or(t.pixel, |p| [p.x as f32, p.y as f32]);
+            match track_point(prev, next, t.pixel, guess, opts) {
+                Ok(to) => {
+                    t.pixel = to;
+                    true
+                }
+                Err(_) => false,
+            }
+        });
+        Followed { tried, tracked: tracks.len() }
+    }
+
+    /// The pose from the tracked points, checked against `prior`; on success only the inliers
+    /// stay in `tracks`.
+    pub fn solve(&mut self, tracks: &mut Vec<Track>, camera: &Camera, prior: &Pose, opts: &TrackOptions) -> Result<PoseEstimate, TrackFailure> {
+        if tracks.len() < opts.min_inliers {
+            return Err(TrackFailure::FewTracks { tracked: tracks.len(), needed: opts.min_inliers });
+        }
+        self.points2d.clear();
+        self.points3d.clear();
+        for t in tracks.iter() {
+            self.points2d.push(Vector2::new(t.pixel[0] as f64, t.pixel[1] as f64));
+            self.points3d.push(t.point);
+        }
+        let e = match self.solver.solve(&self.points2d, &self.points3d, camera, &opts.pnp()) {
+            Err(e) => return Err(TrackFailure::Input(e)),
+            Ok(PoseOutcome::NoPose { reason, .. }) => return Err(TrackFailure::Solver(reason)),
+            Ok(PoseOutcome::Found(e)) => e,
+        };
+        if (e.num_inliers as f64) < opts.min_inlier_ratio * tracks.len() as f64 {
+            return Err(TrackFailure::Inconsistent { inliers: e.num_inliers, tracked: tracks.len(), ratio: opts.min_inlier_ratio });
+        }
+        let (apart_m, apart_deg) = apart(prior, &e.pose);
+        if !(apart_m <= opts.max_shift_m && apart_deg <= opts.max_shift_deg) {
+            return Err(TrackFailure::FarFromPrior { apart_m, apart_deg, max_m: opts.max_shift_m, max_deg: opts.max_shift_deg });
+        }
+        self.kept.clear();
+        self.kept.extend(tracks.iter().zip(self.solver.inlier_mask()).filter(|(_, inlier)| **inlier).map(|(t, _)| *t));
+        std::mem::swap(tracks, &mut self.kept);
+        Ok(e)
+    }
+}
+
+/// Distance (m) and rotation angle (deg) between two poses.
+pub fn apart(a: &Pose, b: &Pose) -> (f64, f64) {
+    ((a.translation.vector - b.translation.vector).norm(), a.rotation.angle_to(&b.rotation).to_degrees())
+}
+
+/// The pose one frame on at the motion from `before` to `last` (constant velocity in the
+/// camera frame).
+pub fn predict(before: &Pose, last: &Pose) -> Pose {
+    last * (before.inverse() * last)
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    use super::*;
+
+    #[test]
+    fn constant_velocity_repeats_the_last_step() {
+        let a = Pose::from_parts(Translation3::new(0.0, 0.0, 0.0), UnitQuaternion::from_euler_angles(0.0, 0.1, 0.0));
+        let step = Pose::from_parts(Translation3::new(0.05, 0.0, 0.01), UnitQuaternion::from_euler_angles(0.0, 0.02, 0.0));
+        let b = a * step;
+        let c = predict(&a, &b);
+        let (m, deg) = apart(&c, &(b * step));
+        assert!(m < 1e-12 && deg < 1e-9);
+    }
+
+    #[test]
+    fn options_are_range_checked_by_their_dotted_name() {
+        assert!(TrackOptions::default().validate().is_ok());
+        let e = TrackOptions { lk: LkOptions { levels: 0, ..Default::default() }, ..Default::default() }.validate().unwrap_err();
+        assert_eq!(e.key, "lk.levels");
+        let e = TrackOptions { min_inlier_ratio: 1.5, ..Default::default() }.validate().unwrap_err();
+        assert_eq!(e.key, "min_inlier_ratio");
+    }
+}
