@@ -18,6 +18,8 @@ pub struct RuntimeConfig {
     pub scr: plumb_scr::ScrOptions,
     /// The live service (`plumb-run serve` and its companions).
     pub serve: crate::live::options::ServeOptions,
+    /// Map points tracked between guided fixes (plumb-track), for the continuous pose.
+    pub track: plumb_track::TrackOptions,
 }
 
 /// Why a runtime config file was refused; one line naming the file (and the key).
@@ -107,7 +109,13 @@ impl RuntimeConfig {
     pub fn validate(&self) -> Result<(), plumb_geometry::OptionError> {
         self.hgvl.validate().map_err(|e| e.under("hgvl"))?;
         self.scr.validate().map_err(|e| e.under("scr"))?;
-        self.serve.validate().map_err(|e| e.under("serve"))
+        self.serve.validate().map_err(|e| e.under("serve"))?;
+        self.track.validate().map_err(|e| e.under("track"))?;
+        // The tracks are seeded and renewed by the guided localisation.
+        if self.track.enabled && !self.hgvl.guided.refine_scr {
+            return Err(plumb_geometry::OptionError::new("track.enabled", true, "needs hgvl.guided.refine_scr = true (the guided fixes seed the tracks)"));
+        }
+        Ok(())
     }
 }
 

@@ -78,6 +78,12 @@ pub struct Args {
     /// marked `escalated` and their latency is HGVL's. 0: never.
     #[arg(long, default_value_t = 0)]
     pub escalate_after: usize,
+    /// Hand the frames over at this rate, as a camera would (frames per second; 0: each as soon
+    /// as the last is localised). With `[track] enabled` the guided fix runs beside the frames
+    /// and is taken up a fixed number of frames later, so an unpaced replay waits for it and
+    /// shows a frame time the robot does not see; the poses are the same either way.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub pace_fps: f64,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -100,7 +106,7 @@ fn open_localisers(args: &Args, cfg: &RuntimeConfig) -> anyhow::Result<Localiser
     let hgvl = |map| -> anyhow::Result<Box<dyn Localiser>> { Ok(Box::new(crate::localiser::hgvl::HgvlLocaliser::open(map, &cfg.hgvl)?)) };
     let localiser: Box<dyn Localiser> = match args.method {
         Method::Hgvl => hgvl(&map)?,
-        Method::Scr => Box::new(crate::localiser::scr::ScrLocaliser::open(&map, &cfg.scr, &cfg.hgvl)?),
+        Method::Scr => Box::new(crate::localiser::scr::ScrLocaliser::open(&map, &cfg.scr, &cfg.hgvl, &cfg.track)?),
     };
     let escalation = if args.escalate_after > 0 { Some(hgvl(&map)?) } else { None };
     Ok(Localisers { main: localiser, escalation, bundle_open_ms })
@@ -127,6 +133,7 @@ fn check_args(args: &Args) -> anyhow::Result<()> {
     anyhow::ensure!(args.escalate_after == 0 || args.method == Method::Scr, "--escalate-after escalates SCR to HGVL: it needs --method scr");
     checks::number_in("--prior-noise-m", args.prior_noise_m, 0.0, 100.0)?;
     checks::number_in("--prior-noise-deg", args.prior_noise_deg, 0.0, 180.0)?;
+    checks::number_in("--pace-fps", args.pace_fps, 0.0, 1000.0)?;
     let outputs: Vec<(&str, &std::path::Path)> =
         [("--poses-out", args.poses_out.as_deref()), ("--report", args.report.as_deref())].into_iter().filter_map(|(f, p)| Some((f, p?))).collect();
     checks::outputs(&outputs, &checks::Inputs { bundle: &args.bundle, config: args.config.as_deref(), sequence: &args.sequence })
@@ -160,6 +167,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut poses_out = String::from(args.poses_format.header());
     let mut previous_pose = None;
     let mut lost_in_row = 0;
+    let started = Instant::now();
     for (index, f) in frames.iter().enumerate() {
         // Ground truth is only for scoring (and the gt-noise prior): a frame without a readable
         // pose.txt is localised as any other and counted as unscored, never the end of the replay.
@@ -187,6 +195,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     Some(hgvl) if escalate => (hgvl, None),
                     _ => (&mut localiser, prior),
                 };
+                if args.pace_fps > 0.0 {
+                    let due = started + std::time::Duration::from_secs_f64(index as f64 / args.pace_fps);
+                    std::thread::sleep(due.saturating_duration_since(Instant::now()));
+                }
                 let t = Instant::now();
                 let out = by.localise(&FrameInput { image: &img, camera: &camera, prior }).map_err(|e| format!("bad frame: {e}"));
                 (out, t.elapsed().as_secs_f64() * 1e3)

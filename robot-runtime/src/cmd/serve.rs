@@ -51,7 +51,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let map_id = u64::from_str_radix(&map.map_id()?, 16).with_context(|| format!("{}: map id is not hex", args.bundle.display()))?;
     let bundle_camera = map.cameras()?.first().map(|c| c.to_camera()).with_context(|| format!("{}: the bundle has no camera", args.bundle.display()))?;
     bundle_camera.validate().with_context(|| format!("{}: bundle camera", args.bundle.display()))?;
-    let scr = ScrLocaliser::open(&map, &cfg.scr, &cfg.hgvl)?;
+    let scr = ScrLocaliser::open(&map, &cfg.scr, &cfg.hgvl, &cfg.track)?;
     let hgvl = HgvlLocaliser::open(&map, &cfg.hgvl)?;
 
     let shared = Arc::new(Shared::new());

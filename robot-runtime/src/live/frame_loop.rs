@@ -373,7 +373,7 @@ mod tests {
         let poses = pose_svc.publisher_builder().create().unwrap();
         let reader = pose_svc.subscriber_builder().create().unwrap();
         let pose_events = services::notifier(&services::events(&node, &names.pose, None).unwrap(), &names.pose).unwrap();
-        let scr = ScrLocaliser::open(&map, &Default::default(), &Default::default()).unwrap();
+        let scr = ScrLocaliser::open(&map, &Default::default(), &Default::default(), &Default::default()).unwrap();
         // Frames made here are "captured" now; a generous budget keeps them all on the SCR path.
         let opts = ServeOptions { budget_ms: 10_000.0, lost_frames_to_escalate: 0, ..ServeOptions::default() };
         let mut fl = FrameLoop::new(scr, LoopPorts { frames, poses, pose_events }, Arc::new(Shared::new()), camera, &opts, 7);

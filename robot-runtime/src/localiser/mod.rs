@@ -17,6 +17,7 @@ use nalgebra::Matrix6;
 use plumb_bundle::Bundle;
 use plumb_geometry::{Camera, Pose};
 
+pub mod flow;
 pub mod hgvl;
 pub mod scr;
 #[cfg(test)]
@@ -80,6 +81,8 @@ pub enum StageTimes {
     ScrGuided(plumb_scr::StageTimes, plumb_hgvl::StageTimes),
     /// HGVL's guided localisation at the prior alone (`[hgvl.guided] at_prior`; SCR not run).
     Guided(plumb_hgvl::StageTimes),
+    /// Map points tracked from the last frame (`[track] enabled`; neither SCR nor ALIKED run).
+    Flow(flow::FlowTimes),
 }
 
 impl StageTimes {
@@ -91,6 +94,7 @@ impl StageTimes {
                 &["features", "retrieval", "rerank", "matching", "model", "pnp", "refine"],
                 [t.features_ms, t.retrieval_ms, t.rerank_ms, t.matching_ms, t.model_ms, t.pnp_ms, t.refine_ms, 0.0],
             ),
+            Self::Flow(f) => (&["pyramid", "anchor_wait", "follow", "pnp"], [f.pyramid_ms, f.anchor_wait_ms, f.follow_ms, f.pnp_ms, 0.0, 0.0, 0.0, 0.0]),
             Self::Guided(h) => (&["features", "matching", "pnp", "refine"], [h.features_ms, h.matching_ms, h.pnp_ms, h.refine_ms, 0.0, 0.0, 0.0, 0.0]),
             Self::ScrGuided(s, h) => (
                 &["resample", "encoder", "head", "ransac", "features", "matching", "pnp", "refine"],
@@ -144,6 +148,9 @@ pub enum OpenError {
     /// SCR's open errors name the bundle themselves.
     #[error(transparent)]
     Scr(Box<plumb_scr::ScrError>),
+    /// A worker thread could not be started.
+    #[error("cannot start the anchor worker: {0}")]
+    Thread(String),
 }
 
 /// Why one frame cannot be localised at all (the caller flags it and goes on).

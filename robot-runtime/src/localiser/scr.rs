@@ -3,7 +3,9 @@
 
 use plumb_hgvl::{GuidedQuery, Hgvl, HgvlOptions, HgvlOutcome, HgvlResult};
 use plumb_scr::{Scr, ScrOptions, ScrOutcome, ScrOutput};
+use plumb_track::TrackOptions;
 
+use super::flow::Flow;
 use super::{Fix, FrameError, FrameInput, Localised, Localiser, NoPose, OpenError, Outcome, SharedMap, StageTimes};
 
 pub struct ScrLocaliser {
@@ -12,6 +14,8 @@ pub struct ScrLocaliser {
     last: Option<ScrOutput>,
     /// `[hgvl.guided] refine_scr`: HGVL's guided localisation at the prior or SCR's pose.
     guided: Option<Guided>,
+    /// `[track] enabled`: map points followed between guided fixes.
+    flow: Option<Flow>,
 }
 
 /// The guided refinement's state: HGVL, whether it tries the prior first, and the last result.
@@ -44,15 +48,18 @@ impl Seed {
 impl ScrLocaliser {
     /// Opens the map's SCR sections (`scr/encoder`, `scr/head`, `scr`) and allocates every
     /// per-frame buffer; fails with the bundle named when it was built without SCR. With
-    /// `hgvl.guided.refine_scr` it opens HGVL too, for the guided refinement of SCR's poses.
-    pub fn open(map: &SharedMap, opts: &ScrOptions, hgvl: &HgvlOptions) -> Result<Self, OpenError> {
+    /// `hgvl.guided.refine_scr` it opens HGVL too, for the guided refinement of SCR's poses,
+    /// and with `track.enabled` (which needs it; the config's validation says so) the tracking
+    /// between guided fixes and its worker thread.
+    pub fn open(map: &SharedMap, opts: &ScrOptions, hgvl: &HgvlOptions, track: &TrackOptions) -> Result<Self, OpenError> {
         let scr = Scr::open(map, opts).map_err(|e| OpenError::Scr(Box::new(e)))?;
         let guided = if hgvl.guided.refine_scr {
             Some(Guided { hgvl: Hgvl::open(map, hgvl)?, at_prior: hgvl.guided.at_prior, last: None, prior_failure: None })
         } else {
             None
         };
-        Ok(Self { scr, last: None, guided })
+        let flow = if track.enabled && guided.is_some() { Some(Flow::open(map, hgvl, track)?) } else { None };
+        Ok(Self { scr, last: None, guided, flow })
     }
 }
 
@@ -153,19 +160,33 @@ impl Localiser for ScrLocaliser {
             return Err(FrameError::BadInput(format!("frame is {}x{}, the camera {}x{}", img.width(), img.height(), frame.camera.width, frame.camera.height)));
         }
         self.last = None;
-        let Self { scr, last, guided } = self;
-        match guided {
-            Some(guided) => guided.localise(frame, || run_scr(scr, last, frame)),
+        let Self { scr, last, guided, flow } = self;
+        if let Some(g) = guided.as_mut() {
+            g.last = None;
+            g.prior_failure = None;
+        }
+        if let Some(flow) = flow.as_mut()
+            && let Some(t) = flow.localise(frame)?
+        {
+            return Ok(Localised { outcome: Outcome::Found(t.fix), inliers: t.inliers, stages: StageTimes::Flow(t.times) });
+        }
+        let out = match guided.as_mut() {
+            Some(guided) => guided.localise(frame, || run_scr(scr, last, frame))?,
             None => {
                 let r = run_scr(scr, last, frame)?;
-                Ok(Localised { outcome: scr_outcome(&r), inliers: r.inliers, stages: StageTimes::Scr(r.times) })
+                Localised { outcome: scr_outcome(&r), inliers: r.inliers, stages: StageTimes::Scr(r.times) }
             }
+        };
+        if let Some(flow) = flow.as_mut() {
+            flow.seed(out.fix(), guided.as_ref().and_then(|g| g.last.as_ref()).map(|(_, r)| r));
         }
+        Ok(out)
     }
 
     fn details(&self) -> serde_json::Value {
         let guided = self.guided.as_ref().and_then(|g| g.last.as_ref());
-        if self.last.is_none() && guided.is_none() {
+        let flow = self.flow.as_ref().map(|f| &f.report).filter(|r| r.followed.tried > 0 || r.failure.is_some() || r.anchors_taken.is_some());
+        if self.last.is_none() && guided.is_none() && flow.is_none() {
             return serde_json::Value::Null;
         }
         let mut d = match &self.last {
@@ -185,6 +206,15 @@ impl Localiser for ScrLocaliser {
                 "correspondences": g.correspondences,
                 "views": g.matched_candidates,
                 "confidence": g.confidence(),
+            });
+        }
+        if let Some(f) = flow {
+            d["flow"] = serde_json::json!({
+                "tried": f.followed.tried,
+                "tracked": f.followed.tracked,
+                "inliers": f.inliers,
+                "anchors_taken": f.anchors_taken,
+                "failure": f.failure,
             });
         }
         d
@@ -213,7 +243,7 @@ mod tests {
             .map(|s| image::RgbImage::from_fn(640, 360, |x, y| image::Rgb([(x * 3 + y * 5 + s * 11) as u8, (x + 2 * y) as u8, (x * y + s) as u8])))
             .collect();
         let mut direct = plumb_scr::Scr::open(&map, &Default::default()).unwrap();
-        let mut localiser = ScrLocaliser::open(&map, &Default::default(), &Default::default()).unwrap();
+        let mut localiser = ScrLocaliser::open(&map, &Default::default(), &Default::default(), &Default::default()).unwrap();
         direct.localise(frames[0].as_raw(), &cam).unwrap();
         localiser.localise(&FrameInput { image: &frames[0], camera: &cam, prior: None }).unwrap();
         let (mut by_scr, mut by_runtime) = (Vec::new(), Vec::new());

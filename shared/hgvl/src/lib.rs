@@ -16,7 +16,7 @@ pub use acceptance::{AcceptanceOptions, FixQuality, PriorCheck, Rejection, Rival
 pub use confidence::ConfidenceModel;
 pub use error::{FrameError, HgvlError};
 pub use fuse::{FuseError, FuseOptions, FusedPose, fuse_stationary};
-pub use localise::{CandidateReport, CandidateUse, GuidedQuery, Hgvl, HgvlResult, PnpModel, RenderUse, StageTimes};
+pub use localise::{ANCHOR_MAX_REPROJ_PX, Anchor, CandidateReport, CandidateUse, GuidedQuery, Hgvl, HgvlResult, PnpModel, RenderUse, StageTimes};
 pub use map::{BundleModels, ReferenceMap};
 pub use options::{HgvlOptions, MatcherKind, ModelKind, PriorMode};
 pub use outcome::{HgvlOutcome, NoPose, PnpFailure};

@@ -116,6 +116,46 @@ pub struct HgvlResult {
     /// What the refinement at the accepted estimate did (None: not run, no accepted pose).
     pub refinement: Option<RefinementReport>,
     pub timings: StageTimes,
+    /// With a published pose: each query keypoint it explains and the map point it sees there
+    /// (the one reprojecting best, within [`ANCHOR_MAX_REPROJ_PX`]), best first. What the
+    /// runtime follows from frame to frame until the next fix (plumb-track).
+    #[serde(skip)]
+    pub anchors: Vec<Anchor>,
+}
+
+/// A query keypoint tied to the map point it sees, at a published pose.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Anchor {
+    /// Pixel at the query's working resolution (`HgvlResult::query_scale` of the frame).
+    pub pixel: [f32; 2],
+    pub point: Vector3<f64>,
+    /// Reprojection error at the published pose, pixels at the working resolution.
+    pub error_px: f64,
+}
+
+/// Largest reprojection error of an anchor at the published pose (working-resolution pixels).
+pub const ANCHOR_MAX_REPROJ_PX: f64 = 2.0;
+
+/// The anchors of a published pose from the query keypoints' matched map points.
+fn anchors_of(outcome: &HgvlOutcome, keypoints: &[[f32; 2]], tracks: &[Vec<TrackObservation>], camera: &Camera) -> Vec<Anchor> {
+    let Some(e) = outcome.estimate() else { return Vec::new() };
+    let to_cam = CamFromWorld::from_pose(&e.pose);
+    let mut anchors: Vec<Anchor> = keypoints
+        .iter()
+        .zip(tracks)
+        .filter_map(|(kp, track)| {
+            let at = Vector2::new(kp[0] as f64, kp[1] as f64);
+            track
+                .iter()
+                .filter_map(|o| o.point)
+                .filter_map(|p| camera.project(&to_cam.transform(&p)).map(|px| (p, (px - at).norm())))
+                .filter(|(_, err)| *err <= ANCHOR_MAX_REPROJ_PX)
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .map(|(point, error_px)| Anchor { pixel: *kp, point, error_px })
+        })
+        .collect();
+    anchors.sort_by(|a, b| a.error_px.total_cmp(&b.error_px));
+    anchors
 }
 
 fn failure_line<S: serde::Serializer>(o: &HgvlOutcome, s: S) -> Result<S::Ok, S::Error> {
@@ -153,6 +193,7 @@ impl HgvlResult {
             prior_ignored: false,
             refinement: None,
             timings,
+            anchors: Vec::new(),
         }
     }
 }
@@ -418,6 +459,7 @@ impl Hgvl {
             if !(apart_m <= max_m && apart_deg <= max_deg) {
                 result.outcome = HgvlOutcome::NoPose(NoPose::Rejected(Rejection::FarFromPrior { apart_m, apart_deg, max_m, max_deg }));
                 result.confidence = 0.0;
+                result.anchors.clear();
             }
         }
         Ok(result)
@@ -488,6 +530,7 @@ impl Hgvl {
         };
         let (outcome, refinement) = self.refine_accepted(outcome, query, camera, &corr, &mut times)?;
         let confidence = self.confidence_of(&outcome, quality.as_ref());
+        let anchors = anchors_of(&outcome, &query.keypoints, &corr.tracks, camera);
         Ok(HgvlResult {
             outcome,
             inliers,
@@ -504,6 +547,7 @@ impl Hgvl {
             prior_ignored: false,
             refinement,
             timings: times,
+            anchors,
         })
     }
 
@@ -667,6 +711,7 @@ impl Hgvl {
         };
         let (outcome, refinement) = self.refine_accepted(outcome, &query, camera, &corr, &mut times)?;
         let confidence = self.confidence_of(&outcome, quality.as_ref());
+        let anchors = anchors_of(&outcome, &query.keypoints, &corr.tracks, camera);
         Ok(HgvlResult {
             outcome,
             inliers,
@@ -683,6 +728,7 @@ impl Hgvl {
             prior_ignored: retrieved.prior_ignored,
             refinement,
             timings: times,
+            anchors,
         })
     }
 

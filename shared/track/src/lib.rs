@@ -71,7 +71,7 @@ impl Default for TrackOptions {
 impl TrackOptions {
     pub fn validate(&self) -> plumb_options::Validated {
         use plumb_options::{count, in_range, positive};
-        count("anchor_lag_frames", self.anchor_lag_frames, 0, 30)?;
+        count("anchor_lag_frames", self.anchor_lag_frames, 1, 30)?;
         count("min_inliers", self.min_inliers, 6, 10_000)?;
         in_range("min_inlier_ratio", self.min_inlier_ratio, 0.0, 1.0)?;
         positive("max_reproj_px", self.max_reproj_px, 100.0)?;
@@ -135,7 +135,12 @@ impl Tracker {
                     t.pixel = to;
                     true
                 }
-                Err(_) => false,
+                Err(e) => {
+                    if std::env::var("TRACKDBG").is_ok() {
+                        eprintln!("lost {e:?} at {:?} guess {guess:?}", t.pixel);
+                    }
+                    false
+                }
             }
         });
         Followed { tried, tracked: tracks.len() }
