@@ -394,3 +394,64 @@ fn a_tracked_pose_is_refused_when_it_moved_further_from_the_prior_than_a_frame_c
     // The same frame and prior without the gate: found.
     assert!(strict.localise_guided(&query, &prior).unwrap().pose().is_some());
 }
+
+#[test]
+fn tracking_between_fixes_localises_frames_without_aliked_and_gives_the_same_poses_at_any_pace() {
+    // `[track] enabled` (configs/scr-tracked.toml): once a guided pose seeds the tracks, frames
+    // are localised from map points followed by Lucas-Kanade, and the worker's fixes renew them
+    // `anchor_lag_frames` later. The lag is counted in frames, so a replay handed its frames
+    // at a camera's pace gives exactly the poses of one that waits for the worker.
+    let dir = tempfile::tempdir().unwrap();
+    let bundle = build_kitchen_bundle_with_scr(dir.path(), &MAP, 30);
+    let seq = dir.path().join("query");
+    let queries: Vec<u32> = (151..=173).step_by(2).collect();
+    copy_frames(&seq, &queries);
+    let cfg = dir.path().join("tracked.toml");
+    std::fs::write(&cfg, "[hgvl.guided]\nrefine_scr = true\n[track]\nenabled = true\n").unwrap();
+    let replay = |pace: &str| -> serde_json::Value {
+        let report = dir.path().join(format!("pace-{pace}.json"));
+        let (b, q, c, r) = (bundle.to_str().unwrap(), seq.to_str().unwrap(), cfg.to_str().unwrap(), report.to_str().unwrap());
+        let args = [
+            "replay",
+            "--bundle",
+            b,
+            "--sequence",
+            q,
+            "--method",
+            "scr",
+            "--prior",
+            "track",
+            "--escalate-after",
+            "1",
+            "--quiet",
+            "--config",
+            c,
+            "--pace-fps",
+            pace,
+            "--report",
+            r,
+        ];
+        let o = run("plumb-run", &args);
+        assert!(o.status.success(), "replay failed: {}", text(&o.stderr));
+        serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap()
+    };
+    let unpaced = replay("0");
+    assert_eq!(unpaced["wrong_poses"], 0);
+    let frames = unpaced["frames"].as_array().unwrap();
+    let stages = |f: &serde_json::Value| -> Vec<String> { f["stages_ms"].as_array().unwrap().iter().map(|s| s[0].as_str().unwrap().to_string()).collect() };
+    let tracked: Vec<&serde_json::Value> = frames.iter().filter(|f| stages(f) == ["pyramid", "anchor_wait", "follow", "pnp"]).collect();
+    assert!(tracked.len() * 2 >= frames.len(), "{} of {} frames tracked: {}", tracked.len(), frames.len(), unpaced["frames"]);
+    for f in &tracked {
+        assert_eq!(f["localized"], true, "{f}");
+        assert!(f["details"]["flow"]["inliers"].as_u64().unwrap() >= 10, "{f}");
+        assert!(f["trans_err_m"].as_f64().unwrap() < 0.05 && f["rot_err_deg"].as_f64().unwrap() < 1.5, "{f}");
+    }
+    // The worker's fixes came back and renewed the tracks.
+    assert!(tracked.iter().any(|f| f["details"]["flow"]["anchors_taken"].as_u64().is_some_and(|n| n > 0)), "{}", unpaced["frames"]);
+    // At a camera's pace: the same poses, frame for frame.
+    let paced = replay("15");
+    let errors = |r: &serde_json::Value| -> Vec<(serde_json::Value, serde_json::Value)> {
+        r["frames"].as_array().unwrap().iter().map(|f| (f["trans_err_m"].clone(), f["rot_err_deg"].clone())).collect()
+    };
+    assert_eq!(errors(&unpaced), errors(&paced));
+}

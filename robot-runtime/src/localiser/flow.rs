@@ -190,7 +190,11 @@ impl Flow {
                 self.before = self.last;
                 self.last = Some(e.pose);
                 self.start_fix(frame, e.pose);
-                Ok(Some(Tracked { fix: Fix { pose: e.pose, covariance: Some(e.covariance), confidence: self.anchor_confidence }, inliers: e.num_inliers, times }))
+                Ok(Some(Tracked {
+                    fix: Fix { pose: e.pose, covariance: Some(e.covariance), confidence: self.anchor_confidence },
+                    inliers: e.num_inliers,
+                    times,
+                }))
             }
             Err(failure) => {
                 self.report.failure = Some(failure.to_string());
@@ -229,7 +233,6 @@ impl Flow {
         pyramid.build_from_rgb(img.as_raw(), img.width() as usize, img.height() as usize, self.opts.lk.levels);
         self.ring.push_back((self.frame, pyramid));
     }
-
 
     /// The worker's fix when it is due on this frame: its anchors followed from its frame into
     /// this one, in `self.carried`.

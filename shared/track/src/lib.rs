@@ -57,7 +57,7 @@ impl Default for TrackOptions {
         Self {
             enabled: false,
             anchor_lag_frames: 2,
-            min_inliers: 25,
+            min_inliers: 10,
             min_inlier_ratio: 0.6,
             max_reproj_px: 2.0,
             max_shift_m: 0.5,
@@ -135,12 +135,7 @@ impl Tracker {
                     t.pixel = to;
                     true
                 }
-                Err(e) => {
-                    if std::env::var("TRACKDBG").is_ok() {
-                        eprintln!("lost {e:?} at {:?} guess {guess:?}", t.pixel);
-                    }
-                    false
-                }
+                Err(_) => false,
             }
         });
         Followed { tried, tracked: tracks.len() }
@@ -211,5 +206,62 @@ mod tests {
         assert_eq!(e.key, "lk.levels");
         let e = TrackOptions { min_inlier_ratio: 1.5, ..Default::default() }.validate().unwrap_err();
         assert_eq!(e.key, "min_inlier_ratio");
+    }
+}
+
+#[cfg(test)]
+mod solve_tests {
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    use super::*;
+
+    /// A camera looking down +z at a grid of points 3-5 m away, and the tracks where it sees them.
+    fn scene(pose: &Pose, n: usize) -> (Camera, Vec<Track>) {
+        let camera = Camera::pinhole(480, 270, 275.0, 275.0, 239.5, 134.5);
+        let to_cam = CamFromWorld::from_pose(pose);
+        let tracks = (0..n)
+            .map(|i| {
+                let (u, v) = ((i % 10) as f64 / 9.0 - 0.5, (i / 10) as f64 / 9.0 - 0.5);
+                let cam_point = Vector3::new(3.0 * u, 1.6 * v, 3.0 + (i % 3) as f64);
+                let point = pose * nalgebra::Point3::from(cam_point);
+                let px = camera.project(&to_cam.transform(&point.coords)).unwrap();
+                Track { pixel: [px.x as f32, px.y as f32], point: point.coords }
+            })
+            .collect();
+        (camera, tracks)
+    }
+
+    #[test]
+    fn tracked_points_give_the_pose_and_outliers_leave_the_tracks() {
+        let truth = Pose::from_parts(Translation3::new(1.0, 2.0, 0.5), UnitQuaternion::from_euler_angles(0.05, -0.1, 0.3));
+        let (camera, mut tracks) = scene(&truth, 60);
+        // Ten tracks slid 15 px off their point (an edge, an occluder).
+        for t in tracks.iter_mut().take(10) {
+            t.pixel[0] += 15.0;
+        }
+        let prior = truth * Pose::from_parts(Translation3::new(0.05, 0.0, 0.0), UnitQuaternion::identity());
+        let e = Tracker::default().solve(&mut tracks, &camera, &prior, &TrackOptions::default()).unwrap();
+        let (m, deg) = apart(&e.pose, &truth);
+        assert!(m < 1e-3 && deg < 0.05, "{m} m, {deg} deg");
+        assert_eq!(tracks.len(), 50, "only the inliers are followed on");
+    }
+
+    #[test]
+    fn a_pose_far_from_its_prior_or_from_too_few_points_is_refused() {
+        let truth = Pose::from_parts(Translation3::new(1.0, 2.0, 0.5), UnitQuaternion::identity());
+        let (camera, tracks) = scene(&truth, 40);
+        let far = truth * Pose::from_parts(Translation3::new(0.8, 0.0, 0.0), UnitQuaternion::identity());
+        let opts = TrackOptions::default();
+        let e = Tracker::default().solve(&mut tracks.clone(), &camera, &far, &opts).unwrap_err();
+        assert!(matches!(e, TrackFailure::FarFromPrior { .. }), "{e}");
+        let mut few = tracks[..opts.min_inliers - 1].to_vec();
+        let e = Tracker::default().solve(&mut few, &camera, &truth, &opts).unwrap_err();
+        assert_eq!(e, TrackFailure::FewTracks { tracked: opts.min_inliers - 1, needed: opts.min_inliers });
+        // Points that agree on no pose: most of them do not fit the best one.
+        let mut scrambled = tracks.clone();
+        for (i, t) in scrambled.iter_mut().enumerate() {
+            t.pixel = [((i * 97) % 480) as f32, ((i * 61) % 270) as f32];
+        }
+        assert!(Tracker::default().solve(&mut scrambled, &camera, &truth, &opts).is_err());
     }
 }

@@ -65,7 +65,6 @@ pub fn track_point(prev: &Pyramid, next: &Pyramid, from: [f32; 2], guess: [f32; 
     let to = one_way(prev, next, from, guess, opts)?;
     let back = one_way(next, prev, to, from, opts)?;
     let fb = ((back[0] - from[0]).powi(2) + (back[1] - from[1]).powi(2)).sqrt();
-    if std::env::var("TRACKDBG").is_ok() { eprintln!("fb {fb}"); }
     if fb as f64 > opts.max_forward_backward_px {
         return Err(Lost::ForwardBackward);
     }
