@@ -407,7 +407,8 @@ fn tracking_between_fixes_localises_frames_without_aliked_and_gives_the_same_pos
     let queries: Vec<u32> = (151..=173).step_by(2).collect();
     copy_frames(&seq, &queries);
     let cfg = dir.path().join("tracked.toml");
-    std::fs::write(&cfg, "[hgvl.guided]\nrefine_scr = true\n[track]\nenabled = true\n").unwrap();
+    // An unbounded wait for a due fix: the poses cannot depend on the machine's speed.
+    std::fs::write(&cfg, "[hgvl.guided]\nrefine_scr = true\n[track]\nenabled = true\nmax_anchor_wait_ms = 60000\n").unwrap();
     let replay = |pace: &str| -> serde_json::Value {
         let report = dir.path().join(format!("pace-{pace}.json"));
         let (b, q, c, r) = (bundle.to_str().unwrap(), seq.to_str().unwrap(), cfg.to_str().unwrap(), report.to_str().unwrap());
@@ -454,4 +455,48 @@ fn tracking_between_fixes_localises_frames_without_aliked_and_gives_the_same_pos
         r["frames"].as_array().unwrap().iter().map(|f| (f["trans_err_m"].clone(), f["rot_err_deg"].clone())).collect()
     };
     assert_eq!(errors(&unpaced), errors(&paced));
+}
+
+#[test]
+fn with_recovery_on_the_worker_the_frame_loop_only_tracks_and_hgvl_restarts_the_tracks() {
+    // `[track] recovery = "worker"` (configs/scr-tracked-worker.toml): a frame either has a
+    // tracked pose or is answered at once with a TRACK_* reason; neither ALIKED nor SCR runs
+    // in the frame's path. The first pose comes from the replay's HGVL escalation, whose anchors
+    // the tracks take up on the next frame.
+    let dir = tempfile::tempdir().unwrap();
+    let bundle = build_kitchen_bundle_with_scr(dir.path(), &MAP, 30);
+    let seq = dir.path().join("query");
+    let queries: Vec<u32> = (151..=173).step_by(2).collect();
+    copy_frames(&seq, &queries);
+    let cfg = dir.path().join("worker.toml");
+    std::fs::write(&cfg, "[hgvl.guided]\nrefine_scr = true\n[track]\nenabled = true\nrecovery = \"worker\"\n").unwrap();
+    let report = dir.path().join("worker.json");
+    let (b, q, c, r) = (bundle.to_str().unwrap(), seq.to_str().unwrap(), cfg.to_str().unwrap(), report.to_str().unwrap());
+    let o = run(
+        "plumb-run",
+        &["replay", "--bundle", b, "--sequence", q, "--method", "scr", "--prior", "track", "--escalate-after", "2", "--quiet", "--config", c, "--report", r],
+    );
+    assert!(o.status.success(), "replay failed: {}", text(&o.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    assert_eq!(report["wrong_poses"], 0);
+    let frames = report["frames"].as_array().unwrap();
+    let stages = |f: &serde_json::Value| -> Vec<String> { f["stages_ms"].as_array().unwrap().iter().map(|s| s[0].as_str().unwrap().to_string()).collect() };
+    let mut tracked = 0;
+    for f in frames {
+        if f["escalated"] == true {
+            continue;
+        }
+        assert_eq!(stages(f), ["pyramid", "anchor_wait", "follow", "pnp"], "only the tracking ran: {f}");
+        if f["localized"] == true {
+            tracked += 1;
+            assert!(f["trans_err_m"].as_f64().unwrap() < 0.05 && f["rot_err_deg"].as_f64().unwrap() < 1.5, "{f}");
+        } else {
+            assert!(f["failure"].as_str().unwrap().contains("track"), "a tracking reason: {f}");
+        }
+    }
+    // The first frames wait for HGVL; from its fix on the tracks hold.
+    let first_escalation = frames.iter().position(|f| f["escalated"] == true && f["localized"] == true).expect("HGVL found the first pose");
+    assert!(first_escalation <= 2, "{}", report["frames"]);
+    assert_eq!(frames[first_escalation + 1]["localized"], true, "the tracks took up HGVL's anchors: {}", frames[first_escalation + 1]);
+    assert!(tracked * 2 >= frames.len(), "{tracked} of {} frames tracked: {}", frames.len(), report["frames"]);
 }

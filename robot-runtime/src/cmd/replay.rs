@@ -200,8 +200,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     std::thread::sleep(due.saturating_duration_since(Instant::now()));
                 }
                 let t = Instant::now();
-                let out = by.localise(&FrameInput { image: &img, camera: &camera, prior }).map_err(|e| format!("bad frame: {e}"));
-                (out, t.elapsed().as_secs_f64() * 1e3)
+                let input = FrameInput { image: &img, camera: &camera, prior };
+                let out = by.localise(&input).map_err(|e| format!("bad frame: {e}"));
+                let latency_ms = t.elapsed().as_secs_f64() * 1e3;
+                // The escalation's fix, tied to map points, is handed to the method's localiser,
+                // as the live service hands HGVL's pose to the loop.
+                if let (true, Some(hgvl), Ok(Some(fix))) = (escalate, &escalation, out.as_ref().map(Localised::fix))
+                    && let Some((anchors, scale)) = hgvl.anchors()
+                {
+                    localiser.adopt(&input, fix, anchors, scale);
+                }
+                (out, latency_ms)
             }
         };
         // A frame that could not be read ran nothing (latency 0).

@@ -17,6 +17,7 @@ use super::frame::{check_header, frame_camera, to_rgb};
 use super::options::ServeOptions;
 use super::status::LatencyWindow;
 use super::{Shared, WorkerPose, pose_distance, pose_parts};
+use crate::localiser::flow::FlowNoPose;
 use crate::localiser::scr::ScrLocaliser;
 use crate::localiser::{FrameInput, Localiser, NoPose, Outcome};
 
@@ -338,6 +339,10 @@ pub fn reason_code(reason: &NoPose) -> Reason {
             plumb_hgvl::NoPose::Engine(_) => Reason::HgvlEngine,
             plumb_hgvl::NoPose::Rejected(plumb_hgvl::Rejection::Ambiguous { .. }) => Reason::HgvlAmbiguous,
             plumb_hgvl::NoPose::Rejected(_) => Reason::HgvlUntrusted,
+        },
+        NoPose::Track(r) => match r {
+            FlowNoPose::Recovering { .. } => Reason::TrackRecovering,
+            FlowNoPose::Lost(_) | FlowNoPose::RecoveryFailed(_) | FlowNoPose::NoTracks => Reason::TrackLost,
         },
     }
 }

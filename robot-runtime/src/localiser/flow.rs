@@ -15,13 +15,14 @@
 //! pose seeds the tracks again.
 
 use std::collections::VecDeque;
-use std::sync::mpsc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, mpsc};
 use std::thread::JoinHandle;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use plumb_geometry::{Camera, Pose};
 use plumb_hgvl::{Anchor, Hgvl, HgvlOptions, HgvlOutcome, HgvlResult};
-use plumb_track::{Followed, Pyramid, Track, TrackOptions, Tracker, predict};
+use plumb_track::{Followed, Pyramid, Recovery, Track, TrackFailure, TrackOptions, Tracker, predict};
 
 use super::{Fix, FrameError, FrameInput, OpenError, SharedMap};
 
@@ -42,8 +43,10 @@ pub struct FlowReport {
     pub inliers: usize,
     /// A worker fix was taken up on this frame, with this many anchors carried into it.
     pub anchors_taken: Option<usize>,
-    /// Why the tracks gave no pose (the frame then went to the localiser's own path).
+    /// Why the tracks gave no pose.
     pub failure: Option<String>,
+    /// The pose came from a recovery fix (`recovery = "worker"`).
+    pub recovered: bool,
 }
 
 /// A tracked frame's answer.
@@ -53,10 +56,36 @@ pub struct Tracked {
     pub times: FlowTimes,
 }
 
+/// Why the tracking gave a frame no pose (`recovery = "worker"`: the frame loop then answers
+/// at once instead of running the localiser's own path).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FlowNoPose {
+    #[error("tracks: {0}")]
+    Lost(TrackFailure),
+    #[error("tracks lost; a guided fix runs beside the loop and takes them up {due_in} frame(s) on")]
+    Recovering { due_in: u64 },
+    #[error("the recovery fix found no pose: {0}")]
+    RecoveryFailed(String),
+    #[error("no tracks and no pose to take them up from (a pose from elsewhere, e.g. HGVL, restarts them)")]
+    NoTracks,
+}
+
+/// The tracking's answer on one frame.
+// Returned by value once per frame, as `Outcome`: boxing the fix would allocate per frame.
+#[allow(clippy::large_enum_variant)]
+pub enum FlowAnswer {
+    Tracked(Tracked),
+    /// No pose, answered at once (`recovery = "worker"`).
+    NoPose(FlowNoPose, FlowTimes),
+    /// The localiser's own path takes the frame (`recovery = "inline"`), then [`Flow::seed`].
+    Untracked,
+}
+
 struct Job {
     image: plumb_features::RgbImage,
     camera: Camera,
     prior: Pose,
+    generation: u64,
 }
 
 type Done = Result<HgvlResult, String>;
@@ -65,6 +94,8 @@ type Done = Result<HgvlResult, String>;
 struct AnchorWorker {
     jobs: Option<mpsc::Sender<Job>>,
     done: mpsc::Receiver<Done>,
+    /// Jobs of an older generation are skipped (their tracks ended before they ran).
+    generation: Arc<AtomicU64>,
     thread: Option<JoinHandle<()>>,
 }
 
@@ -73,26 +104,42 @@ impl AnchorWorker {
         let mut hgvl = Hgvl::open(map, opts)?;
         let (jobs, inbox) = mpsc::channel::<Job>();
         let (outbox, done) = mpsc::channel::<Done>();
+        let generation = Arc::new(AtomicU64::new(0));
+        let current = Arc::clone(&generation);
         let thread = std::thread::Builder::new()
             .name("plumb-anchor".into())
             .spawn(move || {
                 for job in inbox {
-                    let r = hgvl.guided_query(&job.image, &job.camera).and_then(|q| hgvl.localise_tracked(&q, &job.prior)).map_err(|e| e.to_string());
+                    let r = if job.generation < current.load(Ordering::Acquire) {
+                        Err("skipped: its tracks ended".to_string())
+                    } else {
+                        hgvl.guided_query(&job.image, &job.camera).and_then(|q| hgvl.localise_tracked(&q, &job.prior)).map_err(|e| e.to_string())
+                    };
                     if outbox.send(r).is_err() {
                         break;
                     }
                 }
             })
             .map_err(|e| OpenError::Thread(e.to_string()))?;
-        Ok(Self { jobs: Some(jobs), done, thread: Some(thread) })
+        Ok(Self { jobs: Some(jobs), done, generation, thread: Some(thread) })
     }
 
     fn send(&self, job: Job) -> bool {
         self.jobs.as_ref().is_some_and(|j| j.send(job).is_ok())
     }
 
-    fn wait(&self) -> Done {
-        self.done.recv().unwrap_or_else(|_| Err("the anchor worker stopped".into()))
+    /// The next result, if it comes back before `deadline`.
+    fn wait_until(&self, deadline: Instant) -> Option<Done> {
+        match self.done.recv_timeout(deadline.saturating_duration_since(Instant::now())) {
+            Ok(done) => Some(done),
+            Err(mpsc::RecvTimeoutError::Timeout) => None,
+            Err(mpsc::RecvTimeoutError::Disconnected) => Some(Err("the anchor worker stopped".into())),
+        }
+    }
+
+    /// Jobs sent so far belong to tracks that ended.
+    fn new_generation(&self) -> u64 {
+        self.generation.fetch_add(1, Ordering::AcqRel) + 1
     }
 }
 
@@ -105,17 +152,33 @@ impl Drop for AnchorWorker {
     }
 }
 
-/// A fix the worker is running: started on `frame`; `stale` when the tracks it belongs to
-/// ended before it came back (its anchors are then dropped).
+/// Why a fix was sent to the worker.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum JobKind {
+    /// Fresh anchors for tracks that still hold.
+    Renew,
+    /// The tracks were lost on this frame: a pose to resume them from.
+    Recover,
+}
+
+/// A fix the worker is running, started on `frame`.
 struct Pending {
     frame: u64,
-    stale: bool,
+    kind: JobKind,
+    generation: u64,
+}
+
+/// A fix that came back on the frame it was due.
+struct DueFix {
+    frame: u64,
+    kind: JobKind,
+    result: HgvlResult,
 }
 
 pub struct Flow {
     opts: TrackOptions,
     tracker: Tracker,
-    /// The last `anchor_lag_frames + 1` frames' pyramids, oldest first.
+    /// The last `anchor_lag_frames + 1 + LATE_FRAMES` frames' pyramids, oldest first.
     ring: VecDeque<(u64, Pyramid)>,
     tracks: Vec<Track>,
     carried: Vec<Track>,
@@ -127,7 +190,9 @@ pub struct Flow {
     /// The confidence of the fix the tracks came from (not calibrated on tracked poses).
     anchor_confidence: f64,
     worker: AnchorWorker,
-    pending: Option<Pending>,
+    generation: u64,
+    /// Fixes sent to the worker, in the order they come back.
+    pending: VecDeque<Pending>,
     pub report: FlowReport,
 }
 
@@ -136,7 +201,7 @@ impl Flow {
         Ok(Self {
             opts: *opts,
             tracker: Tracker::default(),
-            ring: VecDeque::with_capacity(opts.anchor_lag_frames + 2),
+            ring: VecDeque::with_capacity(opts.anchor_lag_frames + 2 + LATE_FRAMES),
             tracks: Vec::new(),
             carried: Vec::new(),
             frame: 0,
@@ -144,35 +209,42 @@ impl Flow {
             before: None,
             anchor_confidence: 0.0,
             worker: AnchorWorker::start(map, hgvl)?,
-            pending: None,
+            generation: 0,
+            pending: VecDeque::new(),
             report: FlowReport::default(),
         })
     }
 
-    /// The frame's pose from the tracks, or `None` (the caller's own path takes the frame and
-    /// hands its result to [`Self::seed`]).
-    pub fn localise(&mut self, frame: &FrameInput) -> Result<Option<Tracked>, FrameError> {
+    /// The frame's pose from the tracks, a "no pose" answered at once, or the caller's own
+    /// path (which then hands its result to [`Self::seed`]).
+    pub fn localise(&mut self, frame: &FrameInput) -> Result<FlowAnswer, FrameError> {
         self.report = FlowReport::default();
         let mut times = FlowTimes::default();
         let t = Instant::now();
         self.frame += 1;
         self.push_pyramid(frame);
         times.pyramid_ms = ms(t);
+        let t = Instant::now();
+        let due = self.take_up_due_fix();
+        times.anchor_wait_ms = ms(t);
         let continuing = self.last.is_some() && frame.prior == self.last && !self.tracks.is_empty();
-        let Some(prior) = frame.prior.filter(|_| continuing) else {
-            self.end_tracks();
-            return Ok(None);
-        };
+        match frame.prior.filter(|_| continuing) {
+            Some(prior) => self.continue_tracks(frame, prior, due, times),
+            None => self.restart_tracks(frame, due, times),
+        }
+    }
+
+    /// Tracks that held on the last frame: followed into this one, with a due fix's anchors.
+    fn continue_tracks(&mut self, frame: &FrameInput, prior: Pose, due: Option<DueFix>, mut times: FlowTimes) -> Result<FlowAnswer, FrameError> {
         let predicted = self.before.map_or(prior, |b| predict(&b, &prior));
         let t = Instant::now();
-        let carried = self.take_up_due_fix(frame.camera, &predicted);
-        times.anchor_wait_ms = carried.as_ref().map_or(0.0, |c| c.wait_ms);
         let (prev, next) = last_two(&self.ring);
         self.report.followed = self.tracker.follow(prev, next, &mut self.tracks, frame.camera, &predicted, &self.opts.lk);
-        if let Some(c) = carried {
+        if let Some(due) = due {
+            let count = self.carry(&due, frame.camera, &predicted);
+            self.report.anchors_taken = Some(count);
             // The fix's anchors join the surviving tracks; an old track on the same pixel as an
             // anchor is the same map point seen again and gives way to it.
-            self.report.anchors_taken = Some(c.count);
             let carried = &self.carried;
             self.tracks.retain(|t| !carried.iter().any(|a| (a.pixel[0] - t.pixel[0]).hypot(a.pixel[1] - t.pixel[1]) < SAME_POINT_PX));
             // The fresh anchors first: they are kept when the cap cuts.
@@ -180,28 +252,78 @@ impl Flow {
             self.carried.truncate(self.opts.max_tracks);
             std::mem::swap(&mut self.tracks, &mut self.carried);
         }
-        times.follow_ms = ms(t) - times.anchor_wait_ms;
-        let t = Instant::now();
-        let solved = self.tracker.solve(&mut self.tracks, frame.camera, &prior, &self.opts);
-        times.pnp_ms = ms(t);
-        match solved {
-            Ok(e) => {
-                self.report.inliers = e.num_inliers;
-                self.before = self.last;
-                self.last = Some(e.pose);
-                self.start_fix(frame, e.pose);
-                Ok(Some(Tracked {
-                    fix: Fix { pose: e.pose, covariance: Some(e.covariance), confidence: self.anchor_confidence },
-                    inliers: e.num_inliers,
-                    times,
-                }))
-            }
+        times.follow_ms = ms(t);
+        match self.solve(frame, &prior, &mut times) {
+            Ok(tracked) => Ok(FlowAnswer::Tracked(tracked)),
             Err(failure) => {
                 self.report.failure = Some(failure.to_string());
                 self.end_tracks();
-                Ok(None)
+                match self.opts.recovery {
+                    Recovery::Inline => Ok(FlowAnswer::Untracked),
+                    Recovery::Worker => {
+                        self.send_fix(frame, predicted, JobKind::Recover);
+                        Ok(FlowAnswer::NoPose(FlowNoPose::Lost(failure), times))
+                    }
+                }
             }
         }
+    }
+
+    /// No tracks to follow: inline, the caller's path; on the worker, a due recovery fix's
+    /// anchors, or a recovery fix started at a pose from elsewhere.
+    fn restart_tracks(&mut self, frame: &FrameInput, due: Option<DueFix>, mut times: FlowTimes) -> Result<FlowAnswer, FrameError> {
+        self.end_tracks();
+        if self.opts.recovery == Recovery::Inline {
+            return Ok(FlowAnswer::Untracked);
+        }
+        if let Some(due) = due.filter(|d| d.kind == JobKind::Recover) {
+            let Some(at) = due.result.pose() else {
+                let reason = due.result.outcome.no_pose().map_or_else(String::new, |r| r.to_string());
+                return Ok(FlowAnswer::NoPose(FlowNoPose::RecoveryFailed(reason), times));
+            };
+            let t = Instant::now();
+            let count = self.carry(&due, frame.camera, &at);
+            self.report.anchors_taken = Some(count);
+            std::mem::swap(&mut self.tracks, &mut self.carried);
+            times.follow_ms = ms(t);
+            // The gate is the fix's pose: the frame is `anchor_lag_frames` later.
+            return match self.solve(frame, &at, &mut times) {
+                Ok(tracked) => {
+                    self.report.recovered = true;
+                    Ok(FlowAnswer::Tracked(tracked))
+                }
+                Err(failure) => {
+                    self.report.failure = Some(failure.to_string());
+                    self.end_tracks();
+                    Ok(FlowAnswer::NoPose(FlowNoPose::Lost(failure), times))
+                }
+            };
+        }
+        if let Some(p) = self.pending.iter().find(|p| p.kind == JobKind::Recover && p.generation == self.generation) {
+            let due_in = (p.frame + self.opts.anchor_lag_frames as u64).saturating_sub(self.frame);
+            return Ok(FlowAnswer::NoPose(FlowNoPose::Recovering { due_in }, times));
+        }
+        // A pose from elsewhere (the service's HGVL fix, the replay's escalation): resume there.
+        if let Some(prior) = frame.prior {
+            self.send_fix(frame, prior, JobKind::Recover);
+            return Ok(FlowAnswer::NoPose(FlowNoPose::Recovering { due_in: self.opts.anchor_lag_frames as u64 }, times));
+        }
+        Ok(FlowAnswer::NoPose(FlowNoPose::NoTracks, times))
+    }
+
+    /// The pose from the tracks, gated at `prior`; on success a renewing fix is started.
+    fn solve(&mut self, frame: &FrameInput, prior: &Pose, times: &mut FlowTimes) -> Result<Tracked, TrackFailure> {
+        let t = Instant::now();
+        let solved = self.tracker.solve(&mut self.tracks, frame.camera, prior, &self.opts);
+        times.pnp_ms = ms(t);
+        let e = solved?;
+        self.report.inliers = e.num_inliers;
+        self.before = self.last;
+        self.last = Some(e.pose);
+        if self.pending.is_empty() {
+            self.send_fix(frame, e.pose, JobKind::Renew);
+        }
+        Ok(Tracked { fix: Fix { pose: e.pose, covariance: Some(e.covariance), confidence: self.anchor_confidence }, inliers: e.num_inliers, times: *times })
     }
 
     /// The localiser's own answer on this frame: its guided pose's anchors become the tracks;
@@ -217,59 +339,86 @@ impl Flow {
         self.last = Some(fix.pose);
     }
 
+    /// A pose another localiser published on `frame` (which this one did not see): its anchors
+    /// become the tracks, from this frame on.
+    pub fn adopt(&mut self, frame: &FrameInput, fix: &Fix, anchors: &[Anchor], scale: f64) {
+        self.frame += 1;
+        self.push_pyramid(frame);
+        self.end_tracks();
+        self.tracks = to_tracks(anchors, scale, self.opts.max_tracks);
+        self.anchor_confidence = fix.confidence;
+        self.last = Some(fix.pose);
+    }
+
+    /// The tracks are over: fixes sent for them are skipped or dropped when they come back.
     fn end_tracks(&mut self) {
+        if !self.tracks.is_empty() || self.last.is_some() {
+            self.generation = self.worker.new_generation();
+        }
         self.tracks.clear();
         self.last = None;
         self.before = None;
-        if let Some(p) = &mut self.pending {
-            p.stale = true;
-        }
     }
 
     fn push_pyramid(&mut self, frame: &FrameInput) {
-        let keep = self.opts.anchor_lag_frames + 1;
+        let keep = self.opts.anchor_lag_frames + 1 + LATE_FRAMES;
         let mut pyramid = if self.ring.len() >= keep { self.ring.pop_front().map(|(_, p)| p).unwrap_or_default() } else { Pyramid::default() };
         let img = frame.image;
         pyramid.build_from_rgb(img.as_raw(), img.width() as usize, img.height() as usize, self.opts.lk.levels);
         self.ring.push_back((self.frame, pyramid));
     }
 
-    /// The worker's fix when it is due on this frame: its anchors followed from its frame into
-    /// this one, in `self.carried`.
-    fn take_up_due_fix(&mut self, camera: &Camera, predicted: &Pose) -> Option<Carried> {
-        let due = self.pending.as_ref().is_some_and(|p| self.frame >= p.frame + self.opts.anchor_lag_frames as u64);
-        if !due {
-            return None;
+    /// The fixes due on this frame, in the order sent; the last one of the current generation
+    /// with a pose is returned (older generations' are dropped).
+    fn take_up_due_fix(&mut self) -> Option<DueFix> {
+        let mut taken = None;
+        let deadline = Instant::now() + Duration::from_secs_f64(self.opts.max_anchor_wait_ms / 1e3);
+        while let Some(p) = self.pending.front() {
+            if self.frame < p.frame + self.opts.anchor_lag_frames as u64 {
+                break;
+            }
+            // Not back by the deadline: it stays pending for a later frame.
+            let Some(done) = self.worker.wait_until(deadline) else { break };
+            let p = self.pending.pop_front()?;
+            if p.generation != self.generation {
+                continue;
+            }
+            match done {
+                Ok(result) if p.kind == JobKind::Recover || result.pose().is_some() => {
+                    self.anchor_confidence = if result.pose().is_some() { result.confidence() } else { self.anchor_confidence };
+                    taken = Some(DueFix { frame: p.frame, kind: p.kind, result });
+                }
+                _ => {}
+            }
         }
-        let pending = self.pending.take()?;
-        self.carried.clear();
-        let t = Instant::now();
-        let done = self.worker.wait();
-        let wait_ms = ms(t);
-        let result = done.ok().filter(|_| !pending.stale)?;
-        if !matches!(result.outcome, HgvlOutcome::Found(_)) {
-            return Some(Carried { count: 0, wait_ms });
-        }
-        let from = pyramid_of(&self.ring, pending.frame)?;
-        let next = &self.ring.back()?.1;
-        self.carried = to_tracks(&result.anchors, result.query_scale, self.opts.max_tracks);
-        self.tracker.follow(from, next, &mut self.carried, camera, predicted, &self.opts.lk);
-        self.anchor_confidence = result.confidence();
-        Some(Carried { count: self.carried.len(), wait_ms })
+        taken
     }
 
-    /// Starts the worker's guided localisation of this frame at `pose`, unless one is running.
-    fn start_fix(&mut self, frame: &FrameInput, pose: Pose) {
-        if self.pending.is_some() {
-            return;
+    /// A due fix's anchors followed from its frame into this one, in `self.carried`; how many.
+    fn carry(&mut self, due: &DueFix, camera: &Camera, predicted: &Pose) -> usize {
+        self.carried.clear();
+        let (Some(from), Some((_, next))) = (pyramid_of(&self.ring, due.frame), self.ring.back()) else { return 0 };
+        if due.result.pose().is_none() {
+            return 0;
         }
+        self.carried = to_tracks(&due.result.anchors, due.result.query_scale, self.opts.max_tracks);
+        self.tracker.follow(from, next, &mut self.carried, camera, predicted, &self.opts.lk);
+        self.carried.len()
+    }
+
+    /// Sends the worker the guided localisation of this frame at `pose`.
+    fn send_fix(&mut self, frame: &FrameInput, pose: Pose, kind: JobKind) {
         let img = frame.image;
         let Ok(image) = plumb_features::RgbImage::from_rgb8(img.width() as usize, img.height() as usize, img.as_raw()) else { return };
-        if self.worker.send(Job { image, camera: *frame.camera, prior: pose }) {
-            self.pending = Some(Pending { frame: self.frame, stale: false });
+        if self.worker.send(Job { image, camera: *frame.camera, prior: pose, generation: self.generation }) {
+            self.pending.push_back(Pending { frame: self.frame, kind, generation: self.generation });
         }
     }
 }
+
+/// A fix that comes back up to this many frames after it was due can still be carried from
+/// its frame (the ring of pyramids keeps them).
+const LATE_FRAMES: usize = 3;
 
 /// Two tracks this close (pixels) follow the same map point.
 const SAME_POINT_PX: f32 = 1.5;
@@ -282,11 +431,6 @@ fn last_two(ring: &VecDeque<(u64, Pyramid)>) -> (&Pyramid, &Pyramid) {
 
 fn pyramid_of(ring: &VecDeque<(u64, Pyramid)>, frame: u64) -> Option<&Pyramid> {
     ring.iter().find(|(f, _)| *f == frame).map(|(_, p)| p)
-}
-
-struct Carried {
-    count: usize,
-    wait_ms: f64,
 }
 
 /// Anchors at the working resolution as tracks at the camera's (plumb's pixel-centre

@@ -37,4 +37,8 @@ impl Localiser for HgvlLocaliser {
     fn details(&self) -> serde_json::Value {
         self.last.as_ref().and_then(|r| serde_json::to_value(r).ok()).unwrap_or(serde_json::Value::Null)
     }
+
+    fn anchors(&self) -> Option<(&[plumb_hgvl::Anchor], f64)> {
+        self.last.as_ref().filter(|r| r.pose().is_some() && !r.anchors.is_empty()).map(|r| (r.anchors.as_slice(), r.query_scale))
+    }
 }

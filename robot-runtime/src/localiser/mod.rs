@@ -60,6 +60,9 @@ pub enum NoPose {
     Scr(plumb_scr::NoPose),
     #[error("{0}")]
     Hgvl(plumb_hgvl::NoPose),
+    /// The tracking between fixes answered at once (`[track] recovery = "worker"`).
+    #[error("{0}")]
+    Track(flow::FlowNoPose),
 }
 
 /// Found (the fix) or no pose (the reason): one shape from the solvers to the runtime.
@@ -167,4 +170,12 @@ pub trait Localiser {
     /// Method detail of the last frame for reports (candidates, hypotheses, ...), produced on
     /// request only: the per-frame path stays free of it.
     fn details(&self) -> serde_json::Value;
+    /// The last frame's published pose tied to map points (query keypoints at the working
+    /// resolution, which is `scale` times the frame's), when the method has them.
+    fn anchors(&self) -> Option<(&[plumb_hgvl::Anchor], f64)> {
+        None
+    }
+    /// Another localiser published `fix` on `frame` (the replay's HGVL escalation), with these
+    /// anchors: a localiser that tracks between frames may take them up. Default: ignored.
+    fn adopt(&mut self, _frame: &FrameInput, _fix: &Fix, _anchors: &[plumb_hgvl::Anchor], _scale: f64) {}
 }

@@ -5,7 +5,7 @@ use plumb_hgvl::{GuidedQuery, Hgvl, HgvlOptions, HgvlOutcome, HgvlResult};
 use plumb_scr::{Scr, ScrOptions, ScrOutcome, ScrOutput};
 use plumb_track::TrackOptions;
 
-use super::flow::Flow;
+use super::flow::{Flow, FlowAnswer};
 use super::{Fix, FrameError, FrameInput, Localised, Localiser, NoPose, OpenError, Outcome, SharedMap, StageTimes};
 
 pub struct ScrLocaliser {
@@ -165,10 +165,14 @@ impl Localiser for ScrLocaliser {
             g.last = None;
             g.prior_failure = None;
         }
-        if let Some(flow) = flow.as_mut()
-            && let Some(t) = flow.localise(frame)?
-        {
-            return Ok(Localised { outcome: Outcome::Found(t.fix), inliers: t.inliers, stages: StageTimes::Flow(t.times) });
+        if let Some(flow) = flow.as_mut() {
+            match flow.localise(frame)? {
+                FlowAnswer::Tracked(t) => return Ok(Localised { outcome: Outcome::Found(t.fix), inliers: t.inliers, stages: StageTimes::Flow(t.times) }),
+                FlowAnswer::NoPose(reason, times) => {
+                    return Ok(Localised { outcome: Outcome::NoPose(NoPose::Track(reason)), inliers: 0, stages: StageTimes::Flow(times) });
+                }
+                FlowAnswer::Untracked => {}
+            }
         }
         let out = match guided.as_mut() {
             Some(guided) => guided.localise(frame, || run_scr(scr, last, frame))?,
@@ -183,9 +187,15 @@ impl Localiser for ScrLocaliser {
         Ok(out)
     }
 
+    fn adopt(&mut self, frame: &FrameInput, fix: &Fix, anchors: &[plumb_hgvl::Anchor], scale: f64) {
+        if let Some(flow) = self.flow.as_mut() {
+            flow.adopt(frame, fix, anchors, scale);
+        }
+    }
+
     fn details(&self) -> serde_json::Value {
         let guided = self.guided.as_ref().and_then(|g| g.last.as_ref());
-        let flow = self.flow.as_ref().map(|f| &f.report).filter(|r| r.followed.tried > 0 || r.failure.is_some() || r.anchors_taken.is_some());
+        let flow = self.flow.as_ref().map(|f| &f.report);
         if self.last.is_none() && guided.is_none() && flow.is_none() {
             return serde_json::Value::Null;
         }
@@ -214,6 +224,7 @@ impl Localiser for ScrLocaliser {
                 "tracked": f.followed.tracked,
                 "inliers": f.inliers,
                 "anchors_taken": f.anchors_taken,
+                "recovered": f.recovered,
                 "failure": f.failure,
             });
         }

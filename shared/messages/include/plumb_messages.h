@@ -131,6 +131,8 @@ extern "C" {
 #define PLUMB_REASON_HGVL_ENGINE 33u
 #define PLUMB_REASON_HGVL_UNTRUSTED 34u     /* a pose was solved but fails the acceptance rule */
 #define PLUMB_REASON_HGVL_AMBIGUOUS 35u     /* two look-alike places explain the frame */
+#define PLUMB_REASON_TRACK_LOST 36u         /* the map points tracked between fixes gave no pose */
+#define PLUMB_REASON_TRACK_RECOVERING 37u   /* tracks lost; a guided fix runs beside the loop */
 #define PLUMB_REASON_FRAME_TOO_OLD 40u       /* the frame was older than the budget */
 #define PLUMB_REASON_NO_FRAMES 41u           /* no camera frame within the frame deadline */
 #define PLUMB_REASON_MAP_NOT_READY 42u       /* the service has no map (STARTING or FAULT) */

@@ -134,6 +134,10 @@ codes! {
         HgvlUntrusted = 34 => "HGVL_UNTRUSTED",
         /// Two look-alike places explain the frame: no pose rather than one of them.
         HgvlAmbiguous = 35 => "HGVL_AMBIGUOUS",
+        /// The map points tracked between fixes gave no pose (`[track]`).
+        TrackLost = 36 => "TRACK_LOST",
+        /// The tracks were lost and a guided fix runs beside the loop to resume them.
+        TrackRecovering = 37 => "TRACK_RECOVERING",
         /// The frame was older than the budget.
         FrameTooOld = 40 => "FRAME_TOO_OLD",
         /// No camera frame within the frame deadline.

@@ -38,6 +38,10 @@ pub struct TrackOptions {
     /// A fix started on frame t is taken up on frame t + this (it runs beside the frame loop
     /// meanwhile); a fixed lag keeps replays deterministic whatever the machine's speed.
     pub anchor_lag_frames: usize,
+    /// How long a frame waits for a fix due on it that is not back yet (ms); past that the
+    /// frame goes on without it and a later frame takes it up. Fixes that come back in time
+    /// (the usual case) keep a replay deterministic; a large value makes it so always.
+    pub max_anchor_wait_ms: f64,
     /// Fewer inliers than this is no tracked pose.
     pub min_inliers: usize,
     /// Share of the tracked points the pose must explain.
@@ -49,7 +53,23 @@ pub struct TrackOptions {
     pub max_shift_deg: f64,
     /// Most points followed (the strongest fix inliers first).
     pub max_tracks: usize,
+    /// What a frame the tracks cannot localise gets.
+    pub recovery: Recovery,
     pub lk: LkOptions,
+}
+
+/// What happens on a frame the tracks cannot localise.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Recovery {
+    /// The localiser's own path takes the frame at once (guided matching at the prior, SCR):
+    /// more frames with a pose, but those frames cost a feature extraction.
+    Inline,
+    /// The frame has no pose at once and the worker runs the guided fix at the last pose; the
+    /// tracks resume `anchor_lag_frames` later from its anchors. Without a recent pose the
+    /// frame stays lost until a pose comes from elsewhere (the service's HGVL escalation), so
+    /// the frame loop never runs more than the tracking: a fixed frame time.
+    Worker,
 }
 
 impl Default for TrackOptions {
@@ -57,12 +77,14 @@ impl Default for TrackOptions {
         Self {
             enabled: false,
             anchor_lag_frames: 2,
+            max_anchor_wait_ms: 10.0,
             min_inliers: 10,
             min_inlier_ratio: 0.6,
             max_reproj_px: 2.0,
             max_shift_m: 0.5,
             max_shift_deg: 10.0,
             max_tracks: 400,
+            recovery: Recovery::Inline,
             lk: LkOptions::default(),
         }
     }
@@ -72,6 +94,7 @@ impl TrackOptions {
     pub fn validate(&self) -> plumb_options::Validated {
         use plumb_options::{count, in_range, positive};
         count("anchor_lag_frames", self.anchor_lag_frames, 1, 30)?;
+        in_range("max_anchor_wait_ms", self.max_anchor_wait_ms, 0.0, 60_000.0)?;
         count("min_inliers", self.min_inliers, 6, 10_000)?;
         in_range("min_inlier_ratio", self.min_inlier_ratio, 0.0, 1.0)?;
         positive("max_reproj_px", self.max_reproj_px, 100.0)?;
