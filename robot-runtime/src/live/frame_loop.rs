@@ -19,7 +19,7 @@ use super::status::LatencyWindow;
 use super::{Shared, WorkerPose, pose_distance, pose_parts};
 use crate::localiser::flow::FlowNoPose;
 use crate::localiser::scr::ScrLocaliser;
-use crate::localiser::{FrameInput, Localiser, NoPose, Outcome};
+use crate::localiser::{Fix, FrameInput, Localiser, NoPose, Outcome};
 
 /// Why the loop cannot go on (iceoryx2 failed under it); a bad frame is never one.
 #[derive(Debug, thiserror::Error)]
@@ -57,6 +57,9 @@ pub struct FrameLoop {
     /// Frames in a row without an SCR pose.
     lost_in_row: u64,
     last_pose: Option<Pose>,
+    /// Seqs of the last frames handed to the localiser, newest last (which frame a worker's
+    /// re-localisation belongs to, for the tracking).
+    localised_seqs: heapless::HistoryBuf<u64, 16>,
     /// The next pose flags a jump (process start, a fix, a re-localisation).
     jump_pending: bool,
     pub counters: Counters,
@@ -83,6 +86,7 @@ impl FrameLoop {
             reset_counter: 1,
             lost_in_row: 0,
             last_pose: None,
+            localised_seqs: heapless::HistoryBuf::new(),
             jump_pending: true,
             counters: Counters { reset_counter: 1, ..Counters::default() },
             latency: LatencyWindow::default(),
@@ -190,6 +194,7 @@ impl FrameLoop {
     }
 
     fn localise(&mut self, camera: &Camera, msg: &mut PoseMsg) {
+        self.localised_seqs.write(msg.frame_seq);
         let t0 = monotonic_ns();
         let input = FrameInput { image: &self.image, camera, prior: self.last_pose };
         let result = self.scr.localise(&input);
@@ -249,6 +254,15 @@ impl FrameLoop {
     /// loop (new prior, jump flag, reset counter + 1).
     pub fn publish_worker_poses(&mut self) -> Result<(), LoopError> {
         while let Some(w) = self.shared.poses.pop() {
+            // HGVL's re-localisation of a frame the loop localised some frames back: the
+            // tracking takes up its anchors from that frame.
+            if !w.anchors.is_empty()
+                && let Some(at) = self.localised_seqs.oldest_ordered().position(|&s| s == w.frame_seq)
+            {
+                let frames_ago = self.localised_seqs.len() - 1 - at;
+                let fix = Fix { pose: w.pose, covariance: None, confidence: w.confidence };
+                self.scr.adopt_past(frames_ago, &fix, &w.anchors, w.anchor_scale);
+            }
             let msg = self.worker_msg(&w);
             self.publish(msg)?;
         }

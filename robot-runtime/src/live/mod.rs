@@ -23,7 +23,7 @@ use plumb_geometry::Pose;
 use plumb_messages::Method;
 
 /// A pose the worker found for the loop to publish (a fix or a re-localisation).
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct WorkerPose {
     pub method: Method,
     pub pose: Pose,
@@ -35,6 +35,10 @@ pub struct WorkerPose {
     pub stamp_ns: u64,
     pub capture_mono_ns: u64,
     pub compute_ms: f64,
+    /// A re-localisation's pose tied to map points (HGVL's anchors at `anchor_scale` times the
+    /// frame's resolution): the loop's tracking takes them up from that frame (`[track]`).
+    pub anchors: Vec<plumb_hgvl::Anchor>,
+    pub anchor_scale: f64,
 }
 
 /// State the threads share. No allocation on any access.

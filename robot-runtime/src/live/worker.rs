@@ -81,6 +81,8 @@ struct JobResult {
     id: u64,
     frame: FrameMeta,
     found: Option<(Pose, Option<[f64; 36]>, u32, f64)>,
+    /// The found pose's anchors and their scale (empty without a pose).
+    anchors: (Vec<plumb_hgvl::Anchor>, f64),
     compute_ms: f64,
 }
 
@@ -99,7 +101,8 @@ fn spawn_hgvl(mut hgvl: HgvlLocaliser) -> (Sender<Job>, Receiver<JobResult>) {
                 },
                 Err(_) => None,
             };
-            let r = JobResult { id: job.id, frame: job.frame, found, compute_ms: (monotonic_ns() - t0) as f64 / 1e6 };
+            let anchors = hgvl.anchors().filter(|_| found.is_some()).map_or((Vec::new(), 1.0), |(a, s)| (a.to_vec(), s));
+            let r = JobResult { id: job.id, frame: job.frame, found, anchors, compute_ms: (monotonic_ns() - t0) as f64 / 1e6 };
             if result_tx.send(r).is_err() {
                 break;
             }
@@ -198,6 +201,8 @@ impl Worker {
                     stamp_ns: r.frame.stamp_ns,
                     capture_mono_ns: r.frame.mono_ns,
                     compute_ms: r.compute_ms,
+                    anchors: r.anchors.0,
+                    anchor_scale: r.anchors.1,
                 };
                 self.shared.poses.force_push(w);
             }
@@ -392,6 +397,8 @@ impl Worker {
             stamp_ns: run.newest_stamp,
             capture_mono_ns: monotonic_ns(),
             compute_ms: (monotonic_ns() - run.accepted_mono) as f64 / 1e6,
+            anchors: Vec::new(),
+            anchor_scale: 1.0,
         };
         self.shared.poses.force_push(w);
         self.shared.fixes_ok.fetch_add(1, Ordering::Relaxed);

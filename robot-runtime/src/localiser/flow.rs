@@ -85,6 +85,7 @@ struct Job {
     image: plumb_features::RgbImage,
     camera: Camera,
     prior: Pose,
+    kind: JobKind,
     generation: u64,
 }
 
@@ -113,7 +114,15 @@ impl AnchorWorker {
                     let r = if job.generation < current.load(Ordering::Acquire) {
                         Err("skipped: its tracks ended".to_string())
                     } else {
-                        hgvl.guided_query(&job.image, &job.camera).and_then(|q| hgvl.localise_tracked(&q, &job.prior)).map_err(|e| e.to_string())
+                        // Renewing tracks that hold: a pose far from theirs is refused. A
+                        // recovery may start from an older pose (the service's HGVL fix of a
+                        // frame some time back): the fix's acceptance alone judges it.
+                        hgvl.guided_query(&job.image, &job.camera)
+                            .and_then(|q| match job.kind {
+                                JobKind::Renew => hgvl.localise_tracked(&q, &job.prior),
+                                JobKind::Recover => hgvl.localise_guided(&q, &job.prior),
+                            })
+                            .map_err(|e| e.to_string())
                     };
                     if outbox.send(r).is_err() {
                         break;
@@ -168,11 +177,30 @@ struct Pending {
     generation: u64,
 }
 
-/// A fix that came back on the frame it was due.
+/// A fix taken up on this frame: the worker's, or one from elsewhere ([`Flow::adopt_past`]).
 struct DueFix {
+    /// The frame it localised.
     frame: u64,
     kind: JobKind,
-    result: HgvlResult,
+    /// Its pose and anchors, or why it has none.
+    found: Result<FoundFix, String>,
+}
+
+struct FoundFix {
+    pose: Pose,
+    anchors: Vec<Anchor>,
+    /// The anchors' resolution relative to the frame's.
+    scale: f64,
+    confidence: f64,
+}
+
+impl FoundFix {
+    fn of(result: HgvlResult) -> Result<Self, String> {
+        match result.pose() {
+            Some(pose) => Ok(Self { pose, confidence: result.confidence(), scale: result.query_scale, anchors: result.anchors }),
+            None => Err(result.outcome.no_pose().map_or_else(String::new, |r| r.to_string())),
+        }
+    }
 }
 
 pub struct Flow {
@@ -193,6 +221,10 @@ pub struct Flow {
     generation: u64,
     /// Fixes sent to the worker, in the order they come back.
     pending: VecDeque<Pending>,
+    /// A fix from elsewhere for a past frame, taken up on the next one.
+    adopted: Option<DueFix>,
+    /// The last prior a recovery started from (tried once).
+    recovered_from: Option<Pose>,
     pub report: FlowReport,
 }
 
@@ -211,6 +243,8 @@ impl Flow {
             worker: AnchorWorker::start(map, hgvl)?,
             generation: 0,
             pending: VecDeque::new(),
+            adopted: None,
+            recovered_from: None,
             report: FlowReport::default(),
         })
     }
@@ -276,18 +310,22 @@ impl Flow {
         if self.opts.recovery == Recovery::Inline {
             return Ok(FlowAnswer::Untracked);
         }
-        if let Some(due) = due.filter(|d| d.kind == JobKind::Recover) {
-            let Some(at) = due.result.pose() else {
-                let reason = due.result.outcome.no_pose().map_or_else(String::new, |r| r.to_string());
-                return Ok(FlowAnswer::NoPose(FlowNoPose::RecoveryFailed(reason), times));
+        // A pose from elsewhere tied to map points comes first, then the worker's recovery.
+        let due = self.adopted.take().or(due.filter(|d| d.kind == JobKind::Recover));
+        if let Some(due) = due {
+            let at = match &due.found {
+                Ok(found) => found.pose,
+                Err(why) => return Ok(FlowAnswer::NoPose(FlowNoPose::RecoveryFailed(why.clone()), times)),
             };
             let t = Instant::now();
             let count = self.carry(&due, frame.camera, &at);
             self.report.anchors_taken = Some(count);
             std::mem::swap(&mut self.tracks, &mut self.carried);
             times.follow_ms = ms(t);
-            // The gate is the fix's pose: the frame is `anchor_lag_frames` later.
-            return match self.solve(frame, &at, &mut times) {
+            // The gate is the fix's pose, some frames back: it widens with them.
+            let frames = (self.frame - due.frame).max(1) as f64;
+            let widen = (frames / self.opts.anchor_lag_frames as f64).max(1.0);
+            return match self.solve_gated(frame, &at, widen, &mut times) {
                 Ok(tracked) => {
                     self.report.recovered = true;
                     Ok(FlowAnswer::Tracked(tracked))
@@ -303,8 +341,10 @@ impl Flow {
             let due_in = (p.frame + self.opts.anchor_lag_frames as u64).saturating_sub(self.frame);
             return Ok(FlowAnswer::NoPose(FlowNoPose::Recovering { due_in }, times));
         }
-        // A pose from elsewhere (the service's HGVL fix, the replay's escalation): resume there.
-        if let Some(prior) = frame.prior {
+        // A pose from elsewhere (the service's HGVL fix, the replay's escalation), once: resume
+        // there. (The live loop keeps its last pose as the prior while lost.)
+        if let Some(prior) = frame.prior.filter(|p| self.recovered_from != Some(*p)) {
+            self.recovered_from = Some(prior);
             self.send_fix(frame, prior, JobKind::Recover);
             return Ok(FlowAnswer::NoPose(FlowNoPose::Recovering { due_in: self.opts.anchor_lag_frames as u64 }, times));
         }
@@ -313,8 +353,14 @@ impl Flow {
 
     /// The pose from the tracks, gated at `prior`; on success a renewing fix is started.
     fn solve(&mut self, frame: &FrameInput, prior: &Pose, times: &mut FlowTimes) -> Result<Tracked, TrackFailure> {
+        self.solve_gated(frame, prior, 1.0, times)
+    }
+
+    /// [`Self::solve`] with the motion gate `widen` times the configured one.
+    fn solve_gated(&mut self, frame: &FrameInput, prior: &Pose, widen: f64, times: &mut FlowTimes) -> Result<Tracked, TrackFailure> {
+        let opts = TrackOptions { max_shift_m: self.opts.max_shift_m * widen, max_shift_deg: (self.opts.max_shift_deg * widen).min(180.0), ..self.opts };
         let t = Instant::now();
-        let solved = self.tracker.solve(&mut self.tracks, frame.camera, prior, &self.opts);
+        let solved = self.tracker.solve(&mut self.tracks, frame.camera, prior, &opts);
         times.pnp_ms = ms(t);
         let e = solved?;
         self.report.inliers = e.num_inliers;
@@ -350,6 +396,18 @@ impl Flow {
         self.last = Some(fix.pose);
     }
 
+    /// A pose another localiser published for the frame `frames_ago` frames before the last
+    /// one this tracker saw (the service's HGVL re-localisation, which ran beside the loop):
+    /// the next frame carries its anchors from that frame, if its pyramid is still kept.
+    pub fn adopt_past(&mut self, frames_ago: usize, fix: &Fix, anchors: &[Anchor], scale: f64) {
+        let frame = self.frame.saturating_sub(frames_ago as u64);
+        if pyramid_of(&self.ring, frame).is_none() || anchors.is_empty() {
+            return;
+        }
+        let found = FoundFix { pose: fix.pose, anchors: anchors.to_vec(), scale, confidence: fix.confidence };
+        self.adopted = Some(DueFix { frame, kind: JobKind::Recover, found: Ok(found) });
+    }
+
     /// The tracks are over: fixes sent for them are skipped or dropped when they come back.
     fn end_tracks(&mut self) {
         if !self.tracks.is_empty() || self.last.is_some() {
@@ -383,11 +441,12 @@ impl Flow {
             if p.generation != self.generation {
                 continue;
             }
-            match done {
-                Ok(result) if p.kind == JobKind::Recover || result.pose().is_some() => {
-                    self.anchor_confidence = if result.pose().is_some() { result.confidence() } else { self.anchor_confidence };
-                    taken = Some(DueFix { frame: p.frame, kind: p.kind, result });
+            match done.map(FoundFix::of) {
+                Ok(Ok(found)) => {
+                    self.anchor_confidence = found.confidence;
+                    taken = Some(DueFix { frame: p.frame, kind: p.kind, found: Ok(found) });
                 }
+                Ok(Err(why)) if p.kind == JobKind::Recover => taken = Some(DueFix { frame: p.frame, kind: p.kind, found: Err(why) }),
                 _ => {}
             }
         }
@@ -397,11 +456,8 @@ impl Flow {
     /// A due fix's anchors followed from its frame into this one, in `self.carried`; how many.
     fn carry(&mut self, due: &DueFix, camera: &Camera, predicted: &Pose) -> usize {
         self.carried.clear();
-        let (Some(from), Some((_, next))) = (pyramid_of(&self.ring, due.frame), self.ring.back()) else { return 0 };
-        if due.result.pose().is_none() {
-            return 0;
-        }
-        self.carried = to_tracks(&due.result.anchors, due.result.query_scale, self.opts.max_tracks);
+        let (Some(from), Some((_, next)), Ok(found)) = (pyramid_of(&self.ring, due.frame), self.ring.back(), &due.found) else { return 0 };
+        self.carried = to_tracks(&found.anchors, found.scale, self.opts.max_tracks);
         self.tracker.follow(from, next, &mut self.carried, camera, predicted, &self.opts.lk);
         self.carried.len()
     }
@@ -410,15 +466,15 @@ impl Flow {
     fn send_fix(&mut self, frame: &FrameInput, pose: Pose, kind: JobKind) {
         let img = frame.image;
         let Ok(image) = plumb_features::RgbImage::from_rgb8(img.width() as usize, img.height() as usize, img.as_raw()) else { return };
-        if self.worker.send(Job { image, camera: *frame.camera, prior: pose, generation: self.generation }) {
+        if self.worker.send(Job { image, camera: *frame.camera, prior: pose, kind, generation: self.generation }) {
             self.pending.push_back(Pending { frame: self.frame, kind, generation: self.generation });
         }
     }
 }
 
-/// A fix that comes back up to this many frames after it was due can still be carried from
-/// its frame (the ring of pyramids keeps them).
-const LATE_FRAMES: usize = 3;
+/// A fix that comes back up to this many frames after it was due (or an HGVL re-localisation
+/// this many frames old) can still be carried from its frame: the ring of pyramids keeps them.
+const LATE_FRAMES: usize = 8;
 
 /// Two tracks this close (pixels) follow the same map point.
 const SAME_POINT_PX: f32 = 1.5;

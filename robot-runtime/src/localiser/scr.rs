@@ -63,6 +63,17 @@ impl ScrLocaliser {
     }
 }
 
+impl ScrLocaliser {
+    /// A pose found beside the loop for the frame `frames_ago` frames before the last one this
+    /// localiser saw (the service's HGVL re-localisation): the tracking (`[track]`) takes up its
+    /// anchors from that frame on the next one. Without tracking: ignored.
+    pub fn adopt_past(&mut self, frames_ago: usize, fix: &Fix, anchors: &[plumb_hgvl::Anchor], scale: f64) {
+        if let Some(flow) = self.flow.as_mut() {
+            flow.adopt_past(frames_ago, fix, anchors, scale);
+        }
+    }
+}
+
 /// SCR on the frame, its output kept for the replay's details.
 fn run_scr(scr: &mut Scr, last: &mut Option<ScrOutput>, frame: &FrameInput) -> Result<ScrOutput, FrameError> {
     let r = scr.localise_near(frame.image.as_raw(), frame.camera, frame.prior.as_ref()).map_err(|e| FrameError::BadInput(e.to_string()))?;
