@@ -888,3 +888,51 @@ fn the_python_client_reads_the_poses_serve_publishes() {
     assert_eq!(stop(&mut s, Duration::from_secs(5)), 0);
     prefix.assert_clean();
 }
+
+/// `[track] recovery = "worker"` across processes (configs/scr-tracked-worker.toml): the frame
+/// loop only tracks map points, HGVL beside it finds the pose and hands its anchors to the
+/// tracks with the frame they belong to, and a frame without a tracked pose says why with a
+/// TRACK_* reason (SCR never runs in the loop).
+#[test]
+fn tracking_with_recovery_on_the_worker_publishes_tracked_poses_seeded_by_hgvl() {
+    let d = data();
+    let prefix = Prefix::new();
+    let p = &prefix.0;
+    let cfg = d._dir.path().join("tracked-worker.toml");
+    std::fs::write(&cfg, "[hgvl.guided]\nrefine_scr = true\n[serve]\nlost_frames_to_escalate = 2\n[track]\nenabled = true\nrecovery = \"worker\"\n").unwrap();
+    let mut c = plumb_run(&["serve"], p);
+    c.arg("--bundle").arg(&d.bundle).arg("--config").arg(&cfg);
+    let mut serve = Proc::spawn("serve", c);
+    assert!(serve.wait_stderr(Duration::from_secs(120), "ready: map "), "serve did not get ready: {}", serve.stderr());
+    let mut l = listen(p);
+    let mut cam = camera(p, &["--recorded-rate"]);
+    assert_eq!(cam.exit_code(Duration::from_secs(30)), 0, "{}", cam.stderr());
+    let n = QUERY_FRAMES as u64;
+    wait_status(&mut l, Duration::from_secs(15), |s| counter(s, "frames_in") + counter(s, "upstream_gaps") >= n);
+    std::thread::sleep(Duration::from_millis(1000));
+    assert_eq!(stop(&mut l, Duration::from_secs(5)), 0, "{}", l.stderr());
+    let lines = l.json();
+    let all = poses(&lines);
+    let numbers: Vec<u32> = (151..200).filter(|n| !MAP.contains(n)).take(QUERY_FRAMES).collect();
+    let truth = |frame_seq: u64| -> [f64; 3] {
+        let text = std::fs::read_to_string(Path::new(KITCHEN50).join(format!("frame-{:06}.pose.txt", numbers[frame_seq as usize]))).unwrap();
+        let m: Vec<f64> = text.split_whitespace().map(|v| v.parse().unwrap()).collect();
+        [m[3], m[7], m[11]]
+    };
+    let mut tracked = 0;
+    for v in all.iter().filter(|v| v["method"] == "SCR") {
+        if v["valid"] == true {
+            tracked += 1;
+            let (at, want) = (v["position"].as_array().unwrap(), truth(v["frame_seq"].as_u64().unwrap()));
+            let err = (0..3).map(|i| (at[i].as_f64().unwrap() - want[i]).powi(2)).sum::<f64>().sqrt();
+            assert!(err < 0.05, "a tracked pose {err:.3} m off: {v}");
+        } else if v["status"] == "LOST" {
+            assert!(v["reason"] == "TRACK_LOST" || v["reason"] == "TRACK_RECOVERING", "the loop only tracks: {v}");
+        }
+    }
+    assert!(all.iter().any(|v| v["method"] == "HGVL"), "HGVL found the first pose: {}", lines.len());
+    eprintln!("tracking on the worker: {tracked} of {n} frames tracked");
+    assert!(tracked * 4 >= n, "{tracked} of {n} frames tracked");
+    assert_eq!(stop(&mut serve, Duration::from_secs(5)), 0, "{}", serve.stderr());
+    prefix.assert_clean();
+}
