@@ -13,6 +13,8 @@ use plumb_hil_tests::{KITCHEN50 as KITCHEN, build_kitchen_bundle, build_kitchen_
 
 const MAP: [u32; 12] = [150, 152, 154, 156, 158, 160, 162, 164, 166, 168, 170, 172];
 const QUERIES: [u32; 6] = [151, 155, 159, 163, 167, 171];
+/// Every frame between the keyframes, 151 to 173: denser, for the tracking between fixes.
+const ODD_QUERIES: [u32; 12] = [151, 153, 155, 157, 159, 161, 163, 165, 167, 169, 171, 173];
 
 fn copy_frames(ds: &Path, numbers: &[u32]) {
     kitchen_frames(ds, numbers).unwrap();
@@ -263,39 +265,8 @@ fn guided_tracking_holds_the_pose_at_the_prior_without_scr_after_the_first_pose(
     // `[hgvl.guided] refine_scr` with `at_prior` (configs/scr-guided.toml): after the first pose
     // every frame is localised by guided matching at the previous frame's pose, SCR is not
     // run, and nothing escalates, with a head too weak to give a pose by itself.
-    let dir = tempfile::tempdir().unwrap();
-    let bundle = build_kitchen_bundle_with_scr(dir.path(), &MAP, 30);
-    let seq = dir.path().join("query");
-    copy_frames(&seq, &QUERIES);
-    let replay = |config: &str, name: &str| -> serde_json::Value {
-        let cfg = dir.path().join(format!("{name}.toml"));
-        std::fs::write(&cfg, config).unwrap();
-        let report = dir.path().join(format!("{name}.json"));
-        let (b, q, c, r) = (bundle.to_str().unwrap(), seq.to_str().unwrap(), cfg.to_str().unwrap(), report.to_str().unwrap());
-        let o = run(
-            "plumb-run",
-            &[
-                "replay",
-                "--bundle",
-                b,
-                "--sequence",
-                q,
-                "--method",
-                "scr",
-                "--prior",
-                "track",
-                "--escalate-after",
-                "1",
-                "--quiet",
-                "--config",
-                c,
-                "--report",
-                r,
-            ],
-        );
-        assert!(o.status.success(), "replay failed: {}", text(&o.stderr));
-        serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap()
-    };
+    let data = TrackedReplay::new(&QUERIES);
+    let replay = |config: &str, name: &str| data.run(name, config, "1", "0");
     let tracked = replay("[hgvl.guided]\nrefine_scr = true\n", "at-prior");
     let frames = tracked["frames"].as_array().unwrap();
     assert_eq!(tracked["wrong_poses"], 0);
@@ -395,23 +366,29 @@ fn a_tracked_pose_is_refused_when_it_moved_further_from_the_prior_than_a_frame_c
     assert!(strict.localise_guided(&query, &prior).unwrap().pose().is_some());
 }
 
-#[test]
-fn tracking_between_fixes_localises_frames_without_aliked_and_gives_the_same_poses_at_any_pace() {
-    // `[track] enabled` (configs/scr-tracked.toml): once a guided pose seeds the tracks, frames
-    // are localised from map points followed by Lucas-Kanade, and the worker's fixes renew them
-    // `anchor_lag_frames` later. The lag is counted in frames, so a replay handed its frames
-    // at a camera's pace gives exactly the poses of one that waits for the worker.
-    let dir = tempfile::tempdir().unwrap();
-    let bundle = build_kitchen_bundle_with_scr(dir.path(), &MAP, 30);
-    let seq = dir.path().join("query");
-    let queries: Vec<u32> = (151..=173).step_by(2).collect();
-    copy_frames(&seq, &queries);
-    let cfg = dir.path().join("tracked.toml");
-    // An unbounded wait for a due fix: the poses cannot depend on the machine's speed.
-    std::fs::write(&cfg, "[hgvl.guided]\nrefine_scr = true\n[track]\nenabled = true\nmax_anchor_wait_ms = 60000\n").unwrap();
-    let replay = |pace: &str| -> serde_json::Value {
-        let report = dir.path().join(format!("pace-{pace}.json"));
-        let (b, q, c, r) = (bundle.to_str().unwrap(), seq.to_str().unwrap(), cfg.to_str().unwrap(), report.to_str().unwrap());
+/// A kitchen50 bundle with a weak SCR head and query frames between its keyframes, replayed
+/// with `--method scr --prior track` under a config: what the tracking tests share.
+struct TrackedReplay {
+    dir: tempfile::TempDir,
+    bundle: PathBuf,
+    seq: PathBuf,
+}
+
+impl TrackedReplay {
+    fn new(queries: &[u32]) -> Self {
+        let dir = tempfile::tempdir().unwrap();
+        let bundle = build_kitchen_bundle_with_scr(dir.path(), &MAP, 30);
+        let seq = dir.path().join("query");
+        copy_frames(&seq, queries);
+        Self { dir, bundle, seq }
+    }
+
+    /// The report of replay `name` with `config` (TOML text), escalating after `escalate_after`
+    /// lost frames, frames handed over at `pace` fps.
+    fn run(&self, name: &str, config: &str, escalate_after: &str, pace: &str) -> serde_json::Value {
+        let (cfg, report) = (self.dir.path().join(format!("{name}.toml")), self.dir.path().join(format!("{name}.json")));
+        std::fs::write(&cfg, config).unwrap();
+        let (b, q, c, r) = (self.bundle.to_str().unwrap(), self.seq.to_str().unwrap(), cfg.to_str().unwrap(), report.to_str().unwrap());
         let args = [
             "replay",
             "--bundle",
@@ -423,7 +400,7 @@ fn tracking_between_fixes_localises_frames_without_aliked_and_gives_the_same_pos
             "--prior",
             "track",
             "--escalate-after",
-            "1",
+            escalate_after,
             "--quiet",
             "--config",
             c,
@@ -435,12 +412,27 @@ fn tracking_between_fixes_localises_frames_without_aliked_and_gives_the_same_pos
         let o = run("plumb-run", &args);
         assert!(o.status.success(), "replay failed: {}", text(&o.stderr));
         serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap()
-    };
+    }
+}
+
+fn stage_names(f: &serde_json::Value) -> Vec<String> {
+    f["stages_ms"].as_array().unwrap().iter().map(|s| s[0].as_str().unwrap().to_string()).collect()
+}
+
+#[test]
+fn tracking_between_fixes_localises_frames_without_aliked_and_gives_the_same_poses_at_any_pace() {
+    // `[track] enabled` (configs/scr-tracked.toml): once a guided pose seeds the tracks, frames
+    // are localised from map points followed by Lucas-Kanade, and the worker's fixes renew them
+    // `anchor_lag_frames` later. The lag is counted in frames, so a replay handed its frames
+    // at a camera's pace gives exactly the poses of one that waits for the worker.
+    let data = TrackedReplay::new(&ODD_QUERIES);
+    // An unbounded wait for a due fix: the poses cannot depend on the machine's speed.
+    let config = "[hgvl.guided]\nrefine_scr = true\n[track]\nenabled = true\nmax_anchor_wait_ms = 60000\n";
+    let replay = |pace: &str| data.run(&format!("pace-{pace}"), config, "1", pace);
     let unpaced = replay("0");
     assert_eq!(unpaced["wrong_poses"], 0);
     let frames = unpaced["frames"].as_array().unwrap();
-    let stages = |f: &serde_json::Value| -> Vec<String> { f["stages_ms"].as_array().unwrap().iter().map(|s| s[0].as_str().unwrap().to_string()).collect() };
-    let tracked: Vec<&serde_json::Value> = frames.iter().filter(|f| stages(f) == ["pyramid", "anchor_wait", "follow", "pnp"]).collect();
+    let tracked: Vec<&serde_json::Value> = frames.iter().filter(|f| stage_names(f) == ["pyramid", "anchor_wait", "follow", "pnp"]).collect();
     assert!(tracked.len() * 2 >= frames.len(), "{} of {} frames tracked: {}", tracked.len(), frames.len(), unpaced["frames"]);
     for f in &tracked {
         assert_eq!(f["localized"], true, "{f}");
@@ -463,30 +455,15 @@ fn with_recovery_on_the_worker_the_frame_loop_only_tracks_and_hgvl_restarts_the_
     // tracked pose or is answered at once with a TRACK_* reason; neither ALIKED nor SCR runs
     // in the frame's path. The first pose comes from the replay's HGVL escalation, whose anchors
     // the tracks take up on the next frame.
-    let dir = tempfile::tempdir().unwrap();
-    let bundle = build_kitchen_bundle_with_scr(dir.path(), &MAP, 30);
-    let seq = dir.path().join("query");
-    let queries: Vec<u32> = (151..=173).step_by(2).collect();
-    copy_frames(&seq, &queries);
-    let cfg = dir.path().join("worker.toml");
-    std::fs::write(&cfg, "[hgvl.guided]\nrefine_scr = true\n[track]\nenabled = true\nrecovery = \"worker\"\n").unwrap();
-    let report = dir.path().join("worker.json");
-    let (b, q, c, r) = (bundle.to_str().unwrap(), seq.to_str().unwrap(), cfg.to_str().unwrap(), report.to_str().unwrap());
-    let o = run(
-        "plumb-run",
-        &["replay", "--bundle", b, "--sequence", q, "--method", "scr", "--prior", "track", "--escalate-after", "2", "--quiet", "--config", c, "--report", r],
-    );
-    assert!(o.status.success(), "replay failed: {}", text(&o.stderr));
-    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    let report = TrackedReplay::new(&ODD_QUERIES).run("worker", "[hgvl.guided]\nrefine_scr = true\n[track]\nenabled = true\nrecovery = \"worker\"\n", "2", "0");
     assert_eq!(report["wrong_poses"], 0);
     let frames = report["frames"].as_array().unwrap();
-    let stages = |f: &serde_json::Value| -> Vec<String> { f["stages_ms"].as_array().unwrap().iter().map(|s| s[0].as_str().unwrap().to_string()).collect() };
     let mut tracked = 0;
     for f in frames {
         if f["escalated"] == true {
             continue;
         }
-        assert_eq!(stages(f), ["pyramid", "anchor_wait", "follow", "pnp"], "only the tracking ran: {f}");
+        assert_eq!(stage_names(f), ["pyramid", "anchor_wait", "follow", "pnp"], "only the tracking ran: {f}");
         if f["localized"] == true {
             tracked += 1;
             assert!(f["trans_err_m"].as_f64().unwrap() < 0.05 && f["rot_err_deg"].as_f64().unwrap() < 1.5, "{f}");
