@@ -905,7 +905,9 @@ fn tracking_with_recovery_on_the_worker_publishes_tracked_poses_seeded_by_hgvl()
     let mut serve = Proc::spawn("serve", c);
     assert!(serve.wait_stderr(Duration::from_secs(120), "ready: map "), "serve did not get ready: {}", serve.stderr());
     let mut l = listen(p);
-    let mut cam = camera(p, &["--recorded-rate"]);
+    // 3 fps: HGVL's first fix (a second or more while the other tests run) comes back while
+    // the frame it belongs to is still among the pyramids the tracking keeps.
+    let mut cam = camera(p, &["--rate", "3"]);
     assert_eq!(cam.exit_code(Duration::from_secs(30)), 0, "{}", cam.stderr());
     let n = QUERY_FRAMES as u64;
     wait_status(&mut l, Duration::from_secs(15), |s| counter(s, "frames_in") + counter(s, "upstream_gaps") >= n);
