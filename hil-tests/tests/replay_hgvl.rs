@@ -455,7 +455,14 @@ fn with_recovery_on_the_worker_the_frame_loop_only_tracks_and_hgvl_restarts_the_
     // tracked pose or is answered at once with a TRACK_* reason; neither ALIKED nor SCR runs
     // in the frame's path. The first pose comes from the replay's HGVL escalation, whose anchors
     // the tracks take up on the next frame.
-    let report = TrackedReplay::new(&ODD_QUERIES).run("worker", "[hgvl.guided]\nrefine_scr = true\n[track]\nenabled = true\nrecovery = \"worker\"\n", "2", "0");
+    // An unbounded wait for a due fix, so a loaded machine cannot change which frames are
+    // tracked (the frame times are the benches' business).
+    let report = TrackedReplay::new(&ODD_QUERIES).run(
+        "worker",
+        "[hgvl.guided]\nrefine_scr = true\n[track]\nenabled = true\nrecovery = \"worker\"\nmax_anchor_wait_ms = 60000\n",
+        "2",
+        "0",
+    );
     assert_eq!(report["wrong_poses"], 0);
     let frames = report["frames"].as_array().unwrap();
     let mut tracked = 0;
