@@ -307,11 +307,10 @@ impl Flow {
     /// anchors, or a recovery fix started at a pose from elsewhere.
     fn restart_tracks(&mut self, frame: &FrameInput, due: Option<DueFix>, mut times: FlowTimes) -> Result<FlowAnswer, FrameError> {
         self.end_tracks();
-        if self.opts.recovery == Recovery::Inline {
-            return Ok(FlowAnswer::Untracked);
-        }
-        // A pose from elsewhere tied to map points comes first, then the worker's recovery.
-        let due = self.adopted.take().or(due.filter(|d| d.kind == JobKind::Recover));
+        let inline = self.opts.recovery == Recovery::Inline;
+        // A pose from elsewhere tied to map points comes first (both modes), then the worker's
+        // recovery.
+        let due = self.adopted.take().or(due.filter(|d| d.kind == JobKind::Recover && !inline));
         if let Some(due) = due {
             let at = match &due.found {
                 Ok(found) => found.pose,
@@ -333,9 +332,12 @@ impl Flow {
                 Err(failure) => {
                     self.report.failure = Some(failure.to_string());
                     self.end_tracks();
-                    Ok(FlowAnswer::NoPose(FlowNoPose::Lost(failure), times))
+                    if inline { Ok(FlowAnswer::Untracked) } else { Ok(FlowAnswer::NoPose(FlowNoPose::Lost(failure), times)) }
                 }
             };
+        }
+        if inline {
+            return Ok(FlowAnswer::Untracked);
         }
         if let Some(p) = self.pending.iter().find(|p| p.kind == JobKind::Recover && p.generation == self.generation) {
             let due_in = (p.frame + self.opts.anchor_lag_frames as u64).saturating_sub(self.frame);
