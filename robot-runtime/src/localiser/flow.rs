@@ -1,18 +1,19 @@
 //! Tracking between fixes (`[track] enabled`): the continuous pose on most frames without a
 //! feature extractor in the frame's path.
 //!
-//! Once a frame has a guided pose (HGVL's guided matching at the prior or at SCR's pose), its
-//! anchors (query keypoints tied to map points) are followed into each next frame by
-//! plumb-track's Lucas-Kanade and the pose is solved from them. Meanwhile a worker thread runs
-//! the guided localisation again, at the tracked pose of the frame it was started on; its
-//! anchors are taken up exactly `anchor_lag_frames` frames later (carried across the frames in
-//! between from that frame's stored pyramid), so the tracks keep being renewed from the map
-//! while the frame loop only pays for the pyramid, the windows and one PnP. The fixed lag makes
-//! a replay's poses the same whatever the machine's speed; only the wait for a late fix shows
-//! in the frame's time.
+//! Once a frame has a guided pose (HGVL's guided matching at the prior or at SCR's pose, or an
+//! HGVL re-localisation), its anchors (query keypoints tied to map points) are followed into
+//! each next frame by plumb-track's Lucas-Kanade and the pose is solved from them. Meanwhile a
+//! worker thread runs the guided localisation again, at the tracked pose of the frame it was
+//! started on; its anchors are taken up `anchor_lag_frames` frames later (carried across the
+//! frames in between from that frame's stored pyramid), so the tracks keep being renewed from
+//! the map while the frame loop only pays for the pyramid, the windows and one PnP. The lag is
+//! counted in frames, so a replay's poses do not depend on the machine's speed as long as the
+//! fixes come back within `max_anchor_wait_ms`; a later one is taken up on a later frame.
 //!
-//! A frame the tracks cannot localise falls through to the localiser's own path, whose guided
-//! pose seeds the tracks again.
+//! A frame the tracks cannot localise either falls through to the localiser's own path, whose
+//! guided pose seeds the tracks again (`recovery = "inline"`), or has no pose at once while the
+//! worker's recovery fix resumes the tracks (`recovery = "worker"`).
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -82,7 +83,8 @@ pub enum FlowAnswer {
 }
 
 struct Job {
-    image: plumb_features::RgbImage,
+    /// The frame as the camera gave it; the worker converts it for ALIKED, not the loop.
+    image: image::RgbImage,
     camera: Camera,
     prior: Pose,
     kind: JobKind,
@@ -117,7 +119,10 @@ impl AnchorWorker {
                         // Renewing tracks that hold: a pose far from theirs is refused. A
                         // recovery may start from an older pose (the service's HGVL fix of a
                         // frame some time back): the fix's acceptance alone judges it.
-                        hgvl.guided_query(&job.image, &job.camera)
+                        let (w, h) = (job.image.width() as usize, job.image.height() as usize);
+                        plumb_features::RgbImage::from_rgb8(w, h, job.image.as_raw())
+                            .map_err(|e| plumb_hgvl::FrameError::Input(e.to_string()))
+                            .and_then(|rgb| hgvl.guided_query(&rgb, &job.camera))
                             .and_then(|q| match job.kind {
                                 JobKind::Renew => hgvl.localise_tracked(&q, &job.prior),
                                 JobKind::Recover => hgvl.localise_guided(&q, &job.prior),
@@ -466,9 +471,8 @@ impl Flow {
 
     /// Sends the worker the guided localisation of this frame at `pose`.
     fn send_fix(&mut self, frame: &FrameInput, pose: Pose, kind: JobKind) {
-        let img = frame.image;
-        let Ok(image) = plumb_features::RgbImage::from_rgb8(img.width() as usize, img.height() as usize, img.as_raw()) else { return };
-        if self.worker.send(Job { image, camera: *frame.camera, prior: pose, kind, generation: self.generation }) {
+        let job = Job { image: frame.image.clone(), camera: *frame.camera, prior: pose, kind, generation: self.generation };
+        if self.worker.send(job) {
             self.pending.push_back(Pending { frame: self.frame, kind, generation: self.generation });
         }
     }

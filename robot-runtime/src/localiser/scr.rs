@@ -3,7 +3,7 @@
 
 use plumb_hgvl::{GuidedQuery, Hgvl, HgvlOptions, HgvlOutcome, HgvlResult};
 use plumb_scr::{Scr, ScrOptions, ScrOutcome, ScrOutput};
-use plumb_track::TrackOptions;
+use plumb_track::{Recovery, TrackOptions};
 
 use super::flow::{Flow, FlowAnswer};
 use super::{Fix, FrameError, FrameInput, Localised, Localiser, NoPose, OpenError, Outcome, SharedMap, StageTimes};
@@ -53,17 +53,18 @@ impl ScrLocaliser {
     /// between guided fixes and its worker thread.
     pub fn open(map: &SharedMap, opts: &ScrOptions, hgvl: &HgvlOptions, track: &TrackOptions) -> Result<Self, OpenError> {
         let scr = Scr::open(map, opts).map_err(|e| OpenError::Scr(Box::new(e)))?;
-        let guided = if hgvl.guided.refine_scr {
+        let flow = if track.enabled && hgvl.guided.refine_scr { Some(Flow::open(map, hgvl, track)?) } else { None };
+        // With recovery on the worker no frame takes the guided path here: its HGVL (models,
+        // sessions) would only be opened.
+        let worker_only = flow.is_some() && track.recovery == Recovery::Worker;
+        let guided = if hgvl.guided.refine_scr && !worker_only {
             Some(Guided { hgvl: Hgvl::open(map, hgvl)?, at_prior: hgvl.guided.at_prior, last: None, prior_failure: None })
         } else {
             None
         };
-        let flow = if track.enabled && guided.is_some() { Some(Flow::open(map, hgvl, track)?) } else { None };
         Ok(Self { scr, last: None, guided, flow })
     }
-}
 
-impl ScrLocaliser {
     /// A pose found beside the loop for the frame `frames_ago` frames before the last one this
     /// localiser saw (the service's HGVL re-localisation): the tracking (`[track]`) takes up its
     /// anchors from that frame on the next one. Without tracking: ignored.

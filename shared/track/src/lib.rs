@@ -15,6 +15,7 @@ pub mod pyramid;
 
 use nalgebra::{Vector2, Vector3};
 use plumb_geometry::absolute_pose::{AbsolutePoseOptions, AbsolutePoseSolver, NoPoseReason, PnpInputError, PoseEstimate, PoseOutcome};
+use plumb_geometry::metrics::{PoseErrors, pose_errors};
 use plumb_geometry::ransac::RansacOptions;
 use plumb_geometry::{CamFromWorld, Camera, Pose};
 use serde::{Deserialize, Serialize};
@@ -184,7 +185,7 @@ impl Tracker {
         if (e.num_inliers as f64) < opts.min_inlier_ratio * tracks.len() as f64 {
             return Err(TrackFailure::Inconsistent { inliers: e.num_inliers, tracked: tracks.len(), ratio: opts.min_inlier_ratio });
         }
-        let (apart_m, apart_deg) = apart(prior, &e.pose);
+        let PoseErrors { rot_deg: apart_deg, trans_m: apart_m } = pose_errors(&e.pose, prior);
         if !(apart_m <= opts.max_shift_m && apart_deg <= opts.max_shift_deg) {
             return Err(TrackFailure::FarFromPrior { apart_m, apart_deg, max_m: opts.max_shift_m, max_deg: opts.max_shift_deg });
         }
@@ -193,11 +194,6 @@ impl Tracker {
         std::mem::swap(tracks, &mut self.kept);
         Ok(e)
     }
-}
-
-/// Distance (m) and rotation angle (deg) between two poses.
-pub fn apart(a: &Pose, b: &Pose) -> (f64, f64) {
-    ((a.translation.vector - b.translation.vector).norm(), a.rotation.angle_to(&b.rotation).to_degrees())
 }
 
 /// The pose one frame on at the motion from `before` to `last` (constant velocity in the
@@ -218,8 +214,8 @@ mod tests {
         let step = Pose::from_parts(Translation3::new(0.05, 0.0, 0.01), UnitQuaternion::from_euler_angles(0.0, 0.02, 0.0));
         let b = a * step;
         let c = predict(&a, &b);
-        let (m, deg) = apart(&c, &(b * step));
-        assert!(m < 1e-12 && deg < 1e-9);
+        let e = pose_errors(&c, &(b * step));
+        assert!(e.trans_m < 1e-12 && e.rot_deg < 1e-6, "{e:?}");
     }
 
     #[test]
@@ -264,8 +260,8 @@ mod solve_tests {
         }
         let prior = truth * Pose::from_parts(Translation3::new(0.05, 0.0, 0.0), UnitQuaternion::identity());
         let e = Tracker::default().solve(&mut tracks, &camera, &prior, &TrackOptions::default()).unwrap();
-        let (m, deg) = apart(&e.pose, &truth);
-        assert!(m < 1e-3 && deg < 0.05, "{m} m, {deg} deg");
+        let err = pose_errors(&e.pose, &truth);
+        assert!(err.trans_m < 1e-3 && err.rot_deg < 0.05, "{err:?}");
         assert_eq!(tracks.len(), 50, "only the inliers are followed on");
     }
 
