@@ -339,6 +339,42 @@ fn guided_localisation_turns_a_rough_pose_into_a_centimetre_one_and_refuses_a_wr
 }
 
 #[test]
+fn the_ransac_budget_publishes_the_same_poses_and_nothing_from_noise() {
+    // `[hgvl.ransac_budget]` stops PnP's sampling once a publishable pose would have been
+    // found: every pose the fix publishes must be the one the full search gives, to the bit,
+    // and a frame of noise (no publishable pose) still gives none.
+    let dir = tempfile::tempdir().unwrap();
+    let bundle = Arc::new(plumb_bundle::Bundle::load(bundle(dir.path())).unwrap());
+    let full = plumb_hgvl::HgvlOptions { ransac_budget: plumb_hgvl::RansacBudgetOptions { enabled: false, ..Default::default() }, ..Default::default() };
+    let mut searched = plumb_hgvl::Hgvl::open(&bundle, &full).unwrap();
+    let mut budgeted = plumb_hgvl::Hgvl::open(&bundle, &plumb_hgvl::HgvlOptions::default()).unwrap();
+    for n in QUERIES {
+        let (rgb, camera, truth) = kitchen_frame(n);
+        let a = searched.localise(&rgb, &camera, None).unwrap();
+        let b = budgeted.localise(&rgb, &camera, None).unwrap();
+        let pose = b.pose().unwrap_or_else(|| panic!("frame {n}: no pose: {:?}", b.outcome));
+        assert_eq!(a.pose(), Some(pose), "frame {n}");
+        assert_eq!((a.inliers, a.correspondences, a.confidence), (b.inliers, b.correspondences, b.confidence), "frame {n}");
+        assert!(!plumb_geometry::metrics::pose_errors(&pose, &truth).is_wrong());
+    }
+    let (_, camera, _) = kitchen_frame(151);
+    let mut state = 0x9e37_79b9_u32;
+    let noise: Vec<u8> = (0..camera.width * camera.height * 3)
+        .map(|_| {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            (state >> 24) as u8
+        })
+        .collect();
+    let noise = plumb_features::RgbImage::from_rgb8(camera.width as usize, camera.height as usize, &noise).unwrap();
+    for hgvl in [&mut searched, &mut budgeted] {
+        let r = hgvl.localise(&noise, &camera, None).unwrap();
+        assert!(r.pose().is_none() && r.confidence == 0.0, "noise localised: {:?}", r.outcome);
+    }
+}
+
+#[test]
 fn a_tracked_pose_is_refused_when_it_moved_further_from_the_prior_than_a_frame_can() {
     // localise_tracked is localise_at with a motion gate: the pose it finds from a prior 6 cm
     // off is published under the default 0.5 m / 10 deg, and refused when the gate is 1 cm, with

@@ -19,7 +19,7 @@ use crate::camera::{Camera, CameraError};
 use crate::options::{OptionError, Validated, count, in_range, positive};
 use crate::p3p::p3p;
 use crate::pose::{CamFromWorld, Pose};
-use crate::ransac::{Estimator, Ransac, RansacOptions, RansacStats, Score};
+use crate::ransac::{Estimator, Ransac, RansacMode, RansacOptions, RansacStats, Score, required_iterations};
 use crate::refine::{LmOptions, LossKind, PnpData, RobustLoss, refine_absolute_pose};
 
 /// Local optimisation inside RANSAC: least-squares refits on the current inliers.
@@ -100,6 +100,28 @@ impl Default for AbsolutePoseOptions {
         }
     }
 }
+
+impl AbsolutePoseOptions {
+    /// These options with adaptive RANSAC's draw budget cut to what sees an all-inlier sample
+    /// of a pose with `useful_inliers` of `n` correspondences with `ransac.success_prob`. A
+    /// caller that discards every pose below `useful_inliers` gains nothing from more draws:
+    /// a pose it would keep is found as before, and on a frame with no such pose RANSAC stops
+    /// after a few thousand draws instead of `max_iterations` (hundreds of milliseconds).
+    /// Fixed modes, and a floor at or below P3P's sample, are returned unchanged.
+    pub fn budgeted(&self, useful_inliers: usize, n: usize) -> Self {
+        let mut o = *self;
+        if o.ransac.mode == RansacMode::Adaptive && useful_inliers > P3P_SAMPLE_SIZE {
+            let draws = required_iterations(useful_inliers.min(n), n, P3P_SAMPLE_SIZE, o.ransac.success_prob);
+            if draws.is_finite() {
+                o.ransac.max_iterations = o.ransac.max_iterations.min((draws.ceil() as usize).max(o.ransac.min_iterations).max(1));
+            }
+        }
+        o
+    }
+}
+
+/// Correspondences in one minimal sample of the solver (P3P).
+pub const P3P_SAMPLE_SIZE: usize = 3;
 
 /// Most LM iterations of one refit or refinement.
 pub const MAX_LM_ITERATIONS: usize = 1000;
@@ -502,7 +524,7 @@ struct PnpEstimator<'a> {
 
 impl Estimator for PnpEstimator<'_> {
     type Model = CamFromWorld;
-    const SAMPLE_SIZE: usize = 3;
+    const SAMPLE_SIZE: usize = P3P_SAMPLE_SIZE;
     const MAX_MODELS: usize = 4;
 
     fn num_data(&self) -> usize {
@@ -630,6 +652,40 @@ mod tests {
             assert!(flagged_outliers <= 3);
             assert!((est.rms_reproj_px - 1.41).abs() < 0.3, "rms {}", est.rms_reproj_px);
         }
+    }
+
+    #[test]
+    fn a_budget_from_the_useful_floor_keeps_useful_poses_and_ends_hopeless_searches() {
+        let cam = camera();
+        let o = AbsolutePoseOptions { min_inliers: 15, max_reproj_px: 3.0, ..Default::default() };
+        let mut solver = AbsolutePoseSolver::default();
+        // 30 % inliers: a pose a caller flooring at 22 % keeps. Adaptive RANSAC stops long
+        // before the budget, so the run and its answer are the same draw for draw.
+        let (gt, px, xw) = problem(11, 200, 0.7, 1.0);
+        let budgeted = o.budgeted(44, px.len());
+        assert!(budgeted.ransac.max_iterations < o.ransac.max_iterations);
+        let full = solver.solve(&px, &xw, &cam, &o).unwrap();
+        let cut = solver.solve(&px, &xw, &cam, &budgeted).unwrap();
+        assert_eq!(full, cut);
+        let (r, t) = errors(&cut.pose().unwrap(), &gt);
+        assert!(r < 0.5 && t < 0.05, "{r} deg {t} m");
+        // Nothing but outliers: the full search runs to the cap, the budgeted one stops at the
+        // budget, and both answer "no pose".
+        let (_, px, xw) = problem(12, 140, 1.0, 1.0);
+        let budgeted = o.budgeted(31, px.len());
+        let full = solver.solve(&px, &xw, &cam, &o).unwrap();
+        let cut = solver.solve(&px, &xw, &cam, &budgeted).unwrap();
+        let stats = |out: &PoseOutcome| match out {
+            PoseOutcome::NoPose { ransac, .. } => *ransac,
+            PoseOutcome::Found(e) => panic!("outliers only gave a pose with {} inliers", e.num_inliers),
+        };
+        assert!(stats(&full).iterations > 20 * stats(&cut).iterations, "{:?} vs {:?}", stats(&full), stats(&cut));
+        assert!(stats(&cut).iterations <= budgeted.ransac.max_iterations && budgeted.ransac.max_iterations < 5000);
+        // Fixed modes and floors no sample can undercut are left as they are.
+        let fixed = AbsolutePoseOptions { ransac: RansacOptions { mode: RansacMode::Fixed, ..o.ransac }, ..o };
+        assert_eq!(fixed.budgeted(31, 140), fixed);
+        assert_eq!(o.budgeted(3, 140), o);
+        assert_eq!(o.budgeted(200, 140).ransac.max_iterations, o.ransac.min_iterations, "a floor above n: nothing to find");
     }
 
     #[test]

@@ -77,6 +77,18 @@ impl Default for AcceptanceOptions {
     }
 }
 
+impl AcceptanceOptions {
+    /// Fewest inliers a pose of `correspondences` can have and still be published (0 when the
+    /// rule is off): the inlier, distinct-keypoint and ratio floors together.
+    pub fn min_publishable_inliers(&self, correspondences: usize) -> usize {
+        if !self.enabled {
+            return 0;
+        }
+        let by_ratio = (self.min_inlier_ratio * correspondences as f64).ceil() as usize;
+        self.min_inliers.max(self.min_inlier_keypoints).max(by_ratio)
+    }
+}
+
 /// The search for a second pose among the winner's outliers.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -572,6 +584,15 @@ mod tests {
         // The same structure 30 cm away is the same place, not a rival.
         let (_, _, q) = solve_and_assess(90, Vector3::new(0.3, 0.0, 0.0));
         assert_eq!(q.rival, None, "{q:?}");
+    }
+
+    #[test]
+    fn the_publishable_floor_is_the_strictest_of_the_count_keypoint_and_ratio_floors() {
+        let o = AcceptanceOptions::default();
+        assert_eq!(o.min_publishable_inliers(40), 25, "25 inliers beat 0.22 x 40 = 8.8");
+        assert_eq!(o.min_publishable_inliers(200), 44, "0.22 x 200");
+        assert_eq!(AcceptanceOptions { min_inlier_keypoints: 60, ..o }.min_publishable_inliers(40), 60);
+        assert_eq!(AcceptanceOptions { enabled: false, ..o }.min_publishable_inliers(200), 0, "off: every pose is published");
     }
 
     #[test]

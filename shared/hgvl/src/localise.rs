@@ -512,7 +512,7 @@ impl Hgvl {
         }
         times.matching_ms = ms(t);
         let t = Instant::now();
-        let solved = self.solve(&corr.points2d, &corr.points3d, camera);
+        let solved = self.solve(&corr.points2d, &corr.points3d, camera, SolveUse::Publish);
         times.pnp_ms = ms(t);
         let correspondences = corr.points2d.len();
         let no_pose = |reason| HgvlOutcome::NoPose(NoPose::Pnp { reason, correspondences, candidates: views.len() });
@@ -681,7 +681,9 @@ impl Hgvl {
                     corr.sources = model.sources;
                     times.model_ms += ms(t);
                     let t = Instant::now();
-                    let o = self.solve(&corr.points2d, &corr.points3d, camera);
+                    // A solve before the last matters only if it ends the matching.
+                    let use_of = if last { SolveUse::Publish } else { SolveUse::EarlyStop };
+                    let o = self.solve(&corr.points2d, &corr.points3d, camera, use_of);
                     times.pnp_ms += ms(t);
                     let good = matches!(&o, Ok(PoseOutcome::Found(e)) if e.num_inliers >= self.opts.early_stop.min_inliers);
                     outcome = Some(o);
@@ -820,9 +822,30 @@ impl Hgvl {
         Ok(())
     }
 
-    fn solve(&mut self, p2: &[Vector2<f64>], p3: &[Vector3<f64>], camera: &Camera) -> PoseOutcomeOrInput {
-        self.solver.solve(p2, p3, camera, &self.opts.pnp)
+    fn solve(&mut self, p2: &[Vector2<f64>], p3: &[Vector3<f64>], camera: &Camera, use_of: SolveUse) -> PoseOutcomeOrInput {
+        let budget = &self.opts.ransac_budget;
+        if !budget.enabled {
+            return self.solver.solve(p2, p3, camera, &self.opts.pnp);
+        }
+        let n = p2.len();
+        let mut floor = self.opts.pnp.min_inliers.max(self.opts.acceptance.min_publishable_inliers(n));
+        if use_of == SolveUse::EarlyStop {
+            floor = floor.max(self.opts.early_stop.min_inliers);
+        }
+        let useful = (floor as f64 * budget.floor_share).ceil() as usize;
+        self.solver.solve(p2, p3, camera, &self.opts.pnp.budgeted(useful, n))
     }
+}
+
+/// What a PnP solve's pose is for, which sets how long RANSAC samples
+/// ([`crate::options::RansacBudgetOptions`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum SolveUse {
+    /// It may be published.
+    Publish,
+    /// It only decides whether matching stops early: below the stop's inlier count it is
+    /// replaced by the next candidate's solve.
+    EarlyStop,
 }
 
 /// A 2D-3D set for the solver.

@@ -23,6 +23,9 @@ pub struct HgvlOptions {
     pub triangulation: TriangulationOptions,
     pub early_stop: EarlyStopOptions,
     pub pnp: AbsolutePoseOptions,
+    /// How long PnP's RANSAC samples: only until a pose that could be published would have
+    /// been found.
+    pub ransac_budget: RansacBudgetOptions,
     /// Whether a solved pose is published (below the line: no pose with the reason).
     pub acceptance: AcceptanceOptions,
     /// The published confidence: P(within 1.5° / 5 cm) from the estimate's quality.
@@ -51,6 +54,7 @@ impl Default for HgvlOptions {
             triangulation: TriangulationOptions::default(),
             early_stop: EarlyStopOptions::default(),
             pnp,
+            ransac_budget: RansacBudgetOptions::default(),
             acceptance: AcceptanceOptions::default(),
             confidence: ConfidenceModel::default(),
             refine: RefineOptions::default(),
@@ -205,6 +209,27 @@ impl Default for EarlyStopOptions {
     }
 }
 
+/// PnP's draw budget from what the fix can use. A pose below the acceptance floor (inliers,
+/// distinct keypoints, inlier ratio; and, for a solve whose only use is the early stop, the
+/// stop's inlier count) is never published, so adaptive RANSAC stops once a pose with
+/// `floor_share` of that floor would have been seen with `pnp.ransac.success_prob`. A frame
+/// without such a pose stops after a few thousand draws instead of `max_iterations` (up to
+/// 1.2 s on the hall preset's hardest frames, shared/hgvl/README.md "Fix latency").
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RansacBudgetOptions {
+    pub enabled: bool,
+    /// Share of the floor the budget is computed for (below 1: the final refinement may add
+    /// inliers to a RANSAC pose just under the floor).
+    pub floor_share: f64,
+}
+
+impl Default for RansacBudgetOptions {
+    fn default() -> Self {
+        Self { enabled: true, floor_share: 0.75 }
+    }
+}
+
 /// Most candidates from the global index (`retrieval.k`, `rerank.keep`, `early_stop.min_candidates`):
 /// each costs a re-rank; HGVL uses at most the map's view count whatever is asked.
 pub const MAX_CANDIDATES: usize = 10_000;
@@ -243,6 +268,7 @@ impl HgvlOptions {
         count("early_stop.min_inliers", self.early_stop.min_inliers, 0, MAX_COUNT)?;
         count("early_stop.min_candidates", self.early_stop.min_candidates, 0, MAX_CANDIDATES)?;
         self.pnp.validate().map_err(|e| e.under("pnp"))?;
+        in_range("ransac_budget.floor_share", self.ransac_budget.floor_share, 0.0, 1.0)?;
         self.acceptance.validate().map_err(|e| e.under("acceptance"))?;
         self.confidence.validate().map_err(|e| e.under("confidence"))?;
         self.refine.validate().map_err(|e| e.under("refine"))?;
