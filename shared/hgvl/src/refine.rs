@@ -320,13 +320,34 @@ impl Refiner {
     }
 }
 
-/// The `opts.views` views with the largest frustum overlap with a camera at `pose`.
+/// The `opts.views` views with the largest frustum overlap with a camera at `pose`; among
+/// equal overlaps, the nearest first. The probes lie 1-5 m in front of the camera, so in a
+/// large hall every view looking the same way from up to tens of metres behind sees all of
+/// them: on the 50 x 50 m preset 466 of 2046 views tie at full overlap, and taking them in
+/// index order searched views 30 m away that see none of the frame's surfaces.
 pub(crate) fn views_seeing(map: &ReferenceMap, pose: &Pose, camera: &Camera, opts: &RefineOptions) -> Vec<usize> {
     let probes = probe_points(pose, camera);
-    let mut scored: Vec<(f32, usize)> = (0..map.len()).map(|v| (frustum_overlap(map, v, &probes), v)).filter(|(o, _)| *o >= opts.min_overlap).collect();
-    scored.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
-    scored.truncate(opts.views);
-    scored.into_iter().map(|(_, v)| v).collect()
+    let centre = pose.translation.vector;
+    let scored =
+        (0..map.len()).map(|v| ViewScore { view: v, overlap: frustum_overlap(map, v, &probes), distance_m: (map.pose(v).translation.vector - centre).norm() });
+    best_views(scored, opts.min_overlap, opts.views)
+}
+
+/// A view's frustum overlap with a camera, and how far its centre is from the camera's.
+#[derive(Debug, Clone, Copy)]
+struct ViewScore {
+    view: usize,
+    overlap: f32,
+    distance_m: f64,
+}
+
+/// The `n` views of at least `min_overlap`: the largest overlap first, then the nearest, then
+/// the lowest index (deterministic).
+fn best_views(scored: impl Iterator<Item = ViewScore>, min_overlap: f32, n: usize) -> Vec<usize> {
+    let mut kept: Vec<ViewScore> = scored.filter(|s| s.overlap >= min_overlap).collect();
+    kept.sort_by(|a, b| b.overlap.total_cmp(&a.overlap).then(a.distance_m.total_cmp(&b.distance_m)).then(a.view.cmp(&b.view)));
+    kept.truncate(n);
+    kept.into_iter().map(|s| s.view).collect()
 }
 
 /// One guided match: the query keypoint, the view's keypoint and its 3D point.
@@ -488,6 +509,17 @@ mod tests {
             let in_block = |i: usize| (kps[i][0] as f64 - probe.x).abs() <= 10.0 + 1e-9 && (kps[i][1] as f64 - probe.y).abs() <= 10.0 + 1e-9;
             assert!(seen.iter().all(|&i| in_block(i)), "only the 3x3 cells are visited");
         }
+    }
+
+    #[test]
+    fn among_views_of_equal_overlap_the_nearest_are_searched() {
+        // A hall: views 0-3 see all probes from 30 m back, views 7 and 5 from beside the
+        // camera; view 6 overlaps less and view 4 too little.
+        let s = |view, overlap, distance_m| ViewScore { view, overlap, distance_m };
+        let scored = [s(0, 1.0, 30.0), s(1, 1.0, 28.0), s(2, 1.0, 31.0), s(3, 1.0, 29.0), s(4, 0.2, 0.5), s(5, 1.0, 1.5), s(6, 0.9, 0.3), s(7, 1.0, 0.8)];
+        assert_eq!(best_views(scored.into_iter(), 0.3, 3), vec![7, 5, 1]);
+        assert_eq!(best_views(scored.into_iter(), 0.3, 8), vec![7, 5, 1, 3, 0, 2, 6]);
+        assert!(best_views(scored.into_iter(), 1.1, 8).is_empty());
     }
 
     #[test]
