@@ -48,6 +48,8 @@ pub struct FlowReport {
     pub failure: Option<String>,
     /// The pose came from a recovery fix (`recovery = "worker"`).
     pub recovered: bool,
+    /// The tracked pose's standard deviations along its weakest direction and axis (m, deg).
+    pub std: Option<(f64, f64)>,
 }
 
 /// A tracked frame's answer.
@@ -371,6 +373,7 @@ impl Flow {
         times.pnp_ms = ms(t);
         let e = solved?;
         self.report.inliers = e.num_inliers;
+        self.report.std = Some(e.weakest_std());
         self.before = self.last;
         self.last = Some(e.pose);
         if self.pending.is_empty() {

@@ -238,6 +238,8 @@ impl Localiser for ScrLocaliser {
                 "anchors_taken": f.anchors_taken,
                 "recovered": f.recovered,
                 "failure": f.failure,
+                "position_std_m": f.std.map(|(m, _)| m),
+                "rotation_std_deg": f.std.map(|(_, deg)| deg),
             });
         }
         d

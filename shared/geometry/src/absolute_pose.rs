@@ -226,6 +226,19 @@ impl PoseEstimate {
         self.num_inliers as f64 / self.num_points.max(1) as f64
     }
 
+    /// The standard deviations along the worst-constrained direction and about the
+    /// worst-constrained axis: square roots of the largest eigenvalues of the covariance's
+    /// translation and rotation blocks, in metres and degrees (NaN for a non-finite covariance).
+    pub fn weakest_std(&self) -> (f64, f64) {
+        if !self.covariance.iter().all(|v| v.is_finite()) {
+            return (f64::NAN, f64::NAN);
+        }
+        let largest = |m: Matrix3<f64>| SymmetricEigen::new(m).eigenvalues.max().max(0.0).sqrt();
+        let rot: Matrix3<f64> = self.covariance.fixed_view::<3, 3>(0, 0).into_owned();
+        let pos: Matrix3<f64> = self.covariance.fixed_view::<3, 3>(3, 3).into_owned();
+        (largest(pos), largest(rot).to_degrees())
+    }
+
     /// Covariance of the camera position in world coordinates (m²).
     pub fn position_covariance_world(&self) -> Matrix3<f64> {
         let r = self.pose.rotation.to_rotation_matrix().into_inner();

@@ -17,7 +17,7 @@
 
 use std::collections::HashSet;
 
-use nalgebra::{Matrix3, SymmetricEigen, Vector2, Vector3};
+use nalgebra::{Vector2, Vector3};
 use plumb_geometry::metrics::rotation_error_deg;
 use plumb_geometry::options::{OptionError, count, in_range};
 use plumb_geometry::ransac::RansacMode;
@@ -279,7 +279,7 @@ pub struct Solved<'a> {
 /// it was solved with, `solver` is scratch for the rival search (its state is overwritten).
 pub fn assess(s: &Solved, prior: Option<&Pose>, pnp: &AbsolutePoseOptions, o: &AcceptanceOptions, solver: &mut AbsolutePoseSolver) -> FixQuality {
     let e = s.estimate;
-    let (position_std_m, rotation_std_deg) = weakest_std(e);
+    let (position_std_m, rotation_std_deg) = e.weakest_std();
     let rival = if o.rival.enabled { find_rival(s, pnp, &o.rival, solver) } else { None };
     FixQuality {
         inliers: e.num_inliers,
@@ -307,18 +307,6 @@ fn check_prior(prior: &Pose, winner: &Pose, rival: Option<&Rival>, o: &RivalOpti
     };
     let (apart_m, apart_deg) = apart(prior, winner);
     PriorCheck { apart_m, apart_deg, winner_agrees: agrees(winner), rival_agrees: rival.map(|r| agrees(&r.pose)) }
-}
-
-/// Square roots of the largest eigenvalues of the rotation and translation blocks of the
-/// covariance (rotation first in plumb-geometry's convention), in metres and degrees.
-fn weakest_std(e: &PoseEstimate) -> (f64, f64) {
-    let largest = |m: Matrix3<f64>| SymmetricEigen::new(m).eigenvalues.max().max(0.0).sqrt();
-    let rot: Matrix3<f64> = e.covariance.fixed_view::<3, 3>(0, 0).into_owned();
-    let pos: Matrix3<f64> = e.covariance.fixed_view::<3, 3>(3, 3).into_owned();
-    if !e.covariance.iter().all(|v| v.is_finite()) {
-        return (f64::NAN, f64::NAN);
-    }
-    (largest(pos), largest(rot).to_degrees())
 }
 
 /// A query keypoint's identity across correspondences: its exact pixel (every match of one

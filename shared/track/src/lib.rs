@@ -52,6 +52,11 @@ pub struct TrackOptions {
     /// A tracked pose further than this from the frame's prior is refused (metres, degrees).
     pub max_shift_m: f64,
     pub max_shift_deg: f64,
+    /// A tracked pose whose covariance allows more than this along its worst-constrained
+    /// direction (metres) or about its worst-constrained axis (degrees) is refused: a few
+    /// points bunched in one part of the image fit a pose turned and shifted together.
+    pub max_position_std_m: f64,
+    pub max_rotation_std_deg: f64,
     /// Most points followed (the strongest fix inliers first).
     pub max_tracks: usize,
     /// What a frame the tracks cannot localise gets.
@@ -84,6 +89,11 @@ impl Default for TrackOptions {
             max_reproj_px: 2.0,
             max_shift_m: 0.5,
             max_shift_deg: 10.0,
+            // The fix's rotation limit; twice its position limit (the continuous pose, not the
+            // fix a robot drills at). On the hall preset they refuse 91 of 2729 tracked poses,
+            // 72 of them beyond 3 deg / 10 cm, and the one beyond 10 deg (README "Site scale").
+            max_position_std_m: 0.1,
+            max_rotation_std_deg: 1.0,
             max_tracks: 400,
             recovery: Recovery::Inline,
             lk: LkOptions::default(),
@@ -101,6 +111,8 @@ impl TrackOptions {
         positive("max_reproj_px", self.max_reproj_px, 100.0)?;
         positive("max_shift_m", self.max_shift_m, 100.0)?;
         positive("max_shift_deg", self.max_shift_deg, 180.0)?;
+        positive("max_position_std_m", self.max_position_std_m, MAX_STD_M)?;
+        positive("max_rotation_std_deg", self.max_rotation_std_deg, MAX_STD_DEG)?;
         count("max_tracks", self.max_tracks, 6, 100_000)?;
         self.lk.validate().map_err(|e| e.under("lk"))
     }
@@ -111,6 +123,10 @@ impl TrackOptions {
         AbsolutePoseOptions { max_reproj_px: self.max_reproj_px, min_inliers: self.min_inliers, ransac, ..Default::default() }
     }
 }
+
+/// Largest `max_position_std_m` / `max_rotation_std_deg` (at them the test is off).
+pub const MAX_STD_M: f64 = 100.0;
+pub const MAX_STD_DEG: f64 = 180.0;
 
 /// Why a frame has no tracked pose.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -125,6 +141,8 @@ pub enum TrackFailure {
     Inconsistent { inliers: usize, tracked: usize, ratio: f64 },
     #[error("the tracked pose is {apart_m:.2} m / {apart_deg:.1} deg from its prior, {max_m} m / {max_deg} deg allowed")]
     FarFromPrior { apart_m: f64, apart_deg: f64, max_m: f64, max_deg: f64 },
+    #[error("the tracked pose is loose: std {position_std_m:.3} m / {rotation_std_deg:.2} deg, {max_m} m / {max_deg} deg allowed")]
+    Loose { position_std_m: f64, rotation_std_deg: f64, max_m: f64, max_deg: f64 },
 }
 
 /// Follows map points from frame to frame and solves the pose from them; all per-frame
@@ -184,6 +202,10 @@ impl Tracker {
         };
         if (e.num_inliers as f64) < opts.min_inlier_ratio * tracks.len() as f64 {
             return Err(TrackFailure::Inconsistent { inliers: e.num_inliers, tracked: tracks.len(), ratio: opts.min_inlier_ratio });
+        }
+        let (position_std_m, rotation_std_deg) = e.weakest_std();
+        if !(position_std_m <= opts.max_position_std_m && rotation_std_deg <= opts.max_rotation_std_deg) {
+            return Err(TrackFailure::Loose { position_std_m, rotation_std_deg, max_m: opts.max_position_std_m, max_deg: opts.max_rotation_std_deg });
         }
         let PoseErrors { rot_deg: apart_deg, trans_m: apart_m } = pose_errors(&e.pose, prior);
         if !(apart_m <= opts.max_shift_m && apart_deg <= opts.max_shift_deg) {
@@ -263,6 +285,44 @@ mod solve_tests {
         let err = pose_errors(&e.pose, &truth);
         assert!(err.trans_m < 1e-3 && err.rot_deg < 0.05, "{err:?}");
         assert_eq!(tracks.len(), 50, "only the inliers are followed on");
+    }
+
+    #[test]
+    fn a_pose_from_points_bunched_far_away_in_one_corner_is_refused_as_loose() {
+        // 20 points with half a pixel of noise: spread over the image at 3-5 m they fix the
+        // pose to a fraction of a degree; squeezed into a 30 x 20 px patch 20 m away they fit
+        // a pose turned and shifted together (the hall preset's one wrong tracked pose had
+        // 19 points and a rotation std of 4.9 deg).
+        let truth = Pose::from_parts(Translation3::new(1.0, 2.0, 0.5), UnitQuaternion::from_euler_angles(0.0, 0.2, 0.0));
+        let noisy = |tracks: &mut Vec<Track>| {
+            for (i, t) in tracks.iter_mut().enumerate() {
+                t.pixel[0] += if i % 2 == 0 { 0.5 } else { -0.5 };
+                t.pixel[1] += if i % 3 == 0 { 0.5 } else { -0.25 };
+            }
+        };
+        let (camera, mut spread) = scene(&truth, 20);
+        noisy(&mut spread);
+        let opts = TrackOptions::default();
+        let e = Tracker::default().solve(&mut spread, &camera, &truth, &opts).unwrap();
+        let (m, deg) = e.weakest_std();
+        assert!(m < opts.max_position_std_m && deg < opts.max_rotation_std_deg, "{m} m {deg} deg");
+        let to_cam = CamFromWorld::from_pose(&truth);
+        let mut bunched: Vec<Track> = (0..20)
+            .map(|i| {
+                let px = nalgebra::Vector2::new(400.0 + (i % 5) as f64 * 7.5, 30.0 + (i / 5) as f64 * 6.5);
+                let ray = camera.unproject(&px).unwrap();
+                let point = truth * nalgebra::Point3::from(ray / ray.z * (20.0 + (i % 3) as f64));
+                let p = camera.project(&to_cam.transform(&point.coords)).unwrap();
+                Track { pixel: [p.x as f32, p.y as f32], point: point.coords }
+            })
+            .collect();
+        noisy(&mut bunched);
+        let e = Tracker::default().solve(&mut bunched, &camera, &truth, &opts).unwrap_err();
+        assert!(matches!(e, TrackFailure::Loose { .. }), "{e}");
+        // With the test (and the motion gate) off, the same points give a pose half a metre off.
+        let off = TrackOptions { max_position_std_m: MAX_STD_M, max_rotation_std_deg: MAX_STD_DEG, max_shift_m: 100.0, ..opts };
+        let e = Tracker::default().solve(&mut bunched, &camera, &truth, &off).unwrap();
+        assert!(pose_errors(&e.pose, &truth).trans_m > 0.2, "{:?}", pose_errors(&e.pose, &truth));
     }
 
     #[test]
