@@ -17,6 +17,19 @@ pub fn workspace_binary(name: &str) -> PathBuf {
 /// The team kit's 50 real RGB-D kitchen frames (../shared/data/kitchen50 beside the checkout).
 pub const KITCHEN50: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/kitchen50");
 
+/// `len` bytes of deterministic noise (xorshift64): a garbage camera frame.
+pub fn noise_bytes(len: usize) -> Vec<u8> {
+    let mut x = 0x2545_f491_4f6c_dd1du64;
+    (0..len)
+        .map(|_| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 24) as u8
+        })
+        .collect()
+}
+
 /// Copies kitchen50 frames `numbers` (colour, depth, pose) and both intrinsics files into `ds`,
 /// making a dataset-layout folder.
 pub fn kitchen_frames(ds: &std::path::Path, numbers: &[u32]) -> std::io::Result<()> {

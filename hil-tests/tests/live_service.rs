@@ -722,14 +722,7 @@ fn garbage_frames_are_answered_with_their_reason() {
         exposure_us: 0.0,
         intrinsics: [0.0; 4],
     };
-    let mut noise = vec![0u8; len];
-    let mut x = 0x2545_f491_4f6c_dd1du64;
-    for b in noise.iter_mut() {
-        x ^= x << 13;
-        x ^= x >> 7;
-        x ^= x << 17;
-        *b = (x >> 24) as u8;
-    }
+    let noise = plumb_hil_tests::noise_bytes(len);
     let black = vec![0u8; len];
     type Case = (FrameHeader, Vec<u8>, &'static str, &'static str);
     let cases: Vec<Case> = vec![

@@ -358,16 +358,8 @@ fn the_ransac_budget_publishes_the_same_poses_and_nothing_from_noise() {
         assert!(!plumb_geometry::metrics::pose_errors(&pose, &truth).is_wrong());
     }
     let (_, camera, _) = kitchen_frame(151);
-    let mut state = 0x9e37_79b9_u32;
-    let noise: Vec<u8> = (0..camera.width * camera.height * 3)
-        .map(|_| {
-            state ^= state << 13;
-            state ^= state >> 17;
-            state ^= state << 5;
-            (state >> 24) as u8
-        })
-        .collect();
-    let noise = plumb_features::RgbImage::from_rgb8(camera.width as usize, camera.height as usize, &noise).unwrap();
+    let (w, h) = (camera.width as usize, camera.height as usize);
+    let noise = plumb_features::RgbImage::from_rgb8(w, h, &plumb_hil_tests::noise_bytes(w * h * 3)).unwrap();
     for hgvl in [&mut searched, &mut budgeted] {
         let r = hgvl.localise(&noise, &camera, None).unwrap();
         assert!(r.pose().is_none() && r.confidence == 0.0, "noise localised: {:?}", r.outcome);
