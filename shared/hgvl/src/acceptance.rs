@@ -102,8 +102,12 @@ pub struct RivalOptions {
     /// A rival this far from the winner is another place (a closer one is searched past).
     pub apart_m: f64,
     pub apart_deg: f64,
-    /// The frame is ambiguous when a rival has at least this fraction of the winner's inliers.
+    /// The frame is ambiguous when a rival has at least this fraction of the winner's inliers...
     pub max_ratio: f64,
+    /// ...or this fraction of the winner's distinct query keypoints. Higher than `max_ratio`:
+    /// a winner of few keypoints (30-50) seen in several views meets a weak rival of 10-20
+    /// keypoints near it on many correct hall-preset fixes.
+    pub max_keypoint_ratio: f64,
     /// A rival that mostly re-explains the winner's own keypoints through other map points (a
     /// look-alike seen through the same pixels) is settled for the winner when the winner
     /// explains at least this fraction of its keypoints that the rival does not, and the rival
@@ -113,7 +117,7 @@ pub struct RivalOptions {
 
 impl Default for RivalOptions {
     fn default() -> Self {
-        Self { enabled: true, iterations: 1000, min_inliers: 20, apart_m: 1.0, apart_deg: 10.0, max_ratio: 0.35, min_lead: 0.3 }
+        Self { enabled: true, iterations: 1000, min_inliers: 20, apart_m: 1.0, apart_deg: 10.0, max_ratio: 0.35, max_keypoint_ratio: 0.6, min_lead: 0.3 }
     }
 }
 
@@ -133,6 +137,7 @@ impl AcceptanceOptions {
         in_range("apart_m", r.apart_m, 0.0, 1000.0).map_err(rival)?;
         in_range("apart_deg", r.apart_deg, 0.0, 180.0).map_err(rival)?;
         in_range("max_ratio", r.max_ratio, 0.0, 1.0).map_err(rival)?;
+        in_range("max_keypoint_ratio", r.max_keypoint_ratio, 0.0, 1.0).map_err(rival)?;
         in_range("min_lead", r.min_lead, 0.0, 1.0).map_err(rival)
     }
 }
@@ -158,6 +163,22 @@ pub struct Rival {
 }
 
 impl Rival {
+    /// Distinct query keypoints among the rival's inliers.
+    pub fn keypoints(&self) -> usize {
+        self.exclusive_inliers + self.shared_keypoints
+    }
+
+    /// The rival is nearly as strong as a winner of `winner_inliers`: it has `max_ratio` of the
+    /// winner's inliers (correspondences) or `max_keypoint_ratio` of its distinct query
+    /// keypoints. A place
+    /// seen in more reference views has more correspondences per keypoint (one per view), so
+    /// correspondences alone favour the place the map happens to cover more densely: on the
+    /// hall preset a look-alike aisle had 322 correspondences from 97 keypoints against the
+    /// true place's 88 from 88 (shared/hgvl/README.md "A second place").
+    pub fn rivals(&self, winner_inliers: usize, o: &RivalOptions) -> bool {
+        self.inliers as f64 >= o.max_ratio * winner_inliers as f64 || self.keypoints() as f64 >= o.max_keypoint_ratio * self.winner_keypoints as f64
+    }
+
     /// The rival re-explains the winner's keypoints (it shares more of them than it explains on
     /// its own, fewer than `max_ratio` of the winner's) and the winner explains at least
     /// `min_lead` of its keypoints without the rival: the winner sees everything the rival
@@ -254,7 +275,7 @@ pub fn judge(q: &FixQuality, o: &AcceptanceOptions) -> Result<(), Rejection> {
     if let Some(r) = q.rival
         && o.rival.enabled
         && r.inliers >= o.rival.min_inliers
-        && r.inliers as f64 >= o.rival.max_ratio * q.inliers as f64
+        && r.rivals(q.inliers, &o.rival)
         && !r.winner_leads(&o.rival)
         // A prior that agrees with the winner and not with the rival settles it.
         && !q.prior.is_some_and(|p| p.winner_agrees && p.rival_agrees == Some(false))
@@ -448,6 +469,49 @@ mod tests {
         assert_eq!(judge(&rival(59), &o), Ok(()), "a clearly weaker rival leaves the winner");
         let off = AcceptanceOptions { rival: RivalOptions { enabled: false, ..o.rival }, ..o };
         assert_eq!(judge(&rival(100), &off), Ok(()));
+    }
+
+    #[test]
+    fn a_rival_is_weighed_by_distinct_keypoints_too() {
+        // The hall preset's look-alike aisle: the wrong place is covered by more reference
+        // views, so its 97 keypoints make 322 correspondences; the true place has 88 keypoints
+        // in one view. By correspondences the rival is 0.27 of the winner, by keypoints 0.91.
+        let q = FixQuality {
+            inliers: 322,
+            inlier_keypoints: 97,
+            rival: Some(Rival {
+                inliers: 88,
+                exclusive_inliers: 37,
+                shared_keypoints: 51,
+                winner_keypoints: 97,
+                apart_m: 18.5,
+                apart_deg: 90.0,
+                pose: Pose::identity(),
+            }),
+            ..quality()
+        };
+        let o = AcceptanceOptions::default();
+        assert!(matches!(judge(&q, &o), Err(Rejection::Ambiguous { inliers: 322, rival: 88, .. })));
+        // The same rival against a winner of as many keypoints as correspondences is weak.
+        let dense = FixQuality { inlier_keypoints: 322, rival: q.rival.map(|r| Rival { winner_keypoints: 322, ..r }), ..q };
+        assert_eq!(judge(&dense, &o), Ok(()));
+        // A correct hall-preset fix: 107 inliers from 31 keypoints, a rival 1.2 m away with 21
+        // inliers from 13 keypoints (0.42 of them): weak, the pose stands.
+        let weak = FixQuality {
+            inliers: 107,
+            inlier_keypoints: 31,
+            rival: Some(Rival {
+                inliers: 21,
+                exclusive_inliers: 11,
+                shared_keypoints: 2,
+                winner_keypoints: 31,
+                apart_m: 1.2,
+                apart_deg: 5.0,
+                pose: Pose::identity(),
+            }),
+            ..quality()
+        };
+        assert_eq!(judge(&weak, &o), Ok(()));
     }
 
     #[test]

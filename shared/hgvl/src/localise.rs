@@ -19,7 +19,7 @@ use crate::map::ReferenceMap;
 use crate::options::{HgvlOptions, MatcherKind, ModelKind, PriorMode};
 use crate::outcome::{HgvlOutcome, NoPose, PnpFailure};
 use crate::refine::{Evidence, GuidedMatch, QueryGrid, RefinementReport, Refiner, guided_matches, views_seeing};
-use crate::retrieve::{Candidate, retrieve};
+use crate::retrieve::{Candidate, frustum_overlap, probe_points, retrieve};
 
 /// Wall time of each stage, milliseconds.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
@@ -111,6 +111,9 @@ pub struct HgvlResult {
     pub matched_candidates: usize,
     /// The matching stopped early because the pose was already well constrained.
     pub stopped_early: bool,
+    /// The view matched second because it shows another place than the best candidate
+    /// (`[hgvl.rerank] second_place_share`); None when no such candidate was strong enough.
+    pub second_place: Option<usize>,
     /// A prior was given but no reference view overlapped it; all views were searched.
     pub prior_ignored: bool,
     /// What the refinement at the accepted estimate did (None: not run, no accepted pose).
@@ -190,6 +193,7 @@ impl HgvlResult {
             candidates: Vec::new(),
             matched_candidates: 0,
             stopped_early: false,
+            second_place: None,
             prior_ignored: false,
             refinement: None,
             timings,
@@ -303,6 +307,60 @@ fn rerank(nn_counts: &[usize], opts: &crate::options::RerankOptions) -> (Vec<usi
     // Global order, as before the cap existed: the order of the correspondences steers RANSAC's draws.
     rest.sort_unstable();
     (kept, rest)
+}
+
+/// The re-rank's choice with a second place made sure of (`[hgvl.rerank] second_place_share`):
+/// the candidate with the most mutual-NN matches among those that do not show the top
+/// candidate's place (`same_place`), if it has at least `share` of the top's matches, is
+/// matched second (taking the last LightGlue slot when it had none; that candidate's matches
+/// join the rest). Returns the kept and rest lists and the second place's candidate, which the
+/// early stop must wait for (it is `kept[1]`).
+fn with_second_place(
+    (mut kept, mut rest): (Vec<usize>, Vec<usize>),
+    nn_counts: &[usize],
+    opts: &crate::options::RerankOptions,
+    same_place: impl Fn(usize, usize) -> bool,
+) -> (Vec<usize>, Vec<usize>, Option<usize>) {
+    let Some(&top) = kept.first() else { return (kept, rest, None) };
+    if opts.second_place_share <= 0.0 {
+        return (kept, rest, None);
+    }
+    let floor = (opts.second_place_share * nn_counts[top] as f64).max(opts.min_matches as f64);
+    let mut by_count: Vec<usize> = (0..nn_counts.len()).filter(|&i| i != top && nn_counts[i] as f64 >= floor).collect();
+    by_count.sort_by_key(|&i| std::cmp::Reverse(nn_counts[i]));
+    let Some(second) = by_count.into_iter().find(|&i| !same_place(top, i)) else { return (kept, rest, None) };
+    match kept.iter().position(|&i| i == second) {
+        Some(at) => {
+            kept.remove(at);
+        }
+        None => {
+            rest.retain(|&i| i != second);
+            if kept.len() >= opts.keep.max(2)
+                && let Some(dropped) = kept.pop()
+                && opts.nn_matches_of_the_rest
+            {
+                // It has more matches than any of the rest, so it takes the weakest one's place.
+                if rest.len() >= opts.max_rest
+                    && let Some(weakest) = rest.iter().enumerate().min_by_key(|&(_, &i)| (nn_counts[i], std::cmp::Reverse(i))).map(|(at, _)| at)
+                {
+                    rest.remove(weakest);
+                }
+                if opts.max_rest > 0 {
+                    rest.push(dropped);
+                }
+                rest.sort_unstable();
+            }
+        }
+    }
+    kept.insert(1, second);
+    (kept, rest, Some(second))
+}
+
+/// Whether views `a` and `b` of the map show one place: either sees at least `min_overlap` of
+/// the other's probe points.
+fn same_place(map: &ReferenceMap, a: usize, b: usize, min_overlap: f32) -> bool {
+    let sees = |from: usize, to: usize| frustum_overlap(map, to, &probe_points(map.pose(from), map.camera())) >= min_overlap;
+    sees(a, b) || sees(b, a)
 }
 
 /// One match of a query keypoint: the reference view, its keypoint's pixel and 3D point.
@@ -544,6 +602,7 @@ impl Hgvl {
             candidates: Vec::new(),
             matched_candidates: views.len(),
             stopped_early: false,
+            second_place: None,
             prior_ignored: false,
             refinement,
             timings: times,
@@ -607,11 +666,13 @@ impl Hgvl {
                 decoded[i] = Some(d);
             }
         }
-        let (order, rest) = if self.opts.rerank.enabled {
+        let (order, rest, second_place) = if self.opts.rerank.enabled {
             let nn_counts: Vec<usize> = reports.iter().map(|r| r.nn_matches.unwrap_or(0)).collect();
-            rerank(&nn_counts, &self.opts.rerank)
+            let view = |i: usize| retrieved.candidates[i].view;
+            let overlap = self.opts.rerank.place_overlap;
+            with_second_place(rerank(&nn_counts, &self.opts.rerank), &nn_counts, &self.opts.rerank, |a, b| same_place(&self.map, view(a), view(b), overlap))
         } else {
-            ((0..reports.len()).collect(), Vec::new())
+            ((0..reports.len()).collect(), Vec::new(), None)
         };
         times.rerank_ms = if self.opts.rerank.enabled { ms(t) } else { 0.0 };
 
@@ -629,7 +690,8 @@ impl Hgvl {
         let min_candidates = match self.opts.model {
             ModelKind::Points => self.opts.early_stop.min_candidates.max(1),
             ModelKind::Triangulate | ModelKind::Hybrid => self.opts.early_stop.min_candidates.max(2),
-        };
+        }
+        .max(if second_place.is_some() { 2 } else { 0 });
         // Only LightGlue is capped (the nearest-neighbour matcher sees every keypoint, uncopied).
         let cap = if self.lightglue.is_empty() { usize::MAX } else { self.opts.lightglue.max_keypoints };
         let query_strongest = Strongest::of(&query.keypoints, &query.scores, &query.descriptors, query.dim, cap);
@@ -727,6 +789,7 @@ impl Hgvl {
             candidates: reports,
             matched_candidates: matched,
             stopped_early,
+            second_place: second_place.map(|i| retrieved.candidates[i].view),
             prior_ignored: retrieved.prior_ignored,
             refinement,
             timings: times,
@@ -969,5 +1032,38 @@ mod tests {
         assert_eq!((kept, rest), (vec![0], vec![]));
         let (_, rest) = rerank(&counts, &RerankOptions { nn_matches_of_the_rest: false, ..opts });
         assert!(rest.is_empty());
+    }
+
+    #[test]
+    fn a_second_place_with_half_the_matches_is_matched_second_and_waited_for() {
+        use crate::options::RerankOptions;
+        let opts = RerankOptions { keep: 3, min_matches: 8, max_rest: 2, ..Default::default() };
+        // Candidates 0-3 show place A (a look-alike aisle), 4-5 place B (the true place), with
+        // fewer mutual-NN matches: without the rule LightGlue sees only place A.
+        let counts = [91, 87, 83, 77, 53, 45];
+        let place = |i: usize| if i < 4 { 'A' } else { 'B' };
+        let same = |a: usize, b: usize| place(a) == place(b);
+        let plain = rerank(&counts, &opts);
+        assert_eq!(plain, (vec![0, 1, 2], vec![3, 4]));
+        let (kept, rest, second) = with_second_place(plain.clone(), &counts, &opts, same);
+        assert_eq!(second, Some(4), "place B's best");
+        assert_eq!(kept, vec![0, 4, 1], "matched second; place A's third candidate gives up its slot...");
+        assert_eq!(rest, vec![2, 3], "...and adds its mutual-NN matches instead");
+        // Below the share, or off: the re-rank as it was.
+        let weak = [91, 87, 83, 77, 40, 30];
+        assert_eq!(with_second_place(rerank(&weak, &opts), &weak, &opts, same), (vec![0, 1, 2], vec![3, 4], None));
+        let off = RerankOptions { second_place_share: 0.0, ..opts };
+        assert_eq!(with_second_place(plain.clone(), &counts, &off, same), (plain.0.clone(), plain.1.clone(), None));
+        // One place only: nothing changes.
+        assert_eq!(with_second_place(plain.clone(), &counts, &opts, |_, _| true), (plain.0, plain.1, None));
+        // A second place already kept third is moved up, so the early stop cannot skip it.
+        let mixed = [91, 87, 60, 77, 10, 9];
+        let mixed_place = |i: usize| i == 2;
+        let (kept, _, second) = with_second_place(rerank(&mixed, &opts), &mixed, &opts, |a, b| mixed_place(a) == mixed_place(b));
+        assert_eq!((kept, second), (vec![0, 2, 1], Some(2)));
+        // The rest stays within its cap: the displaced candidate replaces the weakest of them.
+        let full = RerankOptions { max_rest: 1, ..opts };
+        let (kept, rest, _) = with_second_place(rerank(&counts, &full), &counts, &full, same);
+        assert_eq!((kept, rest), (vec![0, 4, 1], vec![2]));
     }
 }

@@ -133,11 +133,22 @@ pub struct RerankOptions {
     /// candidates, their matches would flood PnP with wrong correspondences (each adds
     /// RANSAC iterations and lowers the inlier ratio), so only the best few count.
     pub max_rest: usize,
+    /// A second place among the candidates is matched too: the best candidate that does not
+    /// see the top candidate's place (neither view sees `place_overlap` of the other's probe
+    /// points) goes to LightGlue second, and the matching does not stop before it, when it has
+    /// at least this fraction of the top candidate's mutual-NN matches. Otherwise a look-alike
+    /// place with more matches takes every LightGlue slot, and the true place offers only its
+    /// mutual-NN matches, too few to show as a rival (shared/hgvl/README.md "A second place").
+    /// 0: off.
+    pub second_place_share: f64,
+    /// Fraction of one view's probe points (a 3x3 pixel grid at 1, 2.5 and 5 m) another view
+    /// must see for the two to show the same place.
+    pub place_overlap: f32,
 }
 
 impl Default for RerankOptions {
     fn default() -> Self {
-        Self { enabled: true, keep: 4, min_matches: 8, nn_matches_of_the_rest: true, max_rest: 6 }
+        Self { enabled: true, keep: 4, min_matches: 8, nn_matches_of_the_rest: true, max_rest: 6, second_place_share: 0.5, place_overlap: 0.2 }
     }
 }
 
@@ -256,6 +267,8 @@ impl HgvlOptions {
         }
         count("rerank.min_matches", self.rerank.min_matches, 0, MAX_COUNT)?;
         count("rerank.max_rest", self.rerank.max_rest, 0, MAX_CANDIDATES)?;
+        in_range("rerank.second_place_share", self.rerank.second_place_share, 0.0, 1.0)?;
+        in_range("rerank.place_overlap", self.rerank.place_overlap as f64, 0.0, 1.0)?;
         count("lightglue.n_layers", self.lightglue.n_layers, 1, 9)?;
         in_range("lightglue.depth_confidence", self.lightglue.depth_confidence, -1.0, 1.0)?;
         in_range("lightglue.width_confidence", self.lightglue.width_confidence, -1.0, 1.0)?;
