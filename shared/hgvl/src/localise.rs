@@ -311,7 +311,8 @@ fn rerank(nn_counts: &[usize], opts: &crate::options::RerankOptions) -> (Vec<usi
 
 /// The re-rank's choice with a second place made sure of (`[hgvl.rerank] second_place_share`):
 /// the candidate with the most mutual-NN matches among those that do not show the top
-/// candidate's place (`same_place`), if it has at least `share` of the top's matches, is
+/// candidate's place (`same_place`), if it has at least `share` of the top's matches (and
+/// `second_place_min_matches`), is
 /// matched second (taking the last LightGlue slot when it had none; that candidate's matches
 /// join the rest). Returns the kept and rest lists and the second place's candidate, which the
 /// early stop must wait for (it is `kept[1]`).
@@ -325,7 +326,7 @@ fn with_second_place(
     if opts.second_place_share <= 0.0 {
         return (kept, rest, None);
     }
-    let floor = (opts.second_place_share * nn_counts[top] as f64).max(opts.min_matches as f64);
+    let floor = (opts.second_place_share * nn_counts[top] as f64).max(opts.min_matches.max(opts.second_place_min_matches) as f64);
     let mut by_count: Vec<usize> = (0..nn_counts.len()).filter(|&i| i != top && nn_counts[i] as f64 >= floor).collect();
     by_count.sort_by_key(|&i| std::cmp::Reverse(nn_counts[i]));
     let Some(second) = by_count.into_iter().find(|&i| !same_place(top, i)) else { return (kept, rest, None) };
@@ -1037,7 +1038,7 @@ mod tests {
     #[test]
     fn a_second_place_with_half_the_matches_is_matched_second_and_waited_for() {
         use crate::options::RerankOptions;
-        let opts = RerankOptions { keep: 3, min_matches: 8, max_rest: 2, ..Default::default() };
+        let opts = RerankOptions { keep: 3, min_matches: 8, max_rest: 2, second_place_min_matches: 20, ..Default::default() };
         // Candidates 0-3 show place A (a look-alike aisle), 4-5 place B (the true place), with
         // fewer mutual-NN matches: without the rule LightGlue sees only place A.
         let counts = [91, 87, 83, 77, 53, 45];
@@ -1056,6 +1057,9 @@ mod tests {
         assert_eq!(with_second_place(plain.clone(), &counts, &off, same), (plain.0.clone(), plain.1.clone(), None));
         // One place only: nothing changes.
         assert_eq!(with_second_place(plain.clone(), &counts, &opts, |_, _| true), (plain.0, plain.1, None));
+        // Thin evidence: half of the top's 16 matches is not enough.
+        let thin = [16, 15, 14, 13, 12, 9];
+        assert_eq!(with_second_place(rerank(&thin, &opts), &thin, &opts, same).2, None);
         // A second place already kept third is moved up, so the early stop cannot skip it.
         let mixed = [91, 87, 60, 77, 10, 9];
         let mixed_place = |i: usize| i == 2;

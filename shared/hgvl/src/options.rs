@@ -141,6 +141,10 @@ pub struct RerankOptions {
     /// mutual-NN matches, too few to show as a rival (shared/hgvl/README.md "A second place").
     /// 0: off.
     pub second_place_share: f64,
+    /// ...and at least this many mutual-NN matches: on a frame of thin evidence (12-16 matches
+    /// per candidate) a second place only reshuffles the few matches there are, and on ci
+    /// hall 14 that let a pose 40 deg off through the acceptance at its edges.
+    pub second_place_min_matches: usize,
     /// Fraction of one view's probe points (a 3x3 pixel grid at 1, 2.5 and 5 m) another view
     /// must see for the two to show the same place.
     pub place_overlap: f32,
@@ -148,7 +152,16 @@ pub struct RerankOptions {
 
 impl Default for RerankOptions {
     fn default() -> Self {
-        Self { enabled: true, keep: 4, min_matches: 8, nn_matches_of_the_rest: true, max_rest: 6, second_place_share: 0.5, place_overlap: 0.2 }
+        Self {
+            enabled: true,
+            keep: 4,
+            min_matches: 8,
+            nn_matches_of_the_rest: true,
+            max_rest: 6,
+            second_place_share: 0.5,
+            second_place_min_matches: 20,
+            place_overlap: 0.2,
+        }
     }
 }
 
@@ -268,6 +281,7 @@ impl HgvlOptions {
         count("rerank.min_matches", self.rerank.min_matches, 0, MAX_COUNT)?;
         count("rerank.max_rest", self.rerank.max_rest, 0, MAX_CANDIDATES)?;
         in_range("rerank.second_place_share", self.rerank.second_place_share, 0.0, 1.0)?;
+        count("rerank.second_place_min_matches", self.rerank.second_place_min_matches, 0, MAX_COUNT)?;
         in_range("rerank.place_overlap", self.rerank.place_overlap as f64, 0.0, 1.0)?;
         count("lightglue.n_layers", self.lightglue.n_layers, 1, 9)?;
         in_range("lightglue.depth_confidence", self.lightglue.depth_confidence, -1.0, 1.0)?;
