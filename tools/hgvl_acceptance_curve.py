@@ -61,16 +61,16 @@ def judge(q, r):
         return "loose_rotation"
     rival = q.get("rival")
     rr = r["rival"]
-    if rival and rr["enabled"] and rival["inliers"] >= rr["min_inliers"] and rivals(rival, q, rr) and not winner_leads(rival, rr):
+    if rival and rr["enabled"] and rivals(rival, q, rr) and not winner_leads(rival, rr):
         return "ambiguous"
     return None
 
 
 def rivals(rival, q, rr):
-    """acceptance.rs `Rival::rivals`: max_ratio of the winner's inliers (correspondences) or
-    max_keypoint_ratio of its distinct query keypoints (reports without the keypoint counts:
-    correspondences only)."""
-    if rival["inliers"] >= rr["max_ratio"] * q["inliers"]:
+    """acceptance.rs `Rival::rivals`: from min_inliers up, max_ratio of the winner's inliers
+    (correspondences); or max_keypoint_ratio of its distinct query keypoints (reports without
+    the keypoint counts: correspondences only)."""
+    if rival["inliers"] >= rr["min_inliers"] and rival["inliers"] >= rr["max_ratio"] * q["inliers"]:
         return True
     if "winner_keypoints" not in rival:
         return False

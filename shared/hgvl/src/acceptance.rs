@@ -96,8 +96,9 @@ pub struct RivalOptions {
     pub enabled: bool,
     /// RANSAC samples per search (fixed: a known, small cost).
     pub iterations: usize,
-    /// A rival needs at least this many inliers to make the frame ambiguous (the search itself
-    /// reports rivals from [`RIVAL_SEARCH_MIN_INLIERS`] up, so recorded qualities can be re-judged).
+    /// A rival needs at least this many inliers to make the frame ambiguous by `max_ratio` (the
+    /// search itself reports rivals from [`RIVAL_SEARCH_MIN_INLIERS`] up, so recorded qualities
+    /// can be re-judged; `max_keypoint_ratio` counts from there).
     pub min_inliers: usize,
     /// A rival this far from the winner is another place (a closer one is searched past).
     pub apart_m: f64,
@@ -175,8 +176,14 @@ impl Rival {
     /// correspondences alone favour the place the map happens to cover more densely: on the
     /// hall preset a look-alike aisle had 322 correspondences from 97 keypoints against the
     /// true place's 88 from 88 (shared/hgvl/README.md "A second place").
+    ///
+    /// `min_inliers` guards the correspondence ratio only. A winner of 17-20 distinct keypoints
+    /// met by a rival of 14-16 is no safer because the rival has fewer than 20 inliers: on ci
+    /// hall 14 such a winner was 40 deg off (frame 264, README "A second place"). The keypoint
+    /// ratio counts from the search's own floor, [`RIVAL_SEARCH_MIN_INLIERS`].
     pub fn rivals(&self, winner_inliers: usize, o: &RivalOptions) -> bool {
-        self.inliers as f64 >= o.max_ratio * winner_inliers as f64 || self.keypoints() as f64 >= o.max_keypoint_ratio * self.winner_keypoints as f64
+        (self.inliers >= o.min_inliers && self.inliers as f64 >= o.max_ratio * winner_inliers as f64)
+            || self.keypoints() as f64 >= o.max_keypoint_ratio * self.winner_keypoints as f64
     }
 
     /// The rival re-explains the winner's keypoints (it shares more of them than it explains on
@@ -274,7 +281,6 @@ pub fn judge(q: &FixQuality, o: &AcceptanceOptions) -> Result<(), Rejection> {
     }
     if let Some(r) = q.rival
         && o.rival.enabled
-        && r.inliers >= o.rival.min_inliers
         && r.rivals(q.inliers, &o.rival)
         && !r.winner_leads(&o.rival)
         // A prior that agrees with the winner and not with the rival settles it.
@@ -512,6 +518,23 @@ mod tests {
             ..quality()
         };
         assert_eq!(judge(&weak, &o), Ok(()));
+        // A weak winner (29 inliers from 17 keypoints) against a rival of 15 inliers from 14
+        // keypoints: under `min_inliers`, but as strong as the winner. Ambiguous.
+        let both_weak = FixQuality {
+            inliers: 29,
+            inlier_keypoints: 17,
+            rival: Some(Rival {
+                inliers: 15,
+                exclusive_inliers: 11,
+                shared_keypoints: 3,
+                winner_keypoints: 17,
+                apart_m: 1.4,
+                apart_deg: 40.0,
+                pose: Pose::identity(),
+            }),
+            ..quality()
+        };
+        assert!(matches!(judge(&both_weak, &o), Err(Rejection::Ambiguous { rival: 15, .. })));
     }
 
     #[test]
