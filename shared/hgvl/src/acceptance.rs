@@ -477,64 +477,42 @@ mod tests {
         assert_eq!(judge(&rival(100), &off), Ok(()));
     }
 
-    #[test]
-    fn a_rival_is_weighed_by_distinct_keypoints_too() {
-        // The hall preset's look-alike aisle: the wrong place is covered by more reference
-        // views, so its 97 keypoints make 322 correspondences; the true place has 88 keypoints
-        // in one view. By correspondences the rival is 0.27 of the winner, by keypoints 0.91.
-        let q = FixQuality {
-            inliers: 322,
-            inlier_keypoints: 97,
+    /// A winner of `inliers` correspondences from `keypoints` distinct query keypoints, against
+    /// a rival far away with `rival_inliers`, of whose keypoints `own` only it explains and
+    /// `shared` both do.
+    fn winner_and_rival((inliers, keypoints): (usize, usize), (rival_inliers, own, shared): (usize, usize, usize)) -> FixQuality {
+        FixQuality {
+            inliers,
+            inlier_keypoints: keypoints,
             rival: Some(Rival {
-                inliers: 88,
-                exclusive_inliers: 37,
-                shared_keypoints: 51,
-                winner_keypoints: 97,
+                inliers: rival_inliers,
+                exclusive_inliers: own,
+                shared_keypoints: shared,
+                winner_keypoints: keypoints,
                 apart_m: 18.5,
                 apart_deg: 90.0,
                 pose: Pose::identity(),
             }),
             ..quality()
-        };
+        }
+    }
+
+    #[test]
+    fn a_rival_is_weighed_by_distinct_keypoints_too() {
         let o = AcceptanceOptions::default();
-        assert!(matches!(judge(&q, &o), Err(Rejection::Ambiguous { inliers: 322, rival: 88, .. })));
+        // The hall preset's look-alike aisle: the wrong place is covered by more reference
+        // views, so its 97 keypoints make 322 correspondences; the true place has 88 keypoints
+        // in one view. By correspondences the rival is 0.27 of the winner, by keypoints 0.91.
+        let aisle = winner_and_rival((322, 97), (88, 37, 51));
+        assert!(matches!(judge(&aisle, &o), Err(Rejection::Ambiguous { inliers: 322, rival: 88, .. })));
         // The same rival against a winner of as many keypoints as correspondences is weak.
-        let dense = FixQuality { inlier_keypoints: 322, rival: q.rival.map(|r| Rival { winner_keypoints: 322, ..r }), ..q };
-        assert_eq!(judge(&dense, &o), Ok(()));
-        // A correct hall-preset fix: 107 inliers from 31 keypoints, a rival 1.2 m away with 21
-        // inliers from 13 keypoints (0.42 of them): weak, the pose stands.
-        let weak = FixQuality {
-            inliers: 107,
-            inlier_keypoints: 31,
-            rival: Some(Rival {
-                inliers: 21,
-                exclusive_inliers: 11,
-                shared_keypoints: 2,
-                winner_keypoints: 31,
-                apart_m: 1.2,
-                apart_deg: 5.0,
-                pose: Pose::identity(),
-            }),
-            ..quality()
-        };
-        assert_eq!(judge(&weak, &o), Ok(()));
+        assert_eq!(judge(&winner_and_rival((322, 322), (88, 37, 51)), &o), Ok(()));
+        // A correct hall-preset fix: 107 inliers from 31 keypoints, a rival with 21 inliers
+        // from 13 keypoints (0.42 of them): weak, the pose stands.
+        assert_eq!(judge(&winner_and_rival((107, 31), (21, 11, 2)), &o), Ok(()));
         // A weak winner (29 inliers from 17 keypoints) against a rival of 15 inliers from 14
         // keypoints: under `min_inliers`, but as strong as the winner. Ambiguous.
-        let both_weak = FixQuality {
-            inliers: 29,
-            inlier_keypoints: 17,
-            rival: Some(Rival {
-                inliers: 15,
-                exclusive_inliers: 11,
-                shared_keypoints: 3,
-                winner_keypoints: 17,
-                apart_m: 1.4,
-                apart_deg: 40.0,
-                pose: Pose::identity(),
-            }),
-            ..quality()
-        };
-        assert!(matches!(judge(&both_weak, &o), Err(Rejection::Ambiguous { rival: 15, .. })));
+        assert!(matches!(judge(&winner_and_rival((29, 17), (15, 11, 3)), &o), Err(Rejection::Ambiguous { rival: 15, .. })));
     }
 
     #[test]
