@@ -311,11 +311,11 @@ fn rerank(nn_counts: &[usize], opts: &crate::options::RerankOptions) -> (Vec<usi
 
 /// The re-rank's choice with a second place made sure of (`[hgvl.rerank] second_place_share`):
 /// the candidate with the most mutual-NN matches among those that do not show the top
-/// candidate's place (`same_place`), if it has at least `share` of the top's matches (and
-/// `second_place_min_matches`), is
-/// matched second (taking the last LightGlue slot when it had none; that candidate's matches
-/// join the rest). Returns the kept and rest lists and the second place's candidate, which the
-/// early stop must wait for (it is `kept[1]`).
+/// candidate's place (`same_place`), if it has at least `share` of the top's matches and
+/// `second_place_min_matches`, is matched second. Without a LightGlue slot of its own it takes
+/// the last one (with `keep = 1`, a second one), and the candidate it displaces adds its
+/// mutual-NN matches to the rest. Returns the kept and rest lists and the second place's
+/// candidate, which the early stop must wait for (it is `kept[1]`).
 fn with_second_place(
     (mut kept, mut rest): (Vec<usize>, Vec<usize>),
     nn_counts: &[usize],
