@@ -200,8 +200,13 @@ fn flipped_bytes_in_the_build_cache_are_recomputed_not_bundled() {
     let mut dirs: Vec<String> = std::fs::read_dir(tmp.path().join("cache")).unwrap().flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect();
     dirs.sort();
     let fused = keys.depth_fusion.expect("depth fusion is on by default");
-    let stages =
-        [("gaussians", keys.gaussians), ("keyframes", keys.keyframes), ("depth-fusion", fused), ("renders", keys.renders), ("retrieval", keys.retrieval)];
+    let stages = [
+        ("gaussians", keys.gaussians),
+        ("keyframes", keys.keyframes),
+        ("depth-fusion", fused),
+        ("renders", keys.renders_folder),
+        ("retrieval", keys.retrieval),
+    ];
     let mut want: Vec<String> = stages.iter().map(|(s, k)| format!("{s}-{}", &k.hex()[..20])).collect();
     want.sort();
     assert_eq!(dirs, want);

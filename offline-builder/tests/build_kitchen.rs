@@ -139,6 +139,27 @@ fn builds_resumes_and_reuses_early_stages() {
     assert!(fit["within_10cm"].as_f64().is_some_and(|w| (0.0..=1.0).contains(&w)), "{fit}");
     assert!(String::from_utf8_lossy(&o.stdout).contains("fit on the buffer: median"));
 
+    // The keypoint floor of renders is judged on the cached renders: raising it to the
+    // features' own cap rejects renders without rendering again, and lowering it back brings
+    // them back (at site scale, a new floor re-reads 51k cached candidates instead of
+    // rendering them for hours).
+    let count = |r: &serde_json::Value, key: &str| r[key].as_u64().unwrap();
+    let cfg_strict = fast_config(tmp.path(), "strict", "\n[render]\nmin_keypoints = 400");
+    let o =
+        plumb_build(&["build", "--dataset", ds_s, "--renders-per-keyframe", "2", "--config", cfg_strict.to_str().unwrap(), "--out", out_s, "--report", rep_s]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let strict = report(&rep);
+    assert_eq!(stage_outcome(&strict, "renders"), "cached", "a new keypoint floor renders nothing again");
+    assert!(count(&strict, "renders_accepted") < accepted, "no render keeps all 400 keypoints: {strict}");
+    assert_eq!(count(&strict, "renders_accepted") + count(&strict, "renders_rejected_few_keypoints"), view_checked);
+    assert_eq!(stage_outcome(&strict, "retrieval"), "computed", "the accepted set changed, so its index is built again");
+    let o = plumb_build(&["build", "--dataset", ds_s, "--renders-per-keyframe", "2", "--config", cfg_s, "--out", out_s, "--report", rep_s]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let back = report(&rep);
+    assert_eq!(stage_outcome(&back, "renders"), "cached");
+    assert_eq!(count(&back, "renders_accepted"), accepted);
+    assert_eq!(check_bundle(&out, 6), (6, accepted as usize));
+
     // A late-stage change (local descriptor encoding) redoes only the bundle writing.
     let cfg_i8 = fast_config(tmp.path(), "int8", "local_descriptors = \"i8\"");
     let o = plumb_build(&["build", "--dataset", ds_s, "--renders-per-keyframe", "2", "--config", cfg_i8.to_str().unwrap(), "--out", out_s, "--report", rep_s]);

@@ -148,6 +148,9 @@ pub struct StageKeys {
     /// None when `[depth_fusion] enabled = false`; later stages read the fused views then.
     pub depth_fusion: Option<Key>,
     pub renders: Key,
+    /// The cache folder of the keyframe renders: `renders` less the keypoint floor, which is
+    /// judged on the cached files (a new floor renders nothing again).
+    pub renders_folder: Key,
     pub retrieval: Key,
     /// None when `[scr] enabled = false`.
     pub scr: Option<Key>,
@@ -168,7 +171,16 @@ pub fn stage_keys(cfg: &BuildConfig, inputs: Key, source: GaussianSource, scr_en
     let mut upstream = vec![g, kf, rs, retrieval];
     upstream.extend(scr);
     let write = write::key(&s.write, &cfg.site, &upstream);
-    StageKeys { gaussians: g, keyframes: lifted, depth_fusion: fused, renders: rs, retrieval, scr, write }
+    StageKeys {
+        gaussians: g,
+        keyframes: lifted,
+        depth_fusion: fused,
+        renders: rs,
+        renders_folder: renders::folder_key(&s.renders, g, inputs),
+        retrieval,
+        scr,
+        write,
+    }
 }
 
 /// The keyframe nearest `p` (by position): what a work-pose render names as its source.

@@ -1,8 +1,11 @@
 //! Stage 3: renders. N sampled poses per keyframe, rendered in batches, rejected by the view
 //! check (inside geometry, low coverage) or given ALIKED features with 3D points from the
 //! rendered depth, that depth then re-estimated from the keyframes' sensor depth (depth
-//! fusion, when on), and rejected when fewer than `min_keypoints` of them keep a point. Each
-//! view's result (or its rejection) goes to its own cache file as soon as it exists.
+//! fusion, when on). Each view's result (or its rejection) goes to its own cache file as soon
+//! as it exists. Renders keeping fewer than `min_keypoints` keypoints with a point are rejected
+//! after the cache: the files keep every view-checked render's keypoints, so a new threshold
+//! (at site scale, to accept more of 51k candidates) re-reads the cache instead of rendering
+//! again.
 
 use std::path::PathBuf;
 
@@ -19,7 +22,7 @@ use super::config::{Extraction, LiftOptions};
 use super::depth_fusion::{self, DepthFusionOptions, KeyframeDepths, fuse_render_view};
 use super::input::Inputs;
 use super::tools::Tools;
-use super::view_file::{ACCEPTED, FEW_KEYPOINTS, INSIDE_GEOMETRY, LOW_COVERAGE, ViewData, ViewSet, missing_views, view_from, view_path};
+use super::view_file::{ACCEPTED, INSIDE_GEOMETRY, LOW_COVERAGE, ViewData, ViewSet, missing_views, view_from, view_path};
 use super::{StageContext, StageOutcome};
 
 /// Everything this stage reads from the build configuration (its cache key hashes all of it).
@@ -72,10 +75,17 @@ fn file_stem(s: &SampledPose) -> String {
     }
 }
 
-/// The stage's cache key: its slice, the Gaussians and the inputs (the keyframe poses).
-/// Without work poses it is the keyframe renders' key (and `[work_poses]` is read by nobody).
+/// The stage's key (what the later stages hash): what was rendered and which renders are
+/// accepted.
 pub fn key(cfg: &Config, gaussians: Key, inputs: Key) -> Key {
-    let keyframes = keyframe_renders_key(cfg, gaussians, inputs);
+    KeyBuilder::new("renders-accepted", 1).key(rendered_key(cfg, gaussians, inputs)).config(&cfg.min_keypoints).finish()
+}
+
+/// The key of what was rendered: the slice of the configuration the renders depend on, the
+/// Gaussians and the inputs (the keyframe poses). Without work poses it is the keyframe
+/// renders' key (and `[work_poses]` is read by nobody); with them, their folder's.
+fn rendered_key(cfg: &Config, gaussians: Key, inputs: Key) -> Key {
+    let keyframes = folder_key(cfg, gaussians, inputs);
     if cfg.work_poses.is_empty() {
         return keyframes;
     }
@@ -83,11 +93,12 @@ pub fn key(cfg: &Config, gaussians: Key, inputs: Key) -> Key {
 }
 
 /// The key of the renders around keyframes: everything but the work poses, so a site's work
-/// poses can change (every job has its own) without rendering the keyframe renders again.
-/// The work-pose renders have a folder of their own, under [`key`].
-fn keyframe_renders_key(cfg: &Config, gaussians: Key, inputs: Key) -> Key {
-    let without_work = Config { work: WorkPoseOptions::default(), work_poses: Vec::new(), ..cfg.clone() };
-    KeyBuilder::new("renders", 3).config(&without_work).key(gaussians).key(inputs).finish()
+/// poses can change (every job has its own) without rendering the keyframe renders again, and
+/// but `min_keypoints`, which is judged on the cached files. Version 4: the files keep the
+/// keypoints of renders with too few (version 3 dropped them).
+pub fn folder_key(cfg: &Config, gaussians: Key, inputs: Key) -> Key {
+    let rendered = Config { work: WorkPoseOptions::default(), work_poses: Vec::new(), min_keypoints: 0, ..cfg.clone() };
+    KeyBuilder::new("renders", 4).config(&rendered).key(gaussians).key(inputs).finish()
 }
 
 /// What happened to the sampled poses.
@@ -119,8 +130,8 @@ pub struct Renders {
 /// the sampled poses that passed the view check and the rejection counts.
 pub fn run(cfg: &Config, inputs: &Inputs, gaussians: Key, tools: &mut Tools, ctx: &StageContext) -> anyhow::Result<Renders> {
     let key = key(cfg, gaussians, inputs.key);
-    let keyframe_dir = ctx.cache.stage_dir("renders", keyframe_renders_key(cfg, gaussians, inputs.key))?;
-    let work_dir = if cfg.work_poses.is_empty() { None } else { Some(ctx.cache.stage_dir("renders", key)?) };
+    let keyframe_dir = ctx.cache.stage_dir("renders", folder_key(cfg, gaussians, inputs.key))?;
+    let work_dir = if cfg.work_poses.is_empty() { None } else { Some(ctx.cache.stage_dir("renders", rendered_key(cfg, gaussians, inputs.key))?) };
     let cam = inputs.dataset.color_camera();
     let samples = samples(cfg, &inputs.poses);
     let files: Vec<PathBuf> = samples
@@ -164,11 +175,7 @@ pub fn run(cfg: &Config, inputs: &Inputs, gaussians: Key, tools: &mut Tools, ctx
                         if let Some((kd, fusion_cfg)) = &fusion {
                             fuse_render_view(&mut view, kd, fusion_cfg);
                         }
-                        if view.keypoints.len() < cfg.min_keypoints {
-                            ViewData { status: FEW_KEYPOINTS, keypoints: Vec::new(), descriptors: Vec::new(), ..view }
-                        } else {
-                            view
-                        }
+                        view
                     }
                 };
                 write_entry(&files[i], &view.to_bytes())?;
@@ -177,7 +184,7 @@ pub fn run(cfg: &Config, inputs: &Inputs, gaussians: Key, tools: &mut Tools, ctx
         }
         bar.finish_and_clear();
     }
-    // The rejection report from the files (also right after a resume).
+    // The rejection report from the files (also right after a resume), and `min_keypoints`.
     let mut report = RenderReport { candidates: samples.len(), ..Default::default() };
     let mut accepted = Vec::new();
     let mut view_checked = Vec::new();
@@ -185,7 +192,12 @@ pub fn run(cfg: &Config, inputs: &Inputs, gaussians: Key, tools: &mut Tools, ctx
     for (s, f) in samples.iter().zip(&files) {
         let work = matches!(s.around, SampledAround::WorkPose(_));
         report.work_candidates += usize::from(work);
-        match ViewData::read(f)?.status {
+        let view = ViewData::read(f)?;
+        match view.status {
+            ACCEPTED if view.keypoints.len() < cfg.min_keypoints => {
+                report.few_keypoints += 1;
+                view_checked.push(*s);
+            }
             ACCEPTED => {
                 report.accepted += 1;
                 report.work_accepted += usize::from(work);
@@ -194,10 +206,6 @@ pub fn run(cfg: &Config, inputs: &Inputs, gaussians: Key, tools: &mut Tools, ctx
                 accepted_files.push(f.clone());
             }
             INSIDE_GEOMETRY => report.inside_geometry += 1,
-            FEW_KEYPOINTS => {
-                report.few_keypoints += 1;
-                view_checked.push(*s);
-            }
             LOW_COVERAGE => report.low_coverage += 1,
             other => anyhow::bail!("{}: damaged build-cache file (status {other})", f.display()),
         }

@@ -72,8 +72,7 @@ const MAGIC: [u8; 4] = *b"PBV1";
 pub const ACCEPTED: u32 = 0;
 pub const INSIDE_GEOMETRY: u32 = 1;
 pub const LOW_COVERAGE: u32 = 2;
-/// Rendered fine, but too few keypoints got a trustworthy 3D point.
-pub const FEW_KEYPOINTS: u32 = 3;
+// 3 was "too few keypoints" (renders cache version 3); that is now judged after the cache.
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
