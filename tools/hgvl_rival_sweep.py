@@ -9,14 +9,17 @@ never "what would a looser one publish".
     tools/hgvl_rival_sweep.py lead-multiple R.json ...   # ...and only if the winner's own keypoints are M x the rival's
     tools/hgvl_rival_sweep.py weak-rival R.json ...      # rivals under rival.min_inliers judged by the keypoint ratio
 
-The shipped values are those of configs/runtime.toml (2026-12-24): rival.min_inliers 20,
-max_ratio 0.35, max_keypoint_ratio 0.6, min_lead 0.3. shared/hgvl/README.md "A second place"
-reports the sweeps of that day.
+The shipped rule is read from configs/runtime.toml and judged by hgvl_acceptance_curve.py's
+mirror of acceptance.rs. `weak-rival` counts the poses the shipped rule refuses only because
+the keypoint ratio counts from 10 inliers (it finds none in replays made after that change).
+shared/hgvl/README.md "A second place" reports the sweeps of 2026-12-24.
 """
 import json
 import sys
 
-MIN_INLIERS, MAX_RATIO, MAX_KEYPOINT_RATIO, MIN_LEAD = 20, 0.35, 0.6, 0.3
+from hgvl_acceptance_curve import rivals, shipped_rule, winner_leads
+
+RIVAL = shipped_rule()["rival"]
 
 
 def published(paths):
@@ -29,22 +32,14 @@ def published(paths):
                 yield path, f["name"], q, wrong
 
 
-def parts(q):
+def ambiguous(q):
+    """The shipped rival test (hgvl_acceptance_curve.py, as acceptance.rs)."""
+    return rivals(q["rival"], q, RIVAL) and not winner_leads(q["rival"], RIVAL)
+
+
+def own_keypoints(q):
     r = q["rival"]
-    w, shared, own = r["winner_keypoints"], r["shared_keypoints"], r["exclusive_inliers"]
-    return r, w, shared, own
-
-
-def rivals(q, keypoint_floor=MIN_INLIERS):
-    r, w, shared, own = parts(q)
-    by_inliers = r["inliers"] >= MIN_INLIERS and r["inliers"] >= MAX_RATIO * q["inliers"]
-    by_keypoints = r["inliers"] >= keypoint_floor and own + shared >= MAX_KEYPOINT_RATIO * w
-    return by_inliers or by_keypoints
-
-
-def leads(q, share=MAX_RATIO, multiple=0.0):
-    r, w, shared, own = parts(q)
-    return shared >= own and own < share * w and (w - shared) >= MIN_LEAD * w and (w - shared) >= multiple * own
+    return r["winner_keypoints"] - r["shared_keypoints"], r["exclusive_inliers"], r["winner_keypoints"]
 
 
 def sweep(name, values, refuses, paths):
@@ -60,16 +55,25 @@ def sweep(name, values, refuses, paths):
             print(f"    {f}")
 
 
+def settled_by_lead(q):
+    return rivals(q["rival"], q, RIVAL) and winner_leads(q["rival"], RIVAL)
+
+
+def below_the_inlier_floor(q):
+    """Ambiguous only because the keypoint ratio counts from the search's floor (10 inliers)."""
+    return ambiguous(q) and q["rival"]["inliers"] < RIVAL["min_inliers"]
+
+
 def main():
     if len(sys.argv) < 3 or sys.argv[1] not in ("lead-share", "lead-multiple", "weak-rival"):
         sys.exit(__doc__)
     mode, paths = sys.argv[1], sys.argv[2:]
     if mode == "lead-share":
-        sweep("exclusive share", [0.3, 0.25, 0.2, 0.15], lambda q, s: rivals(q) and leads(q) and not leads(q, share=s), paths)
+        sweep("exclusive share", [0.3, 0.25, 0.2, 0.15], lambda q, s: settled_by_lead(q) and own_keypoints(q)[1] >= s * own_keypoints(q)[2], paths)
     elif mode == "lead-multiple":
-        sweep("own-keypoint multiple", [1.5, 2.0, 2.5, 3.0], lambda q, m: rivals(q) and leads(q) and not leads(q, multiple=m), paths)
+        sweep("own-keypoint multiple", [1.5, 2.0, 2.5, 3.0], lambda q, m: settled_by_lead(q) and own_keypoints(q)[0] < m * own_keypoints(q)[1], paths)
     else:
-        sweep("keypoint floor", [10], lambda q, floor: rivals(q, floor) and not rivals(q) and not leads(q), paths)
+        sweep("keypoint floor", [10], lambda q, _: below_the_inlier_floor(q), paths)
 
 
 if __name__ == "__main__":

@@ -171,11 +171,10 @@ impl Rival {
 
     /// The rival is nearly as strong as a winner of `winner_inliers`: it has `max_ratio` of the
     /// winner's inliers (correspondences) or `max_keypoint_ratio` of its distinct query
-    /// keypoints. A place
-    /// seen in more reference views has more correspondences per keypoint (one per view), so
-    /// correspondences alone favour the place the map happens to cover more densely: on the
-    /// hall preset a look-alike aisle had 322 correspondences from 97 keypoints against the
-    /// true place's 88 from 88 (shared/hgvl/README.md "A second place").
+    /// keypoints. A place seen in more reference views has more correspondences per keypoint
+    /// (one per view), so correspondences alone favour the place the map happens to cover more
+    /// densely: on the hall preset a look-alike aisle had 322 correspondences from 97 keypoints
+    /// against the true place's 88 from 88 (shared/hgvl/README.md "A second place").
     ///
     /// `min_inliers` guards the correspondence ratio only. A winner of 17-20 distinct keypoints
     /// met by a rival of 14-16 is no safer because the rival has fewer than 20 inliers: on ci
