@@ -512,3 +512,55 @@ fn with_recovery_on_the_worker_the_frame_loop_only_tracks_and_hgvl_restarts_the_
     assert_eq!(frames[first_escalation + 1]["localized"], true, "the tracks took up HGVL's anchors: {}", frames[first_escalation + 1]);
     assert!(tracked * 2 >= frames.len(), "{tracked} of {} frames tracked: {}", frames.len(), report["frames"]);
 }
+
+/// Kitchen frame `n` zoomed `zoom` times about its centre (crop, then upscale to the full
+/// size): the scale at which a camera much closer to the surfaces than the mapping run would
+/// see their texture. Same pose; the camera's focal length grows by `zoom`.
+fn zoomed_kitchen_frame(n: u32, zoom: f64) -> (plumb_features::RgbImage, plumb_geometry::Camera, plumb_geometry::Pose) {
+    let (_, _, truth) = kitchen_frame(n);
+    let img = image::open(Path::new(KITCHEN).join(format!("frame-{n:06}.color.png"))).unwrap().to_rgb8();
+    let (w, h) = ((img.width() as f64 / zoom).round() as u32, (img.height() as f64 / zoom).round() as u32);
+    let (x0, y0) = ((img.width() - w) / 2, (img.height() - h) / 2);
+    let crop = image::imageops::crop_imm(&img, x0, y0, w, h).to_image();
+    let big = image::imageops::resize(&crop, img.width(), img.height(), image::imageops::FilterType::CatmullRom);
+    let rgb = plumb_features::RgbImage::from_rgb8(big.width() as usize, big.height() as usize, big.as_raw()).unwrap();
+    let (sx, sy) = (img.width() as f64 / w as f64, img.height() as f64 / h as f64);
+    // Pixel centres: x' + 0.5 = (x - x0 + 0.5) sx.
+    // kitchen_frame's camera: f 525 px, principal point (320, 240).
+    let (cx, cy) = ((320.0 - x0 as f64 + 0.5) * sx - 0.5, (240.0 - y0 as f64 + 0.5) * sy - 0.5);
+    (rgb, plumb_geometry::Camera::pinhole(img.width(), img.height(), 525.0 * sx, 525.0 * sy, cx, cy), truth)
+}
+
+#[test]
+fn a_frame_seen_three_times_larger_than_the_map_is_localised_by_a_coarser_try() {
+    // `[hgvl.query] coarse_levels`: ALIKED is not scale invariant, so a frame whose texture is
+    // three times the size the map saw it at (zoomed 3x: a camera that close to the surfaces)
+    // has no pose at the working resolution. Shrunk by 0.71 and then 0.5 it is back near the
+    // views' scale. Every frame the coarse tries publish is within 10 deg / 1 m, and each
+    // names its tries; without them no frame is localised.
+    let dir = tempfile::tempdir().unwrap();
+    let bundle = Arc::new(plumb_bundle::Bundle::load(bundle(dir.path())).unwrap());
+    let off = plumb_hgvl::HgvlOptions { query: plumb_hgvl::QueryOptions { coarse_levels: 0, ..Default::default() }, ..Default::default() };
+    let mut full_only = plumb_hgvl::Hgvl::open(&bundle, &off).unwrap();
+    let mut coarser = plumb_hgvl::Hgvl::open(&bundle, &plumb_hgvl::HgvlOptions::default()).unwrap();
+    let mut localised = 0;
+    for n in QUERIES {
+        let (rgb, camera, truth) = zoomed_kitchen_frame(n, 3.0);
+        let refused = full_only.localise(&rgb, &camera, None).unwrap();
+        assert!(refused.pose().is_none() && refused.coarse.is_empty(), "frame {n}: {:?}", refused.outcome);
+        let r = coarser.localise(&rgb, &camera, None).unwrap();
+        assert!(!r.coarse.is_empty() && r.coarse.len() <= 2, "frame {n}: a refused frame is tried coarser: {:?}", r.coarse);
+        if let Some(pose) = r.pose() {
+            localised += 1;
+            assert!(!plumb_geometry::metrics::pose_errors(&pose, &truth).is_wrong(), "frame {n}: {:?}", plumb_geometry::metrics::pose_errors(&pose, &truth));
+            let last = r.coarse.last().unwrap();
+            assert!(last.failure.is_none() && (r.query_scale - last.scale).abs() < 1e-9, "the result is the publishing try's: {:?}", r.coarse);
+            assert!(r.confidence > 0.0 && r.confidence <= 1.0);
+        } else {
+            assert!(r.coarse.iter().all(|t| t.failure.is_some()), "{:?}", r.coarse);
+        }
+        let total = r.timings;
+        assert!(total.features_ms > refused.timings.features_ms * 0.5, "every try's time counts: {total:?}");
+    }
+    assert!(localised >= 4, "{localised} of {} zoomed frames localised by a coarser try", QUERIES.len());
+}

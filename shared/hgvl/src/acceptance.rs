@@ -225,6 +225,8 @@ pub struct FixQuality {
     pub inlier_ratio: f64,
     /// Cells of the 4x4 image grid holding an inlier.
     pub covered_cells: usize,
+    /// RMS reprojection error of the inliers, pixels at the working resolution (a coarser
+    /// try's, `HgvlResult::coarse`, converted to them).
     pub rms_reproj_px: f64,
     pub position_std_m: f64,
     pub rotation_std_deg: f64,

@@ -16,9 +16,9 @@ pub use acceptance::{AcceptanceOptions, FixQuality, PriorCheck, Rejection, Rival
 pub use confidence::ConfidenceModel;
 pub use error::{FrameError, HgvlError};
 pub use fuse::{FuseError, FuseOptions, FusedPose, fuse_stationary};
-pub use localise::{ANCHOR_MAX_REPROJ_PX, Anchor, CandidateReport, CandidateUse, GuidedQuery, Hgvl, HgvlResult, PnpModel, RenderUse, StageTimes};
+pub use localise::{ANCHOR_MAX_REPROJ_PX, Anchor, CandidateReport, CandidateUse, CoarseTry, GuidedQuery, Hgvl, HgvlResult, PnpModel, RenderUse, StageTimes};
 pub use map::{BundleModels, ReferenceMap};
-pub use options::{HgvlOptions, MatcherKind, ModelKind, PriorMode, RansacBudgetOptions};
+pub use options::{HgvlOptions, MatcherKind, ModelKind, PriorMode, QueryOptions, RansacBudgetOptions};
 pub use outcome::{HgvlOutcome, NoPose, PnpFailure};
 pub use refine::{GuidedOptions, RefineOptions, RefinementReport};
 pub use retrieve::{Candidate, Retrieved, frustum_overlap, probe_points, retrieve};

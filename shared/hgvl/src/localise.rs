@@ -36,6 +36,30 @@ pub struct StageTimes {
     pub total_ms: f64,
 }
 
+impl StageTimes {
+    /// Each stage's time plus `other`'s (a frame localised more than once pays for every try).
+    fn add(&mut self, other: &StageTimes) {
+        self.features_ms += other.features_ms;
+        self.retrieval_ms += other.retrieval_ms;
+        self.rerank_ms += other.rerank_ms;
+        self.matching_ms += other.matching_ms;
+        self.model_ms += other.model_ms;
+        self.pnp_ms += other.pnp_ms;
+        self.refine_ms += other.refine_ms;
+    }
+}
+
+/// One coarser try of a frame refused for thin evidence (`[hgvl.query] coarse_levels`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CoarseTry {
+    /// The query image was shrunk by this factor (of the working resolution).
+    pub scale: f64,
+    pub keypoints: usize,
+    pub inliers: usize,
+    /// Why this try gave no pose (None: it gave the published one).
+    pub failure: Option<String>,
+}
+
 /// What happened to one retrieved candidate.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct CandidateReport {
@@ -71,6 +95,9 @@ pub struct CandidateUse {
 
 /// Query frames larger than this are refused (a 8K frame is 33 Mpx).
 pub const MAX_QUERY_PIXELS: usize = 40_000_000;
+
+/// A coarser try ([`CoarseTry`]) stops before either side of the image falls below this.
+const MIN_COARSE_SIDE: usize = 64;
 
 /// One frame's ALIKED features at the working resolution ([`Hgvl::guided_query`]), for guided
 /// localisation at several poses on one extraction.
@@ -116,6 +143,10 @@ pub struct HgvlResult {
     pub second_place: Option<usize>,
     /// A prior was given but no reference view overlapped it; all views were searched.
     pub prior_ignored: bool,
+    /// The coarser tries after a thin-evidence refusal at the working resolution, in order
+    /// (empty: none were needed). When one published the pose, the result is that try's, and
+    /// `query_scale` includes its shrink.
+    pub coarse: Vec<CoarseTry>,
     /// What the refinement at the accepted estimate did (None: not run, no accepted pose).
     pub refinement: Option<RefinementReport>,
     pub timings: StageTimes,
@@ -195,6 +226,7 @@ impl HgvlResult {
             stopped_early: false,
             second_place: None,
             prior_ignored: false,
+            coarse: Vec::new(),
             refinement: None,
             timings,
             anchors: Vec::new(),
@@ -453,14 +485,60 @@ impl Hgvl {
         Self::check_frame(image, camera, prior)?;
         let (resized, camera, scale) = self.to_working_resolution(image, camera, None).map_err(|e| FrameError::Input(format!("resize: {e}")))?;
         let image = resized.as_ref().unwrap_or(image);
-        let mut result = match self.localise_checked(image, &camera, prior, scale) {
-            Ok(r) => r,
-            // Past the input checks nothing should fail; if the engine does, the frame is
-            // flagged with the cause and the caller goes on.
-            Err(e) => HgvlResult::failed(NoPose::Engine(e.to_string()), 0, scale, StageTimes::default()),
-        };
+        let mut result = self.localise_flagged(image, &camera, prior, scale);
+        if result.outcome.no_pose().is_some_and(NoPose::is_thin_evidence) && self.opts.query.coarse_levels > 0 {
+            result = self.localise_coarser(image, &camera, prior, scale, result);
+        }
         result.timings.total_ms = ms(t_all);
         Ok(result)
+    }
+
+    /// [`Self::localise_checked`], with an engine failure as the frame's flagged outcome: past
+    /// the input checks nothing should fail, and if it does the caller goes on.
+    fn localise_flagged(&mut self, image: &RgbImage, camera: &Camera, prior: Option<&Pose>, scale: f64) -> HgvlResult {
+        self.localise_checked(image, camera, prior, scale)
+            .unwrap_or_else(|e| HgvlResult::failed(NoPose::Engine(e.to_string()), 0, scale, StageTimes::default()))
+    }
+
+    /// The frame `refused` for thin evidence, localised again on the image shrunk by
+    /// `[hgvl.query] coarse_step` per level: the first try that publishes gives the result, a
+    /// try that finds the frame ambiguous ends the search with that answer (two places seen at
+    /// any scale are two places), and otherwise the refusal stands. Every try's time counts.
+    fn localise_coarser(&mut self, image: &RgbImage, camera: &Camera, prior: Option<&Pose>, scale: f64, refused: HgvlResult) -> HgvlResult {
+        let mut tries = Vec::new();
+        let mut times = refused.timings;
+        let mut shrink = 1.0;
+        for _ in 0..self.opts.query.coarse_levels {
+            shrink *= self.opts.query.coarse_step;
+            let (width, height) = ((image.width as f64 * shrink).round() as usize, (image.height as f64 * shrink).round() as usize);
+            // Below this ALIKED's stride-32 features cover the frame with a handful of cells.
+            if width < MIN_COARSE_SIDE || height < MIN_COARSE_SIDE {
+                break;
+            }
+            let t = Instant::now();
+            let Ok(small) = image.resized(width, height) else { break };
+            let resize_ms = ms(t);
+            let mut r = self.localise_flagged(&small, &camera.resized(width as u32, height as u32), prior, scale * shrink);
+            r.timings.features_ms += resize_ms;
+            // The residuals in the working resolution's pixels, the confidence model's unit
+            // (a pixel of the shrunk frame is 1 / shrink of them).
+            if let Some(q) = r.quality.as_mut() {
+                q.rms_reproj_px /= shrink;
+                r.confidence = self.confidence_of(&r.outcome, Some(&*q));
+            }
+            times.add(&r.timings);
+            tries.push(CoarseTry { scale: shrink, keypoints: r.query_keypoints, inliers: r.inliers, failure: r.outcome.no_pose().map(ToString::to_string) });
+            match r.outcome.no_pose() {
+                None | Some(NoPose::Rejected(Rejection::Ambiguous { .. })) => {
+                    r.coarse = tries;
+                    r.timings = times;
+                    return r;
+                }
+                Some(reason) if reason.is_thin_evidence() => {}
+                Some(_) => break,
+            }
+        }
+        HgvlResult { coarse: tries, timings: times, ..refused }
     }
 
     /// Localises one frame at `pose` (camera-to-world; SCR's pose of the frame, which may be
@@ -605,6 +683,7 @@ impl Hgvl {
             stopped_early: false,
             second_place: None,
             prior_ignored: false,
+            coarse: Vec::new(),
             refinement,
             timings: times,
             anchors,
@@ -792,6 +871,7 @@ impl Hgvl {
             stopped_early,
             second_place: second_place.map(|i| retrieved.candidates[i].view),
             prior_ignored: retrieved.prior_ignored,
+            coarse: Vec::new(),
             refinement,
             timings: times,
             anchors,

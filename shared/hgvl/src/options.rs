@@ -78,11 +78,25 @@ pub struct QueryOptions {
     /// (0: never).
     pub sparse_min_keypoints: usize,
     pub sparse_detection_threshold: f32,
+    /// A frame refused for thin evidence (too few inliers, bunched, loose; never an ambiguous
+    /// one) is localised again on the image shrunk by `coarse_step`, then by its square, up to
+    /// `coarse_levels` times (0: never). A camera much closer to a surface than the mapping run
+    /// was sees its texture larger than ALIKED saw it in the views, and ALIKED is not scale
+    /// invariant; shrinking the query brings it back to the views' scale.
+    pub coarse_levels: usize,
+    pub coarse_step: f64,
 }
 
 impl Default for QueryOptions {
     fn default() -> Self {
-        Self { max_keypoints: 1024, detection_threshold: None, sparse_min_keypoints: 64, sparse_detection_threshold: 0.05 }
+        Self {
+            max_keypoints: 1024,
+            detection_threshold: None,
+            sparse_min_keypoints: 64,
+            sparse_detection_threshold: 0.05,
+            coarse_levels: 2,
+            coarse_step: std::f64::consts::FRAC_1_SQRT_2,
+        }
     }
 }
 
@@ -261,6 +275,8 @@ pub const MAX_CANDIDATES: usize = 10_000;
 pub const MAX_KEYPOINTS: usize = 32_768;
 /// Largest match or inlier count a setting may ask for.
 pub const MAX_COUNT: usize = 100_000;
+/// Most coarser tries of a refused frame (`query.coarse_levels`): each is a fix of its own.
+pub const MAX_COARSE_LEVELS: usize = 4;
 
 impl HgvlOptions {
     /// Every value within what it can mean (keys relative to `[hgvl]`, e.g. `pnp.ransac.success_prob`);
@@ -273,6 +289,8 @@ impl HgvlOptions {
         }
         count("query.sparse_min_keypoints", self.query.sparse_min_keypoints, 0, MAX_KEYPOINTS)?;
         in_range("query.sparse_detection_threshold", self.query.sparse_detection_threshold, 0.0, 1.0)?;
+        count("query.coarse_levels", self.query.coarse_levels, 0, MAX_COARSE_LEVELS)?;
+        in_range("query.coarse_step", self.query.coarse_step, 0.25, 0.95)?;
         count("retrieval.k", self.retrieval.k, 1, MAX_CANDIDATES)?;
         in_range("retrieval.min_overlap", self.retrieval.min_overlap, 0.0, 1.0)?;
         if self.rerank.enabled {
@@ -321,6 +339,9 @@ mod tests {
             (HgvlOptions { retrieval: RetrievalOptions { k: 1_000_000_000_000, ..Default::default() }, ..d() }, "retrieval.k"),
             (HgvlOptions { retrieval: RetrievalOptions { min_overlap: f32::NAN, ..Default::default() }, ..d() }, "retrieval.min_overlap"),
             (HgvlOptions { query: QueryOptions { detection_threshold: Some(2.0), ..Default::default() }, ..d() }, "query.detection_threshold"),
+            (HgvlOptions { query: QueryOptions { coarse_levels: 5, ..Default::default() }, ..d() }, "query.coarse_levels"),
+            (HgvlOptions { query: QueryOptions { coarse_step: 1.0, ..Default::default() }, ..d() }, "query.coarse_step"),
+            (HgvlOptions { query: QueryOptions { coarse_step: f64::NAN, ..Default::default() }, ..d() }, "query.coarse_step"),
             (HgvlOptions { nn: NnOptions { ratio: 0.0, ..d().nn }, ..d() }, "nn.ratio"),
             (HgvlOptions { pnp: AbsolutePoseOptions { max_reproj_px: 0.0, ..d().pnp }, ..d() }, "pnp.max_reproj_px"),
             (HgvlOptions { triangulation: TriangulationOptions { min_angle_deg: -1.0, ..d().triangulation }, ..d() }, "triangulation.min_angle_deg"),

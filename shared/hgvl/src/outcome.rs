@@ -55,3 +55,49 @@ impl HgvlOutcome {
         }
     }
 }
+
+impl NoPose {
+    /// The frame showed too little to trust (too few inliers or keypoints, bunched, loose),
+    /// as opposed to a frame that showed two places (ambiguous), moved further than a frame
+    /// can, had nothing to match or failed inside: more evidence of the same place may settle it.
+    pub fn is_thin_evidence(&self) -> bool {
+        use crate::acceptance::Rejection as R;
+        match self {
+            Self::FewKeypoints { .. } | Self::Pnp { .. } => true,
+            Self::Rejected(r) => matches!(
+                r,
+                R::FewInliers { .. }
+                    | R::FewInlierKeypoints { .. }
+                    | R::LowInlierRatio { .. }
+                    | R::Bunched { .. }
+                    | R::LoosePosition { .. }
+                    | R::LooseRotation { .. }
+            ),
+            Self::NoCandidates | Self::Engine(_) => false,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::acceptance::Rejection;
+
+    #[test]
+    fn thin_evidence_is_too_little_of_one_place_never_two_places() {
+        let thin = [
+            NoPose::FewKeypoints { found: 3 },
+            NoPose::Rejected(Rejection::FewInliers { found: 20, required: 25 }),
+            NoPose::Rejected(Rejection::Bunched { found: 4, required: 5 }),
+            NoPose::Rejected(Rejection::LooseRotation { found_deg: 2.0, max_deg: 1.0 }),
+        ];
+        assert!(thin.iter().all(NoPose::is_thin_evidence));
+        let settled = [
+            NoPose::Rejected(Rejection::Ambiguous { inliers: 90, rival: 50, apart_m: 9.0, apart_deg: 180.0 }),
+            NoPose::Rejected(Rejection::FarFromPrior { apart_m: 2.0, apart_deg: 30.0, max_m: 0.5, max_deg: 10.0 }),
+            NoPose::NoCandidates,
+            NoPose::Engine("ort".into()),
+        ];
+        assert!(!settled.iter().any(NoPose::is_thin_evidence));
+    }
+}
