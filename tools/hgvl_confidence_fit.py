@@ -35,7 +35,7 @@ except ImportError:  # Python < 3.11
 
 FINE_DEG, FINE_M = 1.5, 0.05
 # The model's inputs, in the order of configs/runtime.toml's [hgvl.confidence] keys.
-FEATURES = ["ln_inliers", "inlier_ratio", "covered_cells", "ln_position_std_m", "ln_rotation_std_deg", "rms_reproj_px", "rival_ratio"]
+FEATURES = ["ln_inliers", "inlier_ratio", "covered_cells", "ln_position_std_m", "ln_rotation_std_deg", "rms_reproj_px", "rival_ratio", "ln_query_shrink"]
 BINS = [0.0, 0.5, 0.8, 0.9, 0.95, 0.99, 1.0000001]
 
 
@@ -51,6 +51,7 @@ def features(q):
         math.log(max(q["rotation_std_deg"], 1e-6)),
         q["rms_reproj_px"],
         rival_ratio,
+        math.log(max(q.get("query_shrink", 1.0), 1e-6)),  # reports before the coarser tries: 1
     ]
 
 
@@ -116,6 +117,28 @@ def fit(xs, ys, l2):
     return intercept, coef
 
 
+def fit_one(model, i, xs, ys):
+    """Coefficient i alone by Newton's method, every other one fixed at `model`'s: a term
+    for what the fitted inputs cannot see (only samples with x[i] != 0 move it)."""
+    intercept, coef = model
+    offset = [intercept + sum(c * v for j, (c, v) in enumerate(zip(coef, x)) if j != i) for x in xs]
+    w = 0.0
+    for _ in range(100):
+        g = h = 0.0
+        for o, x, y in zip(offset, xs, ys):
+            p = sigmoid(o + w * x[i])
+            g += (p - y) * x[i]
+            h += p * (1 - p) * x[i] * x[i]
+        if h <= 0.0:
+            sys.exit(f"--only {FEATURES[i]}: no sample has this input away from 0")
+        w -= g / h
+        if abs(g / h) < 1e-10:
+            break
+    coef = list(coef)
+    coef[i] = w
+    return intercept, coef
+
+
 def predict(model, x):
     intercept, coef = model
     return sigmoid(intercept + sum(c * v for c, v in zip(coef, x)))
@@ -126,7 +149,7 @@ def load_model(path):
         sys.exit("reading the TOML config needs Python 3.11 (tomllib)")
     with open(path, "rb") as f:
         c = tomllib.load(f)["hgvl"]["confidence"]
-    return c["intercept"], [c[k] for k in FEATURES]
+    return c["intercept"], [c.get(k, 0.0) for k in FEATURES]
 
 
 def named(args):
@@ -159,6 +182,7 @@ def main():
     ap.add_argument("reports", nargs="+", help="NAME=REPORT.json")
     ap.add_argument("--l2", type=float, default=1.0, help="ridge penalty on the standardised coefficients (fit)")
     ap.add_argument("--drop", default="", help="comma-separated inputs left out of the fit (their coefficient is 0)")
+    ap.add_argument("--only", default="", help="fit this input's coefficient alone, the others as in --config (e.g. ln_query_shrink)")
     here = os.path.dirname(os.path.abspath(__file__))
     ap.add_argument("--config", default=os.path.join(here, "..", "configs", "runtime.toml"), help="runtime config holding [hgvl.confidence] (check)")
     a = ap.parse_args()
@@ -166,6 +190,15 @@ def main():
     rows = [r for _, s in sets for r in s]
     if not rows:
         sys.exit("no published poses in these reports")
+    if a.command == "fit" and a.only:
+        if a.only not in FEATURES:
+            sys.exit(f"--only {a.only}: inputs are {', '.join(FEATURES)}")
+        i = FEATURES.index(a.only)
+        model = fit_one(load_model(a.config), i, [r[0] for r in rows], [1.0 if r[1] else 0.0 for r in rows])
+        moved = [r for r in rows if r[0][i] != 0.0]
+        print(f"# tools/hgvl_confidence_fit.py fit --only {a.only} on {len(moved)} poses with it ({sum(not r[1] for r in moved)} not within 1.5 deg / 5 cm): {', '.join(n for n, _ in sets)}")
+        print(f"{a.only} = {model[1][i]:.6f}")
+        return
     if a.command == "fit":
         drop = [k for k in a.drop.split(",") if k]
         unknown = [k for k in drop if k not in FEATURES]

@@ -230,6 +230,9 @@ pub struct FixQuality {
     pub rms_reproj_px: f64,
     pub position_std_m: f64,
     pub rotation_std_deg: f64,
+    /// The query image was shrunk by this factor for the solve (a coarser try,
+    /// `HgvlResult::coarse`; 1 at the working resolution).
+    pub query_shrink: f64,
     /// None: no rival searched, or none found.
     pub rival: Option<Rival>,
     /// None: no prior given.
@@ -318,6 +321,7 @@ pub fn assess(s: &Solved, prior: Option<&Pose>, pnp: &AbsolutePoseOptions, o: &A
         rms_reproj_px: e.rms_reproj_px,
         position_std_m,
         rotation_std_deg,
+        query_shrink: 1.0,
         rival,
         prior: prior.map(|p| check_prior(p, &e.pose, rival.as_ref(), &o.rival)),
     }
@@ -421,6 +425,7 @@ mod tests {
             rms_reproj_px: 0.8,
             position_std_m: 0.01,
             rotation_std_deg: 0.1,
+            query_shrink: 1.0,
             rival: None,
             prior: None,
         }

@@ -26,6 +26,9 @@ pub struct ConfidenceModel {
     pub rms_reproj_px: f64,
     /// A rival pose's inliers over the winner's (0 without a rival).
     pub rival_ratio: f64,
+    /// ln(`FixQuality::query_shrink`): 0 at the working resolution, negative for a coarser
+    /// try, whose poses are less often within 1.5° / 5 cm than their covariance says.
+    pub ln_query_shrink: f64,
 }
 
 impl Default for ConfidenceModel {
@@ -42,9 +45,15 @@ impl Default for ConfidenceModel {
             ln_rotation_std_deg: 0.0,
             rms_reproj_px: -0.606703,
             rival_ratio: 0.0,
+            ln_query_shrink: LN_QUERY_SHRINK,
         }
     }
 }
+
+/// Fitted alone, the other coefficients fixed, on the 36 poses coarser tries published on ci
+/// halls 1, 3-5, 11, 12 and 15 (`tools/hgvl_confidence_fit.py fit --only ln_query_shrink`;
+/// README, "Coarser tries"): at 0.71 a pose's odds fall by 1.6x, at 0.5 by 2.6x.
+const LN_QUERY_SHRINK: f64 = 1.356817;
 
 /// A coefficient beyond this saturates the logistic for any real input: a typo, not a model.
 const MAX_COEFFICIENT: f64 = 1000.0;
@@ -60,6 +69,7 @@ impl ConfidenceModel {
             ("ln_rotation_std_deg", self.ln_rotation_std_deg),
             ("rms_reproj_px", self.rms_reproj_px),
             ("rival_ratio", self.rival_ratio),
+            ("ln_query_shrink", self.ln_query_shrink),
         ] {
             in_range(name, v, -MAX_COEFFICIENT, MAX_COEFFICIENT)?;
         }
@@ -69,7 +79,7 @@ impl ConfidenceModel {
     /// P(within 1.5° / 5 cm) of a published pose with this quality, in [0, 1]; 0 for a quality
     /// with a non-finite field (`max` would hide a NaN), which no published pose has.
     pub fn probability(&self, q: &FixQuality) -> f64 {
-        if ![q.inlier_ratio, q.position_std_m, q.rotation_std_deg, q.rms_reproj_px].iter().all(|v| v.is_finite()) {
+        if ![q.inlier_ratio, q.position_std_m, q.rotation_std_deg, q.rms_reproj_px, q.query_shrink].iter().all(|v| v.is_finite()) {
             return 0.0;
         }
         let rival_ratio = q.rival.map_or(0.0, |r| r.inliers as f64 / q.inliers.max(1) as f64);
@@ -80,7 +90,8 @@ impl ConfidenceModel {
             + self.ln_position_std_m * q.position_std_m.max(1e-6).ln()
             + self.ln_rotation_std_deg * q.rotation_std_deg.max(1e-6).ln()
             + self.rms_reproj_px * q.rms_reproj_px
-            + self.rival_ratio * rival_ratio;
+            + self.rival_ratio * rival_ratio
+            + self.ln_query_shrink * q.query_shrink.max(1e-6).ln();
         if z.is_finite() { 1.0 / (1.0 + (-z).exp()) } else { 0.0 }
     }
 }
@@ -99,9 +110,20 @@ mod tests {
             rms_reproj_px,
             position_std_m,
             rotation_std_deg: 0.05,
+            query_shrink: 1.0,
             rival: None,
             prior: None,
         }
+    }
+
+    #[test]
+    fn a_pose_from_a_shrunk_query_is_less_certain_than_the_same_evidence_at_full_size() {
+        let m = ConfidenceModel::default();
+        let full = quality(0.01, 10, 1.0);
+        let coarse = |shrink| m.probability(&FixQuality { query_shrink: shrink, ..full });
+        assert!(m.probability(&full) > coarse(0.71) && coarse(0.71) > coarse(0.5) && coarse(0.5) > 0.0);
+        assert_eq!(coarse(1.0), m.probability(&full));
+        assert_eq!(coarse(f64::NAN), 0.0);
     }
 
     #[test]

@@ -521,9 +521,11 @@ impl Hgvl {
             let mut r = self.localise_flagged(&small, &camera.resized(width as u32, height as u32), prior, scale * shrink);
             r.timings.features_ms += resize_ms;
             // The residuals in the working resolution's pixels, the confidence model's unit
-            // (a pixel of the shrunk frame is 1 / shrink of them).
+            // (a pixel of the shrunk frame is 1 / shrink of them), and the shrink itself, which
+            // the model weighs.
             if let Some(q) = r.quality.as_mut() {
                 q.rms_reproj_px /= shrink;
+                q.query_shrink = shrink;
                 r.confidence = self.confidence_of(&r.outcome, Some(&*q));
             }
             times.add(&r.timings);
