@@ -652,10 +652,21 @@ fn fix_deadline_and_a_client_killed_mid_fix() {
     doomed.signal("KILL");
     assert!(doomed.wait(Duration::from_secs(5)).is_some());
     // The next request: the server notices the dead client (its node is cleaned when the next
-    // client's node is created) and accepts.
-    let mut next = Proc::spawn("request-fix", plumb_run(&["request-fix", "--json", "--frames", "1", "--deadline-ms", "30000"], p));
-    let code = next.exit_code(Duration::from_secs(35));
-    let stream = fix_lines(&next);
+    // client's node is created, and by the server when a request finds it busy) and accepts.
+    // A request that comes within milliseconds of the kill can still find the dead client's
+    // port connected and be answered BUSY, as any request during a fix is; a client retries,
+    // and the server must serve it well before the dead client's 3 frames or 30 s are up.
+    let t_kill = Instant::now();
+    let (next, code, stream) = loop {
+        let mut next = Proc::spawn("request-fix", plumb_run(&["request-fix", "--json", "--frames", "1", "--deadline-ms", "30000"], p));
+        let code = next.exit_code(Duration::from_secs(35));
+        let stream = fix_lines(&next);
+        let busy = stream.first().is_some_and(|v| v["kind"] == "RESULT" && v["code"] == "BUSY");
+        if !busy || t_kill.elapsed() > Duration::from_secs(2) {
+            break (next, code, stream);
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
     assert_eq!(stream.first().map(|v| v["kind"].clone()), Some(Value::from("ACCEPTED")), "the next request after a killed client: {stream:?}");
     assert_eq!(stream.iter().filter(|v| v["kind"] == "RESULT").count(), 1, "{stream:?}");
     assert!(code == 0 || code == 1, "{}", next.stderr());

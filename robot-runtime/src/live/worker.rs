@@ -12,6 +12,7 @@ use std::time::Duration;
 use crossbeam::channel::{Receiver, Sender, bounded};
 use iceoryx2::active_request::ActiveRequest;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use nalgebra::{Quaternion, Translation3, UnitQuaternion};
 use plumb_geometry::{Camera, Pose};
 use plumb_hgvl::{FuseOptions, fuse_stationary};
@@ -141,7 +142,7 @@ struct FixRun {
 
 struct Worker {
     /// Owns the worker's ports; never waited on (see `run`).
-    _node: iceoryx2::node::Node<Ipc>,
+    node: iceoryx2::node::Node<Ipc>,
     server: iceoryx2::port::server::Server<Ipc, FixRequest, (), FixResponse, ()>,
     frames: Subscriber<Ipc, [u8], FrameHeader>,
     jobs: Sender<Job>,
@@ -166,7 +167,7 @@ impl Worker {
             .create()
             .map_err(|e| format!("frame subscriber of `{}`: {e:?}", s.names.frames))?;
         let (jobs, results) = spawn_hgvl(hgvl);
-        Ok(Self { _node: node, server, frames, jobs, results, shared, stop, in_flight: None, escalation: None, next_id: 1, current: None })
+        Ok(Self { node, server, frames, jobs, results, shared, stop, in_flight: None, escalation: None, next_id: 1, current: None })
     }
 
     fn run(mut self, s: &WorkerSetup) {
@@ -245,6 +246,18 @@ impl Worker {
                 frames_wanted: req.frames,
                 ..FixResponse::default()
             };
+            // A run whose client went away is ended first, so a request that comes in before
+            // the poll noticed is served, not refused. A killed client's port stays connected
+            // until someone cleans its dead node: do it here rather than wait for its run.
+            if self.current.is_some() {
+                self.node.try_cleanup_dead_nodes();
+                // The server's view of its clients changes only when it updates its connections.
+                let _ = self.server.update_connections();
+            }
+            if self.current.as_ref().is_some_and(|run| !run.active.is_connected()) {
+                self.shared.fixes_failed.fetch_add(1, Ordering::Relaxed);
+                self.end_run();
+            }
             if self.current.is_some() {
                 let _ = active.send_copy(reply(FixCode::Busy));
                 continue;
