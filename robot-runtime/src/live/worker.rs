@@ -253,10 +253,7 @@ impl Worker {
                 self.node.try_cleanup_dead_nodes();
                 // The server's view of its clients changes only when it updates its connections.
                 let _ = self.server.update_connections();
-            }
-            if self.current.as_ref().is_some_and(|run| !run.active.is_connected()) {
-                self.shared.fixes_failed.fetch_add(1, Ordering::Relaxed);
-                self.end_run();
+                self.end_run_if_client_gone();
             }
             if self.current.is_some() {
                 let _ = active.send_copy(reply(FixCode::Busy));
@@ -289,13 +286,10 @@ impl Worker {
     }
 
     fn advance_fix(&mut self, s: &WorkerSetup) {
-        let Some(run) = &self.current else { return };
-        if !run.active.is_connected() {
-            // The client is gone (killed, or gave up): nobody to answer; serve the next one.
-            self.shared.fixes_failed.fetch_add(1, Ordering::Relaxed);
-            self.end_run();
+        if self.end_run_if_client_gone() {
             return;
         }
+        let Some(run) = &self.current else { return };
         if monotonic_ns() >= run.deadline_mono {
             // A strict majority of the K frames already localised can be fused now: the
             // frames still missing could only be rejected by it, never overturn it.
@@ -433,6 +427,17 @@ impl Worker {
         }
         self.shared.fixes_failed.fetch_add(1, Ordering::Relaxed);
         self.end_run();
+    }
+
+    /// Ends the current run when its client is gone (killed, or gave up): nobody to answer;
+    /// the next request is served. True when it ended one.
+    fn end_run_if_client_gone(&mut self) -> bool {
+        if self.current.as_ref().is_none_or(|run| run.active.is_connected()) {
+            return false;
+        }
+        self.shared.fixes_failed.fetch_add(1, Ordering::Relaxed);
+        self.end_run();
+        true
     }
 
     fn end_run(&mut self) {

@@ -507,10 +507,12 @@ impl Hgvl {
     fn localise_coarser(&mut self, image: &RgbImage, camera: &Camera, prior: Option<&Pose>, scale: f64, refused: HgvlResult) -> HgvlResult {
         let mut tries = Vec::new();
         let mut times = refused.timings;
-        let mut shrink = 1.0;
+        let mut nominal = 1.0;
         for _ in 0..self.opts.query.coarse_levels {
-            shrink *= self.opts.query.coarse_step;
-            let (width, height) = ((image.width as f64 * shrink).round() as usize, (image.height as f64 * shrink).round() as usize);
+            nominal *= self.opts.query.coarse_step;
+            let (width, height) = ((image.width as f64 * nominal).round() as usize, (image.height as f64 * nominal).round() as usize);
+            // The whole pixels' ratio, which the anchors' pixels follow.
+            let shrink = width as f64 / image.width as f64;
             // Below this ALIKED's stride-32 features cover the frame with a handful of cells.
             if width < MIN_COARSE_SIDE || height < MIN_COARSE_SIDE {
                 break;
