@@ -9,7 +9,8 @@
     tools/hgvl_coarse_compare.py frames NAME=BEFORE.json,AFTER.json ...
         every frame a coarser try published: its error, confidence, inliers and tries
     tools/hgvl_coarse_compare.py calibration NAME=BEFORE.json,AFTER.json ...
-        the published confidence of the coarse poses against how many are within 1.5 deg / 5 cm
+        the published confidence of the coarse poses against how many are within 1.5 deg / 5 cm,
+        per bin and in all (mean predicted, observed share, Brier score)
 """
 import json
 import sys
@@ -91,6 +92,11 @@ def calibration(specs):
         fine = sum(within(f, 1.5, 0.05) for f in sel) / len(sel)
         mid = sum(within(f, 3.0, 0.10) for f in sel) / len(sel)
         print(f"| {lo:.2f}-{min(hi, 1.0):.2f} | {len(sel)} | {mean:.3f} | {fine:.3f} | {mid:.3f} |")
+    if poses:
+        mean = sum(f["confidence"] for f in poses) / len(poses)
+        fine = [within(f, 1.5, 0.05) for f in poses]
+        brier = sum((f["confidence"] - y) ** 2 for f, y in zip(poses, fine)) / len(poses)
+        print(f"\n{len(poses)} coarse poses: mean predicted {mean:.3f}, observed within 1.5°/5 cm {sum(fine) / len(poses):.3f}, Brier {brier:.4f}")
 
 
 def main(argv):
