@@ -94,8 +94,8 @@ impl StageTimes {
         let (names, values): (&[&'static str], [f64; 8]) = match self {
             Self::Scr(t) => (&["resample", "encoder", "head", "ransac"], [t.resample_ms, t.encoder_ms, t.head_ms, t.ransac_ms, 0.0, 0.0, 0.0, 0.0]),
             Self::Hgvl(t) => (
-                &["features", "retrieval", "rerank", "matching", "model", "pnp", "refine"],
-                [t.features_ms, t.retrieval_ms, t.rerank_ms, t.matching_ms, t.model_ms, t.pnp_ms, t.refine_ms, 0.0],
+                &["features", "retrieval", "rerank", "matching", "model", "pnp", "refine", "appearance"],
+                [t.features_ms, t.retrieval_ms, t.rerank_ms, t.matching_ms, t.model_ms, t.pnp_ms, t.refine_ms, t.appearance_ms],
             ),
             Self::Flow(f) => (&["pyramid", "anchor_wait", "follow", "pnp"], [f.pyramid_ms, f.anchor_wait_ms, f.follow_ms, f.pnp_ms, 0.0, 0.0, 0.0, 0.0]),
             Self::Guided(h) => (&["features", "matching", "pnp", "refine"], [h.features_ms, h.matching_ms, h.pnp_ms, h.refine_ms, 0.0, 0.0, 0.0, 0.0]),

@@ -24,6 +24,8 @@ use plumb_geometry::ransac::RansacMode;
 use plumb_geometry::{AbsolutePoseOptions, AbsolutePoseSolver, Camera, Pose, PoseEstimate, PoseOutcome};
 use serde::{Deserialize, Serialize};
 
+use crate::appearance::{AppearanceCheck, AppearanceOptions};
+
 /// Cells per image side of the inlier coverage grid.
 pub const GRID: usize = 4;
 
@@ -46,6 +48,7 @@ pub struct AcceptanceOptions {
     /// Standard deviation of the rotation about its worst-constrained axis, degrees.
     pub max_rotation_std_deg: f64,
     pub rival: RivalOptions,
+    pub appearance: AppearanceOptions,
 }
 
 impl Default for AcceptanceOptions {
@@ -73,6 +76,7 @@ impl Default for AcceptanceOptions {
             max_position_std_m: 0.05,
             max_rotation_std_deg: 1.0,
             rival: RivalOptions::default(),
+            appearance: AppearanceOptions::default(),
         }
     }
 }
@@ -139,7 +143,8 @@ impl AcceptanceOptions {
         in_range("apart_deg", r.apart_deg, 0.0, 180.0).map_err(rival)?;
         in_range("max_ratio", r.max_ratio, 0.0, 1.0).map_err(rival)?;
         in_range("max_keypoint_ratio", r.max_keypoint_ratio, 0.0, 1.0).map_err(rival)?;
-        in_range("min_lead", r.min_lead, 0.0, 1.0).map_err(rival)
+        in_range("min_lead", r.min_lead, 0.0, 1.0).map_err(rival)?;
+        self.appearance.validate().map_err(|e| e.under("appearance"))
     }
 }
 
@@ -237,6 +242,9 @@ pub struct FixQuality {
     pub rival: Option<Rival>,
     /// None: no prior given.
     pub prior: Option<PriorCheck>,
+    /// The map rendered at the winner and at the rival, compared with the frame (None: not
+    /// checked, no rival of `appearance.min_rival_inliers`, or the map has no Gaussians).
+    pub appearance: Option<AppearanceCheck>,
 }
 
 /// Why a pose was not published.
@@ -257,6 +265,10 @@ pub enum Rejection {
     /// Two places explain the frame: the winner and a rival nearly as strong.
     #[error("ambiguous: a second pose {apart_m:.1} m / {apart_deg:.0} deg away has {rival} inliers against {inliers}")]
     Ambiguous { inliers: usize, rival: usize, apart_m: f64, apart_deg: f64 },
+    /// The map rendered at the rival's pose resembles the frame as much as at the winner's
+    /// (`[hgvl.acceptance.appearance]`): the keypoints favour one place, the whole view does not.
+    #[error("ambiguous: the map rendered at a second pose {apart_m:.1} m / {apart_deg:.0} deg away looks as much like the frame (correlation {rival_ncc:.2} against {winner_ncc:.2})")]
+    LooksAlike { winner_ncc: f64, rival_ncc: f64, apart_m: f64, apart_deg: f64 },
     /// A tracked pose that moved further from the previous frame's than a frame can.
     #[error("{apart_m:.2} m / {apart_deg:.1} deg from the prior it was tracked from, {max_m} m / {max_deg} deg allowed")]
     FarFromPrior { apart_m: f64, apart_deg: f64, max_m: f64, max_deg: f64 },
@@ -292,6 +304,14 @@ pub fn judge(q: &FixQuality, o: &AcceptanceOptions) -> Result<(), Rejection> {
     {
         return Err(Rejection::Ambiguous { inliers: q.inliers, rival: r.inliers, apart_m: r.apart_m, apart_deg: r.apart_deg });
     }
+    if let (Some(r), Some(a)) = (q.rival, q.appearance)
+        && o.appearance.enabled
+        && a.rival_looks_alike(&o.appearance)
+        && !q.prior.is_some_and(|p| p.winner_agrees && p.rival_agrees == Some(false))
+        && let (Some(winner_ncc), Some(rival_ncc)) = (a.winner_ncc, a.rival_ncc)
+    {
+        return Err(Rejection::LooksAlike { winner_ncc, rival_ncc, apart_m: r.apart_m, apart_deg: r.apart_deg });
+    }
     Ok(())
 }
 
@@ -323,6 +343,7 @@ pub fn assess(s: &Solved, prior: Option<&Pose>, pnp: &AbsolutePoseOptions, o: &A
         rotation_std_deg,
         query_shrink: 1.0,
         rival,
+        appearance: None,
         prior: prior.map(|p| check_prior(p, &e.pose, rival.as_ref(), &o.rival)),
     }
 }
@@ -428,6 +449,7 @@ mod tests {
             query_shrink: 1.0,
             rival: None,
             prior: None,
+            appearance: None,
         }
     }
 

@@ -2,6 +2,7 @@
 //! the precision fix the robot requests before a critical operation. See README.md.
 
 pub mod acceptance;
+pub mod appearance;
 pub mod confidence;
 pub mod error;
 pub mod fuse;
@@ -13,6 +14,7 @@ pub mod refine;
 pub mod retrieve;
 
 pub use acceptance::{AcceptanceOptions, FixQuality, PriorCheck, Rejection, Rival, RivalOptions, Solved};
+pub use appearance::{AppearanceCheck, AppearanceOptions};
 pub use confidence::ConfidenceModel;
 pub use error::{FrameError, HgvlError};
 pub use fuse::{FuseError, FuseOptions, FusedPose, fuse_stationary};

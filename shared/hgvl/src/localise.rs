@@ -6,6 +6,7 @@ use std::time::Instant;
 
 use nalgebra::{Vector2, Vector3};
 use plumb_bundle::{Bundle, view_kind};
+use crate::appearance::{AppearanceCheck, AppearanceFrame};
 use plumb_features::{Aliked, AlikedOptions, Features, LightGlue, LightGlueOptions, MatchInput, Matches, RgbImage, SessionOptions, SparseFallback, match_nn};
 use plumb_geometry::pose::CamFromWorld;
 use plumb_geometry::triangulation::{Observation, triangulate};
@@ -33,6 +34,8 @@ pub struct StageTimes {
     pub pnp_ms: f64,
     /// Refinement of the accepted pose: guided matching, the second solve, the weighted fit.
     pub refine_ms: f64,
+    /// The appearance check's renders (`[hgvl.acceptance.appearance]`; 0 where it did not run).
+    pub appearance_ms: f64,
     pub total_ms: f64,
 }
 
@@ -46,6 +49,7 @@ impl StageTimes {
         self.model_ms += other.model_ms;
         self.pnp_ms += other.pnp_ms;
         self.refine_ms += other.refine_ms;
+        self.appearance_ms += other.appearance_ms;
     }
 }
 
@@ -533,7 +537,7 @@ impl Hgvl {
             times.add(&r.timings);
             tries.push(CoarseTry { scale: shrink, keypoints: r.query_keypoints, inliers: r.inliers, failure: r.outcome.no_pose().map(ToString::to_string) });
             match r.outcome.no_pose() {
-                None | Some(NoPose::Rejected(Rejection::Ambiguous { .. })) => {
+                None | Some(NoPose::Rejected(Rejection::Ambiguous { .. } | Rejection::LooksAlike { .. })) => {
                     r.coarse = tries;
                     r.timings = times;
                     return r;
@@ -661,9 +665,7 @@ impl Hgvl {
         let (outcome, inliers, quality) = match solved {
             Ok(PoseOutcome::Found(e)) => {
                 render_inliers = self.render_inliers(&corr.sources);
-                let t = Instant::now();
-                let (outcome, quality) = self.accept(e, &corr, camera, None);
-                times.pnp_ms += ms(t);
+                let (outcome, quality) = self.accept(e, &corr, camera, None, None, &mut times)?;
                 (outcome, e.num_inliers, Some(quality))
             }
             Ok(PoseOutcome::NoPose { reason, .. }) => (no_pose(PnpFailure::Solver(reason)), 0, None),
@@ -847,9 +849,7 @@ impl Hgvl {
             Some(Ok(PoseOutcome::Found(e))) => {
                 // Before `accept`: the rival search reuses a solver, not this one's inlier flags.
                 render_inliers = self.render_inliers(&corr.sources);
-                let t = Instant::now();
-                let (outcome, quality) = self.accept(e, &corr, camera, prior);
-                times.pnp_ms += ms(t);
+                let (outcome, quality) = self.accept(e, &corr, camera, prior, Some(image), &mut times)?;
                 (outcome, e.num_inliers, Some(quality))
             }
             Some(Ok(PoseOutcome::NoPose { reason, .. })) => (no_pose(PnpFailure::Solver(reason)), 0, None),
@@ -923,17 +923,52 @@ impl Hgvl {
 
     /// The quality of the winner `e` (solved last, from `corr`), and whether it is published:
     /// below the acceptance line the outcome is no pose with the failed test as the reason.
-    fn accept(&mut self, e: PoseEstimate, corr: &Correspondences, camera: &Camera, prior: Option<&Pose>) -> (HgvlOutcome, FixQuality) {
+    /// With the frame's `image`, a strong enough rival is weighed by the appearance check.
+    /// Its time counts as PnP's in `times`, the renders' as the appearance check's.
+    fn accept(
+        &mut self,
+        e: PoseEstimate,
+        corr: &Correspondences,
+        camera: &Camera,
+        prior: Option<&Pose>,
+        image: Option<&RgbImage>,
+        times: &mut StageTimes,
+    ) -> Result<(HgvlOutcome, FixQuality), HgvlError> {
+        let t_accept = Instant::now();
         let acceptance = &self.opts.acceptance;
         let solved = Solved { estimate: &e, points2d: &corr.points2d, points3d: &corr.points3d, inliers: self.solver.inlier_mask(), camera };
         // A prior the retrieval ignores is no evidence for the pose either.
         let prior = prior.filter(|_| self.opts.retrieval.prior_mode != PriorMode::Ignore);
-        let q = assess(&solved, prior, &self.opts.pnp, acceptance, &mut self.rival_solver);
-        let outcome = match judge(&q, acceptance) {
-            Err(r) if acceptance.enabled => HgvlOutcome::NoPose(NoPose::Rejected(r)),
+        let mut q = assess(&solved, prior, &self.opts.pnp, acceptance, &mut self.rival_solver);
+        times.pnp_ms += ms(t_accept);
+        if let (Some(image), Some(rival)) = (image, q.rival.as_ref()) {
+            let t = Instant::now();
+            q.appearance = self.appearance_of(image, camera, &e.pose, &rival.pose, rival.inliers)?;
+            times.appearance_ms += ms(t);
+        }
+        let outcome = match judge(&q, &self.opts.acceptance) {
+            Err(r) if self.opts.acceptance.enabled => HgvlOutcome::NoPose(NoPose::Rejected(r)),
             _ => HgvlOutcome::Found(Box::new(e)),
         };
-        (outcome, q)
+        Ok((outcome, q))
+    }
+
+    /// The map rendered at the winner's and the rival's pose compared with the frame
+    /// ([`crate::appearance`]); None when the check is off, the rival is weaker than
+    /// `min_rival_inliers` or the map holds no Gaussians.
+    fn appearance_of(&self, image: &RgbImage, camera: &Camera, winner: &Pose, rival: &Pose, rival_inliers: usize) -> Result<Option<AppearanceCheck>, HgvlError> {
+        let o = &self.opts.acceptance.appearance;
+        if !o.enabled || rival_inliers < o.min_rival_inliers {
+            return Ok(None);
+        }
+        let Some(gaussians) = self.map.gaussians()? else { return Ok(None) };
+        let t = Instant::now();
+        let frame = AppearanceFrame::new(image, camera, o.width);
+        let (winner_ncc, rival_ncc) = match &frame {
+            Some(f) => (f.resemblance(gaussians, winner, o), f.resemblance(gaussians, rival, o)),
+            None => (None, None),
+        };
+        Ok(Some(AppearanceCheck { winner_ncc, rival_ncc, ms: ms(t) }))
     }
 
     /// Inliers of the last solve whose lifted point is a render's keypoint.

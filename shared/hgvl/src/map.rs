@@ -2,11 +2,12 @@
 //! local and global descriptors, the VLAD model and the neural graphs. Everything is checked
 //! once at open; per-view reads afterwards are bounds-checked slices of the mapped file.
 
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use plumb_bundle::contract::{self, FeatureSettings};
 use plumb_bundle::{Bundle, KeypointRecord, SectionKind, ViewRecord};
 use plumb_features::{FeaturesError, ModelStore, SessionOptions};
+use plumb_gaussians::{CompactGaussians, Gaussians, decode_compact};
 use plumb_geometry::{CamFromWorld, Camera, Pose};
 use plumb_retrieval::{Encoding, LocalEncoding, ProductQuantiser, VladModel, decode_rows};
 
@@ -32,6 +33,9 @@ pub struct ReferenceMap {
     global_dim: usize,
     vlad: VladModel,
     features: FeatureSettings,
+    /// The bundle's Gaussians, decoded on first use (the appearance check): tens of MiB that
+    /// a robot which never meets a look-alike place does not need to hold.
+    gaussians: OnceLock<Result<Option<Gaussians>, String>>,
 }
 
 impl ReferenceMap {
@@ -124,11 +128,24 @@ impl ReferenceMap {
             return Err(bad("a reference view has a non-finite pose".into()));
         }
         let world_to_cam = poses.iter().map(CamFromWorld::from_pose).collect();
-        Ok(Self { bundle, camera, poses, world_to_cam, local_section, local_encoding, local_dim, global_section, global_encoding, global_dim, vlad, features })
+        Ok(Self { bundle, camera, poses, world_to_cam, local_section, local_encoding, local_dim, global_section, global_encoding, global_dim, vlad, features, gaussians: OnceLock::new() })
     }
 
     pub fn bundle(&self) -> &Bundle {
         &self.bundle
+    }
+
+    /// The map's Gaussians (None: the bundle holds none), decoded once.
+    pub fn gaussians(&self) -> Result<Option<&Gaussians>, HgvlError> {
+        let decoded = self.gaussians.get_or_init(|| {
+            let Some(section) = self.bundle.section(SectionKind::Gaussians) else { return Ok(None) };
+            let compact = CompactGaussians::from_bytes(section.bytes()).map_err(|e| format!("gaussians section '{}': {e}", section.name()))?;
+            decode_compact(&compact).map(Some).map_err(|e| format!("gaussians section '{}': {e}", section.name()))
+        });
+        match decoded {
+            Ok(g) => Ok(g.as_ref()),
+            Err(what) => Err(HgvlError::Map { path: self.bundle.path().to_path_buf(), what: what.clone() }),
+        }
     }
     /// The reference views' camera (all views share camera 0).
     pub fn camera(&self) -> &Camera {

@@ -12,6 +12,7 @@
 
 pub mod camera;
 pub mod cpu;
+#[cfg(feature = "gpu")]
 pub mod gpu;
 pub mod image;
 pub mod project;
@@ -19,6 +20,7 @@ pub mod synthetic;
 
 pub use camera::{CameraError, RenderCamera};
 pub use cpu::render_cpu;
+#[cfg(feature = "gpu")]
 pub use gpu::{GpuError, GpuRenderer};
 pub use image::{RenderOutput, psnr, view_check};
 pub use project::{RenderOptions, Splat, TILE};
