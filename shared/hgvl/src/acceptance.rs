@@ -607,6 +607,26 @@ mod tests {
     }
 
     #[test]
+    fn a_weak_rival_whose_render_resembles_the_frame_as_much_refuses_the_pose() {
+        let offset = Vector3::new(4.0, 0.0, 0.0);
+        // 25 look-alike points: reported, too weak for the rival test.
+        let (_, _, q) = solve_and_assess(25, offset);
+        let o = AcceptanceOptions::default();
+        assert_eq!(judge(&q, &o), Ok(()));
+        let seen = |winner, rival| FixQuality { appearance: Some(AppearanceCheck { winner_ncc: Some(winner), rival_ncc: Some(rival), ms: 1.0 }), ..q };
+        assert!(matches!(judge(&seen(0.63, 0.85), &o), Err(Rejection::LooksAlike { .. })), "the rival's view is the frame's");
+        assert!(matches!(judge(&seen(0.70, 0.65), &o), Err(Rejection::LooksAlike { .. })), "within the margin: two places");
+        assert_eq!(judge(&seen(0.85, 0.63), &o), Ok(()), "the winner's view is the frame's");
+        let off = AcceptanceOptions { appearance: AppearanceOptions { enabled: false, ..o.appearance }, ..o };
+        assert_eq!(judge(&seen(0.63, 0.85), &off), Ok(()));
+        // A prior that agrees with the winner and not with the rival settles it, as for the rival test.
+        let prior = PriorCheck { apart_m: 0.1, apart_deg: 1.0, winner_agrees: true, rival_agrees: Some(false) };
+        assert_eq!(judge(&FixQuality { prior: Some(prior), ..seen(0.63, 0.85) }, &o), Ok(()));
+        let no_render = FixQuality { appearance: Some(AppearanceCheck { winner_ncc: None, rival_ncc: Some(0.9), ms: 1.0 }), ..q };
+        assert_eq!(judge(&no_render, &o), Ok(()), "a winner the map cannot render is not weighed");
+    }
+
+    #[test]
     fn a_rival_seen_through_the_winners_own_pixels_is_settled_only_by_a_lead() {
         let offset = Vector3::new(4.0, 0.0, 0.0);
         let lead = |min_lead| AcceptanceOptions { rival: RivalOptions { min_lead, ..RivalOptions::default() }, ..AcceptanceOptions::default() };

@@ -179,6 +179,29 @@ mod tests {
         assert_eq!(masked_correlation(&[], &render_of(Vec::new(), Vec::new()), 0.5, 0.3), None);
     }
 
+    /// The frame as the renderer would show the map at `pose`: the check's own input path
+    /// (planar RGB, resized to the check's width) and camera conventions, end to end.
+    #[test]
+    fn the_map_rendered_at_the_frames_own_pose_resembles_it_and_elsewhere_does_not() {
+        let g = plumb_render::synthetic::random_cloud(3000, 7, 3.0, (3.0, 8.0), (0.05, 0.3), 0);
+        let camera = Camera::pinhole(320, 180, 260.0, 260.0, 159.5, 89.5);
+        let at = |x: f64, yaw: f64| Pose::from_parts(nalgebra::Translation3::new(x, 0.0, 0.0), nalgebra::UnitQuaternion::from_euler_angles(0.0, yaw, 0.0));
+        let truth = at(0.0, 0.0);
+        let render = render_cpu(&g, &RenderCamera::from_camera(&camera, &truth).unwrap(), &RenderOptions::default());
+        let rgb8 = render.color_rgb8();
+        let frame = RgbImage::from_rgb8(320, 180, &rgb8).unwrap();
+        let o = AppearanceOptions::default();
+        let check = AppearanceFrame::new(&frame, &camera, o.width).expect("a pinhole frame");
+        let same = check.resemblance(&g, &truth, &o).unwrap();
+        assert!(same > 0.95, "{same}");
+        let beside = check.resemblance(&g, &at(1.0, 0.3), &o).unwrap();
+        assert!(same - beside > o.min_margin, "a pose 1 m / 17 deg away renders another view: {same} vs {beside}");
+        // Looking away from the cloud, nothing is rendered: no comparison, no refusal.
+        assert_eq!(check.resemblance(&g, &at(0.0, std::f64::consts::PI), &o), None);
+        let distorted = Camera { distortion: Some(plumb_geometry::OpenCvDistortion { k1: 0.1, k2: 0.0, p1: 0.0, p2: 0.0, k3: 0.0 }), ..camera };
+        assert!(AppearanceFrame::new(&frame, &distorted, o.width).is_none(), "pinhole renders only");
+    }
+
     #[test]
     fn a_rival_is_refused_only_when_it_looks_as_much_like_the_frame() {
         let o = AppearanceOptions::default();

@@ -113,6 +113,7 @@ mod tests {
             query_shrink: 1.0,
             rival: None,
             prior: None,
+            appearance: None,
         }
     }
 
