@@ -351,7 +351,7 @@ pub fn reason_code(reason: &NoPose) -> Reason {
             plumb_hgvl::NoPose::NoCandidates => Reason::HgvlNoCandidates,
             plumb_hgvl::NoPose::Pnp { .. } => Reason::HgvlPnp,
             plumb_hgvl::NoPose::Engine(_) => Reason::HgvlEngine,
-            plumb_hgvl::NoPose::Rejected(plumb_hgvl::Rejection::Ambiguous { .. }) => Reason::HgvlAmbiguous,
+            plumb_hgvl::NoPose::Rejected(r) if r.is_ambiguous() => Reason::HgvlAmbiguous,
             plumb_hgvl::NoPose::Rejected(_) => Reason::HgvlUntrusted,
         },
         NoPose::Track(r) => match r {

@@ -274,6 +274,14 @@ pub enum Rejection {
     FarFromPrior { apart_m: f64, apart_deg: f64, max_m: f64, max_deg: f64 },
 }
 
+impl Rejection {
+    /// Two places explain the frame (by their inliers or by how the map looks at each): more
+    /// evidence of one of them does not settle it, a prior or another frame may.
+    pub fn is_ambiguous(&self) -> bool {
+        matches!(self, Self::Ambiguous { .. } | Self::LooksAlike { .. })
+    }
+}
+
 /// The acceptance rule: `Ok` publishes the pose, `Err` says which test failed first.
 pub fn judge(q: &FixQuality, o: &AcceptanceOptions) -> Result<(), Rejection> {
     if q.inliers < o.min_inliers {

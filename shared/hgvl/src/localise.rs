@@ -536,14 +536,16 @@ impl Hgvl {
             }
             times.add(&r.timings);
             tries.push(CoarseTry { scale: shrink, keypoints: r.query_keypoints, inliers: r.inliers, failure: r.outcome.no_pose().map(ToString::to_string) });
-            match r.outcome.no_pose() {
-                None | Some(NoPose::Rejected(Rejection::Ambiguous { .. } | Rejection::LooksAlike { .. })) => {
-                    r.coarse = tries;
-                    r.timings = times;
-                    return r;
-                }
-                Some(reason) if reason.is_thin_evidence() => {}
+            let settled = match r.outcome.no_pose() {
+                None => true,
+                Some(NoPose::Rejected(rejection)) if rejection.is_ambiguous() => true,
+                Some(reason) if reason.is_thin_evidence() => false,
                 Some(_) => break,
+            };
+            if settled {
+                r.coarse = tries;
+                r.timings = times;
+                return r;
             }
         }
         HgvlResult { coarse: tries, timings: times, ..refused }

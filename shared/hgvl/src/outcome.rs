@@ -94,10 +94,13 @@ mod tests {
         assert!(thin.iter().all(NoPose::is_thin_evidence));
         let settled = [
             NoPose::Rejected(Rejection::Ambiguous { inliers: 90, rival: 50, apart_m: 9.0, apart_deg: 180.0 }),
+            NoPose::Rejected(Rejection::LooksAlike { winner_ncc: 0.63, rival_ncc: 0.85, apart_m: 11.4, apart_deg: 178.0 }),
             NoPose::Rejected(Rejection::FarFromPrior { apart_m: 2.0, apart_deg: 30.0, max_m: 0.5, max_deg: 10.0 }),
             NoPose::NoCandidates,
             NoPose::Engine("ort".into()),
         ];
         assert!(!settled.iter().any(NoPose::is_thin_evidence));
+        let ambiguous = |n: &NoPose| matches!(n, NoPose::Rejected(r) if r.is_ambiguous());
+        assert_eq!(settled.iter().filter(|n| ambiguous(n)).count(), 2, "two places, by inliers or by appearance");
     }
 }
