@@ -267,7 +267,9 @@ pub enum Rejection {
     Ambiguous { inliers: usize, rival: usize, apart_m: f64, apart_deg: f64 },
     /// The map rendered at the rival's pose resembles the frame as much as at the winner's
     /// (`[hgvl.acceptance.appearance]`): the keypoints favour one place, the whole view does not.
-    #[error("ambiguous: the map rendered at a second pose {apart_m:.1} m / {apart_deg:.0} deg away looks as much like the frame (correlation {rival_ncc:.2} against {winner_ncc:.2})")]
+    #[error(
+        "ambiguous: the map rendered at a second pose {apart_m:.1} m / {apart_deg:.0} deg away looks as much like the frame (correlation {rival_ncc:.2} against {winner_ncc:.2})"
+    )]
     LooksAlike { winner_ncc: f64, rival_ncc: f64, apart_m: f64, apart_deg: f64 },
     /// A tracked pose that moved further from the previous frame's than a frame can.
     #[error("{apart_m:.2} m / {apart_deg:.1} deg from the prior it was tracked from, {max_m} m / {max_deg} deg allowed")]

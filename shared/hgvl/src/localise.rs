@@ -4,9 +4,9 @@ use std::borrow::Cow;
 use std::sync::Arc;
 use std::time::Instant;
 
+use crate::appearance::{AppearanceCheck, AppearanceFrame};
 use nalgebra::{Vector2, Vector3};
 use plumb_bundle::{Bundle, view_kind};
-use crate::appearance::{AppearanceCheck, AppearanceFrame};
 use plumb_features::{Aliked, AlikedOptions, Features, LightGlue, LightGlueOptions, MatchInput, Matches, RgbImage, SessionOptions, SparseFallback, match_nn};
 use plumb_geometry::pose::CamFromWorld;
 use plumb_geometry::triangulation::{Observation, triangulate};
@@ -958,7 +958,14 @@ impl Hgvl {
     /// The map rendered at the winner's and the rival's pose compared with the frame
     /// ([`crate::appearance`]); None when the check is off, the rival is weaker than
     /// `min_rival_inliers` or the map holds no Gaussians.
-    fn appearance_of(&self, image: &RgbImage, camera: &Camera, winner: &Pose, rival: &Pose, rival_inliers: usize) -> Result<Option<AppearanceCheck>, HgvlError> {
+    fn appearance_of(
+        &self,
+        image: &RgbImage,
+        camera: &Camera,
+        winner: &Pose,
+        rival: &Pose,
+        rival_inliers: usize,
+    ) -> Result<Option<AppearanceCheck>, HgvlError> {
         let o = &self.opts.acceptance.appearance;
         if !o.enabled || rival_inliers < o.min_rival_inliers {
             return Ok(None);

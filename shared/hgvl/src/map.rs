@@ -128,7 +128,21 @@ impl ReferenceMap {
             return Err(bad("a reference view has a non-finite pose".into()));
         }
         let world_to_cam = poses.iter().map(CamFromWorld::from_pose).collect();
-        Ok(Self { bundle, camera, poses, world_to_cam, local_section, local_encoding, local_dim, global_section, global_encoding, global_dim, vlad, features, gaussians: OnceLock::new() })
+        Ok(Self {
+            bundle,
+            camera,
+            poses,
+            world_to_cam,
+            local_section,
+            local_encoding,
+            local_dim,
+            global_section,
+            global_encoding,
+            global_dim,
+            vlad,
+            features,
+            gaussians: OnceLock::new(),
+        })
     }
 
     pub fn bundle(&self) -> &Bundle {

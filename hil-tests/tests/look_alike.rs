@@ -1,0 +1,101 @@
+//! A look-alike place, end to end: `plumb-build synth` makes ci hall seed 19, whose first query
+//! frame shows an orange cabinet that also stands, turned round, in the opposite corner 11 m
+//! away. `plumb-build build` maps the keyframes of both corners (39 of the 203, so the build
+//! is quick), and `plumb-run replay --method hgvl` localises that frame. The mapping run saw
+//! the far cabinet from the frame's own distance and the near one from further back, so the
+//! far corner wins on inliers (about 140 against 30): without the appearance check HGVL
+//! publishes a pose 177 deg / 11 m off. With it, the map rendered at the two poses shows
+//! which corner the whole frame looks like, and the frame is refused as ambiguous.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use plumb_hil_tests::workspace_binary;
+
+/// Keyframes of the start corner (where query frame 0 is), the opposite corner and the pass
+/// by it later in the mapping run.
+const MAP: [std::ops::RangeInclusive<u32>; 3] = [20..=32, 58..=70, 122..=134];
+
+fn run(bin: &str, args: &[&str]) -> Output {
+    Command::new(workspace_binary(bin)).args(args).output().unwrap()
+}
+
+fn ok(o: &Output, what: &str) {
+    assert!(o.status.success(), "{what} failed: {}", String::from_utf8_lossy(&o.stderr));
+}
+
+/// `frames` of dataset folder `from` (every file of each) into the dataset folder `to`.
+fn subset(from: &Path, to: &Path, frames: impl IntoIterator<Item = u32>) {
+    std::fs::create_dir_all(to).unwrap();
+    std::fs::copy(from.join("camera-intrinsics.txt"), to.join("camera-intrinsics.txt")).unwrap();
+    // The timestamps file lists every frame of the run; the subset goes without.
+    let toml = std::fs::read_to_string(from.join("dataset.toml")).unwrap();
+    let toml: String = toml.lines().filter(|l| !l.starts_with("timestamps")).map(|l| format!("{l}\n")).collect();
+    std::fs::write(to.join("dataset.toml"), toml).unwrap();
+    for n in frames {
+        for part in ["color.png", "depth.png", "pose.txt"] {
+            let name = format!("frame-{n:06}.{part}");
+            std::fs::copy(from.join(&name), to.join(&name)).unwrap();
+        }
+    }
+}
+
+#[test]
+fn a_look_alike_corner_that_wins_on_inliers_is_refused_by_how_the_map_looks_there() {
+    let dir = tempfile::tempdir().unwrap();
+    let hall = dir.path().join("hall");
+    ok(&run("plumb-build", &["synth", "--preset", "ci", "--seed", "19", "--out", hall.to_str().unwrap()]), "synth");
+    let mapping = dir.path().join("mapping");
+    subset(&hall.join("mapping"), &mapping, MAP.iter().cloned().flatten());
+    let query = dir.path().join("query");
+    subset(&hall.join("query"), &query, [0]);
+    let noscr = dir.path().join("noscr.toml");
+    std::fs::write(&noscr, "[scr]\nenabled = false\n").unwrap();
+    let bundle = dir.path().join("twins.plumb");
+    let args = ["build", "--renders-per-keyframe", "0", "--quiet", "--dataset", mapping.to_str().unwrap(), "--config", noscr.to_str().unwrap()];
+    ok(&run("plumb-build", &[&args[..], &["--out", bundle.to_str().unwrap()]].concat()), "build");
+
+    let replay = |name: &str, config: &str| -> serde_json::Value {
+        let cfg = dir.path().join(format!("{name}.toml"));
+        std::fs::write(&cfg, config).unwrap();
+        let report = dir.path().join(format!("{name}.json"));
+        let o = run(
+            "plumb-run",
+            &[
+                "replay",
+                "--bundle",
+                bundle.to_str().unwrap(),
+                "--sequence",
+                query.to_str().unwrap(),
+                "--method",
+                "hgvl",
+                "--quiet",
+                "--config",
+                cfg.to_str().unwrap(),
+                "--report",
+                report.to_str().unwrap(),
+            ],
+        );
+        ok(&o, "replay");
+        let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+        r["frames"][0].clone()
+    };
+
+    // Without the check: the far corner's cabinet wins, and the pose is the wrong corner's.
+    let unchecked = replay("unchecked", "[hgvl.acceptance.appearance]\nenabled = false\n");
+    assert_eq!(unchecked["localized"], true, "{unchecked}");
+    assert!(unchecked["rot_err_deg"].as_f64().unwrap() > 90.0 && unchecked["trans_err_m"].as_f64().unwrap() > 5.0, "{unchecked}");
+    let rival = &unchecked["details"]["quality"]["rival"];
+    assert!(rival["apart_m"].as_f64().unwrap() > 5.0, "the true corner is the rival: {rival}");
+    assert!(unchecked["details"]["quality"]["appearance"].is_null(), "{unchecked}");
+
+    // With it (the default): the rival's render is the frame's view, the winner's is not.
+    let checked = replay("checked", "");
+    assert_eq!(checked["localized"], false, "{checked}");
+    let failure = checked["failure"].as_str().unwrap();
+    assert!(failure.contains("ambiguous") && failure.contains("looks as much like the frame"), "{failure}");
+    let seen = &checked["details"]["quality"]["appearance"];
+    let (winner, rival) = (seen["winner_ncc"].as_f64().unwrap(), seen["rival_ncc"].as_f64().unwrap());
+    assert!(rival > winner + 0.1, "the true corner resembles the frame clearly more: {seen}");
+    assert!(checked["confidence"].as_f64() == Some(0.0), "no pose, no confidence: {checked}");
+}
