@@ -45,7 +45,7 @@ def check_of(f):
 
 def refused(f, margin):
     c = check_of(f)
-    return f["localized"] and c is not None and c[0] - c[1] < margin
+    return f["localized"] and c is not None and c[0] - c[1] <= margin
 
 
 def published(report, margin):

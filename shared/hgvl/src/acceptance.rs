@@ -625,7 +625,8 @@ mod tests {
         assert_eq!(judge(&q, &o), Ok(()));
         let seen = |winner, rival| FixQuality { appearance: Some(AppearanceCheck { winner_ncc: Some(winner), rival_ncc: Some(rival), ms: 1.0 }), ..q };
         assert!(matches!(judge(&seen(0.63, 0.85), &o), Err(Rejection::LooksAlike { .. })), "the rival's view is the frame's");
-        assert!(matches!(judge(&seen(0.70, 0.65), &o), Err(Rejection::LooksAlike { .. })), "within the margin: two places");
+        assert!(matches!(judge(&seen(0.70, 0.70), &o), Err(Rejection::LooksAlike { .. })), "a tie: two places");
+        assert_eq!(judge(&seen(0.70, 0.65), &o), Ok(()));
         assert_eq!(judge(&seen(0.85, 0.63), &o), Ok(()), "the winner's view is the frame's");
         let off = AcceptanceOptions { appearance: AppearanceOptions { enabled: false, ..o.appearance }, ..o };
         assert_eq!(judge(&seen(0.63, 0.85), &off), Ok(()));

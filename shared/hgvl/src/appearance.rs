@@ -40,14 +40,16 @@ pub struct AppearanceOptions {
     /// A render covering less than this share of its pixels says nothing (the map does not
     /// reach that view): no comparison is made for it.
     pub min_covered: f64,
-    /// The winner must resemble the frame by at least this much more than its rival
-    /// (difference of the two correlations), else the frame is refused as ambiguous.
+    /// The winner must resemble the frame by more than this (difference of the two
+    /// correlations) than its rival, else the frame is refused as ambiguous. 0: a rival that
+    /// looks at least as much like the frame refuses it (shared/hgvl/README.md "Appearance
+    /// check" has the trade-off); -2: never refused, both correlations recorded.
     pub min_margin: f64,
 }
 
 impl Default for AppearanceOptions {
     fn default() -> Self {
-        Self { enabled: true, width: 160, min_rival_inliers: 20, min_alpha: 0.5, min_covered: 0.3, min_margin: 0.1 }
+        Self { enabled: true, width: 160, min_rival_inliers: 20, min_alpha: 0.5, min_covered: 0.3, min_margin: 0.0 }
     }
 }
 
@@ -74,11 +76,11 @@ pub struct AppearanceCheck {
 }
 
 impl AppearanceCheck {
-    /// The rival resembles the frame as much as the winner, within `min_margin`. Without both
+    /// The rival resembles the frame as much as the winner, up to `min_margin`. Without both
     /// correlations there is nothing to weigh and the check does not refuse.
     pub fn rival_looks_alike(&self, o: &AppearanceOptions) -> bool {
         match (self.winner_ncc, self.rival_ncc) {
-            (Some(w), Some(r)) => w - r < o.min_margin,
+            (Some(w), Some(r)) => w - r <= o.min_margin,
             _ => false,
         }
     }
@@ -195,7 +197,7 @@ mod tests {
         let same = check.resemblance(&g, &truth, &o).unwrap();
         assert!(same > 0.95, "{same}");
         let beside = check.resemblance(&g, &at(1.0, 0.3), &o).unwrap();
-        assert!(same - beside > o.min_margin, "a pose 1 m / 17 deg away renders another view: {same} vs {beside}");
+        assert!(same - beside > 0.1, "a pose 1 m / 17 deg away renders another view: {same} vs {beside}");
         // Looking away from the cloud, nothing is rendered: no comparison, no refusal.
         assert_eq!(check.resemblance(&g, &at(0.0, std::f64::consts::PI), &o), None);
         let distorted = Camera { distortion: Some(plumb_geometry::OpenCvDistortion { k1: 0.1, k2: 0.0, p1: 0.0, p2: 0.0, k3: 0.0 }), ..camera };
@@ -207,7 +209,10 @@ mod tests {
         let o = AppearanceOptions::default();
         let check = |w, r| AppearanceCheck { winner_ncc: w, rival_ncc: r, ms: 0.0 };
         assert!(check(Some(0.66), Some(0.86)).rival_looks_alike(&o), "ci seed 19 frame 0: the rival is the true place");
-        assert!(check(Some(0.70), Some(0.65)).rival_looks_alike(&o), "within the margin: two places");
+        assert!(check(Some(0.70), Some(0.70)).rival_looks_alike(&o), "a tie: two places");
+        assert!(!check(Some(0.70), Some(0.65)).rival_looks_alike(&o));
+        let wider = AppearanceOptions { min_margin: 0.1, ..o };
+        assert!(check(Some(0.70), Some(0.65)).rival_looks_alike(&wider), "within a wider margin: two places");
         assert!(!check(Some(0.86), Some(0.66)).rival_looks_alike(&o));
         assert!(!check(None, Some(0.9)).rival_looks_alike(&o), "no winner render: nothing to weigh");
         assert!(!check(Some(0.2), None).rival_looks_alike(&o));
