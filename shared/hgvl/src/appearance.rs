@@ -122,17 +122,14 @@ pub fn masked_correlation(frame: &[[f32; 3]], render: &RenderOutput, min_alpha: 
     if frame.is_empty() || (covered.len() as f64) < min_covered * frame.len() as f64 || covered.len() < 2 {
         return None;
     }
-    let mut sum = 0.0;
-    let mut channels = 0;
-    for c in 0..3 {
-        let a = covered.iter().map(|&i| frame[i][c] as f64);
-        let b = covered.iter().map(|&i| render.color[i][c].clamp(0.0, 1.0) as f64);
-        if let Some(r) = correlation(a, b) {
-            sum += r;
-            channels += 1;
-        }
-    }
-    (channels > 0).then(|| sum / channels as f64)
+    let per_channel: Vec<f64> = (0..3)
+        .filter_map(|channel: usize| {
+            let a = covered.iter().map(|&i| frame[i][channel] as f64);
+            let b = covered.iter().map(|&i| render.color[i][channel].clamp(0.0, 1.0) as f64);
+            correlation(a, b)
+        })
+        .collect();
+    (!per_channel.is_empty()).then(|| per_channel.iter().sum::<f64>() / per_channel.len() as f64)
 }
 
 /// Pearson correlation of two equally long series; None when either is (nearly) constant.
