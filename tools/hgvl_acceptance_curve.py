@@ -55,15 +55,29 @@ def judge(q, r):
     if q["covered_cells"] < r["min_covered_cells"]:
         return "bunched"
     # serde writes a NaN as null: such a covariance fails, as in Rust.
-    if q["position_std_m"] is None or not q["position_std_m"] <= r["max_position_std_m"]:
+    shared = shared_error_factor(q, r.get("independent_keypoints", 0))
+    if q["position_std_m"] is None or not q["position_std_m"] * shared <= r["max_position_std_m"]:
         return "loose_position"
-    if q["rotation_std_deg"] is None or not q["rotation_std_deg"] <= r["max_rotation_std_deg"]:
+    if q["rotation_std_deg"] is None or not q["rotation_std_deg"] * shared <= r["max_rotation_std_deg"]:
         return "loose_rotation"
     rival = q.get("rival")
     rr = r["rival"]
-    if rival and rr["enabled"] and rivals(rival, q, rr) and not winner_leads(rival, rr):
+    prior = q.get("prior") or {}
+    settled_by_prior = prior.get("winner_agrees") and prior.get("rival_agrees") is False
+    if rival and rr["enabled"] and rivals(rival, q, rr) and not winner_leads(rival, rr) and not settled_by_prior:
         return "ambiguous"
+    seen, ra = q.get("appearance"), r.get("appearance", {})
+    if (rival and seen and ra.get("enabled", True) and seen.get("winner_ncc") is not None and seen.get("rival_ncc") is not None
+            and seen["winner_ncc"] - seen["rival_ncc"] <= ra.get("min_margin", 0.0) and not settled_by_prior):
+        return "looks_alike"
     return None
+
+
+def shared_error_factor(q, independent):
+    """acceptance.rs `FixQuality::shared_error_factor`: sqrt(keypoints / independent), >= 1."""
+    if not independent:
+        return 1.0
+    return max(1.0, q.get("inlier_keypoints", q["inliers"]) / independent) ** 0.5
 
 
 def rivals(rival, q, rr):

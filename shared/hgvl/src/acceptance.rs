@@ -47,6 +47,15 @@ pub struct AcceptanceOptions {
     pub max_position_std_m: f64,
     /// Standard deviation of the rotation about its worst-constrained axis, degrees.
     pub max_rotation_std_deg: f64,
+    /// The two std tests count at most this many inlier keypoints as independent
+    /// observations (0: all of them). The solver's covariance treats every pixel error as
+    /// independent, so it shrinks with the square root of the inliers; keypoints on one
+    /// surface share their errors (ALIKED's keypoints of a surface seen at another scale and
+    /// angle move together), and those do not average out. Ci hall 21 (a) frame 117 looked at
+    /// one flat cabinet: 112 keypoints, rotation std 0.58 deg, and a pose 10.5 deg / 0.37 m off
+    /// that fits its inliers at 1.05 px RMS against the truth's 2.4 px (README "Shared errors").
+    /// The stds are scaled by sqrt(keypoints / this) above it.
+    pub independent_keypoints: usize,
     pub rival: RivalOptions,
     pub appearance: AppearanceOptions,
 }
@@ -75,6 +84,7 @@ impl Default for AcceptanceOptions {
             min_covered_cells: 5,
             max_position_std_m: 0.05,
             max_rotation_std_deg: 1.0,
+            independent_keypoints: 30,
             rival: RivalOptions::default(),
             appearance: AppearanceOptions::default(),
         }
@@ -135,6 +145,7 @@ impl AcceptanceOptions {
         count("min_covered_cells", self.min_covered_cells, 0, GRID * GRID)?;
         in_range("max_position_std_m", self.max_position_std_m, 0.0, 1000.0)?;
         in_range("max_rotation_std_deg", self.max_rotation_std_deg, 0.0, 180.0)?;
+        count("independent_keypoints", self.independent_keypoints, 0, crate::options::MAX_COUNT)?;
         let r = &self.rival;
         let rival = |e: OptionError| e.under("rival");
         count("iterations", r.iterations, 1, 100_000).map_err(rival)?;
@@ -258,8 +269,10 @@ pub enum Rejection {
     LowInlierRatio { found: f64, required: f64 },
     #[error("inliers cover {found} of 16 image cells, {required} required")]
     Bunched { found: usize, required: usize },
+    /// `found_m` includes the shared-error factor ([`FixQuality::shared_error_factor`]).
     #[error("position std {found_m:.3} m along its weakest direction, {max_m} m allowed")]
     LoosePosition { found_m: f64, max_m: f64 },
+    /// `found_deg` includes the shared-error factor.
     #[error("rotation std {found_deg:.2} deg about its weakest axis, {max_deg} deg allowed")]
     LooseRotation { found_deg: f64, max_deg: f64 },
     /// Two places explain the frame: the winner and a rival nearly as strong.
@@ -274,6 +287,18 @@ pub enum Rejection {
     /// A tracked pose that moved further from the previous frame's than a frame can.
     #[error("{apart_m:.2} m / {apart_deg:.1} deg from the prior it was tracked from, {max_m} m / {max_deg} deg allowed")]
     FarFromPrior { apart_m: f64, apart_deg: f64, max_m: f64, max_deg: f64 },
+}
+
+impl FixQuality {
+    /// How much the solver's stds understate the pose's spread when only `independent` of
+    /// the inlier keypoints err independently: sqrt(keypoints / independent), at least 1
+    /// (`[hgvl.acceptance] independent_keypoints`; 0: 1).
+    pub fn shared_error_factor(&self, independent: usize) -> f64 {
+        if independent == 0 {
+            return 1.0;
+        }
+        (self.inlier_keypoints as f64 / independent as f64).max(1.0).sqrt()
+    }
 }
 
 impl Rejection {
@@ -299,11 +324,13 @@ pub fn judge(q: &FixQuality, o: &AcceptanceOptions) -> Result<(), Rejection> {
         return Err(Rejection::Bunched { found: q.covered_cells, required: o.min_covered_cells });
     }
     // NaN (a degenerate covariance) fails these tests.
-    if q.position_std_m.is_nan() || q.position_std_m > o.max_position_std_m {
-        return Err(Rejection::LoosePosition { found_m: q.position_std_m, max_m: o.max_position_std_m });
+    let shared = q.shared_error_factor(o.independent_keypoints);
+    let (position_std_m, rotation_std_deg) = (q.position_std_m * shared, q.rotation_std_deg * shared);
+    if position_std_m.is_nan() || position_std_m > o.max_position_std_m {
+        return Err(Rejection::LoosePosition { found_m: position_std_m, max_m: o.max_position_std_m });
     }
-    if q.rotation_std_deg.is_nan() || q.rotation_std_deg > o.max_rotation_std_deg {
-        return Err(Rejection::LooseRotation { found_deg: q.rotation_std_deg, max_deg: o.max_rotation_std_deg });
+    if rotation_std_deg.is_nan() || rotation_std_deg > o.max_rotation_std_deg {
+        return Err(Rejection::LooseRotation { found_deg: rotation_std_deg, max_deg: o.max_rotation_std_deg });
     }
     if let Some(r) = q.rival
         && o.rival.enabled
@@ -491,6 +518,20 @@ mod tests {
         assert!(matches!(judge(&FixQuality { position_std_m: 0.2, ..q() }, &o), Err(Rejection::LoosePosition { .. })));
         assert!(matches!(judge(&FixQuality { position_std_m: f64::NAN, ..q() }, &o), Err(Rejection::LoosePosition { .. })));
         assert!(matches!(judge(&FixQuality { rotation_std_deg: 2.0, ..q() }, &o), Err(Rejection::LooseRotation { .. })));
+    }
+
+    #[test]
+    fn many_keypoints_of_one_surface_do_not_tighten_the_pose_beyond_their_shared_error() {
+        // Ci hall 21 (a) frame 117: one flat cabinet, 150 inliers from 112 keypoints, a
+        // covariance of 0.58 deg / 2 cm, and a pose 10.5 deg / 0.37 m off.
+        let cabinet = FixQuality { inliers: 150, inlier_keypoints: 112, rotation_std_deg: 0.58, position_std_m: 0.0199, ..quality() };
+        let o = AcceptanceOptions::default();
+        assert!((cabinet.shared_error_factor(30) - (112.0f64 / 30.0).sqrt()).abs() < 1e-12);
+        assert!(matches!(judge(&cabinet, &o), Err(Rejection::LooseRotation { found_deg, .. }) if (found_deg - 1.12).abs() < 0.01));
+        assert_eq!(judge(&cabinet, &AcceptanceOptions { independent_keypoints: 0, ..o }), Ok(()), "0: the covariance as solved");
+        // Up to `independent_keypoints` keypoints the stds are the solver's.
+        assert_eq!(FixQuality { inlier_keypoints: 25, ..cabinet }.shared_error_factor(30), 1.0);
+        assert_eq!(judge(&FixQuality { inlier_keypoints: 30, ..cabinet }, &o), Ok(()));
     }
 
     #[test]
