@@ -13,6 +13,8 @@
         10/1 with the check off -> at M, the frames it renders and refuses
     tools/hgvl_appearance_curve.py frames NAME=REPORT.json ...
         every rendered frame: its error, the two correlations and their difference, worst first
+    --min-rival-inliers N (any command): count only the checks whose rival had N inliers or
+        more, to emulate a higher `min_rival_inliers` than the report was recorded with
 
 A frame the check refuses gives no pose; a frame whose first try is refused for thin evidence
 and whose coarser try is refused by the check gives none either, so re-judging the published
@@ -35,10 +37,17 @@ def wrong(f):
     return f["localized"] and (f["rot_err_deg"] > 10.0 or f["trans_err_m"] > 1.0)
 
 
+# Re-judge only checks whose rival had at least this many inliers (--min-rival-inliers): a
+# report recorded with a lower `min_rival_inliers` answers for any higher one.
+MIN_RIVAL_INLIERS = 0
+
+
 def check_of(f):
     q = (f.get("details") or {}).get("quality") or {}
     a = q.get("appearance")
     if not a or a.get("winner_ncc") is None or a.get("rival_ncc") is None:
+        return None
+    if ((q.get("rival") or {}).get("inliers") or 0) < MIN_RIVAL_INLIERS:
         return None
     return a["winner_ncc"], a["rival_ncc"]
 
@@ -130,7 +139,12 @@ def main():
     t.add_argument("reports", nargs="+")
     fr = sub.add_parser("frames")
     fr.add_argument("reports", nargs="+")
+    for p in (c, t, fr):
+        p.add_argument("--min-rival-inliers", type=int, default=0,
+                       help="only checks whose rival had this many inliers count (emulates a higher min_rival_inliers)")
     a = ap.parse_args()
+    global MIN_RIVAL_INLIERS
+    MIN_RIVAL_INLIERS = a.min_rival_inliers
     reports = [load(s) for s in a.reports]
     if a.cmd == "curve":
         curve(reports, [float(x) for x in a.margins.split(",")])

@@ -107,10 +107,100 @@ impl AppearanceFrame {
     }
 
     /// The correlation of the map rendered at `pose` (camera-to-world) with the frame.
-    pub fn resemblance(&self, gaussians: &Gaussians, pose: &Pose, o: &AppearanceOptions) -> Option<f64> {
+    pub fn resemblance(&self, map: &CellMap, pose: &Pose, o: &AppearanceOptions) -> Option<f64> {
         let cam = RenderCamera::from_camera(&self.camera, pose).ok()?;
-        let render = render_cpu(gaussians, &cam, &RenderOptions::default());
+        let render_opts = RenderOptions::default();
+        let render = render_cpu(&map.visible(&cam, render_opts.near), &cam, &render_opts);
         masked_correlation(&self.rgb, &render, o.min_alpha, o.min_covered)
+    }
+}
+
+/// The map's Gaussians sorted into cubic cells, so that a render projects only the cells its
+/// view can reach: projecting every Gaussian is the render's cost, and a view of a 50 x 50 m
+/// hall sees a small part of it.
+pub struct CellMap {
+    /// The Gaussians, cell by cell.
+    gaussians: Gaussians,
+    cells: Vec<Cell>,
+}
+
+/// A run of [`CellMap::gaussians`] and a box holding every Gaussian of it to 3 sigma.
+struct Cell {
+    range: std::ops::Range<usize>,
+    min: [f32; 3],
+    max: [f32; 3],
+}
+
+impl CellMap {
+    /// Cells of `size_m` (metres) a side.
+    pub fn new(g: &Gaussians, size_m: f32) -> Self {
+        let key = |p: &[f32; 3]| p.map(|v| (v / size_m).floor() as i64);
+        let mut order: Vec<usize> = (0..g.len()).collect();
+        order.sort_by_key(|&i| key(&g.positions[i]));
+        let k = g.coeffs();
+        let mut sorted = Gaussians { sh_degree: g.sh_degree, ..Default::default() };
+        let mut cells: Vec<Cell> = Vec::new();
+        let mut last = None;
+        for &i in &order {
+            let at = sorted.len();
+            sorted.positions.push(g.positions[i]);
+            sorted.rotations.push(g.rotations[i]);
+            sorted.log_scales.push(g.log_scales[i]);
+            sorted.opacity_logits.push(g.opacity_logits[i]);
+            sorted.sh.extend_from_slice(&g.sh[i * k..(i + 1) * k]);
+            let p = g.positions[i];
+            let reach = 3.0 * g.log_scales[i].iter().copied().fold(f32::MIN, f32::max).exp();
+            let cell = key(&p);
+            if last != Some(cell) {
+                cells.push(Cell { range: at..at, min: [f32::MAX; 3], max: [f32::MIN; 3] });
+                last = Some(cell);
+            }
+            let c = cells.last_mut().expect("pushed above");
+            c.range.end = at + 1;
+            for a in 0..3 {
+                c.min[a] = c.min[a].min(p[a] - reach);
+                c.max[a] = c.max[a].max(p[a] + reach);
+            }
+        }
+        Self { gaussians: sorted, cells }
+    }
+
+    pub fn len(&self) -> usize {
+        self.gaussians.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.gaussians.is_empty()
+    }
+
+    /// The Gaussians of the cells whose box may be seen by `cam` (conservatively: a box
+    /// entirely behind the near plane or beyond one side of a frustum widened by half the
+    /// image each way is left out).
+    pub fn visible(&self, cam: &RenderCamera, near: f32) -> Gaussians {
+        let k = self.gaussians.coeffs();
+        let mut out = Gaussians { sh_degree: self.gaussians.sh_degree, ..Default::default() };
+        let (w, h) = (cam.width as f32, cam.height as f32);
+        // Side planes through the camera centre, as n . (x, y, z) >= 0 inside.
+        let (lo_u, hi_u, lo_v, hi_v) = (-0.5 * w, 1.5 * w, -0.5 * h, 1.5 * h);
+        let planes = [[cam.fx, 0.0, cam.cx - lo_u], [-cam.fx, 0.0, hi_u - cam.cx], [0.0, cam.fy, cam.cy - lo_v], [0.0, -cam.fy, hi_v - cam.cy]];
+        for c in &self.cells {
+            let corners: [[f32; 3]; 8] = std::array::from_fn(|i| {
+                let p = [0, 1, 2].map(|a| if i >> a & 1 == 0 { c.min[a] } else { c.max[a] });
+                cam.to_camera(p)
+            });
+            let behind = corners.iter().all(|x| x[2] <= near);
+            let outside = planes.iter().any(|n| corners.iter().all(|x| n[0] * x[0] + n[1] * x[1] + n[2] * x[2] < 0.0));
+            if behind || outside {
+                continue;
+            }
+            let r = c.range.clone();
+            out.positions.extend_from_slice(&self.gaussians.positions[r.clone()]);
+            out.rotations.extend_from_slice(&self.gaussians.rotations[r.clone()]);
+            out.log_scales.extend_from_slice(&self.gaussians.log_scales[r.clone()]);
+            out.opacity_logits.extend_from_slice(&self.gaussians.opacity_logits[r.clone()]);
+            out.sh.extend_from_slice(&self.gaussians.sh[r.start * k..r.end * k]);
+        }
+        out
     }
 }
 
@@ -191,6 +281,7 @@ mod tests {
         let frame = RgbImage::from_rgb8(320, 180, &rgb8).unwrap();
         let o = AppearanceOptions::default();
         let check = AppearanceFrame::new(&frame, &camera, o.width).expect("a pinhole frame");
+        let g = CellMap::new(&g, 2.0);
         let same = check.resemblance(&g, &truth, &o).unwrap();
         assert!(same > 0.95, "{same}");
         let beside = check.resemblance(&g, &at(1.0, 0.3), &o).unwrap();
@@ -199,6 +290,25 @@ mod tests {
         assert_eq!(check.resemblance(&g, &at(0.0, std::f64::consts::PI), &o), None);
         let distorted = Camera { distortion: Some(plumb_geometry::OpenCvDistortion { k1: 0.1, k2: 0.0, p1: 0.0, p2: 0.0, k3: 0.0 }), ..camera };
         assert!(AppearanceFrame::new(&frame, &distorted, o.width).is_none(), "pinhole renders only");
+    }
+
+    #[test]
+    fn culling_by_cells_leaves_the_render_as_it_was() {
+        // A cloud wider than any one view, seen from inside, looking several ways.
+        let g = plumb_render::synthetic::random_cloud(4000, 3, 12.0, (-12.0, 12.0), (0.05, 0.5), 1);
+        let cells = CellMap::new(&g, 2.0);
+        assert_eq!(cells.len(), g.len());
+        let camera = Camera::pinhole(160, 90, 130.0, 130.0, 79.5, 44.5);
+        let opts = RenderOptions::default();
+        for (i, yaw) in [0.0f64, 1.3, 2.9, -2.0].into_iter().enumerate() {
+            let pose = Pose::from_parts(nalgebra::Translation3::new(i as f64 - 1.5, 0.5, 0.0), nalgebra::UnitQuaternion::from_euler_angles(0.2, yaw, 0.0));
+            let cam = RenderCamera::from_camera(&camera, &pose).unwrap();
+            let seen = cells.visible(&cam, opts.near);
+            assert!(seen.len() < g.len(), "view {i}: some cells are out of sight ({} of {})", seen.len(), g.len());
+            let (full, culled) = (render_cpu(&g, &cam, &opts), render_cpu(&seen, &cam, &opts));
+            let worst = full.color.iter().zip(&culled.color).flat_map(|(a, b)| (0..3).map(move |c| (a[c] - b[c]).abs())).fold(0.0f32, f32::max);
+            assert!(worst < 1e-3, "view {i}: culled render differs by {worst}");
+        }
     }
 
     #[test]

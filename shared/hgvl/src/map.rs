@@ -7,11 +7,15 @@ use std::sync::{Arc, OnceLock};
 use plumb_bundle::contract::{self, FeatureSettings};
 use plumb_bundle::{Bundle, KeypointRecord, SectionKind, ViewRecord};
 use plumb_features::{FeaturesError, ModelStore, SessionOptions};
-use plumb_gaussians::{CompactGaussians, Gaussians, decode_compact};
+use plumb_gaussians::{CompactGaussians, decode_compact};
 use plumb_geometry::{CamFromWorld, Camera, Pose};
 use plumb_retrieval::{Encoding, LocalEncoding, ProductQuantiser, VladModel, decode_rows};
 
+use crate::appearance::CellMap;
 use crate::error::HgvlError;
+
+/// Side of the cells the Gaussians are sorted into for culling renders, metres.
+pub const GAUSSIAN_CELL_M: f32 = 2.0;
 
 /// How the local descriptors decode: scalar rows, or product-quantised with the bundle's codebook.
 enum LocalCodec {
@@ -33,9 +37,9 @@ pub struct ReferenceMap {
     global_dim: usize,
     vlad: VladModel,
     features: FeatureSettings,
-    /// The bundle's Gaussians, decoded on first use (the appearance check): tens of MiB that
-    /// a robot which never meets a look-alike place does not need to hold.
-    gaussians: OnceLock<Result<Option<Gaussians>, String>>,
+    /// The bundle's Gaussians, decoded and sorted into cells on first use (the appearance
+    /// check): tens of MiB that a robot which never meets a look-alike place does not hold.
+    gaussians: OnceLock<Result<Option<CellMap>, String>>,
 }
 
 impl ReferenceMap {
@@ -149,18 +153,21 @@ impl ReferenceMap {
         &self.bundle
     }
 
-    /// The map's Gaussians (None: the bundle holds none), decoded once.
-    pub fn gaussians(&self) -> Result<Option<&Gaussians>, HgvlError> {
+    /// The map's Gaussians in cells of [`GAUSSIAN_CELL_M`] (None: the bundle holds none),
+    /// decoded once.
+    pub fn gaussians(&self) -> Result<Option<&CellMap>, HgvlError> {
         let decoded = self.gaussians.get_or_init(|| {
             let Some(section) = self.bundle.section(SectionKind::Gaussians) else { return Ok(None) };
-            let compact = CompactGaussians::from_bytes(section.bytes()).map_err(|e| format!("gaussians section '{}': {e}", section.name()))?;
-            decode_compact(&compact).map(Some).map_err(|e| format!("gaussians section '{}': {e}", section.name()))
+            let bad = |e: plumb_gaussians::CompactError| format!("gaussians section '{}': {e}", section.name());
+            let g = decode_compact(&CompactGaussians::from_bytes(section.bytes()).map_err(bad)?).map_err(bad)?;
+            Ok(Some(CellMap::new(&g, GAUSSIAN_CELL_M)))
         });
         match decoded {
             Ok(g) => Ok(g.as_ref()),
             Err(what) => Err(HgvlError::Map { path: self.bundle.path().to_path_buf(), what: what.clone() }),
         }
     }
+
     /// The reference views' camera (all views share camera 0).
     pub fn camera(&self) -> &Camera {
         &self.camera
