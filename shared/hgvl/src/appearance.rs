@@ -157,9 +157,9 @@ impl CellMap {
             }
             let c = cells.last_mut().expect("pushed above");
             c.range.end = at + 1;
-            for a in 0..3 {
-                c.min[a] = c.min[a].min(p[a] - reach);
-                c.max[a] = c.max[a].max(p[a] + reach);
+            for ((lo, hi), v) in c.min.iter_mut().zip(c.max.iter_mut()).zip(p) {
+                *lo = lo.min(v - reach);
+                *hi = hi.max(v + reach);
             }
         }
         Self { gaussians: sorted, cells }
