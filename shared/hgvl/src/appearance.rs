@@ -33,7 +33,8 @@ pub struct AppearanceOptions {
     pub enabled: bool,
     /// Width of the renders and of the frame they are compared with, pixels.
     pub width: usize,
-    /// A rival with fewer inliers is not rendered (the rival test reports rivals from 10 up).
+    /// A rival with fewer inliers is not rendered. 10, the rival search's own floor: ci hall
+    /// 22's frame 219 was 4 m off with a true-place rival of 18 (README "The appearance check").
     pub min_rival_inliers: usize,
     /// Pixels whose accumulated opacity is below this are left out of the comparison.
     pub min_alpha: f32,
@@ -49,7 +50,7 @@ pub struct AppearanceOptions {
 
 impl Default for AppearanceOptions {
     fn default() -> Self {
-        Self { enabled: true, width: 160, min_rival_inliers: 20, min_alpha: 0.5, min_covered: 0.3, min_margin: 0.0 }
+        Self { enabled: true, width: 160, min_rival_inliers: 10, min_alpha: 0.5, min_covered: 0.3, min_margin: 0.0 }
     }
 }
 

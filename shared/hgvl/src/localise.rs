@@ -427,6 +427,11 @@ impl Hgvl {
         let mut opts = opts.clone();
         opts.check().map_err(HgvlError::Options)?;
         let map = ReferenceMap::new(bundle)?;
+        // Decoded now, not at the first look-alike: 0.1-0.2 s once, rather than in some fix's
+        // latency (and a damaged Gaussians section is an error here, not mid-operation).
+        if opts.acceptance.enabled && opts.acceptance.appearance.enabled {
+            map.gaussians()?;
+        }
         // More candidates than views cannot mean anything: the effective k is the map's.
         opts.retrieval.k = opts.retrieval.k.min(map.len());
         let f = map.features().clone();
