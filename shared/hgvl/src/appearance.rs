@@ -132,6 +132,71 @@ struct Cell {
     max: [f32; 3],
 }
 
+/// The map at a coarser level of detail: the Gaussians of each `voxel_m` cube merged into one
+/// by their opacity-weighted moments (mean, covariance of the mixture, base colour), opacity
+/// `1 - prod(1 - alpha)`. A 160-pixel render sees 2-5 cm per pixel at 2-5 m, so 5 cm voxels
+/// keep what it shows and project several times fewer Gaussians (the projection and the tile
+/// lists are the render's cost). View-dependent colour (SH above degree 0) is dropped.
+pub fn merged(g: &Gaussians, voxel_m: f32) -> Gaussians {
+    use nalgebra::{Matrix3, Quaternion, SymmetricEigen, UnitQuaternion, Vector3};
+    #[derive(Default, Clone, Copy)]
+    struct Moments {
+        weight: f64,
+        mean: Vector3<f64>,
+        second: Matrix3<f64>,
+        dc: [f64; 3],
+        transmittance: f64,
+    }
+    let key = |p: &[f32; 3]| p.map(|v| (v / voxel_m).floor() as i64);
+    let mut order: Vec<usize> = (0..g.len()).collect();
+    order.sort_by_key(|&i| key(&g.positions[i]));
+    let k = g.coeffs();
+    let mut out = Gaussians { sh_degree: 0, ..Default::default() };
+    let mut flush = |m: &Moments, out: &mut Gaussians| {
+        if m.weight <= 0.0 {
+            return;
+        }
+        let mean = m.mean / m.weight;
+        let cov = m.second / m.weight - mean * mean.transpose();
+        let eig = SymmetricEigen::new(cov);
+        let mut axes = eig.eigenvectors;
+        if axes.determinant() < 0.0 {
+            axes.column_mut(2).neg_mut();
+        }
+        let q = UnitQuaternion::from_matrix(&axes);
+        let q: &Quaternion<f64> = q.as_ref();
+        out.positions.push([mean.x as f32, mean.y as f32, mean.z as f32]);
+        out.rotations.push([q.w as f32, q.i as f32, q.j as f32, q.k as f32]);
+        out.log_scales.push(eig.eigenvalues.map(|l| (l.max(1e-10).sqrt().ln()) as f32).into());
+        out.opacity_logits.push(plumb_gaussians::logit((1.0 - m.transmittance) as f32));
+        out.sh.push(m.dc.map(|c| (c / m.weight) as f32));
+    };
+    let mut current: Option<[i64; 3]> = None;
+    let mut m = Moments::default();
+    for &i in &order {
+        let cell = key(&g.positions[i]);
+        if current != Some(cell) {
+            flush(&m, &mut out);
+            m = Moments { transmittance: 1.0, ..Default::default() };
+            current = Some(cell);
+        }
+        let alpha = g.opacity(i) as f64;
+        let [w, x, y, z] = g.rotations[i].map(|v| v as f64);
+        let r = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)).to_rotation_matrix().into_inner();
+        let s = Vector3::from(g.log_scales[i].map(|v| (2.0 * v as f64).exp()));
+        let mu = Vector3::from(g.positions[i].map(|v| v as f64));
+        m.weight += alpha;
+        m.mean += alpha * mu;
+        m.second += alpha * (r * Matrix3::from_diagonal(&s) * r.transpose() + mu * mu.transpose());
+        for (acc, c) in m.dc.iter_mut().zip(g.sh[i * k]) {
+            *acc += alpha * c as f64;
+        }
+        m.transmittance *= 1.0 - alpha;
+    }
+    flush(&m, &mut out);
+    out
+}
+
 impl CellMap {
     /// Cells of `size_m` (metres) a side.
     pub fn new(g: &Gaussians, size_m: f32) -> Self {
@@ -310,6 +375,33 @@ mod tests {
             let worst = full.color.iter().zip(&culled.color).flat_map(|(a, b)| (0..3).map(move |c| (a[c] - b[c]).abs())).fold(0.0f32, f32::max);
             assert!(worst < 1e-3, "view {i}: culled render differs by {worst}");
         }
+    }
+
+    #[test]
+    fn merging_per_voxel_keeps_a_lone_gaussian_and_the_look_of_a_dense_cloud() {
+        // A slab 5 cm thick, 2 x 2 m, 5 m away: a surface as RGB-D initialisation places them.
+        let mut g = plumb_render::synthetic::random_cloud(20000, 11, 1.0, (5.0, 5.05), (0.01, 0.03), 0);
+        // Colour that varies over the surface, as a site's does (not per Gaussian at random).
+        for (sh, p) in g.sh.iter_mut().zip(&g.positions) {
+            *sh = [(3.0 * p[0]).sin(), (3.0 * p[1]).cos(), (2.0 * (p[0] + p[1])).sin()];
+        }
+        // 5 cm voxels merge about 12 each; voxels far smaller keep every Gaussian.
+        let coarse = merged(&g, 0.05);
+        assert!(coarse.len() < g.len() / 4, "{} of {}", coarse.len(), g.len());
+        let fine = merged(&g, 1e-4);
+        assert_eq!(fine.len(), g.len());
+        let camera = Camera::pinhole(160, 90, 70.0, 70.0, 79.5, 44.5);
+        let cam = RenderCamera::from_camera(&camera, &Pose::identity()).unwrap();
+        let opts = RenderOptions::default();
+        let (original, lone, merged_render) = (render_cpu(&g, &cam, &opts), render_cpu(&fine, &cam, &opts), render_cpu(&coarse, &cam, &opts));
+        // As before up to float rounding of the covariance's round trip (eigenvectors back to a
+        // quaternion) and the order of equal depths.
+        let diffs: Vec<f32> = original.color.iter().zip(&lone.color).flat_map(|(a, b)| (0..3).map(move |c| (a[c] - b[c]).abs())).collect();
+        let (worst, mean) = (diffs.iter().copied().fold(0.0f32, f32::max), diffs.iter().sum::<f32>() / diffs.len() as f32);
+        assert!(worst < 0.02 && mean < 1e-3, "one Gaussian per voxel renders as before: worst {worst}, mean {mean}");
+        let frame: Vec<[f32; 3]> = original.color.iter().map(|c| c.map(|v| v.clamp(0.0, 1.0))).collect();
+        let r = masked_correlation(&frame, &merged_render, 0.5, 0.05).expect("the slab covers a tenth of the view");
+        assert!(r > 0.8, "the merged cloud looks like the original: {r}");
     }
 
     #[test]
