@@ -152,7 +152,7 @@ pub fn merged(g: &Gaussians, voxel_m: f32) -> Gaussians {
     order.sort_by_key(|&i| key(&g.positions[i]));
     let k = g.coeffs();
     let mut out = Gaussians { sh_degree: 0, ..Default::default() };
-    let mut flush = |m: &Moments, out: &mut Gaussians| {
+    let flush = |m: &Moments, out: &mut Gaussians| {
         if m.weight <= 0.0 {
             return;
         }
