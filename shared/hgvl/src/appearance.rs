@@ -14,8 +14,10 @@
 //! render covers (alpha above `min_alpha`), averaged over the channels: it ignores exposure and
 //! white balance (gain and offset) and the unmapped black around the map, which the RGB-D
 //! initialised Gaussians of an untrained map show a lot of. Renders are small (`width` pixels
-//! wide): the untrained Gaussians are blurry anyway, and the cost is then the projection of
-//! the Gaussians, about 20-30 ms per render for 0.4 M Gaussians on two cores.
+//! wide; the untrained Gaussians are blurry anyway), of the map merged per 10 cm voxel
+//! ([`merged`]) and only of the 2 m cells the view can reach ([`CellMap`]): the projection and
+//! the tile lists are the cost, 8-27 ms per render on the ci halls and about 36 ms on the
+//! hall preset, on two cores.
 
 use plumb_gaussians::Gaussians;
 use plumb_geometry::options::{OptionError, count, in_range};
