@@ -143,6 +143,9 @@ pub fn merged(g: &Gaussians, voxel_m: f32) -> Gaussians {
     use nalgebra::{Matrix3, Quaternion, SymmetricEigen, UnitQuaternion, Vector3};
     #[derive(Default, Clone, Copy)]
     struct Moments {
+        /// Gaussians merged so far, and the first of them (a voxel of one is kept as it is).
+        count: usize,
+        first: usize,
         weight: f64,
         mean: Vector3<f64>,
         second: Matrix3<f64>,
@@ -155,6 +158,15 @@ pub fn merged(g: &Gaussians, voxel_m: f32) -> Gaussians {
     let k = g.coeffs();
     let mut out = Gaussians { sh_degree: 0, ..Default::default() };
     let flush = |m: &Moments, out: &mut Gaussians| {
+        if m.count == 1 {
+            let i = m.first;
+            out.positions.push(g.positions[i]);
+            out.rotations.push(g.rotations[i]);
+            out.log_scales.push(g.log_scales[i]);
+            out.opacity_logits.push(g.opacity_logits[i]);
+            out.sh.push(g.sh[i * k]);
+            return;
+        }
         if m.weight <= 0.0 {
             return;
         }
@@ -182,6 +194,10 @@ pub fn merged(g: &Gaussians, voxel_m: f32) -> Gaussians {
             m = Moments { transmittance: 1.0, ..Default::default() };
             current = Some(cell);
         }
+        if m.count == 0 {
+            m.first = i;
+        }
+        m.count += 1;
         let alpha = g.opacity(i) as f64;
         let [w, x, y, z] = g.rotations[i].map(|v| v as f64);
         let r = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)).to_rotation_matrix().into_inner();
@@ -396,11 +412,10 @@ mod tests {
         let cam = RenderCamera::from_camera(&camera, &Pose::identity()).unwrap();
         let opts = RenderOptions::default();
         let (original, lone, merged_render) = (render_cpu(&g, &cam, &opts), render_cpu(&fine, &cam, &opts), render_cpu(&coarse, &cam, &opts));
-        // As before up to float rounding of the covariance's round trip (eigenvectors back to a
-        // quaternion) and the order of equal depths.
+        // As before (a voxel of one Gaussian keeps it), up to the order of equal depths.
         let diffs: Vec<f32> = original.color.iter().zip(&lone.color).flat_map(|(a, b)| (0..3).map(move |c| (a[c] - b[c]).abs())).collect();
         let (worst, mean) = (diffs.iter().copied().fold(0.0f32, f32::max), diffs.iter().sum::<f32>() / diffs.len() as f32);
-        assert!(worst < 0.02 && mean < 1e-3, "one Gaussian per voxel renders as before: worst {worst}, mean {mean}");
+        assert!(worst < 1e-3 && mean < 1e-5, "one Gaussian per voxel renders as before: worst {worst}, mean {mean}");
         let frame: Vec<[f32; 3]> = original.color.iter().map(|c| c.map(|v| v.clamp(0.0, 1.0))).collect();
         let r = masked_correlation(&frame, &merged_render, 0.5, 0.05).expect("the slab covers a tenth of the view");
         assert!(r > 0.8, "the merged cloud looks like the original: {r}");
