@@ -290,6 +290,12 @@ pub enum Rejection {
 }
 
 impl FixQuality {
+    /// A prior agrees with the winner and not with the rival: neither the rival test nor the
+    /// appearance check refuses the pose then.
+    pub fn settled_by_prior(&self) -> bool {
+        self.prior.is_some_and(|p| p.winner_agrees && p.rival_agrees == Some(false))
+    }
+
     /// How much the solver's stds understate the pose's spread when only `independent` of
     /// the inlier keypoints err independently: sqrt(keypoints / independent), at least 1
     /// (`[hgvl.acceptance] independent_keypoints`; 0: 1).
@@ -337,14 +343,14 @@ pub fn judge(q: &FixQuality, o: &AcceptanceOptions) -> Result<(), Rejection> {
         && r.rivals(q.inliers, &o.rival)
         && !r.winner_leads(&o.rival)
         // A prior that agrees with the winner and not with the rival settles it.
-        && !q.prior.is_some_and(|p| p.winner_agrees && p.rival_agrees == Some(false))
+        && !q.settled_by_prior()
     {
         return Err(Rejection::Ambiguous { inliers: q.inliers, rival: r.inliers, apart_m: r.apart_m, apart_deg: r.apart_deg });
     }
     if let (Some(r), Some(a)) = (q.rival, q.appearance)
         && o.appearance.enabled
         && a.rival_looks_alike(&o.appearance)
-        && !q.prior.is_some_and(|p| p.winner_agrees && p.rival_agrees == Some(false))
+        && !q.settled_by_prior()
         && let (Some(winner_ncc), Some(rival_ncc)) = (a.winner_ncc, a.rival_ncc)
     {
         return Err(Rejection::LooksAlike { winner_ncc, rival_ncc, apart_m: r.apart_m, apart_deg: r.apart_deg });

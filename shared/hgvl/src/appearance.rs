@@ -16,8 +16,8 @@
 //! initialised Gaussians of an untrained map show a lot of. Renders are small (`width` pixels
 //! wide; the untrained Gaussians are blurry anyway), of the map merged per 10 cm voxel
 //! ([`merged`]) and only of the 2 m cells the view can reach ([`CellMap`]): the projection and
-//! the tile lists are the cost, 8-27 ms per render on the ci halls and about 36 ms on the
-//! hall preset, on two cores.
+//! the tile lists are the cost: p50 13 ms per render on ci hall 25, 36 ms on the hall preset,
+//! on two cores (examples/appearance_bench.rs).
 
 use plumb_gaussians::Gaussians;
 use plumb_geometry::options::{OptionError, count, in_range};
