@@ -48,11 +48,14 @@ pub struct AppearanceOptions {
     /// looks at least as much like the frame refuses it (shared/hgvl/README.md "Appearance
     /// check" has the trade-off); -2: never refused, both correlations recorded.
     pub min_margin: f64,
+    /// Level of detail: a cell of the map is rendered at the coarsest merge whose voxel spans
+    /// at most this many pixels at the cell's nearest point (0: the finest merge everywhere).
+    pub lod_pixels: f64,
 }
 
 impl Default for AppearanceOptions {
     fn default() -> Self {
-        Self { enabled: true, width: 160, min_rival_inliers: 10, min_alpha: 0.5, min_covered: 0.3, min_margin: 0.0 }
+        Self { enabled: true, width: 160, min_rival_inliers: 10, min_alpha: 0.5, min_covered: 0.3, min_margin: 0.0, lod_pixels: 1.0 }
     }
 }
 
@@ -63,7 +66,8 @@ impl AppearanceOptions {
         count("min_rival_inliers", self.min_rival_inliers, 0, crate::options::MAX_COUNT)?;
         in_range("min_alpha", self.min_alpha as f64, 0.0, 1.0)?;
         in_range("min_covered", self.min_covered, 0.0, 1.0)?;
-        in_range("min_margin", self.min_margin, -2.0, 2.0)
+        in_range("min_margin", self.min_margin, -2.0, 2.0)?;
+        in_range("lod_pixels", self.lod_pixels, 0.0, 64.0)
     }
 }
 
@@ -113,22 +117,42 @@ impl AppearanceFrame {
     pub fn resemblance(&self, map: &CellMap, pose: &Pose, o: &AppearanceOptions) -> Option<f64> {
         let cam = RenderCamera::from_camera(&self.camera, pose).ok()?;
         let render_opts = RenderOptions::default();
-        let render = render_cpu(&map.visible(&cam, render_opts.near), &cam, &render_opts);
+        let render = render_cpu(&map.visible(&cam, render_opts.near, o.lod_pixels as f32), &cam, &render_opts);
         masked_correlation(&self.rgb, &render, o.min_alpha, o.min_covered)
+    }
+
+    /// The Gaussians a render at `pose` projects (None: no render camera for the pose).
+    pub fn visible(&self, map: &CellMap, pose: &Pose, o: &AppearanceOptions) -> Option<Gaussians> {
+        let cam = RenderCamera::from_camera(&self.camera, pose).ok()?;
+        Some(map.visible(&cam, RenderOptions::default().near, o.lod_pixels as f32))
     }
 }
 
 /// The map's Gaussians sorted into cubic cells, so that a render projects only the cells its
-/// view can reach: projecting every Gaussian is the render's cost, and a view of a 50 x 50 m
-/// hall sees a small part of it.
+/// view can reach, at levels of detail: projecting every Gaussian is the render's cost, a view
+/// of a 50 x 50 m hall sees a small part of it, and what it sees far away spans few pixels.
 pub struct CellMap {
-    /// The Gaussians, cell by cell.
-    gaussians: Gaussians,
+    /// Finest first; each level's Gaussians are sorted cell by cell.
+    levels: Vec<Level>,
     cells: Vec<Cell>,
+    size_m: f32,
 }
 
-/// A run of [`CellMap::gaussians`] and a box holding every Gaussian of it to 3 sigma.
+/// The map merged per `voxel_m` cube (0: as it is).
+struct Level {
+    voxel_m: f32,
+    gaussians: Gaussians,
+}
+
+/// One cell: its cube's lowest corner, and its run of each level (None: nothing there).
 struct Cell {
+    cube_min: [f32; 3],
+    levels: Vec<Option<CellRun>>,
+}
+
+/// A run of a level's Gaussians and a box holding every Gaussian of it to 3 sigma.
+#[derive(Clone)]
+struct CellRun {
     range: std::ops::Range<usize>,
     min: [f32; 3],
     max: [f32; 3],
@@ -140,136 +164,165 @@ struct Cell {
 /// keep what it shows and project several times fewer Gaussians (the projection and the tile
 /// lists are the render's cost). View-dependent colour (SH above degree 0) is dropped.
 pub fn merged(g: &Gaussians, voxel_m: f32) -> Gaussians {
-    use nalgebra::{Matrix3, Quaternion, SymmetricEigen, UnitQuaternion, Vector3};
-    #[derive(Default, Clone, Copy)]
-    struct Moments {
-        /// Gaussians merged so far, and the first of them (a voxel of one is kept as it is).
-        count: usize,
-        first: usize,
-        weight: f64,
-        mean: Vector3<f64>,
-        second: Matrix3<f64>,
-        dc: [f64; 3],
-        transmittance: f64,
+    use rayon::prelude::*;
+    let mut keyed: Vec<([i64; 3], usize)> = (0..g.len()).map(|i| (g.positions[i].map(|v| (v / voxel_m).floor() as i64), i)).collect();
+    keyed.par_sort_unstable();
+    // Runs of one voxel, each merged on its own.
+    let mut runs: Vec<std::ops::Range<usize>> = Vec::new();
+    for (at, (key, _)) in keyed.iter().enumerate() {
+        match runs.last_mut() {
+            Some(run) if keyed[run.start].0 == *key => run.end = at + 1,
+            _ => runs.push(at..at + 1),
+        }
     }
-    let key = |p: &[f32; 3]| p.map(|v| (v / voxel_m).floor() as i64);
-    let mut order: Vec<usize> = (0..g.len()).collect();
-    order.sort_by_key(|&i| key(&g.positions[i]));
     let k = g.coeffs();
+    let merged: Vec<Option<MergedGaussian>> = runs.par_iter().map(|run| merge_voxel(g, k, &keyed[run.clone()])).collect();
     let mut out = Gaussians { sh_degree: 0, ..Default::default() };
-    let flush = |m: &Moments, out: &mut Gaussians| {
-        if m.count == 1 {
-            let i = m.first;
-            out.positions.push(g.positions[i]);
-            out.rotations.push(g.rotations[i]);
-            out.log_scales.push(g.log_scales[i]);
-            out.opacity_logits.push(g.opacity_logits[i]);
-            out.sh.push(g.sh[i * k]);
-            return;
-        }
-        if m.weight <= 0.0 {
-            return;
-        }
-        let mean = m.mean / m.weight;
-        let cov = m.second / m.weight - mean * mean.transpose();
-        let eig = SymmetricEigen::new(cov);
-        let mut axes = eig.eigenvectors;
-        if axes.determinant() < 0.0 {
-            axes.column_mut(2).neg_mut();
-        }
-        let q = UnitQuaternion::from_matrix(&axes);
-        let q: &Quaternion<f64> = q.as_ref();
-        out.positions.push([mean.x as f32, mean.y as f32, mean.z as f32]);
-        out.rotations.push([q.w as f32, q.i as f32, q.j as f32, q.k as f32]);
-        out.log_scales.push(eig.eigenvalues.map(|l| (l.max(1e-10).sqrt().ln()) as f32).into());
-        out.opacity_logits.push(plumb_gaussians::logit((1.0 - m.transmittance) as f32));
-        out.sh.push(m.dc.map(|c| (c / m.weight) as f32));
-    };
-    let mut current: Option<[i64; 3]> = None;
-    let mut m = Moments::default();
-    for &i in &order {
-        let cell = key(&g.positions[i]);
-        if current != Some(cell) {
-            flush(&m, &mut out);
-            m = Moments { transmittance: 1.0, ..Default::default() };
-            current = Some(cell);
-        }
-        if m.count == 0 {
-            m.first = i;
-        }
-        m.count += 1;
+    for m in merged.into_iter().flatten() {
+        out.positions.push(m.position);
+        out.rotations.push(m.rotation);
+        out.log_scales.push(m.log_scale);
+        out.opacity_logits.push(m.opacity_logit);
+        out.sh.push(m.dc);
+    }
+    out
+}
+
+/// One Gaussian of a merged map, degree-0 colour.
+struct MergedGaussian {
+    position: [f32; 3],
+    rotation: [f32; 4],
+    log_scale: [f32; 3],
+    opacity_logit: f32,
+    dc: [f32; 3],
+}
+
+/// The Gaussians `members` (keyed indices) of one voxel as one (None: all transparent); one
+/// alone is kept as it is.
+fn merge_voxel(g: &Gaussians, k: usize, members: &[([i64; 3], usize)]) -> Option<MergedGaussian> {
+    use nalgebra::{Matrix3, Quaternion, SymmetricEigen, UnitQuaternion, Vector3};
+    if let [(_, i)] = *members {
+        let dc = g.sh[i * k];
+        return Some(MergedGaussian { position: g.positions[i], rotation: g.rotations[i], log_scale: g.log_scales[i], opacity_logit: g.opacity_logits[i], dc });
+    }
+    let (mut weight, mut mean, mut second, mut dc, mut transmittance) = (0.0f64, Vector3::<f64>::zeros(), Matrix3::<f64>::zeros(), [0.0f64; 3], 1.0f64);
+    for &(_, i) in members {
         let alpha = g.opacity(i) as f64;
         let [w, x, y, z] = g.rotations[i].map(|v| v as f64);
         let r = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)).to_rotation_matrix().into_inner();
         let s = Vector3::from(g.log_scales[i].map(|v| (2.0 * v as f64).exp()));
         let mu = Vector3::from(g.positions[i].map(|v| v as f64));
-        m.weight += alpha;
-        m.mean += alpha * mu;
-        m.second += alpha * (r * Matrix3::from_diagonal(&s) * r.transpose() + mu * mu.transpose());
-        for (acc, c) in m.dc.iter_mut().zip(g.sh[i * k]) {
+        weight += alpha;
+        mean += alpha * mu;
+        second += alpha * (r * Matrix3::from_diagonal(&s) * r.transpose() + mu * mu.transpose());
+        for (acc, c) in dc.iter_mut().zip(g.sh[i * k]) {
             *acc += alpha * c as f64;
         }
-        m.transmittance *= 1.0 - alpha;
+        transmittance *= 1.0 - alpha;
     }
-    flush(&m, &mut out);
-    out
+    if weight <= 0.0 {
+        return None;
+    }
+    let mean = mean / weight;
+    let cov = second / weight - mean * mean.transpose();
+    let eig = SymmetricEigen::new(cov);
+    let mut axes = eig.eigenvectors;
+    if axes.determinant() < 0.0 {
+        axes.column_mut(2).neg_mut();
+    }
+    let q = UnitQuaternion::from_matrix(&axes);
+    let q: &Quaternion<f64> = q.as_ref();
+    Some(MergedGaussian {
+        position: [mean.x as f32, mean.y as f32, mean.z as f32],
+        rotation: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
+        log_scale: eig.eigenvalues.map(|l| (l.max(1e-10).sqrt().ln()) as f32).into(),
+        opacity_logit: plumb_gaussians::logit((1.0 - transmittance) as f32),
+        dc: dc.map(|c| (c / weight) as f32),
+    })
 }
 
 impl CellMap {
-    /// Cells of `size_m` (metres) a side.
+    /// One level: `g` as it is, in cells of `size_m` (metres) a side.
     pub fn new(g: &Gaussians, size_m: f32) -> Self {
-        let key = |p: &[f32; 3]| p.map(|v| (v / size_m).floor() as i64);
-        let mut order: Vec<usize> = (0..g.len()).collect();
-        order.sort_by_key(|&i| key(&g.positions[i]));
-        let k = g.coeffs();
-        let mut sorted = Gaussians { sh_degree: g.sh_degree, ..Default::default() };
-        let mut cells: Vec<Cell> = Vec::new();
-        let mut last = None;
-        for &i in &order {
-            let at = sorted.len();
-            sorted.positions.push(g.positions[i]);
-            sorted.rotations.push(g.rotations[i]);
-            sorted.log_scales.push(g.log_scales[i]);
-            sorted.opacity_logits.push(g.opacity_logits[i]);
-            sorted.sh.extend_from_slice(&g.sh[i * k..(i + 1) * k]);
-            let p = g.positions[i];
-            let reach = 3.0 * g.log_scales[i].iter().copied().fold(f32::MIN, f32::max).exp();
-            let cell = key(&p);
-            if last != Some(cell) {
-                cells.push(Cell { range: at..at, min: [f32::MAX; 3], max: [f32::MIN; 3] });
-                last = Some(cell);
-            }
-            let c = cells.last_mut().expect("pushed above");
-            c.range.end = at + 1;
-            for ((lo, hi), v) in c.min.iter_mut().zip(c.max.iter_mut()).zip(p) {
-                *lo = lo.min(v - reach);
-                *hi = hi.max(v + reach);
-            }
-        }
-        Self { gaussians: sorted, cells }
+        Self::with_levels(vec![(0.0, g.clone())], size_m)
     }
 
+    /// Levels of detail: `g` merged per voxel of each of `voxels_m` (finest first; each must
+    /// divide `size_m`, so that a merged Gaussian stays in the cell its members were in), each
+    /// level merged from the one before (the set-up's cost falls with every level).
+    pub fn detailed(g: &Gaussians, size_m: f32, voxels_m: &[f32]) -> Self {
+        let mut levels: Vec<(f32, Gaussians)> = Vec::with_capacity(voxels_m.len());
+        for &voxel in voxels_m {
+            let finer = levels.last().map_or(g, |(_, l)| l);
+            let level = merged(finer, voxel);
+            levels.push((voxel, level));
+        }
+        Self::with_levels(levels, size_m)
+    }
+
+    fn with_levels(levels: Vec<(f32, Gaussians)>, size_m: f32) -> Self {
+        let key = |p: &[f32; 3]| p.map(|v| (v / size_m).floor() as i64);
+        let mut cells: std::collections::BTreeMap<[i64; 3], Cell> = std::collections::BTreeMap::new();
+        let n_levels = levels.len();
+        let mut sorted_levels = Vec::with_capacity(n_levels);
+        for (level, (voxel_m, g)) in levels.into_iter().enumerate() {
+            let mut order: Vec<usize> = (0..g.len()).collect();
+            order.sort_by_key(|&i| key(&g.positions[i]));
+            let k = g.coeffs();
+            let mut sorted = Gaussians { sh_degree: g.sh_degree, ..Default::default() };
+            for &i in &order {
+                let at = sorted.len();
+                sorted.positions.push(g.positions[i]);
+                sorted.rotations.push(g.rotations[i]);
+                sorted.log_scales.push(g.log_scales[i]);
+                sorted.opacity_logits.push(g.opacity_logits[i]);
+                sorted.sh.extend_from_slice(&g.sh[i * k..(i + 1) * k]);
+                let p = g.positions[i];
+                let reach = 3.0 * g.log_scales[i].iter().copied().fold(f32::MIN, f32::max).exp();
+                let cell_key = key(&p);
+                let cell = cells.entry(cell_key).or_insert_with(|| Cell { cube_min: cell_key.map(|c| c as f32 * size_m), levels: vec![None; n_levels] });
+                let run = cell.levels[level].get_or_insert(CellRun { range: at..at, min: [f32::MAX; 3], max: [f32::MIN; 3] });
+                run.range.end = at + 1;
+                for ((lo, hi), v) in run.min.iter_mut().zip(run.max.iter_mut()).zip(p) {
+                    *lo = lo.min(v - reach);
+                    *hi = hi.max(v + reach);
+                }
+            }
+            sorted_levels.push(Level { voxel_m, gaussians: sorted });
+        }
+        Self { levels: sorted_levels, cells: cells.into_values().collect(), size_m }
+    }
+
+    /// Gaussians at the finest level.
     pub fn len(&self) -> usize {
-        self.gaussians.len()
+        self.levels.first().map_or(0, |l| l.gaussians.len())
     }
 
     pub fn is_empty(&self) -> bool {
-        self.gaussians.is_empty()
+        self.len() == 0
     }
 
     /// The Gaussians of the cells whose box may be seen by `cam` (conservatively: a box
     /// entirely behind the near plane or beyond one side of a frustum widened by half the
-    /// image each way is left out).
-    pub fn visible(&self, cam: &RenderCamera, near: f32) -> Gaussians {
-        let k = self.gaussians.coeffs();
-        let mut out = Gaussians { sh_degree: self.gaussians.sh_degree, ..Default::default() };
+    /// image each way is left out), each cell at the coarsest level whose voxel spans at most
+    /// `lod_pixels` pixels at the cell's nearest point (0: the finest level everywhere).
+    pub fn visible(&self, cam: &RenderCamera, near: f32, lod_pixels: f32) -> Gaussians {
+        let finest = &self.levels[0].gaussians;
+        let k = finest.coeffs();
+        let mut out = Gaussians { sh_degree: finest.sh_degree, ..Default::default() };
         let (w, h) = (cam.width as f32, cam.height as f32);
         // Side planes through the camera centre, as n . (x, y, z) >= 0 inside.
         let (lo_u, hi_u, lo_v, hi_v) = (-0.5 * w, 1.5 * w, -0.5 * h, 1.5 * h);
         let planes = [[cam.fx, 0.0, cam.cx - lo_u], [-cam.fx, 0.0, hi_u - cam.cx], [0.0, cam.fy, cam.cy - lo_v], [0.0, -cam.fy, hi_v - cam.cy]];
-        for c in &self.cells {
+        // Metres a pixel spans per metre of distance, at the image centre (the finer axis).
+        let pixel_per_m = 1.0 / cam.fx.max(cam.fy);
+        for cell in &self.cells {
+            let distance = self.distance_to_cube(cell, cam.position);
+            let footprint = lod_pixels * distance * pixel_per_m;
+            let level = (0..self.levels.len()).rev().find(|&l| l == 0 || (self.levels[l].voxel_m <= footprint && cell.levels[l].is_some())).unwrap_or(0);
+            let Some(run) = &cell.levels[level] else { continue };
             let corners: [[f32; 3]; 8] = std::array::from_fn(|i| {
-                let p = [0, 1, 2].map(|a| if i >> a & 1 == 0 { c.min[a] } else { c.max[a] });
+                let p = [0, 1, 2].map(|a| if i >> a & 1 == 0 { run.min[a] } else { run.max[a] });
                 cam.to_camera(p)
             });
             let behind = corners.iter().all(|x| x[2] <= near);
@@ -277,14 +330,21 @@ impl CellMap {
             if behind || outside {
                 continue;
             }
-            let r = c.range.clone();
-            out.positions.extend_from_slice(&self.gaussians.positions[r.clone()]);
-            out.rotations.extend_from_slice(&self.gaussians.rotations[r.clone()]);
-            out.log_scales.extend_from_slice(&self.gaussians.log_scales[r.clone()]);
-            out.opacity_logits.extend_from_slice(&self.gaussians.opacity_logits[r.clone()]);
-            out.sh.extend_from_slice(&self.gaussians.sh[r.start * k..r.end * k]);
+            let g = &self.levels[level].gaussians;
+            let r = run.range.clone();
+            out.positions.extend_from_slice(&g.positions[r.clone()]);
+            out.rotations.extend_from_slice(&g.rotations[r.clone()]);
+            out.log_scales.extend_from_slice(&g.log_scales[r.clone()]);
+            out.opacity_logits.extend_from_slice(&g.opacity_logits[r.clone()]);
+            out.sh.extend_from_slice(&g.sh[r.start * k..r.end * k]);
         }
         out
+    }
+
+    /// Distance from `p` to the cell's cube (0 inside it).
+    fn distance_to_cube(&self, cell: &Cell, p: [f32; 3]) -> f32 {
+        let gap = |a: usize| (cell.cube_min[a] - p[a]).max(p[a] - (cell.cube_min[a] + self.size_m)).max(0.0);
+        (gap(0).powi(2) + gap(1).powi(2) + gap(2).powi(2)).sqrt()
     }
 }
 
@@ -387,7 +447,7 @@ mod tests {
         for (i, yaw) in [0.0f64, 1.3, 2.9, -2.0].into_iter().enumerate() {
             let pose = Pose::from_parts(nalgebra::Translation3::new(i as f64 - 1.5, 0.5, 0.0), nalgebra::UnitQuaternion::from_euler_angles(0.2, yaw, 0.0));
             let cam = RenderCamera::from_camera(&camera, &pose).unwrap();
-            let seen = cells.visible(&cam, opts.near);
+            let seen = cells.visible(&cam, opts.near, 0.0);
             assert!(seen.len() < g.len(), "view {i}: some cells are out of sight ({} of {})", seen.len(), g.len());
             let (full, culled) = (render_cpu(&g, &cam, &opts), render_cpu(&seen, &cam, &opts));
             let worst = full.color.iter().zip(&culled.color).flat_map(|(a, b)| (0..3).map(move |c| (a[c] - b[c]).abs())).fold(0.0f32, f32::max);
@@ -419,6 +479,34 @@ mod tests {
         let frame: Vec<[f32; 3]> = original.color.iter().map(|c| c.map(|v| v.clamp(0.0, 1.0))).collect();
         let r = masked_correlation(&frame, &merged_render, 0.5, 0.05).expect("the slab covers a tenth of the view");
         assert!(r > 0.8, "the merged cloud looks like the original: {r}");
+    }
+
+    /// A slab of surface Gaussians `z` metres away, 16 x 16 m, its colour varying over it.
+    fn wall(z: f32, seed: u64) -> Gaussians {
+        let mut g = plumb_render::synthetic::random_cloud(40000, seed, 8.0, (z, z + 0.05), (0.01, 0.03), 0);
+        for (sh, p) in g.sh.iter_mut().zip(&g.positions) {
+            *sh = [(0.8 * p[0]).sin(), (0.8 * p[1]).cos(), (0.5 * (p[0] + p[1])).sin()];
+        }
+        g
+    }
+
+    #[test]
+    fn far_cells_are_drawn_coarser_and_look_the_same_near_ones_at_the_finest_level() {
+        let voxels = [0.1, 0.2, 0.4, 1.0];
+        let camera = Camera::pinhole(160, 90, 92.0, 92.0, 79.5, 44.5);
+        let cam = RenderCamera::from_camera(&camera, &Pose::identity()).unwrap();
+        let opts = RenderOptions::default();
+        // 30 m away a pixel spans 0.33 m: the 0.2 m merge is drawn there.
+        let far = CellMap::detailed(&wall(30.0, 3), 2.0, &voxels);
+        let (fine, coarse) = (far.visible(&cam, opts.near, 0.0), far.visible(&cam, opts.near, 1.0));
+        assert!(coarse.len() * 2 < fine.len(), "{} of {} Gaussians", coarse.len(), fine.len());
+        let frame: Vec<[f32; 3]> = render_cpu(&fine, &cam, &opts).color.iter().map(|c| c.map(|v| v.clamp(0.0, 1.0))).collect();
+        let r = masked_correlation(&frame, &render_cpu(&coarse, &cam, &opts), 0.5, 0.1).expect("the wall fills a sixth of the view");
+        assert!(r > 0.95, "the coarser wall looks like the finer one: {r}");
+        // 3 m away a pixel spans 3 cm: every cell at the finest merge, as without levels.
+        let near = CellMap::detailed(&wall(3.0, 4), 2.0, &voxels);
+        assert_eq!(near.visible(&cam, opts.near, 1.0).len(), near.visible(&cam, opts.near, 0.0).len());
+        assert_eq!(near.len(), merged(&wall(3.0, 4), 0.1).len());
     }
 
     #[test]

@@ -11,13 +11,14 @@ use plumb_gaussians::{CompactGaussians, decode_compact};
 use plumb_geometry::{CamFromWorld, Camera, Pose};
 use plumb_retrieval::{Encoding, LocalEncoding, ProductQuantiser, VladModel, decode_rows};
 
-use crate::appearance::{CellMap, merged};
+use crate::appearance::CellMap;
 use crate::error::HgvlError;
 
 /// Side of the cells the Gaussians are sorted into for culling renders, metres.
 pub const GAUSSIAN_CELL_M: f32 = 2.0;
-/// Side of the voxels whose Gaussians the appearance check's renders merge into one, metres.
-pub const APPEARANCE_VOXEL_M: f32 = 0.1;
+/// Sides of the voxels whose Gaussians the appearance check's renders merge into one, metres,
+/// one per level of detail, finest first (each divides [`GAUSSIAN_CELL_M`]).
+pub const APPEARANCE_VOXELS_M: [f32; 4] = [0.1, 0.2, 0.4, 1.0];
 
 /// How the local descriptors decode: scalar rows, or product-quantised with the bundle's codebook.
 enum LocalCodec {
@@ -155,7 +156,7 @@ impl ReferenceMap {
         &self.bundle
     }
 
-    /// The map's Gaussians merged per [`APPEARANCE_VOXEL_M`] voxel and sorted into cells of
+    /// The map's Gaussians merged per voxel at the levels of [`APPEARANCE_VOXELS_M`] and sorted into cells of
     /// [`GAUSSIAN_CELL_M`] (None: the bundle holds none), decoded once: what the appearance
     /// check renders.
     pub fn gaussians(&self) -> Result<Option<&CellMap>, HgvlError> {
@@ -163,7 +164,7 @@ impl ReferenceMap {
             let Some(section) = self.bundle.section(SectionKind::Gaussians) else { return Ok(None) };
             let bad = |e: plumb_gaussians::CompactError| format!("gaussians section '{}': {e}", section.name());
             let g = decode_compact(&CompactGaussians::from_bytes(section.bytes()).map_err(bad)?).map_err(bad)?;
-            Ok(Some(CellMap::new(&merged(&g, APPEARANCE_VOXEL_M), GAUSSIAN_CELL_M)))
+            Ok(Some(CellMap::detailed(&g, GAUSSIAN_CELL_M, &APPEARANCE_VOXELS_M)))
         });
         match decoded {
             Ok(g) => Ok(g.as_ref()),
