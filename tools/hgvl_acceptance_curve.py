@@ -14,6 +14,10 @@ Then:
     tools/hgvl_acceptance_curve.py curve NAME=R.json ...   # wrong poses vs localised share, sweeping min_inliers
     tools/hgvl_acceptance_curve.py calibrate NAME=R.json ...  # grid search on calibration reports only
     tools/hgvl_acceptance_curve.py table NAME=R.json ...   # markdown: rule off / rule on per data set
+    tools/hgvl_acceptance_curve.py settle NAME=R.json ...  # appearance.settle_margin swept (reports
+        recorded with the rival test refusing nothing and the appearance check recording only:
+        [hgvl.acceptance.rival] max_ratio = 1.0, max_keypoint_ratio = 1.0,
+        [hgvl.acceptance.appearance] min_margin = -2.0; the rule's min_margin is applied here)
 
 `rule` applies exactly `judge()` of shared/hgvl/src/acceptance.rs (same tests, same order) to
 the recorded quality, so its numbers are what a replay with the rule on reports; a replay with
@@ -64,13 +68,22 @@ def judge(q, r):
     rr = r["rival"]
     prior = q.get("prior") or {}
     settled_by_prior = prior.get("winner_agrees") and prior.get("rival_agrees") is False
-    if rival and rr["enabled"] and rivals(rival, q, rr) and not winner_leads(rival, rr) and not settled_by_prior:
-        return "ambiguous"
     seen, ra = q.get("appearance"), r.get("appearance", {})
+    if (rival and rr["enabled"] and rivals(rival, q, rr) and not winner_leads(rival, rr) and not settled_by_prior
+            and not settled_by_appearance(seen, ra)):
+        return "ambiguous"
     if (rival and seen and ra.get("enabled", True) and seen.get("winner_ncc") is not None and seen.get("rival_ncc") is not None
             and seen["winner_ncc"] - seen["rival_ncc"] <= ra.get("min_margin", 0.0) and not settled_by_prior):
         return "looks_alike"
     return None
+
+
+def settled_by_appearance(seen, ra):
+    """acceptance.rs `FixQuality::settled_by_appearance`: the winner's render correlates with the
+    frame by `settle_margin` more than the rival's (above 2: never)."""
+    margin = ra.get("settle_margin", 3.0)
+    return (bool(seen) and ra.get("enabled", True) and margin <= 2.0 and seen.get("winner_ncc") is not None
+            and seen.get("rival_ncc") is not None and seen["winner_ncc"] - seen["rival_ncc"] >= margin)
 
 
 def shared_error_factor(q, independent):
@@ -218,12 +231,28 @@ def cmd_calibrate(sets, r, a):
         print(line(name, s))
 
 
+def cmd_settle(sets, r, a):
+    """appearance.settle_margin swept: what the renders settle of the frames the rival test refuses."""
+    print("| settle_margin | published | wrong | ambiguous (refused) | 0.5/2 | 1.5/5 | 10/1 |")
+    print("|---:|---:|---:|---:|---:|---:|---:|")
+    for m in a.settle:
+        rule = dict(r, appearance=dict(r.get("appearance", {}), settle_margin=m))
+        scores = [score(frames, rule) for _, frames in sets]
+        n = max(1, sum(x["queries"] for x in scores))
+        rec = [sum(x["recall"][k] * x["queries"] for x in scores) / n for k in ("0.5deg_0.02m", "1.5deg_0.05m", "10deg_1m")]
+        amb = sum(x["reasons"].get("ambiguous", 0) for x in scores)
+        print(f"| {'never' if m > 2 else m} | {sum(x['published'] for x in scores)} | {sum(x['wrong'] for x in scores)} | {amb} | "
+              + " | ".join(f"{v:.1f}" for v in rec) + " |")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("command", choices=["rule", "curve", "calibrate", "table"])
+    ap.add_argument("command", choices=["rule", "curve", "calibrate", "table", "settle"])
     ap.add_argument("reports", nargs="+", help="NAME=report.json (a replay with [hgvl.acceptance] enabled = false)")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a rule value (rival.max_ratio=0.4); default: configs/runtime.toml")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a rule value (rival.max_ratio=0.4, appearance.settle_margin=0.3); default: configs/runtime.toml")
     ap.add_argument("--sweep", type=lambda s: [int(v) for v in s.split(",")], default=[15, 20, 25, 30, 40, 50, 60, 80, 100])
+    ap.add_argument("--settle", type=lambda s: [float(v) for v in s.split(",")], default=[3.0, 0.5, 0.4, 0.3, 0.25, 0.2, 0.15, 0.1, 0.05],
+                    help="settle: the appearance.settle_margin values to sweep (3: never)")
     ap.add_argument("--margin-deg", type=float, default=5.0)
     ap.add_argument("--margin-m", type=float, default=0.5)
     a = ap.parse_args()
@@ -233,10 +262,12 @@ def main():
         k, _, v = kv.partition("=")
         if k.startswith("rival."):
             r["rival"][k[6:]] = float(v) if "." in v else int(v)
+        elif k.startswith("appearance."):
+            r.setdefault("appearance", {})[k[11:]] = float(v) if "." in v else int(v)
         else:
             r[k] = float(v) if "." in v else int(v)
     sets = [load(x) for x in a.reports]
-    {"rule": cmd_rule, "curve": cmd_curve, "calibrate": cmd_calibrate, "table": cmd_table}[a.command](sets, r, a)
+    {"rule": cmd_rule, "curve": cmd_curve, "calibrate": cmd_calibrate, "table": cmd_table, "settle": cmd_settle}[a.command](sets, r, a)
 
 
 if __name__ == "__main__":

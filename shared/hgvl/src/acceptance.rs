@@ -296,6 +296,12 @@ impl FixQuality {
         self.prior.is_some_and(|p| p.winner_agrees && p.rival_agrees == Some(false))
     }
 
+    /// The renders tell the winner from its rival by `settle_margin`: the rival test does
+    /// not refuse the pose then.
+    pub fn settled_by_appearance(&self, o: &AppearanceOptions) -> bool {
+        o.enabled && self.appearance.is_some_and(|a| a.settles_for_winner(o))
+    }
+
     /// How much the solver's stds understate the pose's spread when only `independent` of
     /// the inlier keypoints err independently: sqrt(keypoints / independent), at least 1
     /// (`[hgvl.acceptance] independent_keypoints`; 0: 1).
@@ -342,8 +348,10 @@ pub fn judge(q: &FixQuality, o: &AcceptanceOptions) -> Result<(), Rejection> {
         && o.rival.enabled
         && r.rivals(q.inliers, &o.rival)
         && !r.winner_leads(&o.rival)
-        // A prior that agrees with the winner and not with the rival settles it.
+        // A prior that agrees with the winner and not with the rival settles it, and so do
+        // renders of the two places that tell them apart.
         && !q.settled_by_prior()
+        && !q.settled_by_appearance(&o.appearance)
     {
         return Err(Rejection::Ambiguous { inliers: q.inliers, rival: r.inliers, apart_m: r.apart_m, apart_deg: r.apart_deg });
     }
@@ -682,6 +690,25 @@ mod tests {
         assert_eq!(judge(&FixQuality { prior: Some(prior), ..seen(0.63, 0.85) }, &o), Ok(()));
         let no_render = FixQuality { appearance: Some(AppearanceCheck { winner_ncc: None, rival_ncc: Some(0.9), ms: 1.0 }), ..q };
         assert_eq!(judge(&no_render, &o), Ok(()), "a winner the map cannot render is not weighed");
+    }
+
+    #[test]
+    fn a_strong_rival_the_renders_tell_apart_is_settled_for_the_winner() {
+        let offset = Vector3::new(4.0, 0.0, 0.0);
+        // 90 look-alike points: the rival test refuses.
+        let (_, _, q) = solve_and_assess(90, offset);
+        let o = AcceptanceOptions { appearance: AppearanceOptions { settle_margin: 0.3, ..AppearanceOptions::default() }, ..AcceptanceOptions::default() };
+        assert!(matches!(judge(&q, &o), Err(Rejection::Ambiguous { .. })), "no renders: two places");
+        let seen = |winner, rival| FixQuality { appearance: Some(AppearanceCheck { winner_ncc: Some(winner), rival_ncc: Some(rival), ms: 1.0 }), ..q };
+        assert_eq!(judge(&seen(0.89, 0.31), &o), Ok(()), "the whole view is the winner's");
+        assert!(matches!(judge(&seen(0.80, 0.60), &o), Err(Rejection::Ambiguous { .. })), "within the margin: two places");
+        assert!(matches!(judge(&seen(0.31, 0.89), &o), Err(Rejection::Ambiguous { .. })));
+        let never = AcceptanceOptions { appearance: AppearanceOptions { settle_margin: crate::appearance::SETTLE_NEVER, ..o.appearance }, ..o };
+        assert!(matches!(judge(&seen(0.99, -0.99), &never), Err(Rejection::Ambiguous { .. })), "the default settles nothing");
+        let off = AcceptanceOptions { appearance: AppearanceOptions { enabled: false, ..o.appearance }, ..o };
+        assert!(matches!(judge(&seen(0.89, 0.31), &off), Err(Rejection::Ambiguous { .. })), "the check off settles nothing");
+        let no_render = FixQuality { appearance: Some(AppearanceCheck { winner_ncc: Some(0.9), rival_ncc: None, ms: 1.0 }), ..q };
+        assert!(matches!(judge(&no_render, &o), Err(Rejection::Ambiguous { .. })), "a rival the map cannot render is not settled");
     }
 
     #[test]

@@ -14,10 +14,10 @@
 //! render covers (alpha above `min_alpha`), averaged over the channels: it ignores exposure and
 //! white balance (gain and offset) and the unmapped black around the map, which the RGB-D
 //! initialised Gaussians of an untrained map show a lot of. Renders are small (`width` pixels
-//! wide; the untrained Gaussians are blurry anyway), of the map merged per 10 cm voxel
-//! ([`merged`]) and only of the 2 m cells the view can reach ([`CellMap`]): the projection and
-//! the tile lists are the cost: p50 13 ms per render on ci hall 25, 36 ms on the hall preset,
-//! on two cores (examples/appearance_bench.rs).
+//! wide; the untrained Gaussians are blurry anyway), of the map merged per voxel ([`merged`]),
+//! only of the 2 m cells the view can reach, each at the coarsest merge whose voxel spans about
+//! a pixel there ([`CellMap`]): the Gaussians drawn are the cost, not the pixels. p50 12 ms per
+//! render on ci hall 25, 17 ms on the hall preset, on two cores (examples/appearance_bench.rs).
 
 use plumb_gaussians::Gaussians;
 use plumb_geometry::options::{OptionError, count, in_range};
@@ -26,6 +26,9 @@ use plumb_render::{RenderCamera, RenderOptions, RenderOutput, render_cpu};
 use serde::{Deserialize, Serialize};
 
 use plumb_features::RgbImage;
+
+/// [`AppearanceOptions::settle_margin`] that settles nothing (correlations differ by 2 at most).
+pub const SETTLE_NEVER: f64 = 3.0;
 
 /// `[hgvl.acceptance.appearance]`: when the check runs and what it takes to refuse.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -48,6 +51,11 @@ pub struct AppearanceOptions {
     /// looks at least as much like the frame refuses it (shared/hgvl/README.md "Appearance
     /// check" has the trade-off); -2: never refused, both correlations recorded.
     pub min_margin: f64,
+    /// A rival the rival test finds nearly as strong (`[hgvl.acceptance.rival]`) is settled
+    /// for the winner when the winner's render correlates with the frame by at least this
+    /// more than the rival's: the whole view tells the places apart where the keypoints could
+    /// not (shared/hgvl/README.md "Appearance settles a rival"). Above 2: never settled so.
+    pub settle_margin: f64,
     /// Level of detail: a cell of the map is rendered at the coarsest merge whose voxel spans
     /// at most this many pixels at the cell's nearest point (0: the finest merge everywhere).
     pub lod_pixels: f64,
@@ -55,7 +63,7 @@ pub struct AppearanceOptions {
 
 impl Default for AppearanceOptions {
     fn default() -> Self {
-        Self { enabled: true, width: 160, min_rival_inliers: 10, min_alpha: 0.5, min_covered: 0.3, min_margin: 0.0, lod_pixels: 1.0 }
+        Self { enabled: true, width: 160, min_rival_inliers: 10, min_alpha: 0.5, min_covered: 0.3, min_margin: 0.0, settle_margin: 0.3, lod_pixels: 1.0 }
     }
 }
 
@@ -67,6 +75,7 @@ impl AppearanceOptions {
         in_range("min_alpha", self.min_alpha as f64, 0.0, 1.0)?;
         in_range("min_covered", self.min_covered, 0.0, 1.0)?;
         in_range("min_margin", self.min_margin, -2.0, 2.0)?;
+        in_range("settle_margin", self.settle_margin, 0.0, SETTLE_NEVER)?;
         in_range("lod_pixels", self.lod_pixels, 0.0, 64.0)
     }
 }
@@ -88,6 +97,15 @@ impl AppearanceCheck {
     pub fn rival_looks_alike(&self, o: &AppearanceOptions) -> bool {
         match (self.winner_ncc, self.rival_ncc) {
             (Some(w), Some(r)) => w - r <= o.min_margin,
+            _ => false,
+        }
+    }
+
+    /// The winner resembles the frame by `settle_margin` more than its rival: a strong rival
+    /// is no reason to refuse. Without both correlations nothing is settled.
+    pub fn settles_for_winner(&self, o: &AppearanceOptions) -> bool {
+        match (self.winner_ncc, self.rival_ncc) {
+            (Some(w), Some(r)) => o.settle_margin <= 2.0 && w - r >= o.settle_margin,
             _ => false,
         }
     }

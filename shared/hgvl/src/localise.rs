@@ -948,10 +948,17 @@ impl Hgvl {
         let prior = prior.filter(|_| self.opts.retrieval.prior_mode != PriorMode::Ignore);
         let mut q = assess(&solved, prior, &self.opts.pnp, acceptance, &mut self.rival_solver);
         times.pnp_ms += ms(t_accept);
-        // The renders weigh a pose the other tests would publish: a refused frame (often one of
-        // up to three coarser tries) or a rival the prior settles gains nothing from them. With
-        // the rule off (calibration runs) every rival is rendered and recorded.
-        let worth_rendering = !self.opts.acceptance.enabled || (judge(&q, &self.opts.acceptance).is_ok() && !q.settled_by_prior());
+        // The renders weigh a pose the other tests would publish, or one only its rival refuses
+        // when renders can settle that: a frame refused otherwise (often one of up to three
+        // coarser tries) or a rival the prior settles gains nothing from them. With the rule
+        // off (calibration runs) every rival is rendered and recorded.
+        let worth_rendering = !acceptance.enabled
+            || (!q.settled_by_prior()
+                && match judge(&q, acceptance) {
+                    Ok(()) => true,
+                    Err(Rejection::Ambiguous { .. }) => acceptance.appearance.settle_margin <= 2.0,
+                    Err(_) => false,
+                });
         if let (Some(image), Some(rival)) = (image.filter(|_| worth_rendering), q.rival.as_ref()) {
             let t = Instant::now();
             q.appearance = self.appearance_of(image, camera, &e.pose, &rival.pose, rival.inliers)?;
