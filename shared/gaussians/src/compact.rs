@@ -169,8 +169,15 @@ pub fn check_parts(header: &CompactHeader, records_len: usize, rest_len: usize) 
 
 /// Decodes the three parts (as views from a bundle) into Gaussians.
 pub fn decode_parts(header: &CompactHeader, records: &[CompactRecord], sh_rest: &[i8]) -> Result<Gaussians, CompactError> {
+    decode_parts_up_to(header, records, sh_rest, MAX_SH_DEGREE)
+}
+
+/// As [`decode_parts`], with the SH bands above `max_degree` left out: a caller that draws only
+/// the base colour holds a sixteenth of the colour table of a degree-3 map.
+pub fn decode_parts_up_to(header: &CompactHeader, records: &[CompactRecord], sh_rest: &[i8], max_degree: u8) -> Result<Gaussians, CompactError> {
     check_parts(header, records.len(), sh_rest.len())?;
-    let degree = header.sh_degree as u8;
+    let stored = sh_coeffs(header.sh_degree as u8);
+    let degree = (header.sh_degree as u8).min(max_degree);
     let k = sh_coeffs(degree);
     let mut g = Gaussians::new(degree)?;
     let n = records.len();
@@ -183,7 +190,7 @@ pub fn decode_parts(header: &CompactHeader, records: &[CompactRecord], sh_rest: 
         g.log_scales.push(r.log_scale.map(f));
         g.opacity_logits.push(f(r.opacity_logit));
         g.sh.push(r.dc.map(f));
-        let rest = &sh_rest[i * 3 * (k - 1)..(i + 1) * 3 * (k - 1)];
+        let rest = &sh_rest[i * 3 * (stored - 1)..(i + 1) * 3 * (stored - 1)];
         for j in 1..k {
             let s = header.rest_scale[band_of(j)] / 127.0;
             g.sh.push(std::array::from_fn(|c| rest[(j - 1) * 3 + c] as f32 * s));
@@ -196,6 +203,11 @@ pub fn decode_parts(header: &CompactHeader, records: &[CompactRecord], sh_rest: 
 /// Decodes a block held in memory.
 pub fn decode_compact(c: &CompactGaussians) -> Result<Gaussians, CompactError> {
     decode_parts(&c.header, &c.records, &c.sh_rest)
+}
+
+/// Decodes a block held in memory up to SH degree `max_degree` ([`decode_parts_up_to`]).
+pub fn decode_compact_up_to(c: &CompactGaussians, max_degree: u8) -> Result<Gaussians, CompactError> {
+    decode_parts_up_to(&c.header, &c.records, &c.sh_rest, max_degree)
 }
 
 impl CompactGaussians {
@@ -274,6 +286,24 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn decoding_up_to_a_degree_keeps_the_lower_bands_as_stored() {
+        let c = encode_compact(&sample(20), 3);
+        let full = decode_compact(&c).unwrap();
+        for max in 0..=3u8 {
+            let part = decode_compact_up_to(&c, max).unwrap();
+            assert_eq!(part.sh_degree, max);
+            assert_eq!(
+                (part.positions.clone(), part.log_scales.clone(), part.opacity_logits.clone()),
+                (full.positions.clone(), full.log_scales.clone(), full.opacity_logits.clone())
+            );
+            for i in 0..full.len() {
+                assert_eq!(part.sh_of(i), &full.sh_of(i)[..sh_coeffs(max)], "Gaussian {i}, degree {max}");
+            }
+        }
+        assert_eq!(decode_compact_up_to(&encode_compact(&sample(3), 1), 3).unwrap().sh_degree, 1, "never above the stored degree");
     }
 
     #[test]

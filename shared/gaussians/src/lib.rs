@@ -15,7 +15,7 @@ pub mod ply;
 pub mod sampling;
 pub mod sh;
 
-pub use compact::{CompactError, CompactGaussians, CompactHeader, CompactRecord, decode_compact, encode_compact};
+pub use compact::{CompactError, CompactGaussians, CompactHeader, CompactRecord, decode_compact, decode_compact_up_to, encode_compact};
 pub use init::{InitError, InitOptions, InitStats, RgbdFrame, init_from_rgbd};
 pub use ply::{PlyError, read_ply, read_ply_bytes, write_ply, write_ply_bytes};
 pub use sampling::{

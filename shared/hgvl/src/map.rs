@@ -7,7 +7,7 @@ use std::sync::{Arc, OnceLock};
 use plumb_bundle::contract::{self, FeatureSettings};
 use plumb_bundle::{Bundle, KeypointRecord, SectionKind, ViewRecord};
 use plumb_features::{FeaturesError, ModelStore, SessionOptions};
-use plumb_gaussians::{CompactGaussians, decode_compact};
+use plumb_gaussians::{CompactGaussians, decode_compact_up_to};
 use plumb_geometry::{CamFromWorld, Camera, Pose};
 use plumb_retrieval::{Encoding, LocalEncoding, ProductQuantiser, VladModel, decode_rows};
 
@@ -163,7 +163,9 @@ impl ReferenceMap {
         let decoded = self.gaussians.get_or_init(|| {
             let Some(section) = self.bundle.section(SectionKind::Gaussians) else { return Ok(None) };
             let bad = |e: plumb_gaussians::CompactError| format!("gaussians section '{}': {e}", section.name());
-            let g = decode_compact(&CompactGaussians::from_bytes(section.bytes()).map_err(bad)?).map_err(bad)?;
+            // The renders draw the base colour only (`merged` keeps degree 0): the higher bands,
+            // most of a decoded map's bytes, are never decoded.
+            let g = decode_compact_up_to(&CompactGaussians::from_bytes(section.bytes()).map_err(bad)?, 0).map_err(bad)?;
             Ok(Some(CellMap::detailed(&g, GAUSSIAN_CELL_M, &APPEARANCE_VOXELS_M)))
         });
         match decoded {
