@@ -6,6 +6,11 @@
 //! far corner wins on inliers (about 140 against 30): without the appearance check HGVL
 //! publishes a pose 177 deg / 11 m off. With it, the map rendered at the two poses shows
 //! which corner the whole frame looks like, and the frame is refused as ambiguous.
+//!
+//! The same map has the opposite case too: query frame 80 wins with 66 inliers against a rival
+//! of 20 (8 m away) that the rival test alone refuses for; the render at the rival shows none of
+//! the frame (correlation about 0, against 0.8 at the winner), so the renders settle it and
+//! the pose (within 1 deg / 7 cm of the truth) is published.
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -48,14 +53,14 @@ fn a_look_alike_corner_that_wins_on_inliers_is_refused_by_how_the_map_looks_ther
     let mapping = dir.path().join("mapping");
     subset(&hall.join("mapping"), &mapping, MAP.iter().cloned().flatten());
     let query = dir.path().join("query");
-    subset(&hall.join("query"), &query, [0]);
+    subset(&hall.join("query"), &query, [0, 80]);
     let noscr = dir.path().join("noscr.toml");
     std::fs::write(&noscr, "[scr]\nenabled = false\n").unwrap();
     let bundle = dir.path().join("twins.plumb");
     let args = ["build", "--renders-per-keyframe", "0", "--quiet", "--dataset", mapping.to_str().unwrap(), "--config", noscr.to_str().unwrap()];
     ok(&run("plumb-build", &[&args[..], &["--out", bundle.to_str().unwrap()]].concat()), "build");
 
-    let replay = |name: &str, config: &str| -> serde_json::Value {
+    let replay = |name: &str, config: &str| -> Vec<serde_json::Value> {
         let cfg = dir.path().join(format!("{name}.toml"));
         std::fs::write(&cfg, config).unwrap();
         let report = dir.path().join(format!("{name}.json"));
@@ -78,11 +83,12 @@ fn a_look_alike_corner_that_wins_on_inliers_is_refused_by_how_the_map_looks_ther
         );
         ok(&o, "replay");
         let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
-        r["frames"][0].clone()
+        r["frames"].as_array().unwrap().clone()
     };
 
     // Without the check: the far corner's cabinet wins, and the pose is the wrong corner's.
-    let unchecked = replay("unchecked", "[hgvl.acceptance.appearance]\nenabled = false\n");
+    let unchecked_frames = replay("unchecked", "[hgvl.acceptance.appearance]\nenabled = false\n");
+    let unchecked = &unchecked_frames[0];
     assert_eq!(unchecked["localized"], true, "{unchecked}");
     assert!(unchecked["rot_err_deg"].as_f64().unwrap() > 90.0 && unchecked["trans_err_m"].as_f64().unwrap() > 5.0, "{unchecked}");
     let rival = &unchecked["details"]["quality"]["rival"];
@@ -90,7 +96,8 @@ fn a_look_alike_corner_that_wins_on_inliers_is_refused_by_how_the_map_looks_ther
     assert!(unchecked["details"]["quality"]["appearance"].is_null(), "{unchecked}");
 
     // With it (the default): the rival's render is the frame's view, the winner's is not.
-    let checked = replay("checked", "");
+    let checked_frames = replay("checked", "");
+    let checked = &checked_frames[0];
     assert_eq!(checked["localized"], false, "{checked}");
     let failure = checked["failure"].as_str().unwrap();
     assert!(failure.contains("ambiguous") && failure.contains("looks as much like the frame"), "{failure}");
@@ -98,4 +105,16 @@ fn a_look_alike_corner_that_wins_on_inliers_is_refused_by_how_the_map_looks_ther
     let (winner, rival) = (seen["winner_ncc"].as_f64().unwrap(), seen["rival_ncc"].as_f64().unwrap());
     assert!(rival > winner + 0.1, "the true corner resembles the frame clearly more: {seen}");
     assert!(checked["confidence"].as_f64() == Some(0.0), "no pose, no confidence: {checked}");
+
+    // Frame 80: the rival test alone refuses, the renders settle it for the winner.
+    let (refused, settled) = (&unchecked_frames[1], &checked_frames[1]);
+    assert_eq!(refused["localized"], false, "{refused}");
+    assert!(refused["failure"].as_str().unwrap().contains("ambiguous: a second pose"), "{refused}");
+    let never = replay("never", "[hgvl.acceptance.appearance]\nsettle_margin = 3.0\n");
+    assert_eq!(never[1]["localized"], false, "the check on but settling nothing: {}", never[1]);
+    assert_eq!(settled["localized"], true, "{settled}");
+    assert!(settled["rot_err_deg"].as_f64().unwrap() < 2.0 && settled["trans_err_m"].as_f64().unwrap() < 0.1, "{settled}");
+    let seen = &settled["details"]["quality"]["appearance"];
+    let (winner, rival) = (seen["winner_ncc"].as_f64().unwrap(), seen["rival_ncc"].as_f64().unwrap());
+    assert!(winner - rival >= 0.3, "settled by the renders: {seen}");
 }
