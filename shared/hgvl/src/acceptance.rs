@@ -299,7 +299,7 @@ impl FixQuality {
     /// The renders tell the winner from its rival by `settle_margin`: the rival test does
     /// not refuse the pose then.
     pub fn settled_by_appearance(&self, o: &AppearanceOptions) -> bool {
-        o.enabled && self.appearance.is_some_and(|a| a.settles_for_winner(o))
+        self.appearance.is_some_and(|a| a.settles_for_winner(o))
     }
 
     /// How much the solver's stds understate the pose's spread when only `independent` of

@@ -68,6 +68,11 @@ impl Default for AppearanceOptions {
 }
 
 impl AppearanceOptions {
+    /// The renders may settle a rival the rival test refuses for (`settle_margin` of 2 or less).
+    pub fn may_settle(&self) -> bool {
+        self.enabled && self.settle_margin <= 2.0
+    }
+
     /// Keys relative to `[hgvl.acceptance.appearance]`.
     pub fn validate(&self) -> Result<(), OptionError> {
         count("width", self.width, 16, 4096)?;
@@ -105,7 +110,7 @@ impl AppearanceCheck {
     /// is no reason to refuse. Without both correlations nothing is settled.
     pub fn settles_for_winner(&self, o: &AppearanceOptions) -> bool {
         match (self.winner_ncc, self.rival_ncc) {
-            (Some(w), Some(r)) => o.settle_margin <= 2.0 && w - r >= o.settle_margin,
+            (Some(w), Some(r)) => o.may_settle() && w - r >= o.settle_margin,
             _ => false,
         }
     }
@@ -506,6 +511,16 @@ mod tests {
             *sh = [(0.8 * p[0]).sin(), (0.8 * p[1]).cos(), (0.5 * (p[0] + p[1])).sin()];
         }
         g
+    }
+
+    #[test]
+    fn the_shipped_levels_grow_and_each_voxel_divides_the_cell() {
+        use crate::map::{APPEARANCE_VOXELS_M, GAUSSIAN_CELL_M};
+        assert!(APPEARANCE_VOXELS_M.windows(2).all(|w| w[0] < w[1]), "finest first");
+        for v in APPEARANCE_VOXELS_M {
+            let per_cell = GAUSSIAN_CELL_M / v;
+            assert!((per_cell - per_cell.round()).abs() < 1e-4, "{v} m voxels do not tile a {GAUSSIAN_CELL_M} m cell");
+        }
     }
 
     #[test]

@@ -956,7 +956,7 @@ impl Hgvl {
             || (!q.settled_by_prior()
                 && match judge(&q, acceptance) {
                     Ok(()) => true,
-                    Err(Rejection::Ambiguous { .. }) => acceptance.appearance.settle_margin <= 2.0,
+                    Err(Rejection::Ambiguous { .. }) => acceptance.appearance.may_settle(),
                     Err(_) => false,
                 });
         if let (Some(image), Some(rival)) = (image.filter(|_| worth_rendering), q.rival.as_ref()) {
