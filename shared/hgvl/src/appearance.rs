@@ -292,7 +292,15 @@ impl CellMap {
             let mut order: Vec<usize> = (0..g.len()).collect();
             order.sort_by_key(|&i| key(&g.positions[i]));
             let k = g.coeffs();
-            let mut sorted = Gaussians { sh_degree: g.sh_degree, ..Default::default() };
+            let n = g.len();
+            let mut sorted = Gaussians {
+                sh_degree: g.sh_degree,
+                positions: Vec::with_capacity(n),
+                rotations: Vec::with_capacity(n),
+                log_scales: Vec::with_capacity(n),
+                opacity_logits: Vec::with_capacity(n),
+                sh: Vec::with_capacity(n * k),
+            };
             for &i in &order {
                 let at = sorted.len();
                 sorted.positions.push(g.positions[i]);
@@ -330,15 +338,13 @@ impl CellMap {
     /// image each way is left out), each cell at the coarsest level whose voxel spans at most
     /// `lod_pixels` pixels at the cell's nearest point (0: the finest level everywhere).
     pub fn visible(&self, cam: &RenderCamera, near: f32, lod_pixels: f32) -> Gaussians {
-        let finest = &self.levels[0].gaussians;
-        let k = finest.coeffs();
-        let mut out = Gaussians { sh_degree: finest.sh_degree, ..Default::default() };
         let (w, h) = (cam.width as f32, cam.height as f32);
         // Side planes through the camera centre, as n . (x, y, z) >= 0 inside.
         let (lo_u, hi_u, lo_v, hi_v) = (-0.5 * w, 1.5 * w, -0.5 * h, 1.5 * h);
         let planes = [[cam.fx, 0.0, cam.cx - lo_u], [-cam.fx, 0.0, hi_u - cam.cx], [0.0, cam.fy, cam.cy - lo_v], [0.0, -cam.fy, hi_v - cam.cy]];
         // Metres a pixel spans per metre of distance, at the image centre (the finer axis).
         let pixel_per_m = 1.0 / cam.fx.max(cam.fy);
+        let mut runs: Vec<(usize, std::ops::Range<usize>)> = Vec::new();
         for cell in &self.cells {
             let distance = self.distance_to_cube(cell, cam.position);
             let footprint = lod_pixels * distance * pixel_per_m;
@@ -350,11 +356,23 @@ impl CellMap {
             });
             let behind = corners.iter().all(|x| x[2] <= near);
             let outside = planes.iter().any(|n| corners.iter().all(|x| n[0] * x[0] + n[1] * x[1] + n[2] * x[2] < 0.0));
-            if behind || outside {
-                continue;
+            if !(behind || outside) {
+                runs.push((level, run.range.clone()));
             }
+        }
+        // Copied once, into storage sized for it: no regrowth of a list of 100k Gaussians.
+        let finest = &self.levels[0].gaussians;
+        let (n, k) = (runs.iter().map(|(_, r)| r.len()).sum::<usize>(), finest.coeffs());
+        let mut out = Gaussians {
+            sh_degree: finest.sh_degree,
+            positions: Vec::with_capacity(n),
+            rotations: Vec::with_capacity(n),
+            log_scales: Vec::with_capacity(n),
+            opacity_logits: Vec::with_capacity(n),
+            sh: Vec::with_capacity(n * k),
+        };
+        for (level, r) in runs {
             let g = &self.levels[level].gaussians;
-            let r = run.range.clone();
             out.positions.extend_from_slice(&g.positions[r.clone()]);
             out.rotations.extend_from_slice(&g.rotations[r.clone()]);
             out.log_scales.extend_from_slice(&g.log_scales[r.clone()]);
