@@ -80,19 +80,6 @@ pub struct DensifyReport {
     pub capped: usize,
 }
 
-/// Rows `idx` of a table (duplicates allowed).
-pub fn gather(g: &Gaussians, idx: &[usize]) -> Gaussians {
-    let k = g.coeffs();
-    Gaussians {
-        sh_degree: g.sh_degree,
-        positions: idx.iter().map(|&i| g.positions[i]).collect(),
-        rotations: idx.iter().map(|&i| g.rotations[i]).collect(),
-        log_scales: idx.iter().map(|&i| g.log_scales[i]).collect(),
-        opacity_logits: idx.iter().map(|&i| g.opacity_logits[i]).collect(),
-        sh: idx.iter().flat_map(|&i| g.sh[i * k..(i + 1) * k].iter().copied()).collect(),
-    }
-}
-
 fn zero_rows_from(g: &mut Gaussians, from: usize) {
     let k = g.coeffs();
     g.positions[from..].fill([0.0; 3]);
@@ -134,7 +121,7 @@ pub fn densify_and_prune(g: &mut Gaussians, adam: &mut Adam, stats: &DensifyStat
     let first_split = idx.len();
     idx.extend(splits.iter().flat_map(|&i| [i, i]));
 
-    let mut out = gather(g, &idx);
+    let mut out = g.gather(&idx);
     for r in first_split..idx.len() {
         let s = out.log_scales[r].map(f32::exp);
         let [w, a, b, c] = out.rotations[r];
@@ -146,8 +133,8 @@ pub fn densify_and_prune(g: &mut Gaussians, adam: &mut Adam, stats: &DensifyStat
         }
         out.log_scales[r] = s.map(|v| (v / 1.6).ln());
     }
-    let mut m = gather(&adam.m, &idx);
-    let mut v = gather(&adam.v, &idx);
+    let mut m = adam.m.gather(&idx);
+    let mut v = adam.v.gather(&idx);
     zero_rows_from(&mut m, kept.len());
     zero_rows_from(&mut v, kept.len());
     *g = out;

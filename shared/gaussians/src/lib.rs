@@ -120,6 +120,19 @@ impl Gaussians {
         }
     }
 
+    /// Rows `idx`, in that order (duplicates allowed).
+    pub fn gather(&self, idx: &[usize]) -> Self {
+        let k = self.coeffs();
+        Self {
+            sh_degree: self.sh_degree,
+            positions: idx.iter().map(|&i| self.positions[i]).collect(),
+            rotations: idx.iter().map(|&i| self.rotations[i]).collect(),
+            log_scales: idx.iter().map(|&i| self.log_scales[i]).collect(),
+            opacity_logits: idx.iter().map(|&i| self.opacity_logits[i]).collect(),
+            sh: idx.iter().flat_map(|&i| self.sh[i * k..(i + 1) * k].iter().copied()).collect(),
+        }
+    }
+
     /// The SH coefficients of Gaussian `i`.
     pub fn sh_of(&self, i: usize) -> &[[f32; 3]] {
         let k = self.coeffs();

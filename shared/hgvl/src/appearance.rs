@@ -290,26 +290,11 @@ impl CellMap {
         let mut sorted_levels = Vec::with_capacity(n_levels);
         for (level, (voxel_m, g)) in levels.into_iter().enumerate() {
             let mut order: Vec<usize> = (0..g.len()).collect();
-            order.sort_by_key(|&i| key(&g.positions[i]));
-            let k = g.coeffs();
-            let n = g.len();
-            let mut sorted = Gaussians {
-                sh_degree: g.sh_degree,
-                positions: Vec::with_capacity(n),
-                rotations: Vec::with_capacity(n),
-                log_scales: Vec::with_capacity(n),
-                opacity_logits: Vec::with_capacity(n),
-                sh: Vec::with_capacity(n * k),
-            };
-            for &i in &order {
-                let at = sorted.len();
-                sorted.positions.push(g.positions[i]);
-                sorted.rotations.push(g.rotations[i]);
-                sorted.log_scales.push(g.log_scales[i]);
-                sorted.opacity_logits.push(g.opacity_logits[i]);
-                sorted.sh.extend_from_slice(&g.sh[i * k..(i + 1) * k]);
-                let p = g.positions[i];
-                let reach = 3.0 * g.log_scales[i].iter().copied().fold(f32::MIN, f32::max).exp();
+            order.sort_by_cached_key(|&i| key(&g.positions[i]));
+            let sorted = g.gather(&order);
+            for at in 0..sorted.len() {
+                let p = sorted.positions[at];
+                let reach = 3.0 * sorted.log_scales[at].iter().copied().fold(f32::MIN, f32::max).exp();
                 let cell_key = key(&p);
                 let cell = cells.entry(cell_key).or_insert_with(|| Cell { cube_min: cell_key.map(|c| c as f32 * size_m), levels: vec![None; n_levels] });
                 let run = cell.levels[level].get_or_insert(CellRun { range: at..at, min: [f32::MAX; 3], max: [f32::MIN; 3] });
