@@ -131,6 +131,38 @@ fn eval_writes_a_report_whose_markdown_matches_its_json_and_whose_figures_draw_e
     }
     let map = image::open(out.join("map-hgvl.png")).unwrap().to_rgb8();
     assert!(count_colour(&map, [20, 60, 160]) >= 8 * 10, "keyframes missing from the map");
+
+    // Renders are retrieved apart from keyframes: the k best keyframes are candidates whatever
+    // the renders score, and at most render_k renders come on top (in one list of k, renders
+    // that score high push keyframes out).
+    let candidates = |name: &str, retrieval: &str| -> Vec<Vec<bool>> {
+        let (cfg, rep) = (tmp.path().join(format!("{name}.toml")), tmp.path().join(format!("{name}.json")));
+        std::fs::write(&cfg, format!("[hgvl.retrieval]\nk = 2\n{retrieval}")).unwrap();
+        let bundle = out.join("bundles").join("b-renders.plumb");
+        let o = Command::new(workspace_binary("plumb-run"))
+            .args(["replay", "--method", "hgvl", "--quiet", "--bundle", bundle.to_str().unwrap(), "--sequence", query.to_str().unwrap()])
+            .args(["--config", cfg.to_str().unwrap(), "--report", rep.to_str().unwrap()])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", text(&o));
+        let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&rep).unwrap()).unwrap();
+        r["frames"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|f| f["details"]["candidates"].as_array().unwrap().iter().map(|c| c["render"].as_bool().unwrap()).collect())
+            .collect()
+    };
+    for frame in candidates("apart", "render_k = 1\n") {
+        assert_eq!(frame.iter().filter(|r| !**r).count(), 2, "the 2 best keyframes are candidates: {frame:?}");
+        assert!(frame.iter().filter(|r| **r).count() <= 1, "at most render_k renders besides: {frame:?}");
+    }
+    for frame in candidates("none", "render_k = 0\n") {
+        assert_eq!(frame, vec![false, false], "render_k = 0 retrieves no render");
+    }
+    for frame in candidates("one-list", "renders_apart = false\n") {
+        assert_eq!(frame.len(), 2, "one list of k views of either kind: {frame:?}");
+    }
 }
 
 #[test]

@@ -107,6 +107,7 @@ fn builds_resumes_and_reuses_early_stages() {
     assert_eq!(meta.build_config["render"]["batch"], 4, "defaults the file did not name are recorded too");
     let global = b.section(SectionKind::GlobalDescriptors).unwrap();
     assert_eq!((global.name(), global.element_size()), ("vlad:f16", 64));
+    let keyframes_only = (b.section(SectionKind::RetrievalModel).unwrap().bytes().to_vec(), global.bytes().to_vec());
     drop(b);
 
     // (b) with renders: the Gaussians and keyframes come from the cache.
@@ -128,6 +129,14 @@ fn builds_resumes_and_reuses_early_stages() {
     );
     assert!(accepted >= 1, "no render of 12 accepted: {r}");
     assert_eq!(check_bundle(&out, 6), (6, accepted as usize));
+    // The retrieval model is learnt from the keyframes alone: renders are described with the
+    // model of the same map without them, and the keyframes' global descriptors do not move.
+    let b = Bundle::open(&out).unwrap();
+    assert_eq!(b.section(SectionKind::RetrievalModel).unwrap().bytes(), &keyframes_only.0[..], "renders changed the retrieval model");
+    let global = b.section(SectionKind::GlobalDescriptors).unwrap().bytes();
+    assert_eq!(global.len(), (6 + accepted as usize) * 64);
+    assert_eq!(&global[..6 * 64], &keyframes_only.1[..], "renders changed the keyframes' global descriptors");
+    drop(b);
     // The SCR head's fit is in the report; it trains on every render that passed the view
     // check, including those with too few keypoints to be a reference view.
     let scr = &r["scr"];
@@ -189,6 +198,13 @@ fn builds_resumes_and_reuses_early_stages() {
     assert_eq!((local.name(), local.element_size()), ("aliked-n16:pq32", 32));
     let book = b.section_named(SectionKind::DescriptorCodebook, "aliked-n16:pq32").unwrap();
     assert_eq!(book.element_count(), 256 * 128);
+    // The codebook is learnt from the keyframes' descriptors alone, as the retrieval model.
+    let out_a = tmp.path().join("site-a.plumb");
+    let o = plumb_build(&["build", "--dataset", ds_s, "--renders-per-keyframe", "0", "--config", cfg_pq.to_str().unwrap(), "--out", out_a.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let a = Bundle::open(&out_a).unwrap();
+    assert_eq!(a.section_named(SectionKind::DescriptorCodebook, "aliked-n16:pq32").unwrap().bytes(), book.bytes(), "renders changed the codebook");
+    drop(a);
     assert!(matches!(b.keypoint_store().unwrap(), plumb_bundle::KeypointStore::Full(k) if k.len() as u64 == local.element_count()));
     assert_eq!(r["encoding_cost"]["max_keypoints_per_view"].as_u64(), Some(256), "the default cap");
     assert!(b.views().unwrap().iter().all(|v| v.keypoint_count <= 256));

@@ -1,6 +1,12 @@
 //! Stage 4: the site's retrieval model and one global descriptor per reference view. VLAD
-//! vocabulary by k-means on a spread sample of the views' ALIKED descriptors, VLAD per view,
-//! PCA whitening fitted on the views' VLADs. Cached by the view stages' keys + its settings.
+//! vocabulary by k-means on a spread sample of the keyframes' ALIKED descriptors, PCA whitening
+//! fitted on the keyframes' VLADs, then VLAD + PCA per view (renders included). Cached by the
+//! view stages' keys + its settings.
+//!
+//! The model is learnt from the keyframes alone: renders add viewpoints, not a new site, and a
+//! vocabulary that spends words on rendered texture describes the keyframes more coarsely. So a
+//! bundle with renders keeps the model (and the keyframes' descriptors) of the same build
+//! without them, and what renders change is only what they add.
 
 use std::path::PathBuf;
 
@@ -23,14 +29,16 @@ pub struct GlobalIndex {
 
 /// The stage's cache key: its slice and the view stages' keys (which fix the views and their order).
 pub fn key(cfg: &Config, views: &[Key]) -> Key {
-    let mut kb = KeyBuilder::new("retrieval", 2).config(cfg);
+    let mut kb = KeyBuilder::new("retrieval", 3).config(cfg);
     for k in views {
         kb = kb.key(*k);
     }
     kb.finish()
 }
 
-pub fn run(cfg: &Config, view_files: &[PathBuf], views: &[Key], ctx: &StageContext) -> anyhow::Result<GlobalIndex> {
+/// `view_files`: every reference view, in bundle order; the model is learnt from the first
+/// `keyframes` of them (the keyframes).
+pub fn run(cfg: &Config, view_files: &[PathBuf], keyframes: usize, views: &[Key], ctx: &StageContext) -> anyhow::Result<GlobalIndex> {
     let log = ctx.log;
     let dir = ctx.cache.stage_dir("retrieval", key(cfg, views))?;
     let (model_path, desc_path) = (dir.join("model.pvld"), dir.join("global.f32"));
@@ -44,19 +52,20 @@ pub fn run(cfg: &Config, view_files: &[PathBuf], views: &[Key], ctx: &StageConte
         log.warn(format!("{}: damaged build-cache entry (does not fit the views); recomputing it", desc_path.display()));
     }
 
-    // Pass 1: count, then take every s-th descriptor for the vocabulary.
+    let training = &view_files[..keyframes.min(view_files.len())];
+    // Pass 1: count, then take every s-th keyframe descriptor for the vocabulary.
     let mut total = 0usize;
     let mut dim = 0usize;
-    for f in view_files {
+    for f in training {
         let v = ViewData::read(f)?;
         total += v.keypoints.len();
         dim = dim.max(v.dim);
     }
-    anyhow::ensure!(dim > 0 && total > 0, "no keypoints with 3D points in any view: nothing to build retrieval from");
+    anyhow::ensure!(dim > 0 && total > 0, "no keypoints with 3D points in any keyframe: nothing to build retrieval from");
     let stride = total.div_ceil(cfg.vocabulary.max_samples.max(1)).max(1);
     let mut sample = Vec::with_capacity((total / stride + 1) * dim);
     let mut idx = 0usize;
-    for f in view_files {
+    for f in training {
         let v = ViewData::read(f)?;
         for row in v.descriptors.chunks_exact(dim) {
             if idx.is_multiple_of(stride) {
@@ -69,24 +78,24 @@ pub fn run(cfg: &Config, view_files: &[PathBuf], views: &[Key], ctx: &StageConte
     let vocabulary = kmeans::train(&sample, dim, &cfg.vocabulary)?;
     drop(sample);
 
-    // Pass 2: VLAD of an evenly spread sample of views, PCA fitted on them (memory: the sample,
-    // not every view's VLAD, which is clusters x 128 floats each).
+    // Pass 2: VLAD of an evenly spread sample of keyframes, PCA fitted on them (memory: the
+    // sample, not every view's VLAD, which is clusters x 128 floats each).
     let in_dim = vocabulary.centroids.len();
-    let n = view_files.len();
+    let n = training.len();
     let m = cfg.pca.max_samples.clamp(2, n.max(2)).min(n);
     let mut vlads = Vec::with_capacity(m * in_dim);
     for j in 0..m {
-        let v = ViewData::read(&view_files[j * n / m])?;
+        let v = ViewData::read(&training[j * n / m])?;
         vlads.extend(vlad::aggregate(&vocabulary, &v.descriptors)?);
     }
     let pca = Pca::fit(&vlads, in_dim, &cfg.pca)?;
     drop(vlads);
-    log.line(format!("retrieval: PCA {in_dim} -> {} (rank {}, from {m} views), whitened: {}", pca.output_dim, pca.rank, cfg.pca.whiten));
+    log.line(format!("retrieval: PCA {in_dim} -> {} (rank {}, from {m} keyframes), whitened: {}", pca.output_dim, pca.rank, cfg.pca.whiten));
     let model = VladModel { vocabulary, pca, whitened: cfg.pca.whiten };
 
     // Pass 3: every view's global descriptor, streamed.
-    let bar = log.bar(n as u64, "retrieval: VLAD + PCA per view");
-    let mut descriptors = Vec::with_capacity(n * model.output_dim());
+    let bar = log.bar(view_files.len() as u64, "retrieval: VLAD + PCA per view");
+    let mut descriptors = Vec::with_capacity(view_files.len() * model.output_dim());
     for f in view_files {
         let v = ViewData::read(f)?;
         descriptors.extend(model.describe(&v.descriptors)?);

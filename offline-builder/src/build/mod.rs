@@ -358,7 +358,7 @@ pub fn run(args: &BuildArgs, cfg: &BuildConfig, log: &Log) -> anyhow::Result<Bui
 
     let t = Instant::now();
     let all_files: Vec<PathBuf> = kf.files.iter().chain(&rs.files).cloned().collect();
-    let global = global::run(&slices.retrieval, &all_files, &[kf.key, rs.key], &ctx)?;
+    let global = global::run(&slices.retrieval, &all_files, kf.files.len(), &[kf.key, rs.key], &ctx)?;
     timed("retrieval", t, global.outcome);
 
     let t = Instant::now();

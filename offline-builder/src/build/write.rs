@@ -288,15 +288,17 @@ pub fn write_bundle(
         let lenc = enc.local_descriptors;
         let d = dim.max(1);
         let name = contract::local_descriptors(&cfg.extraction.model, &lenc.label());
-        // Product quantisation learns its codebooks on an even sample of every view's rows first.
+        // Product quantisation learns its codebooks on an even sample of the keyframes' rows
+        // first (as the retrieval model, stage 4: renders are encoded, not learnt from).
         let pq = match lenc {
             LocalEncoding::Rows(_) => None,
             LocalEncoding::Pq(m) => {
                 let opts = PqOptions::default();
-                let total = records.iter().map(|r| r.keypoint_count as usize).sum::<usize>().max(1);
+                let training = || views.iter().zip(&records).filter(|(v, _)| v.kind == view_kind::KEYFRAME);
+                let total = training().map(|(_, r)| r.keypoint_count as usize).sum::<usize>().max(1);
                 let stride = total.div_ceil(opts.max_samples).max(1);
                 let (mut sample, mut seen) = (Vec::new(), 0usize);
-                for v in views {
+                for (v, _) in training() {
                     let data = ViewData::read_capped(&v.file, cap)?;
                     for row in data.descriptors.chunks_exact(d) {
                         if seen.is_multiple_of(stride) {
@@ -377,7 +379,7 @@ pub fn write_bundle(
 
 /// The write step's key (nothing is cached under it): its slice, the site name and every stage's key.
 pub fn key(cfg: &Config, site: &str, upstream: &[super::cache::Key]) -> super::cache::Key {
-    let mut kb = super::cache::KeyBuilder::new("write", 1).config(cfg).bytes(site.as_bytes());
+    let mut kb = super::cache::KeyBuilder::new("write", 2).config(cfg).bytes(site.as_bytes());
     for k in upstream {
         kb = kb.key(*k);
     }

@@ -72,11 +72,15 @@ pub struct SessionOptions {
     /// which evaluates `exp` one value at a time: ALIKED runs 3-10 % faster, features within
     /// float rounding of ONNX Runtime's (shared/features/README.md "SELU").
     pub plumb_selu: bool,
+    /// ONNX Runtime's CPU arena: it keeps the largest activations of every run reserved for the
+    /// next, so a session's memory is its worst frame's, held for good. Off, each run takes its
+    /// tensors from the system allocator and gives them back.
+    pub memory_arena: bool,
 }
 
 impl Default for SessionOptions {
     fn default() -> Self {
-        Self { intra_threads: 2, spin_wait: false, flush_denormals: true, plumb_selu: true }
+        Self { intra_threads: 2, spin_wait: false, flush_denormals: true, plumb_selu: true, memory_arena: true }
     }
 }
 
@@ -109,6 +113,8 @@ fn builder(env: &Environment, what: &str, opts: SessionOptions) -> Result<ort::s
         .with_inter_threads(1)
         .map_err(ort_err(what))?
         .with_intra_op_spinning(opts.spin_wait)
+        .map_err(ort_err(what))?
+        .with_execution_providers([ort::ep::CPU::default().with_arena_allocator(opts.memory_arena).build()])
         .map_err(ort_err(what))?;
     let builder = if opts.plumb_selu { builder.with_operators(crate::selu::operators().map_err(ort_err(what))?).map_err(ort_err(what))? } else { builder };
     if opts.flush_denormals { builder.with_flush_to_zero().map_err(ort_err(what)) } else { Ok(builder) }

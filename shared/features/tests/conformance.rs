@@ -90,3 +90,22 @@ fn plumbs_selu_kernel_gives_onnx_runtimes_features() {
     let worst_score = ours.scores.iter().zip(&theirs.scores).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
     assert!(worst_px < 1e-3 && worst_desc < 1e-4 && worst_score < 1e-5, "keypoints {worst_px} px, descriptors {worst_desc}, scores {worst_score} apart");
 }
+
+#[test]
+fn without_the_memory_arena_the_features_and_matches_are_the_same() {
+    let run = |memory_arena| {
+        let mut aliked = AlikedOptions::default().with_limits(0.2, Some(1024));
+        aliked.session.memory_arena = memory_arena;
+        let mut ex = Aliked::new(aliked).unwrap();
+        let (a, b) = (features(&mut ex, "000150"), features(&mut ex, "000155"));
+        let mut glue = LightGlueOptions::default();
+        glue.session.memory_arena = memory_arena;
+        let m = LightGlue::new(glue).unwrap().match_pair(&MatchInput::from(&a), &MatchInput::from(&b)).unwrap();
+        (a, m.matches)
+    };
+    let ((with, with_matches), (without, without_matches)) = (run(true), run(false));
+    assert_eq!(with.keypoints, without.keypoints, "the arena changed the keypoints");
+    assert_eq!(with.descriptors, without.descriptors, "the arena changed the descriptors");
+    assert!(!with_matches.is_empty());
+    assert_eq!(with_matches, without_matches, "the arena changed LightGlue's matches");
+}

@@ -5,7 +5,7 @@
 use std::sync::{Arc, OnceLock};
 
 use plumb_bundle::contract::{self, FeatureSettings};
-use plumb_bundle::{Bundle, KeypointRecord, SectionKind, ViewRecord};
+use plumb_bundle::{Bundle, KeypointRecord, SectionKind, ViewRecord, view_kind};
 use plumb_features::{FeaturesError, ModelStore, SessionOptions};
 use plumb_gaussians::{CompactGaussians, decode_compact_up_to};
 use plumb_geometry::{CamFromWorld, Camera, Pose};
@@ -32,6 +32,8 @@ pub struct ReferenceMap {
     poses: Vec<Pose>,
     /// World-to-camera of each view (for frustum tests without recomputing inverses).
     world_to_cam: Vec<CamFromWorld>,
+    /// Per view: a render (else a keyframe).
+    renders: Vec<bool>,
     local_section: String,
     local_encoding: LocalCodec,
     local_dim: usize,
@@ -135,11 +137,13 @@ impl ReferenceMap {
             return Err(bad("a reference view has a non-finite pose".into()));
         }
         let world_to_cam = poses.iter().map(CamFromWorld::from_pose).collect();
+        let renders = views.iter().map(|v| v.kind == view_kind::RENDER).collect();
         Ok(Self {
             bundle,
             camera,
             poses,
             world_to_cam,
+            renders,
             local_section,
             local_encoding,
             local_dim,
@@ -186,6 +190,14 @@ impl ReferenceMap {
     }
     pub fn pose(&self, view: usize) -> &Pose {
         &self.poses[view]
+    }
+    /// The view was rendered from the Gaussians (else it is a keyframe).
+    pub fn is_render(&self, view: usize) -> bool {
+        self.renders.get(view).copied().unwrap_or(false)
+    }
+    /// The map holds renders.
+    pub fn has_renders(&self) -> bool {
+        self.renders.contains(&true)
     }
     pub fn world_to_cam(&self, view: usize) -> &CamFromWorld {
         &self.world_to_cam[view]

@@ -119,6 +119,13 @@ pub struct RetrievalOptions {
     /// Fraction of the prior's probe points (a 3x3 pixel grid at 1, 2.5 and 5 m) that must
     /// project into a view for it to count as overlapping.
     pub min_overlap: f32,
+    /// Renders are retrieved apart from keyframes: the `k` best keyframes plus the `render_k`
+    /// best renders. Renders of RGB-D-initialised Gaussians are smooth, and their global
+    /// descriptors score high against every query: in one list they pushed the true place's
+    /// keyframes out of the candidates (shared/hgvl/README.md "Renders add candidates").
+    pub renders_apart: bool,
+    /// With `renders_apart`: renders retrieved (0: none).
+    pub render_k: usize,
 }
 
 impl Default for RetrievalOptions {
@@ -127,7 +134,7 @@ impl Default for RetrievalOptions {
     /// first (shared/hgvl/README.md "Site scale"); `rerank.max_rest` keeps PnP's input as
     /// small as with 10.
     fn default() -> Self {
-        Self { k: 50, prior_mode: PriorMode::Restrict, min_overlap: 0.25 }
+        Self { k: 50, prior_mode: PriorMode::Restrict, min_overlap: 0.25, renders_apart: true, render_k: 10 }
     }
 }
 
@@ -293,6 +300,7 @@ impl HgvlOptions {
         in_range("query.coarse_step", self.query.coarse_step, 0.25, 0.95)?;
         count("retrieval.k", self.retrieval.k, 1, MAX_CANDIDATES)?;
         in_range("retrieval.min_overlap", self.retrieval.min_overlap, 0.0, 1.0)?;
+        count("retrieval.render_k", self.retrieval.render_k, 0, MAX_CANDIDATES)?;
         if self.rerank.enabled {
             count("rerank.keep", self.rerank.keep, 1, MAX_CANDIDATES)?;
         }

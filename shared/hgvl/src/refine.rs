@@ -26,9 +26,17 @@ use crate::retrieve::{frustum_overlap, probe_points};
 #[serde(default, deny_unknown_fields)]
 pub struct RefineOptions {
     pub enabled: bool,
-    /// Reference views searched: the ones whose frustum overlaps the estimate's most (0: no
-    /// guided matching, only the weighted solve on the fix's own inliers).
+    /// Keyframes searched: the ones whose frustum overlaps the estimate's most (0: no guided
+    /// matching, only the weighted solve on the fix's own inliers).
     pub views: usize,
+    /// Renders searched besides them, the same way. Apart from the keyframes because a render
+    /// at the estimate overlaps it as much as a keyframe does but holds fewer, less precise
+    /// points: in one list renders took the keyframes' places.
+    pub render_views: usize,
+    /// Keyframes and renders in one list of `views` (guided localisation at a given pose,
+    /// [`GuidedOptions::search`], whose search was measured that way).
+    #[serde(skip)]
+    pub one_list: bool,
     /// Overlap (share of the estimate's probe points a view sees) a searched view needs.
     pub min_overlap: f32,
     /// A query keypoint is compared with a projected reference point within this radius
@@ -58,6 +66,8 @@ impl Default for RefineOptions {
         Self {
             enabled: true,
             views: 6,
+            render_views: 0,
+            one_list: false,
             min_overlap: 0.3,
             radius_px: 6.0,
             min_similarity: 0.7,
@@ -75,6 +85,7 @@ impl RefineOptions {
     pub fn validate(&self) -> Result<(), OptionError> {
         use plumb_geometry::options::{count, in_range};
         count("views", self.views, 0, 256)?;
+        count("render_views", self.render_views, 0, 256)?;
         in_range("min_overlap", self.min_overlap, 0.0, 1.0)?;
         in_range("radius_px", self.radius_px, 0.5, 64.0)?;
         in_range("min_similarity", self.min_similarity, -1.0, 1.0)?;
@@ -158,6 +169,7 @@ impl GuidedOptions {
     pub(crate) fn search(&self) -> RefineOptions {
         RefineOptions {
             views: self.views,
+            one_list: true,
             min_overlap: self.min_overlap,
             radius_px: self.radius_px,
             min_similarity: self.min_similarity,
@@ -320,7 +332,8 @@ impl Refiner {
     }
 }
 
-/// The `opts.views` views with the largest frustum overlap with a camera at `pose`; among
+/// The `opts.views` keyframes (and `opts.render_views` renders, chosen apart; or `opts.views` views
+/// of either kind with `opts.one_list`) with the largest frustum overlap with a camera at `pose`; among
 /// equal overlaps, the nearest first. The probes lie 1-5 m in front of the camera, so in a
 /// large hall every view looking the same way from up to tens of metres behind sees all of
 /// them: on the 50 x 50 m preset 466 of 2046 views tie at full overlap, and taking them in
@@ -328,9 +341,16 @@ impl Refiner {
 pub(crate) fn views_seeing(map: &ReferenceMap, pose: &Pose, camera: &Camera, opts: &RefineOptions) -> Vec<usize> {
     let probes = probe_points(pose, camera);
     let centre = pose.translation.vector;
-    let scored =
-        (0..map.len()).map(|v| ViewScore { view: v, overlap: frustum_overlap(map, v, &probes), distance_m: (map.pose(v).translation.vector - centre).norm() });
-    best_views(scored, opts.min_overlap, opts.views)
+    let score = |v: usize| ViewScore { view: v, overlap: frustum_overlap(map, v, &probes), distance_m: (map.pose(v).translation.vector - centre).norm() };
+    if opts.one_list {
+        return best_views((0..map.len()).map(score), opts.min_overlap, opts.views);
+    }
+    let of_kind = |renders: bool| (0..map.len()).filter(move |&v| map.is_render(v) == renders).map(score);
+    let mut views = best_views(of_kind(false), opts.min_overlap, opts.views);
+    if opts.render_views > 0 {
+        views.extend(best_views(of_kind(true), opts.min_overlap, opts.render_views));
+    }
+    views
 }
 
 /// A view's frustum overlap with a camera, and how far its centre is from the camera's.

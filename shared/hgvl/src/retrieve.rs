@@ -3,7 +3,7 @@
 
 use nalgebra::{Vector2, Vector3};
 use plumb_geometry::{Camera, Pose};
-use plumb_retrieval::top_k_where;
+use plumb_retrieval::{Hit, top_k_where};
 
 use crate::error::HgvlError;
 use crate::map::ReferenceMap;
@@ -68,14 +68,28 @@ pub struct Retrieved {
     pub eligible: usize,
 }
 
-/// The `opts.k` best views for global descriptor `query`.
+/// The `opts.k` best views for global descriptor `query` (keyframes, and `opts.render_k`
+/// renders besides with `opts.renders_apart`).
 pub fn retrieve(map: &ReferenceMap, query: &[f32], prior: Option<(&Pose, &Camera)>, opts: &RetrievalOptions) -> Result<Retrieved, HgvlError> {
     let (db, enc, dim) = map.global_index()?;
     if query.len() != dim {
         return Err(HgvlError::Internal(format!("query descriptor has {} values, the index {dim}", query.len())));
     }
-    let search =
-        |keep: &(dyn Fn(usize) -> bool + Sync)| top_k_where(db, enc, query, opts.k, keep).map_err(|e| HgvlError::Internal(format!("global index: {e}")));
+    let top =
+        |k: usize, keep: &(dyn Fn(usize) -> bool + Sync)| top_k_where(db, enc, query, k, keep).map_err(|e| HgvlError::Internal(format!("global index: {e}")));
+    // The views `keep` allows: one list, or keyframes and renders apart (renders add
+    // candidates and never push a keyframe out), merged best score first.
+    let search = |keep: &(dyn Fn(usize) -> bool + Sync)| -> Result<Vec<Hit>, HgvlError> {
+        if !(opts.renders_apart && map.has_renders()) {
+            return top(opts.k, keep);
+        }
+        let mut hits = top(opts.k, &|i| !map.is_render(i) && keep(i))?;
+        if opts.render_k > 0 {
+            hits.extend(top(opts.render_k, &|i| map.is_render(i) && keep(i))?);
+        }
+        hits.sort_by(|a, b| b.score.total_cmp(&a.score).then(a.index.cmp(&b.index)));
+        Ok(hits)
+    };
     if let (Some((pose, camera)), PriorMode::Restrict) = (prior, opts.prior_mode) {
         let probes = probe_points(pose, camera);
         let overlap: Vec<f32> = (0..map.len()).map(|v| frustum_overlap(map, v, &probes)).collect();

@@ -153,7 +153,13 @@ fn main() -> Res<()> {
     let args = parse()?;
     // Other work on the machine inflates wall-clock times; the load average says how much.
     let load_start = std::fs::read_to_string("/proc/loadavg").unwrap_or_default().trim().to_string();
-    let session = SessionOptions { intra_threads: args.threads, spin_wait: args.spin, flush_denormals: !args.keep_denormals, plumb_selu: !args.ort_selu };
+    let session = SessionOptions {
+        intra_threads: args.threads,
+        spin_wait: args.spin,
+        flush_denormals: !args.keep_denormals,
+        plumb_selu: !args.ort_selu,
+        ..Default::default()
+    };
     let runs = |part: &str| args.only.as_deref().is_none_or(|o| o == part);
     let img = RgbImage::open(&args.image)?;
     let img2 = RgbImage::open(&args.image2)?;
