@@ -59,6 +59,11 @@ pub struct RefineOptions {
     pub depth_sigma_at_1m: f64,
     /// Noise of a query keypoint, pixels (the weighting's other half).
     pub pixel_sigma_px: f64,
+    /// A detector finds a surface point at a slightly different place when it is seen from
+    /// another direction. The last solve counts a reference keypoint this many pixels less
+    /// precise per degree between the reference view's ray to its point and the query's, as an
+    /// error across the reference ray (0: off).
+    pub view_angle_px_per_deg: f64,
 }
 
 impl Default for RefineOptions {
@@ -77,6 +82,7 @@ impl Default for RefineOptions {
             max_shift_m: 0.1,
             depth_sigma_at_1m: 0.0015,
             pixel_sigma_px: 1.0,
+            view_angle_px_per_deg: 0.0,
         }
     }
 }
@@ -94,7 +100,8 @@ impl RefineOptions {
         in_range("max_shift_deg", self.max_shift_deg, 0.0, 180.0)?;
         in_range("max_shift_m", self.max_shift_m, 0.0, 1000.0)?;
         in_range("depth_sigma_at_1m", self.depth_sigma_at_1m, 0.0, 1.0)?;
-        in_range("pixel_sigma_px", self.pixel_sigma_px, 0.01, 100.0)
+        in_range("pixel_sigma_px", self.pixel_sigma_px, 0.01, 100.0)?;
+        in_range("view_angle_px_per_deg", self.view_angle_px_per_deg, 0.0, 10.0)
     }
 }
 
@@ -304,6 +311,8 @@ impl Refiner {
     /// ([`refine_absolute_pose_weighted`]); the covariance follows the weighted fit.
     fn weigh_by_depth_noise(&self, map: &ReferenceMap, camera: &Camera, e: &mut PoseEstimate, opts: &RefineOptions) {
         let indices: Vec<u32> = self.solver.inlier_mask().iter().enumerate().filter(|(_, m)| **m).map(|(i, _)| i as u32).collect();
+        let query_centre = e.pose.translation.vector;
+        let focal = map.camera().pinhole.fx;
         let covariance: Vec<Matrix3<f64>> = self
             .points3d
             .iter()
@@ -311,9 +320,7 @@ impl Refiner {
             .map(|(x, source)| match source {
                 Some(v) => {
                     let z = map.world_to_cam(*v).transform(x).z;
-                    let ray = (x - map.pose(*v).translation.vector).normalize();
-                    let sigma = opts.depth_sigma_at_1m * z * z;
-                    ray * ray.transpose() * (sigma * sigma)
+                    reference_point_covariance(x, &map.pose(*v).translation.vector, z, &query_centre, focal, opts)
                 }
                 None => Matrix3::zeros(),
             })
@@ -330,6 +337,30 @@ impl Refiner {
             e.covariance = info_inv * (s.weighted_sq_sum / dof);
         }
     }
+}
+
+/// Covariance (m², world frame) of reference point `x`, lifted at depth `z` by the view centred
+/// at `view_centre` (focal length `focal` px) and seen by a query centred at `query_centre`: the
+/// depth noise along the view's ray, and with `view_angle_px_per_deg` the keypoint's error
+/// across it, growing with the angle between the two rays.
+fn reference_point_covariance(
+    x: &Vector3<f64>,
+    view_centre: &Vector3<f64>,
+    z: f64,
+    query_centre: &Vector3<f64>,
+    focal: f64,
+    opts: &RefineOptions,
+) -> Matrix3<f64> {
+    let ray = (x - view_centre).normalize();
+    let along = ray * ray.transpose();
+    let depth_sigma = opts.depth_sigma_at_1m * z * z;
+    let mut c = along * (depth_sigma * depth_sigma);
+    if opts.view_angle_px_per_deg > 0.0 {
+        let angle_deg = ray.angle(&(x - query_centre)).to_degrees();
+        let across_m = z * opts.view_angle_px_per_deg * angle_deg / focal;
+        c += (Matrix3::identity() - along) * (across_m * across_m);
+    }
+    c
 }
 
 /// The `opts.views` keyframes (and `opts.render_views` renders, chosen apart; or `opts.views` views
@@ -529,6 +560,25 @@ mod tests {
             let in_block = |i: usize| (kps[i][0] as f64 - probe.x).abs() <= 10.0 + 1e-9 && (kps[i][1] as f64 - probe.y).abs() <= 10.0 + 1e-9;
             assert!(seen.iter().all(|&i| in_block(i)), "only the 3x3 cells are visited");
         }
+    }
+
+    #[test]
+    fn a_reference_point_is_uncertain_along_its_ray_and_across_it_as_the_viewpoints_part() {
+        // A point 4 m in front of its view; the query sees it from the view's centre, then from
+        // 2 m aside (26.6 degrees between the rays).
+        let (x, view) = (Vector3::new(0.0, 0.0, 4.0), Vector3::zeros());
+        let (along, across) = (Vector3::z(), Vector3::x());
+        let variance = |c: &Matrix3<f64>, d: &Vector3<f64>| (d.transpose() * c * d)[0];
+        let opts = RefineOptions { view_angle_px_per_deg: 0.03, ..Default::default() };
+        let same_ray = reference_point_covariance(&x, &view, 4.0, &Vector3::new(0.0, 0.0, -1.0), 275.0, &opts);
+        assert!((variance(&same_ray, &along).sqrt() - 0.0015 * 16.0).abs() < 1e-12, "depth noise k z^2 along the ray");
+        assert!(variance(&same_ray, &across) < 1e-18, "seen along the same ray: no viewpoint error");
+        let aside = reference_point_covariance(&x, &view, 4.0, &Vector3::new(2.0, 0.0, 0.0), 275.0, &opts);
+        let expected_m = 4.0 * 0.03 * (0.5f64).atan().to_degrees() / 275.0;
+        assert!((variance(&aside, &across).sqrt() - expected_m).abs() < 1e-9, "{} vs {expected_m}", variance(&aside, &across).sqrt());
+        assert!((variance(&aside, &along) - variance(&same_ray, &along)).abs() < 1e-15, "the viewpoint adds nothing along the ray");
+        let off = reference_point_covariance(&x, &view, 4.0, &Vector3::new(2.0, 0.0, 0.0), 275.0, &RefineOptions::default());
+        assert!(variance(&off, &across) < 1e-18, "off by default");
     }
 
     #[test]
