@@ -34,6 +34,8 @@ pub struct ReferenceMap {
     world_to_cam: Vec<CamFromWorld>,
     /// Per view: a render (else a keyframe).
     renders: Vec<bool>,
+    /// Some view is a render (asked on every retrieval).
+    any_render: bool,
     local_section: String,
     local_encoding: LocalCodec,
     local_dim: usize,
@@ -137,13 +139,15 @@ impl ReferenceMap {
             return Err(bad("a reference view has a non-finite pose".into()));
         }
         let world_to_cam = poses.iter().map(CamFromWorld::from_pose).collect();
-        let renders = views.iter().map(|v| v.kind == view_kind::RENDER).collect();
+        let renders: Vec<bool> = views.iter().map(|v| v.kind == view_kind::RENDER).collect();
+        let any_render = renders.contains(&true);
         Ok(Self {
             bundle,
             camera,
             poses,
             world_to_cam,
             renders,
+            any_render,
             local_section,
             local_encoding,
             local_dim,
@@ -197,7 +201,7 @@ impl ReferenceMap {
     }
     /// The map holds renders.
     pub fn has_renders(&self) -> bool {
-        self.renders.contains(&true)
+        self.any_render
     }
     pub fn world_to_cam(&self, view: usize) -> &CamFromWorld {
         &self.world_to_cam[view]
