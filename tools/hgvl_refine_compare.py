@@ -10,7 +10,7 @@ Record the same bundle and query run with the refinement off and on (or any two 
 Then:
 
     tools/hgvl_refine_compare.py table NAME=off.json NAME=on.json ...   # one row per report
-    tools/hgvl_refine_compare.py frames off.json on.json                # frames that changed bin
+    tools/hgvl_refine_compare.py frames off.json on.json                # frames that changed bin or outcome
 
 Recall is in % of all replayed queries (a miss counts against it); wrong = published poses more
 than 10 deg or 1 m off. Standard library only.
@@ -59,7 +59,18 @@ def frames(args):
     by_name = {f["name"]: f for f in b}
     for x in a:
         y = by_name.get(x["name"])
-        if y is None or not (x["localized"] and y["localized"]):
+        if y is None:
+            continue
+        if x["localized"] != y["localized"]:
+            # Published on one side only: the pose's error, and why the other side gave none.
+            shown, missing = (x, y) if x["localized"] else (y, x)
+            arrow = "published -> no pose" if x["localized"] else "no pose -> published"
+            print(
+                f"{x['name']}: {arrow}; {shown['rot_err_deg']:.3f} deg {100 * shown['trans_err_m']:.2f} cm, "
+                f"{shown['inliers']} inliers; no pose: {missing['failure']}"
+            )
+            continue
+        if not x["localized"]:
             continue
         if [within(x, d, m) for d, m in BINS] == [within(y, d, m) for d, m in BINS]:
             continue
@@ -77,7 +88,7 @@ def main():
     t = sub.add_parser("table", help="one row per NAME=report.json")
     t.add_argument("reports", nargs="+")
     t.set_defaults(run=table)
-    f = sub.add_parser("frames", help="frames whose recall bin changed between two reports")
+    f = sub.add_parser("frames", help="frames whose recall bin or outcome (published or not) changed between two reports")
     f.add_argument("before")
     f.add_argument("after")
     f.set_defaults(run=frames)

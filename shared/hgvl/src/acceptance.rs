@@ -15,7 +15,7 @@
 //! The default thresholds were calibrated on synthetic halls of seeds 2 and 4 (tools/
 //! hgvl_acceptance_curve.py, README "Acceptance"), and reported on other seeds and kitchen50.
 
-use std::collections::HashSet;
+use std::collections::{BTreeMap, HashSet};
 
 use nalgebra::{Vector2, Vector3};
 use plumb_geometry::metrics::rotation_error_deg;
@@ -128,11 +128,24 @@ pub struct RivalOptions {
     /// explains at least this fraction of its keypoints that the rival does not, and the rival
     /// explains fewer than `max_ratio` of them on its own. 1.0: never settled this way.
     pub min_lead: f64,
+    /// Also search from each reference view's outliers (a rival matched a few keypoints at a
+    /// time by several views; [`find_rival`]). Off: RANSAC over all outliers only.
+    pub seeded: bool,
 }
 
 impl Default for RivalOptions {
     fn default() -> Self {
-        Self { enabled: true, iterations: 1000, min_inliers: 20, apart_m: 1.0, apart_deg: 10.0, max_ratio: 0.35, max_keypoint_ratio: 0.6, min_lead: 0.3 }
+        Self {
+            enabled: true,
+            iterations: 1000,
+            min_inliers: 20,
+            apart_m: 1.0,
+            apart_deg: 10.0,
+            max_ratio: 0.35,
+            max_keypoint_ratio: 0.6,
+            min_lead: 0.3,
+            seeded: true,
+        }
     }
 }
 
@@ -374,6 +387,9 @@ pub struct Solved<'a> {
     pub points3d: &'a [Vector3<f64>],
     /// The solver's inlier flags, one per correspondence.
     pub inliers: &'a [bool],
+    /// The reference view each correspondence's 3D point was lifted from (None: triangulated
+    /// across views), one per correspondence; empty when unknown (no seeded rival search).
+    pub sources: &'a [Option<usize>],
     pub camera: &'a Camera,
 }
 
@@ -443,44 +459,137 @@ pub const RIVAL_SEARCH_MIN_INLIERS: usize = 10;
 /// noisier points) is removed and the search goes on once more.
 const RIVAL_ROUNDS: usize = 2;
 
+/// A reference view seeds a rival hypothesis from this many of its outlier correspondences
+/// that agree on one pose (the hypothesis then gathers support from every view).
+const SEED_MIN_INLIERS: usize = 6;
+
+/// RANSAC samples of one seed (a single view's outliers are few, and often half of them
+/// agree), and of the solve on the support it gathered (mostly inliers).
+const SEED_ITERATIONS: usize = 200;
+
 /// The strongest pose the winner's outliers support that is `apart` from the winner.
+///
+/// Two searches, and the rival with more inliers is kept:
+/// - RANSAC over all outliers;
+/// - seeded per reference view: each view's outliers are solved alone, and a pose apart from
+///   the winner gathers every outlier it explains (from any view) and is solved again on them.
+///
+/// The seeded search finds what the first misses when the true place is a small share of the
+/// outliers, matched a few keypoints at a time by several views: on ci hall 22 at 960x540
+/// (frame 216, a wall of repeated panels), two keyframes at the true place held 14 and 11
+/// consistent outliers among 240. RANSAC over all of them found a 20-inlier pose 172 deg
+/// off instead, and the appearance check settled that rival for the winner, 4 m off.
 fn find_rival(s: &Solved, pnp: &AbsolutePoseOptions, o: &RivalOptions, solver: &mut AbsolutePoseSolver) -> Option<Rival> {
-    let Solved { estimate: e, points2d: p2, points3d: p3, inliers, camera } = *s;
+    let rest: Vec<usize> = (0..s.points2d.len()).filter(|&i| !s.inliers.get(i).copied().unwrap_or(false)).collect();
+    let global = search_all_outliers(s, rest.clone(), pnp, o, solver);
+    let seeded = if o.seeded { search_seeded(s, &rest, pnp, o, solver) } else { None };
+    match (global, seeded) {
+        (Some(g), Some(d)) => Some(if d.inliers > g.inliers { d } else { g }),
+        (g, d) => g.or(d),
+    }
+}
+
+/// Options of one rival solve: fixed `iterations`, reporting from `min_inliers` up.
+fn rival_solve_options(pnp: &AbsolutePoseOptions, iterations: usize, min_inliers: usize) -> AbsolutePoseOptions {
     let mut opts = *pnp;
-    opts.min_inliers = RIVAL_SEARCH_MIN_INLIERS;
+    opts.min_inliers = min_inliers;
     opts.ransac.mode = RansacMode::Fixed;
-    opts.ransac.fixed_iterations = o.iterations;
-    let mut rest: Vec<usize> = (0..p2.len()).filter(|&i| !inliers.get(i).copied().unwrap_or(false)).collect();
+    opts.ransac.fixed_iterations = iterations;
+    opts
+}
+
+/// A pose solved on the correspondences `subset`; None when degenerate or too weak.
+fn solve_subset(s: &Solved, subset: &[usize], opts: &AbsolutePoseOptions, solver: &mut AbsolutePoseSolver) -> Option<PoseEstimate> {
+    let q2: Vec<Vector2<f64>> = subset.iter().map(|&i| s.points2d[i]).collect();
+    let q3: Vec<Vector3<f64>> = subset.iter().map(|&i| s.points3d[i]).collect();
+    // Degenerate leftovers (collinear, too few) have no rival.
+    match solver.solve(&q2, &q3, s.camera, opts) {
+        Ok(PoseOutcome::Found(r)) => Some(r),
+        _ => None,
+    }
+}
+
+fn is_apart(a: &Pose, b: &Pose, o: &RivalOptions) -> bool {
+    let (m, deg) = apart(a, b);
+    m > o.apart_m || deg > o.apart_deg
+}
+
+/// RANSAC over all of `rest`, searching past a consensus at the winner's place once.
+fn search_all_outliers(s: &Solved, mut rest: Vec<usize>, pnp: &AbsolutePoseOptions, o: &RivalOptions, solver: &mut AbsolutePoseSolver) -> Option<Rival> {
+    let opts = rival_solve_options(pnp, o.iterations, RIVAL_SEARCH_MIN_INLIERS);
     for _ in 0..RIVAL_ROUNDS {
         if rest.len() < RIVAL_SEARCH_MIN_INLIERS {
             return None;
         }
-        let q2: Vec<Vector2<f64>> = rest.iter().map(|&i| p2[i]).collect();
-        let q3: Vec<Vector3<f64>> = rest.iter().map(|&i| p3[i]).collect();
-        // Degenerate leftovers (collinear, too few) have no rival.
-        let Ok(PoseOutcome::Found(r)) = solver.solve(&q2, &q3, camera, &opts) else {
-            return None;
-        };
-        let (apart_m, apart_deg) = apart(&r.pose, &e.pose);
-        let mask = solver.inlier_mask();
-        if apart_m > o.apart_m || apart_deg > o.apart_deg {
-            let explained = inlier_keypoints(p2, inliers);
-            let seen: HashSet<(u64, u64)> = rest.iter().zip(mask).filter(|(_, m)| **m).map(|(&i, _)| keypoint_key(&p2[i])).collect();
-            let exclusive_inliers = seen.difference(&explained).count();
-            let shared_keypoints = seen.len() - exclusive_inliers;
-            return Some(Rival {
-                inliers: r.num_inliers,
-                exclusive_inliers,
-                shared_keypoints,
-                winner_keypoints: explained.len(),
-                apart_m,
-                apart_deg,
-                pose: r.pose,
-            });
+        let r = solve_subset(s, &rest, &opts, solver)?;
+        if is_apart(&r.pose, &s.estimate.pose, o) {
+            return Some(rival_of(s, &r, &rest, solver.inlier_mask()));
         }
-        rest = rest.iter().zip(mask).filter(|(_, m)| !**m).map(|(i, _)| *i).collect();
+        rest = rest.iter().zip(solver.inlier_mask()).filter(|(_, m)| !**m).map(|(i, _)| *i).collect();
     }
     None
+}
+
+/// Each reference view's outliers solved alone; a pose apart from the winner gathers the
+/// outliers of `rest` it explains within the inlier threshold and is solved again on them.
+fn search_seeded(s: &Solved, rest: &[usize], pnp: &AbsolutePoseOptions, o: &RivalOptions, solver: &mut AbsolutePoseSolver) -> Option<Rival> {
+    let mut by_view: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
+    for &i in rest {
+        if let Some(Some(view)) = s.sources.get(i) {
+            by_view.entry(*view).or_default().push(i);
+        }
+    }
+    // Seeds from every view find chance consensus near the winner more often than one search
+    // over all outliers does: the seeded search reports rivals of `min_inliers` and up only
+    // (the rivals of 10-19 it added on the ci halls were correct fixes refused as ambiguous).
+    let floor = o.min_inliers.max(RIVAL_SEARCH_MIN_INLIERS);
+    let seed_opts = rival_solve_options(pnp, SEED_ITERATIONS, SEED_MIN_INLIERS);
+    let gather_opts = rival_solve_options(pnp, SEED_ITERATIONS, floor);
+    let mut best: Option<Rival> = None;
+    for subset in by_view.values().filter(|v| v.len() >= SEED_MIN_INLIERS) {
+        let Some(seed) = solve_subset(s, subset, &seed_opts, solver) else { continue };
+        // A seed at the winner's place, or at a place already gathered, adds nothing.
+        if !is_apart(&seed.pose, &s.estimate.pose, o) || best.as_ref().is_some_and(|b| !is_apart(&seed.pose, &b.pose, o)) {
+            continue;
+        }
+        let gathered = explained_by(s, rest, &seed.pose, pnp.max_reproj_px);
+        if gathered.len() < floor {
+            continue;
+        }
+        let Some(r) = solve_subset(s, &gathered, &gather_opts, solver) else { continue };
+        if is_apart(&r.pose, &s.estimate.pose, o) && best.as_ref().is_none_or(|b| r.num_inliers > b.inliers) {
+            best = Some(rival_of(s, &r, &gathered, solver.inlier_mask()));
+        }
+    }
+    best
+}
+
+/// The correspondences of `rest` that `pose` projects within `max_px` of their keypoint.
+fn explained_by(s: &Solved, rest: &[usize], pose: &Pose, max_px: f64) -> Vec<usize> {
+    rest.iter()
+        .copied()
+        .filter(|&i| {
+            let p_cam = pose.inverse_transform_point(&s.points3d[i].into()).coords;
+            s.camera.project(&p_cam).is_some_and(|px| (px - s.points2d[i]).norm() <= max_px)
+        })
+        .collect()
+}
+
+/// The rival `r`, solved on `subset` with inlier flags `mask`, set against the winner.
+fn rival_of(s: &Solved, r: &PoseEstimate, subset: &[usize], mask: &[bool]) -> Rival {
+    let explained = inlier_keypoints(s.points2d, s.inliers);
+    let seen: HashSet<(u64, u64)> = subset.iter().zip(mask).filter(|(_, m)| **m).map(|(&i, _)| keypoint_key(&s.points2d[i])).collect();
+    let exclusive_inliers = seen.difference(&explained).count();
+    let (apart_m, apart_deg) = apart(&r.pose, &s.estimate.pose);
+    Rival {
+        inliers: r.num_inliers,
+        exclusive_inliers,
+        shared_keypoints: seen.len() - exclusive_inliers,
+        winner_keypoints: explained.len(),
+        apart_m,
+        apart_deg,
+        pose: r.pose,
+    }
 }
 
 #[cfg(test)]
@@ -651,7 +760,7 @@ mod tests {
         let pnp = crate::HgvlOptions::default().pnp;
         let mut solver = AbsolutePoseSolver::default();
         let Ok(PoseOutcome::Found(e)) = solver.solve(&p2, &p3, &cam, &pnp) else { panic!("the 120-point place solves") };
-        let solved = Solved { estimate: &e, points2d: &p2, points3d: &p3, inliers: solver.inlier_mask(), camera: &cam };
+        let solved = Solved { estimate: &e, points2d: &p2, points3d: &p3, inliers: solver.inlier_mask(), sources: &[], camera: &cam };
         let q = assess(&solved, prior.as_ref(), &pnp, &AcceptanceOptions::default(), &mut AbsolutePoseSolver::default());
         (pose, e, q)
     }
@@ -669,6 +778,35 @@ mod tests {
         let (_, _, q) = solve_and_assess(25, offset);
         assert!(q.rival.is_some_and(|r| r.inliers <= 25));
         assert_eq!(judge(&q, &AcceptanceOptions::default()), Ok(()));
+    }
+
+    #[test]
+    fn a_place_matched_a_few_keypoints_per_view_is_gathered_into_one_rival() {
+        // The winner's 120 points from view 0; a look-alike 4 m away whose 28 points four views
+        // match 7 at a time; 800 random outliers from 40 more views (ci hall 22, 960x540,
+        // frame 216: two keyframes at the true place held 14 and 11 consistent outliers).
+        use rand::{Rng, SeedableRng};
+        let mut g = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let (cam, truth, mut p2, mut p3) = two_places(28, Vector3::new(4.0, 0.0, 0.0));
+        p2.truncate(148);
+        p3.truncate(148);
+        let mut sources: Vec<Option<usize>> = (0..148).map(|i| Some(if i < 120 { 0 } else { 1 + (i - 120) / 7 })).collect();
+        for i in 0..800 {
+            p2.push(Vector2::new(g.random_range(0.0..639.0), g.random_range(0.0..479.0)));
+            p3.push(Vector3::new(g.random_range(-5.0..5.0), g.random_range(-5.0..5.0), g.random_range(-5.0..5.0)));
+            sources.push(Some(5 + i / 20));
+        }
+        let pnp = crate::HgvlOptions::default().pnp;
+        let mut solver = AbsolutePoseSolver::default();
+        let Ok(PoseOutcome::Found(e)) = solver.solve(&p2, &p3, &cam, &pnp) else { panic!("the 120-point place solves") };
+        assert!((e.pose.translation.vector - truth.translation.vector).norm() < 0.01);
+        let solved = Solved { estimate: &e, points2d: &p2, points3d: &p3, inliers: solver.inlier_mask(), sources: &sources, camera: &cam };
+        let few_draws = RivalOptions { iterations: 100, ..RivalOptions::default() };
+        let rival = |seeded| find_rival(&solved, &pnp, &RivalOptions { seeded, ..few_draws }, &mut AbsolutePoseSolver::default());
+        let r = rival(true).expect("the look-alike's views seed it");
+        assert!((r.apart_m - 4.0).abs() < 0.05 && r.apart_deg < 0.5, "{r:?}");
+        assert!(r.inliers >= 26, "gathered from all four views, not one view's 7: {r:?}");
+        assert!(rival(false).is_none_or(|r| (r.apart_m - 4.0).abs() > 0.5), "3 % of the outliers: a hundred draws over all of them miss it");
     }
 
     #[test]

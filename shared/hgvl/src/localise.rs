@@ -943,7 +943,8 @@ impl Hgvl {
     ) -> Result<(HgvlOutcome, FixQuality), HgvlError> {
         let t_accept = Instant::now();
         let acceptance = &self.opts.acceptance;
-        let solved = Solved { estimate: &e, points2d: &corr.points2d, points3d: &corr.points3d, inliers: self.solver.inlier_mask(), camera };
+        let solved =
+            Solved { estimate: &e, points2d: &corr.points2d, points3d: &corr.points3d, inliers: self.solver.inlier_mask(), sources: &corr.sources, camera };
         // A prior the retrieval ignores is no evidence for the pose either.
         let prior = prior.filter(|_| self.opts.retrieval.prior_mode != PriorMode::Ignore);
         let mut q = assess(&solved, prior, &self.opts.pnp, acceptance, &mut self.rival_solver);
