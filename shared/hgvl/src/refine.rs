@@ -21,6 +21,20 @@ use crate::localise::TrackObservation;
 use crate::map::ReferenceMap;
 use crate::retrieve::{frustum_overlap, probe_points};
 
+/// Keyframe inliers the refinement needs to leave the renders' out (`render_points = false`).
+pub const MIN_KEYFRAME_POINTS: usize = 20;
+
+/// The fix's inliers (indices) the refinement starts from: all of them, or with
+/// `render_points` off those not lifted from a render, while [`MIN_KEYFRAME_POINTS`] remain.
+fn inliers_refined_on(inliers: &[bool], from_render: impl Fn(usize) -> bool, render_points: bool) -> Vec<usize> {
+    let all: Vec<usize> = inliers.iter().enumerate().filter(|(_, m)| **m).map(|(i, _)| i).collect();
+    if render_points {
+        return all;
+    }
+    let keyframes: Vec<usize> = all.iter().copied().filter(|&i| !from_render(i)).collect();
+    if keyframes.len() >= MIN_KEYFRAME_POINTS { keyframes } else { all }
+}
+
 /// `[hgvl.refine]`: guided matching at the accepted estimate.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -33,6 +47,11 @@ pub struct RefineOptions {
     /// at the estimate overlaps it as much as a keyframe does but holds fewer, less precise
     /// points: in one list renders took the keyframes' places.
     pub render_views: usize,
+    /// The fix's inliers lifted from renders join the refinement (false: only the keyframes'
+    /// inliers and guided matches, while at least [`MIN_KEYFRAME_POINTS`] keyframe inliers
+    /// remain). A render's keypoints come from a rendered image and its points from rendered
+    /// depth: good enough to find the place, less precise than a keyframe's.
+    pub render_points: bool,
     /// Keyframes and renders in one list of `views` (guided localisation at a given pose,
     /// [`GuidedOptions::search`], whose search was measured that way).
     #[serde(skip)]
@@ -72,6 +91,7 @@ impl Default for RefineOptions {
             enabled: true,
             views: 6,
             render_views: 0,
+            render_points: true,
             one_list: false,
             min_overlap: 0.3,
             radius_px: 6.0,
@@ -253,16 +273,16 @@ impl Refiner {
         report.views = views.len();
         self.grid.fill(&query.keypoints, camera, opts.radius_px);
         let mut current = *estimate;
+        let from_render = |i: usize| evidence.sources.get(i).copied().flatten().is_some_and(|v| map.is_render(v));
+        let kept = inliers_refined_on(evidence.inliers, from_render, opts.render_points);
         for _ in 0..opts.rounds {
             self.points2d.clear();
             self.points3d.clear();
             self.sources.clear();
-            for (i, inlier) in evidence.inliers.iter().enumerate() {
-                if *inlier {
-                    self.points2d.push(evidence.points2d[i]);
-                    self.points3d.push(evidence.points3d[i]);
-                    self.sources.push(evidence.sources.get(i).copied().flatten());
-                }
+            for &i in &kept {
+                self.points2d.push(evidence.points2d[i]);
+                self.points3d.push(evidence.points3d[i]);
+                self.sources.push(evidence.sources.get(i).copied().flatten());
             }
             let mut guided = 0;
             let to_cam = CamFromWorld::from_pose(&current.pose);
@@ -590,6 +610,21 @@ mod tests {
         assert_eq!(best_views(scored.into_iter(), 0.3, 3), vec![7, 5, 1]);
         assert_eq!(best_views(scored.into_iter(), 0.3, 8), vec![7, 5, 1, 3, 0, 2, 6]);
         assert!(best_views(scored.into_iter(), 1.1, 8).is_empty());
+    }
+
+    #[test]
+    fn without_render_points_the_refinement_starts_from_keyframe_inliers_while_enough_remain() {
+        // 30 inliers of 40 correspondences; every third is a render's.
+        let inliers: Vec<bool> = (0..40).map(|i| i % 4 != 3).collect();
+        let render = |i: usize| i % 3 == 0;
+        let all = inliers_refined_on(&inliers, render, true);
+        assert_eq!(all.len(), 30);
+        let keyframes = inliers_refined_on(&inliers, render, false);
+        assert_eq!(keyframes.len(), 20, "30 inliers, 10 of them renders'");
+        assert!(keyframes.iter().all(|&i| inliers[i] && !render(i)));
+        // Below MIN_KEYFRAME_POINTS keyframe inliers the renders' stay in.
+        let mostly_renders = |i: usize| i % 3 != 0;
+        assert_eq!(inliers_refined_on(&inliers, mostly_renders, false), all);
     }
 
     #[test]
