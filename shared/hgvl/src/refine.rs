@@ -616,14 +616,14 @@ mod tests {
     fn without_render_points_the_refinement_starts_from_keyframe_inliers_while_enough_remain() {
         // 30 inliers of 40 correspondences; every third is a render's.
         let inliers: Vec<bool> = (0..40).map(|i| i % 4 != 3).collect();
-        let render = |i: usize| i % 3 == 0;
+        let render = |i: usize| i.is_multiple_of(3);
         let all = inliers_refined_on(&inliers, render, true);
         assert_eq!(all.len(), 30);
         let keyframes = inliers_refined_on(&inliers, render, false);
         assert_eq!(keyframes.len(), 20, "30 inliers, 10 of them renders'");
         assert!(keyframes.iter().all(|&i| inliers[i] && !render(i)));
         // Below MIN_KEYFRAME_POINTS keyframe inliers the renders' stay in.
-        let mostly_renders = |i: usize| i % 3 != 0;
+        let mostly_renders = |i: usize| !i.is_multiple_of(3);
         assert_eq!(inliers_refined_on(&inliers, mostly_renders, false), all);
     }
 
