@@ -540,9 +540,12 @@ fn search_seeded(s: &Solved, rest: &[usize], pnp: &AbsolutePoseOptions, o: &Riva
         }
     }
     // Seeds from every view find chance consensus near the winner more often than one search
-    // over all outliers does: the seeded search reports rivals of `min_inliers` and up only
-    // (the rivals of 10-19 it added on the ci halls were correct fixes refused as ambiguous).
-    let floor = o.min_inliers.max(RIVAL_SEARCH_MIN_INLIERS);
+    // over all outliers does: the seeded search reports rivals of half the winner's inliers,
+    // at most `min_inliers`, and up only. The rivals of 10-19 it added against winners of
+    // 55-180 inliers on the ci halls were correct fixes refused as ambiguous; against a winner
+    // of 31 (ci 22 frame 225, the repeated wall, trained Gaussians) a rival of 16 was the true
+    // place.
+    let floor = (s.estimate.num_inliers / 2).clamp(RIVAL_SEARCH_MIN_INLIERS, o.min_inliers.max(RIVAL_SEARCH_MIN_INLIERS));
     let seed_opts = rival_solve_options(pnp, SEED_ITERATIONS, SEED_MIN_INLIERS);
     let gather_opts = rival_solve_options(pnp, SEED_ITERATIONS, floor);
     let mut best: Option<Rival> = None;
@@ -807,6 +810,41 @@ mod tests {
         assert!((r.apart_m - 4.0).abs() < 0.05 && r.apart_deg < 0.5, "{r:?}");
         assert!(r.inliers >= 26, "gathered from all four views, not one view's 7: {r:?}");
         assert!(rival(false).is_none_or(|r| (r.apart_m - 4.0).abs() > 0.5), "3 % of the outliers: a hundred draws over all of them miss it");
+    }
+
+    #[test]
+    fn against_a_weak_winner_a_seeded_rival_of_half_its_inliers_counts() {
+        // Ci 22 frame 225 with trained Gaussians: a winner of 31 inliers 4 m off, the true
+        // place's seeds gathering 16. Here: 32 winner points, 16 look-alike points from two
+        // views, 100 random outliers from five more.
+        use rand::{Rng, SeedableRng};
+        let mut g = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let (cam, _, mut p2, mut p3) = two_places(0, Vector3::zeros());
+        p2.truncate(32);
+        p3.truncate(32);
+        for i in 0..16 {
+            p2.push(p2[i]);
+            p3.push(p3[i] + Vector3::new(4.0, 0.0, 0.0));
+        }
+        let mut sources: Vec<Option<usize>> = (0..48).map(|i| Some(if i < 32 { 0 } else { 1 + (i - 32) / 8 })).collect();
+        for i in 0..100 {
+            p2.push(Vector2::new(g.random_range(0.0..639.0), g.random_range(0.0..479.0)));
+            p3.push(Vector3::new(g.random_range(-5.0..5.0), g.random_range(-5.0..5.0), g.random_range(-5.0..5.0)));
+            sources.push(Some(3 + i / 20));
+        }
+        let pnp = crate::HgvlOptions::default().pnp;
+        let mut solver = AbsolutePoseSolver::default();
+        let Ok(PoseOutcome::Found(e)) = solver.solve(&p2, &p3, &cam, &pnp) else { panic!("the 32-point place solves") };
+        assert!(e.num_inliers >= 30 && e.num_inliers <= 34, "{}", e.num_inliers);
+        let solved = Solved { estimate: &e, points2d: &p2, points3d: &p3, inliers: solver.inlier_mask(), sources: &sources, camera: &cam };
+        let seeded_only = |min_inliers| {
+            let o = RivalOptions { min_inliers, ..RivalOptions::default() };
+            search_seeded(&solved, &(0..p2.len()).filter(|&i| !solved.inliers[i]).collect::<Vec<_>>(), &pnp, &o, &mut AbsolutePoseSolver::default())
+        };
+        let r = seeded_only(20).expect("16 >= half of the winner's inliers");
+        assert!((r.apart_m - 4.0).abs() < 0.05 && (15..=16).contains(&r.inliers), "{r:?}");
+        // The floor never rises above `min_inliers`, nor falls below the search's own floor.
+        assert!(seeded_only(10).is_some());
     }
 
     #[test]
