@@ -783,22 +783,34 @@ mod tests {
         assert_eq!(judge(&q, &AcceptanceOptions::default()), Ok(()));
     }
 
+    /// `n` random correspondences, 20 per view from view `first_view` on.
+    fn add_outliers_from_views(
+        p2: &mut Vec<Vector2<f64>>,
+        p3: &mut Vec<Vector3<f64>>,
+        sources: &mut Vec<Option<usize>>,
+        n: usize,
+        first_view: usize,
+        seed: u64,
+    ) {
+        use rand::{Rng, SeedableRng};
+        let mut g = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        for i in 0..n {
+            p2.push(Vector2::new(g.random_range(0.0..639.0), g.random_range(0.0..479.0)));
+            p3.push(Vector3::new(g.random_range(-5.0..5.0), g.random_range(-5.0..5.0), g.random_range(-5.0..5.0)));
+            sources.push(Some(first_view + i / 20));
+        }
+    }
+
     #[test]
     fn a_place_matched_a_few_keypoints_per_view_is_gathered_into_one_rival() {
         // The winner's 120 points from view 0; a look-alike 4 m away whose 28 points four views
         // match 7 at a time; 800 random outliers from 40 more views (ci hall 22, 960x540,
         // frame 216: two keyframes at the true place held 14 and 11 consistent outliers).
-        use rand::{Rng, SeedableRng};
-        let mut g = rand_chacha::ChaCha8Rng::seed_from_u64(11);
         let (cam, truth, mut p2, mut p3) = two_places(28, Vector3::new(4.0, 0.0, 0.0));
         p2.truncate(148);
         p3.truncate(148);
         let mut sources: Vec<Option<usize>> = (0..148).map(|i| Some(if i < 120 { 0 } else { 1 + (i - 120) / 7 })).collect();
-        for i in 0..800 {
-            p2.push(Vector2::new(g.random_range(0.0..639.0), g.random_range(0.0..479.0)));
-            p3.push(Vector3::new(g.random_range(-5.0..5.0), g.random_range(-5.0..5.0), g.random_range(-5.0..5.0)));
-            sources.push(Some(5 + i / 20));
-        }
+        add_outliers_from_views(&mut p2, &mut p3, &mut sources, 800, 5, 11);
         let pnp = crate::HgvlOptions::default().pnp;
         let mut solver = AbsolutePoseSolver::default();
         let Ok(PoseOutcome::Found(e)) = solver.solve(&p2, &p3, &cam, &pnp) else { panic!("the 120-point place solves") };
@@ -817,8 +829,6 @@ mod tests {
         // Ci 22 frame 225 with trained Gaussians: a winner of 31 inliers 4 m off, the true
         // place's seeds gathering 16. Here: 32 winner points, 16 look-alike points from two
         // views, 100 random outliers from five more.
-        use rand::{Rng, SeedableRng};
-        let mut g = rand_chacha::ChaCha8Rng::seed_from_u64(5);
         let (cam, _, mut p2, mut p3) = two_places(0, Vector3::zeros());
         p2.truncate(32);
         p3.truncate(32);
@@ -827,11 +837,7 @@ mod tests {
             p3.push(p3[i] + Vector3::new(4.0, 0.0, 0.0));
         }
         let mut sources: Vec<Option<usize>> = (0..48).map(|i| Some(if i < 32 { 0 } else { 1 + (i - 32) / 8 })).collect();
-        for i in 0..100 {
-            p2.push(Vector2::new(g.random_range(0.0..639.0), g.random_range(0.0..479.0)));
-            p3.push(Vector3::new(g.random_range(-5.0..5.0), g.random_range(-5.0..5.0), g.random_range(-5.0..5.0)));
-            sources.push(Some(3 + i / 20));
-        }
+        add_outliers_from_views(&mut p2, &mut p3, &mut sources, 100, 3, 5);
         let pnp = crate::HgvlOptions::default().pnp;
         let mut solver = AbsolutePoseSolver::default();
         let Ok(PoseOutcome::Found(e)) = solver.solve(&p2, &p3, &cam, &pnp) else { panic!("the 32-point place solves") };
