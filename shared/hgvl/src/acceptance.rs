@@ -398,10 +398,11 @@ pub struct Solved<'a> {
 pub fn assess(s: &Solved, prior: Option<&Pose>, pnp: &AbsolutePoseOptions, o: &AcceptanceOptions, solver: &mut AbsolutePoseSolver) -> FixQuality {
     let e = s.estimate;
     let (position_std_m, rotation_std_deg) = e.weakest_std();
-    let rival = if o.rival.enabled { find_rival(s, pnp, &o.rival, solver) } else { None };
+    let explained = inlier_keypoints(s.points2d, s.inliers);
+    let rival = if o.rival.enabled { find_rival(s, &explained, pnp, &o.rival, solver) } else { None };
     FixQuality {
         inliers: e.num_inliers,
-        inlier_keypoints: inlier_keypoints(s.points2d, s.inliers).len(),
+        inlier_keypoints: explained.len(),
         correspondences: e.num_points,
         inlier_ratio: e.inlier_ratio(),
         covered_cells: covered_cells(s.points2d, s.inliers, s.camera),
@@ -479,10 +480,12 @@ const SEED_ITERATIONS: usize = 200;
 /// (frame 216, a wall of repeated panels), two keyframes at the true place held 14 and 11
 /// consistent outliers among 240. RANSAC over all of them found a 20-inlier pose 172 deg
 /// off instead, and the appearance check settled that rival for the winner, 4 m off.
-fn find_rival(s: &Solved, pnp: &AbsolutePoseOptions, o: &RivalOptions, solver: &mut AbsolutePoseSolver) -> Option<Rival> {
+///
+/// `explained` are the winner's distinct inlier keypoints ([`inlier_keypoints`]).
+fn find_rival(s: &Solved, explained: &HashSet<(u64, u64)>, pnp: &AbsolutePoseOptions, o: &RivalOptions, solver: &mut AbsolutePoseSolver) -> Option<Rival> {
     let rest: Vec<usize> = (0..s.points2d.len()).filter(|&i| !s.inliers.get(i).copied().unwrap_or(false)).collect();
-    let global = search_all_outliers(s, rest.clone(), pnp, o, solver);
-    let seeded = if o.seeded { search_seeded(s, &rest, pnp, o, solver) } else { None };
+    let global = search_all_outliers(s, explained, rest.clone(), pnp, o, solver);
+    let seeded = if o.seeded { search_seeded(s, explained, &rest, pnp, o, solver) } else { None };
     match (global, seeded) {
         (Some(g), Some(d)) => Some(if d.inliers > g.inliers { d } else { g }),
         (g, d) => g.or(d),
@@ -515,7 +518,14 @@ fn is_apart(a: &Pose, b: &Pose, o: &RivalOptions) -> bool {
 }
 
 /// RANSAC over all of `rest`, searching past a consensus at the winner's place once.
-fn search_all_outliers(s: &Solved, mut rest: Vec<usize>, pnp: &AbsolutePoseOptions, o: &RivalOptions, solver: &mut AbsolutePoseSolver) -> Option<Rival> {
+fn search_all_outliers(
+    s: &Solved,
+    explained: &HashSet<(u64, u64)>,
+    mut rest: Vec<usize>,
+    pnp: &AbsolutePoseOptions,
+    o: &RivalOptions,
+    solver: &mut AbsolutePoseSolver,
+) -> Option<Rival> {
     let opts = rival_solve_options(pnp, o.iterations, RIVAL_SEARCH_MIN_INLIERS);
     for _ in 0..RIVAL_ROUNDS {
         if rest.len() < RIVAL_SEARCH_MIN_INLIERS {
@@ -523,7 +533,7 @@ fn search_all_outliers(s: &Solved, mut rest: Vec<usize>, pnp: &AbsolutePoseOptio
         }
         let r = solve_subset(s, &rest, &opts, solver)?;
         if is_apart(&r.pose, &s.estimate.pose, o) {
-            return Some(rival_of(s, &r, &rest, solver.inlier_mask()));
+            return Some(rival_of(s, explained, &r, &rest, solver.inlier_mask()));
         }
         rest = rest.iter().zip(solver.inlier_mask()).filter(|(_, m)| !**m).map(|(i, _)| *i).collect();
     }
@@ -532,7 +542,14 @@ fn search_all_outliers(s: &Solved, mut rest: Vec<usize>, pnp: &AbsolutePoseOptio
 
 /// Each reference view's outliers solved alone; a pose apart from the winner gathers the
 /// outliers of `rest` it explains within the inlier threshold and is solved again on them.
-fn search_seeded(s: &Solved, rest: &[usize], pnp: &AbsolutePoseOptions, o: &RivalOptions, solver: &mut AbsolutePoseSolver) -> Option<Rival> {
+fn search_seeded(
+    s: &Solved,
+    explained: &HashSet<(u64, u64)>,
+    rest: &[usize],
+    pnp: &AbsolutePoseOptions,
+    o: &RivalOptions,
+    solver: &mut AbsolutePoseSolver,
+) -> Option<Rival> {
     let mut by_view: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
     for &i in rest {
         if let Some(Some(view)) = s.sources.get(i) {
@@ -561,7 +578,7 @@ fn search_seeded(s: &Solved, rest: &[usize], pnp: &AbsolutePoseOptions, o: &Riva
         }
         let Some(r) = solve_subset(s, &gathered, &gather_opts, solver) else { continue };
         if is_apart(&r.pose, &s.estimate.pose, o) && best.as_ref().is_none_or(|b| r.num_inliers > b.inliers) {
-            best = Some(rival_of(s, &r, &gathered, solver.inlier_mask()));
+            best = Some(rival_of(s, explained, &r, &gathered, solver.inlier_mask()));
         }
     }
     best
@@ -578,11 +595,11 @@ fn explained_by(s: &Solved, rest: &[usize], pose: &Pose, max_px: f64) -> Vec<usi
         .collect()
 }
 
-/// The rival `r`, solved on `subset` with inlier flags `mask`, set against the winner.
-fn rival_of(s: &Solved, r: &PoseEstimate, subset: &[usize], mask: &[bool]) -> Rival {
-    let explained = inlier_keypoints(s.points2d, s.inliers);
+/// The rival `r`, solved on `subset` with inlier flags `mask`, set against the winner, whose
+/// distinct inlier keypoints are `explained`.
+fn rival_of(s: &Solved, explained: &HashSet<(u64, u64)>, r: &PoseEstimate, subset: &[usize], mask: &[bool]) -> Rival {
     let seen: HashSet<(u64, u64)> = subset.iter().zip(mask).filter(|(_, m)| **m).map(|(&i, _)| keypoint_key(&s.points2d[i])).collect();
-    let exclusive_inliers = seen.difference(&explained).count();
+    let exclusive_inliers = seen.difference(explained).count();
     let (apart_m, apart_deg) = apart(&r.pose, &s.estimate.pose);
     Rival {
         inliers: r.num_inliers,
@@ -817,7 +834,8 @@ mod tests {
         assert!((e.pose.translation.vector - truth.translation.vector).norm() < 0.01);
         let solved = Solved { estimate: &e, points2d: &p2, points3d: &p3, inliers: solver.inlier_mask(), sources: &sources, camera: &cam };
         let few_draws = RivalOptions { iterations: 100, ..RivalOptions::default() };
-        let rival = |seeded| find_rival(&solved, &pnp, &RivalOptions { seeded, ..few_draws }, &mut AbsolutePoseSolver::default());
+        let explained = inlier_keypoints(&p2, solved.inliers);
+        let rival = |seeded| find_rival(&solved, &explained, &pnp, &RivalOptions { seeded, ..few_draws }, &mut AbsolutePoseSolver::default());
         let r = rival(true).expect("the look-alike's views seed it");
         assert!((r.apart_m - 4.0).abs() < 0.05 && r.apart_deg < 0.5, "{r:?}");
         assert!(r.inliers >= 26, "gathered from all four views, not one view's 7: {r:?}");
@@ -843,9 +861,11 @@ mod tests {
         let Ok(PoseOutcome::Found(e)) = solver.solve(&p2, &p3, &cam, &pnp) else { panic!("the 32-point place solves") };
         assert!(e.num_inliers >= 30 && e.num_inliers <= 34, "{}", e.num_inliers);
         let solved = Solved { estimate: &e, points2d: &p2, points3d: &p3, inliers: solver.inlier_mask(), sources: &sources, camera: &cam };
+        let explained = inlier_keypoints(&p2, solved.inliers);
+        let outliers: Vec<usize> = (0..p2.len()).filter(|&i| !solved.inliers[i]).collect();
         let seeded_only = |min_inliers| {
             let o = RivalOptions { min_inliers, ..RivalOptions::default() };
-            search_seeded(&solved, &(0..p2.len()).filter(|&i| !solved.inliers[i]).collect::<Vec<_>>(), &pnp, &o, &mut AbsolutePoseSolver::default())
+            search_seeded(&solved, &explained, &outliers, &pnp, &o, &mut AbsolutePoseSolver::default())
         };
         let r = seeded_only(20).expect("16 >= half of the winner's inliers");
         assert!((r.apart_m - 4.0).abs() < 0.05 && (15..=16).contains(&r.inliers), "{r:?}");
