@@ -83,6 +83,11 @@ pub struct RefineOptions {
     /// precise per degree between the reference view's ray to its point and the query's, as an
     /// error across the reference ray (0: off).
     pub view_angle_px_per_deg: f64,
+    /// A render's keypoint is found in a rendered image, whose edges and texture the Gaussians
+    /// reproduce only roughly: the last solve counts a point lifted from a render this many
+    /// pixels (of the render, at its depth) less precise across its ray than a keyframe's
+    /// (0: as precise). Renders still place the fix; the keyframes' points give its centimetres.
+    pub render_pixel_sigma_px: f64,
 }
 
 impl Default for RefineOptions {
@@ -103,6 +108,7 @@ impl Default for RefineOptions {
             depth_sigma_at_1m: 0.0015,
             pixel_sigma_px: 1.0,
             view_angle_px_per_deg: 0.0,
+            render_pixel_sigma_px: 0.0,
         }
     }
 }
@@ -121,7 +127,8 @@ impl RefineOptions {
         in_range("max_shift_m", self.max_shift_m, 0.0, 1000.0)?;
         in_range("depth_sigma_at_1m", self.depth_sigma_at_1m, 0.0, 1.0)?;
         in_range("pixel_sigma_px", self.pixel_sigma_px, 0.01, 100.0)?;
-        in_range("view_angle_px_per_deg", self.view_angle_px_per_deg, 0.0, 10.0)
+        in_range("view_angle_px_per_deg", self.view_angle_px_per_deg, 0.0, 10.0)?;
+        in_range("render_pixel_sigma_px", self.render_pixel_sigma_px, 0.0, 100.0)
     }
 }
 
@@ -340,7 +347,8 @@ impl Refiner {
             .map(|(x, source)| match source {
                 Some(v) => {
                     let z = map.world_to_cam(*v).transform(x).z;
-                    reference_point_covariance(x, &map.pose(*v).translation.vector, z, &query_centre, focal, opts)
+                    let render_px = if map.is_render(*v) { opts.render_pixel_sigma_px } else { 0.0 };
+                    reference_point_covariance(x, &map.pose(*v).translation.vector, z, &query_centre, focal, render_px, opts)
                 }
                 None => Matrix3::zeros(),
             })
@@ -362,22 +370,25 @@ impl Refiner {
 /// Covariance (m², world frame) of reference point `x`, lifted at depth `z` by the view centred
 /// at `view_centre` (focal length `focal` px) and seen by a query centred at `query_centre`: the
 /// depth noise along the view's ray, and with `view_angle_px_per_deg` the keypoint's error
-/// across it, growing with the angle between the two rays.
+/// across it, growing with the angle between the two rays; `extra_px` more pixels of keypoint
+/// error across it (a render's keypoint).
 fn reference_point_covariance(
     x: &Vector3<f64>,
     view_centre: &Vector3<f64>,
     z: f64,
     query_centre: &Vector3<f64>,
     focal: f64,
+    extra_px: f64,
     opts: &RefineOptions,
 ) -> Matrix3<f64> {
     let ray = (x - view_centre).normalize();
     let along = ray * ray.transpose();
     let depth_sigma = opts.depth_sigma_at_1m * z * z;
     let mut c = along * (depth_sigma * depth_sigma);
-    if opts.view_angle_px_per_deg > 0.0 {
-        let angle_deg = ray.angle(&(x - query_centre)).to_degrees();
-        let across_m = z * opts.view_angle_px_per_deg * angle_deg / focal;
+    let angle_deg = if opts.view_angle_px_per_deg > 0.0 { ray.angle(&(x - query_centre)).to_degrees() } else { 0.0 };
+    let across_px = opts.view_angle_px_per_deg * angle_deg + extra_px;
+    if across_px > 0.0 {
+        let across_m = z * across_px / focal;
         c += (Matrix3::identity() - along) * (across_m * across_m);
     }
     c
@@ -590,15 +601,32 @@ mod tests {
         let (along, across) = (Vector3::z(), Vector3::x());
         let variance = |c: &Matrix3<f64>, d: &Vector3<f64>| (d.transpose() * c * d)[0];
         let opts = RefineOptions { view_angle_px_per_deg: 0.03, ..Default::default() };
-        let same_ray = reference_point_covariance(&x, &view, 4.0, &Vector3::new(0.0, 0.0, -1.0), 275.0, &opts);
+        let same_ray = reference_point_covariance(&x, &view, 4.0, &Vector3::new(0.0, 0.0, -1.0), 275.0, 0.0, &opts);
         assert!((variance(&same_ray, &along).sqrt() - 0.0015 * 16.0).abs() < 1e-12, "depth noise k z^2 along the ray");
         assert!(variance(&same_ray, &across) < 1e-18, "seen along the same ray: no viewpoint error");
-        let aside = reference_point_covariance(&x, &view, 4.0, &Vector3::new(2.0, 0.0, 0.0), 275.0, &opts);
+        let aside = reference_point_covariance(&x, &view, 4.0, &Vector3::new(2.0, 0.0, 0.0), 275.0, 0.0, &opts);
         let expected_m = 4.0 * 0.03 * (0.5f64).atan().to_degrees() / 275.0;
         assert!((variance(&aside, &across).sqrt() - expected_m).abs() < 1e-9, "{} vs {expected_m}", variance(&aside, &across).sqrt());
         assert!((variance(&aside, &along) - variance(&same_ray, &along)).abs() < 1e-15, "the viewpoint adds nothing along the ray");
-        let off = reference_point_covariance(&x, &view, 4.0, &Vector3::new(2.0, 0.0, 0.0), 275.0, &RefineOptions::default());
+        let off = reference_point_covariance(&x, &view, 4.0, &Vector3::new(2.0, 0.0, 0.0), 275.0, 0.0, &RefineOptions::default());
         assert!(variance(&off, &across) < 1e-18, "off by default");
+    }
+
+    #[test]
+    fn a_render_point_is_less_precise_across_its_ray_by_its_extra_pixels() {
+        let (x, view, query) = (Vector3::new(0.0, 0.0, 4.0), Vector3::zeros(), Vector3::new(0.0, 0.0, -1.0));
+        let variance = |c: &Matrix3<f64>, d: &Vector3<f64>| (d.transpose() * c * d)[0];
+        let opts = RefineOptions::default();
+        let keyframe = reference_point_covariance(&x, &view, 4.0, &query, 275.0, 0.0, &opts);
+        let render = reference_point_covariance(&x, &view, 4.0, &query, 275.0, 2.0, &opts);
+        assert!((variance(&render, &Vector3::x()).sqrt() - 4.0 * 2.0 / 275.0).abs() < 1e-12, "2 px at 4 m, f = 275 px");
+        assert!((variance(&render, &Vector3::y()) - variance(&render, &Vector3::x())).abs() < 1e-15, "across the ray in every direction");
+        assert!((variance(&render, &Vector3::z()) - variance(&keyframe, &Vector3::z())).abs() < 1e-15, "nothing added along the ray");
+        // With the viewpoint term the two add up as pixels across the ray.
+        let both = RefineOptions { view_angle_px_per_deg: 0.1, ..Default::default() };
+        let aside = Vector3::new(4.0, 0.0, 0.0); // 45 degrees between the rays
+        let c = reference_point_covariance(&x, &view, 4.0, &aside, 275.0, 2.0, &both);
+        assert!((variance(&c, &Vector3::x()).sqrt() - 4.0 * (0.1 * 45.0 + 2.0) / 275.0).abs() < 1e-9);
     }
 
     #[test]
