@@ -20,8 +20,9 @@ Then:
         [hgvl.acceptance.appearance] min_margin = -2.0; the rule's min_margin is applied here)
 
 `rule` applies exactly `judge()` of shared/hgvl/src/acceptance.rs (same tests, same order) to
-the recorded quality, so its numbers are what a replay with the rule on reports; a replay with
-the rule on is the check (shared/hgvl/README.md, "Acceptance"). The rival search's own
+the recorded quality, then the weak-fix floor (`[hgvl.acceptance.weak]`) to the recorded
+confidence, so its numbers are what a replay with the rule on reports; a replay with the rule
+on is the check (shared/hgvl/README.md, "Acceptance"). The rival search's own
 settings (iterations, apart_m, apart_deg) act when the quality is recorded (rivals are recorded
 from 10 inliers up); `rival.min_inliers` and `rival.max_ratio` can be swept here.
 
@@ -127,7 +128,7 @@ def load(arg):
         err = (fr["rot_err_deg"], fr["trans_err_m"]) if fr.get("rot_err_deg") is not None else None
         if fr.get("localized") and q is None:
             sys.exit(f"{path}: frame {fr['name']} was localised without a recorded quality (replay of an older plumb-run?)")
-        frames.append({"name": fr["name"], "q": q if fr.get("localized") else None, "err": err})
+        frames.append({"name": fr["name"], "q": q if fr.get("localized") else None, "err": err, "confidence": fr.get("confidence")})
     return name, frames
 
 
@@ -139,6 +140,13 @@ def score(frames, r):
         if f["q"] is None:
             continue
         why = judge(f["q"], r) if r["enabled"] else None
+        # The weak-fix floor (localise.rs, after acceptance.rs `judge`): the frame's recorded
+        # confidence, which a rule-off replay records for every solved pose.
+        weak = r.get("weak", {})
+        has_rival = f["q"].get("rival") is not None or not weak.get("only_with_rival", True)
+        if not why and r["enabled"] and f["confidence"] is not None and f["q"]["inliers"] < weak.get("below_inliers", 0) \
+                and has_rival and not f["confidence"] >= weak.get("min_confidence", 0.0):
+            why = "weak_unconfident"
         if why:
             out["reasons"][why] = out["reasons"].get(why, 0) + 1
             continue

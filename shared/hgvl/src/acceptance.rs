@@ -58,6 +58,40 @@ pub struct AcceptanceOptions {
     pub independent_keypoints: usize,
     pub rival: RivalOptions,
     pub appearance: AppearanceOptions,
+    pub weak: WeakFixOptions,
+}
+
+/// `[hgvl.acceptance.weak]`: a fix of few inliers with a second pose among its outliers must
+/// also look precise. Replays of every frame (not every 3rd) of 12 ci halls found 6 wrong poses
+/// past the other tests, all with 35-64 inliers, a rival of 13-26 and confidence 0.50-0.84 (a
+/// look-alike wall 4 m along, a cabinet seen turned round; shared/hgvl/README.md "Weak
+/// fixes"). Applied to the retrieval fix only: a pose found at a prior has the motion gate.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct WeakFixOptions {
+    /// A fix with fewer inliers than this is weak (0: none is).
+    pub below_inliers: usize,
+    /// A weak fix is published only with at least this confidence (`[hgvl.confidence]`'s
+    /// P(within 1.5 deg / 5 cm); 0: the floor is off).
+    pub min_confidence: f64,
+    /// Only a weak fix the rival search found a rival for (from its floor of 10 inliers up)
+    /// needs the confidence; false: every weak fix does (twice the correct fixes refused on
+    /// the held-out halls, no wrong one fewer).
+    pub only_with_rival: bool,
+}
+
+impl Default for WeakFixOptions {
+    fn default() -> Self {
+        Self { below_inliers: 70, min_confidence: 0.9, only_with_rival: true }
+    }
+}
+
+impl WeakFixOptions {
+    /// Whether a fix of `inliers`, with or without a rival, at `confidence` is refused as weak.
+    pub fn refuses(&self, inliers: usize, has_rival: bool, confidence: f64) -> bool {
+        let confident = confidence >= self.min_confidence; // NaN is not
+        inliers < self.below_inliers && (has_rival || !self.only_with_rival) && !confident
+    }
 }
 
 impl Default for AcceptanceOptions {
@@ -87,6 +121,7 @@ impl Default for AcceptanceOptions {
             independent_keypoints: 30,
             rival: RivalOptions::default(),
             appearance: AppearanceOptions::default(),
+            weak: WeakFixOptions::default(),
         }
     }
 }
@@ -168,6 +203,9 @@ impl AcceptanceOptions {
         in_range("max_ratio", r.max_ratio, 0.0, 1.0).map_err(rival)?;
         in_range("max_keypoint_ratio", r.max_keypoint_ratio, 0.0, 1.0).map_err(rival)?;
         in_range("min_lead", r.min_lead, 0.0, 1.0).map_err(rival)?;
+        let weak = |e: OptionError| e.under("weak");
+        count("below_inliers", self.weak.below_inliers, 0, crate::options::MAX_COUNT).map_err(weak)?;
+        in_range("min_confidence", self.weak.min_confidence, 0.0, 1.0).map_err(weak)?;
         self.appearance.validate().map_err(|e| e.under("appearance"))
     }
 }
@@ -297,6 +335,9 @@ pub enum Rejection {
         "ambiguous: the map rendered at a second pose {apart_m:.1} m / {apart_deg:.0} deg away looks as much like the frame (correlation {rival_ncc:.2} against {winner_ncc:.2})"
     )]
     LooksAlike { winner_ncc: f64, rival_ncc: f64, apart_m: f64, apart_deg: f64 },
+    /// A fix of few inliers whose confidence is below `[hgvl.acceptance.weak]`'s floor.
+    #[error("weak fix: {inliers} inliers at confidence {confidence:.2}, {required} required below {below} inliers")]
+    Unconfident { inliers: usize, confidence: f64, required: f64, below: usize },
     /// A tracked pose that moved further from the previous frame's than a frame can.
     #[error("{apart_m:.2} m / {apart_deg:.1} deg from the prior it was tracked from, {max_m} m / {max_deg} deg allowed")]
     FarFromPrior { apart_m: f64, apart_deg: f64, max_m: f64, max_deg: f64 },
@@ -615,6 +656,21 @@ fn rival_of(s: &Solved, explained: &HashSet<(u64, u64)>, r: &PoseEstimate, subse
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_weak_fix_needs_the_confidence_floor_and_a_strong_one_does_not() {
+        let weak = WeakFixOptions::default();
+        assert!(weak.refuses(43, true, 0.84), "ci 22 frame 223: 43 inliers, a rival of 24, at 0.84");
+        assert!(!weak.refuses(43, false, 0.84), "no second pose among the outliers");
+        assert!(WeakFixOptions { only_with_rival: false, ..weak }.refuses(43, false, 0.84));
+        assert!(!weak.refuses(43, true, 0.9), "at the floor");
+        assert!(!weak.refuses(70, true, 0.5), "70 inliers is not weak");
+        assert!(weak.refuses(25, true, f64::NAN), "a confidence that is not a number never vouches");
+        assert!(!WeakFixOptions { below_inliers: 0, ..weak }.refuses(25, true, 0.1), "below_inliers 0: off");
+        assert!(!WeakFixOptions { min_confidence: 0.0, ..weak }.refuses(25, true, 0.0), "min_confidence 0: off");
+        let bad = AcceptanceOptions { weak: WeakFixOptions { min_confidence: 1.5, ..weak }, ..Default::default() };
+        assert!(bad.validate().unwrap_err().to_string().contains("weak.min_confidence"));
+    }
 
     fn quality() -> FixQuality {
         FixQuality {

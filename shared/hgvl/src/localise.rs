@@ -857,7 +857,7 @@ impl Hgvl {
                 // Before `accept`: the rival search reuses a solver, not this one's inlier flags.
                 render_inliers = self.render_inliers(&corr.sources);
                 let (outcome, quality) = self.accept(e, &corr, camera, prior, Some(image), &mut times)?;
-                (outcome, e.num_inliers, Some(quality))
+                (self.refuse_weak(outcome, &quality), e.num_inliers, Some(quality))
             }
             Some(Ok(PoseOutcome::NoPose { reason, .. })) => (no_pose(PnpFailure::Solver(reason)), 0, None),
             // Too few or degenerate correspondences: a property of this frame, not an error.
@@ -970,6 +970,27 @@ impl Hgvl {
             _ => HgvlOutcome::Found(Box::new(e)),
         };
         Ok((outcome, q))
+    }
+
+    /// A found fix of few inliers with a rival, refused below `[hgvl.acceptance.weak]`'s
+    /// confidence floor unless the query's prior agrees with it; any other outcome as it is.
+    fn refuse_weak(&self, outcome: HgvlOutcome, q: &FixQuality) -> HgvlOutcome {
+        let acceptance = &self.opts.acceptance;
+        let corroborated = q.prior.is_some_and(|p| p.winner_agrees);
+        if !acceptance.enabled || corroborated || !matches!(outcome, HgvlOutcome::Found(_)) {
+            return outcome;
+        }
+        let confidence = self.opts.confidence.probability(q);
+        let weak = &acceptance.weak;
+        if weak.refuses(q.inliers, q.rival.is_some(), confidence) {
+            return HgvlOutcome::NoPose(NoPose::Rejected(Rejection::Unconfident {
+                inliers: q.inliers,
+                confidence,
+                required: weak.min_confidence,
+                below: weak.below_inliers,
+            }));
+        }
+        outcome
     }
 
     /// The map rendered at the winner's and the rival's pose compared with the frame

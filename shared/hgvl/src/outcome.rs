@@ -72,6 +72,7 @@ impl NoPose {
                     | R::Bunched { .. }
                     | R::LoosePosition { .. }
                     | R::LooseRotation { .. }
+                    | R::Unconfident { .. }
             ),
             Self::NoCandidates | Self::Engine(_) => false,
         }

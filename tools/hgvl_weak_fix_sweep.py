@@ -1,0 +1,77 @@
+#!/usr/bin/env python3
+"""The weak-fix confidence floor ([hgvl.acceptance.weak]) swept over HGVL replay reports.
+
+A fix with fewer than `below_inliers` inliers and a rival (`only_with_rival`, the default;
+`--any` drops that condition) is published only with `confidence` (the logistic P(within
+1.5 deg / 5 cm), shared/hgvl/README.md "Confidence") of at least `min_confidence`. This tool re-judges replays recorded with that floor off (the rest of the
+rule on, the default otherwise):
+
+    printf '[hgvl.acceptance.weak]\\nmin_confidence = 0.0\\n' > weak-off.toml
+    plumb-run replay --bundle B --sequence Q --method hgvl --config weak-off.toml --report R.json
+
+and prints, per (below_inliers, min_confidence), the wrong poses (> 10 deg or > 1 m) still
+published and the correct ones (within 10 deg / 1 m) the floor refuses, over every report given:
+
+    tools/hgvl_weak_fix_sweep.py sweep R1.json R2.json ...
+    tools/hgvl_weak_fix_sweep.py frames R1.json ...      # every wrong pose with its quality
+
+Replay every frame (no --every): the wrong poses that led to this floor sat between the
+frames an every-3rd replay looks at. Standard library only.
+"""
+import argparse
+import json
+
+
+def published(paths):
+    for path in paths:
+        with open(path) as f:
+            report = json.load(f)
+        for fr in report["frames"]:
+            if not fr["localized"]:
+                continue
+            q = fr["details"]["quality"]
+            wrong = fr["rot_err_deg"] > 10.0 or fr["trans_err_m"] > 1.0
+            yield path, fr, q, wrong
+
+
+def sweep(paths, below, confidences, any_weak):
+    rows = list(published(paths))
+    print(f"{len(rows)} published poses, {sum(w for *_, w in rows)} wrong, in {len(paths)} reports")
+    print("| below_inliers | min_confidence | wrong published | correct refused | of them within 1.5 deg / 5 cm |")
+    print("|---|---|---|---|---|")
+    for b in below:
+        for c in confidences:
+            refused = [(fr, w) for _, fr, q, w in rows if q["inliers"] < b and (any_weak or q.get("rival")) and not fr["confidence"] >= c]
+            kept_wrong = sum(w for *_, w in rows) - sum(w for _, w in refused)
+            fine = sum(1 for fr, w in refused if not w and fr["rot_err_deg"] <= 1.5 and fr["trans_err_m"] <= 0.05)
+            print(f"| {b} | {c} | {kept_wrong} | {sum(1 for _, w in refused if not w)} | {fine} |")
+
+
+def frames(paths):
+    for path, fr, q, wrong in published(paths):
+        if wrong:
+            rival = q.get("rival") or {}
+            print(f"{path} {fr['name']}: {fr['rot_err_deg']:.1f} deg / {fr['trans_err_m']:.2f} m off, {q['inliers']} inliers, "
+                  f"ratio {q['inlier_ratio']:.2f}, rms {q['rms_reproj_px']:.2f} px, {q['covered_cells']} cells, "
+                  f"confidence {fr['confidence']:.3f}, rival {rival.get('inliers', '-')}")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    s = sub.add_parser("sweep")
+    s.add_argument("reports", nargs="+")
+    s.add_argument("--below", default="50,60,70,80,100")
+    s.add_argument("--confidence", default="0.8,0.85,0.9,0.95")
+    s.add_argument("--any", action="store_true", help="every weak fix needs the confidence, with a rival or not")
+    f = sub.add_parser("frames")
+    f.add_argument("reports", nargs="+")
+    a = ap.parse_args()
+    if a.cmd == "sweep":
+        sweep(a.reports, [int(v) for v in a.below.split(",")], [float(v) for v in a.confidence.split(",")], a.any)
+    else:
+        frames(a.reports)
+
+
+if __name__ == "__main__":
+    main()
