@@ -143,7 +143,7 @@ def score(frames, r):
         # The weak-fix floor (localise.rs, after acceptance.rs `judge`): the frame's recorded
         # confidence, which a rule-off replay records for every solved pose.
         weak = r.get("weak", {})
-        has_rival = f["q"].get("rival") is not None or not weak.get("only_with_rival", True)
+        has_rival = f["q"].get("rival") is not None or not weak.get("only_with_rival", False)
         if not why and r["enabled"] and f["confidence"] is not None and f["q"]["inliers"] < weak.get("below_inliers", 0) \
                 and has_rival and not f["confidence"] >= weak.get("min_confidence", 0.0):
             why = "weak_unconfident"

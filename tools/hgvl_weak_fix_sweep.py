@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """The weak-fix confidence floor ([hgvl.acceptance.weak]) swept over HGVL replay reports.
 
-A fix with fewer than `below_inliers` inliers and a rival (`only_with_rival`, the default;
-`--any` drops that condition) is published only with `confidence` (the logistic P(within
+A fix with fewer than `below_inliers` inliers (with `--rival-only`: and a rival, as
+`only_with_rival = true`) is published only with `confidence` (the logistic P(within
 1.5 deg / 5 cm), shared/hgvl/README.md "Confidence") of at least `min_confidence`. This tool re-judges replays recorded with that floor off (the rest of the
 rule on, the default otherwise):
 
@@ -34,14 +34,14 @@ def published(paths):
             yield path, fr, q, wrong
 
 
-def sweep(paths, below, confidences, any_weak):
+def sweep(paths, below, confidences, rival_only):
     rows = list(published(paths))
     print(f"{len(rows)} published poses, {sum(w for *_, w in rows)} wrong, in {len(paths)} reports")
     print("| below_inliers | min_confidence | wrong published | correct refused | of them within 1.5 deg / 5 cm |")
     print("|---|---|---|---|---|")
     for b in below:
         for c in confidences:
-            refused = [(fr, w) for _, fr, q, w in rows if q["inliers"] < b and (any_weak or q.get("rival")) and not fr["confidence"] >= c]
+            refused = [(fr, w) for _, fr, q, w in rows if q["inliers"] < b and (not rival_only or q.get("rival")) and not fr["confidence"] >= c]
             kept_wrong = sum(w for *_, w in rows) - sum(w for _, w in refused)
             fine = sum(1 for fr, w in refused if not w and fr["rot_err_deg"] <= 1.5 and fr["trans_err_m"] <= 0.05)
             print(f"| {b} | {c} | {kept_wrong} | {sum(1 for _, w in refused if not w)} | {fine} |")
@@ -63,12 +63,12 @@ def main():
     s.add_argument("reports", nargs="+")
     s.add_argument("--below", default="50,60,70,80,100")
     s.add_argument("--confidence", default="0.8,0.85,0.9,0.95")
-    s.add_argument("--any", action="store_true", help="every weak fix needs the confidence, with a rival or not")
+    s.add_argument("--rival-only", action="store_true", help="only a weak fix with a rival needs the confidence")
     f = sub.add_parser("frames")
     f.add_argument("reports", nargs="+")
     a = ap.parse_args()
     if a.cmd == "sweep":
-        sweep(a.reports, [int(v) for v in a.below.split(",")], [float(v) for v in a.confidence.split(",")], a.any)
+        sweep(a.reports, [int(v) for v in a.below.split(",")], [float(v) for v in a.confidence.split(",")], a.rival_only)
     else:
         frames(a.reports)
 

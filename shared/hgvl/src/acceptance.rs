@@ -61,11 +61,11 @@ pub struct AcceptanceOptions {
     pub weak: WeakFixOptions,
 }
 
-/// `[hgvl.acceptance.weak]`: a fix of few inliers with a second pose among its outliers must
-/// also look precise. Replays of every frame (not every 3rd) of 12 ci halls found 6 wrong poses
-/// past the other tests, all with 35-64 inliers, a rival of 13-26 and confidence 0.50-0.84 (a
-/// look-alike wall 4 m along, a cabinet seen turned round; shared/hgvl/README.md "Weak
-/// fixes"). Applied to the retrieval fix only: a pose found at a prior has the motion gate.
+/// `[hgvl.acceptance.weak]`: a fix of few inliers must also look precise. Replays of every
+/// frame (not every 3rd) of 12 ci halls found 6 wrong poses past the other tests, all with
+/// 35-64 inliers and confidence 0.50-0.84 (a look-alike wall 4 m along, a cabinet seen turned
+/// round; shared/hgvl/README.md "Weak fixes"). Applied to the retrieval fix only: a pose
+/// found at a prior has the motion gate.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct WeakFixOptions {
@@ -75,14 +75,14 @@ pub struct WeakFixOptions {
     /// P(within 1.5 deg / 5 cm); 0: the floor is off).
     pub min_confidence: f64,
     /// Only a weak fix the rival search found a rival for (from its floor of 10 inliers up)
-    /// needs the confidence; false: every weak fix does (twice the correct fixes refused on
-    /// the held-out halls, no wrong one fewer).
+    /// needs the confidence. Off by default: it halves the correct fixes refused, but ci 22's
+    /// wall published frame 223 4 m off with no rival at all from a trained map.
     pub only_with_rival: bool,
 }
 
 impl Default for WeakFixOptions {
     fn default() -> Self {
-        Self { below_inliers: 70, min_confidence: 0.9, only_with_rival: true }
+        Self { below_inliers: 70, min_confidence: 0.9, only_with_rival: false }
     }
 }
 
@@ -661,8 +661,9 @@ mod tests {
     fn a_weak_fix_needs_the_confidence_floor_and_a_strong_one_does_not() {
         let weak = WeakFixOptions::default();
         assert!(weak.refuses(43, true, 0.84), "ci 22 frame 223: 43 inliers, a rival of 24, at 0.84");
-        assert!(!weak.refuses(43, false, 0.84), "no second pose among the outliers");
-        assert!(WeakFixOptions { only_with_rival: false, ..weak }.refuses(43, false, 0.84));
+        assert!(weak.refuses(38, false, 0.82), "the same frame from a trained map: no rival at all");
+        let with_rival = WeakFixOptions { only_with_rival: true, ..weak };
+        assert!(!with_rival.refuses(38, false, 0.82) && with_rival.refuses(43, true, 0.84));
         assert!(!weak.refuses(43, true, 0.9), "at the floor");
         assert!(!weak.refuses(70, true, 0.5), "70 inliers is not weak");
         assert!(weak.refuses(25, true, f64::NAN), "a confidence that is not a number never vouches");

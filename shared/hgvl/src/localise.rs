@@ -972,8 +972,8 @@ impl Hgvl {
         Ok((outcome, q))
     }
 
-    /// A found fix of few inliers with a rival, refused below `[hgvl.acceptance.weak]`'s
-    /// confidence floor unless the query's prior agrees with it; any other outcome as it is.
+    /// A found fix of few inliers refused below `[hgvl.acceptance.weak]`'s confidence floor
+    /// unless the query's prior agrees with it; any other outcome as it is.
     fn refuse_weak(&self, outcome: HgvlOutcome, q: &FixQuality) -> HgvlOutcome {
         let acceptance = &self.opts.acceptance;
         let corroborated = q.prior.is_some_and(|p| p.winner_agrees);
