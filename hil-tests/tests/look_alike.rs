@@ -96,7 +96,10 @@ fn a_look_alike_corner_that_wins_on_inliers_is_refused_by_how_the_map_looks_ther
     assert!(unchecked["details"]["quality"]["appearance"].is_null(), "{unchecked}");
 
     // With it (the default): the rival's render is the frame's view, the winner's is not.
-    let checked_frames = replay("checked", "");
+    // Frame 80 is a weak fix that `[hgvl.acceptance.weak]` refuses at the working resolution
+    // (a coarser try then publishes it, below); the settling is seen with that floor off.
+    const WEAK_OFF: &str = "[hgvl.acceptance.weak]\nmin_confidence = 0.0\n";
+    let checked_frames = replay("checked", WEAK_OFF);
     let checked = &checked_frames[0];
     assert_eq!(checked["localized"], false, "{checked}");
     let failure = checked["failure"].as_str().unwrap();
@@ -110,11 +113,20 @@ fn a_look_alike_corner_that_wins_on_inliers_is_refused_by_how_the_map_looks_ther
     let (refused, settled) = (&unchecked_frames[1], &checked_frames[1]);
     assert_eq!(refused["localized"], false, "{refused}");
     assert!(refused["failure"].as_str().unwrap().contains("ambiguous: a second pose"), "{refused}");
-    let never = replay("never", "[hgvl.acceptance.appearance]\nsettle_margin = 3.0\n");
+    let never = replay("never", &format!("{WEAK_OFF}[hgvl.acceptance.appearance]\nsettle_margin = 3.0\n"));
     assert_eq!(never[1]["localized"], false, "the check on but settling nothing: {}", never[1]);
     assert_eq!(settled["localized"], true, "{settled}");
     assert!(settled["rot_err_deg"].as_f64().unwrap() < 2.0 && settled["trans_err_m"].as_f64().unwrap() < 0.1, "{settled}");
     let seen = &settled["details"]["quality"]["appearance"];
     let (winner, rival) = (seen["winner_ncc"].as_f64().unwrap(), seen["rival_ncc"].as_f64().unwrap());
     assert!(winner - rival >= 0.3, "settled by the renders: {seen}");
+
+    // With every default the frame is still localised, by a coarser try, and frame 0 refused.
+    let defaults = replay("defaults", "");
+    assert_eq!(defaults[0]["localized"], false, "{}", defaults[0]);
+    let (coarse, at_80) = (&defaults[1]["details"]["coarse"], &defaults[1]);
+    assert_eq!(at_80["localized"], true, "{at_80}");
+    assert!(at_80["rot_err_deg"].as_f64().unwrap() < 2.0 && at_80["trans_err_m"].as_f64().unwrap() < 0.1, "{at_80}");
+    assert!(coarse[0]["failure"].is_null() && coarse[0]["scale"].as_f64().unwrap() < 1.0, "published by a coarser try: {coarse}");
+    assert!(settled["details"]["coarse"].as_array().is_some_and(|c| c.is_empty()), "without the floor, at the working resolution: {settled}");
 }
