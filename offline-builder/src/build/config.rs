@@ -569,6 +569,15 @@ mod tests {
     }
 
     #[test]
+    fn the_sharp_init_preset_changes_only_the_initialisation() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/sharp-init.toml");
+        let cfg = BuildConfig::load(&path).unwrap();
+        let init = cfg.init;
+        assert!(init.free_space_noise_at_1m > 0.0 && init.max_in_plane_voxels == 1.0 && init.ball_where_normals_disagree);
+        assert_eq!(BuildConfig { init: BuildConfig::default().init, ..cfg }, BuildConfig::default());
+    }
+
+    #[test]
     fn partial_files_keep_defaults_and_unknown_keys_fail() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("b.toml");

@@ -221,8 +221,8 @@ fn init(inputs: &Inputs, cfg: &InitConfig, log: &Log) -> anyhow::Result<Gaussian
         .collect();
     let (g, stats) = init_from_rgbd(&rgbd, &cfg.options)?;
     log.line(format!(
-        "gaussians: {} initialised from {} RGB-D frames ({} points, voxel {:.3} m)",
-        stats.gaussians, stats.frames, stats.points, stats.voxel_size
+        "gaussians: {} initialised from {} RGB-D frames ({} points, voxel {:.3} m; {} floaters carved)",
+        stats.gaussians, stats.frames, stats.points, stats.voxel_size, stats.carved
     ));
     Ok(g)
 }
