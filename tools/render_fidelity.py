@@ -58,7 +58,7 @@ def png_size(path):
 
 
 def spread(n, count, margin):
-    """`count` indices evenly from `margin` to `n - margin`, truncated (numpy.linspace(...).astype(int))."""
+    """`count` positions evenly from `margin` to `n - margin`, truncated (numpy.linspace(...).astype(int))."""
     lo, hi = margin, n - margin
     if count <= 1:
         return [lo] if count == 1 else []
@@ -100,13 +100,15 @@ def main():
 
         poses, frames = [], {}
         for tag, sub, count, margin in (("q", "query", a.queries, 5), ("k", "mapping", a.keyframes, 10)):
-            n = len(glob.glob(os.path.join(a.dataset, sub, "frame-*.pose.txt")))
-            for i in spread(n, count, margin):
-                m = read_pose(os.path.join(a.dataset, sub, f"frame-{i:06d}.pose.txt"))
+            files = sorted(glob.glob(os.path.join(a.dataset, sub, "frame-*.pose.txt")))
+            margin = min(margin, max(len(files) // 4, 0))
+            for i in spread(len(files), count, margin):
+                m = read_pose(files[i])
                 q = quaternion([row[:3] for row in m])
-                name = f"{tag}{i}"
+                stem = files[i][: -len(".pose.txt")]
+                name = f"{tag}{int(stem.rsplit('-', 1)[1])}"
                 poses.append(f"{name} {m[0][3]} {m[1][3]} {m[2][3]} {q[0]} {q[1]} {q[2]} {q[3]}")
-                frames[name] = os.path.join(a.dataset, sub, f"frame-{i:06d}.color.png")
+                frames[name] = stem + ".color.png"
         pose_file = os.path.join(tmp, "poses.txt")
         open(pose_file, "w").write("\n".join(poses) + "\n")
         width, height = png_size(next(iter(frames.values())))
