@@ -19,7 +19,6 @@ keyframes (defaults 8 and 4). Standard library only; needs `plumb-build` on PATH
 import argparse
 import glob
 import json
-import math
 import os
 import re
 import struct
@@ -27,26 +26,8 @@ import subprocess
 import sys
 import tempfile
 
-
-def read_pose(path):
-    rows = [[float(v) for v in line.split()] for line in open(path) if line.strip()]
-    return rows[:3]
-
-
-def quaternion(r):
-    """x, y, z, w of a 3x3 rotation (rows)."""
-    t = r[0][0] + r[1][1] + r[2][2]
-    if t > 0:
-        s = math.sqrt(t + 1) * 2
-        return ((r[2][1] - r[1][2]) / s, (r[0][2] - r[2][0]) / s, (r[1][0] - r[0][1]) / s, 0.25 * s)
-    i = max(range(3), key=lambda k: r[k][k])
-    j, k = (i + 1) % 3, (i + 2) % 3
-    s = math.sqrt(1 + r[i][i] - r[j][j] - r[k][k]) * 2
-    q = [0.0, 0.0, 0.0]
-    q[i] = 0.25 * s
-    q[j] = (r[j][i] + r[i][j]) / s
-    q[k] = (r[k][i] + r[i][k]) / s
-    return (q[0], q[1], q[2], (r[k][j] - r[j][k]) / s)
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from work_poses_eval import quat_of, read_pose  # noqa: E402  (the same pose.txt reading)
 
 
 def png_size(path):
@@ -103,11 +84,11 @@ def main():
             files = sorted(glob.glob(os.path.join(a.dataset, sub, "frame-*.pose.txt")))
             margin = min(margin, max(len(files) // 4, 0))
             for i in spread(len(files), count, margin):
-                m = read_pose(files[i])
-                q = quaternion([row[:3] for row in m])
+                rotation, t = read_pose(files[i])
+                q = quat_of(rotation)
                 stem = files[i][: -len(".pose.txt")]
                 name = f"{tag}{int(stem.rsplit('-', 1)[1])}"
-                poses.append(f"{name} {m[0][3]} {m[1][3]} {m[2][3]} {q[0]} {q[1]} {q[2]} {q[3]}")
+                poses.append(f"{name} {t[0]} {t[1]} {t[2]} {q[0]} {q[1]} {q[2]} {q[3]}")
                 frames[name] = stem + ".color.png"
         pose_file = os.path.join(tmp, "poses.txt")
         open(pose_file, "w").write("\n".join(poses) + "\n")
