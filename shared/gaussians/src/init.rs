@@ -7,11 +7,14 @@
 //! grid. Each occupied voxel becomes one flat disc: centre and colour are the means of its
 //! points, the disc normal is the mean of the per-pixel normals (from depth neighbours, oriented
 //! towards the camera), the in-plane size is the larger of the pixel footprint and half the
-//! voxel, the thickness a tenth of that. The means weigh each point by `1 / z^p` (its depth z):
-//! depth noise grows as z², so a far view's points are centimetres off and its pixels cover
-//! more of the surface; unweighted, the many far views of a hall smear every near surface.
-//! When more voxels are occupied than the target count, the grid is coarsened until the count
-//! fits.
+//! voxel, the thickness a tenth of that. When more voxels are occupied than the target count,
+//! the grid is coarsened until the count fits.
+//!
+//! Off by default (configs/sharp-init.toml turns them on; README "RGB-D initialisation: sharp
+//! renders"): the means weigh each point by `1 / z^p`, the in-plane size is clamped to
+//! `max_in_plane_voxels`, voxels whose normals disagree become balls, and free-space carving
+//! drops the discs more frames saw past than saw. A hall's far views have centimetres of depth
+//! noise and pixels wider than a voxel; without these their discs streak every wall.
 
 use std::collections::HashMap;
 
@@ -173,15 +176,18 @@ struct DepthPoint {
     rgb: Option<Vector3<f64>>,
 }
 
+fn valid_depth(d: f32, opts: &InitOptions) -> bool {
+    d.is_finite() && d >= opts.min_depth && d <= opts.max_depth
+}
+
 /// Visits every `pixel_stride`-th valid depth pixel of `f` (buffers already checked).
 fn for_each_point(f: &RgbdFrame, opts: &InitOptions, mut visit: impl FnMut(&DepthPoint)) {
     let (cw, ch) = (f.color_size.0 as usize, f.color_size.1 as usize);
     let (dw, dh) = (f.depth_size.0 as usize, f.depth_size.1 as usize);
     let dk = f.depth_k;
-    let valid = |d: f32| d.is_finite() && d >= opts.min_depth && d <= opts.max_depth;
     let back = |u: usize, v: usize| -> Option<Vector3<f64>> {
         let d = f.depth[v * dw + u];
-        valid(d).then(|| {
+        valid_depth(d, opts).then(|| {
             let z = d as f64;
             Vector3::new((u as f64 - dk.cx) / dk.fx * z, (v as f64 - dk.cy) / dk.fy * z, z)
         })
@@ -253,10 +259,11 @@ fn depth_votes(p: &Vector3<f64>, frames: &[RgbdFrame], world_to_camera: &[Pose],
         if u < 0.0 || v < 0.0 || u >= dw || v >= dh {
             continue;
         }
-        let d = f.depth[v as usize * f.depth_size.0 as usize + u as usize] as f64;
-        if !(d.is_finite() && d >= opts.min_depth as f64 && d <= opts.max_depth as f64) {
+        let d = f.depth[v as usize * f.depth_size.0 as usize + u as usize];
+        if !valid_depth(d, opts) {
             continue;
         }
+        let d = d as f64;
         let tolerance = voxel.max(opts.free_space_noise_at_1m as f64 * c.z * c.z);
         if d > c.z + tolerance {
             free += 1;
