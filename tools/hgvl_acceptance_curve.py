@@ -132,6 +132,15 @@ def load(arg):
     return name, frames
 
 
+def vouched_by_render(q, weak):
+    """`[hgvl.acceptance.weak] vouch_ncc` / `vouch_lead` (acceptance.rs `vouched_by`) on the
+    recorded renders: a rule-off replay renders every weak fix."""
+    a = q.get("appearance") or {}
+    w, rv = a.get("winner_ncc"), a.get("rival_ncc")
+    ncc, lead = weak.get("vouch_ncc", 2.0), weak.get("vouch_lead", 0.0)
+    return ncc <= 1.0 and w is not None and w >= ncc and (rv is None or w - rv >= lead)
+
+
 def score(frames, r):
     """Localised share, wrong and near-wrong poses, recall and rejection reasons under rule r."""
     n = len(frames)
@@ -145,7 +154,8 @@ def score(frames, r):
         weak = r.get("weak", {})
         has_rival = f["q"].get("rival") is not None or not weak.get("only_with_rival", False)
         if not why and r["enabled"] and f["confidence"] is not None and f["q"]["inliers"] < weak.get("below_inliers", 0) \
-                and has_rival and not f["confidence"] >= weak.get("min_confidence", 0.0):
+                and has_rival and not f["confidence"] >= weak.get("min_confidence", 0.0) \
+                and not vouched_by_render(f["q"], weak):
             why = "weak_unconfident"
         if why:
             out["reasons"][why] = out["reasons"].get(why, 0) + 1

@@ -14,6 +14,10 @@ published and the correct ones (within 10 deg / 1 m) the floor refuses, over eve
 
     tools/hgvl_weak_fix_sweep.py sweep R1.json R2.json ...
     tools/hgvl_weak_fix_sweep.py frames R1.json ...      # every wrong pose with its quality
+    tools/hgvl_weak_fix_sweep.py vouch R1.json ...       # `vouch_ncc` swept at the floor (0.9 below 70)
+
+A weak-off replay renders the map at every weak fix (`[hgvl.acceptance.weak] vouch_ncc`'s
+evidence); reports of plumb-run before 2026-12-25 hold renders only where a rival was rendered.
 
 Replay every frame (no --every): the wrong poses that led to this floor sat between the
 frames an every-3rd replay looks at. Standard library only.
@@ -47,6 +51,24 @@ def sweep(paths, below, confidences, rival_only):
             print(f"| {b} | {c} | {kept_wrong} | {sum(1 for _, w in refused if not w)} | {fine} |")
 
 
+def vouch(paths, below, confidence, nccs, lead):
+    """`vouch_ncc` swept at one floor: of the weak fixes the floor refuses, those the map's
+    render at the fix vouches for (winner correlation >= ncc and >= lead over the rival's)."""
+    rows = list(published(paths))
+    refused = [(fr, q, w) for _, fr, q, w in rows if q["inliers"] < below and not fr["confidence"] >= confidence]
+    seen = [(fr, (q.get("appearance") or {}), w) for fr, q, w in refused if (q.get("appearance") or {}).get("winner_ncc") is not None]
+    print(f"{len(refused)} weak fixes under confidence {confidence} below {below} inliers, {sum(w for *_, w in refused)} wrong; "
+          f"{len(seen)} with the winner's render compared")
+    print("wrong, by render correlation: " + ", ".join(f"{a['winner_ncc']:.2f}" for _, a, w in sorted(seen, key=lambda s: s[1]["winner_ncc"]) if w))
+    print("| vouch_ncc | wrong vouched for | correct vouched for | of them within 1.5 deg / 5 cm | correct still refused |")
+    print("|---|---|---|---|---|")
+    for n in nccs:
+        ok = [(fr, w) for fr, a, w in seen if a["winner_ncc"] >= n and (a.get("rival_ncc") is None or a["winner_ncc"] - a["rival_ncc"] >= lead)]
+        fine = sum(1 for fr, w in ok if not w and fr["rot_err_deg"] <= 1.5 and fr["trans_err_m"] <= 0.05)
+        correct = sum(1 for _, w in ok if not w)
+        print(f"| {n} | {sum(w for _, w in ok)} | {correct} | {fine} | {sum(1 for *_, w in refused if not w) - correct} |")
+
+
 def frames(paths):
     for path, fr, q, wrong in published(paths):
         if wrong:
@@ -64,11 +86,19 @@ def main():
     s.add_argument("--below", default="50,60,70,80,100")
     s.add_argument("--confidence", default="0.8,0.85,0.9,0.95")
     s.add_argument("--rival-only", action="store_true", help="only a weak fix with a rival needs the confidence")
+    v = sub.add_parser("vouch", help="[hgvl.acceptance.weak] vouch_ncc swept at one floor")
+    v.add_argument("reports", nargs="+")
+    v.add_argument("--below", type=int, default=70)
+    v.add_argument("--confidence", type=float, default=0.9)
+    v.add_argument("--ncc", default="0.6,0.65,0.7,0.75,0.8,0.85")
+    v.add_argument("--lead", type=float, default=0.1, help="vouch_lead: the winner's render over the rival's")
     f = sub.add_parser("frames")
     f.add_argument("reports", nargs="+")
     a = ap.parse_args()
     if a.cmd == "sweep":
         sweep(a.reports, [int(v) for v in a.below.split(",")], [float(v) for v in a.confidence.split(",")], a.rival_only)
+    elif a.cmd == "vouch":
+        vouch(a.reports, a.below, a.confidence, [float(v) for v in a.ncc.split(",")], a.lead)
     else:
         frames(a.reports)
 

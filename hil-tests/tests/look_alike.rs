@@ -96,8 +96,8 @@ fn a_look_alike_corner_that_wins_on_inliers_is_refused_by_how_the_map_looks_ther
     assert!(unchecked["details"]["quality"]["appearance"].is_null(), "{unchecked}");
 
     // With it (the default): the rival's render is the frame's view, the winner's is not.
-    // Frame 80 is a weak fix that `[hgvl.acceptance.weak]` refuses at the working resolution
-    // (a coarser try then publishes it, below); the settling is seen with that floor off.
+    // Frame 80 is a weak fix under `[hgvl.acceptance.weak]`'s confidence floor (its render
+    // vouches for it, below); the settling is seen with that floor off.
     const WEAK_OFF: &str = "[hgvl.acceptance.weak]\nmin_confidence = 0.0\n";
     let checked_frames = replay("checked", WEAK_OFF);
     let checked = &checked_frames[0];
@@ -121,10 +121,19 @@ fn a_look_alike_corner_that_wins_on_inliers_is_refused_by_how_the_map_looks_ther
     let (winner, rival) = (seen["winner_ncc"].as_f64().unwrap(), seen["rival_ncc"].as_f64().unwrap());
     assert!(winner - rival >= 0.3, "settled by the renders: {seen}");
 
-    // With every default the frame is still localised, by a coarser try, and frame 0 refused.
+    // With every default the frame is still localised, and frame 0 refused: the map rendered
+    // at frame 80's weak fix looks like the frame, which vouches for it at the working
+    // resolution; without that vouch a coarser try publishes it.
     let defaults = replay("defaults", "");
     assert_eq!(defaults[0]["localized"], false, "{}", defaults[0]);
-    let (coarse, at_80) = (&defaults[1]["details"]["coarse"], &defaults[1]);
+    let at_80 = &defaults[1];
+    assert_eq!(at_80["localized"], true, "{at_80}");
+    assert!(at_80["rot_err_deg"].as_f64().unwrap() < 2.0 && at_80["trans_err_m"].as_f64().unwrap() < 0.1, "{at_80}");
+    assert_eq!(at_80["details"]["quality"]["vouched_by_render"], true, "{at_80}");
+    assert!(at_80["confidence"].as_f64().unwrap() < 0.9, "under the floor, published by its render: {at_80}");
+    assert!(at_80["details"]["coarse"].as_array().is_some_and(|c| c.is_empty()), "at the working resolution: {at_80}");
+    let unvouched = replay("unvouched", "[hgvl.acceptance.weak]\nvouch_ncc = 2.0\n");
+    let (coarse, at_80) = (&unvouched[1]["details"]["coarse"], &unvouched[1]);
     assert_eq!(at_80["localized"], true, "{at_80}");
     assert!(at_80["rot_err_deg"].as_f64().unwrap() < 2.0 && at_80["trans_err_m"].as_f64().unwrap() < 0.1, "{at_80}");
     assert!(coarse[0]["failure"].is_null() && coarse[0]["scale"].as_f64().unwrap() < 1.0, "published by a coarser try: {coarse}");

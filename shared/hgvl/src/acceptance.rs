@@ -78,11 +78,22 @@ pub struct WeakFixOptions {
     /// needs the confidence. Off by default: it halves the correct fixes refused, but ci 22's
     /// wall published frame 223 4 m off with no rival at all from a trained map.
     pub only_with_rival: bool,
+    /// A weak fix under the floor is still published when the map rendered at it correlates
+    /// with the frame at least this much (`[hgvl.acceptance.appearance]`'s comparison), and by
+    /// `vouch_lead` more than its rival's render: the whole view confirms what few keypoints
+    /// found. Every wrong weak fix of the every-frame replays rendered at 0.64 or less, the
+    /// correct ones at a median 0.83 (shared/hgvl/README.md "Weak fixes"). Above 1: never.
+    pub vouch_ncc: f64,
+    /// See `vouch_ncc`; a rival whose render covers too little to compare does not hold it back.
+    pub vouch_lead: f64,
 }
+
+/// [`WeakFixOptions::vouch_ncc`] that vouches for nothing (correlations are at most 1).
+pub const VOUCH_NEVER: f64 = 2.0;
 
 impl Default for WeakFixOptions {
     fn default() -> Self {
-        Self { below_inliers: 70, min_confidence: 0.9, only_with_rival: false }
+        Self { below_inliers: 70, min_confidence: 0.9, only_with_rival: false, vouch_ncc: 0.75, vouch_lead: 0.1 }
     }
 }
 
@@ -91,6 +102,22 @@ impl WeakFixOptions {
     pub fn refuses(&self, inliers: usize, has_rival: bool, confidence: f64) -> bool {
         let confident = confidence >= self.min_confidence; // NaN is not
         inliers < self.below_inliers && (has_rival || !self.only_with_rival) && !confident
+    }
+
+    /// Renders may vouch for a weak fix (`vouch_ncc` of 1 or less).
+    pub fn may_vouch(&self) -> bool {
+        self.vouch_ncc <= 1.0
+    }
+
+    /// The map rendered at the weak fix resembles the frame enough, and more than at its rival,
+    /// to publish it below the floor. Without the winner's correlation nothing is vouched for.
+    pub fn vouched_by(&self, appearance: Option<&AppearanceCheck>) -> bool {
+        let Some(a) = appearance.filter(|_| self.may_vouch()) else { return false };
+        match (a.winner_ncc, a.rival_ncc) {
+            (Some(w), Some(r)) => w >= self.vouch_ncc && w - r >= self.vouch_lead,
+            (Some(w), None) => w >= self.vouch_ncc,
+            (None, _) => false,
+        }
     }
 }
 
@@ -206,6 +233,8 @@ impl AcceptanceOptions {
         let weak = |e: OptionError| e.under("weak");
         count("below_inliers", self.weak.below_inliers, 0, crate::options::MAX_COUNT).map_err(weak)?;
         in_range("min_confidence", self.weak.min_confidence, 0.0, 1.0).map_err(weak)?;
+        in_range("vouch_ncc", self.weak.vouch_ncc, -1.0, VOUCH_NEVER).map_err(weak)?;
+        in_range("vouch_lead", self.weak.vouch_lead, 0.0, 2.0).map_err(weak)?;
         self.appearance.validate().map_err(|e| e.under("appearance"))
     }
 }
@@ -307,6 +336,9 @@ pub struct FixQuality {
     /// The map rendered at the winner and at the rival, compared with the frame (None: not
     /// checked, no rival of `appearance.min_rival_inliers`, or the map has no Gaussians).
     pub appearance: Option<AppearanceCheck>,
+    /// A weak fix under the confidence floor that the renders vouched for
+    /// (`[hgvl.acceptance.weak] vouch_ncc`), and so published.
+    pub vouched_by_render: bool,
 }
 
 /// Why a pose was not published.
@@ -336,11 +368,20 @@ pub enum Rejection {
     )]
     LooksAlike { winner_ncc: f64, rival_ncc: f64, apart_m: f64, apart_deg: f64 },
     /// A fix of few inliers whose confidence is below `[hgvl.acceptance.weak]`'s floor.
-    #[error("weak fix: {inliers} inliers at confidence {confidence:.2}, {required} required below {below} inliers")]
-    Unconfident { inliers: usize, confidence: f64, required: f64, below: usize },
+    #[error("weak fix: {inliers} inliers at confidence {confidence:.2}, {required} required below {below} inliers{}", vouch_note(*render_ncc, *rival_render_ncc))]
+    Unconfident { inliers: usize, confidence: f64, required: f64, below: usize, render_ncc: Option<f64>, rival_render_ncc: Option<f64> },
     /// A tracked pose that moved further from the previous frame's than a frame can.
     #[error("{apart_m:.2} m / {apart_deg:.1} deg from the prior it was tracked from, {max_m} m / {max_deg} deg allowed")]
     FarFromPrior { apart_m: f64, apart_deg: f64, max_m: f64, max_deg: f64 },
+}
+
+/// What the renders said of a weak fix they did not vouch for (nothing when none was compared).
+fn vouch_note(render_ncc: Option<f64>, rival_render_ncc: Option<f64>) -> String {
+    match (render_ncc, rival_render_ncc) {
+        (Some(w), Some(r)) => format!("; the map rendered there correlates {w:.2} with the frame, at the rival {r:.2}"),
+        (Some(w), None) => format!("; the map rendered there correlates {w:.2} with the frame"),
+        (None, _) => String::new(),
+    }
 }
 
 impl FixQuality {
@@ -454,6 +495,7 @@ pub fn assess(s: &Solved, prior: Option<&Pose>, pnp: &AbsolutePoseOptions, o: &A
         rival,
         appearance: None,
         prior: prior.map(|p| check_prior(p, &e.pose, rival.as_ref(), &o.rival)),
+        vouched_by_render: false,
     }
 }
 
@@ -673,6 +715,27 @@ mod tests {
         assert!(bad.validate().unwrap_err().to_string().contains("weak.min_confidence"));
     }
 
+    #[test]
+    fn a_render_that_looks_like_the_frame_vouches_for_a_weak_fix_and_a_look_alike_does_not() {
+        let weak = WeakFixOptions::default();
+        let seen = |winner, rival| Some(AppearanceCheck { winner_ncc: winner, rival_ncc: rival, ms: 1.0 });
+        assert!(weak.vouched_by(seen(Some(0.83), None).as_ref()), "the median correct weak fix, no rival rendered");
+        assert!(weak.vouched_by(seen(Some(0.83), Some(0.40)).as_ref()), "clearly more like the frame than its rival");
+        assert!(!weak.vouched_by(seen(Some(0.64), None).as_ref()), "ci 5 frame 136, 10.7 deg off, rendered at 0.64");
+        assert!(!weak.vouched_by(seen(Some(0.80), Some(0.75)).as_ref()), "a rival that looks nearly as alike holds it back");
+        assert!(!weak.vouched_by(seen(None, Some(0.1)).as_ref()), "no winner render, nothing vouched for");
+        assert!(!weak.vouched_by(None), "nothing rendered");
+        let never = WeakFixOptions { vouch_ncc: VOUCH_NEVER, ..weak };
+        assert!(!never.may_vouch() && !never.vouched_by(seen(Some(1.0), None).as_ref()));
+        let bad = AcceptanceOptions { weak: WeakFixOptions { vouch_ncc: 2.5, ..weak }, ..Default::default() };
+        assert!(bad.validate().unwrap_err().to_string().contains("weak.vouch_ncc"));
+        let why = Rejection::Unconfident { inliers: 43, confidence: 0.84, required: 0.9, below: 70, render_ncc: Some(0.53), rival_render_ncc: Some(0.52) };
+        assert_eq!(
+            why.to_string(),
+            "weak fix: 43 inliers at confidence 0.84, 0.9 required below 70 inliers; the map rendered there correlates 0.53 with the frame, at the rival 0.52"
+        );
+    }
+
     fn quality() -> FixQuality {
         FixQuality {
             inliers: 120,
@@ -687,6 +750,7 @@ mod tests {
             rival: None,
             prior: None,
             appearance: None,
+            vouched_by_render: false,
         }
     }
 

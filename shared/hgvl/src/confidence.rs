@@ -114,6 +114,7 @@ mod tests {
             rival: None,
             prior: None,
             appearance: None,
+            vouched_by_render: false,
         }
     }
 

@@ -856,8 +856,8 @@ impl Hgvl {
             Some(Ok(PoseOutcome::Found(e))) => {
                 // Before `accept`: the rival search reuses a solver, not this one's inlier flags.
                 render_inliers = self.render_inliers(&corr.sources);
-                let (outcome, quality) = self.accept(e, &corr, camera, prior, Some(image), &mut times)?;
-                (self.refuse_weak(outcome, &quality), e.num_inliers, Some(quality))
+                let (outcome, mut quality) = self.accept(e, &corr, camera, prior, Some(image), &mut times)?;
+                (self.refuse_weak(outcome, &mut quality, image, camera, &mut times)?, e.num_inliers, Some(quality))
             }
             Some(Ok(PoseOutcome::NoPose { reason, .. })) => (no_pose(PnpFailure::Solver(reason)), 0, None),
             // Too few or degenerate correspondences: a property of this frame, not an error.
@@ -960,9 +960,10 @@ impl Hgvl {
                     Err(Rejection::Ambiguous { .. }) => acceptance.appearance.may_settle(),
                     Err(_) => false,
                 });
-        if let (Some(image), Some(rival)) = (image.filter(|_| worth_rendering), q.rival.as_ref()) {
+        let strong_rival = q.rival.as_ref().filter(|r| r.inliers >= acceptance.appearance.min_rival_inliers);
+        if let (Some(image), Some(rival)) = (image.filter(|_| worth_rendering), strong_rival) {
             let t = Instant::now();
-            q.appearance = self.appearance_of(image, camera, &e.pose, &rival.pose, rival.inliers)?;
+            q.appearance = self.appearance_of(image, camera, &e.pose, Some(&rival.pose))?;
             times.appearance_ms += ms(t);
         }
         let outcome = match judge(&q, &self.opts.acceptance) {
@@ -973,46 +974,60 @@ impl Hgvl {
     }
 
     /// A found fix of few inliers refused below `[hgvl.acceptance.weak]`'s confidence floor
-    /// unless the query's prior agrees with it; any other outcome as it is.
-    fn refuse_weak(&self, outcome: HgvlOutcome, q: &FixQuality) -> HgvlOutcome {
-        let acceptance = &self.opts.acceptance;
-        let corroborated = q.prior.is_some_and(|p| p.winner_agrees);
-        if !acceptance.enabled || corroborated || !matches!(outcome, HgvlOutcome::Found(_)) {
-            return outcome;
-        }
-        let confidence = self.opts.confidence.probability(q);
-        let weak = &acceptance.weak;
-        if weak.refuses(q.inliers, q.rival.is_some(), confidence) {
-            return HgvlOutcome::NoPose(NoPose::Rejected(Rejection::Unconfident {
-                inliers: q.inliers,
-                confidence,
-                required: weak.min_confidence,
-                below: weak.below_inliers,
-            }));
-        }
-        outcome
-    }
-
-    /// The map rendered at the winner's and the rival's pose compared with the frame
-    /// ([`crate::appearance`]); None when the check is off, the rival is weaker than
-    /// `min_rival_inliers` or the map holds no Gaussians.
-    fn appearance_of(
+    /// unless the query's prior agrees with it or the map rendered at it vouches for it; any
+    /// other outcome as it is. Renders the winner (and its rival) when `accept` did not, and
+    /// records them in `q`.
+    fn refuse_weak(
         &self,
+        outcome: HgvlOutcome,
+        q: &mut FixQuality,
         image: &RgbImage,
         camera: &Camera,
-        winner: &Pose,
-        rival: &Pose,
-        rival_inliers: usize,
-    ) -> Result<Option<AppearanceCheck>, HgvlError> {
+        times: &mut StageTimes,
+    ) -> Result<HgvlOutcome, HgvlError> {
+        let HgvlOutcome::Found(e) = &outcome else { return Ok(outcome) };
+        let (acceptance, weak) = (&self.opts.acceptance, &self.opts.acceptance.weak);
+        let corroborated = q.prior.is_some_and(|p| p.winner_agrees);
+        let confidence = self.opts.confidence.probability(q);
+        let refused = acceptance.enabled && !corroborated && weak.refuses(q.inliers, q.rival.is_some(), confidence);
+        // With the rule or the floor off (calibration runs: tools/hgvl_weak_fix_sweep.py) every
+        // weak fix's render is recorded, as every rival's is.
+        let calibrating = (!acceptance.enabled || weak.min_confidence <= 0.0) && q.inliers < weak.below_inliers;
+        if (refused || calibrating) && weak.may_vouch() && q.appearance.is_none() {
+            let t = Instant::now();
+            q.appearance = self.appearance_of(image, camera, &e.pose, q.rival.as_ref().map(|r| &r.pose))?;
+            times.appearance_ms += ms(t);
+        }
+        if !refused {
+            return Ok(outcome);
+        }
+        if weak.vouched_by(q.appearance.as_ref()) {
+            q.vouched_by_render = true;
+            return Ok(outcome);
+        }
+        Ok(HgvlOutcome::NoPose(NoPose::Rejected(Rejection::Unconfident {
+            inliers: q.inliers,
+            confidence,
+            required: weak.min_confidence,
+            below: weak.below_inliers,
+            render_ncc: q.appearance.and_then(|a| a.winner_ncc),
+            rival_render_ncc: q.appearance.and_then(|a| a.rival_ncc),
+        })))
+    }
+
+    /// The map rendered at the winner's pose, and at the rival's when given, compared with
+    /// the frame ([`crate::appearance`]); None when the check is off or the map holds no
+    /// Gaussians.
+    fn appearance_of(&self, image: &RgbImage, camera: &Camera, winner: &Pose, rival: Option<&Pose>) -> Result<Option<AppearanceCheck>, HgvlError> {
         let o = &self.opts.acceptance.appearance;
-        if !o.enabled || rival_inliers < o.min_rival_inliers {
+        if !o.enabled {
             return Ok(None);
         }
         let Some(gaussians) = self.map.gaussians()? else { return Ok(None) };
         let t = Instant::now();
         let frame = AppearanceFrame::new(image, camera, o.width);
         let (winner_ncc, rival_ncc) = match &frame {
-            Some(f) => (f.resemblance(gaussians, winner, o), f.resemblance(gaussians, rival, o)),
+            Some(f) => (f.resemblance(gaussians, winner, o), rival.and_then(|r| f.resemblance(gaussians, r, o))),
             None => (None, None),
         };
         Ok(Some(AppearanceCheck { winner_ncc, rival_ncc, ms: ms(t) }))
