@@ -267,7 +267,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("command", choices=["rule", "curve", "calibrate", "table", "settle"])
     ap.add_argument("reports", nargs="+", help="NAME=report.json (a replay with [hgvl.acceptance] enabled = false)")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a rule value (rival.max_ratio=0.4, appearance.settle_margin=0.3); default: configs/runtime.toml")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a rule value (rival.max_ratio=0.4, appearance.settle_margin=0.3, weak.vouch_ncc=2.0); default: configs/runtime.toml")
     ap.add_argument("--sweep", type=lambda s: [int(v) for v in s.split(",")], default=[15, 20, 25, 30, 40, 50, 60, 80, 100])
     ap.add_argument("--settle", type=lambda s: [float(v) for v in s.split(",")], default=[3.0, 0.5, 0.4, 0.3, 0.25, 0.2, 0.15, 0.1, 0.05],
                     help="settle: the appearance.settle_margin values to sweep (3: never)")
@@ -278,12 +278,9 @@ def main():
     r["enabled"] = True
     for kv in a.set:
         k, _, v = kv.partition("=")
-        if k.startswith("rival."):
-            r["rival"][k[6:]] = float(v) if "." in v else int(v)
-        elif k.startswith("appearance."):
-            r.setdefault("appearance", {})[k[11:]] = float(v) if "." in v else int(v)
-        else:
-            r[k] = float(v) if "." in v else int(v)
+        table, _, key = k.rpartition(".")
+        # A sub-table's key (rival.max_ratio, appearance.settle_margin, weak.vouch_ncc) or the rule's own.
+        (r.setdefault(table, {}) if table else r)[key] = float(v) if "." in v else int(v)
     sets = [load(x) for x in a.reports]
     {"rule": cmd_rule, "curve": cmd_curve, "calibrate": cmd_calibrate, "table": cmd_table, "settle": cmd_settle}[a.command](sets, r, a)
 
