@@ -280,7 +280,10 @@ def main():
         k, _, v = kv.partition("=")
         table, _, key = k.rpartition(".")
         # A sub-table's key (rival.max_ratio, appearance.settle_margin, weak.vouch_ncc) or the rule's own.
-        (r.setdefault(table, {}) if table else r)[key] = float(v) if "." in v else int(v)
+        target = r.get(table) if table else r
+        if not isinstance(target, dict) or key not in target:
+            sys.exit(f"--set {kv}: configs/runtime.toml's [hgvl.acceptance] has no key {k}")
+        target[key] = float(v) if "." in v else int(v)
     sets = [load(x) for x in a.reports]
     {"rule": cmd_rule, "curve": cmd_curve, "calibrate": cmd_calibrate, "table": cmd_table, "settle": cmd_settle}[a.command](sets, r, a)
 
