@@ -11,6 +11,10 @@
     tools/hgvl_coarse_compare.py calibration NAME=BEFORE.json,AFTER.json ...
         the published confidence of the coarse poses against how many are within 1.5 deg / 5 cm,
         per bin and in all (mean predicted, observed share, Brier score)
+    tools/hgvl_coarse_compare.py second REPORT.json ...
+        the frames that reached a second coarser try, split by whether the first coarser try
+        solved a pose (its inliers > 0), and how many of each the second try localised: the
+        evidence for [hgvl.query] coarse_needs_pose (plain reports, no pairs)
 """
 import json
 import sys
@@ -99,10 +103,31 @@ def calibration(specs):
         print(f"\n{len(poses)} coarse poses: mean predicted {mean:.3f}, observed within 1.5°/5 cm {sum(fine) / len(poses):.3f}, Brier {brier:.4f}")
 
 
+def second(paths):
+    # (first try solved a pose, localised) -> frames; and the first try's inliers of the localised
+    counts, first_inliers = {}, []
+    for path in paths:
+        with open(path) as f:
+            report = json.load(f)
+        for fr in report["frames"]:
+            tries = (fr.get("details") or {}).get("coarse") or []
+            if len(tries) < 2:
+                continue
+            key = (tries[0]["inliers"] > 0, fr["localized"])
+            counts[key] = counts.get(key, 0) + 1
+            if fr["localized"]:
+                first_inliers.append(tries[0]["inliers"])
+    for solved in (False, True):
+        n = counts.get((solved, False), 0) + counts.get((solved, True), 0)
+        label = "solved a pose" if solved else "solved no pose"
+        print(f"first coarser try {label}: {n} frames reached the second, {counts.get((solved, True), 0)} localised there")
+    print(f"first coarser try's inliers of the frames localised at the second: {sorted(first_inliers)}")
+
+
 def main(argv):
-    if len(argv) < 3 or argv[1] not in ("table", "frames", "calibration"):
+    if len(argv) < 3 or argv[1] not in ("table", "frames", "calibration", "second"):
         sys.exit(__doc__)
-    {"table": table, "frames": frames, "calibration": calibration}[argv[1]](argv[2:])
+    {"table": table, "frames": frames, "calibration": calibration, "second": second}[argv[1]](argv[2:])
 
 
 if __name__ == "__main__":

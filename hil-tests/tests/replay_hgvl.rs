@@ -550,6 +550,8 @@ fn a_frame_seen_three_times_larger_than_the_map_is_localised_by_a_coarser_try() 
         assert!(refused.pose().is_none() && refused.coarse.is_empty(), "frame {n}: {:?}", refused.outcome);
         let r = coarser.localise(&rgb, &camera, None).unwrap();
         assert!(!r.coarse.is_empty() && r.coarse.len() <= 2, "frame {n}: a refused frame is tried coarser: {:?}", r.coarse);
+        // `coarse_needs_pose`: the 0.5 try follows only a 0.71 try that solved a pose.
+        assert!(r.coarse.len() < 2 || r.coarse[0].inliers > 0, "frame {n}: {:?}", r.coarse);
         if let Some(pose) = r.pose() {
             localised += 1;
             assert!(!plumb_geometry::metrics::pose_errors(&pose, &truth).is_wrong(), "frame {n}: {:?}", plumb_geometry::metrics::pose_errors(&pose, &truth));

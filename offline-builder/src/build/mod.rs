@@ -23,6 +23,7 @@ pub mod input;
 pub mod keyframes;
 pub mod lift;
 pub mod outputs;
+pub mod prune;
 pub mod renders;
 pub mod scr;
 pub mod tools;

@@ -10,6 +10,7 @@ use plumb_retrieval::LocalEncoding;
 use serde::Serialize;
 
 use crate::build::config::KeypointEncoding;
+use crate::build::prune::{PruneOptions, PruneView, keypoints_to_keep};
 use crate::build::view_file::strongest_keypoints;
 use crate::build::write::{LocalDescriptorStats, compact_keypoints, encode_local_descriptors};
 
@@ -31,6 +32,20 @@ pub struct Args {
     /// HGVL's LightGlue sees 256 per side anyway (`[hgvl.lightglue] max_keypoints`).
     #[arg(long)]
     pub max_keypoints_per_view: Option<usize>,
+    /// Drop the keypoints no nearby view matches (leave-one-out: mutual nearest neighbours
+    /// confirmed by their 3D points; offline-builder README "Leave-one-out pruning"), each view
+    /// keeping at least --prune-min-keep.
+    #[arg(long)]
+    pub prune_unmatched: bool,
+    /// With --prune-unmatched: the fewest keypoints a view keeps, its strongest others filling up.
+    #[arg(long, default_value_t = PruneOptions::default().min_keep)]
+    pub prune_min_keep: usize,
+    /// With --prune-unmatched: a keypoint is kept when this many other views confirm it.
+    #[arg(long, default_value_t = PruneOptions::default().min_confirmations)]
+    pub prune_min_confirmations: usize,
+    /// With --prune-unmatched: the nearest views each view is matched against.
+    #[arg(long, default_value_t = PruneOptions::default().neighbours)]
+    pub prune_neighbours: usize,
     /// Write what changed (bytes per reference view before and after, encoding errors) as JSON.
     #[arg(long)]
     pub report: Option<PathBuf>,
@@ -43,6 +58,8 @@ pub struct RecodeReport {
     pub output: PathBuf,
     pub views: usize,
     pub keypoints: usize,
+    /// Keypoints before --prune-unmatched dropped any (after --max-keypoints-per-view).
+    pub keypoints_before_pruning: usize,
     pub keypoint_encoding: String,
     pub local_encoding: String,
     /// Bundle bytes other than neural models, SCR head, retrieval model and Gaussians, per view.
@@ -86,11 +103,29 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let camera = b.cameras()?.first().context("bundle has no camera")?.to_camera();
 
     // Every view's keypoints and descriptors, decoded, in view order.
+    let dim = 128;
+    let mut decoded: Vec<(Vec<KeypointRecord>, Vec<f32>)> = Vec::with_capacity(views.len());
+    for v in views {
+        decoded.push(strongest_keypoints(b.view_keypoints(v)?, decode_view_descriptors(&b, v)?, dim, args.max_keypoints_per_view));
+    }
+    let keypoints_before_pruning = decoded.iter().map(|(k, _)| k.len()).sum();
+    if args.prune_unmatched {
+        let o = PruneOptions {
+            min_keep: args.prune_min_keep,
+            neighbours: args.prune_neighbours,
+            min_confirmations: args.prune_min_confirmations,
+            ..Default::default()
+        };
+        let inputs: Vec<PruneView> = views.iter().zip(&decoded).map(|(v, (k, d))| PruneView { pose: v.pose(), keypoints: k, descriptors: d }).collect();
+        let keep = keypoints_to_keep(&inputs, &camera, dim, &o)?;
+        for ((k, d), keep) in decoded.iter_mut().zip(keep) {
+            *d = keep.iter().flat_map(|&i| d[i * dim..(i + 1) * dim].iter().copied()).collect();
+            *k = keep.iter().map(|&i| k[i]).collect();
+        }
+    }
     let (mut all_kps, mut all_desc) = (Vec::<KeypointRecord>::new(), Vec::<f32>::new());
     let mut new_views: Vec<ViewRecord> = Vec::with_capacity(views.len());
-    let dim = 128;
-    for v in views {
-        let (k, d) = strongest_keypoints(b.view_keypoints(v)?, decode_view_descriptors(&b, v)?, dim, args.max_keypoints_per_view);
+    for (v, (k, d)) in views.iter().zip(decoded) {
         let mut nv = *v;
         nv.first_keypoint = all_kps.len() as u64;
         nv.keypoint_count = k.len() as u32;
@@ -134,7 +169,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut meta = meta.clone();
     meta.extra.insert(
         "recoded".into(),
-        serde_json::json!({ "from": args.bundle, "keypoints": keypoints.label(), "local_descriptors": local.label(), "max_keypoints_per_view": args.max_keypoints_per_view }),
+        serde_json::json!({
+            "from": args.bundle,
+            "keypoints": keypoints.label(),
+            "local_descriptors": local.label(),
+            "max_keypoints_per_view": args.max_keypoints_per_view,
+            "prune_unmatched": args.prune_unmatched.then_some(serde_json::json!({"min_keep": args.prune_min_keep, "neighbours": args.prune_neighbours, "min_confirmations": args.prune_min_confirmations})),
+        }),
     );
     w.add_metadata(&meta)?;
     w.finish()?;
@@ -145,6 +186,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         output: args.out.clone(),
         views: views.len(),
         keypoints: all_kps.len(),
+        keypoints_before_pruning,
         keypoint_encoding: keypoints.label().into(),
         local_encoding: local.label(),
         view_data_bytes_per_view_before: view_data_bytes_per_view(&b)?,
@@ -153,10 +195,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         local: local_stats,
     };
     outln!(
-        "{}: {} views, {} keypoints; view data {:.1} -> {:.1} KiB per view ({} keypoints, {} descriptors: mean cosine {:.4}); max point error {:.2} mm",
+        "{}: {} views, {} keypoints ({} before pruning); view data {:.1} -> {:.1} KiB per view ({} keypoints, {} descriptors: mean cosine {:.4}); max point error {:.2} mm",
         args.out.display(),
         report.views,
         report.keypoints,
+        report.keypoints_before_pruning,
         report.view_data_bytes_per_view_before / 1024.0,
         report.view_data_bytes_per_view_after / 1024.0,
         report.keypoint_encoding,

@@ -59,6 +59,7 @@ pub struct CoarseTry {
     /// The query image was shrunk by this factor (of the working resolution).
     pub scale: f64,
     pub keypoints: usize,
+    /// Of the try's solved pose (0: it solved none).
     pub inliers: usize,
     /// Why this try gave no pose (None: it gave the published one).
     pub failure: Option<String>,
@@ -512,7 +513,8 @@ impl Hgvl {
     /// The frame `refused` for thin evidence, localised again on the image shrunk by
     /// `[hgvl.query] coarse_step` per level: the first try that publishes gives the result, a
     /// try that finds the frame ambiguous ends the search with that answer (two places seen at
-    /// any scale are two places), and otherwise the refusal stands. Every try's time counts.
+    /// any scale are two places), a try that solves no pose ends it with the refusal
+    /// (`coarse_needs_pose`), and otherwise the refusal stands. Every try's time counts.
     fn localise_coarser(&mut self, image: &RgbImage, camera: &Camera, prior: Option<&Pose>, scale: f64, refused: HgvlResult) -> HgvlResult {
         let mut tries = Vec::new();
         let mut times = refused.timings;
@@ -551,6 +553,10 @@ impl Hgvl {
                 r.coarse = tries;
                 r.timings = times;
                 return r;
+            }
+            // Matches too few to solve at this scale are fewer still at the next.
+            if self.opts.query.coarse_needs_pose && r.quality.is_none() {
+                break;
             }
         }
         HgvlResult { coarse: tries, timings: times, ..refused }

@@ -85,6 +85,11 @@ pub struct QueryOptions {
     /// invariant; shrinking the query brings it back to the views' scale.
     pub coarse_levels: usize,
     pub coarse_step: f64,
+    /// A coarser try follows another coarser try only when that one solved a pose (and the
+    /// acceptance refused it): on 22 ci halls, the kitchen and the hall preset, none of the
+    /// 235 second tries after a first that solved nothing published a pose, and each cost a
+    /// whole fix (shared/hgvl/README.md "The hall's latency tail"). false: always.
+    pub coarse_needs_pose: bool,
 }
 
 impl Default for QueryOptions {
@@ -96,6 +101,7 @@ impl Default for QueryOptions {
             sparse_detection_threshold: 0.05,
             coarse_levels: 2,
             coarse_step: std::f64::consts::FRAC_1_SQRT_2,
+            coarse_needs_pose: true,
         }
     }
 }
