@@ -6,7 +6,7 @@ A fix with fewer than `below_inliers` inliers (with `--rival-only`: and a rival,
 1.5 deg / 5 cm), shared/hgvl/README.md "Confidence") of at least `min_confidence`. This tool re-judges replays recorded with that floor off (the rest of the
 rule on, the default otherwise):
 
-    printf '[hgvl.acceptance.weak]\\nmin_confidence = 0.0\\n' > weak-off.toml
+    printf '[hgvl.acceptance.weak]\\nmin_confidence = 0.0\\nrecord_renders = true\\n' > weak-off.toml
     plumb-run replay --bundle B --sequence Q --method hgvl --config weak-off.toml --report R.json
 
 and prints, per (below_inliers, min_confidence), the wrong poses (> 10 deg or > 1 m) still
@@ -17,8 +17,10 @@ published and the correct ones (within 10 deg / 1 m) the floor refuses, over eve
     tools/hgvl_weak_fix_sweep.py vouch R1.json ...       # `vouch_ncc` swept at the floor (0.9 below 70)
     tools/hgvl_weak_fix_sweep.py totals R1.json ...      # counts summed over replays (tables of sums)
 
-A weak-off replay renders the map at every weak fix (`[hgvl.acceptance.weak] vouch_ncc`'s
-evidence); reports of plumb-run before 2026-12-25 hold renders only where a rival was rendered.
+A weak-off replay with `record_renders = true` renders the map at every weak fix
+(`[hgvl.acceptance.weak] vouch_ncc`'s evidence; plumb-run of 2026-12-25 did so whenever
+`min_confidence = 0`); reports of plumb-run before 2026-12-25 hold renders only where a rival
+was rendered.
 
 Replay every frame (no --every): the wrong poses that led to this floor sat between the
 frames an every-3rd replay looks at. Standard library only.

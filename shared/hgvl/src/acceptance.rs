@@ -86,6 +86,10 @@ pub struct WeakFixOptions {
     pub vouch_ncc: f64,
     /// See `vouch_ncc`; a rival whose render covers too little to compare does not hold it back.
     pub vouch_lead: f64,
+    /// Render every weak fix and record its correlations, also those the floor does not refuse
+    /// (calibration replays with `min_confidence = 0`: tools/hgvl_weak_fix_sweep.py vouch).
+    /// One or two renders per weak fix, 12-35 ms, that decide nothing: never on a robot.
+    pub record_renders: bool,
 }
 
 /// [`WeakFixOptions::vouch_ncc`] that vouches for nothing (correlations are at most 1).
@@ -93,7 +97,7 @@ pub const VOUCH_NEVER: f64 = 2.0;
 
 impl Default for WeakFixOptions {
     fn default() -> Self {
-        Self { below_inliers: 70, min_confidence: 0.9, only_with_rival: false, vouch_ncc: 0.75, vouch_lead: 0.1 }
+        Self { below_inliers: 70, min_confidence: 0.9, only_with_rival: false, vouch_ncc: 0.75, vouch_lead: 0.1, record_renders: false }
     }
 }
 

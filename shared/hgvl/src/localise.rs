@@ -996,9 +996,9 @@ impl Hgvl {
         let corroborated = q.prior.is_some_and(|p| p.winner_agrees);
         let confidence = self.opts.confidence.probability(q);
         let refused = acceptance.enabled && !corroborated && weak.refuses(q.inliers, q.rival.is_some(), confidence);
-        // With the rule or the floor off (calibration runs: tools/hgvl_weak_fix_sweep.py) every
-        // weak fix's render is recorded, as every rival's is.
-        let calibrating = (!acceptance.enabled || weak.min_confidence <= 0.0) && q.inliers < weak.below_inliers;
+        // Calibration runs (the rule off, or `record_renders`: tools/hgvl_weak_fix_sweep.py)
+        // record every weak fix's render, as every rival's is; a robot renders only to decide.
+        let calibrating = (!acceptance.enabled || weak.record_renders) && q.inliers < weak.below_inliers;
         if (refused || calibrating) && weak.may_vouch() && q.appearance.is_none() {
             let t = Instant::now();
             q.appearance = self.appearance_of(image, camera, &e.pose, q.rival.as_ref().map(|r| &r.pose))?;
