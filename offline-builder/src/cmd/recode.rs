@@ -46,6 +46,11 @@ pub struct Args {
     /// With --prune-unmatched: the nearest views each view is matched against.
     #[arg(long, default_value_t = PruneOptions::default().neighbours)]
     pub prune_neighbours: usize,
+    /// For resource benchmarks only: write every view this many times at its own pose, the
+    /// copies as renders of it (the reference count of a denser site: 14 on the hall preset's
+    /// 2046 keyframes is the paper's 29k). Recall on such a bundle means nothing.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=64))]
+    pub replicate_views: u32,
     /// Write what changed (bytes per reference view before and after, encoding errors) as JSON.
     #[arg(long)]
     pub report: Option<PathBuf>,
@@ -58,7 +63,8 @@ pub struct RecodeReport {
     pub output: PathBuf,
     pub views: usize,
     pub keypoints: usize,
-    /// Keypoints before --prune-unmatched dropped any (after --max-keypoints-per-view).
+    /// Keypoints before --prune-unmatched dropped any (after --max-keypoints-per-view; times
+    /// --replicate-views).
     pub keypoints_before_pruning: usize,
     pub keypoint_encoding: String,
     pub local_encoding: String,
@@ -108,7 +114,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for v in views {
         decoded.push(strongest_keypoints(b.view_keypoints(v)?, decode_view_descriptors(&b, v)?, dim, args.max_keypoints_per_view));
     }
-    let keypoints_before_pruning = decoded.iter().map(|(k, _)| k.len()).sum();
+    let keypoints_before_pruning: usize = decoded.iter().map(|(k, _)| k.len()).sum();
     if args.prune_unmatched {
         let o = PruneOptions {
             min_keep: args.prune_min_keep,
@@ -123,24 +129,35 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             *k = keep.iter().map(|&i| k[i]).collect();
         }
     }
-    let (mut all_kps, mut all_desc) = (Vec::<KeypointRecord>::new(), Vec::<f32>::new());
-    let mut new_views: Vec<ViewRecord> = Vec::with_capacity(views.len());
-    for (v, (k, d)) in views.iter().zip(decoded) {
-        let mut nv = *v;
-        nv.first_keypoint = all_kps.len() as u64;
-        nv.keypoint_count = k.len() as u32;
-        new_views.push(nv);
-        all_kps.extend_from_slice(&k);
-        all_desc.extend_from_slice(&d);
+    // Encoded once per view, then copied: the codebook is trained on the views as they are.
+    let all_desc: Vec<f32> = decoded.iter().flat_map(|(_, d)| d.iter().copied()).collect();
+    let (unique_codes, codebook, local_stats) = encode_local_descriptors(&all_desc, dim, local)?;
+    let row = local.row_bytes(dim);
+    let copies = args.replicate_views as usize;
+    let (mut all_kps, mut desc_bytes) = (Vec::<KeypointRecord>::new(), Vec::<u8>::with_capacity(unique_codes.len() * copies));
+    let mut new_views: Vec<ViewRecord> = Vec::with_capacity(views.len() * copies);
+    let mut unique_first = 0;
+    for (v, (k, _)) in views.iter().zip(&decoded) {
+        let codes = &unique_codes[unique_first * row..(unique_first + k.len()) * row];
+        unique_first += k.len();
+        for copy in 0..copies {
+            new_views.push(replicated(v, copy, copies, all_kps.len(), k.len()));
+            all_kps.extend_from_slice(k);
+            desc_bytes.extend_from_slice(codes);
+        }
     }
-    let (desc_bytes, codebook, local_stats) = encode_local_descriptors(&all_desc, dim, local)?;
-
     let mut w = BundleWriter::create(&args.out)?;
     let mut max_err = 0.0f64;
     for s in b.sections() {
         match s.kind() {
             SectionKind::Metadata | SectionKind::DescriptorCodebook | SectionKind::CompactKeypoints => {}
             SectionKind::ReferenceViews => w.add_records(SectionKind::ReferenceViews, s.name(), &new_views)?,
+            // One row per view: each row as many times as its view.
+            SectionKind::GlobalDescriptors if copies > 1 => {
+                let row = s.element_size() as usize;
+                let rows: Vec<u8> = s.bytes().chunks(row).flat_map(|r| std::iter::repeat_n(r, copies).flatten().copied()).collect();
+                w.add_section(SectionKind::GlobalDescriptors, s.name(), s.element_size(), s.element_count() * copies as u64, &rows)?
+            }
             SectionKind::Keypoints => {}
             SectionKind::LocalDescriptors => {
                 // Keypoints go right before the descriptors (where the builder puts them).
@@ -174,6 +191,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "keypoints": keypoints.label(),
             "local_descriptors": local.label(),
             "max_keypoints_per_view": args.max_keypoints_per_view,
+            "replicate_views": args.replicate_views,
             "prune_unmatched": args.prune_unmatched.then_some(serde_json::json!({"min_keep": args.prune_min_keep, "neighbours": args.prune_neighbours, "min_confirmations": args.prune_min_confirmations})),
         }),
     );
@@ -184,9 +202,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let report = RecodeReport {
         input: args.bundle.clone(),
         output: args.out.clone(),
-        views: views.len(),
+        views: new_views.len(),
         keypoints: all_kps.len(),
-        keypoints_before_pruning,
+        keypoints_before_pruning: keypoints_before_pruning * copies,
         keypoint_encoding: keypoints.label().into(),
         local_encoding: local.label(),
         view_data_bytes_per_view_before: view_data_bytes_per_view(&b)?,
@@ -213,6 +231,25 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Copy `copy` of `copies` of view `v` (ids are indices in the new order): the first as it
+/// is, the others renders of it, named `<name>~<copy>`, each with its own keypoint range.
+fn replicated(v: &ViewRecord, copy: usize, copies: usize, first_keypoint: usize, keypoints: usize) -> ViewRecord {
+    let mut nv = *v;
+    let id = |old: u32| old * copies as u32;
+    nv.id = id(v.id) + copy as u32;
+    nv.first_keypoint = first_keypoint as u64;
+    nv.keypoint_count = keypoints as u32;
+    if v.source_keyframe != plumb_bundle::NONE_U32 {
+        nv.source_keyframe = id(v.source_keyframe);
+    }
+    if copy > 0 {
+        nv.kind = plumb_bundle::view_kind::RENDER;
+        nv.source_keyframe = if v.kind == plumb_bundle::view_kind::KEYFRAME { id(v.id) } else { nv.source_keyframe };
+        nv.set_name(&format!("{}~{copy}", v.name_str()));
+    }
+    nv
+}
+
 /// A view's local descriptors as f32 rows, from any encoding the bundle may hold.
 fn decode_view_descriptors(b: &Bundle, v: &ViewRecord) -> anyhow::Result<Vec<f32>> {
     let s = b.require(SectionKind::LocalDescriptors)?;
@@ -231,4 +268,31 @@ fn decode_view_descriptors(b: &Bundle, v: &ViewRecord) -> anyhow::Result<Vec<f32
             plumb_retrieval::ProductQuantiser::from_codebook(values, values.len() / plumb_retrieval::pq::CENTROIDS, m)?.decode(bytes)?
         }
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use plumb_bundle::{NONE_U32, view_kind};
+
+    #[test]
+    fn a_replicated_view_keeps_its_pose_and_its_copies_are_its_renders() {
+        let mut keyframe =
+            ViewRecord { id: 2, kind: view_kind::KEYFRAME, source_keyframe: NONE_U32, translation: [1.0, 2.0, 3.0], ..bytemuck::Zeroable::zeroed() };
+        keyframe.rotation_xyzw = [0.0, 0.0, 0.0, 1.0];
+        keyframe.set_name("frame-000002");
+        let render = ViewRecord { id: 3, kind: view_kind::RENDER, source_keyframe: 2, ..keyframe };
+        let copies: Vec<ViewRecord> = (0..3).map(|c| replicated(&keyframe, c, 3, 100 + 10 * c, 10)).collect();
+        assert_eq!(copies.iter().map(|v| v.id).collect::<Vec<_>>(), vec![6, 7, 8], "ids are the new indices");
+        assert_eq!((copies[0].kind, copies[0].source_keyframe, copies[0].name_str()), (view_kind::KEYFRAME, NONE_U32, "frame-000002"));
+        assert_eq!((copies[2].kind, copies[2].source_keyframe, copies[2].name_str()), (view_kind::RENDER, 6, "frame-000002~2"));
+        assert!(copies.iter().all(|v| v.translation == keyframe.translation && v.keypoint_count == 10));
+        assert_eq!(copies[1].first_keypoint, 110);
+        let render_copy = replicated(&render, 1, 3, 0, 10);
+        assert_eq!(
+            (render_copy.id, render_copy.kind, render_copy.source_keyframe),
+            (10, view_kind::RENDER, 6),
+            "a render's copies name its keyframe's first copy"
+        );
+    }
 }

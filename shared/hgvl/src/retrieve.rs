@@ -3,7 +3,7 @@
 
 use nalgebra::{Vector2, Vector3};
 use plumb_geometry::{Camera, Pose};
-use plumb_retrieval::{Hit, top_k_where};
+use plumb_retrieval::{Hit, top_k_per_class, top_k_where};
 
 use crate::error::HgvlError;
 use crate::map::ReferenceMap;
@@ -83,10 +83,11 @@ pub fn retrieve(map: &ReferenceMap, query: &[f32], prior: Option<(&Pose, &Camera
         if !(opts.renders_apart && map.has_renders()) {
             return top(opts.k, keep);
         }
-        let mut hits = top(opts.k, &|i| !map.is_render(i) && keep(i))?;
-        if opts.render_k > 0 {
-            hits.extend(top(opts.render_k, &|i| map.is_render(i) && keep(i))?);
-        }
+        // One scan for both lists (a site's 29k descriptors read once).
+        let class = |i: usize| keep(i).then(|| usize::from(map.is_render(i)));
+        let [mut hits, renders] =
+            top_k_per_class(db, enc, query, [opts.k, opts.render_k], class).map_err(|e| HgvlError::Internal(format!("global index: {e}")))?;
+        hits.extend(renders);
         hits.sort_by(|a, b| b.score.total_cmp(&a.score).then(a.index.cmp(&b.index)));
         Ok(hits)
     };

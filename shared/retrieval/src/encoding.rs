@@ -9,6 +9,7 @@
 //! cosine), rows contiguous in memory, the k best kept in a small sorted buffer.
 
 use half::f16;
+use half::slice::HalfFloatSliceExt;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -82,6 +83,15 @@ pub fn top_k(db: &[u8], enc: Encoding, query: &[f32], k: usize) -> Result<Vec<Hi
 /// [`top_k`] over the rows for which `keep(row index)` holds (e.g. the views a pose prior
 /// allows); the other rows are skipped without being scored.
 pub fn top_k_where(db: &[u8], enc: Encoding, query: &[f32], k: usize, keep: impl Fn(usize) -> bool + Sync) -> Result<Vec<Hit>> {
+    let [best, _] = top_k_per_class(db, enc, query, [k, 0], |i| keep(i).then_some(0))?;
+    Ok(best)
+}
+
+/// The best `ks[c]` rows of each class `c` in one scan of `db`: `class(row index)` is 0, 1 or
+/// None (skipped unscored). Each list is [`top_k_where`] over its class, hit for hit (the
+/// same scores, the same ties): a site's keyframes and renders are ranked apart without
+/// reading its 29k descriptors twice.
+pub fn top_k_per_class(db: &[u8], enc: Encoding, query: &[f32], ks: [usize; 2], class: impl Fn(usize) -> Option<usize> + Sync) -> Result<[Vec<Hit>; 2]> {
     let dim = query.len();
     check_rows("query", query, dim.max(1))?;
     let row_bytes = dim * enc.bytes_per_value();
@@ -89,36 +99,54 @@ pub fn top_k_where(db: &[u8], enc: Encoding, query: &[f32], k: usize, keep: impl
         return Err(RetrievalError::BadLength { what: "descriptor rows", len: db.len(), dim: row_bytes.max(1) });
     }
     // No more hits than rows: a huge k must not size a buffer (k = 1e12 aborted on allocation).
-    let k = k.min(db.len() / row_bytes);
-    if k == 0 {
-        return Ok(Vec::new());
+    let ks = ks.map(|k| k.min(db.len() / row_bytes));
+    if ks == [0, 0] {
+        return Ok([Vec::new(), Vec::new()]);
     }
-    // Rows in blocks, each block's best k merged: parallel without sharing state.
+    // Rows in blocks, each block's best merged: parallel without sharing state.
     let block = 4096;
-    let partial: Vec<Vec<Hit>> = db
+    let partial: Vec<[Vec<Hit>; 2]> = db
         .par_chunks(block * row_bytes)
         .enumerate()
         .map(|(b, chunk)| {
-            let mut best: Vec<Hit> = Vec::with_capacity(k.min(block) + 1);
+            let mut best: [Vec<Hit>; 2] = ks.map(|k| Vec::with_capacity(k.min(block) + 1));
+            let mut values = vec![0.0f32; dim];
             for (i, row) in chunk.chunks_exact(row_bytes).enumerate() {
-                if !keep(b * block + i) {
-                    continue;
-                }
-                let score = match enc {
-                    Encoding::F32 => row.chunks_exact(4).zip(query).map(|(c, q)| f32::from_le_bytes([c[0], c[1], c[2], c[3]]) * q).sum(),
-                    Encoding::F16 => row.chunks_exact(2).zip(query).map(|(c, q)| f16::from_le_bytes([c[0], c[1]]).to_f32() * q).sum(),
-                    Encoding::I8 => row.iter().zip(query).map(|(&c, q)| (c as i8) as f32 * q).sum::<f32>() / 127.0,
-                };
-                push_best(&mut best, Hit { index: b * block + i, score }, k);
+                let Some(c) = class(b * block + i).filter(|&c| c < 2 && ks[c] > 0) else { continue };
+                let score = dot(row, enc, query, &mut values);
+                push_best(&mut best[c], Hit { index: b * block + i, score }, ks[c]);
             }
             best
         })
         .collect();
-    let mut best = Vec::with_capacity(k + 1);
-    for h in partial.into_iter().flatten() {
-        push_best(&mut best, h, k);
+    let mut best: [Vec<Hit>; 2] = ks.map(|k| Vec::with_capacity(k + 1));
+    for lists in partial {
+        for (c, list) in lists.into_iter().enumerate() {
+            for h in list {
+                push_best(&mut best[c], h, ks[c]);
+            }
+        }
     }
     Ok(best)
+}
+
+/// The dot product of one encoded row with `query`, summed in row order. An f16 row is widened
+/// in bulk first (`half`'s slice conversion uses the CPU's F16C instructions where present;
+/// the values are the same as one at a time), through `values`, the row's scratch.
+fn dot(row: &[u8], enc: Encoding, query: &[f32], values: &mut [f32]) -> f32 {
+    match enc {
+        Encoding::F32 => row.chunks_exact(4).zip(query).map(|(c, q)| f32::from_le_bytes([c[0], c[1], c[2], c[3]]) * q).sum(),
+        Encoding::F16 => match bytemuck::try_cast_slice::<u8, f16>(row) {
+            Ok(halves) if cfg!(target_endian = "little") => {
+                halves.convert_to_f32_slice(values);
+                values.iter().zip(query).map(|(v, q)| v * q).sum()
+            }
+            // A row off its 2-byte alignment (bundle sections are 64-aligned; a caller's
+            // buffer may not be).
+            _ => row.chunks_exact(2).zip(query).map(|(c, q)| f16::from_le_bytes([c[0], c[1]]).to_f32() * q).sum(),
+        },
+        Encoding::I8 => row.iter().zip(query).map(|(&c, q)| (c as i8) as f32 * q).sum::<f32>() / 127.0,
+    }
 }
 
 fn push_best(best: &mut Vec<Hit>, h: Hit, k: usize) {
@@ -138,6 +166,37 @@ fn better(a: &Hit, b: &Hit) -> bool {
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn one_scan_per_class_gives_each_class_its_own_top_k_for_every_encoding_and_alignment() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let (n, dim) = (9000, 32);
+        let values: Vec<f32> = (0..n * dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let query: Vec<f32> = (0..dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let class = |i: usize| match i % 3 {
+            0 => None,
+            1 => Some(0),
+            _ => Some(1),
+        };
+        for enc in [Encoding::F32, Encoding::F16, Encoding::I8] {
+            let bytes = encode_rows(&values, enc);
+            // The same rows one byte off their alignment: f16 rows take the one-at-a-time path.
+            let mut shifted = vec![0u8; bytes.len() + 1];
+            shifted[1..].copy_from_slice(&bytes);
+            for db in [&bytes[..], &shifted[1..]] {
+                let [a, b] = top_k_per_class(db, enc, &query, [7, 5], class).unwrap();
+                assert_eq!(a, top_k_where(db, enc, &query, 7, |i| class(i) == Some(0)).unwrap(), "{enc:?}");
+                assert_eq!(b, top_k_where(db, enc, &query, 5, |i| class(i) == Some(1)).unwrap(), "{enc:?}");
+                assert!(a.iter().all(|h| h.index % 3 == 1) && b.iter().all(|h| h.index % 3 == 2) && (a.len(), b.len()) == (7, 5));
+                // Every row decoded and scored by hand agrees with the scan's best.
+                let decoded = decode_rows(db, enc).unwrap();
+                let score = |r: usize| decoded[r * dim..(r + 1) * dim].iter().zip(&query).map(|(v, q)| v * q).sum::<f32>();
+                let best = (0..n).filter(|&r| r % 3 == 2).max_by(|&x, &y| score(x).total_cmp(&score(y)).then(y.cmp(&x))).unwrap();
+                assert_eq!(b[0].index, best, "{enc:?}");
+            }
+        }
+        assert_eq!(top_k_per_class(&encode_rows(&values, Encoding::F16), Encoding::F16, &query, [0, 0], class).unwrap(), [Vec::new(), Vec::new()]);
+    }
 
     #[test]
     fn encodings_round_trip_within_their_precision() {

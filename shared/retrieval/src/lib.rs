@@ -13,7 +13,7 @@ pub mod pca;
 pub mod pq;
 pub mod vlad;
 
-pub use encoding::{Encoding, Hit, decode_rows, encode_rows, top_k, top_k_where};
+pub use encoding::{Encoding, Hit, decode_rows, encode_rows, top_k, top_k_per_class, top_k_where};
 pub use kmeans::{KmeansOptions, Vocabulary};
 pub use model::VladModel;
 pub use pca::{Pca, PcaOptions};
