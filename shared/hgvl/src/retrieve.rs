@@ -4,6 +4,7 @@
 use nalgebra::{Vector2, Vector3};
 use plumb_geometry::{Camera, Pose};
 use plumb_retrieval::{Hit, top_k_per_class, top_k_where};
+use rayon::prelude::*;
 
 use crate::error::HgvlError;
 use crate::map::ReferenceMap;
@@ -93,7 +94,8 @@ pub fn retrieve(map: &ReferenceMap, query: &[f32], prior: Option<(&Pose, &Camera
     };
     if let (Some((pose, camera)), PriorMode::Restrict) = (prior, opts.prior_mode) {
         let probes = probe_points(pose, camera);
-        let overlap: Vec<f32> = (0..map.len()).map(|v| frustum_overlap(map, v, &probes)).collect();
+        // Every view is tested (29k at site scale): in parallel, the same values in view order.
+        let overlap: Vec<f32> = (0..map.len()).into_par_iter().map(|v| frustum_overlap(map, v, &probes)).collect();
         let eligible = overlap.iter().filter(|&&o| o >= opts.min_overlap).count();
         if eligible > 0 {
             let hits = search(&|i| overlap[i] >= opts.min_overlap)?;
