@@ -3,7 +3,7 @@
 
 use nalgebra::{Vector2, Vector3};
 use plumb_geometry::{Camera, Pose};
-use plumb_retrieval::{Hit, top_k_per_class, top_k_where};
+use plumb_retrieval::{Hit, top_k_per_class};
 use rayon::prelude::*;
 
 use crate::error::HgvlError;
@@ -76,18 +76,14 @@ pub fn retrieve(map: &ReferenceMap, query: &[f32], prior: Option<(&Pose, &Camera
     if query.len() != dim {
         return Err(HgvlError::Internal(format!("query descriptor has {} values, the index {dim}", query.len())));
     }
-    let top =
-        |k: usize, keep: &(dyn Fn(usize) -> bool + Sync)| top_k_where(db, enc, query, k, keep).map_err(|e| HgvlError::Internal(format!("global index: {e}")));
     // The views `keep` allows: one list, or keyframes and renders apart (renders add
-    // candidates and never push a keyframe out), merged best score first.
+    // candidates and never push a keyframe out), ranked in one scan (a site's 29k
+    // descriptors read once), merged best score first.
+    let apart = opts.renders_apart && map.has_renders();
+    let ks = if apart { [opts.k, opts.render_k] } else { [opts.k, 0] };
     let search = |keep: &(dyn Fn(usize) -> bool + Sync)| -> Result<Vec<Hit>, HgvlError> {
-        if !(opts.renders_apart && map.has_renders()) {
-            return top(opts.k, keep);
-        }
-        // One scan for both lists (a site's 29k descriptors read once).
-        let class = |i: usize| keep(i).then(|| usize::from(map.is_render(i)));
-        let [mut hits, renders] =
-            top_k_per_class(db, enc, query, [opts.k, opts.render_k], class).map_err(|e| HgvlError::Internal(format!("global index: {e}")))?;
+        let class = |i: usize| keep(i).then(|| usize::from(apart && map.is_render(i)));
+        let [mut hits, renders] = top_k_per_class(db, enc, query, ks, class).map_err(|e| HgvlError::Internal(format!("global index: {e}")))?;
         hits.extend(renders);
         hits.sort_by(|a, b| b.score.total_cmp(&a.score).then(a.index.cmp(&b.index)));
         Ok(hits)
