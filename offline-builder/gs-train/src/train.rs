@@ -23,7 +23,7 @@ use crate::backward::{Grads, backward};
 use crate::checkpoint::{Checkpoint, CheckpointError, InitMeasures};
 use crate::data::{View, init_gaussians, load_views};
 use crate::densify::{DensifyOptions, DensifyReport, DensifyStats, densify_and_prune, reset_opacity};
-use crate::exposure::Exposure;
+use crate::exposure::{Exposure, ExposureGauge, fit_affine, recentre};
 use crate::filter3d;
 use crate::forward::forward;
 use crate::loss::{colour_loss, depth_l1, ssim};
@@ -66,9 +66,16 @@ pub struct TrainOptions {
     /// Per-view 3x4 affine colour transform optimised with the map, not used on held-out views.
     pub exposure: bool,
     pub exposure_lr: f32,
-    /// Keep the first training view's transform at identity. The map's colours and the
-    /// transforms share a gauge (an affine change of the map can be undone in every
-    /// transform); the anchor pins the map to what that camera saw.
+    /// Weight of |[A | b] - [I | 0]|² per view in the loss (0: none). A surface seen by a few
+    /// views only lets their transforms and its colour trade off freely; this keeps the
+    /// transforms to what the photos' exposure needs.
+    pub exposure_identity_weight: f32,
+    /// What pins the map's colours, which the transforms could otherwise shift at will
+    /// ([`ExposureGauge`]; default: nothing).
+    pub exposure_gauge: ExposureGauge,
+    /// Older spelling of `exposure_gauge = "first_view"`: keep the first training view's
+    /// transform at identity. True overrides `exposure_gauge`, so configs written before the
+    /// gauge existed train as they did.
     pub exposure_anchor: bool,
     /// Mip-Splatting 3D filter: variance `filter3d_scale` x (z / f)² at the nearest training
     /// camera, baked into the written Gaussians.
@@ -95,6 +102,8 @@ impl Default for TrainOptions {
             loss: LossOptions::default(),
             exposure: true,
             exposure_lr: 1e-3,
+            exposure_identity_weight: 0.0,
+            exposure_gauge: ExposureGauge::default(),
             exposure_anchor: false,
             filter3d: true,
             filter3d_scale: 0.2,
@@ -109,6 +118,11 @@ impl Default for TrainOptions {
 const MAX_STEPS: usize = 1_000_000;
 
 impl TrainOptions {
+    /// The colour gauge in force (`exposure_anchor = true` is the first view's).
+    pub fn gauge(&self) -> ExposureGauge {
+        if self.exposure_anchor { ExposureGauge::FirstView } else { self.exposure_gauge }
+    }
+
     /// Values training cannot use are refused before any work (dotted keys, as a config file names them).
     pub fn validate(&self) -> Validated {
         count("iterations", self.iterations, 1, MAX_STEPS)?;
@@ -144,6 +158,7 @@ impl TrainOptions {
         in_range("depth_weight", l.depth_weight, 0.0, 1000.0).map_err(|e| e.under("loss"))?;
         in_range("depth_edge", l.depth_edge, 0.0, 10.0).map_err(|e| e.under("loss"))?;
         positive("exposure_lr", self.exposure_lr, 1.0)?;
+        in_range("exposure_identity_weight", self.exposure_identity_weight, 0.0, 1e6)?;
         positive("filter3d_scale", self.filter3d_scale, 100.0)?;
         count("log_every", self.log_every, 1, MAX_STEPS)?;
         count("checkpoint_every", self.checkpoint_every, 0, MAX_STEPS)
@@ -223,6 +238,15 @@ pub struct TrainReport {
     /// paper's Table 2 measure next to PSNR.
     #[serde(default)]
     pub heldout_ssim: Option<f64>,
+    /// Mean held-out PSNR up to the held-out camera's own exposure: a 3x4 affine colour
+    /// transform fitted (least squares) on each frame's left half, PSNR on its right half (the
+    /// evaluation of exposure-compensated maps in Hierarchical 3DGS and NeRF-W). Raw
+    /// `heldout_psnr` also counts how far that frame's exposure is from the map's.
+    #[serde(default)]
+    pub heldout_psnr_fitted: Option<f64>,
+    /// Each training view's colour transform at the end (`exposure = true`), row-major [A | b].
+    #[serde(default)]
+    pub exposure: Vec<(String, [f32; 12])>,
     pub init_seconds: f64,
     /// Seconds of optimisation, summed over a resumed run's parts.
     pub train_seconds: f64,
@@ -235,13 +259,14 @@ impl TrainReport {
         let r = self;
         let f = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |v| format!("{v:.p$}"));
         format!(
-            "{} train / {} held-out views at {}x{}; held-out PSNR {} -> {} dB, SSIM {}, depth L1 {} -> {} m; {} -> {} Gaussians; init {:.0} s, training {:.0} s{}",
+            "{} train / {} held-out views at {}x{}; held-out PSNR {} -> {} dB (exposure fitted {} dB), SSIM {}, depth L1 {} -> {} m; {} -> {} Gaussians; init {:.0} s, training {:.0} s{}",
             r.train_views,
             r.heldout_views,
             r.width,
             r.height,
             f(r.heldout_psnr_init, 2),
             f(r.heldout_psnr, 2),
+            f(r.heldout_psnr_fitted, 2),
             f(r.heldout_ssim, 4),
             f(r.heldout_depth_l1_init, 3),
             f(r.heldout_depth_l1, 3),
@@ -258,6 +283,8 @@ impl TrainReport {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HeldOut {
     pub psnr: f64,
+    /// Up to the frame's exposure: [`TrainReport::heldout_psnr_fitted`].
+    pub psnr_fitted: f64,
     pub ssim: f64,
     /// Metres, over depth-valid pixels the render covers (alpha > 0.5).
     pub depth_l1: f64,
@@ -266,12 +293,13 @@ pub struct HeldOut {
 /// Held-out PSNR, SSIM and depth error of `g` (no exposure transform).
 pub fn evaluate(g: &Gaussians, views: &[View], opts: &RenderOptions) -> HeldOut {
     if views.is_empty() {
-        return HeldOut { psnr: f64::NAN, ssim: f64::NAN, depth_l1: f64::NAN };
+        return HeldOut { psnr: f64::NAN, psnr_fitted: f64::NAN, ssim: f64::NAN, depth_l1: f64::NAN };
     }
-    let (mut p, mut ss, mut d, mut nd) = (0.0, 0.0, 0.0, 0usize);
+    let (mut p, mut pf, mut ss, mut d, mut nd) = (0.0, 0.0, 0.0, 0.0, 0usize);
     for v in views {
         let out = forward(g, &v.cam, opts).out;
         p += psnr(&out, &target_output(v));
+        pf += psnr_exposure_fitted(&out.color, &v.color, v.cam.width as usize);
         ss += ssim(&out.color, &v.color, v.cam.width as usize, v.cam.height as usize).value;
         for i in 0..v.depth.len() {
             if v.depth_valid[i] && out.alpha[i] > 0.5 {
@@ -281,7 +309,24 @@ pub fn evaluate(g: &Gaussians, views: &[View], opts: &RenderOptions) -> HeldOut 
         }
     }
     let n = views.len() as f64;
-    HeldOut { psnr: p / n, ssim: ss / n, depth_l1: d / nd.max(1) as f64 }
+    HeldOut { psnr: p / n, psnr_fitted: pf / n, ssim: ss / n, depth_l1: d / nd.max(1) as f64 }
+}
+
+/// PSNR on the right half of a frame after the affine colour transform fitted on its left half.
+fn psnr_exposure_fitted(render: &[[f32; 3]], photo: &[[f32; 3]], width: usize) -> f64 {
+    let left = |i: usize| i % width < width / 2;
+    let fitted = fit_affine(render, photo, left).apply(render);
+    let mut se = 0.0f64;
+    let mut n = 0usize;
+    for (_, (x, y)) in fitted.iter().zip(photo).enumerate().filter(|(i, _)| !left(*i)) {
+        for c in 0..3 {
+            let d = x[c].clamp(0.0, 1.0) as f64 - y[c].clamp(0.0, 1.0) as f64;
+            se += d * d;
+        }
+        n += 3;
+    }
+    let mse = se / n.max(1) as f64;
+    if mse == 0.0 { f64::INFINITY } else { -10.0 * mse.log10() }
 }
 
 fn target_output(v: &View) -> RenderOutput {
@@ -499,8 +544,11 @@ impl Trainer {
         let mut loss = colour.value;
         let mut d_color = colour.grad;
         // The anchor view's transform stays the identity: its colour gradient passes through.
-        if opts.exposure && !(opts.exposure_anchor && vi == 0) {
-            d_color = self.exposure[vi].backward(&f.out.color, &d_color, opts.exposure_lr);
+        if opts.exposure && !(opts.gauge() == ExposureGauge::FirstView && vi == 0) {
+            d_color = self.exposure[vi].backward(&f.out.color, &d_color, opts.exposure_lr, opts.exposure_identity_weight);
+            if opts.gauge() == ExposureGauge::Mean {
+                recentre(&mut self.exposure);
+            }
         }
         let d_depth = if opts.loss.depth_weight > 0.0 {
             // Only where the render is mostly opaque: D = Dr / A amplifies gradients by 1 / A.
@@ -590,6 +638,8 @@ impl Trainer {
             heldout_depth_l1_init: held.then_some(self.init.heldout_depth_l1),
             heldout_depth_l1: held.then_some(h.depth_l1),
             heldout_ssim: held.then_some(h.ssim),
+            heldout_psnr_fitted: held.then_some(h.psnr_fitted),
+            exposure: if self.opts.exposure { self.views.iter().zip(&self.exposure).map(|(v, e)| (v.name.clone(), e.affine)).collect() } else { Vec::new() },
             init_seconds: self.init.seconds,
             train_seconds,
             densify: self.densify_log,

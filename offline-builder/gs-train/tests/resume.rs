@@ -8,6 +8,7 @@ use std::path::Path;
 use plumb_dataset::Dataset;
 use plumb_gaussians::InitOptions;
 use plumb_gs_train::densify::DensifyOptions;
+use plumb_gs_train::exposure::ExposureGauge;
 use plumb_gs_train::{Checkpoint, CheckpointError, Progress, Setup, TrainError, TrainOptions, Trainer};
 
 const KITCHEN: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data/kitchen50");
@@ -95,21 +96,25 @@ fn a_resumed_run_continues_bit_for_bit() {
     assert!(Trainer::resume(&ds, &setup, &chatty, Checkpoint::from_bytes(&bytes).unwrap()).is_ok());
 }
 
-/// With the anchor, the first training view's transform stays the identity while the others
-/// move (the colour gauge is pinned to that camera); without it, it moves too.
+/// The colour gauge. With the anchor, the first training view's transform stays the identity
+/// while the others move (the map is pinned to that camera). With the mean gauge the
+/// transforms' mean stays the identity while each of them moves. Free, neither holds.
 #[test]
-fn the_exposure_anchor_keeps_the_first_views_transform_at_identity() {
+fn the_exposure_gauge_pins_the_first_view_or_the_mean() {
     let tmp = tempfile::tempdir().unwrap();
     let ds = dataset(tmp.path());
     let identity = plumb_gs_train::exposure::Exposure::identity().affine;
-    for anchor in [true, false] {
-        let opts = TrainOptions { exposure_anchor: anchor, ..options() };
+    for (gauge, anchor) in [(ExposureGauge::FirstView, false), (ExposureGauge::Mean, true), (ExposureGauge::Mean, false), (ExposureGauge::Free, false)] {
+        let opts = TrainOptions { exposure_gauge: gauge, exposure_anchor: anchor, ..options() };
         let mut t = Trainer::start(&ds, &setup(), &opts).unwrap();
         while !t.is_done() {
             t.step().unwrap();
         }
-        let ck = t.checkpoint();
-        assert_eq!(ck.exposure[0].affine == identity, anchor, "anchor {anchor}: {:?}", ck.exposure[0].affine);
-        assert!(ck.exposure[1..].iter().all(|e| e.affine != identity), "anchor {anchor}: another view's transform did not move");
+        let ex = t.checkpoint().exposure;
+        let pinned_first = opts.gauge() == ExposureGauge::FirstView;
+        assert_eq!(ex[0].affine == identity, pinned_first, "{gauge:?} anchor {anchor}: {:?}", ex[0].affine);
+        assert!(ex[1..].iter().all(|e| e.affine != identity), "{gauge:?} anchor {anchor}: another view's transform did not move");
+        let off_mean = (0..12).map(|i| (ex.iter().map(|e| e.affine[i]).sum::<f32>() / ex.len() as f32 - identity[i]).abs()).fold(0.0f32, f32::max);
+        assert_eq!(off_mean < 1e-6, opts.gauge() == ExposureGauge::Mean, "{gauge:?} anchor {anchor}: mean off the identity by {off_mean}");
     }
 }

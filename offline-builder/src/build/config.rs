@@ -800,6 +800,7 @@ mod tests {
             "encoding.local_descriptors" | "encoding.global_descriptors" => return vec!["\"i8\"".into()],
             "encoding.keypoints" => return vec!["\"f32\"".into()],
             "scr.region_model" => return vec!["\"one_hot\"".into()],
+            "gaussians.train.exposure_gauge" => return vec!["\"mean\"".into()],
             "retrieval.method" => return vec![],
             _ => {}
         }
