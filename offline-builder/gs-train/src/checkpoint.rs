@@ -306,7 +306,7 @@ mod tests {
         adam.m.positions[3] = [0.5, -1.0, 2.0];
         adam.step = 17;
         let mut e = Exposure::identity();
-        e.backward(&[[0.2, 0.4, 0.6]], &[[0.1, -0.2, 0.3]], 1e-3, 0.0);
+        e.backward(&[[0.2, 0.4, 0.6]], &[[0.1, -0.2, 0.3]], 1e-3, Default::default());
         Checkpoint {
             fingerprint: 0xfeed,
             step: 17,

@@ -25,6 +25,20 @@ pub enum ExposureGauge {
     Mean,
 }
 
+/// The per-channel gains, diag A, in the row-major [A | b].
+const GAINS: [usize; 3] = [0, 5, 10];
+
+/// Weights of a prior that pulls each view's transform towards the identity. A camera's
+/// exposure and white balance are per-channel gains; offsets and cross-channel terms are what
+/// a transform uses to take over a surface's colour from the map where few views see it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ExposurePrior {
+    /// On each gain's distance from 1.
+    pub gain: f32,
+    /// On each offset and cross-channel term's distance from 0.
+    pub rest: f32,
+}
+
 /// One view's transform and its Adam state.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Exposure {
@@ -74,15 +88,16 @@ impl Exposure {
     }
 
     /// Returns dL/dC = Aᵀ dL/dC' for the rasteriser's backward and takes one Adam step on A, b,
-    /// with `identity_weight` x |[A | b] - [I | 0]|² added to the loss: a prior that a camera's
-    /// exposure changes little, so a transform cannot take over what the map should learn.
-    pub fn backward(&mut self, color: &[[f32; 3]], d_shown: &[[f32; 3]], lr: f32, identity_weight: f32) -> Vec<[f32; 3]> {
+    /// with the prior `prior.gain` x |diag A - 1|² + `prior.rest` x |the other entries of
+    /// [A | b] - [I | 0]|² added to the loss.
+    pub fn backward(&mut self, color: &[[f32; 3]], d_shown: &[[f32; 3]], lr: f32, prior: ExposurePrior) -> Vec<[f32; 3]> {
         let a = self.affine;
         let d_color = d_shown.iter().map(|d| std::array::from_fn(|k| a[k] * d[0] + a[4 + k] * d[1] + a[8 + k] * d[2])).collect();
         let mut g = self.grad(color, d_shown);
         let identity = Self::identity().affine;
         for i in 0..12 {
-            g[i] += 2.0 * identity_weight * (a[i] - identity[i]);
+            let weight = if GAINS.contains(&i) { prior.gain } else { prior.rest };
+            g[i] += 2.0 * weight * (a[i] - identity[i]);
         }
         self.step += 1;
         let (c1, c2) = (1.0 - 0.9f32.powi(self.step), 1.0 - 0.999f32.powi(self.step));
@@ -199,7 +214,7 @@ mod tests {
             let fd = (loss(&p, &color) - loss(&m, &color)) / (2.0 * h as f64);
             assert!((fd - g[i] as f64).abs() < 1e-4, "param {i}: fd {fd} analytic {}", g[i]);
         }
-        let d_color = e.clone().backward(&color, &w, 0.0, 1.0);
+        let d_color = e.clone().backward(&color, &w, 0.0, ExposurePrior { gain: 1.0, rest: 1.0 });
         for px in 0..2 {
             for k in 0..3 {
                 let (mut p, mut m) = (color.clone(), color.clone());

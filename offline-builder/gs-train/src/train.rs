@@ -23,7 +23,7 @@ use crate::backward::{Grads, backward};
 use crate::checkpoint::{Checkpoint, CheckpointError, InitMeasures};
 use crate::data::{View, init_gaussians, load_views};
 use crate::densify::{DensifyOptions, DensifyReport, DensifyStats, densify_and_prune, reset_opacity};
-use crate::exposure::{Exposure, ExposureGauge, fit_affine, recentre};
+use crate::exposure::{Exposure, ExposureGauge, ExposurePrior, fit_affine, recentre};
 use crate::filter3d;
 use crate::forward::forward;
 use crate::loss::{colour_loss, depth_l1, ssim};
@@ -66,9 +66,12 @@ pub struct TrainOptions {
     /// Per-view 3x4 affine colour transform optimised with the map, not used on held-out views.
     pub exposure: bool,
     pub exposure_lr: f32,
-    /// Weight of |[A | b] - [I | 0]|² per view in the loss (0: none). A surface seen by a few
-    /// views only lets their transforms and its colour trade off freely; this keeps the
-    /// transforms to what the photos' exposure needs.
+    /// Weight of |diag A - 1|² per view in the loss: a prior on the per-channel gains, which
+    /// are what exposure and white balance change (0: none).
+    pub exposure_gain_weight: f32,
+    /// Weight of |the offsets b and A's cross-channel terms|² per view in the loss (0: none).
+    /// A surface seen by a few views only lets their transforms and its colour trade off;
+    /// these are the terms that do it.
     pub exposure_identity_weight: f32,
     /// What pins the map's colours, which the transforms could otherwise shift at will
     /// ([`ExposureGauge`]; default: nothing).
@@ -102,6 +105,7 @@ impl Default for TrainOptions {
             loss: LossOptions::default(),
             exposure: true,
             exposure_lr: 1e-3,
+            exposure_gain_weight: 0.0,
             exposure_identity_weight: 0.0,
             exposure_gauge: ExposureGauge::default(),
             exposure_anchor: false,
@@ -158,6 +162,7 @@ impl TrainOptions {
         in_range("depth_weight", l.depth_weight, 0.0, 1000.0).map_err(|e| e.under("loss"))?;
         in_range("depth_edge", l.depth_edge, 0.0, 10.0).map_err(|e| e.under("loss"))?;
         positive("exposure_lr", self.exposure_lr, 1.0)?;
+        in_range("exposure_gain_weight", self.exposure_gain_weight, 0.0, 1e6)?;
         in_range("exposure_identity_weight", self.exposure_identity_weight, 0.0, 1e6)?;
         positive("filter3d_scale", self.filter3d_scale, 100.0)?;
         count("log_every", self.log_every, 1, MAX_STEPS)?;
@@ -545,7 +550,8 @@ impl Trainer {
         let mut d_color = colour.grad;
         // The anchor view's transform stays the identity: its colour gradient passes through.
         if opts.exposure && !(opts.gauge() == ExposureGauge::FirstView && vi == 0) {
-            d_color = self.exposure[vi].backward(&f.out.color, &d_color, opts.exposure_lr, opts.exposure_identity_weight);
+            let prior = ExposurePrior { gain: opts.exposure_gain_weight, rest: opts.exposure_identity_weight };
+            d_color = self.exposure[vi].backward(&f.out.color, &d_color, opts.exposure_lr, prior);
             if opts.gauge() == ExposureGauge::Mean {
                 recentre(&mut self.exposure);
             }
