@@ -116,7 +116,7 @@ impl Exposure {
 pub fn fit_affine(render: &[[f32; 3]], photo: &[[f32; 3]], fit: impl Fn(usize) -> bool) -> Exposure {
     let mut ata = nalgebra::Matrix4::<f64>::zeros();
     let mut atb = nalgebra::Matrix4x3::<f64>::zeros();
-    for (_, (c, t)) in render.iter().zip(photo).enumerate().filter(|(i, _)| fit(*i)) {
+    for (c, t) in render.iter().zip(photo).enumerate().filter(|(i, _)| fit(*i)).map(|(_, pair)| pair) {
         let x = nalgebra::Vector4::new(c[0] as f64, c[1] as f64, c[2] as f64, 1.0);
         ata += x * x.transpose();
         for r in 0..3 {
@@ -172,6 +172,27 @@ mod tests {
             assert!((fitted.affine[i] - known.affine[i]).abs() < 1e-4, "entry {i}: {} vs {}", fitted.affine[i], known.affine[i]);
         }
         assert_eq!(fit_affine(&[[0.5; 3]; 10], &[[0.2; 3]; 10], |_| true).affine, Exposure::identity().affine);
+    }
+
+    /// With no colour gradient, the prior alone moves each weighted entry towards the identity
+    /// (Adam's first step: the learning rate, against the sign of the distance) and leaves the
+    /// unweighted ones where they are.
+    #[test]
+    fn the_prior_pulls_towards_the_identity_by_its_weights() {
+        let mut e = Exposure::identity();
+        e.affine = [1.1, 0.05, -0.02, 0.03, 0.0, 0.9, 0.1, -0.01, 0.02, 0.0, 1.2, 0.05];
+        let start = e.affine;
+        let (color, zero) = (vec![[0.5f32; 3]; 4], vec![[0.0f32; 3]; 4]);
+        e.backward(&color, &zero, 0.01, ExposurePrior { gain: 0.0, rest: 1.0 });
+        let identity = Exposure::identity().affine;
+        for i in 0..12 {
+            let moved = e.affine[i] - start[i];
+            if GAINS.contains(&i) || start[i] == identity[i] {
+                assert_eq!(moved, 0.0, "entry {i} moved by {moved}");
+            } else {
+                assert!((moved + 0.01 * (start[i] - identity[i]).signum()).abs() < 1e-6, "entry {i} moved by {moved}");
+            }
+        }
     }
 
     /// After recentring the mean transform is the identity and every pair of views differs

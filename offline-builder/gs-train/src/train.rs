@@ -323,7 +323,7 @@ fn psnr_exposure_fitted(render: &[[f32; 3]], photo: &[[f32; 3]], width: usize) -
     let fitted = fit_affine(render, photo, left).apply(render);
     let mut se = 0.0f64;
     let mut n = 0usize;
-    for (_, (x, y)) in fitted.iter().zip(photo).enumerate().filter(|(i, _)| !left(*i)) {
+    for (x, y) in fitted.iter().zip(photo).enumerate().filter(|(i, _)| !left(*i)).map(|(_, pair)| pair) {
         for c in 0..3 {
             let d = x[c].clamp(0.0, 1.0) as f64 - y[c].clamp(0.0, 1.0) as f64;
             se += d * d;
