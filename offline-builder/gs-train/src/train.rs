@@ -11,7 +11,7 @@ use std::time::Instant;
 use plumb_dataset::{Dataset, Frame};
 use plumb_gaussians::{Gaussians, InitOptions};
 use plumb_geometry::options::{Validated, count, in_range, positive};
-use plumb_render::{RenderOptions, RenderOutput, psnr};
+use plumb_render::{RenderOptions, RenderOutput, psnr, psnr_colours};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
@@ -321,17 +321,8 @@ pub fn evaluate(g: &Gaussians, views: &[View], opts: &RenderOptions) -> HeldOut 
 fn psnr_exposure_fitted(render: &[[f32; 3]], photo: &[[f32; 3]], width: usize) -> f64 {
     let left = |i: usize| i % width < width / 2;
     let fitted = fit_affine(render, photo, left).apply(render);
-    let mut se = 0.0f64;
-    let mut n = 0usize;
-    for (x, y) in fitted.iter().zip(photo).enumerate().filter(|(i, _)| !left(*i)).map(|(_, pair)| pair) {
-        for c in 0..3 {
-            let d = x[c].clamp(0.0, 1.0) as f64 - y[c].clamp(0.0, 1.0) as f64;
-            se += d * d;
-        }
-        n += 3;
-    }
-    let mse = se / n.max(1) as f64;
-    if mse == 0.0 { f64::INFINITY } else { -10.0 * mse.log10() }
+    let (shown, seen): (Vec<[f32; 3]>, Vec<[f32; 3]>) = fitted.iter().zip(photo).enumerate().filter(|(i, _)| !left(*i)).map(|(_, (x, y))| (*x, *y)).unzip();
+    psnr_colours(&shown, &seen)
 }
 
 fn target_output(v: &View) -> RenderOutput {

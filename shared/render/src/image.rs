@@ -39,14 +39,19 @@ impl RenderOutput {
 
 /// PSNR in dB of `a` against `b` over RGB clamped to [0, 1] (peak 1); infinite when equal.
 pub fn psnr(a: &RenderOutput, b: &RenderOutput) -> f64 {
+    psnr_colours(&a.color, &b.color)
+}
+
+/// [`psnr`] of two lists of RGB pixels, pair by pair (e.g. a part of an image).
+pub fn psnr_colours(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
     let mut se = 0.0f64;
-    for (x, y) in a.color.iter().zip(&b.color) {
+    for (x, y) in a.iter().zip(b) {
         for c in 0..3 {
             let d = x[c].clamp(0.0, 1.0) as f64 - y[c].clamp(0.0, 1.0) as f64;
             se += d * d;
         }
     }
-    let mse = se / (a.color.len() * 3).max(1) as f64;
+    let mse = se / (a.len() * 3).max(1) as f64;
     if mse == 0.0 { f64::INFINITY } else { -10.0 * mse.log10() }
 }
 

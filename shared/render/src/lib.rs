@@ -22,5 +22,5 @@ pub use camera::{CameraError, RenderCamera};
 pub use cpu::render_cpu;
 #[cfg(feature = "gpu")]
 pub use gpu::{GpuError, GpuRenderer};
-pub use image::{RenderOutput, psnr, view_check};
+pub use image::{RenderOutput, psnr, psnr_colours, view_check};
 pub use project::{RenderOptions, Splat, TILE};
